@@ -1,0 +1,212 @@
+"""The world: determinism, contracts, analytic depth, physical shifts, cache, bad input."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ut3_gym import make_stream
+from ut3_gym.tasks import get_task, parse_task
+from ut3_gym.world import shifts
+from ut3_gym.world.render import Renderer, intrinsics
+from ut3_gym.world.scene import BUILDING, CAMERA_HEIGHT, Scene
+from ut3_gym.world.stream import _cache_path
+
+TASKS = ("Clear", "Night", "Foggy", "Rainy", "Mixed")
+
+
+def _digest(task: str, seed: int, length: int) -> str:
+    s = make_stream(task, seed, length, use_cache=False)
+    h = hashlib.sha256()
+    for a in (s.rgb, s.depth, s.valid, s.poses, s.K, s.intensity):
+        h.update(a.tobytes())
+    h.update(",".join(s.kind).encode())
+    return h.hexdigest()
+
+
+def _one_box_scene(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> Scene:
+    return Scene(
+        lo=np.array([lo], np.float32),
+        hi=np.array([hi], np.float32),
+        material=np.array([BUILDING]),
+        color=np.full((1, 3), 0.5, np.float32),
+        param=np.array([[3.0, 3.0, 0.5, 1.0]], np.float32),
+        lamps=np.zeros((0, 3), np.float32),
+        districts=np.array([[-1e9, 0.0]]),
+        verge_colors=np.full((3, 3), 0.4, np.float32),
+    )
+
+
+def test_deterministic_across_processes() -> None:
+    code = (
+        "from tests.test_world import _digest; "
+        "print(_digest('Night', 3, 6)); print(_digest('Rainy', 4, 6))"
+    )
+    root = Path(__file__).resolve().parent.parent
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root
+    ).stdout.split()
+    assert out == [_digest("Night", 3, 6), _digest("Rainy", 4, 6)]
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_shapes_and_dtypes(task: str) -> None:
+    s = make_stream(task, 1, length=5, use_cache=False)
+    spec = get_task(task)
+    T, H, W = 5, spec.height, spec.width
+    assert s.rgb.shape == (T, H, W, 3) and s.rgb.dtype == np.uint8
+    assert s.depth.shape == (T, H, W) and s.depth.dtype == np.float32
+    assert s.valid.shape == (T, H, W) and s.valid.dtype == np.bool_
+    assert s.poses.shape == (T, 4, 4) and s.poses.dtype == np.float32
+    assert s.K.shape == (3, 3) and s.K.dtype == np.float32
+    assert s.intensity.shape == (T,) and s.intensity.dtype == np.float32
+    assert len(s.kind) == T
+    assert np.all((s.intensity >= 0) & (s.intensity <= 1))
+    assert np.all(s.depth[s.valid] <= 80.0) and np.all(s.depth[s.valid] > 1e-3)
+    np.testing.assert_allclose(s.poses[:, 1, 3], -CAMERA_HEIGHT)  # 1.65 m above the road
+
+
+def test_intrinsics_are_kitti_like() -> None:
+    K = intrinsics(64, 224)
+    np.testing.assert_allclose(K[:2], [[0.58 * 224, 0, 112], [0, 1.92 * 64, 32]])
+
+
+def test_camera_moves_half_to_two_metres_per_frame() -> None:
+    s = make_stream("Clear", 2, length=30, use_cache=False)
+    step = np.linalg.norm(np.diff(s.poses[:, :3, 3], axis=0), axis=1)
+    assert np.all(step >= 0.5 - 1e-4) and np.all(step <= 2.0 + 0.05)
+
+
+def test_flat_road_depth_is_analytic() -> None:
+    r = Renderer(64, 224)
+    scene = _one_box_scene((0.0, 0.0, -1e5), (0.1, 0.1, -1e5 + 0.1))  # culled: only ground
+    out = r.cast(scene, cam_x=0.0, cam_z=0.0, yaw=0.0)
+    fy, cy = r.K[1, 1], r.K[1, 2]
+    for v in range(33, 64):
+        np.testing.assert_allclose(out.depth[v], fy * CAMERA_HEIGHT / (v - cy), rtol=1e-5)
+    assert np.all(np.isinf(out.depth[:33]))  # above and on the horizon: sky
+
+
+def test_wall_at_known_distance() -> None:
+    r = Renderer(64, 224)
+    scene = _one_box_scene((-200.0, 0.0, 20.0), (200.0, 60.0, 30.0))
+    out = r.cast(scene, cam_x=0.0, cam_z=0.0, yaw=0.0)
+    fy, cy = r.K[1, 1], r.K[1, 2]
+    ground = fy * CAMERA_HEIGHT / (np.arange(64) - cy + 1e-9)
+    rows = np.nonzero((np.arange(64) <= cy) | (ground > 20.0))[0]
+    np.testing.assert_allclose(out.depth[rows], 20.0, rtol=1e-5)
+    # Yawed camera: z-depth of a fronto-parallel wall varies across columns as expected.
+    yaw = 0.1
+    out = r.cast(scene, cam_x=0.0, cam_z=0.0, yaw=yaw)
+    a = (np.arange(224) - r.K[0, 2]) / r.K[0, 0]
+    expected = 20.0 / (-a * np.sin(yaw) + np.cos(yaw))
+    np.testing.assert_allclose(out.depth[10], expected, rtol=1e-4)
+
+
+def test_fog_contrast_falls_with_distance_and_intensity() -> None:
+    rgb = np.zeros((1, 2, 3), np.float32)
+    rgb[0, 1] = 1.0  # a black and a white pixel at the same distance
+
+    def contrast(dist: float, s: float) -> float:
+        out = shifts.fog(rgb, np.full((1, 2), dist, np.float32), s)
+        return float(out[0, 1, 0] - out[0, 0, 0])
+
+    assert contrast(5.0, 0.0) == pytest.approx(1.0)
+    assert contrast(10.0, 0.5) > contrast(40.0, 0.5) > contrast(80.0, 0.5)
+    assert contrast(20.0, 0.2) > contrast(20.0, 0.6) > contrast(20.0, 1.0)
+    # Koschmieder: contrast = exp(−β·ℓ)
+    assert contrast(30.0, 1.0) == pytest.approx(np.exp(-shifts.FOG_BETA_MAX * 30.0), rel=1e-5)
+
+
+def test_night_brightness_falls_with_intensity() -> None:
+    s = make_stream("Night", 4, length=100)
+    day = make_stream("Clear", 4, length=100)
+    ratio = s.rgb.mean(axis=(1, 2, 3)) / day.rgb.mean(axis=(1, 2, 3))
+    lo, hi = s.intensity < 0.05, s.intensity > 0.5
+    assert lo.any() and hi.any()
+    assert ratio[hi].mean() < 0.5 * ratio[lo].mean()
+    order = np.argsort(s.intensity)
+    assert np.corrcoef(s.intensity[order], ratio[order])[0, 1] < -0.8
+
+
+@pytest.mark.parametrize("task", ("Night", "Foggy", "Rainy", "Mixed"))
+def test_shifted_task_is_its_clear_twin_where_unshifted(task: str) -> None:
+    shifted, clear = make_stream(task, 5, length=60), make_stream("Clear", 5, length=60)
+    np.testing.assert_array_equal(shifted.depth, clear.depth)  # same scene and path
+    calm = shifted.intensity == 0
+    np.testing.assert_array_equal(shifted.rgb[calm], clear.rgb[calm])
+    assert (shifted.intensity > 0.5).any()
+    assert not np.array_equal(shifted.rgb[~calm], clear.rgb[~calm])
+
+
+def test_clear_never_shifts() -> None:
+    for seed in (0, 7, 123):
+        s = make_stream("Clear", seed, length=20, use_cache=False)
+        assert np.all(s.intensity == 0) and set(s.kind) == {"clear"}
+
+
+def test_mixed_visits_several_kinds_smoothly() -> None:
+    s = make_stream("Mixed", 2)
+    assert len({k for k in s.kind if k != "clear"}) == 3
+    for t in range(1, len(s)):
+        if s.kind[t] != s.kind[t - 1] and "clear" not in (s.kind[t], s.kind[t - 1]):
+            pytest.fail("kind changed without passing through clear")
+    assert np.abs(np.diff(s.intensity)).max() < 0.35
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        ({"task": "Nite", "seed": 0}, "valid: ['Clear'"),
+        ({"task": "Night", "seed": -1}, "non-negative"),
+        ({"task": "Night", "seed": 1.5}, "non-negative"),
+        ({"task": "Night", "seed": 0, "length": 0}, "positive"),
+    ],
+)
+def test_bad_input_raises_value_error(kwargs: dict, needle: str) -> None:
+    with pytest.raises(ValueError, match=needle.replace("[", r"\[")):
+        make_stream(**kwargs)
+
+
+def test_unlisted_seed_is_a_valid_stream() -> None:
+    assert len(make_stream("Foggy", 987654, length=2, use_cache=False)) == 2
+
+
+def test_cache_detects_corruption(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("UT3_GYM_CACHE", str(tmp_path))
+    first = make_stream("Rainy", 6, length=4)
+    path = _cache_path(get_task("Rainy"), 6, 4)
+    assert path.is_file() and path.parent.parent == tmp_path
+    # Truncate, then flip bytes: both are detected and the stream regenerated.
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    again = make_stream("Rainy", 6, length=4)
+    np.testing.assert_array_equal(again.rgb, first.rgb)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    again = make_stream("Rainy", 6, length=4)
+    np.testing.assert_array_equal(again.rgb, first.rgb)
+    assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_task_spec_is_data(tmp_path: Path) -> None:
+    text = (Path(__file__).resolve().parent.parent / "envs" / "foggy.toml").read_text()
+    path = tmp_path / "dense_fog.toml"
+    dense = text.replace('name = "Foggy"', 'name = "DenseFog"').replace("0.6, 1.0", "1.0, 1.0")
+    path.write_text(dense.replace('"ramp", "plateau", "fluctuate", "onset"', '"onset"'))
+    spec = parse_task(path)
+    assert spec.name == "DenseFog" and spec.schedule.level == (1.0, 1.0)
+    s = make_stream(spec, 1, length=50, use_cache=False)
+    assert s.intensity.max() == pytest.approx(1.0)
+    path.write_text(text + "\nbogus = 1\n")
+    with pytest.raises(ValueError, match="unknown keys"):
+        parse_task(path)
+    path.write_text(text.replace("val = [7, 8, 9, 10]", "val = [1, 8]"))
+    with pytest.raises(ValueError, match="disjoint"):
+        parse_task(path)

@@ -1,0 +1,77 @@
+"""Typed, frozen configuration of the UT³ Y-shaped network and its self-supervised task."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture and masking hyper-parameters of :class:`~ut3_gym.model.network.UT3Net`.
+
+    The encoder has one stage per entry of ``encoder_channels``, each halving the resolution, so
+    the deepest feature map of a 64 × 224 image is 2 × 7 with the default five stages. Both heads
+    share the decoder layout given by ``decoder_channels`` (one entry per encoder stage, finest
+    first; the finest entry runs at full input resolution).
+    """
+
+    encoder_channels: tuple[int, ...] = (16, 32, 48, 96, 160)
+    """Output channels of encoder stages 1..N (stride 2 each; stage i has stride 2^i)."""
+    decoder_channels: tuple[int, ...] = (8, 16, 32, 48, 96)
+    """Channels of decoder levels 0..N-1 (level i runs at stride 2^i; level 0 is full size)."""
+    min_depth: float = 0.1
+    """[m] Smallest depth the depth head can express (monodepth2's disparity scaling)."""
+    max_depth: float = 80.0
+    """[m] Largest depth the depth head can express."""
+    mask_ratio: float = 0.5
+    """Fraction of ``mask_patch`` × ``mask_patch`` patches hidden from the encoder for S."""
+    mask_patch: int = 8
+    """[px] Side of a square mask patch."""
+    norm_pix: bool = True
+    """Reconstruct per-patch normalized pixels (MAE's norm_pix_loss) rather than raw RGB."""
+    norm_patch: int = 8
+    """[px] Side of the square patch over which reconstruction targets are normalized."""
+    sigma_min: float = 1e-3
+    """Floor added to the softplus σ of the S head, so that ln σ² stays finite."""
+
+    def __post_init__(self) -> None:
+        if len(self.encoder_channels) != len(self.decoder_channels):
+            raise ValueError(
+                f"encoder_channels ({len(self.encoder_channels)} stages) and decoder_channels "
+                f"({len(self.decoder_channels)} levels) must have the same length"
+            )
+        if not 0.0 < self.min_depth < self.max_depth:
+            raise ValueError(f"need 0 < min_depth < max_depth, got {self.min_depth=}, "
+                             f"{self.max_depth=}")
+        if not 0.0 <= self.mask_ratio <= 1.0:
+            raise ValueError(f"mask_ratio must lie in [0, 1], got {self.mask_ratio}")
+        if self.mask_patch < 1 or self.norm_patch < 1:
+            raise ValueError("mask_patch and norm_patch must be positive")
+        if self.sigma_min <= 0.0:
+            raise ValueError(f"sigma_min must be positive, got {self.sigma_min}")
+
+    @property
+    def stride(self) -> int:
+        """Total down-sampling factor of the encoder; H and W must be multiples of it."""
+        return 2 ** len(self.encoder_channels)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly dict (tuples become lists) for run manifests."""
+        out = asdict(self)
+        out["encoder_channels"] = list(self.encoder_channels)
+        out["decoder_channels"] = list(self.decoder_channels)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are rejected so that typos do not pass."""
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown ModelConfig fields: {sorted(unknown)}")
+        kwargs = dict(data)
+        for key in ("encoder_channels", "decoder_channels"):
+            if key in kwargs:
+                kwargs[key] = tuple(int(c) for c in kwargs[key])
+        return cls(**kwargs)

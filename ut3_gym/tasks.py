@@ -1,0 +1,228 @@
+"""Task specs: one TOML file per task in ``envs/``, parsed into a typed, frozen :class:`TaskSpec`.
+
+Adding a task is adding a file. The files are the single source of truth for what
+:func:`ut3_gym.make_stream` and ``gym.make`` offer. In a source checkout they are read from the
+repository's ``envs/`` folder; in an installed wheel from ``ut3_gym/_data/envs``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from dataclasses import asdict, dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+SHIFT_KINDS = ("none", "fog", "night", "rain", "mixed")
+"""Shift kinds a task can declare. ``mixed`` visits several of fog, night and rain."""
+
+SCHEDULE_FAMILIES = ("ramp", "plateau", "fluctuate", "onset")
+"""Intensity-curve families a stream can draw from (see :mod:`ut3_gym.world.schedules`)."""
+
+OBJECTIVES = ("photo+mae", "mae", "photo")
+"""TTT objectives (see :mod:`ut3_gym.ttt`)."""
+
+INITS = ("scratch", "warm")
+"""TTT init modes: ``scratch`` starts every TTT from the source weights, ``warm`` continues."""
+
+
+def _data_dir(name: str) -> Path:
+    """The folder holding the shipped ``name`` files (``envs`` or ``policies``)."""
+    packaged = Path(__file__).resolve().parent / "_data" / name
+    if packaged.is_dir():
+        return packaged
+    return Path(__file__).resolve().parent.parent / name
+
+
+ENVS_DIR = _data_dir("envs")
+POLICIES_DIR = _data_dir("policies")
+
+
+@dataclass(frozen=True)
+class ScheduleSpec:
+    """How a stream's intensity curve s(t) is drawn from its seed."""
+
+    families: tuple[str, ...] = ("ramp", "plateau", "fluctuate", "onset")
+    """Families a stream picks from, uniformly, by its seed."""
+    level: tuple[float, float] = (0.6, 1.0)
+    """[-] Range of the peak intensity s ∈ [0, 1]."""
+
+
+@dataclass(frozen=True)
+class SeedSplits:
+    """Disjoint stream seeds per split. Any non-negative seed is a valid stream, listed or not."""
+
+    train: tuple[int, ...]
+    val: tuple[int, ...]
+    test: tuple[int, ...]
+
+    def get(self, split: str) -> tuple[int, ...]:
+        """Seeds of ``split`` (``train``, ``val`` or ``test``)."""
+        if split not in ("train", "val", "test"):
+            raise ValueError(f"unknown split {split!r}; valid: 'train', 'val', 'test'")
+        return getattr(self, split)
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Environment settings of a task (reward weight, action set, TTT configuration)."""
+
+    lam: float = 1e-3
+    """[1/ms] Reward weight λ: reward = −abs_rel − λ·cost_ms."""
+    ks: tuple[int, ...] = (1, 2, 4, 8, 16)
+    """TTT step counts of actions 1..len(ks)."""
+    objective: str = "photo+mae"
+    """TTT objective, one of :data:`OBJECTIVES`."""
+    init: str = "scratch"
+    """TTT init mode, one of :data:`INITS`."""
+    profile: str = "reference-cpu2"
+    """Device profile of the cost model (a shipped name or a path to a JSON file)."""
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A task: which shift, how its intensity evolves, how long streams are, which seeds."""
+
+    name: str
+    """Task name, e.g. ``Night``; the env id is ``UT3Stream-<name>-v0``."""
+    shift: str
+    """One of :data:`SHIFT_KINDS`."""
+    seeds: SeedSplits
+    schedule: ScheduleSpec = field(default_factory=ScheduleSpec)
+    mixed_kinds: tuple[str, ...] = ("fog", "night", "rain")
+    """Kinds a ``mixed`` task visits, in an order drawn per stream."""
+    length: int = 100
+    """[frames] Default stream length (10 fps)."""
+    height: int = 64
+    """[px] Frame height."""
+    width: int = 224
+    """[px] Frame width."""
+    env: EnvSpec = field(default_factory=EnvSpec)
+    description: str = ""
+
+    def digest(self) -> str:
+        """A stable hash of the spec (keys caches and tables)."""
+        blob = json.dumps(asdict(self), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
+    """A seed list from a TOML value: a list of ints or a ``"start:stop"`` range string."""
+    if isinstance(value, str):
+        try:
+            start, stop = (int(p) for p in value.split(":"))
+        except ValueError as err:
+            raise ValueError(
+                f"{where}: seed range must look like '1000:1400', got {value!r}"
+            ) from err
+        seeds = tuple(range(start, stop))
+    elif isinstance(value, list) and all(isinstance(s, int) for s in value):
+        seeds = tuple(value)
+    else:
+        raise ValueError(f"{where}: seeds must be a list of ints or 'start:stop', got {value!r}")
+    if any(s < 0 for s in seeds):
+        raise ValueError(f"{where}: seeds must be non-negative")
+    return seeds
+
+
+def _reject_unknown(table: dict[str, Any], allowed: set[str], where: str) -> None:
+    unknown = set(table) - allowed
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {sorted(unknown)}; valid: {sorted(allowed)}")
+
+
+def parse_task(path: Path) -> TaskSpec:
+    """Parse one task TOML file into a :class:`TaskSpec`, validating every field."""
+    where = str(path)
+    with open(path, "rb") as f:
+        raw = tomllib.load(f)
+    top = {"name", "shift", "description", "length", "height", "width", "mixed_kinds"}
+    _reject_unknown(raw, top | {"schedule", "seeds", "env"}, where)
+    shift = raw.get("shift")
+    if shift not in SHIFT_KINDS:
+        raise ValueError(f"{where}: shift must be one of {SHIFT_KINDS}, got {shift!r}")
+    sched_raw = raw.get("schedule", {})
+    _reject_unknown(sched_raw, {"families", "level"}, f"{where} [schedule]")
+    families = tuple(sched_raw.get("families", ScheduleSpec.families))
+    bad = [f for f in families if f not in SCHEDULE_FAMILIES]
+    if bad or not families:
+        raise ValueError(f"{where}: schedule families {bad} invalid; valid: {SCHEDULE_FAMILIES}")
+    level = tuple(float(x) for x in sched_raw.get("level", ScheduleSpec.level))
+    if len(level) != 2 or not 0.0 <= level[0] <= level[1] <= 1.0:
+        raise ValueError(f"{where}: schedule level must be [lo, hi] with 0 ≤ lo ≤ hi ≤ 1")
+    seeds_raw = raw.get("seeds")
+    if not isinstance(seeds_raw, dict):
+        raise ValueError(f"{where}: a [seeds] table with train, val and test is required")
+    _reject_unknown(seeds_raw, {"train", "val", "test"}, f"{where} [seeds]")
+    splits = {k: _parse_seeds(seeds_raw.get(k, []), f"{where} seeds.{k}") for k in seeds_raw}
+    for k in ("train", "val", "test"):
+        if not splits.get(k):
+            raise ValueError(f"{where}: seeds.{k} is missing or empty")
+    sets = {k: set(v) for k, v in splits.items()}
+    if sets["train"] & sets["val"] or sets["train"] & sets["test"] or sets["val"] & sets["test"]:
+        raise ValueError(f"{where}: train, val and test seeds must be disjoint")
+    env_raw = raw.get("env", {})
+    _reject_unknown(env_raw, {"lam", "ks", "objective", "init", "profile"}, f"{where} [env]")
+    env = EnvSpec(
+        lam=float(env_raw.get("lam", EnvSpec.lam)),
+        ks=tuple(int(k) for k in env_raw.get("ks", EnvSpec.ks)),
+        objective=str(env_raw.get("objective", EnvSpec.objective)),
+        init=str(env_raw.get("init", EnvSpec.init)),
+        profile=str(env_raw.get("profile", EnvSpec.profile)),
+    )
+    if env.objective not in OBJECTIVES:
+        raise ValueError(f"{where}: env.objective must be one of {OBJECTIVES}")
+    if env.init not in INITS:
+        raise ValueError(f"{where}: env.init must be one of {INITS}")
+    if not env.ks or any(k < 1 for k in env.ks):
+        raise ValueError(f"{where}: env.ks must be positive step counts")
+    mixed = tuple(raw.get("mixed_kinds", ("fog", "night", "rain")))
+    if any(k not in ("fog", "night", "rain") for k in mixed):
+        raise ValueError(f"{where}: mixed_kinds must be among fog, night, rain")
+    spec = TaskSpec(
+        name=str(raw.get("name", path.stem)),
+        shift=shift,
+        seeds=SeedSplits(**splits),
+        schedule=ScheduleSpec(families=families, level=(level[0], level[1])),
+        mixed_kinds=mixed,
+        length=int(raw.get("length", 100)),
+        height=int(raw.get("height", 64)),
+        width=int(raw.get("width", 224)),
+        env=env,
+        description=str(raw.get("description", "")),
+    )
+    if spec.length < 2 or spec.height < 16 or spec.width < 16:
+        raise ValueError(f"{where}: length ≥ 2 and a resolution of at least 16×16 are required")
+    return spec
+
+
+@cache
+def _load_tasks(directory: str) -> dict[str, TaskSpec]:
+    tasks: dict[str, TaskSpec] = {}
+    for path in sorted(Path(directory).glob("*.toml")):
+        spec = parse_task(path)
+        if spec.name in tasks:
+            raise ValueError(f"task {spec.name!r} is defined twice (second: {path})")
+        tasks[spec.name] = spec
+    return tasks
+
+
+def tasks() -> dict[str, TaskSpec]:
+    """All shipped task specs, by name."""
+    return dict(_load_tasks(str(ENVS_DIR)))
+
+
+def get_task(task: str | TaskSpec) -> TaskSpec:
+    """The spec of ``task`` (a name or a spec).
+
+    Raises:
+        ValueError: on an unknown name; the message lists the valid ones.
+    """
+    if isinstance(task, TaskSpec):
+        return task
+    known = _load_tasks(str(ENVS_DIR))
+    if task not in known:
+        raise ValueError(f"unknown task {task!r}; valid: {sorted(known)}")
+    return known[task]

@@ -1,0 +1,5 @@
+"""The world: procedural street scenes, an exact ray caster, physical shifts, streams."""
+
+from ut3_gym.world.stream import FPS, KINDS, Stream, cache_dir, make_stream
+
+__all__ = ["FPS", "KINDS", "Stream", "cache_dir", "make_stream"]

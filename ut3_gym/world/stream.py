@@ -1,0 +1,274 @@
+"""Streams: a camera driving through a procedural street under a drifting domain shift.
+
+:func:`make_stream` is the public entry point. A stream is a pure function of (task spec, seed,
+length): the scene and the camera path depend on the seed alone, so ``Clear`` seed s is the
+unshifted twin of ``Night`` seed s; the intensity curve and the shift's noise depend on the task
+too. Results are cached on disk (``UT3_GYM_CACHE``, default ``~/.cache/ut3_gym``) with atomic
+writes and a checksum; a damaged cache file is regenerated, never used.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import zlib
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from ut3_gym.tasks import TaskSpec, get_task
+from ut3_gym.world import schedules, shifts
+from ut3_gym.world.render import MAX_DEPTH, Renderer
+from ut3_gym.world.scene import CAMERA_HEIGHT, LANE_CENTER, make_scene
+
+FPS = 10
+"""[Hz] Frame rate of every stream."""
+KINDS = ("clear", "fog", "night", "rain")
+"""Per-frame kind names."""
+_SHIFT_TO_KIND = {"fog": "fog", "night": "night", "rain": "rain"}
+
+
+@dataclass(frozen=True)
+class Stream:
+    """A rendered stream of T frames at H × W pixels.
+
+    Attributes:
+        rgb: [T, H, W, 3] uint8 camera frames.
+        depth: [T, H, W] float32 z-depth [m]; 0 where the ray hits nothing (sky).
+        valid: [T, H, W] bool, ground truth usable: hit something at 1e-3 < z ≤ 80 m.
+        poses: [T, 4, 4] float32 camera-to-world (OpenCV camera axes: x right, y down, z ahead;
+            world: x right of the road, y down, z along the road, ground at y = 0).
+        K: [3, 3] float32 intrinsics in pixels.
+        intensity: [T] float32 shift intensity s(t) ∈ [0, 1].
+        kind: per-frame kind name (``clear`` where s = 0, else ``fog``/``night``/``rain``).
+        task: task name.
+        seed: stream seed.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    valid: np.ndarray
+    poses: np.ndarray
+    K: np.ndarray
+    intensity: np.ndarray
+    kind: tuple[str, ...]
+    task: str
+    seed: int
+
+    def __len__(self) -> int:
+        return int(self.rgb.shape[0])
+
+    @property
+    def stream_id(self) -> str:
+        """``<task>-<seed>-<length>``: names the stream in traces and tables."""
+        return f"{self.task}-{self.seed}-{len(self)}"
+
+
+def _code_version() -> str:
+    """Hash of the world's source: a change to the renderer invalidates cached streams."""
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for p in sorted(here.glob("*.py")):
+        h.update(p.read_bytes())
+    return h.hexdigest()[:12]
+
+
+WORLD_VERSION = _code_version()
+
+
+def _task_code(name: str) -> int:
+    return zlib.crc32(name.encode()) & 0x7FFFFFFF
+
+
+@cache
+def _renderer(height: int, width: int) -> Renderer:
+    return Renderer(height, width)
+
+
+def camera_path(rng: np.random.Generator, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Camera positions along the road: ``x`` [m], ``z`` [m], ``yaw`` [rad], each [length].
+
+    Speed 0.5–2 m per frame (5–20 m/s at 10 fps) with slow variation; the car wanders a little
+    inside its lane and yaws with its lateral motion plus a small heading wobble.
+    """
+    t = np.arange(length, dtype=np.float64)
+    base = rng.uniform(0.7, 1.7)
+    speed = base * (1.0 + 0.25 * np.sin(2 * np.pi * (t / rng.uniform(60, 160) + rng.uniform())))
+    speed = np.clip(speed, 0.5, 2.0)
+    z = np.concatenate([[0.0], np.cumsum(speed[:-1])]) + rng.uniform(0.0, 50.0)
+    amp, period, phase = rng.uniform(0.1, 0.45), rng.uniform(25.0, 70.0), rng.uniform(0, 2 * np.pi)
+    x = LANE_CENTER + amp * np.sin(2 * np.pi * z / period + phase)
+    dxdz = amp * 2 * np.pi / period * np.cos(2 * np.pi * z / period + phase)
+    wobble = rng.uniform(0.0, 0.03) * np.sin(
+        2 * np.pi * t / rng.uniform(20, 50) + rng.uniform(0, 6)
+    )
+    yaw = np.arctan(dxdz) + wobble
+    return x, z, yaw
+
+
+def _pose(x: float, z: float, yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4, dtype=np.float64)
+    T[:3, :3] = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+    T[:3, 3] = [x, -CAMERA_HEIGHT, z]
+    return T
+
+
+def render_stream(spec: TaskSpec, seed: int, length: int) -> Stream:
+    """Render a stream without the cache (see :func:`make_stream`)."""
+    H, W = spec.height, spec.width
+    path_rng = np.random.default_rng([seed, 1])
+    xs, zs, yaws = camera_path(path_rng, length)
+    scene = make_scene(np.random.default_rng([seed, 0]), float(zs[0]), float(zs[-1]))
+    code = _task_code(spec.name)
+    sched_rng = np.random.default_rng([seed, 2, code])
+    if spec.shift == "none":
+        intensity = np.zeros(length, dtype=np.float32)
+        kind = ["clear"] * length
+    elif spec.shift == "mixed":
+        intensity, kind = schedules.draw_mixed(
+            sched_rng, spec.mixed_kinds, length, spec.schedule.level
+        )
+    else:
+        family = spec.schedule.families[int(sched_rng.integers(len(spec.schedule.families)))]
+        intensity = schedules.draw_intensity(sched_rng, family, length, spec.schedule.level)
+        name = _SHIFT_TO_KIND[spec.shift]
+        kind = [name if s > 0 else "clear" for s in intensity]
+    airlight = float(sched_rng.uniform(0.72, 0.88))
+    rain_state = shifts.draw_rain_state(sched_rng, H, W)
+    renderer = _renderer(H, W)
+    rgb = np.empty((length, H, W, 3), dtype=np.uint8)
+    depth = np.empty((length, H, W), dtype=np.float32)
+    poses = np.empty((length, 4, 4), dtype=np.float32)
+    for t in range(length):
+        r = renderer.cast(scene, float(xs[t]), float(zs[t]), float(yaws[t]))
+        img = r.day(renderer.sky)
+        s = float(intensity[t])
+        frame_rng = np.random.default_rng([seed, 3, code, t])
+        if kind[t] == "fog":
+            img = shifts.fog(img, r.ray, s, airlight)
+        elif kind[t] == "night":
+            lights = shifts.NightLights(
+                lamps=scene.lamps,
+                camera=np.array([xs[t], CAMERA_HEIGHT, zs[t]], np.float32),
+                yaw=float(yaws[t]),
+            )
+            img = shifts.night(img, r, lights, renderer.a, renderer.b, s, frame_rng)
+        elif kind[t] == "rain":
+            img = shifts.rain(img, r, renderer.b, rain_state, t, s, frame_rng)
+        rgb[t] = np.round(np.clip(img, 0.0, 1.0) * 255.0).astype(np.uint8)
+        depth[t] = np.where(np.isfinite(r.depth), r.depth, 0.0)
+        poses[t] = _pose(float(xs[t]), float(zs[t]), float(yaws[t]))
+    valid = (depth > 1e-3) & (depth <= MAX_DEPTH)
+    return Stream(
+        rgb=rgb,
+        depth=depth,
+        valid=valid,
+        poses=poses,
+        K=renderer.K.copy(),
+        intensity=intensity.astype(np.float32),
+        kind=tuple(kind),
+        task=spec.name,
+        seed=seed,
+    )
+
+
+def cache_dir() -> Path:
+    """Root of the on-disk cache: ``$UT3_GYM_CACHE`` or ``~/.cache/ut3_gym``."""
+    env = os.environ.get("UT3_GYM_CACHE")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "ut3_gym"
+
+
+_ARRAYS = ("rgb", "depth", "valid", "poses", "K", "intensity")
+
+
+def _checksum(arrays: dict[str, np.ndarray], kind: tuple[str, ...]) -> str:
+    h = hashlib.sha256()
+    for name in _ARRAYS:
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(arrays[name]).tobytes())
+    h.update("\n".join(kind).encode())
+    return h.hexdigest()
+
+
+def _cache_path(spec: TaskSpec, seed: int, length: int) -> Path:
+    return (
+        cache_dir() / "streams" / f"{spec.name}-{spec.digest()}-{WORLD_VERSION}-{seed}-{length}.npz"
+    )
+
+
+def _save(path: Path, stream: Stream) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {name: getattr(stream, name) for name in _ARRAYS}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(
+                f,
+                **arrays,
+                kind=np.array(stream.kind),
+                sha256=np.array(_checksum(arrays, stream.kind)),
+            )
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _load(path: Path, spec: TaskSpec, seed: int) -> Stream | None:
+    """The cached stream at ``path``, or ``None`` when it is missing, truncated or corrupted."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {name: z[name] for name in _ARRAYS}
+            kind = tuple(str(k) for k in z["kind"])
+            digest = str(z["sha256"])
+    except FileNotFoundError:
+        return None
+    except Exception:
+        return None
+    if _checksum(arrays, kind) != digest:
+        return None
+    return Stream(**arrays, kind=kind, task=spec.name, seed=seed)
+
+
+def make_stream(
+    task: str | TaskSpec, seed: int, length: int | None = None, *, use_cache: bool = True
+) -> Stream:
+    """The stream ``(task, seed)``: same arguments, byte-identical arrays in any process.
+
+    Args:
+        task: a task name (see ``envs/``) or a :class:`~ut3_gym.tasks.TaskSpec`.
+        seed: any non-negative integer.
+        length: [frames] defaults to the task's length (100).
+        use_cache: read and write the on-disk cache.
+
+    Raises:
+        ValueError: on an unknown task, a negative or non-integer seed, or a length < 1.
+
+    >>> s = make_stream("Clear", 0, length=2)
+    >>> s.rgb.shape, s.depth.dtype, s.kind
+    ((2, 64, 224, 3), dtype('float32'), ('clear', 'clear'))
+    """
+    spec = get_task(task)
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    seed = int(seed)
+    if length is None:
+        length = spec.length
+    if isinstance(length, bool) or not isinstance(length, int | np.integer) or length < 1:
+        raise ValueError(f"length must be a positive integer number of frames, got {length!r}")
+    length = int(length)
+    if not use_cache:
+        return render_stream(spec, seed, length)
+    path = _cache_path(spec, seed, length)
+    stream = _load(path, spec, seed)
+    if stream is None:
+        stream = render_stream(spec, seed, length)
+        _save(path, stream)
+    return stream

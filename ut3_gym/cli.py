@@ -46,6 +46,81 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     raise SystemExit(f"unknown benchmark {args.what!r}")
 
 
+def _cmd_pretrain(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from ut3_gym.model.checkpoint import SOURCE_CHECKPOINT
+    from ut3_gym.model.pretrain import PretrainConfig, pretrain
+
+    cfg = PretrainConfig()
+    overrides = {
+        "seed": args.seed,
+        "steps": args.steps,
+        "n_streams": args.streams,
+        "stream_length": args.stream_length,
+        "batch": args.batch,
+    }
+    cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+    out = args.out or SOURCE_CHECKPOINT
+    manifest = pretrain(cfg, out=out)
+    m = manifest["val_metrics"]
+    print(
+        f"wrote {out} ({manifest['parameters']} parameters, {manifest['wall_s']} s); "
+        f"Clear val abs_rel {m['abs_rel']:.4f}, a1 {m['a1']:.4f}"
+    )
+    return 0
+
+
+def _cmd_eval_source(args: argparse.Namespace) -> int:
+    from ut3_gym.model.checkpoint import load_checkpoint
+    from ut3_gym.model.evaluate import eval_source
+
+    source = load_checkpoint(args.checkpoint)
+    table = eval_source(source, tasks=tuple(args.tasks), seeds=args.seeds, length=args.length)
+    if args.out:
+        table.to_csv(args.out, index=False)
+        print(f"wrote {args.out}")
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+    return 0
+
+
+def _ttt_config(args: argparse.Namespace):  # noqa: ANN202 (TTTConfig; imported lazily)
+    from dataclasses import replace
+
+    from ut3_gym.ttt import TTTConfig
+
+    overrides = {"lr": args.lr, "params": args.params}
+    if args.bn_momentum is not None:
+        overrides["bn_momentum"] = None if args.bn_momentum < 0 else args.bn_momentum
+    return replace(TTTConfig(), **{k: v for k, v in overrides.items() if v is not None})
+
+
+def _cmd_ttt_curve(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ut3_gym.curves import plot_curve, ttt_curve
+    from ut3_gym.model.checkpoint import load_checkpoint
+
+    source = load_checkpoint(args.checkpoint)
+    table = ttt_curve(
+        source,
+        args.task,
+        seeds=args.seeds,
+        objectives=args.objectives,
+        ks=args.ks,
+        init=args.init,
+        length=args.length,
+        config=_ttt_config(args),
+    )
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out, index=False)
+    png = plot_curve(table, out.with_suffix(".png"))
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+    print(f"wrote {out} and {png}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ut3-gym",
@@ -66,6 +141,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default="Night")
     p.add_argument("--frames", type=int, default=40)
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("pretrain", help="train the source checkpoint on Clear train streams")
+    p.add_argument("--out", default=None, help="checkpoint path (default: the shipped one)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--steps", type=int, default=None, help="optimizer steps")
+    p.add_argument("--streams", type=int, default=None, help="training streams")
+    p.add_argument("--stream-length", type=int, default=None, help="frames per training stream")
+    p.add_argument("--batch", type=int, default=None)
+    p.set_defaults(func=_cmd_pretrain)
+
+    p = sub.add_parser("eval-source", help="the source model per task (the paper's Table 1)")
+    p.add_argument("--seeds", type=_int_list, default=None, help="default: each task's test seeds")
+    p.add_argument("--tasks", type=_str_list, default=["Clear", "Night", "Foggy", "Rainy"])
+    p.add_argument("--length", type=int, default=None)
+    p.add_argument("--checkpoint", default=None, help="default: the shipped checkpoint")
+    p.add_argument("--out", default=None, help="CSV path")
+    p.set_defaults(func=_cmd_eval_source)
+
+    p = sub.add_parser("ttt-curve", help="TTT on every frame against k (the paper's Figure 4)")
+    p.add_argument("--task", default="Night")
+    p.add_argument("--seeds", type=_int_list, default=None, help="default: the task's test seeds")
+    p.add_argument("--objectives", type=_str_list, default=["photo+mae", "mae", "photo"])
+    p.add_argument("--ks", type=_int_list, default=[0, 1, 2, 4, 8, 16, 32])
+    p.add_argument("--init", choices=["scratch", "warm"], default="scratch")
+    p.add_argument("--length", type=int, default=None)
+    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--lr", type=float, default=None, help="override the TTT learning rate")
+    p.add_argument("--bn-momentum", type=float, default=None, help="negative: BatchNorm frozen")
+    p.add_argument("--params", choices=["all", "norm"], default=None)
+    p.add_argument("--out", default="curve.csv", help="CSV path; the PNG goes next to it")
+    p.set_defaults(func=_cmd_ttt_curve)
 
     return parser
 

@@ -1,0 +1,85 @@
+"""Source calibration: the distribution of frame entropy statistics on ``Clear`` validation
+streams, stored with the checkpoint.
+
+Schedulers observe entropy statistics z-scored against this distribution, and the UT³ rule
+adapts when a frame's mean entropy exceeds τ_q = quantile(S_val, q).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ut3_gym.model.inference import STAT_NAMES, frame_masks, infer, to_tensor
+from ut3_gym.model.network import UT3Net
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Frame entropy statistics of the source validation frames."""
+
+    mean: np.ndarray
+    """[3] mean of (entropy_mean, entropy_std, entropy_p90) over validation frames [nats]."""
+    std: np.ndarray
+    """[3] their standard deviations [nats]."""
+    sorted_mean: np.ndarray
+    """[N] sorted frame mean entropies S_val [nats] (N validation frames)."""
+
+    def zscore(self, stats: np.ndarray) -> np.ndarray:
+        """Raw statistics [..., 3] → z-scores against the source distribution."""
+        return ((stats - self.mean) / self.std).astype(np.float32)
+
+    def quantile_of(self, entropy_mean: np.ndarray | float) -> np.ndarray:
+        """Empirical CDF of S_val at ``entropy_mean``: the fraction of source frames below it."""
+        x = np.asarray(entropy_mean, dtype=np.float64)
+        return (np.searchsorted(self.sorted_mean, x, side="right") / len(self.sorted_mean)).astype(
+            np.float32
+        )
+
+    def tau(self, q: float) -> float:
+        """τ_q = quantile(S_val, q), the UT³ keyframe threshold [nats]."""
+        if not 0.0 <= q <= 1.0:
+            raise ValueError(f"q must lie in [0, 1], got {q}")
+        return float(np.quantile(self.sorted_mean, q))
+
+    def to_tensors(self) -> dict[str, torch.Tensor]:
+        return {
+            "mean": torch.from_numpy(self.mean.astype(np.float64)),
+            "std": torch.from_numpy(self.std.astype(np.float64)),
+            "sorted_mean": torch.from_numpy(self.sorted_mean.astype(np.float64)),
+        }
+
+    @classmethod
+    def from_tensors(cls, data: dict[str, torch.Tensor]) -> Calibration:
+        return cls(
+            mean=data["mean"].numpy().astype(np.float64),
+            std=data["std"].numpy().astype(np.float64),
+            sorted_mean=np.sort(data["sorted_mean"].numpy().astype(np.float64)),
+        )
+
+
+def stream_stats(model: UT3Net, rgb: np.ndarray, stream_seed: int, batch: int = 25) -> np.ndarray:
+    """Raw entropy statistics [T, 3] of every frame of a stream ``rgb`` [T, H, W, 3]."""
+    T, H, W = rgb.shape[:3]
+    out = []
+    for a in range(0, T, batch):
+        frames = list(range(a, min(T, a + batch)))
+        masks = frame_masks(model, stream_seed, frames, step=-1, height=H, width=W)
+        out.append(infer(model, to_tensor(rgb[frames]), masks).stats.double().numpy())
+    return np.concatenate(out, axis=0)
+
+
+def calibrate(model: UT3Net, streams: list[tuple[np.ndarray, int]]) -> Calibration:
+    """Build the calibration from ``(rgb [T, H, W, 3], stream_seed)`` pairs of Clear val streams."""
+    stats = np.concatenate([stream_stats(model, rgb, seed) for rgb, seed in streams], axis=0)
+    std = stats.std(axis=0)
+    return Calibration(
+        mean=stats.mean(axis=0),
+        std=np.where(std > 1e-9, std, 1.0),
+        sorted_mean=np.sort(stats[:, 0]),
+    )
+
+
+__all__ = ["STAT_NAMES", "Calibration", "calibrate", "stream_stats"]

@@ -1,0 +1,142 @@
+"""Checkpoint I/O: the source weights, their config and calibration, and a manifest.
+
+A checkpoint is one ``.pt`` file holding only tensors and plain containers, so it loads with
+``torch.load(weights_only=True)``; next to it a ``.json`` manifest records how it was made
+(config, data seeds, code version, metrics) and the file's sha256. The shipped checkpoint lives
+in ``ut3_gym/model/assets/`` and is rebuilt by ``ut3-gym pretrain``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ut3_gym.model.calibration import Calibration
+from ut3_gym.model.config import ModelConfig
+from ut3_gym.model.network import UT3Net
+
+ASSETS = Path(__file__).resolve().parent / "assets"
+SOURCE_CHECKPOINT = ASSETS / "source.pt"
+REBUILD = "ut3-gym pretrain"
+"""The command that rebuilds the shipped checkpoint."""
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, truncated, corrupted or does not match its manifest."""
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def manifest_path(path: Path) -> Path:
+    return path.with_suffix(".json")
+
+
+def _atomic_write(path: Path, write: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_checkpoint(
+    path: str | Path,
+    model: UT3Net,
+    calibration: Calibration,
+    manifest: dict[str, Any],
+) -> dict[str, Any]:
+    """Write ``path`` (.pt) and its manifest (.json) atomically; returns the manifest."""
+    path = Path(path)
+    payload = {
+        "config": model.config.to_dict(),
+        "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
+        "calibration": calibration.to_tensors(),
+    }
+    _atomic_write(path, lambda f: torch.save(payload, f))
+    full = {**manifest, "file": path.name, "sha256": sha256_file(path)}
+    text = json.dumps(full, indent=2, sort_keys=True) + "\n"
+    _atomic_write(manifest_path(path), lambda f: f.write(text.encode()))
+    return full
+
+
+@dataclass(frozen=True)
+class SourceModel:
+    """A loaded checkpoint: the network in eval mode, its calibration and identity."""
+
+    model: UT3Net
+    calibration: Calibration
+    sha256: str
+    """sha256 of the checkpoint file: tables and traces are keyed to it."""
+    path: Path
+
+    @property
+    def config(self) -> ModelConfig:
+        return self.model.config
+
+
+def load_checkpoint(path: str | Path | None = None) -> SourceModel:
+    """Load a checkpoint (default: the shipped source checkpoint) with ``weights_only=True``.
+
+    Raises:
+        CheckpointError: naming the file and the command that rebuilds it, when the file is
+            missing, unreadable, or its sha256 differs from its manifest.
+    """
+    path = Path(path) if path is not None else SOURCE_CHECKPOINT
+    hint = f"rebuild it with `{REBUILD} --out {path}`"
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist; {hint}")
+    digest = sha256_file(path)
+    mpath = manifest_path(path)
+    if mpath.is_file():
+        try:
+            expected = json.loads(mpath.read_text()).get("sha256")
+        except json.JSONDecodeError as err:
+            raise CheckpointError(f"manifest {mpath} is not valid JSON; {hint}") from err
+        if expected and expected != digest:
+            raise CheckpointError(
+                f"checkpoint {path} is corrupted or was replaced: its sha256 {digest[:12]}… "
+                f"does not match the manifest's {expected[:12]}…; {hint}"
+            )
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        config = ModelConfig.from_dict(payload["config"])
+        model = UT3Net(config)
+        model.load_state_dict(payload["state_dict"])
+        calibration = Calibration.from_tensors(payload["calibration"])
+    except Exception as err:
+        raise CheckpointError(f"checkpoint {path} cannot be read ({err}); {hint}") from err
+    model.eval()
+    return SourceModel(model=model, calibration=calibration, sha256=digest, path=path)
+
+
+@cache
+def _cached(path: str, digest_hint: float) -> SourceModel:
+    return load_checkpoint(path)
+
+
+def source_model(path: str | Path | None = None) -> SourceModel:
+    """The checkpoint at ``path`` (default: shipped), loaded once per process and shared.
+
+    Callers must not modify the returned weights in place; TTT works on copies.
+    """
+    p = Path(path) if path is not None else SOURCE_CHECKPOINT
+    mtime = p.stat().st_mtime if p.is_file() else 0.0
+    return _cached(str(p), mtime)

@@ -1,0 +1,91 @@
+"""One inference pass of the Y-network on a frame: depth from E→T, uncertainty from E(mask)→S.
+
+The entropy of the S head's Gaussian on the masked pixels is the signal every scheduler sees.
+The mask of frame t of stream s is drawn from a generator seeded by (s, t, :data:`OBS_STEP`), so
+the observation is a pure function of (weights, frame, stream seed, frame index).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ut3_gym.model.losses import apply_mask, entropy_map, random_patch_mask
+from ut3_gym.model.network import UT3Net
+
+OBS_STEP = -1
+"""Step index of the observation mask (TTT steps use 0, 1, …, k − 1)."""
+STAT_NAMES = ("entropy_mean", "entropy_std", "entropy_p90")
+"""Frame entropy statistics, in this order."""
+
+
+def mask_seed(stream_seed: int, frame: int, step: int) -> int:
+    """A 63-bit seed for the masks of (stream seed, frame index, step): a pure function."""
+    state = np.random.SeedSequence([int(stream_seed), int(frame), int(step) + 1]).generate_state(2)
+    return int((int(state[0]) << 31) ^ int(state[1])) & ((1 << 63) - 1)
+
+
+def frame_masks(
+    model: UT3Net, stream_seed: int, frames: list[int], step: int, height: int, width: int
+) -> Tensor:
+    """Patch masks [B, 1, H, W] for ``frames`` of a stream at ``step`` (1 = masked)."""
+    cfg = model.config
+    out = []
+    for t in frames:
+        g = torch.Generator().manual_seed(mask_seed(stream_seed, t, step))
+        out.append(random_patch_mask(1, height, width, cfg.mask_ratio, cfg.mask_patch, g))
+    return torch.cat(out, dim=0)
+
+
+def to_tensor(rgb: np.ndarray) -> Tensor:
+    """uint8 frames [B, H, W, 3] (or one [H, W, 3]) → float [B, 3, H, W] in [0, 1]."""
+    if rgb.ndim == 3:
+        rgb = rgb[None]
+    return torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float().div_(255.0)
+
+
+class Inference(NamedTuple):
+    """Outputs of :func:`infer` for a batch of B frames."""
+
+    depth: Tensor
+    """[B, H, W] predicted depth [m]."""
+    stats: Tensor
+    """[B, 3] raw entropy statistics (mean, std, p90 over masked pixels) [nats]."""
+    sigma: Tensor
+    """[B, H, W] channel-mean σ of the S head (for display)."""
+
+
+def entropy_stats(entropy: Tensor, mask: Tensor) -> Tensor:
+    """Mean, std and 90th percentile [B, 3] of an entropy map [B, H, W] over masked pixels.
+
+    Every image of a batch has the same number of masked pixels (the mask ratio is exact), so
+    the masked values reshape to [B, n].
+    """
+    b = entropy.shape[0]
+    values = entropy[mask[:, 0] > 0.5].reshape(b, -1)  # [B, n]
+    return torch.stack(
+        [values.mean(dim=1), values.std(dim=1), torch.quantile(values, 0.9, dim=1)], dim=1
+    )
+
+
+@torch.no_grad()
+def infer(model: UT3Net, x: Tensor, mask: Tensor) -> Inference:
+    """Depth and entropy statistics of frames ``x`` [B, 3, H, W] in [0, 1] under ``model``.
+
+    Runs the encoder once on the batch [x; mask(x)] (BatchNorm in eval mode, so the two halves
+    do not interact), T on the first half and S on the second.
+    """
+    was_training = model.training
+    model.eval()
+    b = x.shape[0]
+    feats = model.encode(torch.cat([x, apply_mask(x, mask)], dim=0))
+    depth = model.predict_depth([f[:b] for f in feats]).depth[:, 0]  # [B, H, W]
+    rec = model.reconstruct([f[b:] for f in feats])
+    ent = entropy_map(rec.sigma)  # [B, H, W]
+    stats = entropy_stats(ent, mask)
+    if was_training:
+        model.train()
+    return Inference(depth=depth, stats=stats, sigma=rec.sigma.mean(dim=1))

@@ -1,0 +1,283 @@
+"""Source pretraining on ``Clear`` training streams (never on shifted ones).
+
+Joint objective (UT³'s Y-network): L = λ_T·L_T + λ_uSS·L_uSS with L_T the log-L1 depth loss on
+valid pixels and L_uSS the heteroscedastic reconstruction loss (eq. 5) on a patch-masked copy.
+λ_T = 1 and λ_uSS = 0.5: both terms are O(1) nats/log-metres at the start; halving L_uSS keeps
+the depth features in charge of the shared encoder while the S head still learns a calibrated
+σ (measured: see the README's pretraining section).
+
+The run is a pure function of its :class:`PretrainConfig`: batch indices, augmentations and masks
+of step i come from generators seeded by (seed, i), so an interrupted run resumes from its last
+saved state and finishes with the same weights.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ut3_gym import __version__
+from ut3_gym.metrics import batch_errors
+from ut3_gym.model.calibration import calibrate
+from ut3_gym.model.checkpoint import SOURCE_CHECKPOINT, save_checkpoint
+from ut3_gym.model.config import ModelConfig
+from ut3_gym.model.inference import to_tensor
+from ut3_gym.model.losses import (
+    apply_mask,
+    log_l1_loss,
+    patch_normalize,
+    random_patch_mask,
+    uss_loss,
+)
+from ut3_gym.model.network import UT3Net, count_parameters
+from ut3_gym.tasks import get_task
+from ut3_gym.world.stream import WORLD_VERSION, make_stream
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """Hyper-parameters of a pretraining run."""
+
+    seed: int = 0
+    """Seed of initialization, batches, augmentation and masks."""
+    task: str = "Clear"
+    """Source task; its train seeds feed training, its val seeds the calibration."""
+    n_streams: int = 96
+    """Training streams (the first ``n_streams`` train seeds of the task)."""
+    stream_length: int = 50
+    """[frames] Length of each training stream."""
+    n_val_streams: int = 4
+    """Validation streams (first val seeds) for metrics and the entropy calibration."""
+    steps: int = 3000
+    """Optimizer steps."""
+    batch: int = 16
+    """Frames per batch."""
+    lr: float = 2e-3
+    """Peak AdamW learning rate (linear warm-up, cosine decay)."""
+    warmup: int = 150
+    """[steps] Warm-up length."""
+    weight_decay: float = 1e-4
+    lambda_depth: float = 1.0
+    """λ_T: weight of the log-L1 depth loss."""
+    lambda_uss: float = 0.5
+    """λ_uSS: weight of the uncertainty-aware reconstruction loss."""
+    jitter: float = 0.1
+    """Brightness/contrast jitter amplitude (relative)."""
+    threads: int = 2
+    """torch intra-op threads (fixed: determinism and a comparable budget)."""
+    save_every: int = 250
+    """[steps] Interval of resumable state saves."""
+
+
+@dataclass(frozen=True)
+class Dataset:
+    rgb: np.ndarray  # [N, H, W, 3] uint8
+    depth: np.ndarray  # [N, H, W] float32
+    valid: np.ndarray  # [N, H, W] bool
+
+
+def load_frames(task: str, seeds: list[int], length: int, desc: str) -> Dataset:
+    """Render ``seeds`` of ``task`` (no cache: training data is regenerated, not stored)."""
+    rgb, depth, valid = [], [], []
+    for seed in tqdm(seeds, desc=desc, unit="stream", leave=False):
+        s = make_stream(task, seed, length, use_cache=False)
+        rgb.append(s.rgb)
+        depth.append(s.depth)
+        valid.append(s.valid)
+    return Dataset(np.concatenate(rgb), np.concatenate(depth), np.concatenate(valid))
+
+
+def _lr_at(step: int, cfg: PretrainConfig) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    p = (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup)
+    return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, p)))
+
+
+def _batch(data: Dataset, step: int, cfg: PretrainConfig) -> tuple[torch.Tensor, ...]:
+    rng = np.random.default_rng([cfg.seed, step, 7])
+    idx = rng.choice(len(data.rgb), size=cfg.batch, replace=False)
+    x = to_tensor(data.rgb[idx])  # [B, 3, H, W]
+    gt = torch.from_numpy(data.depth[idx])[:, None]  # [B, 1, H, W]
+    valid = torch.from_numpy(data.valid[idx])[:, None]
+    flip = torch.from_numpy(rng.random(cfg.batch) < 0.5)
+    x = torch.where(flip[:, None, None, None], x.flip(-1), x)
+    gt = torch.where(flip[:, None, None, None], gt.flip(-1), gt)
+    valid = torch.where(flip[:, None, None, None], valid.flip(-1), valid)
+    gain = torch.from_numpy(1.0 + cfg.jitter * rng.uniform(-1, 1, (cfg.batch, 1, 1, 1))).float()
+    contrast = torch.from_numpy(1.0 + cfg.jitter * rng.uniform(-1, 1, (cfg.batch, 1, 1, 1))).float()
+    mean = x.mean(dim=(1, 2, 3), keepdim=True)
+    x = ((x - mean) * contrast + mean * gain).clamp(0.0, 1.0)
+    return x, gt, valid
+
+
+def train_step(
+    model: UT3Net,
+    x: torch.Tensor,
+    gt: torch.Tensor,
+    valid: torch.Tensor,
+    mask: torch.Tensor,
+    cfg: PretrainConfig,
+) -> tuple[torch.Tensor, float, float]:
+    """Joint loss on one batch; returns (loss, depth loss, uss loss)."""
+    b = x.shape[0]
+    mc = model.config
+    # BatchNorm sees the clean and the masked halves separately (two encoder calls), so that the
+    # masked copies do not shift the statistics the depth head relies on.
+    feats = model.encode(x)
+    depth = model.predict_depth(feats).depth
+    feats_m = model.encode(apply_mask(x, mask))
+    rec = model.reconstruct(feats_m)
+    target = patch_normalize(x, mc.norm_patch) if mc.norm_pix else x
+    l_depth = log_l1_loss(depth, gt, valid)
+    l_uss = uss_loss(rec.mu, rec.sigma, target, mask)
+    loss = cfg.lambda_depth * l_depth + cfg.lambda_uss * l_uss
+    return loss, l_depth.item(), l_uss.item()
+
+
+@torch.no_grad()
+def evaluate_depth(model: UT3Net, data: Dataset, batch: int = 50) -> dict[str, float]:
+    """Mean per-frame depth metrics (monodepth2's seven) of ``model`` on ``data``."""
+    model.eval()
+    rows = []
+    for a in range(0, len(data.rgb), batch):
+        x = to_tensor(data.rgb[a : a + batch])
+        pred = model(x).depth[:, 0].numpy()
+        rows.append(batch_errors(data.depth[a : a + batch], pred, data.valid[a : a + batch]))
+    m = np.nanmean(np.concatenate(rows), axis=0)
+    names = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+    return {n: float(v) for n, v in zip(names, m, strict=True)}
+
+
+def pretrain(
+    cfg: PretrainConfig,
+    out: str | Path = SOURCE_CHECKPOINT,
+    work_dir: str | Path | None = None,
+    model_config: ModelConfig | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Train the source model, calibrate it on Clear val streams, write checkpoint + manifest.
+
+    Args:
+        cfg: the run's hyper-parameters.
+        out: checkpoint path (``.pt``); the manifest goes next to it (``.json``).
+        work_dir: where resumable state is kept (default: ``<out>.work/``); removed on success.
+        model_config: the architecture (default :class:`ModelConfig`).
+        progress: show progress bars.
+
+    Returns:
+        The manifest.
+    """
+    torch.set_num_threads(cfg.threads)
+    out = Path(out)
+    work = Path(work_dir) if work_dir is not None else out.with_suffix(".work")
+    work.mkdir(parents=True, exist_ok=True)
+    spec = get_task(cfg.task)
+    if spec.shift != "none":
+        raise ValueError(
+            f"pretraining uses an unshifted task; {cfg.task!r} has shift {spec.shift!r}"
+        )
+    train_seeds = list(spec.seeds.train[: cfg.n_streams])
+    val_seeds = list(spec.seeds.val[: cfg.n_val_streams])
+    t0 = time.perf_counter()
+    data = load_frames(cfg.task, train_seeds, cfg.stream_length, "render train")
+    val = [make_stream(cfg.task, s, use_cache=False) for s in val_seeds]
+    val_data = Dataset(
+        np.concatenate([s.rgb for s in val]),
+        np.concatenate([s.depth for s in val]),
+        np.concatenate([s.valid for s in val]),
+    )
+    torch.manual_seed(cfg.seed)
+    model = UT3Net(model_config or ModelConfig())
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    state_path = work / "state.pt"
+    start, history = 0, []
+    if state_path.is_file():
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
+        if state.get("cfg") == json.dumps(asdict(cfg), sort_keys=True):
+            model.load_state_dict(state["model"])
+            opt.load_state_dict(state["opt"])
+            start = int(state["step"])
+            history = [tuple(h) for h in state["history"].tolist()]
+    H, W = data.rgb.shape[1:3]
+    mc = model.config
+    bar = tqdm(
+        range(start, cfg.steps),
+        desc="pretrain",
+        initial=start,
+        total=cfg.steps,
+        disable=not progress,
+        unit="step",
+    )
+    for step in bar:
+        model.train()
+        for group in opt.param_groups:
+            group["lr"] = _lr_at(step, cfg)
+        x, gt, valid = _batch(data, step, cfg)
+        g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
+        mask = random_patch_mask(cfg.batch, H, W, mc.mask_ratio, mc.mask_patch, g)
+        loss, l_depth, l_uss = train_step(model, x, gt, valid, mask, cfg)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        history.append((step, l_depth, l_uss))
+        if step % 10 == 0:
+            bar.set_postfix(depth=f"{l_depth:.3f}", uss=f"{l_uss:.3f}")
+        if (step + 1) % cfg.save_every == 0 and step + 1 < cfg.steps:
+            tmp = state_path.with_suffix(".tmp")
+            torch.save(
+                {
+                    "cfg": json.dumps(asdict(cfg), sort_keys=True),
+                    "model": model.state_dict(),
+                    "opt": opt.state_dict(),
+                    "step": step + 1,
+                    "history": torch.tensor(history, dtype=torch.float64),
+                },
+                tmp,
+            )
+            tmp.replace(state_path)
+    model.eval()
+    metrics = evaluate_depth(model, val_data)
+    calibration = calibrate(model, [(s.rgb, s.seed) for s in val])
+    hist = np.array(history, dtype=np.float64)
+    first, last = hist[: min(50, len(hist))], hist[-min(50, len(hist)) :]
+    manifest = {
+        "kind": "ut3-gym source checkpoint",
+        "rebuild": f"ut3-gym pretrain --out {out.name}"
+        + ("" if cfg == PretrainConfig() else " (non-default config, see pretrain_config)"),
+        "package_version": __version__,
+        "world_version": WORLD_VERSION,
+        "model_config": mc.to_dict(),
+        "pretrain_config": asdict(cfg),
+        "parameters": count_parameters(model),
+        "data": {
+            "task": cfg.task,
+            "train_seeds": train_seeds,
+            "stream_length": cfg.stream_length,
+            "val_seeds": val_seeds,
+        },
+        "val_metrics": metrics,
+        "loss_first_50": {"depth": float(first[:, 1].mean()), "uss": float(first[:, 2].mean())},
+        "loss_last_50": {"depth": float(last[:, 1].mean()), "uss": float(last[:, 2].mean())},
+        "calibration": {
+            "entropy_mean": calibration.mean.tolist(),
+            "entropy_std": calibration.std.tolist(),
+            "n_frames": len(calibration.sorted_mean),
+        },
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+    manifest = save_checkpoint(out, model, calibration, manifest)
+    state_path.unlink(missing_ok=True)
+    try:
+        work.rmdir()
+    except OSError:
+        pass
+    return manifest

@@ -84,7 +84,7 @@ def _cmd_eval_source(args: argparse.Namespace) -> int:
     return 0
 
 
-def _ttt_config(args: argparse.Namespace):  # noqa: ANN202 (TTTConfig; imported lazily)
+def _ttt_config(args: argparse.Namespace):
     from dataclasses import replace
 
     from ut3_gym.ttt import TTTConfig

@@ -41,7 +41,11 @@ def _metrics(engine: TTTEngine, stream: Stream, t: int) -> tuple[np.ndarray, flo
 
 
 def stream_curve(
-    source: SourceModel, stream: Stream, objective: str, ks: list[int], init: str,
+    source: SourceModel,
+    stream: Stream,
+    objective: str,
+    ks: list[int],
+    init: str,
     config: TTTConfig | None = None,
 ) -> list[dict[str, float]]:
     """Per (k, evaluated frame): metrics, entropy before/after and ms per step."""
@@ -99,7 +103,8 @@ def ttt_curve(
     seeds = seeds if seeds is not None else list(get_task(task).seeds.test)
     out = []
     jobs = [(o, s) for o in objectives for s in seeds]
-    for objective, seed in tqdm(jobs, desc=f"ttt-curve {task}", unit="stream", disable=not progress):
+    bar = tqdm(jobs, desc=f"ttt-curve {task}", unit="stream", disable=not progress)
+    for objective, seed in bar:
         stream = make_stream(task, seed, length)
         for row in stream_curve(source, stream, objective, ks, init, config):
             out.append({"objective": objective, "seed": seed, **row})

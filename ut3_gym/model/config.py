@@ -12,14 +12,15 @@ class ModelConfig:
 
     The encoder has one stage per entry of ``encoder_channels``, each halving the resolution, so
     the deepest feature map of a 64 × 224 image is 2 × 7 with the default five stages. Both heads
-    share the decoder layout given by ``decoder_channels`` (one entry per encoder stage, finest
-    first; the finest entry runs at full input resolution).
+    share the decoder layout given by ``decoder_channels`` (one level per encoder stage but the
+    deepest, finest first; the finest runs at stride 2 and a sub-pixel convolution restores the
+    full resolution).
     """
 
-    encoder_channels: tuple[int, ...] = (16, 32, 48, 96, 160)
+    encoder_channels: tuple[int, ...] = (16, 24, 32, 80, 128)
     """Output channels of encoder stages 1..N (stride 2 each; stage i has stride 2^i)."""
-    decoder_channels: tuple[int, ...] = (8, 16, 32, 48, 96)
-    """Channels of decoder levels 0..N-1 (level i runs at stride 2^i; level 0 is full size)."""
+    decoder_channels: tuple[int, ...] = (16, 24, 32, 64)
+    """Channels of the N − 1 decoder levels, finest first (level i runs at stride 2^(i+1))."""
     min_depth: float = 0.1
     """[m] Smallest depth the depth head can express (monodepth2's disparity scaling)."""
     max_depth: float = 80.0
@@ -36,14 +37,17 @@ class ModelConfig:
     """Floor added to the softplus σ of the S head, so that ln σ² stays finite."""
 
     def __post_init__(self) -> None:
-        if len(self.encoder_channels) != len(self.decoder_channels):
+        if len(self.encoder_channels) < 2:
+            raise ValueError("the encoder needs at least two stages (one decoder level)")
+        if len(self.decoder_channels) != len(self.encoder_channels) - 1:
             raise ValueError(
-                f"encoder_channels ({len(self.encoder_channels)} stages) and decoder_channels "
-                f"({len(self.decoder_channels)} levels) must have the same length"
+                f"decoder_channels needs one level fewer than encoder_channels, got "
+                f"{len(self.decoder_channels)} levels for {len(self.encoder_channels)} stages"
             )
         if not 0.0 < self.min_depth < self.max_depth:
-            raise ValueError(f"need 0 < min_depth < max_depth, got {self.min_depth=}, "
-                             f"{self.max_depth=}")
+            raise ValueError(
+                f"need 0 < min_depth < max_depth, got {self.min_depth=}, {self.max_depth=}"
+            )
         if not 0.0 <= self.mask_ratio <= 1.0:
             raise ValueError(f"mask_ratio must lie in [0, 1], got {self.mask_ratio}")
         if self.mask_patch < 1 or self.norm_patch < 1:

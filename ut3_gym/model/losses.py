@@ -229,8 +229,12 @@ def entropy_map(sigma: Tensor) -> Tensor:
 
 
 def _log_ratio(pred: Tensor, gt: Tensor, valid: Tensor) -> Tensor:
-    """ln(pred) − ln(gt) on valid pixels, flattened to [N_valid]."""
-    valid = valid.bool()
+    """ln(pred) − ln(gt) on valid pixels, flattened to [N_valid].
+
+    ``gt`` and ``valid`` may drop the channel axis ([B, H, W]); they are reshaped to ``pred``'s.
+    """
+    gt = gt.reshape(pred.shape)
+    valid = valid.reshape(pred.shape).bool()
     return torch.log(pred[valid]) - torch.log(gt[valid])
 
 
@@ -244,8 +248,8 @@ def silog_loss(
 
     Args:
         pred_depth: [B, 1, H, W] predicted depth [m] (> 0).
-        gt_depth: [B, 1, H, W] ground-truth depth [m] (> 0 where valid).
-        valid: [B, 1, H, W] bool mask of pixels with ground truth.
+        gt_depth: [B, 1, H, W] (or [B, H, W]) ground-truth depth [m] (> 0 where valid).
+        valid: [B, 1, H, W] (or [B, H, W]) bool mask of pixels with ground truth.
         variance_focus: λ in [0, 1]; 1 is fully scale invariant, 0 is a log-RMSE.
 
     Returns:
@@ -263,8 +267,8 @@ def log_l1_loss(pred: Tensor, gt: Tensor, valid: Tensor) -> Tensor:
 
     Args:
         pred: [B, 1, H, W] predicted depth [m] (> 0).
-        gt: [B, 1, H, W] ground-truth depth [m] (> 0 where valid).
-        valid: [B, 1, H, W] bool mask of pixels with ground truth.
+        gt: [B, 1, H, W] (or [B, H, W]) ground-truth depth [m] (> 0 where valid).
+        valid: [B, 1, H, W] (or [B, H, W]) bool mask of pixels with ground truth.
 
     Returns:
         Scalar loss (0, still attached to the graph, when no pixel is valid).

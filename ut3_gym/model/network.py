@@ -1,10 +1,92 @@
 """UT³'s Y-shaped network: a shared encoder E, a depth head T and a self-supervision head S.
 
-PLACEHOLDER
+E is a plain conv-BN-ReLU encoder with five stride-2 stages (features at strides 2..32). T and S
+are identical U-Net decoders with skip connections; T ends in a sigmoid disparity mapped to depth
+with monodepth2's scaling, S in a per-pixel Gaussian (μ, σ) over RGB for UT³'s masked
+reconstruction (eq. 5).
+
+Channel counts were chosen by measured CPU latency. Default :class:`ModelConfig`, 788,908
+parameters, on this project's 2-core Xeon (Sapphire Rapids, torch 2.13 CPU,
+``torch.set_num_threads(2)``), B = 1, 64 × 224, median of 200 calls, range over eight quiet runs:
+
+* inference (E+T on the image and E+S on a masked copy, batched as B = 2): 5.7–6.5 ms
+  (E+T alone: 3.2–3.6 ms);
+* TTT step (the same forward in train mode, L_uss + 1e-3 · smoothness, backward through E, T and
+  S, Adam step): 19–23 ms with ``Adam(fused=True)``, 22–27 ms with the default for-loop Adam.
+
+The host is shared, so single runs occasionally come out 20–200 % slower. Measured with::
+
+Measured with::
+
+    import time
+
+    import torch
+
+    from ut3_gym.model import (
+        ModelConfig, UT3Net, apply_mask, patch_normalize, random_patch_mask, smoothness_loss,
+        uss_loss,
+    )
+
+    torch.set_num_threads(2)
+    torch.manual_seed(0)
+    cfg = ModelConfig()
+    net = UT3Net(cfg)
+    g, x = torch.Generator().manual_seed(0), torch.rand(1, 3, 64, 224)
+
+
+    def ttt_step(opt):
+        net.train()
+        mask = random_patch_mask(1, 64, 224, cfg.mask_ratio, cfg.mask_patch, g)
+        feats = net.encode(torch.cat([x, apply_mask(x, mask)]))  # clean and masked as B = 2
+        depth = net.predict_depth([f[:1] for f in feats])
+        rec = net.reconstruct([f[1:] for f in feats])
+        target = patch_normalize(x, cfg.norm_patch)
+        loss = uss_loss(rec.mu, rec.sigma, target, mask) + 1e-3 * smoothness_loss(depth.disp, x)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+
+    @torch.inference_mode()
+    def inference():
+        net.eval()
+        mask = random_patch_mask(1, 64, 224, cfg.mask_ratio, cfg.mask_patch, g)
+        feats = net.encode(torch.cat([x, apply_mask(x, mask)]))
+        net.predict_depth([f[:1] for f in feats])
+        net.reconstruct([f[1:] for f in feats])
+
+
+    @torch.inference_mode()
+    def depth_only():
+        net.eval()
+        net(x)
+
+
+    def ms(fn, n=200):
+        for _ in range(20):
+            fn()
+        ts = []
+        for _ in range(n):
+            t = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t)
+        return 1e3 * sorted(ts)[n // 2]  # median
+
+
+    fused = torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)
+    plain = torch.optim.Adam(net.parameters(), lr=1e-4)
+    print(f"inference {ms(inference):.1f} ms, E+T only {ms(depth_only):.1f} ms")
+    print(f"TTT step, fused Adam {ms(lambda: ttt_step(fused)):.1f} ms")
+    print(f"TTT step, default Adam {ms(lambda: ttt_step(plain)):.1f} ms")
+
+Where the time goes: backward passes of few-channel convolutions at strides 1–2 dominate on CPU,
+so the decoders stop at stride 2 and finish with a sub-pixel convolution, the encoder stem is a
+single conv, and most parameters sit in the cheap deep stages.
 """
 
 from __future__ import annotations
 
+import itertools
 from typing import NamedTuple
 
 import torch
@@ -53,7 +135,11 @@ def conv_elu(in_channels: int, out_channels: int) -> nn.Sequential:
 
 
 class Encoder(nn.Module):
-    """Encoder E: stages of a stride-2 and a stride-1 conv-BN-ReLU, one feature map per stage.
+    """Encoder E: a stride-2 stem conv, then stages of a stride-2 and a stride-1 conv-BN-ReLU.
+
+    Every stage (the stem included) emits one feature map. The stem is a single conv because the
+    stride-2 maps are the most expensive ones on CPU (a second conv there cost ~2 ms, ~10 %, per
+    TTT step; ResNet stems are single strided convs too).
 
     Args:
         channels: Output channels of each stage; stage i (from 1) has stride 2^i.
@@ -62,11 +148,9 @@ class Encoder(nn.Module):
 
     def __init__(self, channels: tuple[int, ...], in_channels: int = 3) -> None:
         super().__init__()
-        stages = []
-        prev = in_channels
-        for out in channels:
+        stages: list[nn.Module] = [conv_bn_relu(in_channels, channels[0], stride=2)]
+        for prev, out in itertools.pairwise(channels):
             stages.append(nn.Sequential(conv_bn_relu(prev, out, stride=2), conv_bn_relu(out, out)))
-            prev = out
         self.stages = nn.ModuleList(stages)
         self.channels = tuple(channels)
 
@@ -89,49 +173,49 @@ class Encoder(nn.Module):
 class Decoder(nn.Module):
     """U-Net decoder with skip connections (monodepth2's layout), shared by the T and S heads.
 
-    Level i (deepest first) convolves, upsamples ×2 (nearest) to stride 2^i, concatenates the
-    encoder feature of that stride when there is one, and convolves again. A final 3 × 3 conv at
-    full resolution produces ``out_channels`` raw maps.
+    Starting from the deepest encoder feature, each level (deepest first) convolves, upsamples ×2
+    (nearest), concatenates the encoder feature of the new stride and convolves again.
+    The finest level runs at stride 2; a sub-pixel convolution (3 × 3 conv to 4·out channels and
+    a pixel shuffle) then produces the full-resolution output. That replaces monodepth2's
+    full-resolution conv layers, whose few-channel backward passes dominated the CPU time of a
+    TTT step, without losing per-pixel freedom (there is no full-resolution skip to use anyway).
 
     Args:
-        encoder_channels: Channels of the encoder features, finest first.
-        channels: Channels of decoder levels 0..N-1 (level i at stride 2^i).
-        out_channels: Channels of the raw output.
+        encoder_channels: Channels of the N encoder features, finest first.
+        channels: Channels of the N − 1 decoder levels, finest first (level i at stride 2^(i+1)).
+        out_channels: Channels of the raw full-resolution output.
     """
 
     def __init__(
         self, encoder_channels: tuple[int, ...], channels: tuple[int, ...], out_channels: int
     ) -> None:
         super().__init__()
-        n = len(encoder_channels)
+        if len(channels) != len(encoder_channels) - 1:
+            raise ValueError("need one decoder level per encoder feature except the deepest")
         self.pre = nn.ModuleList()
         self.post = nn.ModuleList()
         prev = encoder_channels[-1]
-        for level in reversed(range(n)):
+        for level in reversed(range(len(channels))):
             self.pre.append(conv_elu(prev, channels[level]))
-            skip = encoder_channels[level - 1] if level > 0 else 0
-            self.post.append(conv_elu(channels[level] + skip, channels[level]))
+            self.post.append(conv_elu(channels[level] + encoder_channels[level], channels[level]))
             prev = channels[level]
-        self.out = nn.Conv2d(channels[0], out_channels, 3, padding=1)
+        self.out = nn.Conv2d(channels[0], 4 * out_channels, 3, padding=1)
 
     def forward(self, feats: list[Tensor]) -> Tensor:
         """Decode encoder features to full resolution.
 
         Args:
-            feats: Encoder features, finest first (see :meth:`Encoder.forward`).
+            feats: N encoder features, finest first (see :meth:`Encoder.forward`).
 
         Returns:
             [B, out_channels, H, W] raw (pre-activation) maps.
         """
-        x = feats[-1]
-        n = len(feats)
-        for step, (pre, post) in enumerate(zip(self.pre, self.post, strict=True)):
-            level = n - 1 - step
+        x = feats[-1]  # [B, C_N, H/2^N, W/2^N]
+        skips = feats[-2::-1]  # deepest first, matching the level order
+        for pre, post, skip in zip(self.pre, self.post, skips, strict=True):
             x = F.interpolate(pre(x), scale_factor=2.0, mode="nearest")
-            if level > 0:
-                x = torch.cat([x, feats[level - 1]], dim=1)
-            x = post(x)
-        return self.out(x)
+            x = post(torch.cat([x, skip], dim=1))
+        return F.pixel_shuffle(self.out(x), 2)  # [B, out_channels, H, W]
 
 
 class UT3Net(nn.Module):
@@ -144,6 +228,11 @@ class UT3Net(nn.Module):
     Args:
         config: Architecture hyper-parameters; defaults to :class:`ModelConfig`'s defaults.
     """
+
+    image_mean: Tensor
+    """[1, 3, 1, 1] buffer of :data:`IMAGE_MEAN`."""
+    image_std: Tensor
+    """[1, 3, 1, 1] buffer of :data:`IMAGE_STD`."""
 
     def __init__(self, config: ModelConfig | None = None) -> None:
         super().__init__()
@@ -172,7 +261,7 @@ class UT3Net(nn.Module):
         stride = self.config.stride
         if x.shape[-2] % stride or x.shape[-1] % stride:
             raise ValueError(
-                f"image size {tuple(x.shape[-2:])} must be a multiple of the encoder stride {stride}"
+                f"image size {tuple(x.shape[-2:])} is not a multiple of the encoder stride {stride}"
             )
         return self.encoder((x - self.image_mean) / self.image_std)
 

@@ -13,6 +13,7 @@ saved state and finishes with the same weights.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
@@ -50,13 +51,13 @@ class PretrainConfig:
     """Seed of initialization, batches, augmentation and masks."""
     task: str = "Clear"
     """Source task; its train seeds feed training, its val seeds the calibration."""
-    n_streams: int = 96
+    n_streams: int = 160
     """Training streams (the first ``n_streams`` train seeds of the task)."""
-    stream_length: int = 50
+    stream_length: int = 40
     """[frames] Length of each training stream."""
     n_val_streams: int = 4
     """Validation streams (first val seeds) for metrics and the entropy calibration."""
-    steps: int = 3000
+    steps: int = 6000
     """Optimizer steps."""
     batch: int = 16
     """Frames per batch."""
@@ -128,7 +129,6 @@ def train_step(
     cfg: PretrainConfig,
 ) -> tuple[torch.Tensor, float, float]:
     """Joint loss on one batch; returns (loss, depth loss, uss loss)."""
-    b = x.shape[0]
     mc = model.config
     # BatchNorm sees the clean and the masked halves separately (two encoder calls), so that the
     # masked copies do not shift the statistics the depth head relies on.
@@ -276,8 +276,6 @@ def pretrain(
     }
     manifest = save_checkpoint(out, model, calibration, manifest)
     state_path.unlink(missing_ok=True)
-    try:
+    with contextlib.suppress(OSError):  # keep a work dir that holds other files
         work.rmdir()
-    except OSError:
-        pass
     return manifest

@@ -1,0 +1,178 @@
+"""Depth-estimation metrics (monodepth2's seven) and a dependency-free one-sided AUROC.
+
+Depth arrays are z-depth in metres. A pixel is evaluated when it is valid and its ground truth
+lies strictly inside (``min_depth``, ``max_depth``); predictions are (optionally median-scaled
+and then) clipped to [``min_depth``, ``max_depth``], exactly as in monodepth2's evaluation.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import NamedTuple
+
+import numpy as np
+
+METRIC_NAMES: tuple[str, ...] = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+"""Column order of :class:`DepthMetrics` and of :func:`batch_errors`' output."""
+
+
+class DepthMetrics(NamedTuple):
+    """Monodepth2's depth metrics of one frame (lower is better for errors, higher for a1..a3)."""
+
+    abs_rel: float
+    """mean(|gt − pred| / gt), unitless."""
+    sq_rel: float
+    """mean((gt − pred)² / gt) [m]."""
+    rmse: float
+    """sqrt(mean((gt − pred)²)) [m]."""
+    rmse_log: float
+    """sqrt(mean((ln gt − ln pred)²)), unitless."""
+    a1: float
+    """Fraction of pixels with max(gt/pred, pred/gt) < 1.25."""
+    a2: float
+    """Fraction with the ratio < 1.25²."""
+    a3: float
+    """Fraction with the ratio < 1.25³."""
+
+
+def _eval_mask(
+    gt: np.ndarray, valid: np.ndarray | None, min_depth: float, max_depth: float
+) -> np.ndarray:
+    """Pixels that count: valid and min_depth < gt < max_depth (NaN and inf fail the test)."""
+    mask = (gt > min_depth) & (gt < max_depth)
+    if valid is not None:
+        mask &= valid.astype(bool)
+    return mask
+
+
+def compute_errors(
+    gt: np.ndarray,
+    pred: np.ndarray,
+    valid: np.ndarray | None = None,
+    median_scaling: bool = False,
+    min_depth: float = 1e-3,
+    max_depth: float = 80.0,
+) -> DepthMetrics:
+    """Monodepth2's ``compute_errors`` on one frame, with its evaluation masking and clipping.
+
+    Args:
+        gt: [H, W] ground-truth depth [m] (any shape works; ``pred`` and ``valid`` must match).
+        pred: [H, W] predicted depth [m].
+        valid: [H, W] bool mask of pixels with ground truth; None means all pixels.
+        median_scaling: Multiply ``pred`` by median(gt) / median(pred) over the evaluated pixels
+            first (for scale-ambiguous predictions).
+        min_depth: [m] Lower ground-truth bound and prediction clip.
+        max_depth: [m] Upper ground-truth bound and prediction clip.
+
+    Returns:
+        :class:`DepthMetrics` as Python floats; every field is NaN when no pixel is evaluated.
+    """
+    gt = np.asarray(gt, dtype=np.float64)
+    pred = np.asarray(pred, dtype=np.float64)
+    mask = _eval_mask(gt, None if valid is None else np.asarray(valid), min_depth, max_depth)
+    if not mask.any():
+        return DepthMetrics(*([float("nan")] * len(METRIC_NAMES)))
+    gt, pred = gt[mask], pred[mask]
+    if median_scaling:
+        pred = pred * (np.median(gt) / np.median(pred))
+    pred = np.clip(pred, min_depth, max_depth)
+
+    thresh = np.maximum(gt / pred, pred / gt)
+    a1 = (thresh < 1.25).mean()
+    a2 = (thresh < 1.25**2).mean()
+    a3 = (thresh < 1.25**3).mean()
+    rmse = np.sqrt(((gt - pred) ** 2).mean())
+    rmse_log = np.sqrt(((np.log(gt) - np.log(pred)) ** 2).mean())
+    abs_rel = np.mean(np.abs(gt - pred) / gt)
+    sq_rel = np.mean(((gt - pred) ** 2) / gt)
+    return DepthMetrics(*(float(v) for v in (abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3)))
+
+
+def batch_errors(
+    gt: np.ndarray,
+    pred: np.ndarray,
+    valid: np.ndarray | None = None,
+    median_scaling: bool = False,
+    min_depth: float = 1e-3,
+    max_depth: float = 80.0,
+) -> np.ndarray:
+    """Vectorised :func:`compute_errors` for a batch of frames (one row per frame).
+
+    Args:
+        gt: [N, H, W] ground-truth depth [m].
+        pred: [N, H, W] predicted depth [m].
+        valid: [N, H, W] bool mask of pixels with ground truth; None means all pixels.
+        median_scaling: Per-frame median scaling, as in :func:`compute_errors`.
+        min_depth: [m] Lower ground-truth bound and prediction clip.
+        max_depth: [m] Upper ground-truth bound and prediction clip.
+
+    Returns:
+        [N, 7] float64 in :data:`METRIC_NAMES` order; rows of frames without an evaluated pixel
+        are NaN.
+    """
+    gt = np.asarray(gt, dtype=np.float64)
+    pred = np.asarray(pred, dtype=np.float64)
+    if gt.ndim != 3 or gt.shape != pred.shape:
+        raise ValueError(f"need gt and pred of one shape [N, H, W], got {gt.shape}, {pred.shape}")
+    mask = _eval_mask(gt, None if valid is None else np.asarray(valid), min_depth, max_depth)
+    n = mask.sum(axis=(1, 2)).astype(np.float64)  # [N]
+
+    if median_scaling:
+        with warnings.catch_warnings():
+            # Frames without an evaluated pixel give an all-NaN slice; their rows become NaN.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ratio = np.nanmedian(np.where(mask, gt, np.nan), axis=(1, 2)) / np.nanmedian(
+                np.where(mask, pred, np.nan), axis=(1, 2)
+            )
+        pred = pred * np.nan_to_num(ratio, nan=1.0)[:, None, None]
+    # Unevaluated pixels get gt = pred = 1 so that every term below is finite (and zero).
+    gt = np.where(mask, gt, 1.0)
+    pred = np.where(mask, np.clip(pred, min_depth, max_depth), 1.0)
+
+    diff = gt - pred
+    thresh = np.maximum(gt / pred, pred / gt)
+    log_diff = np.log(gt) - np.log(pred)
+    sums = np.stack(
+        [
+            np.abs(diff) / gt,
+            diff**2 / gt,
+            diff**2,
+            log_diff**2,
+            (thresh < 1.25) & mask,
+            (thresh < 1.25**2) & mask,
+            (thresh < 1.25**3) & mask,
+        ],
+        axis=-1,
+    ).sum(axis=(1, 2))  # [N, 7]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = sums / n[:, None]
+    out[:, 2:4] = np.sqrt(out[:, 2:4])
+    return out
+
+
+def auroc(shifted_scores: np.ndarray, clear_scores: np.ndarray) -> float:
+    """One-sided AUROC: P(score of a shifted frame > score of a clear frame), ties counting ½.
+
+    This is the Mann–Whitney U statistic divided by n_shifted · n_clear, so 1 means every shifted
+    frame scores above every clear one, 0.5 chance, 0 the reverse.
+
+    Args:
+        shifted_scores: [N_s] scores (e.g. mean entropy) of frames under domain shift.
+        clear_scores: [N_c] scores of clear (in-distribution) frames.
+
+    Returns:
+        AUROC in [0, 1]; NaN if either set is empty.
+
+    Raises:
+        ValueError: If a score is NaN (its ordering would be undefined).
+    """
+    shifted = np.asarray(shifted_scores, dtype=np.float64).ravel()
+    clear = np.sort(np.asarray(clear_scores, dtype=np.float64).ravel())
+    if np.isnan(shifted).any() or np.isnan(clear).any():
+        raise ValueError("auroc scores must not be NaN")
+    if shifted.size == 0 or clear.size == 0:
+        return float("nan")
+    below = np.searchsorted(clear, shifted, side="left")  # clear < s
+    below_or_tied = np.searchsorted(clear, shifted, side="right")  # clear <= s
+    u = below.sum() + 0.5 * (below_or_tied - below).sum()
+    return float(u / (shifted.size * clear.size))

@@ -1,8 +1,29 @@
-"""ut3-gym: a Gymnasium benchmark for compute-aware test-time adaptation (UT³)."""
+"""ut3-gym: a Gymnasium benchmark for compute-aware test-time adaptation (UT³).
+
+Importing the package registers one environment id per task spec (``UT3Stream-<Task>-v0``).
+"""
 
 from ut3_gym.tasks import TaskSpec, get_task, tasks
 from ut3_gym.world import Stream, make_stream
 
 __version__ = "0.1.0"
 
-__all__ = ["Stream", "TaskSpec", "__version__", "get_task", "make_stream", "tasks"]
+from ut3_gym.registration import env_id, env_ids, register_envs
+
+register_envs()
+
+from ut3_gym.rollout import Policy, rollout  # noqa: E402
+
+__all__ = [
+    "Policy",
+    "Stream",
+    "TaskSpec",
+    "__version__",
+    "env_id",
+    "env_ids",
+    "get_task",
+    "make_stream",
+    "register_envs",
+    "rollout",
+    "tasks",
+]

@@ -72,3 +72,91 @@ def bench_world(task: str = "Night", frames: int = 40, seed: int = 0) -> Timing:
     make_stream(task, seed, length=frames, use_cache=False)
     ms = (time.perf_counter() - t0) * 1000.0 / frames
     return Timing(name=f"world ({task}, {frames} frames)", ms=ms, reference_ms=ref)
+
+
+def _steps_per_s(env, actions: np.ndarray, seconds: float = 2.0) -> float:
+    """Raw ``env.step`` throughput with precomputed actions, resetting at episode ends."""
+    env.reset(seed=0)
+    n, i, t0 = 0, 0, time.perf_counter()
+    deadline = t0 + seconds
+    while True:
+        for _ in range(1000):
+            _, _, term, trunc, _ = env.step(actions[i])
+            i = (i + 1) % len(actions)
+            if term or trunc:
+                env.reset()
+        n += 1000
+        if time.perf_counter() > deadline:
+            break
+    return n / (time.perf_counter() - t0)
+
+
+def bench_env_table(task: str = "Night", stream_seed: int | None = None) -> tuple[float, float]:
+    """Steps/s of the table-backend env (unwrapped, one core) and of CartPole-v1 stepped the
+    same way in the same run."""
+    import gymnasium as gym
+    import torch
+
+    from ut3_gym.registration import env_id
+
+    torch.set_num_threads(1)
+    spec_seed = stream_seed if stream_seed is not None else _first_test_seed(task)
+    env = gym.make(env_id(task), split="test", backend="table").unwrapped
+    env.reset(options={"stream_seed": spec_seed})
+    seeds = [spec_seed]
+    env.seeds = tuple(seeds)  # every reset replays the tabulated stream
+    rng = np.random.default_rng(0)
+    ours = _steps_per_s(env, rng.integers(0, env.action_space.n, 4096))
+    cart = gym.make("CartPole-v1").unwrapped
+    ref = _steps_per_s(cart, rng.integers(0, 2, 4096))
+    return ours, ref
+
+
+def _first_test_seed(task: str) -> int:
+    from ut3_gym.tasks import get_task
+
+    return get_task(task).seeds.test[0]
+
+
+def bench_env_live(task: str = "Night", length: int = 20, threads: int = 2) -> tuple[float, float]:
+    """[ms] per live env step, and [ms] per step of the same network operations called directly
+    (TTT engine and inference) in the same run."""
+    import gymnasium as gym
+    import torch
+
+    from ut3_gym.registration import env_id
+    from ut3_gym.ttt import TTTEngine, frame_from_stream
+    from ut3_gym.world.stream import make_stream
+
+    torch.set_num_threads(threads)
+    seed = _first_test_seed(task)
+    actions = [(0, 1, 0, 3, 0, 0, 5, 0, 6, 2)[t % 10] for t in range(length)]
+    env = gym.make(env_id(task), length=length, backend="live").unwrapped
+    stream = make_stream(task, seed, length)
+
+    def run_env() -> None:
+        env.reset(options={"stream_seed": seed})
+        for a in actions:
+            env.step(a)
+
+    engine = TTTEngine(env.source)
+    ks = env.ks
+
+    def run_raw() -> None:
+        state = engine.source_state
+        engine.load(state)
+        engine.infer(stream.rgb[0:1], seed, [0])
+        for t, a in enumerate(actions):
+            if 1 <= a <= len(ks):
+                state = engine.adapt(frame_from_stream(stream, t), ks[a - 1]).state
+                engine.infer(stream.rgb[t : t + 1], seed, [t])
+            elif a == len(ks) + 1:
+                state = engine.source_state
+                engine.load(state)
+                engine.infer(stream.rgb[t : t + 1], seed, [t])
+            if t + 1 < length:
+                engine.infer(stream.rgb[t + 1 : t + 2], seed, [t + 1])
+
+    env_ms = time_ms(run_env, repeats=3) / length
+    raw_ms = time_ms(run_raw, repeats=3) / length
+    return env_ms, raw_ms

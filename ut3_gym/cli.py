@@ -7,6 +7,7 @@ package; the logic lives in the modules, the CLI only wires it.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Callable, Sequence
 
@@ -42,6 +43,18 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "world":
         timing = bench.bench_world(task=args.task, frames=args.frames)
         print(timing.line("frame"))
+        return 0
+    if args.what == "env":
+        ours, cart = bench.bench_env_table(task=args.task)
+        print(
+            f"table-backend env: {ours:,.0f} steps/s on one core; CartPole-v1 stepped the same "
+            f"way: {cart:,.0f} steps/s (ratio {ours / cart:.3f})"
+        )
+        env_ms, raw_ms = bench.bench_env_live(task=args.task)
+        print(
+            f"live env: {env_ms:.2f} ms/step; the same network operations called directly: "
+            f"{raw_ms:.2f} ms/step (ratio {env_ms / raw_ms:.3f})"
+        )
         return 0
     raise SystemExit(f"unknown benchmark {args.what!r}")
 
@@ -111,6 +124,7 @@ def _cmd_ttt_curve(args: argparse.Namespace) -> int:
         init=args.init,
         length=args.length,
         config=_ttt_config(args),
+        every=args.every,
     )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -118,6 +132,68 @@ def _cmd_ttt_curve(args: argparse.Namespace) -> int:
     png = plot_curve(table, out.with_suffix(".png"))
     print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
     print(f"wrote {out} and {png}")
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ut3_gym.profile import measure_profile
+
+    profile = measure_profile(name=args.name, threads=args.threads, checkpoint=args.checkpoint)
+    out = Path(args.out or f"{args.name}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(profile.to_json())
+    print(profile.to_json(), end="")
+    print(f"wrote {out}; use it with gym.make(..., profile={str(out)!r})")
+    return 0
+
+
+def _cmd_tabulate(args: argparse.Namespace) -> int:
+    from ut3_gym import tables
+    from ut3_gym.tasks import get_task
+
+    spec = get_task(args.task)
+    seeds = args.seeds if args.seeds is not None else list(spec.seeds.get(args.split))
+    paths = tables.tabulate(
+        args.task,
+        seeds,
+        length=args.length,
+        out_dir=args.out,
+        engine=args.engine,
+        workers=args.workers,
+        checkpoint=args.checkpoint,
+        precision=args.precision,
+    )
+    print(f"{len(paths)} tables for {args.task}: {sorted({str(p.parent) for p in paths})}")
+    return 0
+
+
+def _cmd_leaderboard(args: argparse.Namespace) -> int:
+    from ut3_gym.leaderboard import BOARD_DIR, run_leaderboard
+
+    table = run_leaderboard(
+        out_dir=args.out, task_names=args.tasks, engine=args.engine, workers=args.workers
+    )
+    overall = table[table["task"] == "overall"].sort_values("score", ascending=False)
+    cols = ["entry", "params", "score", "abs_rel", "ms_per_frame", "ttt_fraction"]
+    print(overall[cols].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    print(f"wrote {(args.out or BOARD_DIR)}/LEADERBOARD.md, results.csv and plots")
+    return 0
+
+
+def _cmd_train_scheduler(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from ut3_gym.sb3 import SchedulerConfig, train_scheduler
+
+    cfg = replace(SchedulerConfig(), algo=args.algo)
+    if args.timesteps is not None:
+        cfg = replace(cfg, timesteps=args.timesteps)
+    if args.seed is not None:
+        cfg = replace(cfg, seed=args.seed)
+    manifest = train_scheduler(cfg, out=args.out)
+    print(json.dumps(manifest["validation_normalized_score"], indent=2))
     return 0
 
 
@@ -137,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_render)
 
     p = sub.add_parser("bench", help="benchmarks, printed with a ratio to a reference")
-    p.add_argument("what", choices=["world"], help="what to benchmark")
+    p.add_argument("what", choices=["world", "env"], help="what to benchmark")
     p.add_argument("--task", default="Night")
     p.add_argument("--frames", type=int, default=40)
     p.set_defaults(func=_cmd_bench)
@@ -170,8 +246,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=None, help="override the TTT learning rate")
     p.add_argument("--bn-momentum", type=float, default=None, help="negative: BatchNorm frozen")
     p.add_argument("--params", choices=["all", "norm"], default=None)
+    p.add_argument("--every", type=int, default=1, help="scratch: every n-th eligible frame")
     p.add_argument("--out", default="curve.csv", help="CSV path; the PNG goes next to it")
     p.set_defaults(func=_cmd_ttt_curve)
+
+    p = sub.add_parser("calibrate", help="measure a device profile (ms per pass and step)")
+    p.add_argument("--name", default="local")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--out", default=None, help="JSON path (default: <name>.json)")
+    p.set_defaults(func=_cmd_calibrate)
+
+    p = sub.add_parser("tabulate", help="exact replay tables of a task's streams")
+    p.add_argument("--task", required=True)
+    p.add_argument("--split", default="test", choices=["train", "val", "test"])
+    p.add_argument("--seeds", type=_int_list, default=None, help="default: the split's seeds")
+    p.add_argument("--length", type=int, default=None)
+    p.add_argument("--out", default=None, help="default: the package's shipped tables folder")
+    p.add_argument("--engine", choices=["local", "ray"], default="local")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--precision", choices=["float32", "float16"], default="float32")
+    p.set_defaults(func=_cmd_tabulate)
+
+    p = sub.add_parser("leaderboard", help="rank every entry in policies/ on every task")
+    p.add_argument("--tasks", type=_str_list, default=None, help="default: all tasks")
+    p.add_argument("--engine", choices=["local", "ray"], default="local")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--out", default=None, help="default: the repository's leaderboard/")
+    p.set_defaults(func=_cmd_leaderboard)
+
+    p = sub.add_parser("train-scheduler", help="train the learned SB3 scheduler")
+    p.add_argument("--algo", choices=["ppo", "dqn"], default="ppo")
+    p.add_argument("--timesteps", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--out", default=None, help="default: policies/sb3_<algo>.zip")
+    p.set_defaults(func=_cmd_train_scheduler)
 
     return parser
 

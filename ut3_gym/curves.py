@@ -28,10 +28,12 @@ COLUMNS = (
 )  # fmt: skip
 
 
-def _eval_frames(stream: Stream) -> list[int]:
+def _eval_frames(stream: Stream, every: int = 1) -> list[int]:
     if stream.task == "Clear" or get_task(stream.task).shift == "none":
-        return list(range(len(stream)))
-    return [int(t) for t in np.nonzero(stream.intensity >= SHIFT_THRESHOLD)[0]]
+        frames = list(range(len(stream)))
+    else:
+        frames = [int(t) for t in np.nonzero(stream.intensity >= SHIFT_THRESHOLD)[0]]
+    return frames[::every]
 
 
 def _metrics(engine: TTTEngine, stream: Stream, t: int) -> tuple[np.ndarray, float]:
@@ -47,11 +49,15 @@ def stream_curve(
     ks: list[int],
     init: str,
     config: TTTConfig | None = None,
+    every: int = 1,
 ) -> list[dict[str, float]]:
-    """Per (k, evaluated frame): metrics, entropy before/after and ms per step."""
+    """Per (k, evaluated frame): metrics, entropy before/after and ms per step.
+
+    ``every`` > 1 evaluates every n-th eligible frame only (scratch: a cheaper estimate).
+    """
     cfg = config or TTTConfig()
     engine = TTTEngine(source, TTTConfig(**{**cfg.__dict__, "objective": objective}))
-    frames = _eval_frames(stream)
+    frames = _eval_frames(stream, every if init == "scratch" else 1)
     rows: list[dict[str, float]] = []
     if init == "scratch":
         for t in frames:
@@ -96,6 +102,7 @@ def ttt_curve(
     length: int | None = None,
     config: TTTConfig | None = None,
     progress: bool = True,
+    every: int = 1,
 ) -> pd.DataFrame:
     """One row per (objective, k): mean metrics over evaluated frames of all streams."""
     objectives = objectives or ["photo+mae", "mae", "photo"]
@@ -106,7 +113,7 @@ def ttt_curve(
     bar = tqdm(jobs, desc=f"ttt-curve {task}", unit="stream", disable=not progress)
     for objective, seed in bar:
         stream = make_stream(task, seed, length)
-        for row in stream_curve(source, stream, objective, ks, init, config):
+        for row in stream_curve(source, stream, objective, ks, init, config, every):
             out.append({"objective": objective, "seed": seed, **row})
     per_frame = pd.DataFrame(out)
     if per_frame.empty:

@@ -103,9 +103,19 @@ class TaskSpec:
     description: str = ""
 
     def digest(self) -> str:
-        """A stable hash of the spec (keys caches and tables)."""
+        """A stable hash of the whole spec."""
         blob = json.dumps(asdict(self), sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+    def stream_digest(self) -> str:
+        """A hash of what a stream's frames depend on (shift, schedule, resolution), so that
+        editing λ, seeds or the default length keeps cached streams and tables valid."""
+        d = {
+            k: v
+            for k, v in asdict(self).items()
+            if k not in ("seeds", "env", "length", "description")
+        }
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:

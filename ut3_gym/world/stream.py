@@ -199,7 +199,9 @@ def _checksum(arrays: dict[str, np.ndarray], kind: tuple[str, ...]) -> str:
 
 def _cache_path(spec: TaskSpec, seed: int, length: int) -> Path:
     return (
-        cache_dir() / "streams" / f"{spec.name}-{spec.digest()}-{WORLD_VERSION}-{seed}-{length}.npz"
+        cache_dir()
+        / "streams"
+        / f"{spec.name}-{spec.stream_digest()}-{WORLD_VERSION}-{seed}-{length}.npz"
     )
 
 

@@ -1,0 +1,111 @@
+"""The TTT engine: determinism, exact prefixes, no ground truth, objectives' trainable sets."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from ut3_gym import make_stream
+from ut3_gym.model.checkpoint import load_checkpoint
+from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
+
+
+@pytest.fixture(scope="module")
+def source():
+    return load_checkpoint()
+
+
+@pytest.fixture(scope="module")
+def stream():
+    return make_stream("Foggy", 3, length=40)
+
+
+def _equal(a: dict, b: dict) -> bool:
+    return all(torch.equal(a[k], b[k]) for k in a)
+
+
+def _frame(stream) -> int:
+    return int(np.argmax(stream.intensity))
+
+
+@pytest.mark.parametrize("objective", ["photo+mae", "mae", "photo"])
+def test_adapted_weights_are_bitwise_deterministic(source, stream, objective: str) -> None:
+    t = _frame(stream)
+    a = TTTEngine(source, TTTConfig(objective=objective)).adapt(frame_from_stream(stream, t), 3)
+    b = TTTEngine(source, TTTConfig(objective=objective)).adapt(frame_from_stream(stream, t), 3)
+    assert _equal(a.state, b.state)
+    assert not _equal(a.state, TTTEngine(source).source_state)  # it did adapt
+
+
+def test_ground_truth_never_enters(source, stream) -> None:
+    noisy = dataclasses.replace(
+        stream,
+        depth=np.random.default_rng(0).uniform(0.1, 80, stream.depth.shape).astype(np.float32),
+        valid=np.ones_like(stream.valid),
+    )
+    t = _frame(stream)
+    a = TTTEngine(source).adapt(frame_from_stream(stream, t), 2)
+    b = TTTEngine(source).adapt(frame_from_stream(noisy, t), 2)
+    assert _equal(a.state, b.state)
+
+
+def test_shorter_runs_are_exact_prefixes(source, stream) -> None:
+    t = _frame(stream)
+    engine = TTTEngine(source)
+    many = engine.adapt_many(frame_from_stream(stream, t), (1, 3))
+    assert _equal(many[1].state, TTTEngine(source).adapt(frame_from_stream(stream, t), 1).state)
+    assert _equal(many[3].state, TTTEngine(source).adapt(frame_from_stream(stream, t), 3).state)
+
+
+def test_masks_depend_on_frame_and_step(source, stream) -> None:
+    a = TTTEngine(source, TTTConfig(objective="mae")).adapt(frame_from_stream(stream, 5), 1)
+    shifted = frame_from_stream(stream, 5)._replace(frame=6)
+    b = TTTEngine(source, TTTConfig(objective="mae")).adapt(shifted, 1)
+    assert not _equal(a.state, b.state)
+
+
+def test_first_frame_falls_back_to_mae(source, stream) -> None:
+    res = TTTEngine(source, TTTConfig(objective="photo")).adapt(frame_from_stream(stream, 0), 1)
+    assert res.fell_back
+    ref = TTTEngine(source, TTTConfig(objective="mae")).adapt(frame_from_stream(stream, 0), 1)
+    assert _equal(res.state, ref.state)
+    assert not TTTEngine(source).adapt(frame_from_stream(stream, 1), 1).fell_back
+
+
+@pytest.mark.parametrize(("objective", "frozen"), [("mae", "depth_head."), ("photo", "ss_head.")])
+def test_objective_trains_only_its_modules(source, stream, objective: str, frozen: str) -> None:
+    engine = TTTEngine(source, TTTConfig(objective=objective, bn_momentum=None))
+    res = engine.adapt(frame_from_stream(stream, _frame(stream)), 2)
+    src = engine.source_state
+    for name, value in res.state.items():
+        if name.startswith(frozen):
+            assert torch.equal(value, src[name]), name
+    assert any(not torch.equal(res.state[n], src[n]) for n in src if n.startswith("encoder."))
+
+
+def test_source_weights_are_untouched(source, stream) -> None:
+    before = {k: v.clone() for k, v in source.model.state_dict().items()}
+    TTTEngine(source).adapt(frame_from_stream(stream, 4), 2)
+    assert _equal(before, source.model.state_dict())
+
+
+def test_entropy_statistics_and_calibration(source, stream) -> None:
+    engine = TTTEngine(source)
+    inf = engine.infer(stream.rgb[:4], stream.seed, [0, 1, 2, 3])
+    assert inf.stats.shape == (4, 3) and inf.depth.shape == (4, 64, 224)
+    mean, std, p90 = inf.stats.double().numpy().T
+    assert np.all(std > 0) and np.all(p90 > mean - 1e-6)
+    cal = source.calibration
+    q = cal.quantile_of(cal.sorted_mean)
+    assert np.all(np.diff(q) >= 0) and q[-1] == 1.0
+    assert cal.tau(0.0) == cal.sorted_mean[0] and cal.tau(1.0) == cal.sorted_mean[-1]
+    with pytest.raises(ValueError):
+        cal.tau(1.5)
+
+
+def test_bad_config_raises() -> None:
+    with pytest.raises(ValueError, match="valid"):
+        TTTConfig(objective="dino")

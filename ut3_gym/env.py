@@ -1,0 +1,354 @@
+"""The Gymnasium environment: one step is one frame of a drifting stream."""
+
+from __future__ import annotations
+
+import inspect
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ut3_gym.backends import Backend, Label, LiveBackend
+from ut3_gym.metrics import METRIC_NAMES
+from ut3_gym.model.checkpoint import SourceModel, source_model
+from ut3_gym.profile import DeviceProfile, load_profile
+from ut3_gym.tasks import INITS, OBJECTIVES, TaskSpec, get_task
+from ut3_gym.ttt import TTTConfig
+from ut3_gym.world.stream import Stream, make_stream
+
+OBS_NAMES = (
+    "entropy_mean_z",
+    "entropy_std_z",
+    "entropy_p90_z",
+    "entropy_quantile",
+    "entropy_delta",
+    "frames_since_keyframe",
+    "current_k",
+    "adapted",
+)
+"""Observation layout (index → name); see :class:`UT3StreamEnv`."""
+Z_MAX = 100.0
+"""z-scores are clipped to ±Z_MAX (the space's bounds)."""
+SINCE_CAP = 100
+"""[frames] frames_since_keyframe saturates here (observation 1.0)."""
+COSTS = ("profile", "measured")
+BACKENDS = ("auto", "live", "table")
+_OPTIONS = ("stream_seed",)
+
+
+class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
+    """
+    ## Description
+
+    A camera drives through a stream whose domain drifts (day → night, clear → fog, clear →
+    rain). A monocular depth network with UT³'s uncertainty head predicts depth on every frame;
+    the agent is the *scheduler* that decides, frame by frame, whether to adapt the network with
+    test-time training (TTT) and how hard, trading depth error against compute. One step is one
+    frame at 10 fps.
+
+    ## Action Space
+
+    ``Discrete(2 + len(ks))``; with the default ks = (1, 2, 4, 8, 16) that is ``Discrete(7)``:
+
+    | action | meaning |
+    |---|---|
+    | 0 | skip: keep the current weights |
+    | 1–5 | TTT-k on the current frame, k = 1, 2, 4, 8, 16 |
+    | 6 | reset: restore the source weights |
+
+    ``env.unwrapped.action_meanings`` names them. In ``scratch`` init every TTT starts from the
+    source weights; in ``warm`` init it continues from the current weights.
+
+    ## Observation Space
+
+    ``Box(8,)`` float32, computed under the current weights on the frame about to be predicted:
+
+    | index | name | range | meaning |
+    |---|---|---|---|
+    | 0 | entropy_mean_z | [-100, 100] | mean S-head entropy on masked pixels, z-scored (Clear) |
+    | 1 | entropy_std_z | [-100, 100] | its spatial std, z-scored |
+    | 2 | entropy_p90_z | [-100, 100] | its 90th percentile, z-scored |
+    | 3 | entropy_quantile | [0, 1] | fraction of source frames with a lower mean entropy |
+    | 4 | entropy_delta | [-200, 200] | change of entropy_mean_z since the previous frame |
+    | 5 | frames_since_keyframe | [0, 1] | frames since the last TTT / 100, saturating (1 if none) |
+    | 6 | current_k | [0, 1] | k of the TTT that produced the current weights / max k (0: source) |
+    | 7 | adapted | {0, 1} | 1 when the current weights are not the source weights |
+
+    ## Rewards
+
+    ``reward_t = −abs_rel_t − λ·cost_ms_t`` with λ = ``env.unwrapped.lam`` [1/ms] from the task
+    spec. ``cost_ms = n_inference·ms_inference + k·ms_step(objective)`` from a device profile
+    (deterministic); ``n_inference`` is 1, or 2 when the action changed the weights (the frame is
+    predicted again). ``info["reward_vector"] = [−abs_rel, −cost_ms]`` for multi-objective use.
+    A frame without valid ground truth gives no depth term (``info["valid"] = False``).
+
+    ## Starting State
+
+    ``reset(seed=…)`` draws a stream from the task's seeds of ``split`` (``train`` by default)
+    with ``self.np_random``; ``reset(options={"stream_seed": s})`` plays ``make_stream(task, s)``
+    for any s ≥ 0. Episodes start at frame 0 with the source weights.
+
+    ## Episode End
+
+    ``terminated`` after the last frame of the stream (100 frames by default); the final
+    observation is all zeros. No truncation.
+
+    ## Arguments
+
+    ``task`` (a task name), ``split`` (``train``, ``val``, ``test``), ``lam`` [1/ms],
+    ``ttt_init`` (``scratch``, ``warm``), ``objective`` (``photo+mae``, ``mae``, ``photo``),
+    ``length`` [frames], ``cost`` (``profile``, ``measured``), ``profile`` (a name or JSON path),
+    ``backend`` (``auto``, ``live``, ``table``), ``tables`` (an extra table folder),
+    ``checkpoint`` (path), ``ttt_config`` (a :class:`~ut3_gym.ttt.TTTConfig`),
+    ``render_mode`` (``rgb_array``). Unknown keywords or values raise errors naming the valid.
+
+    >>> import gymnasium as gym
+    >>> import ut3_gym
+    >>> env = gym.make("UT3Stream-Night-v0", length=3, backend="live")
+    >>> obs, info = env.reset(seed=0)
+    >>> obs.shape, env.action_space
+    ((8,), Discrete(7))
+    >>> env.unwrapped.action_meanings[1], env.unwrapped.action_meanings[6]
+    ('ttt-1', 'reset')
+    >>> obs, reward, terminated, truncated, info = env.step(1)
+    >>> bool(np.isclose(reward, -info["abs_rel"] - env.unwrapped.lam * info["cost_ms"]))
+    True
+
+    ## Version History
+
+    - v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012 (Gymnasium API)
+
+    def __init__(
+        self,
+        task: str | TaskSpec = "Night",
+        split: str = "train",
+        lam: float | None = None,
+        ttt_init: str | None = None,
+        objective: str | None = None,
+        length: int | None = None,
+        cost: str = "profile",
+        profile: str | None = None,
+        backend: str = "auto",
+        tables: str | None = None,
+        checkpoint: str | None = None,
+        ttt_config: TTTConfig | None = None,
+        render_mode: str | None = None,
+        **unknown: Any,
+    ) -> None:
+        if unknown:
+            params = inspect.signature(UT3StreamEnv.__init__).parameters
+            valid = [p for p in params if p not in ("self", "unknown")]
+            raise TypeError(f"unknown arguments {sorted(unknown)}; valid: {valid}")
+        self.spec_task: TaskSpec = get_task(task)
+        env = self.spec_task.env
+        self.split = split
+        self.seeds = self.spec_task.seeds.get(split)
+        self.lam = float(env.lam if lam is None else lam)
+        self.init = ttt_init or env.init
+        if self.init not in INITS:
+            raise ValueError(f"unknown ttt_init {self.init!r}; valid: {INITS}")
+        objective = objective or (ttt_config.objective if ttt_config else env.objective)
+        if objective not in OBJECTIVES:
+            raise ValueError(f"unknown objective {objective!r}; valid: {OBJECTIVES}")
+        base = ttt_config or TTTConfig()
+        self.ttt_config = TTTConfig(**{**base.__dict__, "objective": objective})
+        self.objective = objective
+        if length is not None and (not isinstance(length, int) or length < 2):
+            raise ValueError(f"length must be an integer ≥ 2, got {length!r}")
+        self.length = length or self.spec_task.length
+        if cost not in COSTS:
+            raise ValueError(f"unknown cost {cost!r}; valid: {COSTS}")
+        self.cost = cost
+        self.profile: DeviceProfile = load_profile(profile or env.profile)
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; valid: {BACKENDS}")
+        if backend == "table" and self.init == "warm":
+            raise ValueError(
+                "warm init has no table (its weights depend on the whole history); "
+                "use backend='live'"
+            )
+        self.backend_name = backend
+        self.tables_dir = tables
+        self.checkpoint = checkpoint
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}; valid: ['rgb_array']")
+        self.render_mode = render_mode
+        self.ks = tuple(env.ks)
+        self.action_meanings = ("skip", *(f"ttt-{k}" for k in self.ks), "reset")
+        self.action_space = spaces.Discrete(len(self.action_meanings))
+        lo = np.array([-Z_MAX] * 3 + [0.0, -2 * Z_MAX, 0.0, 0.0, 0.0], np.float32)
+        hi = np.array([Z_MAX] * 3 + [1.0, 2 * Z_MAX, 1.0, 1.0, 1.0], np.float32)
+        self.observation_space = spaces.Box(lo, hi, dtype=np.float32)
+        self._source: SourceModel | None = None
+        self._live: LiveBackend | None = None
+        self._backend: Backend | None = None
+        self._stream: Stream | None = None
+        self._t = 0
+        self._label: Label = None
+        self._history: list[tuple[float, float, bool]] = []
+
+    # -- backends ------------------------------------------------------------------------
+    @property
+    def source(self) -> SourceModel:
+        if self._source is None:
+            self._source = source_model(self.checkpoint)
+        return self._source
+
+    def _live_backend(self) -> LiveBackend:
+        if self._live is None:
+            self._live = LiveBackend(self.source, self.ttt_config, self.init)
+        return self._live
+
+    def _choose_backend(self, stream_seed: int) -> Backend:
+        if self.backend_name == "live" or self.init == "warm":
+            return self._live_backend()
+        from ut3_gym import tables
+
+        table = tables.find_table(self, stream_seed, required=self.backend_name == "table")
+        if table is None:
+            return self._live_backend()
+        return tables.TableBackend(table, self)
+
+    # -- Gymnasium API -------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - set(_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; valid: {list(_OPTIONS)}")
+        if "stream_seed" in options:
+            stream_seed = options["stream_seed"]
+            if not isinstance(stream_seed, int | np.integer) or stream_seed < 0:
+                raise ValueError(f"stream_seed must be a non-negative integer, got {stream_seed!r}")
+            stream_seed = int(stream_seed)
+        else:
+            stream_seed = int(self.seeds[int(self.np_random.integers(len(self.seeds)))])
+        self._stream = make_stream(self.spec_task, stream_seed, self.length)
+        self._backend = self._choose_backend(stream_seed)
+        self._backend.begin(self._stream)
+        self._t = 0
+        self._label = None
+        self._since = SINCE_CAP
+        self._k = 0
+        self._prev_z = None
+        self._history = []
+        obs = self._observe(None, 0)
+        return obs, {
+            "frame": 0,
+            "stream_seed": stream_seed,
+            "intensity": float(self._stream.intensity[0]),
+        }
+
+    def _observe(self, label: Label, t: int) -> np.ndarray:
+        assert self._backend is not None
+        stats = self._backend.outcome(label, t).stats
+        cal = self.source_calibration
+        z = np.clip((stats - cal.mean) / cal.std, -Z_MAX, Z_MAX)
+        delta = 0.0 if self._prev_z is None else float(z[0] - self._prev_z)
+        self._prev_z = float(z[0])
+        quantile = float(np.searchsorted(cal.sorted_mean, stats[0], side="right")) / len(
+            cal.sorted_mean
+        )
+        return np.array(
+            [
+                z[0],
+                z[1],
+                z[2],
+                quantile,
+                delta,
+                min(self._since, SINCE_CAP) / SINCE_CAP,
+                self._k / self.ks[-1],
+                0.0 if label is None else 1.0,
+            ],
+            dtype=np.float32,
+        )
+
+    @property
+    def source_calibration(self):
+        return self.source.calibration
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._stream is None or self._backend is None:
+            raise RuntimeError("call reset() before step()")
+        if self._t >= len(self._stream):
+            raise RuntimeError("the episode has ended; call reset()")
+        a = int(action)
+        if not 0 <= a < self.action_space.n or a != action:
+            raise ValueError(
+                f"action must be an integer in [0, {self.action_space.n - 1}], got {action!r}"
+            )
+        t0 = time.perf_counter()
+        backend, t, label = self._backend, self._t, self._label
+        k = 0
+        if a == 0:
+            new = label
+        elif a == len(self.ks) + 1:
+            new = None
+        else:
+            k = self.ks[a - 1]
+            new = backend.adapt(label, t, k)
+        changed = new != label or k > 0
+        out = backend.outcome(new, t)
+        wall_ms = backend.take_wall_ms()
+        if self.cost == "profile":
+            cost_ms = self.profile.step_cost_ms(self.objective, t, changed, k)
+        else:
+            cost_ms = wall_ms
+        m = out.metrics
+        valid = not np.isnan(m[0])
+        abs_rel = float(m[0]) if valid else 0.0
+        reward = -abs_rel - self.lam * cost_ms
+        if k:
+            self._since, self._k = 0, k
+        else:
+            self._since += 1
+            if new is None:
+                self._k = 0
+        self._label = new
+        self._t = t + 1
+        terminated = self._t >= len(self._stream)
+        s = self._stream
+        if terminated:
+            obs = np.zeros(self.observation_space.shape, np.float32)
+        else:
+            obs = self._observe(new, self._t)
+        self._history.append((float(s.intensity[t]), float(out.stats[0]), k > 0))
+        info = dict(zip(METRIC_NAMES, (float(v) for v in m), strict=True))
+        info.update(
+            cost_ms=cost_ms,
+            wall_ms=wall_ms + (time.perf_counter() - t0) * 1000.0,
+            reward_vector=np.array([-abs_rel, -cost_ms]),
+            k=k,
+            keyframe=k > 0,
+            valid=valid,
+            intensity=float(s.intensity[t]),
+            kind=s.kind[t],
+            frame=t,
+            stream_seed=s.seed,
+        )
+        return obs, float(reward), terminated, False, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without render_mode; use render_mode='rgb_array'")
+            return None
+        if self._stream is None:
+            raise RuntimeError("call reset() before render()")
+        from ut3_gym.viz import env_frame
+
+        t = max(self._t - 1, 0)
+        backend = self._backend
+        assert backend is not None
+        depth, sigma = backend.maps(self._label, t)
+        return env_frame(self._stream, t, depth, sigma, self._history)
+
+    def close(self) -> None:
+        self._backend = None
+        self._live = None

@@ -1,0 +1,228 @@
+"""Scheduler policies: the baselines of the paper, UT³'s uncertainty-quantile rule, the oracle,
+and a Stable-Baselines3 model — each built by :func:`make_policy`.
+
+A policy is any object with ``act(obs, info) -> action`` and optionally ``reset(env, seed)``,
+called at each episode start. ``env_kwargs`` (optional) names environment settings a policy
+needs, e.g. ``{"ttt_init": "warm"}`` for warm uniform keyframes.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from ut3_gym.env import OBS_NAMES
+
+_MEAN_Z = OBS_NAMES.index("entropy_mean_z")
+
+
+def _action_of(env: gym.Env, k: int) -> int:
+    ks = env.unwrapped.ks
+    if k not in ks:
+        raise ValueError(f"k={k} is not in the env's k-set {ks}")
+    return 1 + ks.index(k)
+
+
+class BasePolicy:
+    """Holds the env between ``reset`` and ``act``; subclasses implement ``act``."""
+
+    name: ClassVar[str] = ""
+    env_kwargs: ClassVar[dict[str, Any]] = {}
+
+    def reset(self, env: gym.Env, seed: int | None = None) -> None:
+        self.env = env
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:  # pragma: no cover
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        params = ", ".join(
+            f"{k}={v!r}"
+            for k, v in vars(self).items()
+            if k not in ("env",) and not k.startswith("_")
+        )
+        return f"{type(self).__name__}({params})"
+
+
+class Never(BasePolicy):
+    """The source model only: never adapt."""
+
+    name = "never"
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        return 0
+
+
+class Always(BasePolicy):
+    """TTT-k on every frame (scratch: each frame adapted from the source weights)."""
+
+    name = "always"
+
+    def __init__(self, k: int = 16) -> None:
+        self.k = int(k)
+
+    def reset(self, env: gym.Env, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        self._a = _action_of(env, self.k)
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        return self._a
+
+
+class Shallow(Always):
+    """Few TTT steps on every frame (the cheap end of always-k)."""
+
+    name = "shallow"
+
+    def __init__(self, k: int = 1) -> None:
+        super().__init__(k)
+
+
+class Random(BasePolicy):
+    """The paper's Random-TTT: TTT-k with probability p on each frame (seeded per episode)."""
+
+    name = "random"
+
+    def __init__(self, p: float = 0.2, k: int = 16) -> None:
+        if not 0.0 <= p <= 1.0:
+            raise ValueError(f"p must lie in [0, 1], got {p}")
+        self.p, self.k = float(p), int(k)
+
+    def reset(self, env: gym.Env, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        self._a = _action_of(env, self.k)
+        self._rng = np.random.default_rng([0 if seed is None else seed, 77])
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        return self._a if self._rng.random() < self.p else 0
+
+
+class Uniform(BasePolicy):
+    """A keyframe every n-th frame (the paper's Naive Strategies 1 (scratch) and 2 (warm))."""
+
+    name = "uniform"
+
+    def __init__(self, n: int = 5, k: int = 16, init: str = "scratch") -> None:
+        if n < 1:
+            raise ValueError(f"n must be ≥ 1, got {n}")
+        if init not in ("scratch", "warm"):
+            raise ValueError(f"init must be 'scratch' or 'warm', got {init!r}")
+        self.n, self.k, self.init = int(n), int(k), init
+        self.env_kwargs = {"ttt_init": init}  # type: ignore[misc]
+
+    def reset(self, env: gym.Env, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        if env.unwrapped.init != self.init:
+            raise ValueError(
+                f"uniform(init={self.init!r}) needs an env with ttt_init={self.init!r}"
+            )
+        self._a = _action_of(env, self.k)
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        return self._a if info["frame"] % self.n == 0 else 0
+
+
+class Quantile(BasePolicy):
+    """UT³: TTT-k when the frame's mean entropy exceeds τ_q = quantile(S_val, q).
+
+    The observation carries the mean entropy z-scored against the source; τ_q is z-scored the
+    same way at reset, so the comparison is exact. The adapted weights are kept until the next
+    keyframe (scratch init).
+    """
+
+    name = "quantile"
+
+    def __init__(self, q: float = 0.95, k: int = 16) -> None:
+        if not 0.0 <= q <= 1.0:
+            raise ValueError(f"q must lie in [0, 1], got {q}")
+        self.q, self.k = float(q), int(k)
+
+    def reset(self, env: gym.Env, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        self._a = _action_of(env, self.k)
+        cal = env.unwrapped.source.calibration
+        self._tau_z = (cal.tau(self.q) - cal.mean[0]) / cal.std[0]
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        return self._a if obs[_MEAN_Z] > self._tau_z else 0
+
+
+class Oracle(BasePolicy):
+    """The clairvoyant bound: the exact optimal schedule from the stream's table."""
+
+    name = "oracle"
+
+    def reset(self, env: gym.Env, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        from ut3_gym import oracle
+        from ut3_gym.tables import TableBackend, TableError
+
+        u = env.unwrapped
+        backend = u._backend
+        if not isinstance(backend, TableBackend):
+            raise TableError(
+                "the oracle needs the table of the stream (backend='table' or 'auto'"
+                " with a table present)"
+            )
+        self._actions = oracle.solve(backend.table, u.lam, u.profile, u.objective).actions
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        return int(self._actions[info["frame"]])
+
+
+class SB3(BasePolicy):
+    """A trained Stable-Baselines3 model (PPO or DQN zip), acting deterministically."""
+
+    name = "sb3"
+
+    def __init__(self, path: str, algo: str = "ppo") -> None:
+        from pathlib import Path
+
+        from ut3_gym.tasks import POLICIES_DIR
+
+        p = Path(path)
+        if not p.is_absolute() and not p.exists():
+            p = POLICIES_DIR / path
+        if not p.is_file():
+            raise FileNotFoundError(
+                f"SB3 model {p} does not exist; train one with `ut3-gym train-scheduler`"
+            )
+        self.path, self.algo = str(path), algo
+        import stable_baselines3 as sb3
+
+        cls = {"ppo": sb3.PPO, "dqn": sb3.DQN}.get(algo)
+        if cls is None:
+            raise ValueError(f"unknown algo {algo!r}; valid: 'ppo', 'dqn'")
+        self._model = cls.load(str(p), device="cpu")
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        action, _ = self._model.predict(obs, deterministic=True)
+        return int(action)
+
+
+POLICIES: dict[str, type[BasePolicy]] = {
+    cls.name: cls for cls in (Never, Always, Shallow, Random, Uniform, Quantile, Oracle, SB3)
+}
+
+
+def make_policy(name: str, **params: Any) -> Any:
+    """Build a policy by name (see :data:`POLICIES`) or ``"module:Class"`` (a plugin: the
+    module is imported and runs as your code).
+
+    >>> make_policy("quantile", q=0.9, k=8)
+    Quantile(q=0.9, k=8)
+    """
+    if ":" in name:
+        module, _, attr = name.partition(":")
+        cls = getattr(importlib.import_module(module), attr)
+    elif name in POLICIES:
+        cls = POLICIES[name]
+    else:
+        raise ValueError(f"unknown policy {name!r}; valid: {sorted(POLICIES)} or 'module:Class'")
+    try:
+        return cls(**params)
+    except TypeError as err:
+        raise ValueError(f"bad parameters {params} for policy {name!r}: {err}") from err

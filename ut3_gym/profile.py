@@ -1,0 +1,123 @@
+"""Device profiles: what one inference pass and one TTT step cost on a machine [ms].
+
+The environment's default cost model charges cost_ms = n_inference·ms_inference +
+k·ms_step(objective) from a profile, which makes rewards deterministic (seeded episodes repeat
+exactly, leaderboards are reproducible). The shipped ``reference-cpu2`` profile was measured on
+the reference 2-core CPU by ``ut3-gym calibrate``; run it on your machine and pass
+``profile=PATH`` to see what adaptation costs there.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ut3_gym.tasks import OBJECTIVES
+
+PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
+
+
+@dataclass(frozen=True)
+class DeviceProfile:
+    """Measured costs of the network's operations on one device."""
+
+    name: str
+    ms_inference: float
+    """[ms] One inference pass: E on [frame; masked frame], T and S (depth and entropy)."""
+    ms_step: dict[str, float]
+    """[ms] One TTT step per objective."""
+    threads: int
+    """torch intra-op threads during the measurement."""
+    resolution: tuple[int, int]
+    """[px] (H, W) measured at."""
+    device: str = ""
+    """Free-form description of the machine."""
+
+    def cost_ms(self, n_inference: int, k: int, objective: str) -> float:
+        """[ms] Modeled cost of ``n_inference`` passes and ``k`` TTT steps of ``objective``."""
+        return n_inference * self.ms_inference + (k * self.ms_step[objective] if k else 0.0)
+
+    def step_cost_ms(self, objective: str, t: int, changed: bool, k: int) -> float:
+        """[ms] Modeled cost of one env step: the frame's inference pass, a second pass when the
+        action changed the weights, and k TTT steps (``mae`` on a stream's first frame, where
+        the photometric objectives fall back)."""
+        if t == 0 and objective != "mae":
+            objective = "mae"
+        return self.cost_ms(1 + int(changed), k, objective)
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        d["resolution"] = list(self.resolution)
+        return json.dumps(d, indent=2, sort_keys=True) + "\n"
+
+
+def load_profile(profile: str | Path) -> DeviceProfile:
+    """A shipped profile by name (``reference-cpu2``) or a JSON file written by ``calibrate``.
+
+    Raises:
+        ValueError: naming the shipped profiles when ``profile`` is neither.
+    """
+    path = Path(profile)
+    if not path.suffix:
+        path = PROFILES_DIR / f"{profile}.json"
+    if not path.is_file():
+        shipped = sorted(p.stem for p in PROFILES_DIR.glob("*.json"))
+        raise ValueError(f"unknown device profile {profile!r}; shipped: {shipped}, or a JSON path")
+    d = json.loads(path.read_text())
+    missing = {"ms_inference", "ms_step"} - set(d)
+    if missing or set(OBJECTIVES) - set(d.get("ms_step", {})):
+        raise ValueError(f"profile {path} lacks {sorted(missing) or 'ms_step for every objective'}")
+    return DeviceProfile(
+        name=str(d.get("name", path.stem)),
+        ms_inference=float(d["ms_inference"]),
+        ms_step={k: float(v) for k, v in d["ms_step"].items()},
+        threads=int(d.get("threads", 0)),
+        resolution=tuple(d.get("resolution", (64, 224))),  # type: ignore[arg-type]
+        device=str(d.get("device", "")),
+    )
+
+
+def measure_profile(
+    name: str = "local", threads: int | None = None, repeats: int = 7, checkpoint: str | None = None
+) -> DeviceProfile:
+    """Time an inference pass and a TTT step per objective with the source checkpoint.
+
+    Medians over ``repeats`` runs on a real ``Night`` frame; the step time is the 8-step mean.
+    """
+    from ut3_gym.model.checkpoint import load_checkpoint
+    from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
+    from ut3_gym.world.stream import make_stream
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    source = load_checkpoint(checkpoint)
+    stream = make_stream("Night", 1, length=3)
+    frame = frame_from_stream(stream, 2)
+    engine = TTTEngine(source)
+    engine.infer(stream.rgb[2:3], stream.seed, [2])
+    runs = []
+    for _ in range(repeats * 3):
+        t0 = time.perf_counter()
+        engine.infer(stream.rgb[2:3], stream.seed, [2])
+        runs.append((time.perf_counter() - t0) * 1000.0)
+    ms_inf = float(np.median(runs))
+    steps: dict[str, float] = {}
+    for objective in OBJECTIVES:
+        eng = TTTEngine(source, TTTConfig(objective=objective))
+        eng.adapt(frame, 2)
+        steps[objective] = float(np.median([eng.adapt(frame, 8).ms / 8 for _ in range(repeats)]))
+    H, W = stream.rgb.shape[1:3]
+    return DeviceProfile(
+        name=name,
+        ms_inference=round(ms_inf, 3),
+        ms_step={k: round(v, 3) for k, v in steps.items()},
+        threads=torch.get_num_threads(),
+        resolution=(H, W),
+        device=f"{platform.machine()} {platform.processor()} torch {torch.__version__}".strip(),
+    )

@@ -1,0 +1,53 @@
+"""Play one episode with a policy and return its trace, one row per frame."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+
+from ut3_gym.env import OBS_NAMES
+from ut3_gym.metrics import METRIC_NAMES
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """A scheduler: ``act(obs, info) -> action``; optionally ``reset(env, seed)`` per episode."""
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int: ...
+
+
+TRACE_COLUMNS = (
+    "frame", "action", "k", *METRIC_NAMES, "cost_ms", "wall_ms", "reward", "keyframe",
+    *OBS_NAMES, "intensity", "kind", "stream_seed",
+)  # fmt: skip
+
+
+def rollout(env: gym.Env, policy: Policy, stream_seed: int, seed: int = 0) -> pd.DataFrame:
+    """Play ``policy`` on the stream ``stream_seed`` of ``env``'s task.
+
+    Each row holds the action taken at frame t, the outcome of frame t (metrics, cost, reward)
+    and the observation the policy acted on (computed before the action).
+
+    Args:
+        env: a ut3-gym environment (wrapped or not).
+        policy: an object with ``act(obs, info) -> int`` and optional ``reset(env, seed)``.
+        stream_seed: which stream to play.
+        seed: passed to ``env.reset`` and ``policy.reset`` (policy randomness).
+    """
+    obs, info = env.reset(seed=seed, options={"stream_seed": stream_seed})
+    if hasattr(policy, "reset"):
+        policy.reset(env, seed)
+    rows = []
+    done = False
+    while not done:
+        action = int(policy.act(obs, info))
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        row = {"action": action, "reward": reward}
+        row.update(zip(OBS_NAMES, (float(v) for v in obs), strict=True))
+        row.update({c: info[c] for c in TRACE_COLUMNS if c in info})
+        rows.append(row)
+        obs, done = next_obs, terminated or truncated
+    return pd.DataFrame(rows, columns=list(TRACE_COLUMNS))

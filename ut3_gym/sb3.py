@@ -1,0 +1,195 @@
+"""The learned scheduler: a Stable-Baselines3 agent trained on the train streams of all tasks
+through the table backend (``ut3-gym train-scheduler``).
+
+Training streams are shorter than test streams (``length``, default 30 frames) so that their
+tables fit the compute budget; they are tabulated on demand into the cache
+(``$UT3_GYM_CACHE/tables``). Validation uses the tasks' val streams, never a test stream.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ut3_gym import oracle
+from ut3_gym.env import UT3StreamEnv
+from ut3_gym.policies import make_policy
+from ut3_gym.rollout import rollout
+from ut3_gym.tables import TableBackend, tabulate
+from ut3_gym.tasks import POLICIES_DIR, get_task, tasks
+from ut3_gym.world.stream import cache_dir
+
+
+class TaskMixEnv(gym.Env):
+    """Each episode plays one stream of a task drawn uniformly (table backend).
+
+    Observation and action spaces are those of :class:`~ut3_gym.env.UT3StreamEnv`; each task
+    keeps its own reward weight λ.
+    """
+
+    metadata = {"render_modes": []}  # noqa: RUF012 (Gymnasium API)
+
+    def __init__(
+        self,
+        seeds: dict[str, list[int]],
+        length: int,
+        tables_dir: str | None,
+        backend: str = "table",
+    ) -> None:
+        self.envs = {
+            t: UT3StreamEnv(
+                task=t, split="train", length=length, backend=backend, tables=tables_dir
+            )
+            for t in seeds
+        }
+        self.seeds = seeds
+        first = next(iter(self.envs.values()))
+        self.observation_space = first.observation_space
+        self.action_space = first.action_space
+        self._names = sorted(seeds)
+        self._cur = first
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        task = self._names[int(self.np_random.integers(len(self._names)))]
+        pool = self.seeds[task]
+        stream = int(pool[int(self.np_random.integers(len(pool)))])
+        self._cur = self.envs[task]
+        return self._cur.reset(options={"stream_seed": stream})
+
+    def step(self, action):
+        return self._cur.step(action)
+
+
+@dataclass(frozen=True)
+class SchedulerConfig:
+    """Training run of the learned scheduler."""
+
+    algo: str = "ppo"
+    """``ppo`` or ``dqn``."""
+    timesteps: int = 300_000
+    seed: int = 0
+    train_streams: int = 8
+    """Train streams per task (the first seeds of each task's train split)."""
+    val_streams: int = 2
+    """Val streams per task."""
+    length: int = 30
+    """[frames] Length of training and validation streams (tables are O(T²))."""
+    n_envs: int = 4
+    gamma: float = 0.97
+    ent_coef: float = 0.01
+    learning_rate: float = 3e-4
+
+
+def _score(env: UT3StreamEnv, policy: Any, stream: int) -> tuple[float, float, float]:
+    """(return, never's return, oracle's return) on one stream."""
+    ret = float(rollout(env, policy, stream)["reward"].sum())
+    never = float(rollout(env, make_policy("never"), stream)["reward"].sum())
+    env.reset(options={"stream_seed": stream})
+    assert isinstance(env._backend, TableBackend)
+    best = oracle.solve(env._backend.table, env.lam, env.profile, env.objective).ret
+    return ret, never, best
+
+
+def validate(
+    policy: Any, seeds: dict[str, list[int]], length: int, tables_dir: str
+) -> dict[str, float]:
+    """Mean normalized score of ``policy`` per task on the given val streams."""
+    out = {}
+    for task, ss in seeds.items():
+        env = UT3StreamEnv(
+            task=task, split="val", length=length, backend="table", tables=tables_dir
+        )
+        scores = []
+        for s in ss:
+            r, n, b = _score(env, policy, s)
+            scores.append((r - n) / (b - n) if abs(b - n) > 1e-12 else 0.0)
+        out[task] = float(np.mean(scores))
+    out["overall"] = float(np.mean(list(out.values())))
+    return out
+
+
+def train_scheduler(
+    cfg: SchedulerConfig, out: str | Path | None = None, progress: bool = True
+) -> dict[str, Any]:
+    """Tabulate (cached) train and val streams, train, validate, save the zip and its entry."""
+    import stable_baselines3 as sb3
+    import torch
+    from stable_baselines3.common.env_util import make_vec_env
+
+    t0 = time.perf_counter()
+    out = Path(out) if out is not None else POLICIES_DIR / f"sb3_{cfg.algo}.zip"
+    tables_dir = str(cache_dir() / "tables")
+    names = [t for t in tasks()]
+    train = {t: list(get_task(t).seeds.train[: cfg.train_streams]) for t in names}
+    val = {t: list(get_task(t).seeds.val[: cfg.val_streams]) for t in names}
+    for t in names:
+        tabulate(t, train[t] + val[t], length=cfg.length, out_dir=tables_dir, progress=progress)
+    torch.manual_seed(cfg.seed)
+    venv = make_vec_env(
+        lambda: TaskMixEnv(train, cfg.length, tables_dir), n_envs=cfg.n_envs, seed=cfg.seed
+    )
+    if cfg.algo == "ppo":
+        model = sb3.PPO(
+            "MlpPolicy",
+            venv,
+            gamma=cfg.gamma,
+            ent_coef=cfg.ent_coef,
+            learning_rate=cfg.learning_rate,
+            n_steps=512,
+            batch_size=256,
+            seed=cfg.seed,
+            device="cpu",
+            verbose=0,
+        )
+    elif cfg.algo == "dqn":
+        model = sb3.DQN(
+            "MlpPolicy",
+            venv,
+            gamma=cfg.gamma,
+            learning_rate=cfg.learning_rate,
+            seed=cfg.seed,
+            device="cpu",
+            verbose=0,
+            learning_starts=2000,
+        )
+    else:
+        raise ValueError(f"unknown algo {cfg.algo!r}; valid: 'ppo', 'dqn'")
+    model.learn(total_timesteps=cfg.timesteps, progress_bar=progress)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model.save(str(out))
+    learned = make_policy("sb3", path=str(out), algo=cfg.algo)
+    scores = {
+        "learned": validate(learned, val, cfg.length, tables_dir),
+        "ut3-quantile q=0.9": validate(
+            make_policy("quantile", q=0.9, k=16), val, cfg.length, tables_dir
+        ),
+        "uniform n=5": validate(make_policy("uniform", n=5, k=16), val, cfg.length, tables_dir),
+    }
+    manifest = {
+        "kind": "ut3-gym learned scheduler",
+        "rebuild": f"ut3-gym train-scheduler --algo {cfg.algo}",
+        "config": asdict(cfg),
+        "train_seeds": train,
+        "val_seeds": val,
+        "validation_normalized_score": scores,
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "file": out.name,
+        "sha256": hashlib.sha256(out.read_bytes()).hexdigest(),
+    }
+    out.with_suffix(".json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    entry = out.with_suffix(".toml")
+    entry.write_text(
+        f'name = "learned-{cfg.algo}"\npolicy = "sb3"\n'
+        f'description = "Stable-Baselines3 {cfg.algo.upper()} trained on the train streams of all '
+        f'tasks through the table backend (`ut3-gym train-scheduler`)."\n'
+        f'params = [{{ path = "{out.name}", algo = "{cfg.algo}" }}]\n'
+    )
+    return manifest

@@ -1,0 +1,444 @@
+"""Exact replay tables: every outcome a scratch-mode episode can see, tabulated once per stream.
+
+In scratch mode the weights at frame t are the source weights or "TTT-k on an earlier frame j
+from the source weights", so every outcome is a cell ``outcome[state, t]`` with state ∈
+{source} ∪ {(j, k) : j ≤ t}. A table stores, per cell, the seven depth metrics and the three raw
+entropy statistics (float32 by default): T + |K|·T(T+1)/2 rows, 25 350 for T = 100 and five ks.
+
+Rows are packed: the source's T rows first, then for each j a block of |K|·(T − j) rows,
+(j, i, t) at ``T + |K|·(j·T − j(j−1)/2) + i·(T − j) + (t − j)``.
+
+Files: ``<dir>/<task>/<seed>-<length>.npy`` (memory-mapped read-only, shared by vector-env
+workers without copies) and a ``.json`` manifest (task spec hash, checkpoint sha256, TTT config
+hash, k-set, code version, the array's sha256). A table whose manifest mismatches, or whose
+file is truncated or altered, is refused with a message naming the file and the command that
+rebuilds it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ut3_gym import __version__
+from ut3_gym.backends import Label, LiveBackend, Outcome
+from ut3_gym.metrics import batch_errors
+from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
+from ut3_gym.model.inference import frame_masks, infer, to_tensor
+from ut3_gym.tasks import TaskSpec, get_task
+from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
+from ut3_gym.world.stream import cache_dir, make_stream
+
+if TYPE_CHECKING:
+    from ut3_gym.env import UT3StreamEnv
+
+N_COLS = 10
+"""Per cell: 7 depth metrics, then entropy mean, std, p90 [nats]."""
+SHIPPED_TABLES = Path(__file__).resolve().parent / "data" / "tables"
+"""Tables shipped with the package (the leaderboard's test splits)."""
+TABLE_FORMAT = 1
+
+
+class TableError(RuntimeError):
+    """A table is missing, stale, truncated or corrupted."""
+
+
+def n_rows(T: int, n_k: int) -> int:
+    return T + n_k * T * (T + 1) // 2
+
+
+def row_of(T: int, n_k: int, j: int, i: int, t: int) -> int:
+    """Row of cell (state (j, ks[i]), frame t ≥ j)."""
+    return T + n_k * (j * T - j * (j - 1) // 2) + i * (T - j) + (t - j)
+
+
+def _code_version() -> str:
+    """Version of the code that determines cell values (TTT, model, inference, metrics)."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256(__version__.encode())
+    for rel in (
+        "ttt.py",
+        "metrics.py",
+        "model/inference.py",
+        "model/losses.py",
+        "model/network.py",
+    ):
+        h.update((root / rel).read_bytes())
+    return h.hexdigest()[:12]
+
+
+CODE_VERSION = _code_version()
+
+
+@dataclass(frozen=True)
+class TableKey:
+    """Everything a table's cells depend on."""
+
+    task: str
+    task_digest: str
+    seed: int
+    length: int
+    checkpoint_sha256: str
+    ttt_digest: str
+    ks: tuple[int, ...]
+    code_version: str = CODE_VERSION
+    format: int = TABLE_FORMAT
+
+    def to_dict(self) -> dict[str, Any]:
+        d = self.__dict__.copy()
+        d["ks"] = list(self.ks)
+        return d
+
+    def filename(self) -> str:
+        return f"{self.task}/{self.seed}-{self.length}.npy"
+
+    def rebuild_command(self) -> str:
+        return f"ut3-gym tabulate --task {self.task} --seeds {self.seed} --length {self.length}"
+
+
+def table_key(
+    spec: TaskSpec, seed: int, length: int, source: SourceModel, ttt: TTTConfig
+) -> TableKey:
+    return TableKey(
+        task=spec.name,
+        task_digest=spec.stream_digest(),
+        seed=int(seed),
+        length=int(length),
+        checkpoint_sha256=source.sha256,
+        ttt_digest=ttt.digest(),
+        ks=tuple(spec.env.ks),
+    )
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class Table:
+    """A loaded table: read-only cells [n_rows, 10] and its key."""
+
+    key: TableKey
+    data: np.ndarray
+    path: Path
+
+    @property
+    def T(self) -> int:
+        return self.key.length
+
+    def row(self, label: Label, t: int) -> int:
+        if label is None:
+            return t
+        j, k = label
+        return row_of(self.T, len(self.key.ks), j, self.key.ks.index(k), t)
+
+    def cells(self) -> np.ndarray:
+        return self.data
+
+
+def load_table(path: Path, expected: TableKey | None = None) -> Table:
+    """Open a table read-only (memory-mapped) after checking its manifest and checksum.
+
+    Raises:
+        TableError: naming the file and the command that rebuilds it.
+    """
+    mpath = path.with_suffix(".json")
+    try:
+        manifest = json.loads(mpath.read_text())
+        key = TableKey(**{**manifest["key"], "ks": tuple(manifest["key"]["ks"])})
+    except (OSError, KeyError, TypeError, json.JSONDecodeError) as err:
+        raise TableError(f"table {path} has no readable manifest ({err})") from err
+    hint = f"rebuild it with `{key.rebuild_command()}`"
+    if expected is not None and key != expected:
+        diff = [f for f in key.__dict__ if getattr(key, f) != getattr(expected, f)]
+        raise TableError(f"table {path} is stale (differs in {', '.join(diff)}); {hint}")
+    if not path.is_file() or _sha256(path) != manifest.get("sha256"):
+        raise TableError(f"table {path} is truncated or corrupted (sha256 mismatch); {hint}")
+    data = np.load(path, mmap_mode="r", allow_pickle=False)
+    if data.shape != (n_rows(key.length, len(key.ks)), N_COLS):
+        raise TableError(f"table {path} has shape {data.shape}; {hint}")
+    return Table(key=key, data=data, path=path)
+
+
+def search_dirs(extra: str | Path | None = None) -> list[Path]:
+    """Where tables are looked for, in order: ``extra``, ``$UT3_GYM_TABLES``, the cache, shipped."""
+    dirs = []
+    if extra:
+        dirs.append(Path(extra))
+    if os.environ.get("UT3_GYM_TABLES"):
+        dirs.append(Path(os.environ["UT3_GYM_TABLES"]))
+    dirs += [cache_dir() / "tables", SHIPPED_TABLES]
+    return dirs
+
+
+def find_table(env: UT3StreamEnv, stream_seed: int, required: bool = False) -> Table | None:
+    """The table for ``env``'s current configuration and ``stream_seed``, if one exists."""
+    if env.init != "scratch" or env.cost != "profile":
+        if required:
+            raise TableError("tables exist for scratch init with the profile cost model only")
+        return None
+    key = table_key(env.spec_task, stream_seed, env.length, env.source, env.ttt_config)
+    errors = []
+    for d in search_dirs(env.tables_dir):
+        path = d / key.filename()
+        if path.with_suffix(".json").is_file():
+            try:
+                return load_table(path, key)
+            except TableError as err:
+                errors.append(str(err))
+    if required:
+        detail = (
+            "; ".join(errors)
+            if errors
+            else f"none found in {[str(d) for d in search_dirs(env.tables_dir)]}"
+        )
+        raise TableError(
+            f"no usable table for {key.filename()}: {detail}; build it with "
+            f"`{key.rebuild_command()}`"
+        )
+    return None
+
+
+class TableBackend:
+    """Answers the env's questions from a table; a live backend renders on demand."""
+
+    def __init__(self, table: Table, env: UT3StreamEnv) -> None:
+        self.table = table
+        self.env = env
+        self.wall_ms = 0.0
+        self._T = table.T
+        self._nk = len(table.key.ks)
+        self._kindex = {k: i for i, k in enumerate(table.key.ks)}
+        self._data = table.data
+        self._live: LiveBackend | None = None
+        self._stream = None
+
+    def begin(self, stream) -> None:
+        if stream.seed != self.table.key.seed or len(stream) != self._T:
+            raise TableError(f"table {self.table.path} is for another stream")
+        self._stream = stream
+        self.wall_ms = 0.0
+
+    def outcome(self, label: Label, t: int) -> Outcome:
+        if label is None:
+            r = t
+        else:
+            j, k = label
+            T = self._T
+            r = T + self._nk * (j * T - j * (j - 1) // 2) + self._kindex[k] * (T - j) + (t - j)
+        row = self._data[r]
+        return Outcome(metrics=row[:7].astype(np.float64), stats=row[7:].astype(np.float64))
+
+    def adapt(self, label: Label, t: int, k: int) -> Label:
+        return (t, k)
+
+    def maps(self, label: Label, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rendering needs the weights: adapt live (once per label) and infer."""
+        if self._live is None:
+            self._live = LiveBackend(self.env.source, self.env.ttt_config, "scratch")
+            self._live.begin(self._stream)
+        live = self._live
+        if label is not None and label not in live._states:
+            live.adapt(None, label[0], label[1])
+        return live.maps(label, t)
+
+    def take_wall_ms(self) -> float:
+        return 0.0
+
+
+# -- tabulation ------------------------------------------------------------------------------
+
+
+def compute_table(
+    spec: TaskSpec,
+    seed: int,
+    length: int,
+    source: SourceModel,
+    ttt: TTTConfig,
+    batch: int = 50,
+    progress: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every cell of one stream: (cells [n_rows, 10] float32, adapt_ms [T, |K|]).
+
+    For each keyframe j one run of max(k) steps yields every k (exact prefixes); each adapted
+    state is then evaluated on frames j..T−1 in batches (BatchNorm in eval mode, so batching
+    does not change the values).
+    """
+    stream = make_stream(spec, seed, length)
+    ks = tuple(spec.env.ks)
+    T, nk = len(stream), len(ks)
+    engine = TTTEngine(source, ttt)
+    x_all = to_tensor(stream.rgb)  # [T, 3, H, W]
+    H, W = x_all.shape[2:]
+    masks_all = frame_masks(engine.model, stream.seed, list(range(T)), -1, H, W)
+    cells = np.zeros((n_rows(T, nk), N_COLS), np.float32)
+    adapt_ms = np.zeros((T, nk), np.float32)
+
+    def evaluate(t0: int) -> np.ndarray:
+        out = []
+        for a in range(t0, T, batch):
+            b = min(T, a + batch)
+            inf = infer(engine.model, x_all[a:b], masks_all[a:b])
+            err = batch_errors(stream.depth[a:b], inf.depth.numpy(), stream.valid[a:b])
+            out.append(np.concatenate([err, inf.stats.double().numpy()], axis=1))
+        return np.concatenate(out)
+
+    engine.load(engine.source_state)
+    cells[:T] = evaluate(0)
+    for j in tqdm(
+        range(T), desc=f"{spec.name}-{seed}", unit="keyframe", disable=not progress, leave=False
+    ):
+        results = engine.adapt_many(frame_from_stream(stream, j), ks)
+        for i, k in enumerate(ks):
+            engine.load(results[k].state)
+            r0 = row_of(T, nk, j, i, j)
+            cells[r0 : r0 + T - j] = evaluate(j)
+            adapt_ms[j, i] = results[k].ms
+    return cells, adapt_ms
+
+
+def _atomic_save(path: Path, write: Any, suffix: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=suffix)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_table(out_dir: Path, key: TableKey, cells: np.ndarray, extra: dict[str, Any]) -> Path:
+    """Write cells then manifest, each atomically (no manifest ⇒ incomplete ⇒ rebuilt)."""
+    path = out_dir / key.filename()
+    _atomic_save(path, lambda f: np.save(f, cells, allow_pickle=False), ".npy.tmp")
+    manifest = {"key": key.to_dict(), "sha256": _sha256(path), "dtype": str(cells.dtype), **extra}
+    text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
+    _atomic_save(path.with_suffix(".json"), lambda f: f.write(text.encode()), ".json.tmp")
+    return path
+
+
+def _tabulate_one(
+    task: str,
+    seed: int,
+    length: int,
+    out_dir: str,
+    checkpoint: str | None,
+    precision: str,
+    threads: int,
+) -> tuple[int, float, str]:
+    torch.set_num_threads(threads)
+    spec = get_task(task)
+    source = load_checkpoint(checkpoint)
+    ttt = TTTConfig(objective=spec.env.objective)
+    key = table_key(spec, seed, length, source, ttt)
+    t0 = time.perf_counter()
+    cells, adapt_ms = compute_table(spec, seed, length, source, ttt)
+    wall = time.perf_counter() - t0
+    cells = cells.astype(np.float16 if precision == "float16" else np.float32)
+    write_table(
+        Path(out_dir),
+        key,
+        cells,
+        {
+            "wall_s": round(wall, 1),
+            "threads": threads,
+            "adapt_ms_mean": adapt_ms.mean(axis=0).tolist(),
+            "rebuild": key.rebuild_command(),
+        },
+    )
+    return seed, wall, str(Path(out_dir) / key.filename())
+
+
+def tabulate(
+    task: str,
+    seeds: list[int],
+    length: int | None = None,
+    out_dir: str | Path | None = None,
+    engine: str = "local",
+    workers: int | None = None,
+    checkpoint: str | None = None,
+    precision: str = "float32",
+    progress: bool = True,
+) -> list[Path]:
+    """Tabulate ``seeds`` of ``task``; streams whose valid table exists are skipped (resume).
+
+    Args:
+        engine: ``local`` (process pool) or ``ray`` (``pip install "ut3-gym[ray]"``).
+        workers: parallel streams (default: as many as cores, up to the number of streams);
+            torch threads per worker = cores // workers.
+        precision: ``float32`` (exact replay) or ``float16`` (half the size).
+    """
+    spec = get_task(task)
+    if spec.env.init != "scratch":
+        raise ValueError(f"task {task} uses warm init, which has no table")
+    if precision not in ("float32", "float16"):
+        raise ValueError(f"precision must be 'float32' or 'float16', got {precision!r}")
+    length = length or spec.length
+    out = Path(out_dir) if out_dir is not None else SHIPPED_TABLES
+    source = source_model(checkpoint)
+    ttt = TTTConfig(objective=spec.env.objective)
+    todo, done = [], []
+    for seed in seeds:
+        key = table_key(spec, seed, length, source, ttt)
+        path = out / key.filename()
+        try:
+            load_table(path, key)
+            done.append(path)
+        except TableError:
+            todo.append(seed)
+    if not todo:
+        return done
+    cores = os.cpu_count() or 1
+    workers = max(1, min(workers or cores, len(todo)))
+    threads = max(1, cores // workers)
+    args = [(task, s, length, str(out), checkpoint, precision, threads) for s in todo]
+    bar = tqdm(total=len(todo), desc=f"tabulate {task}", unit="stream", disable=not progress)
+    if engine == "ray":
+        try:
+            import ray
+        except ImportError as err:
+            raise ValueError('engine "ray" needs Ray: pip install "ut3-gym[ray]"') from err
+        if not ray.is_initialized():
+            ray.init(include_dashboard=False)
+        remote = ray.remote(num_cpus=threads)(_tabulate_one)
+        refs = [remote.remote(*a) for a in args]
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            _, _, p = ray.get(ready[0])
+            done.append(Path(p))
+            bar.update()
+    elif engine == "local":
+        if workers == 1:
+            for a in args:
+                done.append(Path(_tabulate_one(*a)[2]))
+                bar.update()
+        else:
+            ctx = multiprocessing.get_context("spawn")  # forking a torch process can deadlock
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                futures = [pool.submit(_tabulate_one, *a) for a in args]
+                for fut in as_completed(futures):
+                    done.append(Path(fut.result()[2]))
+                    bar.update()
+    else:
+        raise ValueError(f"unknown engine {engine!r}; valid: 'local', 'ray'")
+    bar.close()
+    return done

@@ -64,22 +64,10 @@ def row_of(T: int, n_k: int, j: int, i: int, t: int) -> int:
     return T + n_k * (j * T - j * (j - 1) // 2) + i * (T - j) + (t - j)
 
 
-def _code_version() -> str:
-    """Version of the code that determines cell values (TTT, model, inference, metrics)."""
-    root = Path(__file__).resolve().parent
-    h = hashlib.sha256(__version__.encode())
-    for rel in (
-        "ttt.py",
-        "metrics.py",
-        "model/inference.py",
-        "model/losses.py",
-        "model/network.py",
-    ):
-        h.update((root / rel).read_bytes())
-    return h.hexdigest()[:12]
-
-
-CODE_VERSION = _code_version()
+CODE_VERSION = f"{__version__}+cells1"
+"""Version of the code that determines cell values. Bump the suffix when TTT, inference or the
+metrics change what a cell holds; ``tests/test_tables.py`` recomputes cells of a shipped table
+and compares, so a silent drift fails CI."""
 
 
 @dataclass(frozen=True)

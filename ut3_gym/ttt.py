@@ -55,8 +55,8 @@ class TTTConfig:
 
     objective: str = "photo+mae"
     """One of :data:`ut3_gym.tasks.OBJECTIVES`."""
-    lr: float = 1e-4
-    """Adam learning rate."""
+    lr: float = 1e-5
+    """Adam learning rate (measured: 1e-4 and above hurt Clear by ≥ 28 % at k = 16)."""
     bn_momentum: float | None = 0.3
     """BatchNorm during TTT: train mode with this running-statistics momentum (a statistics
     refresh towards the frame); ``None`` keeps BatchNorm in eval mode (frozen statistics)."""

@@ -122,7 +122,8 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
         model.load_state_dict(payload["state_dict"])
         calibration = Calibration.from_tensors(payload["calibration"])
     except Exception as err:
-        raise CheckpointError(f"checkpoint {path} cannot be read ({err}); {hint}") from err
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(f"checkpoint {path} cannot be read ({first}); {hint}") from err
     model.eval()
     return SourceModel(model=model, calibration=calibration, sha256=digest, path=path)
 

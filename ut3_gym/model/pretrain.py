@@ -248,7 +248,8 @@ def pretrain(
     metrics = evaluate_depth(model, val_data)
     calibration = calibrate(model, [(s.rgb, s.seed) for s in val])
     hist = np.array(history, dtype=np.float64)
-    first, last = hist[: min(50, len(hist))], hist[-min(50, len(hist)) :]
+    window = max(1, min(50, len(hist) // 4))
+    first, last = hist[:window], hist[-window:]
     manifest = {
         "kind": "ut3-gym source checkpoint",
         "rebuild": f"ut3-gym pretrain --out {out.name}"
@@ -265,8 +266,9 @@ def pretrain(
             "val_seeds": val_seeds,
         },
         "val_metrics": metrics,
-        "loss_first_50": {"depth": float(first[:, 1].mean()), "uss": float(first[:, 2].mean())},
-        "loss_last_50": {"depth": float(last[:, 1].mean()), "uss": float(last[:, 2].mean())},
+        "loss_first": {"depth": float(first[:, 1].mean()), "uss": float(first[:, 2].mean())},
+        "loss_last": {"depth": float(last[:, 1].mean()), "uss": float(last[:, 2].mean())},
+        "loss_window": window,
         "calibration": {
             "entropy_mean": calibration.mean.tolist(),
             "entropy_std": calibration.std.tolist(),

@@ -1,0 +1,80 @@
+"""Choose the TTT optimizer and BatchNorm policy by measurement (on validation streams).
+
+TTT-16, scratch, on every 4th frame with intensity ≥ 0.5 of one val stream per shifted task
+(all frames of Clear, every 4th), for a grid of learning rates, BatchNorm policies and
+parameter sets. Prints abs_rel per task and its change against the source model (k = 0).
+
+Usage: python benchmarks/ttt_sweep.py [--seed 7] [--out runs/ttt_sweep.csv]
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+import pandas as pd
+import torch
+
+from ut3_gym.curves import ttt_curve
+from ut3_gym.model.checkpoint import load_checkpoint
+from ut3_gym.ttt import TTTConfig
+
+GRID = [
+    {"lr": 1e-4, "bn_momentum": 0.3},
+    {"lr": 3e-4, "bn_momentum": 0.3},
+    {"lr": 1e-3, "bn_momentum": 0.3},
+    {"lr": 1e-4, "bn_momentum": None},
+    {"lr": 3e-4, "bn_momentum": None},
+    {"lr": 1e-4, "bn_momentum": 1.0},
+    {"lr": 1e-3, "bn_momentum": 0.3, "params": "norm"},
+]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seed", type=int, default=7, help="a val seed (never tune on test)")
+    ap.add_argument("--tasks", default="Night,Foggy,Rainy,Clear")
+    ap.add_argument("--every", type=int, default=4)
+    ap.add_argument("--out", default="runs/ttt_sweep.csv")
+    args = ap.parse_args()
+    torch.set_num_threads(2)
+    source = load_checkpoint()
+    rows = []
+    for params in GRID:
+        cfg = replace(TTTConfig(), **params)
+        for task in args.tasks.split(","):
+            t = ttt_curve(
+                source,
+                task,
+                seeds=[args.seed],
+                objectives=[cfg.objective],
+                ks=[0, 16],
+                config=cfg,
+                every=args.every,
+                progress=False,
+            )
+            src, ttt = t[t.k == 0].iloc[0], t[t.k == 16].iloc[0]
+            rows.append(
+                {
+                    "lr": cfg.lr,
+                    "bn_momentum": str(cfg.bn_momentum),
+                    "params": cfg.params,
+                    "task": task,
+                    "source": src.abs_rel,
+                    "ttt16": ttt.abs_rel,
+                    "change_%": 100 * (ttt.abs_rel / src.abs_rel - 1),
+                    "ms_per_step": ttt.ms_per_step,
+                }
+            )
+            print(rows[-1], flush=True)
+    df = pd.DataFrame(rows)
+    df.to_csv(args.out, index=False)
+    print(
+        df.pivot_table(
+            index=["lr", "bn_momentum", "params"], columns="task", values="change_%"
+        ).round(1)
+    )
+
+
+if __name__ == "__main__":
+    main()

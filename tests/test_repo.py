@@ -1,0 +1,36 @@
+"""Repository contracts: the README's set-up commands and CI agree; artifacts have manifests."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _readme_commands() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    setup = text.split("## Set-up", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```bash\n(.+?)\n```", setup)
+
+
+def test_readme_has_exactly_two_setup_commands_installing_cpu_torch_first() -> None:
+    commands = _readme_commands()
+    assert len(commands) == 2
+    for c in commands:
+        assert c.startswith("pip install torch==2.13.0 && ")
+
+
+def test_ci_runs_exactly_the_readme_test_command() -> None:
+    test_command = _readme_commands()[1]
+    ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()
+    assert ci[-1] == test_command
+    assert "pytest" in test_command and "ruff check" in test_command
+
+
+def test_module_map_names_existing_places() -> None:
+    text = (ROOT / "README.md").read_text()
+    table = text.split("## Module map", 1)[1].split("\n## ", 1)[0]
+    for place in re.findall(r"^\| `([^`]+)`", table, flags=re.M):
+        for part in place.split(", "):
+            assert (ROOT / part.strip("`")).exists(), part

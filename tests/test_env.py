@@ -75,8 +75,9 @@ def test_live_episode_reward_and_info() -> None:
         np.testing.assert_allclose(info["reward_vector"], [-info["abs_rel"], -info["cost_ms"]])
         assert info["frame"] == t and info["stream_seed"] == 5
         assert info["k"] == (0, 1, 2, 4, 8, 16, 0)[a] and info["keyframe"] == (info["k"] > 0)
-        for key in ("sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "wall_ms", "kind", "intensity"):
+        for key in ("sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "kind", "intensity"):
             assert key in info
+        assert "wall_ms" not in info and env.unwrapped.last_wall_ms > 0
         assert env.observation_space.contains(obs)
         assert terminated == (t == 19) and not truncated
     with pytest.raises(RuntimeError):
@@ -224,3 +225,10 @@ def test_wheel_in_a_fresh_venv(tmp_path: Path) -> None:
     out = subprocess.run([str(py), "-c", code], cwd=tmp_path, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == str(len(ut3_gym.env_ids()))
+
+
+def test_measured_cost_charges_wall_clock() -> None:
+    env = gym.make("UT3StreamMeasured-Night-v0", length=3, backend="live")
+    env.reset(seed=0)
+    info = env.step(1)[4]
+    assert info["cost_ms"] == info["wall_ms"] > 0

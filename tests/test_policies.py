@@ -43,7 +43,7 @@ def test_random_is_seeded_and_respects_p(env) -> None:
 def test_quantile_rule_thresholds_the_entropy(env) -> None:
     trace = ut3_gym.rollout(env, make_policy("quantile", q=0.9, k=1), 1)
     cal = env.unwrapped.source.calibration
-    tau_z = (cal.tau(0.9) - cal.mean[0]) / cal.std[0]
+    tau_z = (cal.tau(0.9) - cal.mean[0]) / cal.scale[0]
     np.testing.assert_array_equal(trace["action"] > 0, trace["entropy_mean_z"] > tau_z)
     assert set(_actions(env, make_policy("quantile", q=1.0, k=1))) <= {0, 1}
 

@@ -67,7 +67,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
 
     | index | name | range | meaning |
     |---|---|---|---|
-    | 0 | entropy_mean_z | [-100, 100] | mean S-head entropy on masked pixels, z-scored (Clear) |
+    | 0 | entropy_mean_z | [-100, 100] | mean S-head entropy on masked pixels, z-scored (*) |
     | 1 | entropy_std_z | [-100, 100] | its spatial std, z-scored |
     | 2 | entropy_p90_z | [-100, 100] | its 90th percentile, z-scored |
     | 3 | entropy_quantile | [0, 1] | fraction of source frames with a lower mean entropy |
@@ -76,12 +76,18 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
     | 6 | current_k | [0, 1] | k of the TTT that produced the current weights / max k (0: source) |
     | 7 | adapted | {0, 1} | 1 when the current weights are not the source weights |
 
+    (*) z = (x − mean) / max(std, 0.05 nats) over the Clear validation frames of the checkpoint.
+
     ## Rewards
 
     ``reward_t = −abs_rel_t − λ·cost_ms_t`` with λ = ``env.unwrapped.lam`` [1/ms] from the task
     spec. ``cost_ms = n_inference·ms_inference + k·ms_step(objective)`` from a device profile
     (deterministic); ``n_inference`` is 1, or 2 when the action changed the weights (the frame is
     predicted again). ``info["reward_vector"] = [−abs_rel, −cost_ms]`` for multi-objective use.
+    The measured wall-clock of each step is ``env.unwrapped.last_wall_ms``; with
+    ``cost="measured"`` (ids ``UT3StreamMeasured-<Task>-v0``, registered nondeterministic) it is
+    also ``info["wall_ms"]`` and the charged cost. Deterministic ids keep ``info`` a pure
+    function of (stream, actions), so Gymnasium's determinism check holds.
     A frame without valid ground truth gives no depth term (``info["valid"] = False``).
 
     ## Starting State
@@ -191,6 +197,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self._t = 0
         self._label: Label = None
         self._history: list[tuple[float, float, bool]] = []
+        self.last_wall_ms = 0.0
+        """[ms] measured wall-clock of the last step (network work and bookkeeping)."""
 
     # -- backends ------------------------------------------------------------------------
     @property
@@ -250,7 +258,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         assert self._backend is not None
         stats = self._backend.outcome(label, t).stats
         cal = self.source_calibration
-        z = np.clip((stats - cal.mean) / cal.std, -Z_MAX, Z_MAX)
+        z = np.clip((stats - cal.mean) / cal.scale, -Z_MAX, Z_MAX)
         delta = 0.0 if self._prev_z is None else float(z[0] - self._prev_z)
         self._prev_z = float(z[0])
         quantile = float(np.searchsorted(cal.sorted_mean, stats[0], side="right")) / len(
@@ -321,9 +329,11 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             obs = self._observe(new, self._t)
         self._history.append((float(s.intensity[t]), float(out.stats[0]), k > 0))
         info = dict(zip(METRIC_NAMES, (float(v) for v in m), strict=True))
+        self.last_wall_ms = wall_ms + (time.perf_counter() - t0) * 1000.0
+        if self.cost == "measured":
+            info["wall_ms"] = wall_ms  # the network time of this frame, which is charged
         info.update(
             cost_ms=cost_ms,
-            wall_ms=wall_ms + (time.perf_counter() - t0) * 1000.0,
             reward_vector=np.array([-abs_rel, -cost_ms]),
             k=k,
             keyframe=k > 0,

@@ -144,7 +144,7 @@ class Quantile(BasePolicy):
         super().reset(env, seed)
         self._a = _action_of(env, self.k)
         cal = env.unwrapped.source.calibration
-        self._tau_z = (cal.tau(self.q) - cal.mean[0]) / cal.std[0]
+        self._tau_z = (cal.tau(self.q) - cal.mean[0]) / cal.scale[0]
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
         return self._a if obs[_MEAN_Z] > self._tau_z else 0

@@ -48,6 +48,7 @@ def rollout(env: gym.Env, policy: Policy, stream_seed: int, seed: int = 0) -> pd
         row = {"action": action, "reward": reward}
         row.update(zip(OBS_NAMES, (float(v) for v in obs), strict=True))
         row.update({c: info[c] for c in TRACE_COLUMNS if c in info})
+        row["wall_ms"] = float(getattr(env.unwrapped, "last_wall_ms", np.nan))
         rows.append(row)
         obs, done = next_obs, terminated or truncated
     return pd.DataFrame(rows, columns=list(TRACE_COLUMNS))

@@ -15,6 +15,9 @@ import torch
 from ut3_gym.model.inference import STAT_NAMES, frame_masks, infer, to_tensor
 from ut3_gym.model.network import UT3Net
 
+STD_FLOOR = 0.05
+"""[nats] Smallest denominator of an entropy z-score."""
+
 
 @dataclass(frozen=True)
 class Calibration:
@@ -27,9 +30,16 @@ class Calibration:
     sorted_mean: np.ndarray
     """[N] sorted frame mean entropies S_val [nats] (N validation frames)."""
 
+    @property
+    def scale(self) -> np.ndarray:
+        """[3] z-score denominators: the std, floored at :data:`STD_FLOOR` so that a nearly
+        constant statistic (the p90 varies by ~0.01 nats on Clear) does not turn float noise
+        into large observation changes."""
+        return np.maximum(self.std, STD_FLOOR)
+
     def zscore(self, stats: np.ndarray) -> np.ndarray:
         """Raw statistics [..., 3] → z-scores against the source distribution."""
-        return ((stats - self.mean) / self.std).astype(np.float32)
+        return ((stats - self.mean) / self.scale).astype(np.float32)
 
     def quantile_of(self, entropy_mean: np.ndarray | float) -> np.ndarray:
         """Empirical CDF of S_val at ``entropy_mean``: the fraction of source frames below it."""

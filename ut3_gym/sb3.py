@@ -76,11 +76,11 @@ class SchedulerConfig:
     """``ppo`` or ``dqn``."""
     timesteps: int = 300_000
     seed: int = 0
-    train_streams: int = 8
+    train_streams: int = 5
     """Train streams per task (the first seeds of each task's train split)."""
-    val_streams: int = 2
+    val_streams: int = 1
     """Val streams per task."""
-    length: int = 30
+    length: int = 20
     """[frames] Length of training and validation streams (tables are O(T²))."""
     n_envs: int = 4
     gamma: float = 0.97

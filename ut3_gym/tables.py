@@ -261,12 +261,14 @@ def compute_table(
     ttt: TTTConfig,
     batch: int = 50,
     progress: bool = False,
+    keyframes: list[int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Every cell of one stream: (cells [n_rows, 10] float32, adapt_ms [T, |K|]).
 
     For each keyframe j one run of max(k) steps yields every k (exact prefixes); each adapted
     state is then evaluated on frames j..T−1 in batches (BatchNorm in eval mode, so batching
-    does not change the values).
+    does not change the values). ``keyframes`` restricts the (j, k) blocks computed (the rest
+    stay zero): a cheap spot check of a shipped table.
     """
     stream = make_stream(spec, seed, length)
     ks = tuple(spec.env.ks)
@@ -290,7 +292,11 @@ def compute_table(
     engine.load(engine.source_state)
     cells[:T] = evaluate(0)
     for j in tqdm(
-        range(T), desc=f"{spec.name}-{seed}", unit="keyframe", disable=not progress, leave=False
+        range(T) if keyframes is None else keyframes,
+        desc=f"{spec.name}-{seed}",
+        unit="keyframe",
+        disable=not progress,
+        leave=False,
     ):
         results = engine.adapt_many(frame_from_stream(stream, j), ks)
         for i, k in enumerate(ks):

@@ -16,8 +16,6 @@ parameters, on this project's 2-core Xeon (Sapphire Rapids, torch 2.13 CPU,
 
 The host is shared, so single runs occasionally come out 20–200 % slower. Measured with::
 
-Measured with::
-
     import time
 
     import torch

@@ -1,0 +1,65 @@
+"""Shipped artifacts: each has a manifest, and a small part of it is regenerated and compared."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from ut3_gym.model.checkpoint import load_checkpoint
+from ut3_gym.tables import SHIPPED_TABLES, compute_table, load_table, row_of, table_key
+from ut3_gym.tasks import POLICIES_DIR, get_task, tasks
+from ut3_gym.ttt import TTTConfig
+
+
+def _shipped() -> list:
+    return sorted(SHIPPED_TABLES.glob("*/*.npy"))
+
+
+def test_every_task_ships_its_test_tables() -> None:
+    source = load_checkpoint()
+    for name in tasks():
+        spec = get_task(name)
+        for seed in spec.seeds.test:
+            key = table_key(
+                spec, seed, spec.length, source, TTTConfig(objective=spec.env.objective)
+            )
+            load_table(SHIPPED_TABLES / key.filename(), expected=key)  # raises if stale
+    total = sum(p.stat().st_size for p in SHIPPED_TABLES.glob("*/*.npy"))
+    assert total <= 40 * 2**20
+
+
+def test_a_shipped_table_regenerates() -> None:
+    """Recompute the source rows and the last keyframe's block of one table and compare."""
+    path = _shipped()[0]
+    table = load_table(path)
+    spec = get_task(table.key.task)
+    T, nk = table.T, len(table.key.ks)
+    j = T - 2
+    cells, _ = compute_table(
+        spec,
+        table.key.seed,
+        T,
+        load_checkpoint(),
+        TTTConfig(objective=spec.env.objective),
+        keyframes=[j],
+    )
+    np.testing.assert_allclose(cells[:T], table.data[:T], atol=1e-5, rtol=1e-5)
+    rows = slice(row_of(T, nk, j, 0, j), row_of(T, nk, j, nk - 1, T - 1) + 1)
+    np.testing.assert_allclose(cells[rows], table.data[rows], atol=1e-5, rtol=1e-5)
+
+
+def test_learned_scheduler_matches_its_manifest() -> None:
+    manifest_path = POLICIES_DIR / "sb3_ppo.json"
+    if not manifest_path.is_file():
+        pytest.fail("policies/sb3_ppo.json is missing; rebuild with `ut3-gym train-scheduler`")
+    manifest = json.loads(manifest_path.read_text())
+    data = (POLICIES_DIR / manifest["file"]).read_bytes()
+    assert hashlib.sha256(data).hexdigest() == manifest["sha256"]
+    assert manifest["config"]["algo"] == "ppo"
+    test_seeds = {s for t in tasks() for s in get_task(t).seeds.test}
+    seen = {s for seeds in manifest["train_seeds"].values() for s in seeds}
+    seen |= {s for seeds in manifest["val_seeds"].values() for s in seeds}
+    assert not seen & test_seeds  # it never saw a test stream

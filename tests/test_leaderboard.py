@@ -1,0 +1,49 @@
+"""The leaderboard on the shipped tables: the oracle bounds every baseline on every stream,
+scores are normalized, and the board, results and plots are written."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from ut3_gym.leaderboard import evaluate, load_entries, run_leaderboard
+
+
+@pytest.fixture(scope="module")
+def entries() -> list:
+    keep = {"never", "oracle", "always", "random", "uniform", "ut3-quantile", "shallow"}
+    return [e for e in load_entries() if e.name in keep]
+
+
+def test_oracle_bounds_every_baseline_on_every_stream(entries: list) -> None:
+    episodes, _ = evaluate(entries, ["Night", "Clear"], progress=False)
+    best = episodes[episodes.entry == "oracle"].set_index(["task", "stream_seed"])["return"]
+    for _, row in episodes.iterrows():
+        assert row["return"] <= best[(row["task"], row["stream_seed"])] + 1e-9, row.to_dict()
+    never = episodes[episodes.entry == "never"]["score"]
+    assert (never.abs() < 1e-12).all()
+    assert (episodes[episodes.entry == "oracle"]["score"] == 1.0).all()
+
+
+def test_board_is_written(entries: list, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    policies = tmp_path / "policies"
+    policies.mkdir()
+    for e in entries:
+        if e.name in ("never", "oracle", "ut3-quantile"):
+            (policies / Path(e.path).name).write_text(Path(e.path).read_text())
+    table = run_leaderboard(
+        out_dir=tmp_path,
+        policies_dir=policies,
+        task_names=["Foggy"],
+        progress=False,
+        timeline=("Foggy", 1),
+    )
+    for name in ("LEADERBOARD.md", "results.csv", "pareto.png", "timeline.png"):
+        assert (tmp_path / name).is_file(), name
+    results = pd.read_csv(tmp_path / "results.csv")
+    assert {"score_lo", "score_hi", "abs_rel_lo", "ms_per_frame"} <= set(results.columns)
+    assert set(table["task"]) == {"Foggy", "overall"}
+    board = (tmp_path / "LEADERBOARD.md").read_text()
+    assert "| bound | oracle |" in board and "ut3-quantile" in board

@@ -160,3 +160,26 @@ def bench_env_live(task: str = "Night", length: int = 20, threads: int = 2) -> t
     env_ms = time_ms(run_env, repeats=3) / length
     raw_ms = time_ms(run_raw, repeats=3) / length
     return env_ms, raw_ms
+
+
+def bench_oracle(task: str = "Night") -> tuple[float, float]:
+    """[ms] to solve the oracle on one shipped test table, and the numpy reference."""
+    from ut3_gym import oracle
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.profile import load_profile
+    from ut3_gym.tables import SHIPPED_TABLES, load_table, table_key
+    from ut3_gym.tasks import get_task
+    from ut3_gym.ttt import TTTConfig
+
+    spec = get_task(task)
+    key = table_key(
+        spec,
+        spec.seeds.test[0],
+        spec.length,
+        source_model(),
+        TTTConfig(objective=spec.env.objective),
+    )
+    table = load_table(SHIPPED_TABLES / key.filename())
+    profile = load_profile(spec.env.profile)
+    ms = time_ms(lambda: oracle.solve(table, spec.env.lam, profile, spec.env.objective), repeats=5)
+    return ms, reference_numpy_ms()

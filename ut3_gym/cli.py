@@ -50,6 +50,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             f"table-backend env: {ours:,.0f} steps/s on one core; CartPole-v1 stepped the same "
             f"way: {cart:,.0f} steps/s (ratio {ours / cart:.3f})"
         )
+        ms, ref = bench.bench_oracle(task=args.task)
+        print(
+            f"oracle: {ms:.1f} ms per stream (reference workload {ref:.2f} ms, "
+            f"ratio {ms / ref:.2f})"
+        )
         env_ms, raw_ms = bench.bench_env_live(task=args.task)
         print(
             f"live env: {env_ms:.2f} ms/step; the same network operations called directly: "
@@ -164,6 +169,7 @@ def _cmd_tabulate(args: argparse.Namespace) -> int:
         workers=args.workers,
         checkpoint=args.checkpoint,
         precision=args.precision,
+        threads=args.threads,
     )
     print(f"{len(paths)} tables for {args.task}: {sorted({str(p.parent) for p in paths})}")
     return 0
@@ -267,6 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--precision", choices=["float32", "float16"], default="float32")
+    p.add_argument("--threads", type=int, default=None, help="torch threads per worker")
     p.set_defaults(func=_cmd_tabulate)
 
     p = sub.add_parser("leaderboard", help="rank every entry in policies/ on every task")

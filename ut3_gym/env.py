@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import inspect
 import time
 from typing import Any
@@ -187,6 +188,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self.ks = tuple(env.ks)
         self.action_meanings = ("skip", *(f"ttt-{k}" for k in self.ks), "reset")
         self.action_space = spaces.Discrete(len(self.action_meanings))
+        self._n_actions = len(self.action_meanings)
         lo = np.array([-Z_MAX] * 3 + [0.0, -2 * Z_MAX, 0.0, 0.0, 0.0], np.float32)
         hi = np.array([Z_MAX] * 3 + [1.0, 2 * Z_MAX, 1.0, 1.0, 1.0], np.float32)
         self.observation_space = spaces.Box(lo, hi, dtype=np.float32)
@@ -197,6 +199,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self._t = 0
         self._label: Label = None
         self._history: list[tuple[float, float, bool]] = []
+        self._zcal: tuple | None = None
         self.last_wall_ms = 0.0
         """[ms] measured wall-clock of the last step (network work and bookkeeping)."""
 
@@ -239,6 +242,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         else:
             stream_seed = int(self.seeds[int(self.np_random.integers(len(self.seeds)))])
         self._stream = make_stream(self.spec_task, stream_seed, self.length)
+        self._T = len(self._stream)
+        self._intensity = self._stream.intensity.tolist()
         self._backend = self._choose_backend(stream_seed)
         self._backend.begin(self._stream)
         self._t = 0
@@ -255,40 +260,33 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         }
 
     def _observe(self, label: Label, t: int) -> np.ndarray:
+        # Plain Python floats: a table-backend step must cost microseconds.
         assert self._backend is not None
-        stats = self._backend.outcome(label, t).stats
-        cal = self.source_calibration
-        z = np.clip((stats - cal.mean) / cal.scale, -Z_MAX, Z_MAX)
-        delta = 0.0 if self._prev_z is None else float(z[0] - self._prev_z)
-        self._prev_z = float(z[0])
-        quantile = float(np.searchsorted(cal.sorted_mean, stats[0], side="right")) / len(
-            cal.sorted_mean
-        )
+        s0, s1, s2 = self._backend.outcome(label, t).stats.tolist()
+        if self._zcal is None:
+            cal = self.source.calibration
+            self._zcal = (*cal.mean.tolist(), *cal.scale.tolist(), cal.sorted_mean.tolist())
+        m0, m1, m2, c0, c1, c2, sorted_mean = self._zcal
+        z0 = min(max((s0 - m0) / c0, -Z_MAX), Z_MAX)
+        z1 = min(max((s1 - m1) / c1, -Z_MAX), Z_MAX)
+        z2 = min(max((s2 - m2) / c2, -Z_MAX), Z_MAX)
+        delta = 0.0 if self._prev_z is None else z0 - self._prev_z
+        self._prev_z = z0
+        quantile = bisect.bisect_right(sorted_mean, s0) / len(sorted_mean)
+        since = min(self._since, SINCE_CAP) / SINCE_CAP
+        adapted = 0.0 if label is None else 1.0
         return np.array(
-            [
-                z[0],
-                z[1],
-                z[2],
-                quantile,
-                delta,
-                min(self._since, SINCE_CAP) / SINCE_CAP,
-                self._k / self.ks[-1],
-                0.0 if label is None else 1.0,
-            ],
-            dtype=np.float32,
+            [z0, z1, z2, quantile, delta, since, self._k / self.ks[-1], adapted], dtype=np.float32
         )
-
-    @property
-    def source_calibration(self):
-        return self.source.calibration
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._stream is None or self._backend is None:
             raise RuntimeError("call reset() before step()")
-        if self._t >= len(self._stream):
+        T = self._T
+        if self._t >= T:
             raise RuntimeError("the episode has ended; call reset()")
         a = int(action)
-        if not 0 <= a < self.action_space.n or a != action:
+        if not 0 <= a < self._n_actions or a != action:
             raise ValueError(
                 f"action must be an integer in [0, {self.action_space.n - 1}], got {action!r}"
             )
@@ -297,7 +295,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         k = 0
         if a == 0:
             new = label
-        elif a == len(self.ks) + 1:
+        elif a == self._n_actions - 1:
             new = None
         else:
             k = self.ks[a - 1]
@@ -309,9 +307,9 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             cost_ms = self.profile.step_cost_ms(self.objective, t, changed, k)
         else:
             cost_ms = wall_ms
-        m = out.metrics
-        valid = not np.isnan(m[0])
-        abs_rel = float(m[0]) if valid else 0.0
+        m = out.metrics.tolist()
+        valid = m[0] == m[0]  # NaN when the frame has no valid ground truth
+        abs_rel = m[0] if valid else 0.0
         reward = -abs_rel - self.lam * cost_ms
         if k:
             self._since, self._k = 0, k
@@ -321,14 +319,11 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
                 self._k = 0
         self._label = new
         self._t = t + 1
-        terminated = self._t >= len(self._stream)
-        s = self._stream
-        if terminated:
-            obs = np.zeros(self.observation_space.shape, np.float32)
-        else:
-            obs = self._observe(new, self._t)
-        self._history.append((float(s.intensity[t]), float(out.stats[0]), k > 0))
-        info = dict(zip(METRIC_NAMES, (float(v) for v in m), strict=True))
+        terminated = self._t >= T
+        intensity = self._intensity[t]
+        obs = np.zeros(len(OBS_NAMES), np.float32) if terminated else self._observe(new, self._t)
+        self._history.append((intensity, out.stats[0].item(), k > 0))
+        info: dict[str, Any] = dict(zip(METRIC_NAMES, m, strict=True))
         self.last_wall_ms = wall_ms + (time.perf_counter() - t0) * 1000.0
         if self.cost == "measured":
             info["wall_ms"] = wall_ms  # the network time of this frame, which is charged
@@ -338,10 +333,10 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             k=k,
             keyframe=k > 0,
             valid=valid,
-            intensity=float(s.intensity[t]),
-            kind=s.kind[t],
+            intensity=intensity,
+            kind=self._stream.kind[t],
             frame=t,
-            stream_seed=s.seed,
+            stream_seed=self._stream.seed,
         )
         return obs, float(reward), terminated, False, info
 

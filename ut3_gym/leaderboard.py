@@ -122,7 +122,6 @@ def _trace_key(job: Job, env: gym.Env) -> str:
             "stream_seed": job.stream_seed,
             "seed": job.seed,
             "length": u.length,
-            "lam": u.lam,
             "init": u.init,
             "checkpoint": u.source.sha256,
             "ttt": u.ttt_config.digest(),
@@ -149,7 +148,12 @@ def run_job(job: Job, cache_dir: str | None = None) -> pd.DataFrame:
         if path.is_file() and path.with_suffix(".json").is_file():
             manifest = json.loads(path.with_suffix(".json").read_text())
             if manifest.get("sha256") == hashlib.sha256(path.read_bytes()).hexdigest():
-                return pd.read_csv(path)
+                trace = pd.read_csv(path)
+                # Outcomes do not depend on λ; the reward is re-weighted with the task's λ.
+                trace["reward"] = (
+                    -trace["abs_rel"].fillna(0.0) - env.unwrapped.lam * trace["cost_ms"]
+                )
+                return trace
     trace = rollout(env, policy, job.stream_seed, seed=job.seed)
     env.close()
     if path is not None:

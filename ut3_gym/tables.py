@@ -140,12 +140,33 @@ class Table:
         return self.data
 
 
+_OPENED: dict[tuple[str, int, int], Table] = {}
+
+
 def load_table(path: Path, expected: TableKey | None = None) -> Table:
     """Open a table read-only (memory-mapped) after checking its manifest and checksum.
+
+    A table is verified once per process and file version (path, size, mtime).
 
     Raises:
         TableError: naming the file and the command that rebuilds it.
     """
+    try:
+        st = path.stat()
+        memo = (str(path), st.st_size, st.st_mtime_ns)
+    except OSError:
+        memo = None
+    if memo is not None and memo in _OPENED:
+        table = _OPENED[memo]
+        if expected is None or table.key == expected:
+            return table
+    table = _load_table(path, expected)
+    if memo is not None:
+        _OPENED[memo] = table
+    return table
+
+
+def _load_table(path: Path, expected: TableKey | None) -> Table:
     mpath = path.with_suffix(".json")
     try:
         manifest = json.loads(mpath.read_text())
@@ -213,7 +234,7 @@ class TableBackend:
         self._T = table.T
         self._nk = len(table.key.ks)
         self._kindex = {k: i for i, k in enumerate(table.key.ks)}
-        self._data = table.data
+        self._data = np.asarray(table.data)  # a plain view of the read-only map: fast rows
         self._live: LiveBackend | None = None
         self._stream = None
 
@@ -231,7 +252,7 @@ class TableBackend:
             T = self._T
             r = T + self._nk * (j * T - j * (j - 1) // 2) + self._kindex[k] * (T - j) + (t - j)
         row = self._data[r]
-        return Outcome(metrics=row[:7].astype(np.float64), stats=row[7:].astype(np.float64))
+        return Outcome(metrics=row[:7], stats=row[7:])
 
     def adapt(self, label: Label, t: int, k: int) -> Label:
         return (t, k)
@@ -371,13 +392,14 @@ def tabulate(
     checkpoint: str | None = None,
     precision: str = "float32",
     progress: bool = True,
+    threads: int | None = None,
 ) -> list[Path]:
     """Tabulate ``seeds`` of ``task``; streams whose valid table exists are skipped (resume).
 
     Args:
         engine: ``local`` (process pool) or ``ray`` (``pip install "ut3-gym[ray]"``).
         workers: parallel streams (default: as many as cores, up to the number of streams);
-            torch threads per worker = cores // workers.
+            torch threads per worker = ``threads`` or cores // workers.
         precision: ``float32`` (exact replay) or ``float16`` (half the size).
     """
     spec = get_task(task)
@@ -402,7 +424,7 @@ def tabulate(
         return done
     cores = os.cpu_count() or 1
     workers = max(1, min(workers or cores, len(todo)))
-    threads = max(1, cores // workers)
+    threads = threads or max(1, cores // workers)
     args = [(task, s, length, str(out), checkpoint, precision, threads) for s in todo]
     bar = tqdm(total=len(todo), desc=f"tabulate {task}", unit="stream", disable=not progress)
     if engine == "ray":

@@ -110,12 +110,20 @@ class TaskSpec:
     def stream_digest(self) -> str:
         """A hash of what a stream's frames depend on (shift, schedule, resolution), so that
         editing λ, seeds or the default length keeps cached streams and tables valid."""
-        d = {
-            k: v
-            for k, v in asdict(self).items()
-            if k not in ("seeds", "env", "length", "description")
-        }
-        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+        return _stream_digest(self)
+
+
+@cache
+def _stream_digest(spec: TaskSpec) -> str:
+    d = {
+        "name": spec.name,
+        "shift": spec.shift,
+        "schedule": asdict(spec.schedule),
+        "mixed_kinds": list(spec.mixed_kinds),
+        "height": spec.height,
+        "width": spec.width,
+    }
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:

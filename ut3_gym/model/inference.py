@@ -44,7 +44,10 @@ def to_tensor(rgb: np.ndarray) -> Tensor:
     """uint8 frames [B, H, W, 3] (or one [H, W, 3]) → float [B, 3, H, W] in [0, 1]."""
     if rgb.ndim == 3:
         rgb = rgb[None]
-    return torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float().div_(255.0)
+    arr = np.ascontiguousarray(rgb)
+    if not arr.flags.writeable:  # shared read-only stream arrays: torch wants its own buffer
+        arr = arr.copy()
+    return torch.from_numpy(arr).permute(0, 3, 1, 2).float().div_(255.0)
 
 
 class Inference(NamedTuple):

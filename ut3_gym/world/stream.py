@@ -13,6 +13,7 @@ import hashlib
 import os
 import tempfile
 import zlib
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -186,6 +187,10 @@ def cache_dir() -> Path:
 
 
 _ARRAYS = ("rgb", "depth", "valid", "poses", "K", "intensity")
+_MEMO: OrderedDict[str, Stream] = OrderedDict()
+"""Streams already loaded in this process (episodes replay streams; loading and hashing a
+cached stream costs milliseconds, a table-backend step microseconds)."""
+_MEMO_SIZE = 32
 
 
 def _checksum(arrays: dict[str, np.ndarray], kind: tuple[str, ...]) -> str:
@@ -269,8 +274,18 @@ def make_stream(
     if not use_cache:
         return render_stream(spec, seed, length)
     path = _cache_path(spec, seed, length)
+    memo_key = str(path)
+    stream = _MEMO.get(memo_key)
+    if stream is not None:
+        _MEMO.move_to_end(memo_key)
+        return stream
     stream = _load(path, spec, seed)
     if stream is None:
         stream = render_stream(spec, seed, length)
         _save(path, stream)
+    for name in _ARRAYS:  # shared between callers: read-only
+        getattr(stream, name).setflags(write=False)
+    _MEMO[memo_key] = stream
+    while len(_MEMO) > _MEMO_SIZE:
+        _MEMO.popitem(last=False)
     return stream

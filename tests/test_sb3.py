@@ -1,0 +1,48 @@
+"""The learned scheduler: a tiny training run is reproducible and produces a usable entry."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ut3_gym.policies import make_policy
+from ut3_gym.sb3 import SchedulerConfig, TaskMixEnv, train_scheduler
+
+TINY = SchedulerConfig(timesteps=256, train_streams=1, val_streams=1, length=4, n_envs=2)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
+    d = tmp_path_factory.mktemp("sb3")
+    a = train_scheduler(TINY, out=d / "a.zip", progress=False)
+    train_scheduler(TINY, out=d / "b.zip", progress=False)
+    return d / "a.zip", d / "b.zip", a
+
+
+def test_tiny_training_is_reproducible(runs: tuple[Path, Path, dict]) -> None:
+    a, b, _ = runs
+    pa = make_policy("sb3", path=str(a))._model.policy.state_dict()
+    pb = make_policy("sb3", path=str(b))._model.policy.state_dict()
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)
+
+
+def test_entry_and_manifest_are_written(runs: tuple[Path, Path, dict]) -> None:
+    a, _, manifest = runs
+    assert a.with_suffix(".toml").is_file() and a.with_suffix(".json").is_file()
+    scores = manifest["validation_normalized_score"]["learned"]
+    assert set(scores) >= {"Night", "Clear", "overall"}
+    assert all(np.isfinite(v) for v in scores.values())
+    policy = make_policy("sb3", path=str(a))
+    assert policy.act(np.zeros(8, np.float32), {"frame": 0}) in range(7)
+
+
+def test_task_mix_env_visits_every_task() -> None:
+    env = TaskMixEnv({"Clear": [100], "Night": [100]}, length=4, tables_dir=None, backend="live")
+    seen = set()
+    for seed in range(8):
+        env.reset(seed=seed)
+        seen.add(env._cur.spec_task.name)
+    assert seen == {"Clear", "Night"}

@@ -28,6 +28,11 @@ GRID = [
     {"lr": 1e-4, "bn_momentum": 1.0},
     {"lr": 1e-3, "bn_momentum": 0.3, "params": "norm"},
 ]
+FINE = [  # the second, low-learning-rate sweep (--fine: every 8th frame, k = 1, 4, 16)
+    {"lr": 3e-5, "bn_momentum": 0.3},
+    {"lr": 3e-5, "bn_momentum": 0.1},
+    {"lr": 1e-5, "bn_momentum": 0.3},
+]
 
 
 def main() -> None:
@@ -36,11 +41,15 @@ def main() -> None:
     ap.add_argument("--tasks", default="Night,Foggy,Rainy,Clear")
     ap.add_argument("--every", type=int, default=4)
     ap.add_argument("--out", default="runs/ttt_sweep.csv")
+    ap.add_argument("--fine", action="store_true", help="the low-lr grid, k = 1, 4, 16")
     args = ap.parse_args()
+    grid, ks = (FINE, [0, 1, 4, 16]) if args.fine else (GRID, [0, 16])
+    if args.fine:
+        args.every = 8
     torch.set_num_threads(2)
     source = load_checkpoint()
     rows = []
-    for params in GRID:
+    for params in grid:
         cfg = replace(TTTConfig(), **params)
         for task in args.tasks.split(","):
             t = ttt_curve(
@@ -48,12 +57,12 @@ def main() -> None:
                 task,
                 seeds=[args.seed],
                 objectives=[cfg.objective],
-                ks=[0, 16],
+                ks=ks,
                 config=cfg,
                 every=args.every,
                 progress=False,
             )
-            src, ttt = t[t.k == 0].iloc[0], t[t.k == 16].iloc[0]
+            src, ttt = t[t.k == 0].iloc[0], t[t.k == ks[-1]].iloc[0]
             rows.append(
                 {
                     "lr": cfg.lr,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -101,13 +102,13 @@ def bench_env_table(task: str = "Night", stream_seed: int | None = None) -> tupl
 
     torch.set_num_threads(1)
     spec_seed = stream_seed if stream_seed is not None else _first_test_seed(task)
-    env = gym.make(env_id(task), split="test", backend="table").unwrapped
+    env: Any = gym.make(env_id(task), split="test", backend="table").unwrapped
     env.reset(options={"stream_seed": spec_seed})
     seeds = [spec_seed]
     env.seeds = tuple(seeds)  # every reset replays the tabulated stream
     rng = np.random.default_rng(0)
     ours = _steps_per_s(env, rng.integers(0, env.action_space.n, 4096))
-    cart = gym.make("CartPole-v1").unwrapped
+    cart: Any = gym.make("CartPole-v1").unwrapped
     ref = _steps_per_s(cart, rng.integers(0, 2, 4096))
     return ours, ref
 
@@ -131,7 +132,7 @@ def bench_env_live(task: str = "Night", length: int = 20, threads: int = 2) -> t
     torch.set_num_threads(threads)
     seed = _first_test_seed(task)
     actions = [(0, 1, 0, 3, 0, 0, 5, 0, 6, 2)[t % 10] for t in range(length)]
-    env = gym.make(env_id(task), length=length, backend="live").unwrapped
+    env: Any = gym.make(env_id(task), length=length, backend="live").unwrapped
     stream = make_stream(task, seed, length)
 
     def run_env() -> None:

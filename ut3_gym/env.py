@@ -288,7 +288,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         a = int(action)
         if not 0 <= a < self._n_actions or a != action:
             raise ValueError(
-                f"action must be an integer in [0, {self.action_space.n - 1}], got {action!r}"
+                f"action must be an integer in [0, {self._n_actions - 1}], got {action!r}"
             )
         t0 = time.perf_counter()
         backend, t, label = self._backend, self._t, self._label

@@ -112,7 +112,7 @@ def _env_for(policy: Any, task: str) -> gym.Env:
 
 
 def _trace_key(job: Job, env: gym.Env) -> str:
-    u = env.unwrapped
+    u: Any = env.unwrapped
     blob = json.dumps(
         {
             "policy": job.policy,
@@ -138,9 +138,8 @@ def run_job(job: Job, cache_dir: str | None = None) -> pd.DataFrame:
     env = _env_for(policy, job.task)
     from ut3_gym.tables import find_table
 
-    uses_table = (
-        env.unwrapped.init == "scratch" and find_table(env.unwrapped, job.stream_seed) is not None
-    )
+    u: Any = env.unwrapped
+    uses_table = u.init == "scratch" and find_table(u, job.stream_seed) is not None
     cache = Path(cache_dir) if cache_dir else TRACE_CACHE
     path = None
     if not uses_table:
@@ -150,9 +149,7 @@ def run_job(job: Job, cache_dir: str | None = None) -> pd.DataFrame:
             if manifest.get("sha256") == hashlib.sha256(path.read_bytes()).hexdigest():
                 trace = pd.read_csv(path)
                 # Outcomes do not depend on λ; the reward is re-weighted with the task's λ.
-                trace["reward"] = (
-                    -trace["abs_rel"].fillna(0.0) - env.unwrapped.lam * trace["cost_ms"]
-                )
+                trace["reward"] = -trace["abs_rel"].fillna(0.0) - u.lam * trace["cost_ms"]
                 return trace
     trace = rollout(env, policy, job.stream_seed, seed=job.seed)
     env.close()

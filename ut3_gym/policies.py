@@ -19,8 +19,13 @@ from ut3_gym.env import OBS_NAMES
 _MEAN_Z = OBS_NAMES.index("entropy_mean_z")
 
 
+def _u(env: gym.Env) -> Any:
+    """The unwrapped :class:`~ut3_gym.env.UT3StreamEnv` (typed loosely: wrappers hide it)."""
+    return env.unwrapped
+
+
 def _action_of(env: gym.Env, k: int) -> int:
-    ks = env.unwrapped.ks
+    ks = _u(env).ks
     if k not in ks:
         raise ValueError(f"k={k} is not in the env's k-set {ks}")
     return 1 + ks.index(k)
@@ -115,7 +120,7 @@ class Uniform(BasePolicy):
 
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
         super().reset(env, seed)
-        if env.unwrapped.init != self.init:
+        if _u(env).init != self.init:
             raise ValueError(
                 f"uniform(init={self.init!r}) needs an env with ttt_init={self.init!r}"
             )
@@ -143,7 +148,7 @@ class Quantile(BasePolicy):
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
         super().reset(env, seed)
         self._a = _action_of(env, self.k)
-        cal = env.unwrapped.source.calibration
+        cal = _u(env).source.calibration
         self._tau_z = (cal.tau(self.q) - cal.mean[0]) / cal.scale[0]
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
@@ -160,7 +165,7 @@ class Oracle(BasePolicy):
         from ut3_gym import oracle
         from ut3_gym.tables import TableBackend, TableError
 
-        u = env.unwrapped
+        u = _u(env)
         backend = u._backend
         if not isinstance(backend, TableBackend):
             raise TableError(
@@ -193,7 +198,7 @@ class SB3(BasePolicy):
         self.path, self.algo = str(path), algo
         import stable_baselines3 as sb3
 
-        cls = {"ppo": sb3.PPO, "dqn": sb3.DQN}.get(algo)
+        cls: Any = {"ppo": sb3.PPO, "dqn": sb3.DQN}.get(algo)
         if cls is None:
             raise ValueError(f"unknown algo {algo!r}; valid: 'ppo', 'dqn'")
         self._model = cls.load(str(p), device="cpu")

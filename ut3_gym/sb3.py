@@ -74,7 +74,7 @@ class SchedulerConfig:
 
     algo: str = "ppo"
     """``ppo`` or ``dqn``."""
-    timesteps: int = 300_000
+    timesteps: int = 150_000
     seed: int = 0
     train_streams: int = 5
     """Train streams per task (the first seeds of each task's train split)."""
@@ -136,6 +136,7 @@ def train_scheduler(
     venv = make_vec_env(
         lambda: TaskMixEnv(train, cfg.length, tables_dir), n_envs=cfg.n_envs, seed=cfg.seed
     )
+    model: Any
     if cfg.algo == "ppo":
         model = sb3.PPO(
             "MlpPolicy",

@@ -236,7 +236,7 @@ class TableBackend:
         self._kindex = {k: i for i, k in enumerate(table.key.ks)}
         self._data = np.asarray(table.data)  # a plain view of the read-only map: fast rows
         self._live: LiveBackend | None = None
-        self._stream = None
+        self._stream: Any = None
 
     def begin(self, stream) -> None:
         if stream.seed != self.table.key.seed or len(stream) != self._T:

@@ -10,6 +10,7 @@ below the horizon meets the road at z = f_y·h / (v − c_y). Depth is the camer
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -76,9 +77,9 @@ class Render:
         return (img * haze + sky * (1.0 - haze)).astype(np.float32)
 
 
-def _hash(*ints: np.ndarray) -> np.ndarray:
+def _hash(*ints: Any) -> Any:
     """Deterministic per-cell noise in [0, 1) from integer lattice coordinates."""
-    h = np.uint32(2166136261)
+    h: Any = np.uint32(2166136261)
     for k, i in enumerate(ints):
         h = (
             h ^ (np.asarray(i).astype(np.int64).astype(np.uint32) * np.uint32(0x9E3779B1 + 2 * k))

@@ -230,8 +230,8 @@ def rain(
         for u0, v0, r, drift in state.droplets[:count]:
             vc = (v0 + drift * frame) % (H + 2 * r) - r
             cv2.circle(mask, (round(u0), round(vc)), round(r), 1.0, -1, cv2.LINE_AA)
-        mask = cv2.GaussianBlur(mask, (0, 0), sigmaX=1.0)[..., None]
-        out = out * (1.0 - mask) + (blurred * 1.08) * mask
+        soft = cv2.GaussianBlur(mask, (0, 0), sigmaX=1.0)[..., None]
+        out = out * (1.0 - soft) + (blurred * 1.08) * soft
     return np.clip(out, 0.0, 1.0).astype(np.float32)
 
 

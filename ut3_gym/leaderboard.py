@@ -12,6 +12,7 @@ on the same stream.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import os
 import tempfile
@@ -111,11 +112,29 @@ def _env_for(policy: Any, task: str) -> gym.Env:
     return gym.make(env_id(task), split="test", **kwargs)
 
 
+def _policy_code(name: str) -> str:
+    """Hash of the policy class's source: a changed policy invalidates its cached traces."""
+    import inspect
+
+    from ut3_gym.policies import POLICIES
+
+    cls = POLICIES.get(name)
+    if cls is None:
+        module, _, attr = name.partition(":")
+        cls = getattr(importlib.import_module(module), attr)
+    try:
+        src = inspect.getsource(cls)
+    except (OSError, TypeError):
+        src = name
+    return hashlib.sha256(src.encode()).hexdigest()[:12]
+
+
 def _trace_key(job: Job, env: gym.Env) -> str:
     u: Any = env.unwrapped
     blob = json.dumps(
         {
             "policy": job.policy,
+            "policy_code": _policy_code(job.policy),
             "params": job.params,
             "task": u.spec_task.stream_digest(),
             "ks": list(u.ks),
@@ -272,10 +291,17 @@ def evaluate(
 
 
 def aggregate(episodes: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
-    """Per (entry, setting) and task (and ``overall``): means with 95 % bootstrap CIs."""
+    """Per (entry, setting) and task, and ``overall``: means with 95 % bootstrap CIs.
+
+    ``overall`` pools the *shifted* tasks (stratified by task). ``Clear`` is the control: its
+    oracle barely beats never (adaptation should not pay there), so its normalized score has a
+    near-zero denominator and is reported on its own row only.
+    """
+    shifted = {t for t in episodes["task"].unique() if get_task(t).shift != "none"}
     rows = []
     for (name, i), g in episodes.groupby(["entry", "setting"], sort=False):
-        for task, gt in [*g.groupby("task", sort=False), ("overall", g)]:
+        pooled = g[g["task"].isin(shifted)] if shifted else g
+        for task, gt in [*g.groupby("task", sort=False), ("overall", pooled)]:
             row: dict[str, Any] = {"entry": name, "setting": i, "task": task, "episodes": len(gt)}
             strata = gt["task"].to_numpy()
             for col in SUMMARY:
@@ -302,8 +328,11 @@ def write_board(entries: list[Entry], table: pd.DataFrame, out_dir: Path, wall_s
         f"shipped tables and trace cache in {wall_s:.0f} s. Each cell: mean over the task's test",
         "streams with a 95 % stratified-bootstrap CI. Score: (R − R_never) / (R_oracle − R_never)",
         "on the same stream (never = 0, oracle = 1); the oracle is clairvoyant (an upper bound,",
-        "not ranked). The setting shown per entry is its a-priori headline setting; every",
-        "setting is in `results.csv` and on the Pareto plot.",
+        "not ranked). `overall` pools the shifted tasks; on `Clear`, the control, the oracle",
+        "barely beats never, so its scores have a near-zero denominator (read its abs_rel and",
+        "TTT fraction instead). The setting shown per entry is its a-priori headline setting;",
+        "every setting is in `results.csv` and on the Pareto plot. Reward: −abs_rel − λ·cost_ms",
+        "with each task's λ (`envs/*.toml`) and the reference device profile.",
         "",
         "![Pareto fronts](pareto.png)",
         "",

@@ -125,9 +125,11 @@ class Uniform(BasePolicy):
                 f"uniform(init={self.init!r}) needs an env with ttt_init={self.init!r}"
             )
         self._a = _action_of(env, self.k)
+        self._t = 0  # the frame about to be predicted (act is called once per frame)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        return self._a if info["frame"] % self.n == 0 else 0
+        t, self._t = self._t, self._t + 1
+        return self._a if t % self.n == 0 else 0
 
 
 class Quantile(BasePolicy):
@@ -173,9 +175,11 @@ class Oracle(BasePolicy):
                 " with a table present)"
             )
         self._actions = oracle.solve(backend.table, u.lam, u.profile, u.objective).actions
+        self._t = 0
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        return int(self._actions[info["frame"]])
+        t, self._t = self._t, self._t + 1
+        return int(self._actions[t])
 
 
 class SB3(BasePolicy):

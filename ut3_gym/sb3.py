@@ -74,7 +74,7 @@ class SchedulerConfig:
 
     algo: str = "ppo"
     """``ppo`` or ``dqn``."""
-    timesteps: int = 150_000
+    timesteps: int = 500_000
     seed: int = 0
     train_streams: int = 5
     """Train streams per task (the first seeds of each task's train split)."""

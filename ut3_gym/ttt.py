@@ -226,7 +226,7 @@ class TTTEngine:
         use_mae = objective in ("mae", "photo+mae")
         if use_photo:
             prev = to_tensor(frame.prev_rgb)  # type: ignore[arg-type]
-            K = torch.from_numpy(np.asarray(frame.K, np.float32))[None]
+            K = torch.from_numpy(np.array(frame.K, np.float32))[None]  # a writable copy
             T = torch.from_numpy(np.asarray(frame.T_cur_to_prev, np.float32))[None]
         mc = self.model.config
         target = patch_normalize(x, mc.norm_patch) if mc.norm_pix else x

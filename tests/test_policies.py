@@ -53,7 +53,7 @@ def test_quantile_rule_thresholds_the_entropy(env) -> None:
     [("quantile", {"q": 2}), ("random", {"p": -1}), ("always", {"x": 1}), ("gibberish", {})],
 )
 def test_bad_parameters_raise(name: str, params: dict) -> None:
-    with pytest.raises(ValueError, match=name if name == "gibberish" else ""):
+    with pytest.raises(ValueError, match=name if name == "gibberish" else None):
         make_policy(name, **params)
 
 

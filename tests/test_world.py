@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -207,6 +208,6 @@ def test_task_spec_is_data(tmp_path: Path) -> None:
     path.write_text(text + "\nbogus = 1\n")
     with pytest.raises(ValueError, match="unknown keys"):
         parse_task(path)
-    path.write_text(text.replace("val = [7, 8, 9, 10]", "val = [1, 8]"))
+    path.write_text(re.sub(r"(?m)^val = .*$", "val = [1, 8]", text))  # 1 is a test seed
     with pytest.raises(ValueError, match="disjoint"):
         parse_task(path)

@@ -17,6 +17,7 @@ import numpy as np
 from ut3_gym.env import OBS_NAMES
 
 _MEAN_Z = OBS_NAMES.index("entropy_mean_z")
+_ADAPTED = OBS_NAMES.index("adapted")
 
 
 def _u(env: gym.Env) -> Any:
@@ -138,23 +139,35 @@ class Quantile(BasePolicy):
     The observation carries the mean entropy z-scored against the source; τ_q is z-scored the
     same way at reset, so the comparison is exact. The adapted weights are kept until the next
     keyframe (scratch init).
+
+    ``reset_below`` (a z-score, optional) adds a reset in the spirit of MADNet's: adapted
+    weights make the entropy *fall* on the frames after a keyframe — also when the shift has
+    passed and they no longer fit — so the one-sided rule alone never lets go of them. With
+    ``reset_below`` set, adapted weights whose frame entropy drops below it are reset.
     """
 
     name = "quantile"
 
-    def __init__(self, q: float = 0.95, k: int = 16) -> None:
+    def __init__(self, q: float = 0.95, k: int = 16, reset_below: float | None = None) -> None:
         if not 0.0 <= q <= 1.0:
             raise ValueError(f"q must lie in [0, 1], got {q}")
         self.q, self.k = float(q), int(k)
+        self.reset_below = None if reset_below is None else float(reset_below)
 
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
         super().reset(env, seed)
         self._a = _action_of(env, self.k)
         cal = _u(env).source.calibration
         self._tau_z = (cal.tau(self.q) - cal.mean[0]) / cal.scale[0]
+        self._reset = len(_u(env).ks) + 1
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        return self._a if obs[_MEAN_Z] > self._tau_z else 0
+        z = obs[_MEAN_Z]
+        if z > self._tau_z:
+            return self._a
+        if self.reset_below is not None and obs[_ADAPTED] > 0.5 and z < self.reset_below:
+            return self._reset
+        return 0
 
 
 class Oracle(BasePolicy):
@@ -222,7 +235,7 @@ def make_policy(name: str, **params: Any) -> Any:
     module is imported and runs as your code).
 
     >>> make_policy("quantile", q=0.9, k=8)
-    Quantile(q=0.9, k=8)
+    Quantile(q=0.9, k=8, reset_below=None)
     """
     if ":" in name:
         module, _, attr = name.partition(":")

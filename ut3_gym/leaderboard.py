@@ -390,8 +390,9 @@ def plot_pareto(entries: list[Entry], table: pd.DataFrame, out: Path) -> Path:
         ax.set_xlabel("ms per frame (device profile)", fontsize=8)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("abs_rel")
-    axes[0][-1].legend(fontsize=6, loc="best")
-    fig.tight_layout()
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     fig.savefig(out)
     plt.close(fig)
     return out

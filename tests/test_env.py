@@ -232,3 +232,15 @@ def test_measured_cost_charges_wall_clock() -> None:
     env.reset(seed=0)
     info = env.step(1)[4]
     assert info["cost_ms"] == info["wall_ms"] > 0
+
+
+def test_calibrated_profile_is_accepted(tmp_path: Path) -> None:
+    from ut3_gym.profile import measure_profile
+
+    profile = measure_profile(name="mine", repeats=1)
+    path = tmp_path / "mine.json"
+    path.write_text(profile.to_json())
+    env = gym.make("UT3Stream-Night-v0", length=3, backend="live", profile=str(path)).unwrapped
+    env.reset(seed=0)
+    assert env.profile.name == "mine"
+    assert env.step(0)[4]["cost_ms"] == pytest.approx(profile.ms_inference)

@@ -119,3 +119,12 @@ def test_row_packing_is_a_bijection() -> None:
     rows = [tables.row_of(T, nk, j, i, t) for j in range(T) for i in range(nk) for t in range(j, T)]
     assert sorted(rows) == list(range(T, tables.n_rows(T, nk)))
     assert ut3_gym  # the package registers the ids the tests make
+
+
+@pytest.mark.slow
+def test_ray_engine_equals_local(table_dir: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray")  # the optional extra: pip install "ut3-gym[ray]"
+    tables.tabulate("Foggy", [SEED], length=LENGTH, out_dir=tmp_path, engine="ray", progress=False)
+    a = tables.load_table(tmp_path / "Foggy" / f"{SEED}-{LENGTH}.npy").data
+    b = tables.load_table(table_dir / "Foggy" / f"{SEED}-{LENGTH}.npy").data
+    np.testing.assert_array_equal(a, b)

@@ -433,7 +433,11 @@ def tabulate(
         except ImportError as err:
             raise ValueError('engine "ray" needs Ray: pip install "ut3-gym[ray]"') from err
         if not ray.is_initialized():
-            ray.init(include_dashboard=False)
+            # An existing cluster via RAY_ADDRESS, else a local instance on loopback only.
+            if os.environ.get("RAY_ADDRESS"):
+                ray.init()
+            else:
+                ray.init(include_dashboard=False, _node_ip_address="127.0.0.1")
         remote = ray.remote(num_cpus=threads)(_tabulate_one)
         refs = [remote.remote(*a) for a in args]
         pending = list(refs)

@@ -28,6 +28,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from ut3_gym.io import ray_module
 from ut3_gym.policies import make_policy
 from ut3_gym.registration import env_id
 from ut3_gym.rollout import rollout
@@ -235,16 +236,7 @@ def evaluate(
     traces: dict[tuple[str, int, str, int, int], pd.DataFrame] = {}
     bar = tqdm(total=len(jobs), desc="leaderboard", unit="episode", disable=not progress)
     if engine == "ray":
-        try:
-            import ray
-        except ImportError as err:
-            raise ValueError('engine "ray" needs Ray: pip install "ut3-gym[ray]"') from err
-        if not ray.is_initialized():
-            # An existing cluster via RAY_ADDRESS, else a local instance on loopback only.
-            if os.environ.get("RAY_ADDRESS"):
-                ray.init()
-            else:
-                ray.init(include_dashboard=False, _node_ip_address="127.0.0.1")
+        ray = ray_module()
         remote = ray.remote(run_job)
         results = ray.get([remote.remote(j, cache_dir) for j in jobs])
         for j, tr in zip(jobs, results, strict=True):

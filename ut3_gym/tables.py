@@ -21,7 +21,6 @@ import hashlib
 import json
 import multiprocessing
 import os
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -34,6 +33,7 @@ from tqdm import tqdm
 
 from ut3_gym import __version__
 from ut3_gym.backends import Label, LiveBackend, Outcome
+from ut3_gym.io import atomic_write, ray_module
 from ut3_gym.metrics import batch_errors
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
 from ut3_gym.model.inference import frame_masks, infer, to_tensor
@@ -328,25 +328,13 @@ def compute_table(
     return cells, adapt_ms
 
 
-def _atomic_save(path: Path, write: Any, suffix: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=suffix)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_table(out_dir: Path, key: TableKey, cells: np.ndarray, extra: dict[str, Any]) -> Path:
     """Write cells then manifest, each atomically (no manifest ⇒ incomplete ⇒ rebuilt)."""
     path = out_dir / key.filename()
-    _atomic_save(path, lambda f: np.save(f, cells, allow_pickle=False), ".npy.tmp")
+    atomic_write(path, lambda f: np.save(f, cells, allow_pickle=False), ".npy.tmp")
     manifest = {"key": key.to_dict(), "sha256": _sha256(path), "dtype": str(cells.dtype), **extra}
     text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
-    _atomic_save(path.with_suffix(".json"), lambda f: f.write(text.encode()), ".json.tmp")
+    atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()), ".json.tmp")
     return path
 
 
@@ -428,16 +416,7 @@ def tabulate(
     args = [(task, s, length, str(out), checkpoint, precision, threads) for s in todo]
     bar = tqdm(total=len(todo), desc=f"tabulate {task}", unit="stream", disable=not progress)
     if engine == "ray":
-        try:
-            import ray
-        except ImportError as err:
-            raise ValueError('engine "ray" needs Ray: pip install "ut3-gym[ray]"') from err
-        if not ray.is_initialized():
-            # An existing cluster via RAY_ADDRESS, else a local instance on loopback only.
-            if os.environ.get("RAY_ADDRESS"):
-                ray.init()
-            else:
-                ray.init(include_dashboard=False, _node_ip_address="127.0.0.1")
+        ray = ray_module()
         remote = ray.remote(num_cpus=threads)(_tabulate_one)
         refs = [remote.remote(*a) for a in args]
         pending = list(refs)

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -19,6 +17,7 @@ from typing import Any
 
 import torch
 
+from ut3_gym.io import atomic_write
 from ut3_gym.model.calibration import Calibration
 from ut3_gym.model.config import ModelConfig
 from ut3_gym.model.network import UT3Net
@@ -45,18 +44,6 @@ def manifest_path(path: Path) -> Path:
     return path.with_suffix(".json")
 
 
-def _atomic_write(path: Path, write: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save_checkpoint(
     path: str | Path,
     model: UT3Net,
@@ -70,10 +57,10 @@ def save_checkpoint(
         "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
         "calibration": calibration.to_tensors(),
     }
-    _atomic_write(path, lambda f: torch.save(payload, f))
+    atomic_write(path, lambda f: torch.save(payload, f))
     full = {**manifest, "file": path.name, "sha256": sha256_file(path)}
     text = json.dumps(full, indent=2, sort_keys=True) + "\n"
-    _atomic_write(manifest_path(path), lambda f: f.write(text.encode()))
+    atomic_write(manifest_path(path), lambda f: f.write(text.encode()))
     return full
 
 

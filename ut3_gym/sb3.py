@@ -112,7 +112,9 @@ def validate(
             r, n, b = _score(env, policy, s)
             scores.append((r - n) / (b - n) if abs(b - n) > 1e-12 else 0.0)
         out[task] = float(np.mean(scores))
-    out["overall"] = float(np.mean(list(out.values())))
+    # As on the board: ``overall`` pools the shifted tasks (Clear's oracle headroom is ~0).
+    shifted = [t for t in out if get_task(t).shift != "none"]
+    out["overall"] = float(np.mean([out[t] for t in shifted] or list(out.values())))
     return out
 
 

@@ -14,8 +14,6 @@ from __future__ import annotations
 import hashlib
 import importlib
 import json
-import os
-import tempfile
 import time
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
@@ -28,7 +26,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from ut3_gym.io import ray_module
+from ut3_gym.io import atomic_write, ray_module, sha256_file
 from ut3_gym.policies import make_policy
 from ut3_gym.registration import env_id
 from ut3_gym.rollout import rollout
@@ -166,7 +164,7 @@ def run_job(job: Job, cache_dir: str | None = None) -> pd.DataFrame:
         path = cache / f"{job.task}-{job.stream_seed}-{_trace_key(job, env)}.csv"
         if path.is_file() and path.with_suffix(".json").is_file():
             manifest = json.loads(path.with_suffix(".json").read_text())
-            if manifest.get("sha256") == hashlib.sha256(path.read_bytes()).hexdigest():
+            if manifest.get("sha256") == sha256_file(path):
                 trace = pd.read_csv(path)
                 # Outcomes do not depend on λ; the reward is re-weighted with the task's λ.
                 trace["reward"] = -trace["abs_rel"].fillna(0.0) - u.lam * trace["cost_ms"]
@@ -174,15 +172,8 @@ def run_job(job: Job, cache_dir: str | None = None) -> pd.DataFrame:
     trace = rollout(env, policy, job.stream_seed, seed=job.seed)
     env.close()
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            trace.to_csv(f, index=False)
-        os.replace(tmp, path)
-        manifest = {
-            "job": {**job.__dict__},
-            "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-        }
+        atomic_write(path, lambda f: f.write(trace.to_csv(index=False).encode()))
+        manifest = {"job": {**job.__dict__}, "sha256": sha256_file(path)}
         path.with_suffix(".json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return trace
 

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ut3_gym.profile import DeviceProfile
-from ut3_gym.tables import Table
+from ut3_gym.tables import Table, row_of
 
 
 class OracleResult(NamedTuple):
@@ -45,10 +45,10 @@ def solve(table: Table, lam: float, profile: DeviceProfile, objective: str) -> O
         if t:
             j = np.repeat(np.arange(t), nk)
             i = np.tile(np.arange(nk), t)
-            rows[1:] = T + nk * (j * T - j * (j - 1) // 2) + i * (T - j) + (t - j)
+            rows[1:] = row_of(T, nk, j, i, t)
         c_skip = profile.step_cost_ms(objective, t, False, 0)
         skip = -err(rows) - lam * c_skip + V[:n_lab]
-        ttt_rows = T + nk * (t * T - t * (t - 1) // 2) + np.arange(nk) * (T - t)
+        ttt_rows = row_of(T, nk, t, np.arange(nk), t)
         ttt = np.array(
             [
                 -abs_rel[ttt_rows[i]]

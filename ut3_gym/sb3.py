@@ -8,7 +8,6 @@ tables fit the compute budget; they are tabulated on demand into the cache
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -20,6 +19,7 @@ import numpy as np
 
 from ut3_gym import oracle
 from ut3_gym.env import UT3StreamEnv
+from ut3_gym.io import sha256_file
 from ut3_gym.policies import make_policy
 from ut3_gym.rollout import rollout
 from ut3_gym.tables import TableBackend, tabulate
@@ -185,7 +185,7 @@ def train_scheduler(
         "validation_normalized_score": scores,
         "wall_s": round(time.perf_counter() - t0, 1),
         "file": out.name,
-        "sha256": hashlib.sha256(out.read_bytes()).hexdigest(),
+        "sha256": sha256_file(out),
     }
     out.with_suffix(".json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     entry = out.with_suffix(".toml")

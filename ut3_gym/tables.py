@@ -17,7 +17,6 @@ rebuilds it.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing
 import os
@@ -33,7 +32,7 @@ from tqdm import tqdm
 
 from ut3_gym import __version__
 from ut3_gym.backends import Label, LiveBackend, Outcome
-from ut3_gym.io import atomic_write, ray_module
+from ut3_gym.io import atomic_write, ray_module, sha256_file
 from ut3_gym.metrics import batch_errors
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
 from ut3_gym.model.inference import frame_masks, infer, to_tensor
@@ -59,8 +58,8 @@ def n_rows(T: int, n_k: int) -> int:
     return T + n_k * T * (T + 1) // 2
 
 
-def row_of(T: int, n_k: int, j: int, i: int, t: int) -> int:
-    """Row of cell (state (j, ks[i]), frame t ≥ j)."""
+def row_of(T: int, n_k: int, j: Any, i: Any, t: Any) -> Any:
+    """Row of cell (state (j, ks[i]), frame t ≥ j); ``j``, ``i``, ``t`` may be int arrays."""
     return T + n_k * (j * T - j * (j - 1) // 2) + i * (T - j) + (t - j)
 
 
@@ -110,14 +109,6 @@ def table_key(
     )
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 @dataclass(frozen=True)
 class Table:
     """A loaded table: read-only cells [n_rows, 10] and its key."""
@@ -135,9 +126,6 @@ class Table:
             return t
         j, k = label
         return row_of(self.T, len(self.key.ks), j, self.key.ks.index(k), t)
-
-    def cells(self) -> np.ndarray:
-        return self.data
 
 
 _OPENED: dict[tuple[str, int, int], Table] = {}
@@ -177,7 +165,7 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
     if expected is not None and key != expected:
         diff = [f for f in key.__dict__ if getattr(key, f) != getattr(expected, f)]
         raise TableError(f"table {path} is stale (differs in {', '.join(diff)}); {hint}")
-    if not path.is_file() or _sha256(path) != manifest.get("sha256"):
+    if not path.is_file() or sha256_file(path) != manifest.get("sha256"):
         raise TableError(f"table {path} is truncated or corrupted (sha256 mismatch); {hint}")
     data = np.load(path, mmap_mode="r", allow_pickle=False)
     if data.shape != (n_rows(key.length, len(key.ks)), N_COLS):
@@ -250,7 +238,7 @@ class TableBackend:
         else:
             j, k = label
             T = self._T
-            r = T + self._nk * (j * T - j * (j - 1) // 2) + self._kindex[k] * (T - j) + (t - j)
+            r = row_of(T, self._nk, j, self._kindex[k], t)
         row = self._data[r]
         return Outcome(metrics=row[:7], stats=row[7:])
 
@@ -332,7 +320,12 @@ def write_table(out_dir: Path, key: TableKey, cells: np.ndarray, extra: dict[str
     """Write cells then manifest, each atomically (no manifest ⇒ incomplete ⇒ rebuilt)."""
     path = out_dir / key.filename()
     atomic_write(path, lambda f: np.save(f, cells, allow_pickle=False), ".npy.tmp")
-    manifest = {"key": key.to_dict(), "sha256": _sha256(path), "dtype": str(cells.dtype), **extra}
+    manifest = {
+        "key": key.to_dict(),
+        "sha256": sha256_file(path),
+        "dtype": str(cells.dtype),
+        **extra,
+    }
     text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
     atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()), ".json.tmp")
     return path

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ut3_gym.model.inference import STAT_NAMES, frame_masks, infer, to_tensor
+from ut3_gym.model.inference import frame_masks, infer, to_tensor
 from ut3_gym.model.network import UT3Net
 
 STD_FLOOR = 0.05
@@ -36,10 +36,6 @@ class Calibration:
         constant statistic (the p90 varies by ~0.01 nats on Clear) does not turn float noise
         into large observation changes."""
         return np.maximum(self.std, STD_FLOOR)
-
-    def zscore(self, stats: np.ndarray) -> np.ndarray:
-        """Raw statistics [..., 3] → z-scores against the source distribution."""
-        return ((stats - self.mean) / self.scale).astype(np.float32)
 
     def quantile_of(self, entropy_mean: np.ndarray | float) -> np.ndarray:
         """Empirical CDF of S_val at ``entropy_mean``: the fraction of source frames below it."""
@@ -92,4 +88,4 @@ def calibrate(model: UT3Net, streams: list[tuple[np.ndarray, int]]) -> Calibrati
     )
 
 
-__all__ = ["STAT_NAMES", "Calibration", "calibrate", "stream_stats"]
+__all__ = ["Calibration", "calibrate", "stream_stats"]

@@ -8,7 +8,6 @@ in ``ut3_gym/model/assets/`` and is rebuilt by ``ut3-gym pretrain``.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from functools import cache
@@ -17,7 +16,7 @@ from typing import Any
 
 import torch
 
-from ut3_gym.io import atomic_write
+from ut3_gym.io import atomic_write, sha256_file
 from ut3_gym.model.calibration import Calibration
 from ut3_gym.model.config import ModelConfig
 from ut3_gym.model.network import UT3Net
@@ -30,14 +29,6 @@ REBUILD = "ut3-gym pretrain"
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, truncated, corrupted or does not match its manifest."""
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def manifest_path(path: Path) -> Path:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ut3_gym.io import atomic_write
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.world import schedules, shifts
 from ut3_gym.world.render import MAX_DEPTH, Renderer
@@ -211,21 +211,9 @@ def _cache_path(spec: TaskSpec, seed: int, length: int) -> Path:
 
 
 def _save(path: Path, stream: Stream) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {name: getattr(stream, name) for name in _ARRAYS}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(
-                f,
-                **arrays,
-                kind=np.array(stream.kind),
-                sha256=np.array(_checksum(arrays, stream.kind)),
-            )
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    digest = np.array(_checksum(arrays, stream.kind))
+    atomic_write(path, lambda f: np.savez(f, **arrays, kind=np.array(stream.kind), sha256=digest))
 
 
 def _load(path: Path, spec: TaskSpec, seed: int) -> Stream | None:

@@ -11,11 +11,13 @@ from ut3_gym.model.losses import (
     apply_mask,
     backproject,
     disp_to_depth,
+    edge_weights,
     entropy_map,
     log_l1_loss,
     patch_normalize,
     photometric_error,
     photometric_loss,
+    prepare_photometric,
     project,
     random_patch_mask,
     silog_loss,
@@ -292,6 +294,27 @@ def test_photometric_loss_backpropagates_to_depth() -> None:
     loss = photometric_loss(target, source, depth, intrinsics(), translation(0.3)[None]).loss
     loss.backward()
     assert depth.grad is not None and depth.grad.abs().sum() > 0
+
+
+def test_prepared_photometric_terms_are_bitwise_the_same() -> None:
+    """TTT precomputes the depth-independent terms once per frame; loss and gradient must not
+    move by a single bit (the shipped tables were computed before the precomputation)."""
+    target, source = texture(seed=6), texture(seed=7)
+    K, T = intrinsics(), translation(0.2, z=0.5)[None]
+    pair, edges = prepare_photometric(target, source, K), edge_weights(target)
+    grads, losses = [], []
+    for prepared in (False, True):
+        depth = torch.full((1, 1, H, W), 6.0) + texture(seed=8)[:, :1]
+        depth.requires_grad_(True)
+        out = photometric_loss(target, source, depth, K, T, pair=pair if prepared else None)
+        loss = out.loss + smoothness_loss(1.0 / depth, target, edges if prepared else None)
+        loss.backward()
+        losses.append(loss.detach())
+        grads.append(depth.grad)
+    assert torch.equal(losses[0], losses[1])
+    assert torch.equal(grads[0], grads[1])
+    with pytest.raises(ValueError, match="inv_K or rays"):
+        backproject(torch.ones(1, 1, H, W))
 
 
 def test_smoothness_loss() -> None:

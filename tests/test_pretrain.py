@@ -4,6 +4,7 @@ load with weights_only, and fail loudly when missing or damaged."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -15,12 +16,14 @@ from ut3_gym.model.checkpoint import (
     load_checkpoint,
     sha256_file,
 )
-from ut3_gym.model.pretrain import PretrainConfig, pretrain
+from ut3_gym.model.pretrain import PretrainConfig, pretrain, recalibrate
 
 TINY = PretrainConfig(
     n_streams=3,
     stream_length=6,
     n_val_streams=1,
+    n_calibration_streams=2,
+    calibration_length=7,
     steps=40,
     batch=4,
     warmup=5,
@@ -77,9 +80,28 @@ def test_checkpoint_round_trip_and_manifest(tiny: tuple[Path, dict]) -> None:
     path, manifest = tiny
     src = load_checkpoint(path)
     assert src.sha256 == manifest["sha256"] == sha256_file(path)
-    assert len(src.calibration.sorted_mean) == 100  # one val stream of the default length
+    assert len(src.calibration.sorted_mean) == 2 * 7  # two calibration streams of 7 frames
+    assert manifest["data"]["calibration_seeds"] == [1098, 1099]  # the last train seeds
+    assert not set(manifest["data"]["calibration_seeds"]) & set(manifest["data"]["train_seeds"])
     payload = torch.load(path, weights_only=True)  # plain tensors and containers only
     assert set(payload) == {"config", "state_dict", "calibration"}
+
+
+def test_recalibrate_keeps_weights_and_rewrites_calibration(tiny, tmp_path: Path) -> None:
+    path, _ = tiny
+    copy = tmp_path / "copy.pt"
+    copy.write_bytes(path.read_bytes())
+    copy.with_suffix(".json").write_text(path.with_suffix(".json").read_text())
+    before = load_checkpoint(copy)
+    manifest = recalibrate(replace(TINY, n_calibration_streams=3), copy, progress=False)
+    after = load_checkpoint(copy)
+    assert after.weights_sha256 == before.weights_sha256  # tables stay valid
+    assert after.sha256 != before.sha256 == sha256_file(path)
+    assert manifest["sha256"] == sha256_file(copy)
+    assert len(after.calibration.sorted_mean) == 3 * 7
+    assert manifest["data"]["calibration_seeds"] == [1097, 1098, 1099]
+    with pytest.raises(ValueError, match="disjoint"):
+        recalibrate(replace(TINY, n_calibration_streams=998), copy, progress=False)
 
 
 def test_missing_and_corrupted_checkpoints_name_file_and_command(tiny, tmp_path: Path) -> None:

@@ -75,14 +75,14 @@ def test_damaged_or_stale_tables_are_refused(table_dir: Path, tmp_path: Path) ->
     env = gym.make("UT3Stream-Foggy-v0", length=LENGTH, backend="table", tables=str(tmp_path))
     with pytest.raises(tables.TableError, match=str(bad / src.name)):
         env.reset(options={"stream_seed": SEED})
-    # A table keyed to another checkpoint is stale.
+    # A table keyed to other source weights is stale.
     (bad / src.name).write_bytes(src.read_bytes())
     manifest = json.loads(src.with_suffix(".json").read_text())
-    manifest["key"]["checkpoint_sha256"] = "0" * 64
+    manifest["key"]["weights_sha256"] = "0" * 64
     (bad / src.with_suffix(".json").name).write_text(json.dumps(manifest))
     key = tables.TableKey(**{**manifest["key"], "ks": tuple(manifest["key"]["ks"])})
     good = tables.load_table(src)
-    with pytest.raises(tables.TableError, match="checkpoint_sha256"):
+    with pytest.raises(tables.TableError, match="weights_sha256"):
         tables.load_table(bad / src.name, expected=good.key)
     assert key != good.key
 

@@ -8,7 +8,7 @@ from ut3_gym.world import Stream, make_stream
 
 __version__ = "0.1.0"
 
-from ut3_gym.registration import env_id, env_ids, register_envs
+from ut3_gym.registration import env_id, env_ids, register_envs, register_task_file
 
 register_envs()
 
@@ -24,6 +24,7 @@ __all__ = [
     "get_task",
     "make_stream",
     "register_envs",
+    "register_task_file",
     "rollout",
     "tasks",
 ]

@@ -68,7 +68,7 @@ def _cmd_pretrain(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from ut3_gym.model.checkpoint import SOURCE_CHECKPOINT
-    from ut3_gym.model.pretrain import PretrainConfig, pretrain
+    from ut3_gym.model.pretrain import PretrainConfig, pretrain, recalibrate
 
     cfg = PretrainConfig()
     overrides = {
@@ -80,6 +80,11 @@ def _cmd_pretrain(args: argparse.Namespace) -> int:
     }
     cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     out = args.out or SOURCE_CHECKPOINT
+    if args.calibrate_only:
+        manifest = recalibrate(cfg, out)
+        c = manifest["calibration"]
+        print(f"recalibrated {out} on {c['n_frames']} frames; entropy mean {c['entropy_mean']}")
+        return 0
     manifest = pretrain(cfg, out=out)
     m = manifest["val_metrics"]
     print(
@@ -231,6 +236,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--streams", type=int, default=None, help="training streams")
     p.add_argument("--stream-length", type=int, default=None, help="frames per training stream")
     p.add_argument("--batch", type=int, default=None)
+    p.add_argument(
+        "--calibrate-only",
+        action="store_true",
+        help="keep the checkpoint's weights, redo only its entropy calibration (tables stay valid)",
+    )
     p.set_defaults(func=_cmd_pretrain)
 
     p = sub.add_parser("eval-source", help="the source model per task (the paper's Table 1)")

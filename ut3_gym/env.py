@@ -108,8 +108,10 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
     ``ttt_init`` (``scratch``, ``warm``), ``objective`` (``photo+mae``, ``mae``, ``photo``),
     ``length`` [frames], ``cost`` (``profile``, ``measured``), ``profile`` (a name or JSON path),
     ``backend`` (``auto``, ``live``, ``table``), ``tables`` (an extra table folder),
-    ``checkpoint`` (path), ``ttt_config`` (a :class:`~ut3_gym.ttt.TTTConfig`),
-    ``render_mode`` (``rgb_array``). Unknown keywords or values raise errors naming the valid.
+    ``checkpoint`` (path), ``source`` (a :class:`~ut3_gym.model.checkpoint.SourceModel`: your own
+    network, see :mod:`ut3_gym.model.protocol`), ``ttt_config`` (a
+    :class:`~ut3_gym.ttt.TTTConfig`), ``render_mode`` (``rgb_array``). Unknown keywords or values
+    raise errors naming the valid.
 
     >>> import gymnasium as gym
     >>> import ut3_gym
@@ -145,6 +147,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         checkpoint: str | None = None,
         ttt_config: TTTConfig | None = None,
         render_mode: str | None = None,
+        source: SourceModel | None = None,
         **unknown: Any,
     ) -> None:
         if unknown:
@@ -181,6 +184,13 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             )
         self.backend_name = backend
         self.tables_dir = tables
+        if source is not None and checkpoint is not None:
+            raise ValueError("pass a checkpoint path or a source model, not both")
+        if source is not None and not isinstance(source, SourceModel):
+            raise TypeError(
+                "source must be a SourceModel; wrap your network with "
+                "ut3_gym.model.checkpoint.source_from_model"
+            )
         self.checkpoint = checkpoint
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: ['rgb_array']")
@@ -192,7 +202,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         lo = np.array([-Z_MAX] * 3 + [0.0, -2 * Z_MAX, 0.0, 0.0, 0.0], np.float32)
         hi = np.array([Z_MAX] * 3 + [1.0, 2 * Z_MAX, 1.0, 1.0, 1.0], np.float32)
         self.observation_space = spaces.Box(lo, hi, dtype=np.float32)
-        self._source: SourceModel | None = None
+        self._source: SourceModel | None = source
         self._live: LiveBackend | None = None
         self._backend: Backend | None = None
         self._stream: Stream | None = None
@@ -240,10 +250,17 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
                 raise ValueError(f"stream_seed must be a non-negative integer, got {stream_seed!r}")
             stream_seed = int(stream_seed)
         else:
+            if not self.seeds:
+                raise ValueError(
+                    f"task {self.spec_task.name!r} has no {self.split!r} streams; pass "
+                    "options={'stream_seed': s} or another split"
+                )
             stream_seed = int(self.seeds[int(self.np_random.integers(len(self.seeds)))])
         self._stream = make_stream(self.spec_task, stream_seed, self.length)
         self._T = len(self._stream)
-        self._intensity = self._stream.intensity.tolist()
+        # Recorded frames of unknown conditions have NaN intensity; info reports None for them
+        # (Gymnasium's determinism check compares info values, and NaN ≠ NaN).
+        self._intensity = [v if v == v else None for v in self._stream.intensity.tolist()]
         self._backend = self._choose_backend(stream_seed)
         self._backend.begin(self._stream)
         self._t = 0
@@ -256,7 +273,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         return obs, {
             "frame": 0,
             "stream_seed": stream_seed,
-            "intensity": float(self._stream.intensity[0]),
+            "intensity": self._intensity[0],
         }
 
     def _observe(self, label: Label, t: int) -> np.ndarray:
@@ -322,7 +339,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         terminated = self._t >= T
         intensity = self._intensity[t]
         obs = np.zeros(len(OBS_NAMES), np.float32) if terminated else self._observe(new, self._t)
-        self._history.append((intensity, out.stats[0].item(), k > 0))
+        drawn = float("nan") if intensity is None else intensity
+        self._history.append((drawn, out.stats[0].item(), k > 0))
         info: dict[str, Any] = dict(zip(METRIC_NAMES, m, strict=True))
         self.last_wall_ms = wall_ms + (time.perf_counter() - t0) * 1000.0
         if self.cost == "measured":

@@ -84,39 +84,47 @@ def load_profile(profile: str | Path) -> DeviceProfile:
 
 
 def measure_profile(
-    name: str = "local", threads: int | None = None, repeats: int = 7, checkpoint: str | None = None
+    name: str = "local",
+    threads: int | None = None,
+    repeats: int = 15,
+    checkpoint: str | None = None,
 ) -> DeviceProfile:
     """Time an inference pass and a TTT step per objective with the source checkpoint.
 
-    Medians over ``repeats`` runs on a real ``Night`` frame; the step time is the 8-step mean.
+    On a real ``Night`` frame. The measurements are interleaved (each repeat times inference and
+    then 8 steps of every objective) so that a noisy neighbour on a shared host slows all of them
+    alike; each figure is the median over ``repeats`` (a step: the 8-step mean).
     """
     from ut3_gym.model.checkpoint import load_checkpoint
     from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
     from ut3_gym.world.stream import make_stream
 
+    if repeats < 1:
+        raise ValueError(f"repeats must be ≥ 1, got {repeats}")
     if threads is not None:
         torch.set_num_threads(threads)
     source = load_checkpoint(checkpoint)
     stream = make_stream("Night", 1, length=3)
     frame = frame_from_stream(stream, 2)
     engine = TTTEngine(source)
-    engine.infer(stream.rgb[2:3], stream.seed, [2])
-    runs = []
-    for _ in range(repeats * 3):
-        t0 = time.perf_counter()
-        engine.infer(stream.rgb[2:3], stream.seed, [2])
-        runs.append((time.perf_counter() - t0) * 1000.0)
-    ms_inf = float(np.median(runs))
-    steps: dict[str, float] = {}
-    for objective in OBJECTIVES:
-        eng = TTTEngine(source, TTTConfig(objective=objective))
+    engines = {o: TTTEngine(source, TTTConfig(objective=o)) for o in OBJECTIVES}
+    for eng in engines.values():  # warm-up: allocator, oneDNN kernels
         eng.adapt(frame, 2)
-        steps[objective] = float(np.median([eng.adapt(frame, 8).ms / 8 for _ in range(repeats)]))
+    inference: list[float] = []
+    steps: dict[str, list[float]] = {o: [] for o in OBJECTIVES}
+    for _ in range(repeats):
+        for _ in range(3):
+            t0 = time.perf_counter()
+            engine.infer(stream.rgb[2:3], stream.seed, [2])
+            inference.append((time.perf_counter() - t0) * 1000.0)
+        for objective, eng in engines.items():
+            steps[objective].append(eng.adapt(frame, 8).ms / 8)
+    ms_inf = float(np.median(inference))
     H, W = stream.rgb.shape[1:3]
     return DeviceProfile(
         name=name,
         ms_inference=round(ms_inf, 3),
-        ms_step={k: round(v, 3) for k, v in steps.items()},
+        ms_step={k: round(float(np.median(v)), 3) for k, v in steps.items()},
         threads=torch.get_num_threads(),
         resolution=(H, W),
         device=f"{platform.machine()} {platform.processor()} torch {torch.__version__}".strip(),

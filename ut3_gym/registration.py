@@ -6,11 +6,16 @@ Called on ``import ut3_gym``; safe to call again (ids already registered are lef
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import gymnasium as gym
 
-from ut3_gym.tasks import TaskSpec, tasks
+from ut3_gym.tasks import TaskSpec, add_task, folder_task, parse_task, tasks
 
 ENTRY_POINT = "ut3_gym.env:UT3StreamEnv"
+FOLDER_ID = "UT3Stream-Folder-v0"
+"""``gym.make(FOLDER_ID, path=…, format="shift"|"kitti"|"folder")``: recorded data, no TOML."""
 
 
 def env_id(task: str, measured: bool = False) -> str:
@@ -37,8 +42,43 @@ def register_task(spec: TaskSpec) -> list[str]:
 
 
 def register_envs() -> list[str]:
-    """Register every shipped task; returns the ids registered by this call."""
-    return [eid for spec in tasks().values() for eid in register_task(spec)]
+    """Register every known task (shipped and ``$UT3_GYM_ENVS``) and ``UT3Stream-Folder-v0``;
+    returns the ids registered by this call."""
+    new = [eid for spec in tasks().values() for eid in register_task(spec)]
+    if FOLDER_ID not in gym.registry:
+        gym.register(id=FOLDER_ID, entry_point="ut3_gym.registration:make_folder_env")
+        new.append(FOLDER_ID)
+    return new
+
+
+def register_task_file(path: str | Path) -> list[str]:
+    """Parse a task TOML file (synthetic or ``kind = "folder"``), make the task known to this
+    process and register its ids; returns them (``UT3Stream-<name>-v0`` and its measured twin).
+
+    Worker processes (tabulation, the leaderboard) do not see tasks added this way: put the file
+    in a folder named by ``$UT3_GYM_ENVS`` for those.
+    """
+    spec = add_task(parse_task(Path(path)))
+    register_task(spec)
+    return [env_id(spec.name, measured) for measured in (False, True)]
+
+
+def make_folder_env(
+    path: str | Path,
+    format: str,
+    name: str = "Folder",
+    depth_scale: float = 1.0 / 256.0,
+    length: int | None = None,
+    split: str = "test",
+    **kwargs: Any,
+) -> Any:
+    """The env of ``UT3Stream-Folder-v0``: every sequence under ``path`` is a test stream
+    (stream seed i = the i-th sequence in sorted order); other arguments as for
+    :class:`~ut3_gym.env.UT3StreamEnv`."""
+    from ut3_gym.env import UT3StreamEnv
+
+    spec = folder_task(path, format, name=name, depth_scale=depth_scale, length=length or 100)
+    return UT3StreamEnv(task=spec, split=split, length=length, **kwargs)
 
 
 def env_ids(measured: bool = False) -> list[str]:

@@ -74,11 +74,12 @@ class SchedulerConfig:
 
     algo: str = "ppo"
     """``ppo`` or ``dqn``."""
-    timesteps: int = 500_000
+    timesteps: int = 1_000_000
     seed: int = 0
-    train_streams: int = 5
-    """Train streams per task (the first seeds of each task's train split)."""
-    val_streams: int = 1
+    train_streams: int = 10
+    """Train streams per task (the first seeds of each task's train split). 5 were too few: the
+    policy trained on them adapted on 71 % of the Clear test frames."""
+    val_streams: int = 2
     """Val streams per task."""
     length: int = 20
     """[frames] Length of training and validation streams (tables are O(T²))."""
@@ -129,7 +130,8 @@ def train_scheduler(
     t0 = time.perf_counter()
     out = Path(out) if out is not None else POLICIES_DIR / f"sb3_{cfg.algo}.zip"
     tables_dir = str(cache_dir() / "tables")
-    names = [t for t in tasks()]
+    # Synthetic tasks only: a recorded (folder) task has no train split to learn from.
+    names = [t for t, spec in tasks().items() if spec.kind == "synthetic"]
     train = {t: list(get_task(t).seeds.train[: cfg.train_streams]) for t in names}
     val = {t: list(get_task(t).seeds.val[: cfg.val_streams]) for t in names}
     for t in names:

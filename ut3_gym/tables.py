@@ -9,7 +9,7 @@ Rows are packed: the source's T rows first, then for each j a block of |K|·(T �
 (j, i, t) at ``T + |K|·(j·T − j(j−1)/2) + i·(T − j) + (t − j)``.
 
 Files: ``<dir>/<task>/<seed>-<length>.npy`` (memory-mapped read-only, shared by vector-env
-workers without copies) and a ``.json`` manifest (task spec hash, checkpoint sha256, TTT config
+workers without copies) and a ``.json`` manifest (task spec hash, source-weights sha256, TTT config
 hash, k-set, code version, the array's sha256). A table whose manifest mismatches, or whose
 file is truncated or altered, is refused with a message naming the file and the command that
 rebuilds it.
@@ -77,7 +77,9 @@ class TableKey:
     task_digest: str
     seed: int
     length: int
-    checkpoint_sha256: str
+    weights_sha256: str
+    """The source weights (:func:`~ut3_gym.model.checkpoint.weights_digest`), not the file: a new
+    entropy calibration leaves every cell as it is."""
     ttt_digest: str
     ks: tuple[int, ...]
     code_version: str = CODE_VERSION
@@ -103,7 +105,7 @@ def table_key(
         task_digest=spec.stream_digest(),
         seed=int(seed),
         length=int(length),
-        checkpoint_sha256=source.sha256,
+        weights_sha256=source.weights_sha256,
         ttt_digest=ttt.digest(),
         ks=tuple(spec.env.ks),
     )

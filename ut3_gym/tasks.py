@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import tomllib
 from dataclasses import asdict, dataclass, field
 from functools import cache
@@ -16,7 +17,14 @@ from pathlib import Path
 from typing import Any
 
 SHIFT_KINDS = ("none", "fog", "night", "rain", "mixed")
-"""Shift kinds a task can declare. ``mixed`` visits several of fog, night and rain."""
+"""Shift kinds a synthetic task can declare. ``mixed`` visits several of fog, night and rain."""
+
+TASK_KINDS = ("synthetic", "folder")
+"""``synthetic``: streams rendered by :mod:`ut3_gym.world`; ``folder``: recorded streams read
+from disk (:mod:`ut3_gym.world.recorded`). A folder task's ``shift`` is ``recorded``."""
+
+RECORDED_FORMATS = ("shift", "kitti", "folder")
+"""Layouts of recorded data (see :mod:`ut3_gym.world.recorded`)."""
 
 SCHEDULE_FAMILIES = ("ramp", "plateau", "fluctuate", "onset")
 """Intensity-curve families a stream can draw from (see :mod:`ut3_gym.world.schedules`)."""
@@ -82,6 +90,25 @@ class EnvSpec:
 
 
 @dataclass(frozen=True)
+class RecordedSpec:
+    """Where a ``folder`` task's recorded data lives and how to read it (TOML ``[folder]``)."""
+
+    path: str
+    """Root folder of the data (absolute; a TOML file's relative path is resolved against the
+    file's folder)."""
+    format: str
+    """One of :data:`RECORDED_FORMATS`."""
+    depth_scale: float = 1.0 / 256.0
+    """[m per unit] of 16-bit depth PNGs in the ``folder`` layout."""
+
+    def __post_init__(self) -> None:
+        if self.format not in RECORDED_FORMATS:
+            raise ValueError(f"format must be one of {RECORDED_FORMATS}, got {self.format!r}")
+        if not self.depth_scale > 0:
+            raise ValueError(f"depth_scale must be positive, got {self.depth_scale!r}")
+
+
+@dataclass(frozen=True)
 class TaskSpec:
     """A task: which shift, how its intensity evolves, how long streams are, which seeds."""
 
@@ -101,6 +128,10 @@ class TaskSpec:
     """[px] Frame width."""
     env: EnvSpec = field(default_factory=EnvSpec)
     description: str = ""
+    kind: str = "synthetic"
+    """One of :data:`TASK_KINDS`."""
+    folder: RecordedSpec | None = None
+    """The recorded data of a ``folder`` task."""
 
     def digest(self) -> str:
         """A stable hash of the whole spec."""
@@ -115,7 +146,7 @@ class TaskSpec:
 
 @cache
 def _stream_digest(spec: TaskSpec) -> str:
-    d = {
+    d: dict[str, Any] = {
         "name": spec.name,
         "shift": spec.shift,
         "schedule": asdict(spec.schedule),
@@ -123,6 +154,16 @@ def _stream_digest(spec: TaskSpec) -> str:
         "height": spec.height,
         "width": spec.width,
     }
+    if spec.folder is not None:
+        # Recorded data: the reader's settings and a fingerprint of the root's entries (name,
+        # size, modification time), so that tables of changed data are refused.
+        root = Path(spec.folder.path)
+        entries = []
+        if root.is_dir():
+            for e in sorted(root.iterdir()):
+                st = e.stat()
+                entries.append([e.name, st.st_size if e.is_file() else -1, st.st_mtime_ns])
+        d.update(kind=spec.kind, folder=asdict(spec.folder), entries=entries)
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -151,12 +192,120 @@ def _reject_unknown(table: dict[str, Any], allowed: set[str], where: str) -> Non
         raise ValueError(f"{where}: unknown keys {sorted(unknown)}; valid: {sorted(allowed)}")
 
 
+def _parse_env(env_raw: dict[str, Any], where: str) -> EnvSpec:
+    _reject_unknown(env_raw, {"lam", "ks", "objective", "init", "profile"}, f"{where} [env]")
+    env = EnvSpec(
+        lam=float(env_raw.get("lam", EnvSpec.lam)),
+        ks=tuple(int(k) for k in env_raw.get("ks", EnvSpec.ks)),
+        objective=str(env_raw.get("objective", EnvSpec.objective)),
+        init=str(env_raw.get("init", EnvSpec.init)),
+        profile=str(env_raw.get("profile", EnvSpec.profile)),
+    )
+    if env.objective not in OBJECTIVES:
+        raise ValueError(f"{where}: env.objective must be one of {OBJECTIVES}")
+    if env.init not in INITS:
+        raise ValueError(f"{where}: env.init must be one of {INITS}")
+    if not env.ks or any(k < 1 for k in env.ks):
+        raise ValueError(f"{where}: env.ks must be positive step counts")
+    return env
+
+
+def _parse_splits(seeds_raw: dict[str, Any], where: str, required: bool) -> SeedSplits:
+    _reject_unknown(seeds_raw, {"train", "val", "test"}, f"{where} [seeds]")
+    splits = {k: _parse_seeds(seeds_raw.get(k, []), f"{where} seeds.{k}") for k in seeds_raw}
+    for k in ("train", "val", "test"):
+        if required and not splits.get(k):
+            raise ValueError(f"{where}: seeds.{k} is missing or empty")
+        splits.setdefault(k, ())
+    sets = {k: set(v) for k, v in splits.items()}
+    if sets["train"] & sets["val"] or sets["train"] & sets["test"] or sets["val"] & sets["test"]:
+        raise ValueError(f"{where}: train, val and test seeds must be disjoint")
+    return SeedSplits(**splits)
+
+
+def folder_task(
+    path: str | Path,
+    format: str,
+    name: str = "Folder",
+    depth_scale: float = 1.0 / 256.0,
+    length: int = 100,
+    height: int = 64,
+    width: int = 224,
+    seeds: SeedSplits | None = None,
+    env: EnvSpec | None = None,
+    description: str = "",
+) -> TaskSpec:
+    """A ``folder`` task over recorded data at ``path`` (see :mod:`ut3_gym.world.recorded`).
+
+    Stream seed i plays the i-th sequence in sorted order; by default every sequence is in the
+    test split. ``length`` [frames] is the episode length (a shorter sequence is an error).
+    """
+    folder = RecordedSpec(str(Path(path).expanduser().resolve()), format, float(depth_scale))
+    if seeds is None:
+        from ut3_gym.world.recorded import sequences
+
+        n = len(sequences(folder))
+        seeds = SeedSplits(train=(), val=(), test=tuple(range(n)))
+    spec = TaskSpec(
+        name=name,
+        shift="recorded",
+        seeds=seeds,
+        length=int(length),
+        height=int(height),
+        width=int(width),
+        env=env or EnvSpec(),
+        description=description or f"{format} recordings under {folder.path}",
+        kind="folder",
+        folder=folder,
+    )
+    if spec.length < 2 or spec.height < 16 or spec.width < 16:
+        raise ValueError("length ≥ 2 and a resolution of at least 16×16 are required")
+    return spec
+
+
+def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
+    where = str(path)
+    top = {"name", "kind", "description", "length", "height", "width"}
+    _reject_unknown(raw, top | {"folder", "seeds", "env"}, where)
+    folder_raw = raw.get("folder")
+    if not isinstance(folder_raw, dict) or "path" not in folder_raw or "format" not in folder_raw:
+        raise ValueError(f"{where}: a folder task needs a [folder] table with path and format")
+    _reject_unknown(folder_raw, {"path", "format", "depth_scale"}, f"{where} [folder]")
+    data = Path(str(folder_raw["path"])).expanduser()
+    if not data.is_absolute():
+        data = path.resolve().parent / data
+    seeds = None
+    if "seeds" in raw:
+        seeds = _parse_splits(raw["seeds"], where, required=False)
+        if not seeds.test:
+            raise ValueError(f"{where}: seeds.test is missing or empty")
+    try:
+        return folder_task(
+            data,
+            str(folder_raw["format"]),
+            name=str(raw.get("name", path.stem)),
+            depth_scale=float(folder_raw.get("depth_scale", 1.0 / 256.0)),
+            length=int(raw.get("length", 100)),
+            height=int(raw.get("height", 64)),
+            width=int(raw.get("width", 224)),
+            seeds=seeds,
+            env=_parse_env(raw.get("env", {}), where),
+            description=str(raw.get("description", "")),
+        )
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from err
+
+
 def parse_task(path: Path) -> TaskSpec:
     """Parse one task TOML file into a :class:`TaskSpec`, validating every field."""
     where = str(path)
     with open(path, "rb") as f:
         raw = tomllib.load(f)
-    top = {"name", "shift", "description", "length", "height", "width", "mixed_kinds"}
+    if raw.get("kind", "synthetic") == "folder":
+        return _parse_folder_task(path, raw)
+    if raw.get("kind", "synthetic") not in TASK_KINDS:
+        raise ValueError(f"{where}: kind must be one of {TASK_KINDS}, got {raw.get('kind')!r}")
+    top = {"name", "kind", "shift", "description", "length", "height", "width", "mixed_kinds"}
     _reject_unknown(raw, top | {"schedule", "seeds", "env"}, where)
     shift = raw.get("shift")
     if shift not in SHIFT_KINDS:
@@ -173,36 +322,15 @@ def parse_task(path: Path) -> TaskSpec:
     seeds_raw = raw.get("seeds")
     if not isinstance(seeds_raw, dict):
         raise ValueError(f"{where}: a [seeds] table with train, val and test is required")
-    _reject_unknown(seeds_raw, {"train", "val", "test"}, f"{where} [seeds]")
-    splits = {k: _parse_seeds(seeds_raw.get(k, []), f"{where} seeds.{k}") for k in seeds_raw}
-    for k in ("train", "val", "test"):
-        if not splits.get(k):
-            raise ValueError(f"{where}: seeds.{k} is missing or empty")
-    sets = {k: set(v) for k, v in splits.items()}
-    if sets["train"] & sets["val"] or sets["train"] & sets["test"] or sets["val"] & sets["test"]:
-        raise ValueError(f"{where}: train, val and test seeds must be disjoint")
-    env_raw = raw.get("env", {})
-    _reject_unknown(env_raw, {"lam", "ks", "objective", "init", "profile"}, f"{where} [env]")
-    env = EnvSpec(
-        lam=float(env_raw.get("lam", EnvSpec.lam)),
-        ks=tuple(int(k) for k in env_raw.get("ks", EnvSpec.ks)),
-        objective=str(env_raw.get("objective", EnvSpec.objective)),
-        init=str(env_raw.get("init", EnvSpec.init)),
-        profile=str(env_raw.get("profile", EnvSpec.profile)),
-    )
-    if env.objective not in OBJECTIVES:
-        raise ValueError(f"{where}: env.objective must be one of {OBJECTIVES}")
-    if env.init not in INITS:
-        raise ValueError(f"{where}: env.init must be one of {INITS}")
-    if not env.ks or any(k < 1 for k in env.ks):
-        raise ValueError(f"{where}: env.ks must be positive step counts")
+    seeds = _parse_splits(seeds_raw, where, required=True)
+    env = _parse_env(raw.get("env", {}), where)
     mixed = tuple(raw.get("mixed_kinds", ("fog", "night", "rain")))
     if any(k not in ("fog", "night", "rain") for k in mixed):
         raise ValueError(f"{where}: mixed_kinds must be among fog, night, rain")
     spec = TaskSpec(
         name=str(raw.get("name", path.stem)),
         shift=shift,
-        seeds=SeedSplits(**splits),
+        seeds=seeds,
         schedule=ScheduleSpec(families=families, level=(level[0], level[1])),
         mixed_kinds=mixed,
         length=int(raw.get("length", 100)),
@@ -227,9 +355,41 @@ def _load_tasks(directory: str) -> dict[str, TaskSpec]:
     return tasks
 
 
+_USER_TASKS: dict[str, TaskSpec] = {}
+"""Tasks added in this process by :func:`add_task`."""
+
+
+def _extra_dirs() -> list[str]:
+    """Folders named by ``$UT3_GYM_ENVS`` (``os.pathsep``-separated): more task TOML files."""
+    value = os.environ.get("UT3_GYM_ENVS", "")
+    return [d for d in value.split(os.pathsep) if d]
+
+
 def tasks() -> dict[str, TaskSpec]:
-    """All shipped task specs, by name."""
-    return dict(_load_tasks(str(ENVS_DIR)))
+    """All task specs by name: shipped, from ``$UT3_GYM_ENVS`` folders, and added in-process."""
+    out = dict(_load_tasks(str(ENVS_DIR)))
+    for d in _extra_dirs():
+        if not Path(d).is_dir():
+            raise ValueError(f"UT3_GYM_ENVS names {d}, which is not a folder")
+        for name, spec in _load_tasks(str(Path(d).resolve())).items():
+            if name in out and out[name] != spec:
+                raise ValueError(f"task {name!r} from {d} clashes with another task of that name")
+            out[name] = spec
+    for name, spec in _USER_TASKS.items():
+        if name in out and out[name] != spec:
+            raise ValueError(f"task {name!r} is already defined differently")
+        out[name] = spec
+    return out
+
+
+def add_task(spec: TaskSpec) -> TaskSpec:
+    """Make ``spec`` known to :func:`get_task` in this process (worker processes: put its
+    TOML file in a ``$UT3_GYM_ENVS`` folder instead)."""
+    known = tasks()
+    if spec.name in known and known[spec.name] != spec:
+        raise ValueError(f"task {spec.name!r} is already defined differently")
+    _USER_TASKS[spec.name] = spec
+    return spec
 
 
 def get_task(task: str | TaskSpec) -> TaskSpec:
@@ -241,6 +401,8 @@ def get_task(task: str | TaskSpec) -> TaskSpec:
     if isinstance(task, TaskSpec):
         return task
     known = _load_tasks(str(ENVS_DIR))
+    if task not in known:
+        known = tasks()
     if task not in known:
         raise ValueError(f"unknown task {task!r}; valid: {sorted(known)}")
     return known[task]

@@ -25,7 +25,7 @@ import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -35,12 +35,14 @@ from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.inference import Inference, frame_masks, infer, to_tensor
 from ut3_gym.model.losses import (
     apply_mask,
+    edge_weights,
     patch_normalize,
     photometric_loss,
+    prepare_photometric,
     smoothness_loss,
     uss_loss,
 )
-from ut3_gym.model.network import UT3Net
+from ut3_gym.model.protocol import DepthModel
 from ut3_gym.tasks import OBJECTIVES
 
 StateDict = dict[str, Tensor]
@@ -112,17 +114,17 @@ class Adaptation(NamedTuple):
 
 
 def frame_from_stream(stream, t: int) -> Frame:
-    """The TTT input of frame ``t`` of a :class:`~ut3_gym.world.Stream` (no depth)."""
-    prev = stream.rgb[t - 1] if t > 0 else None
-    rel = None
-    if t > 0:
-        rel = (np.linalg.inv(stream.poses[t - 1].astype(np.float64)) @ stream.poses[t]).astype(
-            np.float32
-        )
-    return Frame(stream.rgb[t], prev, stream.K, rel, stream.seed, t)
+    """The TTT input of frame ``t`` of a :class:`~ut3_gym.world.Stream` (no depth); no previous
+    frame on the first frame or where a pose is unknown."""
+    # Recorded streams without odometry have NaN poses: no pair, so photo falls back to mae.
+    paired = t > 0 and bool(np.isfinite(stream.poses[t - 1 : t + 1]).all())
+    if not paired:
+        return Frame(stream.rgb[t], None, stream.K, None, stream.seed, t)
+    rel = np.linalg.inv(stream.poses[t - 1].astype(np.float64)) @ stream.poses[t]
+    return Frame(stream.rgb[t], stream.rgb[t - 1], stream.K, rel.astype(np.float32), stream.seed, t)
 
 
-def _bn_layers(model: nn.Module) -> list[nn.modules.batchnorm._BatchNorm]:
+def _bn_layers(model: Any) -> list[nn.modules.batchnorm._BatchNorm]:
     return [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
 
 
@@ -132,7 +134,7 @@ class TTTEngine:
     def __init__(self, source: SourceModel, config: TTTConfig | None = None) -> None:
         self.source = source
         self.config = config or TTTConfig()
-        self.model: UT3Net = copy.deepcopy(source.model)
+        self.model: DepthModel = copy.deepcopy(source.model)
         self.model.eval()
         self.source_state: StateDict = {
             k: v.detach().clone() for k, v in source.model.state_dict().items()
@@ -228,6 +230,10 @@ class TTTEngine:
             prev = to_tensor(frame.prev_rgb)  # type: ignore[arg-type]
             K = torch.from_numpy(np.array(frame.K, np.float32))[None]  # a writable copy
             T = torch.from_numpy(np.asarray(frame.T_cur_to_prev, np.float32))[None]
+            # Depth-independent terms (target SSIM statistics, the auto-mask's identity error,
+            # rays, edge weights) once per frame, not per step: same loss, ~4 ms/step less.
+            pair = prepare_photometric(x, prev, K)
+            edges = edge_weights(x)
         mc = self.model.config
         target = patch_normalize(x, mc.norm_patch) if mc.norm_pix else x
         # Step i has its own mask, seeded by (stream seed, frame, i).
@@ -240,9 +246,9 @@ class TTTEngine:
             if use_photo:
                 feats = self.model.encode(x)
                 out = self.model.predict_depth(feats)
-                photo = photometric_loss(x, prev, out.depth, K, T).loss
+                photo = photometric_loss(x, prev, out.depth, K, T, pair=pair).loss
                 loss = loss + cfg.lambda_photo * photo
-                loss = loss + cfg.smoothness * smoothness_loss(out.disp, x)
+                loss = loss + cfg.smoothness * smoothness_loss(out.disp, x, edges)
             if use_mae:
                 mask = masks[i : i + 1]
                 if use_photo and momentum is not None:

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from ut3_gym.model.inference import frame_masks, infer, to_tensor
-from ut3_gym.model.network import UT3Net
+from ut3_gym.model.protocol import DepthModel
 
 STD_FLOOR = 0.05
 """[nats] Smallest denominator of an entropy z-score."""
@@ -66,7 +66,9 @@ class Calibration:
         )
 
 
-def stream_stats(model: UT3Net, rgb: np.ndarray, stream_seed: int, batch: int = 25) -> np.ndarray:
+def stream_stats(
+    model: DepthModel, rgb: np.ndarray, stream_seed: int, batch: int = 25
+) -> np.ndarray:
     """Raw entropy statistics [T, 3] of every frame of a stream ``rgb`` [T, H, W, 3]."""
     T, H, W = rgb.shape[:3]
     out = []
@@ -77,7 +79,7 @@ def stream_stats(model: UT3Net, rgb: np.ndarray, stream_seed: int, batch: int = 
     return np.concatenate(out, axis=0)
 
 
-def calibrate(model: UT3Net, streams: list[tuple[np.ndarray, int]]) -> Calibration:
+def calibrate(model: DepthModel, streams: list[tuple[np.ndarray, int]]) -> Calibration:
     """Build the calibration from ``(rgb [T, H, W, 3], stream_seed)`` pairs of Clear val streams."""
     stats = np.concatenate([stream_stats(model, rgb, seed) for rgb, seed in streams], axis=0)
     std = stats.std(axis=0)

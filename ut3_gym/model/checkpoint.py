@@ -8,6 +8,7 @@ in ``ut3_gym/model/assets/`` and is rebuilt by ``ut3-gym pretrain``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from functools import cache
@@ -20,6 +21,7 @@ from ut3_gym.io import atomic_write, sha256_file
 from ut3_gym.model.calibration import Calibration
 from ut3_gym.model.config import ModelConfig
 from ut3_gym.model.network import UT3Net
+from ut3_gym.model.protocol import DepthModel, ModelSettings, check_model
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 SOURCE_CHECKPOINT = ASSETS / "source.pt"
@@ -59,15 +61,34 @@ def save_checkpoint(
 class SourceModel:
     """A loaded checkpoint: the network in eval mode, its calibration and identity."""
 
-    model: UT3Net
+    model: DepthModel
+    """The network (:class:`UT3Net` for a shipped checkpoint; any :class:`DepthModel`)."""
     calibration: Calibration
     sha256: str
-    """sha256 of the checkpoint file: tables and traces are keyed to it."""
-    path: Path
+    """sha256 of the checkpoint file (weights and calibration): traces are keyed to it. For a
+    model wrapped by :func:`source_from_model`, a hash of its weights digest and calibration."""
+    path: Path | None
+    """The checkpoint file; ``None`` for a wrapped in-memory model."""
+    weights_sha256: str
+    """sha256 of the architecture and weights alone (:func:`weights_digest`): tables are keyed
+    to it, since their cells hold raw entropy statistics that the calibration does not touch."""
 
     @property
-    def config(self) -> ModelConfig:
+    def config(self) -> ModelSettings:
         return self.model.config
+
+
+def weights_digest(model: DepthModel) -> str:
+    """sha256 over the model's class, its config and every state-dict tensor (name, dtype,
+    shape, bytes)."""
+    arch = {"class": f"{type(model).__module__}.{type(model).__qualname__}"}
+    arch.update(model.config.to_dict())
+    h = hashlib.sha256(json.dumps(arch, sort_keys=True).encode())
+    for name, tensor in sorted(model.state_dict().items()):
+        t = tensor.detach().cpu().contiguous()
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()
 
 
 def load_checkpoint(path: str | Path | None = None) -> SourceModel:
@@ -103,7 +124,48 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise CheckpointError(f"checkpoint {path} cannot be read ({first}); {hint}") from err
     model.eval()
-    return SourceModel(model=model, calibration=calibration, sha256=digest, path=path)
+    return SourceModel(
+        model=model,
+        calibration=calibration,
+        sha256=digest,
+        path=path,
+        weights_sha256=weights_digest(model),
+    )
+
+
+def source_from_model(
+    model: DepthModel,
+    calibration: Calibration | None = None,
+    height: int = 64,
+    width: int = 224,
+) -> SourceModel:
+    """Wrap your own trained network as the source model of envs, TTT and tables.
+
+    Args:
+        model: any :class:`~ut3_gym.model.protocol.DepthModel` (checked by
+            :func:`~ut3_gym.model.protocol.check_model` at ``height`` × ``width``).
+        calibration: its entropy calibration; ``None`` computes it the way ``ut3-gym pretrain``
+            does, on 40 held-out ``Clear`` streams (~15 s on 2 cores for the reference network).
+
+    Returns:
+        A :class:`SourceModel` for ``gym.make(..., source=...)``,
+        :class:`~ut3_gym.ttt.TTTEngine` and :func:`~ut3_gym.tables.compute_table`; tables are
+        keyed to its weights digest.
+    """
+    check_model(model, height, width)
+    model.eval()
+    if calibration is None:
+        from ut3_gym.model.pretrain import PretrainConfig, source_calibration
+
+        calibration = source_calibration(model, PretrainConfig(), progress=False)
+    digest = weights_digest(model)
+    h = hashlib.sha256(digest.encode())
+    for name, tensor in sorted(calibration.to_tensors().items()):
+        h.update(name.encode())
+        h.update(tensor.numpy().tobytes())
+    return SourceModel(
+        model=model, calibration=calibration, sha256=h.hexdigest(), path=None, weights_sha256=digest
+    )
 
 
 @cache

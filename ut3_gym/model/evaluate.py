@@ -27,7 +27,9 @@ def stream_errors(
     out = []
     with torch.no_grad():
         for a in range(0, len(rgb), batch):
-            pred = source.model(to_tensor(rgb[a : a + batch])).depth[:, 0].numpy()
+            model = source.model
+            x = to_tensor(rgb[a : a + batch])
+            pred = model.predict_depth(model.encode(x)).depth[:, 0].numpy()
             out.append(batch_errors(depth[a : a + batch], pred, valid[a : a + batch]))
     return np.concatenate(out)
 

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from ut3_gym.model.losses import apply_mask, entropy_map, random_patch_mask
-from ut3_gym.model.network import UT3Net
+from ut3_gym.model.protocol import DepthModel
 
 OBS_STEP = -1
 """Step index of the observation mask (TTT steps use 0, 1, …, k − 1)."""
@@ -29,7 +29,7 @@ def mask_seed(stream_seed: int, frame: int, step: int) -> int:
 
 
 def frame_masks(
-    model: UT3Net, stream_seed: int, frames: list[int], step: int, height: int, width: int
+    model: DepthModel, stream_seed: int, frames: list[int], step: int, height: int, width: int
 ) -> Tensor:
     """Patch masks [B, 1, H, W] for ``frames`` of a stream at ``step`` (1 = masked)."""
     cfg = model.config
@@ -75,7 +75,7 @@ def entropy_stats(entropy: Tensor, mask: Tensor) -> Tensor:
 
 
 @torch.no_grad()
-def infer(model: UT3Net, x: Tensor, mask: Tensor) -> Inference:
+def infer(model: DepthModel, x: Tensor, mask: Tensor) -> Inference:
     """Depth and entropy statistics of frames ``x`` [B, 3, H, W] in [0, 1] under ``model``.
 
     Runs the encoder once on the batch [x; mask(x)] (BatchNorm in eval mode, so the two halves

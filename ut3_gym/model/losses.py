@@ -284,7 +284,32 @@ def log_l1_loss(pred: Tensor, gt: Tensor, valid: Tensor) -> Tensor:
 # --------------------------------------------------------------------------------------------
 
 
-def ssim(x: Tensor, y: Tensor) -> Tensor:
+class WindowStats(NamedTuple):
+    """Local 3 × 3 statistics of one image, as :func:`ssim` uses them (see :func:`window_stats`)."""
+
+    padded: Tensor
+    """[B, C, H + 2, W + 2] the image, reflection-padded by one pixel."""
+    mu: Tensor
+    """[B, C, H, W] local mean."""
+    var: Tensor
+    """[B, C, H, W] local variance."""
+
+
+def window_stats(y: Tensor) -> WindowStats:
+    """The part of :func:`ssim` that depends on its second image only.
+
+    TTT compares many warped images against one target frame; computing these once per frame
+    instead of once per step gives bitwise the same SSIM.
+
+    Args:
+        y: [B, C, H, W] image in [0, 1].
+    """
+    y = F.pad(y, (1, 1, 1, 1), mode="reflect")
+    mu_y = F.avg_pool2d(y, 3, 1)
+    return WindowStats(y, mu_y, F.avg_pool2d(y * y, 3, 1) - mu_y * mu_y)
+
+
+def ssim(x: Tensor, y: Tensor, y_stats: WindowStats | None = None) -> Tensor:
     """SSIM dissimilarity ``clamp((1 − SSIM)/2, 0, 1)`` over 3 × 3 windows (monodepth2's form).
 
     Inputs are reflection-padded by one pixel and local statistics use a 3 × 3 average pool.
@@ -292,35 +317,37 @@ def ssim(x: Tensor, y: Tensor) -> Tensor:
     Args:
         x: [B, C, H, W] image in [0, 1].
         y: [B, C, H, W] image in [0, 1].
+        y_stats: ``window_stats(y)`` if already known (saves three of five poolings).
 
     Returns:
         [B, C, H, W] dissimilarity in [0, 1] (0 where the images agree).
     """
+    y_pad, mu_y, sigma_y = y_stats if y_stats is not None else window_stats(y)
     x = F.pad(x, (1, 1, 1, 1), mode="reflect")
-    y = F.pad(y, (1, 1, 1, 1), mode="reflect")
     mu_x = F.avg_pool2d(x, 3, 1)
-    mu_y = F.avg_pool2d(y, 3, 1)
     sigma_x = F.avg_pool2d(x * x, 3, 1) - mu_x * mu_x
-    sigma_y = F.avg_pool2d(y * y, 3, 1) - mu_y * mu_y
-    sigma_xy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    sigma_xy = F.avg_pool2d(x * y_pad, 3, 1) - mu_x * mu_y
     numerator = (2.0 * mu_x * mu_y + SSIM_C1) * (2.0 * sigma_xy + SSIM_C2)
     denominator = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sigma_x + sigma_y + SSIM_C2)
     return torch.clamp((1.0 - numerator / denominator) / 2.0, 0.0, 1.0)
 
 
-def photometric_error(pred: Tensor, target: Tensor, alpha: float = 0.85) -> Tensor:
+def photometric_error(
+    pred: Tensor, target: Tensor, alpha: float = 0.85, target_stats: WindowStats | None = None
+) -> Tensor:
     """Per-pixel photometric error ``α·SSIM-term + (1 − α)·L1``, each averaged over channels.
 
     Args:
         pred: [B, 3, H, W] synthesised image in [0, 1].
         target: [B, 3, H, W] target image in [0, 1].
         alpha: Weight of the SSIM term (monodepth2 uses 0.85).
+        target_stats: ``window_stats(target)`` if already known.
 
     Returns:
         [B, 1, H, W] error.
     """
     l1 = (pred - target).abs().mean(dim=1, keepdim=True)  # [B, 1, H, W]
-    ssim_term = ssim(pred, target).mean(dim=1, keepdim=True)  # [B, 1, H, W]
+    ssim_term = ssim(pred, target, target_stats).mean(dim=1, keepdim=True)  # [B, 1, H, W]
     return alpha * ssim_term + (1.0 - alpha) * l1
 
 
@@ -343,19 +370,25 @@ def pixel_grid(height: int, width: int, device: torch.device | None = None) -> T
     return torch.stack([u.reshape(-1), v.reshape(-1), torch.ones_like(u).reshape(-1)])
 
 
-def backproject(depth: Tensor, inv_K: Tensor) -> Tensor:
+def backproject(
+    depth: Tensor, inv_K: Tensor | None = None, *, rays: Tensor | None = None
+) -> Tensor:
     """Lift every pixel to a 3-D point in its camera's coordinates, ``X = z · K⁻¹ (u, v, 1)ᵀ``.
 
     Args:
         depth: [B, 1, H, W] z-depth [m].
-        inv_K: [B, 3, 3] inverse intrinsics [1/px].
+        inv_K: [B, 3, 3] inverse intrinsics [1/px] (needed unless ``rays`` is given).
+        rays: [B, 3, H·W] ``inv_K @ pixel_grid(H, W)`` if already known.
 
     Returns:
         points: [B, 3, H·W] camera-frame points [m], row-major pixel order.
     """
     b, _, h, w = depth.shape
-    pix = pixel_grid(h, w, device=depth.device).to(depth.dtype)  # [3, H·W]
-    rays = inv_K @ pix  # [B, 3, H·W]
+    if rays is None:
+        if inv_K is None:
+            raise ValueError("backproject needs inv_K or rays")
+        pix = pixel_grid(h, w, device=depth.device).to(depth.dtype)  # [3, H·W]
+        rays = inv_K @ pix  # [B, 3, H·W]
     return rays * depth.reshape(b, 1, h * w)
 
 
@@ -385,7 +418,9 @@ def project(points: Tensor, K: Tensor, T: Tensor, height: int, width: int) -> Te
     return grid.reshape(b, 2, height, width).permute(0, 2, 3, 1)
 
 
-def warp(src: Tensor, depth_tgt: Tensor, K: Tensor, T_tgt_to_src: Tensor) -> Tensor:
+def warp(
+    src: Tensor, depth_tgt: Tensor, K: Tensor, T_tgt_to_src: Tensor, rays: Tensor | None = None
+) -> Tensor:
     """Synthesise the target view by sampling the source image at reprojected target pixels.
 
     Args:
@@ -394,14 +429,49 @@ def warp(src: Tensor, depth_tgt: Tensor, K: Tensor, T_tgt_to_src: Tensor) -> Ten
         K: [B, 3, 3] intrinsics [px], shared by both views.
         T_tgt_to_src: [B, 4, 4] maps target-camera points to source-camera points; with
             camera-to-world poses it is ``inv(P_src) @ P_tgt``.
+        rays: [B, 3, H·W] back-projection rays ``K⁻¹ (u, v, 1)ᵀ`` if already known.
 
     Returns:
         [B, 3, H, W] warped source (bilinear, border padding, ``align_corners=True``).
     """
     _, _, h, w = depth_tgt.shape
-    points = backproject(depth_tgt, torch.linalg.inv(K))  # [B, 3, H·W]
+    if rays is None:
+        points = backproject(depth_tgt, torch.linalg.inv(K))  # [B, 3, H·W]
+    else:
+        points = backproject(depth_tgt, rays=rays)
     grid = project(points, K, T_tgt_to_src, h, w)  # [B, H, W, 2]
     return F.grid_sample(src, grid, mode="bilinear", padding_mode="border", align_corners=True)
+
+
+class PhotoPair(NamedTuple):
+    """The depth-independent part of :func:`photometric_loss` for one (target, source) pair.
+
+    TTT takes k steps on one frame pair; these terms do not change between steps, and
+    computing them once gives bitwise the same loss (:func:`prepare_photometric`).
+    """
+
+    target_stats: WindowStats
+    """SSIM window statistics of the target."""
+    identity: Tensor
+    """[B, 1, H, W] error of the unwarped source plus the tie-break (auto-mask threshold)."""
+    rays: Tensor
+    """[B, 3, H·W] back-projection rays ``K⁻¹ (u, v, 1)ᵀ``."""
+
+
+def prepare_photometric(target: Tensor, source: Tensor, K: Tensor) -> PhotoPair:
+    """Precompute the terms of :func:`photometric_loss` that do not depend on depth.
+
+    Args:
+        target: [B, 3, H, W] target image in [0, 1].
+        source: [B, 3, H, W] source image in [0, 1].
+        K: [B, 3, 3] intrinsics [px].
+    """
+    with torch.no_grad():
+        stats = window_stats(target)
+        identity = photometric_error(source, target, target_stats=stats) + IDENTITY_TIE_BREAK
+        h, w = target.shape[2:]
+        rays = torch.linalg.inv(K) @ pixel_grid(h, w, device=target.device).to(target.dtype)
+    return PhotoPair(stats, identity, rays)
 
 
 def photometric_loss(
@@ -411,6 +481,7 @@ def photometric_loss(
     K: Tensor,
     T_tgt_to_src: Tensor,
     automask: bool = True,
+    pair: PhotoPair | None = None,
 ) -> PhotoLoss:
     """Monodepth2 view-synthesis loss with per-pixel auto-masking against the unwarped source.
 
@@ -426,21 +497,34 @@ def photometric_loss(
         K: [B, 3, 3] intrinsics [px].
         T_tgt_to_src: [B, 4, 4] target-to-source camera transform (see :func:`warp`).
         automask: Apply the auto-mask; if False the loss is the mean reprojection error.
+        pair: ``prepare_photometric(target, source, K)`` if already known (same result).
 
     Returns:
         :class:`PhotoLoss` (scalar loss, reprojection error map, auto-mask).
     """
-    warped = warp(source, depth, K, T_tgt_to_src)
-    reprojection = photometric_error(warped, target)  # [B, 1, H, W]
+    if pair is None:
+        pair = prepare_photometric(target, source, K)
+    warped = warp(source, depth, K, T_tgt_to_src, pair.rays)
+    reprojection = photometric_error(warped, target, target_stats=pair.target_stats)
     if not automask:
         return PhotoLoss(reprojection.mean(), reprojection, torch.ones_like(reprojection))
-    identity = photometric_error(source, target) + IDENTITY_TIE_BREAK  # [B, 1, H, W]
+    identity = pair.identity  # [B, 1, H, W]
     chosen = torch.minimum(reprojection, identity)
     mask = (reprojection < identity).to(reprojection.dtype)
     return PhotoLoss(chosen.mean(), reprojection, mask)
 
 
-def smoothness_loss(disp: Tensor, img: Tensor) -> Tensor:
+def edge_weights(img: Tensor) -> tuple[Tensor, Tensor]:
+    """Edge-aware smoothness weights ``exp(−|∂x I|)`` [B, 1, H, W−1], ``exp(−|∂y I|)``
+    [B, 1, H−1, W] of an image (channel-averaged gradients); see :func:`smoothness_loss`."""
+    grad_img_x = (img[..., :, :-1] - img[..., :, 1:]).abs().mean(dim=1, keepdim=True)
+    grad_img_y = (img[..., :-1, :] - img[..., 1:, :]).abs().mean(dim=1, keepdim=True)
+    return torch.exp(-grad_img_x), torch.exp(-grad_img_y)
+
+
+def smoothness_loss(
+    disp: Tensor, img: Tensor, weights: tuple[Tensor, Tensor] | None = None
+) -> Tensor:
     """Edge-aware first-order smoothness of mean-normalised disparity (monodepth2).
 
     ``mean |∂x d*|·exp(−|∂x I|) + mean |∂y d*|·exp(−|∂y I|)`` with ``d* = d / mean(d)`` per
@@ -449,15 +533,13 @@ def smoothness_loss(disp: Tensor, img: Tensor) -> Tensor:
     Args:
         disp: [B, 1, H, W] disparity (> 0).
         img: [B, 3, H, W] image in [0, 1] whose edges allow disparity edges.
+        weights: ``edge_weights(img)`` if already known (same result).
 
     Returns:
         Scalar loss.
     """
+    weight_x, weight_y = weights if weights is not None else edge_weights(img)
     disp = disp / (disp.mean(dim=(2, 3), keepdim=True) + 1e-7)
     grad_disp_x = (disp[..., :, :-1] - disp[..., :, 1:]).abs()  # [B, 1, H, W-1]
     grad_disp_y = (disp[..., :-1, :] - disp[..., 1:, :]).abs()  # [B, 1, H-1, W]
-    grad_img_x = (img[..., :, :-1] - img[..., :, 1:]).abs().mean(dim=1, keepdim=True)
-    grad_img_y = (img[..., :-1, :] - img[..., 1:, :]).abs().mean(dim=1, keepdim=True)
-    return (grad_disp_x * torch.exp(-grad_img_x)).mean() + (
-        grad_disp_y * torch.exp(-grad_img_y)
-    ).mean()
+    return (grad_disp_x * weight_x).mean() + (grad_disp_y * weight_y).mean()

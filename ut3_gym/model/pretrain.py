@@ -27,8 +27,13 @@ from tqdm import tqdm
 
 from ut3_gym import __version__
 from ut3_gym.metrics import batch_errors
-from ut3_gym.model.calibration import calibrate
-from ut3_gym.model.checkpoint import SOURCE_CHECKPOINT, save_checkpoint
+from ut3_gym.model.calibration import Calibration, calibrate
+from ut3_gym.model.checkpoint import (
+    SOURCE_CHECKPOINT,
+    load_checkpoint,
+    manifest_path,
+    save_checkpoint,
+)
 from ut3_gym.model.config import ModelConfig
 from ut3_gym.model.inference import to_tensor
 from ut3_gym.model.losses import (
@@ -39,6 +44,7 @@ from ut3_gym.model.losses import (
     uss_loss,
 )
 from ut3_gym.model.network import UT3Net, count_parameters
+from ut3_gym.model.protocol import DepthModel
 from ut3_gym.tasks import get_task
 from ut3_gym.world.stream import WORLD_VERSION, make_stream
 
@@ -50,13 +56,19 @@ class PretrainConfig:
     seed: int = 0
     """Seed of initialization, batches, augmentation and masks."""
     task: str = "Clear"
-    """Source task; its train seeds feed training, its val seeds the calibration."""
+    """Source task; its first train seeds feed training, its last ones the calibration."""
     n_streams: int = 160
     """Training streams (the first ``n_streams`` train seeds of the task)."""
     stream_length: int = 40
     """[frames] Length of each training stream."""
     n_val_streams: int = 4
-    """Validation streams (first val seeds) for metrics and the entropy calibration."""
+    """Validation streams (first val seeds) for the depth metrics of the manifest."""
+    n_calibration_streams: int = 40
+    """Streams of the entropy calibration (the *last* train seeds of the task: held out from
+    training). 40 scenes, not 4: frame entropy varies more between scenes than within one, and
+    4 val scenes put τ_0.99 below 7.5 % of the Clear test frames (40: 2.5 %)."""
+    calibration_length: int = 40
+    """[frames] Length of each calibration stream."""
     steps: int = 6000
     """Optimizer steps."""
     batch: int = 16
@@ -157,6 +169,60 @@ def evaluate_depth(model: UT3Net, data: Dataset, batch: int = 50) -> dict[str, f
     return {n: float(v) for n, v in zip(names, m, strict=True)}
 
 
+def calibration_seeds(cfg: PretrainConfig) -> list[int]:
+    """The seeds of the calibration streams: the last ``n_calibration_streams`` train seeds."""
+    train = list(get_task(cfg.task).seeds.train)
+    n = cfg.n_calibration_streams
+    if not 1 <= n <= len(train) - cfg.n_streams:
+        raise ValueError(
+            f"n_calibration_streams must be in [1, {len(train) - cfg.n_streams}] so that the "
+            f"calibration streams stay disjoint from the {cfg.n_streams} training streams, got {n}"
+        )
+    return train[-n:]
+
+
+def source_calibration(
+    model: DepthModel, cfg: PretrainConfig, progress: bool = True
+) -> Calibration:
+    """The entropy calibration of ``model`` on the held-out ``cfg.task`` calibration streams."""
+    streams = []
+    for seed in tqdm(calibration_seeds(cfg), desc="calibration", disable=not progress):
+        s = make_stream(cfg.task, seed, cfg.calibration_length, use_cache=False)
+        streams.append((s.rgb, s.seed))
+    return calibrate(model, streams)
+
+
+def _calibration_manifest(calibration: Calibration) -> dict[str, Any]:
+    return {
+        "entropy_mean": calibration.mean.tolist(),
+        "entropy_std": calibration.std.tolist(),
+        "n_frames": len(calibration.sorted_mean),
+    }
+
+
+def recalibrate(
+    cfg: PretrainConfig, path: str | Path = SOURCE_CHECKPOINT, progress: bool = True
+) -> dict[str, Any]:
+    """Redo only the calibration phase of :func:`pretrain` on an existing checkpoint.
+
+    The weights stay bitwise the same (so do tables, which are keyed to them); the checkpoint
+    file, its sha256 and its manifest's calibration entries change. Returns the manifest.
+    """
+    path = Path(path)
+    source = load_checkpoint(path)
+    assert isinstance(source.model, UT3Net)  # load_checkpoint builds the reference network
+    manifest = json.loads(manifest_path(path).read_text())
+    calibration = source_calibration(source.model, cfg, progress)
+    manifest["calibration"] = _calibration_manifest(calibration)
+    manifest.setdefault("data", {})["calibration_seeds"] = calibration_seeds(cfg)
+    manifest["data"]["calibration_length"] = cfg.calibration_length
+    for name in ("n_calibration_streams", "calibration_length"):
+        manifest.setdefault("pretrain_config", {})[name] = getattr(cfg, name)
+    manifest.pop("file", None)
+    manifest.pop("sha256", None)
+    return save_checkpoint(path, source.model, calibration, manifest)
+
+
 def pretrain(
     cfg: PretrainConfig,
     out: str | Path = SOURCE_CHECKPOINT,
@@ -246,7 +312,7 @@ def pretrain(
             tmp.replace(state_path)
     model.eval()
     metrics = evaluate_depth(model, val_data)
-    calibration = calibrate(model, [(s.rgb, s.seed) for s in val])
+    calibration = source_calibration(model, cfg, progress)
     hist = np.array(history, dtype=np.float64)
     window = max(1, min(50, len(hist) // 4))
     first, last = hist[:window], hist[-window:]
@@ -264,16 +330,14 @@ def pretrain(
             "train_seeds": train_seeds,
             "stream_length": cfg.stream_length,
             "val_seeds": val_seeds,
+            "calibration_seeds": calibration_seeds(cfg),
+            "calibration_length": cfg.calibration_length,
         },
         "val_metrics": metrics,
         "loss_first": {"depth": float(first[:, 1].mean()), "uss": float(first[:, 2].mean())},
         "loss_last": {"depth": float(last[:, 1].mean()), "uss": float(last[:, 2].mean())},
         "loss_window": window,
-        "calibration": {
-            "entropy_mean": calibration.mean.tolist(),
-            "entropy_std": calibration.std.tolist(),
-            "n_frames": len(calibration.sorted_mean),
-        },
+        "calibration": _calibration_manifest(calibration),
         "wall_s": round(time.perf_counter() - t0, 1),
     }
     manifest = save_checkpoint(out, model, calibration, manifest)

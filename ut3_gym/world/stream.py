@@ -68,12 +68,16 @@ class Stream:
         return f"{self.task}-{self.seed}-{len(self)}"
 
 
+_RENDERING_MODULES = ("render.py", "scene.py", "schedules.py", "shifts.py", "stream.py")
+"""The world's source files that determine a rendered stream's pixels."""
+
+
 def _code_version() -> str:
-    """Hash of the world's source: a change to the renderer invalidates cached streams."""
+    """Hash of the rendering source: a change to the renderer invalidates cached streams."""
     here = Path(__file__).resolve().parent
     h = hashlib.sha256()
-    for p in sorted(here.glob("*.py")):
-        h.update(p.read_bytes())
+    for name in _RENDERING_MODULES:
+        h.update((here / name).read_bytes())
     return h.hexdigest()[:12]
 
 
@@ -232,6 +236,54 @@ def _load(path: Path, spec: TaskSpec, seed: int) -> Stream | None:
     return Stream(**arrays, kind=kind, task=spec.name, seed=seed)
 
 
+def read_recorded(spec: TaskSpec, seed: int, length: int) -> Stream:
+    """Stream ``seed`` of a ``folder`` task: its ``seed``-th sequence, first ``length`` frames,
+    fitted to the task's resolution (see :mod:`ut3_gym.world.recorded`)."""
+    from ut3_gym.world import recorded
+
+    if spec.folder is None:
+        raise ValueError(f"task {spec.name!r} is not a folder task")
+    names = recorded.sequences(spec.folder)
+    if seed >= len(names):
+        raise ValueError(
+            f"stream seed {seed} is out of range: {spec.folder.path} holds {len(names)} "
+            f"{spec.folder.format} sequences (seeds 0..{len(names) - 1})"
+        )
+    raw = recorded.read_sequence(spec.folder, names[seed], spec.height, spec.width, length)
+    if len(raw.rgb) < length:
+        raise recorded.RecordedDataError(
+            f"sequence {names[seed]} under {spec.folder.path} has {len(raw.rgb)} frames, fewer "
+            f"than the episode length {length}; pass length={len(raw.rgb)} or less"
+        )
+    rgb, depth, valid, K = recorded.fit(raw, spec.height, spec.width)
+    return Stream(
+        rgb=rgb,
+        depth=depth,
+        valid=valid,
+        poses=recorded.relative_poses(raw.poses),
+        K=K,
+        intensity=raw.intensity,
+        kind=tuple(raw.kind),
+        task=spec.name,
+        seed=seed,
+    )
+
+
+def _recorded(spec: TaskSpec, seed: int, length: int, use_cache: bool) -> Stream:
+    if not use_cache:
+        return read_recorded(spec, seed, length)
+    key = f"recorded:{spec.name}-{spec.stream_digest()}-{seed}-{length}"
+    stream = _MEMO.get(key)
+    if stream is None:
+        stream = read_recorded(spec, seed, length)
+        for name in _ARRAYS:
+            getattr(stream, name).setflags(write=False)
+        _MEMO[key] = stream
+        while len(_MEMO) > _MEMO_SIZE:
+            _MEMO.popitem(last=False)
+    return stream
+
+
 def make_stream(
     task: str | TaskSpec, seed: int, length: int | None = None, *, use_cache: bool = True
 ) -> Stream:
@@ -259,6 +311,8 @@ def make_stream(
     if isinstance(length, bool) or not isinstance(length, int | np.integer) or length < 1:
         raise ValueError(f"length must be a positive integer number of frames, got {length!r}")
     length = int(length)
+    if spec.kind == "folder":
+        return _recorded(spec, seed, length, use_cache)
     if not use_cache:
         return render_stream(spec, seed, length)
     path = _cache_path(spec, seed, length)

@@ -1,0 +1,283 @@
+"""Recorded-data readers (:mod:`ut3_gym.world.recorded`): fixtures in the SHIFT, KITTI and
+plain-folder layouts are written from rendered streams and read back."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import zipfile
+from pathlib import Path
+
+import cv2
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import ut3_gym
+from ut3_gym.tasks import folder_task, get_task
+from ut3_gym.ttt import TTTEngine, frame_from_stream
+from ut3_gym.world import recorded
+from ut3_gym.world.recorded import (
+    KITTI_DEPTH_SCALE,
+    SHIFT_DEPTH_SCALE,
+    RawSequence,
+    RecordedDataError,
+    fit,
+    shift_condition,
+    write_folder,
+    write_kitti,
+    write_shift,
+)
+from ut3_gym.world.render import Renderer
+from ut3_gym.world.stream import make_stream, render_stream
+
+LENGTH = 4
+
+
+@pytest.fixture(scope="module")
+def stream():
+    """A rendered Night stream (its kinds and intensities exercise SHIFT's attributes)."""
+    return make_stream("Night", 3, length=LENGTH)
+
+
+def _relative_motion(poses: np.ndarray) -> np.ndarray:
+    p = poses.astype(np.float64)
+    return np.stack([np.linalg.inv(p[t - 1]) @ p[t] for t in range(1, len(p))])
+
+
+def _read(root: Path, fmt: str, length: int = LENGTH, **kw) -> ut3_gym.Stream:
+    spec = folder_task(root, fmt, name=f"Fixture{fmt}", length=length, **kw)
+    return make_stream(spec, 0, length, use_cache=False)
+
+
+def _gt(stream) -> np.ndarray:
+    return np.where(stream.valid, stream.depth, 0.0)
+
+
+# Depth errors: half the format's quantum, plus float32 rounding of depths up to 80 m.
+F32 = 80.0 * 2.0**-23
+
+
+@pytest.mark.parametrize("zipped", [True, False])
+def test_shift_round_trip(stream, tmp_path: Path, zipped: bool) -> None:
+    write_shift(stream, tmp_path, zipped=zipped)
+    assert (tmp_path / "img.zip").is_file() == zipped
+    out = _read(tmp_path, "shift")
+    assert out.rgb.shape == stream.rgb.shape and out.rgb.dtype == np.uint8
+    np.testing.assert_array_equal(out.valid, stream.valid)
+    err = np.abs(out.depth - _gt(stream))[stream.valid].max()
+    assert err <= SHIFT_DEPTH_SCALE / 2 + F32
+    # JPEG is lossy: the reader must return exactly what decoding the written file gives.
+    for t in range(LENGTH):
+        _, jpg = cv2.imencode(".jpg", stream.rgb[t][..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
+        np.testing.assert_array_equal(out.rgb[t], cv2.imdecode(jpg, cv2.IMREAD_COLOR)[..., ::-1])
+    np.testing.assert_allclose(out.K, stream.K, atol=1e-5)
+    np.testing.assert_allclose(
+        _relative_motion(out.poses), _relative_motion(stream.poses), atol=1e-5
+    )
+    # Kinds survive; intensities are quantized to SHIFT's attribute levels.
+    assert [k == "clear" for k in out.kind] == [k == "clear" for k in stream.kind]
+    assert {k for k in out.kind} <= {"clear", "night"}
+
+
+def test_kitti_round_trip_with_sparse_ground_truth(stream, tmp_path: Path) -> None:
+    write_kitti(stream, tmp_path, depth_every=2)
+    out = _read(tmp_path, "kitti")
+    np.testing.assert_array_equal(out.rgb, stream.rgb)  # PNG: lossless
+    sparse = np.zeros(stream.valid.shape, bool)
+    sparse[:, ::2, ::2] = True
+    np.testing.assert_array_equal(out.valid, stream.valid & sparse)
+    err = np.abs(out.depth - _gt(stream))[out.valid].max()
+    assert err <= KITTI_DEPTH_SCALE / 2 + F32
+    np.testing.assert_allclose(out.K, stream.K, atol=1e-4)
+    # Ego-motion recovered from OXTS packets through the IMU → LiDAR → camera chain.
+    np.testing.assert_allclose(
+        _relative_motion(out.poses), _relative_motion(stream.poses), atol=1e-5
+    )
+    assert set(out.kind) == {"unknown"} and np.isnan(out.intensity).all()
+
+
+@pytest.mark.parametrize("depth_format", ["npy", "png"])
+def test_folder_round_trip(stream, tmp_path: Path, depth_format: str) -> None:
+    scale = 1.0 / 500.0
+    write_folder(stream, tmp_path, depth_format=depth_format, depth_scale=scale)
+    out = _read(tmp_path, "folder", depth_scale=scale)
+    np.testing.assert_array_equal(out.rgb, stream.rgb)
+    np.testing.assert_array_equal(out.valid, stream.valid)
+    err = np.abs(out.depth - _gt(stream))[stream.valid].max()
+    assert err <= (0.0 if depth_format == "npy" else scale / 2 + F32)
+    np.testing.assert_allclose(out.K, stream.K, atol=1e-5)
+    np.testing.assert_allclose(
+        _relative_motion(out.poses), _relative_motion(stream.poses), atol=1e-5
+    )
+
+
+def test_higher_resolution_recordings_are_fitted_to_the_model(tmp_path: Path) -> None:
+    """A 2× recording comes back at the task's resolution with K scaled to match."""
+    spec = dataclasses.replace(get_task("Clear"), height=128, width=448)
+    big = render_stream(spec, 5, 2)
+    write_folder(big, tmp_path)
+    out = _read(tmp_path, "folder", length=2)
+    assert out.rgb.shape == (2, 64, 224, 3)
+    np.testing.assert_allclose(out.K, Renderer(64, 224).K, rtol=1e-6)
+    # Dense depth: nearest neighbour, i.e. one of the four recorded pixels of each block.
+    np.testing.assert_array_equal(out.depth, _gt(big)[:, ::2, ::2])
+
+
+def test_fit_crops_to_the_target_aspect_and_moves_the_principal_point() -> None:
+    rgb = np.zeros((100, 200, 3), np.uint8)
+    K = np.array([[150.0, 0.0, 100.0], [0.0, 150.0, 50.0], [0.0, 0.0, 1.0]])
+    raw = RawSequence([rgb], [None], K, np.full((1, 4, 4), np.nan), ["unknown"],
+                      np.array([np.nan], np.float32), sparse=False)  # fmt: skip
+    out_rgb, depth, valid, K2 = fit(raw, 64, 224)
+    # 200 / 3.5 = 57 rows kept (21 cropped above), then × 224/200 in both directions.
+    s = 224 / 200
+    np.testing.assert_allclose(K2, [[150 * s, 0, 100 * s], [0, 150 * 64 / 57, (50 - 21) * 64 / 57],
+                                    [0, 0, 1]], rtol=1e-6)  # fmt: skip
+    assert out_rgb.shape == (1, 64, 224, 3) and not valid.any() and not depth.any()
+
+
+def test_shift_conditions() -> None:
+    assert shift_condition(None)[0] == "unknown"
+    assert shift_condition({"weather_coarse": "heavy fog"}) == ("fog", 1.0)
+    assert shift_condition({"weather_fine": "small rain", "timeofday_coarse": "night"}) == (
+        "rain",
+        pytest.approx(1 / 3),
+    )
+    assert shift_condition({"weather_coarse": "clear", "timeofday_coarse": "night"}) == (
+        "night",
+        1.0,
+    )
+    assert shift_condition({"weather_coarse": "overcast", "timeofday_coarse": "daytime"}) == (
+        "clear",
+        0.0,
+    )
+
+
+# -- bad input --------------------------------------------------------------------------------
+
+
+def test_missing_frame_names_the_file(stream, tmp_path: Path) -> None:
+    drive = write_kitti(stream, tmp_path)
+    (drive / "image_02" / "data" / "0000000002.png").unlink()
+    with pytest.raises(RecordedDataError, match=r"missing frame .*0000000002\.png"):
+        _read(tmp_path, "kitti")
+
+
+def test_mismatched_size_names_the_file(stream, tmp_path: Path) -> None:
+    write_folder(stream, tmp_path)
+    recorded._write_png(tmp_path / "rgb" / "000002.png", np.zeros((10, 20, 3), np.uint8))
+    with pytest.raises(RecordedDataError, match=r"000002\.png is 20×10 px"):
+        _read(tmp_path, "folder")
+    write_folder(stream, tmp_path)
+    np.save(tmp_path / "depth" / "000001.npy", np.zeros((3, 3), np.float32))
+    with pytest.raises(RecordedDataError, match=r"000001\.npy is 3×3 px"):
+        _read(tmp_path, "folder")
+
+
+def test_unreadable_archive_and_image_name_the_file(stream, tmp_path: Path) -> None:
+    write_shift(stream, tmp_path)
+    (tmp_path / "depth.zip").write_bytes(b"not a zip archive")
+    with pytest.raises(RecordedDataError, match=r"cannot open archive .*depth\.zip"):
+        _read(tmp_path, "shift")
+    write_shift(stream, tmp_path)
+    with zipfile.ZipFile(tmp_path / "img.zip") as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    members["0000-seq/00000010_img_front.jpg"] = b"garbage"
+    with zipfile.ZipFile(tmp_path / "img.zip", "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    with pytest.raises(RecordedDataError, match=r"img\.zip:0000-seq/00000010_img_front\.jpg"):
+        _read(tmp_path, "shift")
+    with pytest.raises(RecordedDataError, match="does not exist"):
+        folder_task(tmp_path / "nothing", "kitti")
+    with pytest.raises(ValueError, match="format must be one of"):
+        folder_task(tmp_path, "nuscenes")
+
+
+def test_frame_without_depth_is_invalid_not_fatal(stream, tmp_path: Path) -> None:
+    write_folder(stream, tmp_path)
+    (tmp_path / "depth" / "000001.npy").unlink()
+    out = _read(tmp_path, "folder")
+    assert not out.valid[1].any() and out.valid[0].any()
+    env = gym.make(
+        "UT3Stream-Folder-v0", path=str(tmp_path), format="folder", length=LENGTH, backend="live"
+    )
+    env.reset(seed=0)
+    env.step(0)
+    _, reward, _, _, info = env.step(0)  # frame 1: no ground truth
+    assert np.isnan(info["abs_rel"])
+    assert reward == pytest.approx(-env.unwrapped.lam * info["cost_ms"])
+
+
+def test_without_poses_photo_falls_back_to_mae(stream, tmp_path: Path) -> None:
+    write_folder(stream, tmp_path)
+    (tmp_path / "poses.txt").unlink()
+    out = _read(tmp_path, "folder")
+    assert np.isnan(out.poses).all()
+    frame = frame_from_stream(out, 1)
+    assert frame.prev_rgb is None
+    from ut3_gym.model.checkpoint import source_model
+
+    assert TTTEngine(source_model()).adapt(frame, 1).fell_back
+
+
+# -- tasks and env ids -------------------------------------------------------------------------
+
+
+def test_folder_task_from_toml_registers_an_env(
+    stream, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sys
+
+    # Keep the task out of other tests.
+    monkeypatch.setattr(sys.modules["ut3_gym.tasks"], "_USER_TASKS", {})
+    for measured in ("", "Measured"):
+        monkeypatch.delitem(gym.registry, f"UT3Stream{measured}-MyDrive-v0", raising=False)
+    write_shift(stream, tmp_path / "data" / "a-seq", sequence="a-seq")
+    write_shift(stream, tmp_path / "data" / "b-seq", sequence="b-seq")
+    # One root holding two sequences: unpack both into one img/ and depth/ folder.
+    root = tmp_path / "shift"
+    frames = []
+    for seq in ("a-seq", "b-seq"):
+        for group in ("img", "depth"):
+            with zipfile.ZipFile(tmp_path / "data" / seq / f"{group}.zip") as z:
+                z.extractall(root / group)
+        frames += json.loads((tmp_path / "data" / seq / "det_2d.json").read_text())["frames"]
+    (root / "det_2d.json").write_text(json.dumps({"frames": frames}))
+    toml = tmp_path / "mydrive.toml"
+    toml.write_text(
+        'name = "MyDrive"\nkind = "folder"\nlength = 4\n'
+        '[folder]\npath = "shift"\nformat = "shift"\n[env]\nlam = 2e-4\n'
+    )
+    ids = ut3_gym.register_task_file(toml)
+    assert ids[0] == "UT3Stream-MyDrive-v0"
+    spec = get_task("MyDrive")
+    assert spec.kind == "folder" and spec.seeds.test == (0, 1) and spec.env.lam == 2e-4
+    env = gym.make("UT3Stream-MyDrive-v0", split="test", backend="live")
+    _, info = env.reset(seed=0, options={"stream_seed": 1})
+    assert info["stream_seed"] == 1
+    _, _, _, _, info = env.step(1)
+    assert info["kind"] == "clear" and np.isfinite(info["abs_rel"])
+    with pytest.raises(ValueError, match="out of range"):
+        env.reset(options={"stream_seed": 2})
+    with pytest.raises(ValueError, match="already defined differently"):
+        toml.write_text(toml.read_text().replace("2e-4", "3e-4"))
+        ut3_gym.register_task_file(toml)
+
+
+def test_short_sequence_error_says_what_to_pass(stream, tmp_path: Path) -> None:
+    write_folder(stream, tmp_path)
+    spec = folder_task(tmp_path, "folder", name="Short")
+    with pytest.raises(RecordedDataError, match=rf"has {LENGTH} frames.*length={LENGTH}"):
+        make_stream(spec, 0)
+
+
+def test_folder_env_passes_the_gymnasium_checker(stream, tmp_path: Path) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    write_folder(stream, tmp_path)
+    env = gym.make(
+        "UT3Stream-Folder-v0", path=str(tmp_path), format="folder", length=3, backend="live"
+    )
+    check_env(env.unwrapped, skip_render_check=True)

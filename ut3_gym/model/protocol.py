@@ -1,0 +1,124 @@
+"""Bring your own depth network: the protocol the TTT engine, the env and the tables rely on.
+
+They use a network through exactly this surface and nothing else:
+
+- ``encode(x)``: x [B, 3, H, W] in [0, 1] → a list of feature tensors (any structure the two
+  heads agree on; batch first, so slicing ``f[:b]`` splits a batch);
+- ``predict_depth(feats)`` → :class:`~ut3_gym.model.network.DepthOutput` (``disp``
+  [B, 1, H, W] > 0 and ``depth`` [B, 1, H, W] in metres);
+- ``reconstruct(feats)`` → :class:`~ut3_gym.model.network.Reconstruction` (``mu``, ``sigma``
+  [B, 3, H, W], σ > 0: a per-pixel Gaussian over RGB, whose entropy ½·ln(2πe·σ²) is the UT³
+  signal);
+- the submodules ``encoder``, ``depth_head`` and ``ss_head`` (which parameters each TTT
+  objective trains: ``mae`` E + S, ``photo`` E + T, ``photo+mae`` all three);
+- ``config`` with ``mask_ratio``, ``mask_patch`` [px], ``norm_pix``, ``norm_patch`` [px] (the
+  masked-reconstruction settings of :func:`~ut3_gym.model.inference.frame_masks` and L_uSS) and
+  ``to_dict()`` (a JSON-able description of the architecture: it enters the weights digest that
+  keys tables);
+- the ``nn.Module`` machinery: ``parameters``, ``modules`` (BatchNorm layers, if any, get the
+  TTT statistics policy), ``state_dict`` / ``load_state_dict``, ``train`` / ``eval``.
+
+Wrap a trained network with :func:`ut3_gym.model.checkpoint.source_from_model` and pass the
+result as ``gym.make(..., source=...)``; :func:`check_model` reports what is missing.
+:class:`~ut3_gym.model.network.UT3Net` is the reference implementation.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import torch
+from torch import Tensor, nn
+
+from ut3_gym.model.network import DepthOutput, Reconstruction
+
+
+class ModelSettings(Protocol):
+    """What the engine reads of ``model.config``."""
+
+    @property
+    def mask_ratio(self) -> float: ...
+    @property
+    def mask_patch(self) -> int: ...
+    @property
+    def norm_pix(self) -> bool: ...
+    @property
+    def norm_patch(self) -> int: ...
+    def to_dict(self) -> dict[str, Any]: ...
+
+
+@runtime_checkable
+class DepthModel(Protocol):
+    """A Y-shaped depth network usable by ut3-gym (see the module docstring)."""
+
+    @property
+    def config(self) -> ModelSettings: ...
+    @property
+    def encoder(self) -> nn.Module: ...
+    @property
+    def depth_head(self) -> nn.Module: ...
+    @property
+    def ss_head(self) -> nn.Module: ...
+    @property
+    def training(self) -> bool: ...
+
+    def encode(self, x: Tensor) -> list[Tensor]: ...
+    def predict_depth(self, feats: list[Tensor]) -> DepthOutput: ...
+    def reconstruct(self, feats: list[Tensor]) -> Reconstruction: ...
+    def parameters(self, recurse: bool = True) -> Any: ...
+    def modules(self) -> Any: ...
+    def state_dict(self, *args: Any, **kwargs: Any) -> Any: ...
+    def load_state_dict(
+        self, state_dict: Any, strict: bool = True, assign: bool = False
+    ) -> Any: ...
+    def train(self, mode: bool = True) -> Any: ...
+    def eval(self) -> Any: ...
+
+
+def check_model(model: Any, height: int = 64, width: int = 224) -> None:
+    """Raise ``TypeError`` naming what ``model`` lacks of :class:`DepthModel`, or what its
+    outputs get wrong on a gray [1, 3, height, width] image."""
+    if not isinstance(model, nn.Module):
+        raise TypeError(f"a depth model must be a torch.nn.Module, got {type(model).__name__}")
+    missing = [
+        name
+        for name in ("encode", "predict_depth", "reconstruct", "encoder", "depth_head", "ss_head")
+        if not hasattr(model, name)
+    ]
+    cfg = getattr(model, "config", None)
+    missing += [
+        f"config.{name}"
+        for name in ("mask_ratio", "mask_patch", "norm_pix", "norm_patch", "to_dict")
+        if not hasattr(cfg, name)
+    ]
+    if missing:
+        raise TypeError(
+            f"{type(model).__name__} lacks {', '.join(missing)} (ut3_gym.model.protocol)"
+        )
+    for name in ("encoder", "depth_head", "ss_head"):
+        if not isinstance(getattr(model, name), nn.Module):
+            raise TypeError(f"{type(model).__name__}.{name} must be an nn.Module")
+    m: Any = model
+    was_training = m.training
+    m.eval()
+    try:
+        with torch.no_grad():
+            x = torch.full((1, 3, height, width), 0.5)
+            feats = m.encode(x)
+            out = m.predict_depth(feats)
+            rec = m.reconstruct(feats)
+    finally:
+        m.train(was_training)
+    shape = (1, 1, height, width)
+    if tuple(out.depth.shape) != shape or tuple(out.disp.shape) != shape:
+        raise TypeError(
+            f"predict_depth must return disp and depth of shape {shape}, got "
+            f"{tuple(out.disp.shape)} and {tuple(out.depth.shape)}"
+        )
+    if tuple(rec.mu.shape) != (1, 3, height, width) or rec.sigma.shape != rec.mu.shape:
+        raise TypeError(f"reconstruct must return mu and sigma of shape (1, 3, {height}, {width})")
+    if not bool((rec.sigma > 0).all()):
+        raise TypeError("reconstruct must return sigma > 0")
+
+
+__all__ = ["DepthModel", "ModelSettings", "check_model"]

@@ -47,3 +47,21 @@ def test_board_is_written(entries: list, tmp_path: Path, monkeypatch: pytest.Mon
     assert set(table["task"]) == {"Foggy", "overall"}
     board = (tmp_path / "LEADERBOARD.md").read_text()
     assert "| bound | oracle |" in board and "ut3-quantile" in board
+
+
+def test_prune_traces_keeps_what_the_run_used(tmp_path: Path) -> None:
+    import os
+    import time
+
+    from ut3_gym.leaderboard import prune_traces
+
+    old, used = tmp_path / "Night-1-old.csv", tmp_path / "Night-1-used.csv"
+    for p in (old, used, old.with_suffix(".json"), used.with_suffix(".json")):
+        p.write_text("x")
+        os.utime(p, (time.time() - 3600, time.time() - 3600))
+    start = time.time() - 1.0
+    for p in (used, used.with_suffix(".json")):
+        os.utime(p)  # what run_job does to a trace it reads
+    gone = prune_traces(tmp_path, before=start)
+    assert sorted(p.name for p in gone) == ["Night-1-old.csv", "Night-1-old.json"]
+    assert used.is_file() and used.with_suffix(".json").is_file()

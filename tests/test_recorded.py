@@ -81,8 +81,11 @@ def test_shift_round_trip(stream, tmp_path: Path, zipped: bool) -> None:
 
 
 def test_kitti_round_trip_with_sparse_ground_truth(stream, tmp_path: Path) -> None:
-    write_kitti(stream, tmp_path, depth_every=2)
+    drive = write_kitti(stream, tmp_path, depth_every=2)
     out = _read(tmp_path, "kitti")
+    # The root may be the dataset, a date folder or one drive.
+    for root in (drive.parent, drive):
+        np.testing.assert_array_equal(_read(root, "kitti").depth, out.depth)
     np.testing.assert_array_equal(out.rgb, stream.rgb)  # PNG: lossless
     sparse = np.zeros(stream.valid.shape, bool)
     sparse[:, ::2, ::2] = True

@@ -61,6 +61,19 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             f"{raw_ms:.2f} ms/step (ratio {env_ms / raw_ms:.3f})"
         )
         return 0
+    if args.what == "ttt":
+        steps = bench.bench_ttt(task=args.task)
+        print(f"inference pass: {steps['inference']:.1f} ms (64×224, 2 threads)")
+        for objective in ("photo+mae", "photo", "mae"):
+            line = f"TTT step {objective}: {steps[objective]:.1f} ms"
+            reference = steps.get(f"{objective} (per-step terms)")
+            if reference is not None:
+                line += (
+                    f" (depth-independent terms recomputed every step, same run: "
+                    f"{reference:.1f} ms; ratio {steps[objective] / reference:.2f})"
+                )
+            print(line)
+        return 0
     raise SystemExit(f"unknown benchmark {args.what!r}")
 
 
@@ -224,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_render)
 
     p = sub.add_parser("bench", help="benchmarks, printed with a ratio to a reference")
-    p.add_argument("what", choices=["world", "env"], help="what to benchmark")
+    p.add_argument("what", choices=["world", "env", "ttt"], help="what to benchmark")
     p.add_argument("--task", default="Night")
     p.add_argument("--frames", type=int, default=40)
     p.set_defaults(func=_cmd_bench)

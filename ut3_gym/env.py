@@ -77,7 +77,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
     | 6 | current_k | [0, 1] | k of the TTT that produced the current weights / max k (0: source) |
     | 7 | adapted | {0, 1} | 1 when the current weights are not the source weights |
 
-    (*) z = (x − mean) / max(std, 0.05 nats) over the Clear validation frames of the checkpoint.
+    (*) z = (x − mean) / max(std, 0.05 nats) over the checkpoint's calibration frames
+    (held-out Clear streams).
 
     ## Rewards
 

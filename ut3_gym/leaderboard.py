@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import json
+import os
 import time
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
@@ -165,6 +166,8 @@ def run_job(job: Job, cache_dir: str | None = None) -> pd.DataFrame:
         if path.is_file() and path.with_suffix(".json").is_file():
             manifest = json.loads(path.with_suffix(".json").read_text())
             if manifest.get("sha256") == sha256_file(path):
+                for used in (path, path.with_suffix(".json")):
+                    os.utime(used)  # marks the file as in use (see prune_traces)
                 trace = pd.read_csv(path)
                 # Outcomes do not depend on λ; the reward is re-weighted with the task's λ.
                 trace["reward"] = -trace["abs_rel"].fillna(0.0) - u.lam * trace["cost_ms"]
@@ -434,8 +437,12 @@ def run_leaderboard(
     progress: bool = True,
     timeline: tuple[str, int] = ("Night", 1),
 ) -> pd.DataFrame:
-    """Evaluate every entry and write ``LEADERBOARD.md``, ``results.csv`` and the plots."""
+    """Evaluate every entry and write ``LEADERBOARD.md``, ``results.csv`` and the plots.
+
+    The full default board (no folder or task overrides) also prunes the trace cache of traces
+    it no longer uses (:func:`prune_traces`)."""
     t0 = time.perf_counter()
+    start = time.time() - 1.0  # file-system timestamps may be coarser than time.time()
     out = Path(out_dir) if out_dir is not None else BOARD_DIR
     out.mkdir(parents=True, exist_ok=True)
     entries = load_entries(policies_dir)
@@ -456,4 +463,18 @@ def run_leaderboard(
     if task in set(episodes["task"]):
         plot_timeline(traces, entries, task, seed, out / "timeline.png")
     write_board(entries, table, out, time.perf_counter() - t0)
+    if out_dir is None and policies_dir is None and task_names is None:
+        prune_traces(TRACE_CACHE, before=start)
     return table
+
+
+def prune_traces(cache: Path, before: float) -> list[Path]:
+    """Delete cached traces not used since ``before`` (a ``time.time()``): after a full board
+    every trace still valid was read or written, so the rest belong to changed entries,
+    checkpoints, profiles or tasks. Returns the deleted files."""
+    gone = []
+    for path in sorted(cache.glob("*.csv")) + sorted(cache.glob("*.json")):
+        if path.stat().st_mtime < before:
+            path.unlink()
+            gone.append(path)
+    return gone

@@ -140,6 +140,10 @@ class TTTEngine:
             k: v.detach().clone() for k, v in source.model.state_dict().items()
         }
         self._bn = _bn_layers(self.model)
+        self.precompute = True
+        """Compute the depth-independent photometric terms once per frame (bitwise the same
+        result as recomputing them every step, which ``False`` does: the reference of
+        ``ut3-gym bench ttt``)."""
 
     # -- weights -------------------------------------------------------------------------
     def load(self, state: StateDict) -> None:
@@ -232,8 +236,8 @@ class TTTEngine:
             T = torch.from_numpy(np.asarray(frame.T_cur_to_prev, np.float32))[None]
             # Depth-independent terms (target SSIM statistics, the auto-mask's identity error,
             # rays, edge weights) once per frame, not per step: same loss, ~4 ms/step less.
-            pair = prepare_photometric(x, prev, K)
-            edges = edge_weights(x)
+            pair = prepare_photometric(x, prev, K) if self.precompute else None
+            edges = edge_weights(x) if self.precompute else None
         mc = self.model.config
         target = patch_normalize(x, mc.norm_patch) if mc.norm_pix else x
         # Step i has its own mask, seeded by (stream seed, frame, i).

@@ -1,5 +1,5 @@
-"""Source calibration: the distribution of frame entropy statistics on ``Clear`` validation
-streams, stored with the checkpoint.
+"""Source calibration: the distribution of frame entropy statistics on held-out ``Clear``
+streams (the last train seeds, never used for training), stored with the checkpoint.
 
 Schedulers observe entropy statistics z-scored against this distribution, and the UT³ rule
 adapts when a frame's mean entropy exceeds τ_q = quantile(S_val, q).
@@ -21,14 +21,14 @@ STD_FLOOR = 0.05
 
 @dataclass(frozen=True)
 class Calibration:
-    """Frame entropy statistics of the source validation frames."""
+    """Frame entropy statistics of the source calibration frames."""
 
     mean: np.ndarray
-    """[3] mean of (entropy_mean, entropy_std, entropy_p90) over validation frames [nats]."""
+    """[3] mean of (entropy_mean, entropy_std, entropy_p90) over calibration frames [nats]."""
     std: np.ndarray
     """[3] their standard deviations [nats]."""
     sorted_mean: np.ndarray
-    """[N] sorted frame mean entropies S_val [nats] (N validation frames)."""
+    """[N] sorted frame mean entropies S_val [nats] (N calibration frames)."""
 
     @property
     def scale(self) -> np.ndarray:
@@ -80,7 +80,8 @@ def stream_stats(
 
 
 def calibrate(model: DepthModel, streams: list[tuple[np.ndarray, int]]) -> Calibration:
-    """Build the calibration from ``(rgb [T, H, W, 3], stream_seed)`` pairs of Clear val streams."""
+    """Build the calibration from ``(rgb [T, H, W, 3], stream_seed)`` pairs of held-out Clear
+    streams."""
     stats = np.concatenate([stream_stats(model, rgb, seed) for rgb, seed in streams], axis=0)
     std = stats.std(axis=0)
     return Calibration(

@@ -230,7 +230,7 @@ def pretrain(
     model_config: ModelConfig | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Train the source model, calibrate it on Clear val streams, write checkpoint + manifest.
+    """Train the source model, calibrate it on held-out Clear streams, write checkpoint + manifest.
 
     Args:
         cfg: the run's hyper-parameters.

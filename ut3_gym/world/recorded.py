@@ -25,7 +25,8 @@ seed of a recorded task is the sequence's index in sorted order, see :func:`sequ
     draws them) become the poses, and its ``attributes`` (``weather_*``, ``timeofday_*``) the
     per-frame ``kind`` and ``intensity`` (:func:`shift_condition`).
 ``kitti``
-    KITTI raw: ``<date>/<date>_drive_<n>_sync/image_02/data/%010d.png``, ground truth
+    KITTI raw (``path``: the dataset root, a date folder or one drive folder):
+    ``<date>/<date>_drive_<n>_sync/image_02/data/%010d.png``, ground truth
     ``<drive>_sync/proj_depth/groundtruth/image_02/%010d.png`` (uint16 / 256 [m], 0 invalid;
     KITTI's annotated depth skips the first and last frames of a drive, which become invalid
     frames), intrinsics ``P_rect_02`` from ``<date>/calib_cam_to_cam.txt``, ego-motion from the
@@ -117,6 +118,10 @@ class RawSequence:
 # ---------------------------------------------------------------------------------------------
 
 
+_LISTINGS: dict[tuple[str, int], list[str]] = {}
+"""Recursive listings of folders by (path, modification time)."""
+
+
 class _Files:
     """Files under a folder or inside a zip archive, addressed by relative POSIX names."""
 
@@ -130,9 +135,13 @@ class _Files:
                 raise RecordedDataError(f"cannot open archive {path}: {err}") from err
             self._names = sorted(n for n in self._zip.namelist() if not n.endswith("/"))
         else:
-            self._names = sorted(
-                p.relative_to(path).as_posix() for p in path.rglob("*") if p.is_file()
-            )
+            # Listing a large unpacked dataset takes seconds: once per folder state.
+            key = (str(path), path.stat().st_mtime_ns)
+            if key not in _LISTINGS:
+                _LISTINGS[key] = sorted(
+                    p.relative_to(path).as_posix() for p in path.rglob("*") if p.is_file()
+                )
+            self._names = _LISTINGS[key]
 
     def names(self) -> list[str]:
         return self._names
@@ -420,7 +429,7 @@ def _oxts_pose(packet: np.ndarray, scale: float) -> np.ndarray:
 
 
 def _read_kitti(root: Path, sequence: str, length: int | None) -> RawSequence:
-    drive = root / sequence
+    drive = (root / sequence).resolve()
     date_dir = drive.parent
     img_dir = drive / "image_02" / "data"
     if not img_dir.is_dir():
@@ -583,6 +592,8 @@ def sequences(spec: RecordedSpec) -> list[str]:
         img_files, _ = _shift_sources(root)
         found = sorted(_shift_index(img_files, _SHIFT_IMG))
     elif spec.format == "kitti":
+        if (root / "image_02").is_dir():  # the root is one drive
+            return ["."]
         dates = [root] if list(root.glob("*_sync")) else sorted(d for d in root.iterdir())
         found = [
             d.relative_to(root).as_posix()

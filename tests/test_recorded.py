@@ -284,3 +284,38 @@ def test_folder_env_passes_the_gymnasium_checker(stream, tmp_path: Path) -> None
         "UT3Stream-Folder-v0", path=str(tmp_path), format="folder", length=3, backend="live"
     )
     check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_envs_folder_task_is_tabulated_and_replayed(
+    stream, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A folder task in a ``$UT3_GYM_ENVS`` folder: tabulated like a synthetic task, and its
+    table replays what the live backend computes."""
+    from ut3_gym.tables import tabulate
+
+    write_kitti(stream, tmp_path / "kitti")
+    envs = tmp_path / "envs"
+    envs.mkdir()
+    (envs / "drive.toml").write_text(
+        'name = "EnvsDrive"\nkind = "folder"\nlength = 3\n'
+        f'[folder]\npath = "{tmp_path / "kitti"}"\nformat = "kitti"\n'
+    )
+    monkeypatch.setenv("UT3_GYM_ENVS", str(envs))
+    assert get_task("EnvsDrive").folder.format == "kitti"
+    tabulate("EnvsDrive", [0], out_dir=tmp_path / "tables", workers=1, progress=False)
+    ut3_gym.register_envs()
+    rows = {}
+    for backend in ("live", "table"):
+        env = gym.make(
+            "UT3Stream-EnvsDrive-v0", split="test", backend=backend, tables=str(tmp_path / "tables")
+        )
+        obs, _ = env.reset(options={"stream_seed": 0})
+        out = [obs]
+        for action in (2, 0):
+            obs, reward, *_ = env.step(action)
+            out.append(np.append(obs, reward))
+        rows[backend] = out
+    for live, table in zip(rows["live"], rows["table"], strict=True):
+        np.testing.assert_allclose(live, table, rtol=1e-5, atol=1e-5)
+    for measured in ("", "Measured"):
+        gym.registry.pop(f"UT3Stream{measured}-EnvsDrive-v0", None)

@@ -455,11 +455,7 @@ def _read_kitti(root: Path, sequence: str, length: int | None) -> RawSequence:
         gt = gt_dir / p.name
         d = None
         if gt.is_file():
-            raw = _decode(_read_bytes(gt), str(gt), cv2.IMREAD_UNCHANGED)
-            if raw.dtype != np.uint16 or raw.ndim != 2:
-                raise RecordedDataError(f"{gt} is not a 16-bit single-channel depth PNG")
-            _check_size(raw, img.shape[:2], str(gt))
-            d = raw.astype(np.float64) * KITTI_DEPTH_SCALE
+            d = _read_depth_png16(gt, img.shape[:2], KITTI_DEPTH_SCALE)
         depth.append(d)
         if oxts_dir.is_dir():
             packet_path = oxts_dir / f"{p.stem}.txt"
@@ -486,6 +482,15 @@ def _read_kitti(root: Path, sequence: str, length: int | None) -> RawSequence:
         np.full(n, np.nan, np.float32),
         sparse=True,
     )
+
+
+def _read_depth_png16(path: Path, shape: tuple[int, int], scale: float) -> np.ndarray:
+    """[H, W] float64 depth [m] = a 16-bit single-channel PNG's values × ``scale``."""
+    raw = _decode(_read_bytes(path), str(path), cv2.IMREAD_UNCHANGED)
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        raise RecordedDataError(f"{path} is not a 16-bit single-channel depth PNG")
+    _check_size(raw, shape, str(path))
+    return raw.astype(np.float64) * scale
 
 
 def _read_bytes(path: Path) -> bytes:
@@ -537,11 +542,7 @@ def _read_folder(
                 raise RecordedDataError(f"{npy} has shape {d.shape}, expected [H, W]")
             _check_size(d, img.shape[:2], str(npy))
         elif png.is_file():
-            raw = _decode(_read_bytes(png), str(png), cv2.IMREAD_UNCHANGED)
-            if raw.dtype != np.uint16 or raw.ndim != 2:
-                raise RecordedDataError(f"{png} is not a 16-bit single-channel depth PNG")
-            _check_size(raw, img.shape[:2], str(png))
-            d = raw.astype(np.float64) * depth_scale
+            d = _read_depth_png16(png, img.shape[:2], depth_scale)
         depth.append(d)
     n = len(rgb)
     poses = np.full((n, 4, 4), np.nan)

@@ -319,3 +319,14 @@ def test_envs_folder_task_is_tabulated_and_replayed(
         np.testing.assert_allclose(live, table, rtol=1e-5, atol=1e-5)
     for measured in ("", "Measured"):
         gym.registry.pop(f"UT3Stream{measured}-EnvsDrive-v0", None)
+
+
+def test_export_command_writes_a_readable_layout(tmp_path: Path, capsys) -> None:
+    from ut3_gym.cli import main
+
+    assert main(["export", "--task", "Rainy", "--seed", "2", "--length", "3",
+                 "--format", "kitti", "--out", str(tmp_path)]) == 0  # fmt: skip
+    assert "UT3Stream-Folder-v0" in capsys.readouterr().out
+    out = _read(tmp_path, "kitti", length=3)
+    src = make_stream("Rainy", 2, length=3)
+    np.testing.assert_array_equal(out.rgb, src.rgb)

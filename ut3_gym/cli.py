@@ -37,6 +37,24 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from ut3_gym.world import make_stream, recorded
+
+    stream = make_stream(args.task, args.seed, args.length)
+    writers = {
+        "shift": lambda: recorded.write_shift(stream, args.out),
+        "kitti": lambda: recorded.write_kitti(stream, args.out),
+        "folder": lambda: recorded.write_folder(stream, args.out),
+    }
+    path = writers[args.format]()
+    print(
+        f"wrote {stream.stream_id} in the {args.format} layout to {path}; read it back with "
+        f"gym.make('UT3Stream-Folder-v0', path='{args.out}', format='{args.format}', "
+        f"length={len(stream)})"
+    )
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from ut3_gym import bench
 
@@ -235,6 +253,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=6, help="frames shown on the sheet")
     p.add_argument("--out", default="sheet.png", help="output PNG")
     p.set_defaults(func=_cmd_render)
+
+    p = sub.add_parser(
+        "export", help="write a rendered stream in the SHIFT, KITTI or plain-folder layout"
+    )
+    p.add_argument("--task", default="Night", help="task name (see envs/)")
+    p.add_argument("--seed", type=int, default=0, help="stream seed")
+    p.add_argument("--length", type=int, default=None, help="frames (default: the task's)")
+    p.add_argument("--format", choices=["shift", "kitti", "folder"], required=True)
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("bench", help="benchmarks, printed with a ratio to a reference")
     p.add_argument("what", choices=["world", "env", "ttt"], help="what to benchmark")

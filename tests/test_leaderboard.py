@@ -65,3 +65,17 @@ def test_prune_traces_keeps_what_the_run_used(tmp_path: Path) -> None:
     gone = prune_traces(tmp_path, before=start)
     assert sorted(p.name for p in gone) == ["Night-1-old.csv", "Night-1-old.json"]
     assert used.is_file() and used.with_suffix(".json").is_file()
+
+
+def test_entry_files_resolve_next_to_their_entry(tmp_path: Path) -> None:
+    """A competitor's own trained model, named relative to its entry, is the one that runs."""
+    import shutil
+
+    from ut3_gym.tasks import POLICIES_DIR
+
+    shutil.copy(POLICIES_DIR / "sb3_ppo.zip", tmp_path / "mine.zip")
+    (tmp_path / "mine.toml").write_text(
+        'name = "mine"\npolicy = "sb3"\nparams = [{ path = "mine.zip", algo = "ppo" }]\n'
+    )
+    (entry,) = load_entries(tmp_path)
+    assert entry.settings[0]["path"] == str((tmp_path / "mine.zip").resolve())

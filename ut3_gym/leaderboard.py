@@ -60,6 +60,13 @@ class Entry:
         return ", ".join(f"{k}={v}" for k, v in s.items()) or "-"
 
 
+def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
+    value = params.get("path")
+    if isinstance(value, str) and not Path(value).is_absolute() and (folder / value).is_file():
+        params["path"] = str((folder / value).resolve())
+    return params
+
+
 def load_entries(directory: str | Path | None = None) -> list[Entry]:
     """Every ``*.toml`` entry in ``directory`` (default: the repository's ``policies/``)."""
     d = Path(directory) if directory is not None else POLICIES_DIR
@@ -76,6 +83,9 @@ def load_entries(directory: str | Path | None = None) -> list[Entry]:
         params = raw.get("params", [{}])
         if isinstance(params, dict):
             params = [params]
+        if d.resolve() != POLICIES_DIR.resolve():
+            # A file named by a relative ``path`` (a trained model) lives next to its entry.
+            params = [_beside(dict(p), path.parent) for p in params]
         entry = Entry(
             name=str(raw["name"]),
             policy=str(raw["policy"]),

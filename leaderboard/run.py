@@ -1,6 +1,7 @@
 """Run the leaderboard: every entry in policies/ × every task × its test streams × seeds.
 
-Usage: ``python leaderboard/run.py [--engine local|ray] [--workers N] [--tasks Night,Foggy]``
+Usage: ``python leaderboard/run.py [--engine local|ray] [--workers N] [--tasks Night,Foggy]
+[--policies DIR] [--out DIR]``
 (the same as ``ut3-gym leaderboard``). Writes LEADERBOARD.md, results.csv, episodes.csv and the
 plots next to this file.
 """

@@ -215,7 +215,11 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     from ut3_gym.leaderboard import BOARD_DIR, run_leaderboard
 
     table = run_leaderboard(
-        out_dir=args.out, task_names=args.tasks, engine=args.engine, workers=args.workers
+        out_dir=args.out,
+        policies_dir=args.policies,
+        task_names=args.tasks,
+        engine=args.engine,
+        workers=args.workers,
     )
     overall = table[table["task"] == "overall"].sort_values("score", ascending=False)
     cols = ["entry", "params", "score", "abs_rel", "ms_per_frame", "ttt_fraction"]
@@ -332,6 +336,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--engine", choices=["local", "ray"], default="local")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--out", default=None, help="default: the repository's leaderboard/")
+    p.add_argument(
+        "--policies", default=None, help="folder of entry TOML files (default: policies/)"
+    )
     p.set_defaults(func=_cmd_leaderboard)
 
     p = sub.add_parser("train-scheduler", help="train the learned SB3 scheduler")

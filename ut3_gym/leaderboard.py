@@ -141,8 +141,13 @@ def _policy_code(name: str) -> str:
 
 def _trace_key(job: Job, env: gym.Env) -> str:
     u: Any = env.unwrapped
+    key: dict[str, Any] = {}
+    model = job.params.get("path")
+    if isinstance(model, str) and Path(model).is_file():
+        key["model_sha256"] = sha256_file(Path(model))  # a retrained model invalidates its traces
     blob = json.dumps(
         {
+            **key,
             "policy": job.policy,
             "policy_code": _policy_code(job.policy),
             "params": job.params,

@@ -90,7 +90,10 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
     ``cost="measured"`` (ids ``UT3StreamMeasured-<Task>-v0``, registered nondeterministic) it is
     also ``info["wall_ms"]`` and the charged cost. Deterministic ids keep ``info`` a pure
     function of (stream, actions), so Gymnasium's determinism check holds.
-    A frame without valid ground truth gives no depth term (``info["valid"] = False``).
+    A frame without valid ground truth gives no depth term (``info["valid"] = False``, its
+    metrics NaN) — on recorded data (``kind = "folder"`` tasks) a frame may lack depth. There,
+    ``info["intensity"]`` is ``None`` and ``info["kind"]`` ``unknown`` where the recording does
+    not say.
 
     ## Starting State
 

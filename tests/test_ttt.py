@@ -109,3 +109,23 @@ def test_entropy_statistics_and_calibration(source, stream) -> None:
 def test_bad_config_raises() -> None:
     with pytest.raises(ValueError, match="valid"):
         TTTConfig(objective="dino")
+
+
+def test_precomputed_photometric_terms_leave_the_weights_bitwise_equal(source, stream) -> None:
+    """The per-frame precomputation is an optimisation only (the tables predate it)."""
+    frame = frame_from_stream(stream, _frame(stream))
+    fast = TTTEngine(source).adapt(frame, 3)
+    slow_engine = TTTEngine(source)
+    slow_engine.precompute = False
+    slow = slow_engine.adapt(frame, 3)
+    assert _equal(fast.state, slow.state)
+    assert fast.losses == slow.losses
+
+
+def test_ttt_benchmark_reports_every_figure() -> None:
+    from ut3_gym.bench import bench_ttt
+
+    ms = bench_ttt(repeats=1, threads=1)
+    expected = {"inference", "mae", "photo", "photo+mae"}
+    assert expected | {"photo (per-step terms)", "photo+mae (per-step terms)"} == set(ms)
+    assert all(v > 0 for v in ms.values())  # no timing asserted: only that each was measured

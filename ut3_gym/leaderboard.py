@@ -384,12 +384,14 @@ def plot_pareto(entries: list[Entry], table: pd.DataFrame, out: Path) -> Path:
     )
     for ax, task in zip(axes[0], task_names, strict=True):
         g = table[table["task"] == task]
-        for e in entries:
+        for n, e in enumerate(entries):
             ge = g[g["entry"] == e.name].sort_values("ms_per_frame")
             if ge.empty:
                 continue
             style = {"marker": "*", "ms": 9, "ls": "none"} if e.bound else {"marker": "o", "ms": 3}
-            ax.plot(ge["ms_per_frame"], ge["abs_rel"], label=e.name, **style)
+            # tab20: one distinct colour per entry up to 20 entries (tab10's cycle repeats at 11).
+            color = plt.get_cmap("tab20")(n % 20)
+            ax.plot(ge["ms_per_frame"], ge["abs_rel"], label=e.name, color=color, **style)
         ax.set_xscale("log")
         ax.set_title(task, fontsize=9)
         ax.set_xlabel("ms per frame (device profile)", fontsize=8)

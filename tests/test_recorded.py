@@ -122,9 +122,13 @@ def test_higher_resolution_recordings_are_fitted_to_the_model(tmp_path: Path) ->
     write_folder(big, tmp_path)
     out = _read(tmp_path, "folder", length=2)
     assert out.rgb.shape == (2, 64, 224, 3)
-    np.testing.assert_allclose(out.K, Renderer(64, 224).K, rtol=1e-6)
-    # Dense depth: nearest neighbour, i.e. one of the four recorded pixels of each block.
-    np.testing.assert_array_equal(out.depth, _gt(big)[:, ::2, ::2])
+    # Pixel centres stay aligned: u' = (u + 0.5)/2 − 0.5, so fx halves and cx = (224 + 0.5)/2 − 0.5.
+    K = Renderer(128, 448).K.astype(np.float64)
+    expected = np.array([[K[0, 0] / 2, 0, (K[0, 2] + 0.5) / 2 - 0.5],
+                         [0, K[1, 1] / 2, (K[1, 2] + 0.5) / 2 - 0.5], [0, 0, 1]])  # fmt: skip
+    np.testing.assert_allclose(out.K, expected, rtol=1e-6)
+    # Dense depth: the recorded pixel nearest to each output pixel's centre.
+    np.testing.assert_array_equal(out.depth, _gt(big)[:, 1::2, 1::2])
 
 
 def test_fit_crops_to_the_target_aspect_and_moves_the_principal_point() -> None:
@@ -133,10 +137,11 @@ def test_fit_crops_to_the_target_aspect_and_moves_the_principal_point() -> None:
     raw = RawSequence([rgb], [None], K, np.full((1, 4, 4), np.nan), ["unknown"],
                       np.array([np.nan], np.float32), sparse=False)  # fmt: skip
     out_rgb, depth, valid, K2 = fit(raw, 64, 224)
-    # 200 / 3.5 = 57 rows kept (21 cropped above), then × 224/200 in both directions.
-    s = 224 / 200
-    np.testing.assert_allclose(K2, [[150 * s, 0, 100 * s], [0, 150 * 64 / 57, (50 - 21) * 64 / 57],
-                                    [0, 0, 1]], rtol=1e-6)  # fmt: skip
+    # 200 / 3.5 = 57 rows kept (21 cropped above), then × 224/200 and × 64/57, centre-aligned.
+    sx, sy = 224 / 200, 64 / 57
+    np.testing.assert_allclose(K2, [[150 * sx, 0, 100.5 * sx - 0.5],
+                                    [0, 150 * sy, (50 - 21 + 0.5) * sy - 0.5], [0, 0, 1]],
+                               rtol=1e-6)  # fmt: skip
     assert out_rgb.shape == (1, 64, 224, 3) and not valid.any() and not depth.any()
 
 
@@ -164,7 +169,7 @@ def test_missing_frame_names_the_file(stream, tmp_path: Path) -> None:
     drive = write_kitti(stream, tmp_path)
     (drive / "image_02" / "data" / "0000000002.png").unlink()
     with pytest.raises(RecordedDataError, match=r"missing frame .*0000000002\.png"):
-        _read(tmp_path, "kitti")
+        _read(tmp_path, "kitti", length=3)
 
 
 def test_mismatched_size_names_the_file(stream, tmp_path: Path) -> None:
@@ -257,7 +262,7 @@ def test_folder_task_from_toml_registers_an_env(
     assert ids[0] == "UT3Stream-MyDrive-v0"
     spec = get_task("MyDrive")
     assert spec.kind == "folder" and spec.seeds.test == (0, 1) and spec.env.lam == 2e-4
-    env = gym.make("UT3Stream-MyDrive-v0", split="test", backend="live")
+    env = gym.make("UT3Stream-MyDrive-v0", backend="live")  # a folder task's split: test
     _, info = env.reset(seed=0, options={"stream_seed": 1})
     assert info["stream_seed"] == 1
     _, _, _, _, info = env.step(1)
@@ -269,11 +274,15 @@ def test_folder_task_from_toml_registers_an_env(
         ut3_gym.register_task_file(toml)
 
 
-def test_short_sequence_error_says_what_to_pass(stream, tmp_path: Path) -> None:
+def test_episode_length_defaults_to_the_shortest_sequence(stream, tmp_path: Path) -> None:
     write_folder(stream, tmp_path)
     spec = folder_task(tmp_path, "folder", name="Short")
+    assert spec.length == LENGTH and len(make_stream(spec, 0)) == LENGTH
+    short = rf"\. under .* has {LENGTH} frames; episodes need 9"
+    with pytest.raises(RecordedDataError, match=short):
+        folder_task(tmp_path, "folder", length=9)  # checked when the task is built
     with pytest.raises(RecordedDataError, match=rf"has {LENGTH} frames.*length={LENGTH}"):
-        make_stream(spec, 0)
+        make_stream(spec, 0, length=9)
 
 
 def test_folder_env_passes_the_gymnasium_checker(stream, tmp_path: Path) -> None:
@@ -330,3 +339,43 @@ def test_export_command_writes_a_readable_layout(tmp_path: Path, capsys) -> None
     out = _read(tmp_path, "kitti", length=3)
     src = make_stream("Rainy", 2, length=3)
     np.testing.assert_array_equal(out.rgb, src.rgb)
+
+
+def test_shift_extrinsics_are_camera_to_world_in_degrees() -> None:
+    """As SHIFT's labels give them: the camera's position (z = its height) and orientation [°]."""
+    pose = recorded._shift_pose([32.5, -67.7, 1.54], [0.0, 0.0, 180.0])
+    np.testing.assert_allclose(pose[:3, 3], [32.5, 67.7, 1.54])  # CARLA's y flipped
+    np.testing.assert_allclose(pose[:3, 2], [-1.0, 0.0, 0.0], atol=1e-12)  # looks along −x
+    np.testing.assert_allclose(-pose[:3, 1], [0.0, 0.0, 1.0], atol=1e-12)  # camera up = world up
+    assert np.linalg.det(pose[:3, :3]) == pytest.approx(1.0)
+
+
+def test_unreachable_data_of_an_envs_task_warns_and_is_skipped(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "gone.toml").write_text(
+        f'name = "Gone"\nkind = "folder"\n[folder]\npath = "{tmp_path / "nowhere"}"\n'
+        'format = "kitti"\n'
+    )
+    monkeypatch.setenv("UT3_GYM_ENVS", str(tmp_path))
+    with pytest.warns(UserWarning, match=r"gone\.toml skipped: .*does not exist"):
+        names = set(ut3_gym.tasks())
+    assert "Gone" not in names and "Night" in names
+
+
+def test_kitti_ground_truth_from_the_depth_benchmark_layout(stream, tmp_path: Path) -> None:
+    """data_depth_annotated unpacked next to the raw dates: train/<drive>/proj_depth/…"""
+    import shutil
+
+    drive = write_kitti(stream, tmp_path)
+    gt = drive / "proj_depth"
+    moved = tmp_path / "train" / drive.name / "proj_depth"
+    moved.parent.mkdir(parents=True)
+    shutil.move(str(gt), str(moved))
+    spec = folder_task(tmp_path, "kitti", length=LENGTH)
+    assert ut3_gym.world.recorded.sequences(spec.folder) == [drive.relative_to(tmp_path).as_posix()]
+    out = make_stream(spec, 0, LENGTH, use_cache=False)
+    np.testing.assert_array_equal(out.valid, stream.valid)
+    shutil.rmtree(moved.parent)
+    with pytest.raises(RecordedDataError, match="no ground truth for"):
+        make_stream(folder_task(tmp_path, "kitti", length=LENGTH), 0, LENGTH, use_cache=False)

@@ -33,7 +33,12 @@ def register_task(spec: TaskSpec) -> list[str]:
         gym.register(
             id=eid,
             entry_point=ENTRY_POINT,
-            kwargs={"task": spec.name, **({"cost": "measured"} if measured else {})},
+            kwargs={
+                "task": spec.name,
+                # A recorded task's sequences are test streams unless its file splits them.
+                **({"split": "test"} if spec.kind == "folder" else {}),
+                **({"cost": "measured"} if measured else {}),
+            },
             nondeterministic=measured,
             disable_env_checker=False,
         )
@@ -77,7 +82,7 @@ def make_folder_env(
     :class:`~ut3_gym.env.UT3StreamEnv`."""
     from ut3_gym.env import UT3StreamEnv
 
-    spec = folder_task(path, format, name=name, depth_scale=depth_scale, length=length or 100)
+    spec = folder_task(path, format, name=name, depth_scale=depth_scale, length=length)
     return UT3StreamEnv(task=spec, split=split, length=length, **kwargs)
 
 

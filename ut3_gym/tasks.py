@@ -11,6 +11,7 @@ import hashlib
 import json
 import os
 import tomllib
+import warnings
 from dataclasses import asdict, dataclass, field
 from functools import cache
 from pathlib import Path
@@ -228,7 +229,7 @@ def folder_task(
     format: str,
     name: str = "Folder",
     depth_scale: float = 1.0 / 256.0,
-    length: int = 100,
+    length: int | None = None,
     height: int = 64,
     width: int = 224,
     seeds: SeedSplits | None = None,
@@ -238,14 +239,28 @@ def folder_task(
     """A ``folder`` task over recorded data at ``path`` (see :mod:`ut3_gym.world.recorded`).
 
     Stream seed i plays the i-th sequence in sorted order; by default every sequence is in the
-    test split. ``length`` [frames] is the episode length (a shorter sequence is an error).
+    test split. ``length`` [frames] is the episode length, by default the shortest sequence's;
+    a sequence shorter than it is an error here, naming the sequence.
     """
-    folder = RecordedSpec(str(Path(path).expanduser().resolve()), format, float(depth_scale))
-    if seeds is None:
-        from ut3_gym.world.recorded import sequences
+    from ut3_gym.world.recorded import RecordedDataError, frame_counts
 
-        n = len(sequences(folder))
-        seeds = SeedSplits(train=(), val=(), test=tuple(range(n)))
+    folder = RecordedSpec(str(Path(path).expanduser().resolve()), format, float(depth_scale))
+    counts = list(frame_counts(folder).items())
+    if seeds is None:
+        seeds = SeedSplits(train=(), val=(), test=tuple(range(len(counts))))
+    used = sorted({s for split in (seeds.train, seeds.val, seeds.test) for s in split})
+    if used and used[-1] >= len(counts):
+        raise RecordedDataError(
+            f"seed {used[-1]} is out of range: {folder.path} holds {len(counts)} sequences"
+        )
+    name_short, shortest = min((counts[s] for s in used), key=lambda c: c[1])
+    if length is None:
+        length = shortest
+    if shortest < length or shortest < 2:
+        raise RecordedDataError(
+            f"sequence {name_short} under {folder.path} has {shortest} frames; episodes need "
+            f"{max(length, 2)} (set a shorter length, at least 2, or leave those seeds out)"
+        )
     spec = TaskSpec(
         name=name,
         shift="recorded",
@@ -285,7 +300,7 @@ def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
             str(folder_raw["format"]),
             name=str(raw.get("name", path.stem)),
             depth_scale=float(folder_raw.get("depth_scale", 1.0 / 256.0)),
-            length=int(raw.get("length", 100)),
+            length=int(raw["length"]) if "length" in raw else None,
             height=int(raw.get("height", 64)),
             width=int(raw.get("width", 224)),
             seeds=seeds,
@@ -345,10 +360,18 @@ def parse_task(path: Path) -> TaskSpec:
 
 
 @cache
-def _load_tasks(directory: str) -> dict[str, TaskSpec]:
+def _load_tasks(directory: str, lenient: bool = False) -> dict[str, TaskSpec]:
     tasks: dict[str, TaskSpec] = {}
     for path in sorted(Path(directory).glob("*.toml")):
-        spec = parse_task(path)
+        try:
+            spec = parse_task(path)
+        except ValueError as err:
+            # A user's folder task whose data is unreachable (an unmounted drive, say) must not
+            # break `import ut3_gym`: it is left out, with a warning naming the file.
+            if not lenient:
+                raise
+            warnings.warn(f"task file {path} skipped: {err}", stacklevel=2)
+            continue
         if spec.name in tasks:
             raise ValueError(f"task {spec.name!r} is defined twice (second: {path})")
         tasks[spec.name] = spec
@@ -371,7 +394,7 @@ def tasks() -> dict[str, TaskSpec]:
     for d in _extra_dirs():
         if not Path(d).is_dir():
             raise ValueError(f"UT3_GYM_ENVS names {d}, which is not a folder")
-        for name, spec in _load_tasks(str(Path(d).resolve())).items():
+        for name, spec in _load_tasks(str(Path(d).resolve()), lenient=True).items():
             if name in out and out[name] != spec:
                 raise ValueError(f"task {name!r} from {d} clashes with another task of that name")
             out[name] = spec

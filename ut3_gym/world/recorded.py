@@ -20,14 +20,18 @@ seed of a recorded task is the sequence's index in sorted order, see :func:`sequ
     ``path`` itself). Depth [m] = 1000·(R + 256·G + 65536·B) / 2²⁴ (24-bit, RGB order).
     Intrinsics f = 640, c = (640, 400) at 1280 × 800 (scaled to the actual size) unless a
     Scalabel label file (``det_2d.json`` or any ``*.json`` with a ``frames`` list) gives
-    ``intrinsics``; that file's ``extrinsics`` (``location`` [m], ``rotation`` [rad], Euler
-    ``xyz``, world-to-camera in CARLA's camera axes x ahead, y right, z up, as SHIFT's devkit
-    draws them) become the poses, and its ``attributes`` (``weather_*``, ``timeofday_*``) the
-    per-frame ``kind`` and ``intensity`` (:func:`shift_condition`).
+    ``intrinsics``; that file's ``extrinsics`` become the poses: ``location`` [m] is the camera's
+    position and ``rotation`` [°] its orientation (Euler ``xyz``: R = Rz·Ry·Rx), both in CARLA's
+    left-handed world (x ahead, y right, z up; SHIFT's labels carry e.g. ``rotation``
+    ``[0.1, -0.1, 180.0]`` and a ``location`` z of 1.5 m, the camera height). Its
+    ``attributes`` (``weather_*``, ``timeofday_*``) become the per-frame ``kind`` and
+    ``intensity`` (:func:`shift_condition`).
 ``kitti``
     KITTI raw (``path``: the dataset root, a date folder or one drive folder):
     ``<date>/<date>_drive_<n>_sync/image_02/data/%010d.png``, ground truth
-    ``<drive>_sync/proj_depth/groundtruth/image_02/%010d.png`` (uint16 / 256 [m], 0 invalid;
+    ``<drive>_sync/proj_depth/groundtruth/image_02/%010d.png`` — in the raw drive folder or in
+    the annotated-depth download's ``train/`` or ``val/<drive>_sync`` next to the dates —
+    (uint16 / 256 [m], 0 invalid;
     KITTI's annotated depth skips the first and last frames of a drive, which become invalid
     frames), intrinsics ``P_rect_02`` from ``<date>/calib_cam_to_cam.txt``, ego-motion from the
     OXTS packets ``<drive>_sync/oxts/data/%010d.txt`` (Mercator projection, R = Rz(yaw)·
@@ -82,8 +86,7 @@ _CARLA_TO_CV = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 """Maps CARLA camera axes (x ahead, y right, z up) to OpenCV's (x right, y down, z ahead).
 CARLA's frames are left-handed, so this is a reflection (det −1)."""
 _CARLA_WORLD_FLIP = np.diag([1.0, -1.0, 1.0])
-"""Flips CARLA's left-handed world into a right-handed one (y → −y): with it, a SHIFT pose
-becomes a proper rotation ``_CARLA_TO_CV · R · _CARLA_WORLD_FLIP``."""
+"""Flips CARLA's left-handed world into a right-handed one (y → −y)."""
 _VELO_TO_CV = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 """KITTI's LiDAR/IMU axes (x ahead, y left, z up) to OpenCV camera axes (a rotation)."""
 _EARTH_RADIUS = 6378137.0
@@ -254,6 +257,20 @@ def _euler_of(R: np.ndarray) -> np.ndarray:
     return np.array([a, b, c])
 
 
+def _shift_pose(location: list[float], rotation_deg: list[float]) -> np.ndarray:
+    """SHIFT extrinsics → [4, 4] camera-to-world in OpenCV camera axes and a right-handed world.
+
+    A point in OpenCV camera axes goes to CARLA camera axes (``_CARLA_TO_CV.T``), to CARLA's
+    world (R, location), then to a right-handed world (``_CARLA_WORLD_FLIP``); the two
+    reflections cancel, so the result is a proper rotation.
+    """
+    R = _euler_xyz(np.deg2rad(np.asarray(rotation_deg, np.float64)))
+    pose = np.eye(4)
+    pose[:3, :3] = _CARLA_WORLD_FLIP @ R @ _CARLA_TO_CV.T
+    pose[:3, 3] = _CARLA_WORLD_FLIP @ np.asarray(location, np.float64)
+    return pose
+
+
 def _shift_labels(root: Path) -> dict[tuple[str, str], dict]:
     """(videoName, frame number) → Scalabel frame dict, from the first label file found."""
     candidates = [root / "det_2d.json", *sorted(root.glob("*.json"))]
@@ -339,12 +356,7 @@ def _read_shift(root: Path, sequence: str, length: int | None) -> RawSequence:
         intensity.append(s)
         ext = label.get("extrinsics")
         if ext and "location" in ext and "rotation" in ext:
-            R = _CARLA_TO_CV @ _euler_xyz(np.asarray(ext["rotation"], np.float64))
-            R = R @ _CARLA_WORLD_FLIP
-            t = _CARLA_TO_CV @ np.asarray(ext["location"], np.float64)
-            world_to_cam = np.eye(4)
-            world_to_cam[:3, :3], world_to_cam[:3, 3] = R, t
-            poses.append(np.linalg.inv(world_to_cam))
+            poses.append(_shift_pose(ext["location"], ext["rotation"]))
         else:
             poses.append(np.full((4, 4), np.nan))
         if K is None:
@@ -411,7 +423,7 @@ def _kitti_cam2_from_imu(date_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     R_rect = np.eye(4)
     R_rect[:3, :3] = _calib_value(cc, "R_rect_00", 9, cc_path).reshape(3, 3)
     T2 = np.eye(4)
-    T2[0, 3] = P2[0, 3] / P2[0, 0]
+    T2[:3, 3] = np.linalg.solve(P2[:, :3], P2[:, 3])  # camera 2's offset from the rectified 0
     vc_path, iv_path = date_dir / "calib_velo_to_cam.txt", date_dir / "calib_imu_to_velo.txt"
     vc, iv = _read_calib(vc_path), _read_calib(iv_path)
     T_cam0_velo = _rigid(_calib_value(vc, "R", 9, vc_path), _calib_value(vc, "T", 3, vc_path))
@@ -428,6 +440,24 @@ def _oxts_pose(packet: np.ndarray, scale: float) -> np.ndarray:
     return _rigid(R, np.array([tx, ty, alt]))
 
 
+def _kitti_ground_truth(drive: Path) -> Path:
+    """The drive's ``proj_depth/groundtruth/image_02`` folder: inside the raw drive folder, or in
+    the depth benchmark's ``train/`` or ``val/`` copy of it next to the date folders."""
+    tail = Path("proj_depth") / "groundtruth" / "image_02"
+    candidates = [drive / tail] + [
+        base / split / drive.name / tail
+        for base in (drive.parent.parent, drive.parent)
+        for split in ("train", "val")
+    ]
+    for c in candidates:
+        if c.is_dir():
+            return c
+    raise RecordedDataError(
+        f"no ground truth for {drive}: none of {', '.join(str(c) for c in candidates[:3])}, … "
+        "exists (KITTI's annotated depth, data_depth_annotated)"
+    )
+
+
 def _read_kitti(root: Path, sequence: str, length: int | None) -> RawSequence:
     drive = (root / sequence).resolve()
     date_dir = drive.parent
@@ -437,11 +467,14 @@ def _read_kitti(root: Path, sequence: str, length: int | None) -> RawSequence:
     frames = sorted(p for p in img_dir.glob("*.png"))
     if not frames:
         raise RecordedDataError(f"no frames *.png in {img_dir}")
+    frames = [p for p in frames if p.stem.isdigit()]  # skips e.g. macOS "._" companions
+    if not frames:
+        raise RecordedDataError(f"no frames %010d.png in {img_dir}")
     numbers = [int(p.stem) for p in frames]
     _check_frame_numbers(numbers, lambda n: str(img_dir / f"{n:010d}.png"))
     frames = frames[:length] if length is not None else frames
     T_cam2_imu, K = _kitti_cam2_from_imu(date_dir)
-    gt_dir = drive / "proj_depth" / "groundtruth" / "image_02"
+    gt_dir = _kitti_ground_truth(drive)
     oxts_dir = drive / "oxts" / "data"
     rgb: list[np.ndarray] = []
     depth: list[np.ndarray | None] = []
@@ -557,7 +590,9 @@ def _read_folder(
             except ValueError as err:
                 raise RecordedDataError(f"{pose_path} line {i + 1}: {err}") from err
             if v.size not in (12, 16):
-                raise RecordedDataError(f"{pose_path} line {i + 1} has {v.size} numbers, not 12")
+                raise RecordedDataError(
+                    f"{pose_path} line {i + 1} has {v.size} numbers, not 12 (3 × 4) or 16 (4 × 4)"
+                )
             poses[i] = np.eye(4)
             poses[i][: v.size // 4] = v.reshape(-1, 4)
     K_path = seq / "K.txt"
@@ -601,7 +636,7 @@ def sequences(spec: RecordedSpec) -> list[str]:
             for date in dates
             if date.is_dir()
             for d in sorted(date.glob("*_sync"))
-            if d.is_dir()
+            if (d / "image_02").is_dir()  # not the depth benchmark's train/ and val/ copies
         ]
     else:
         if (root / "rgb").is_dir():
@@ -613,6 +648,18 @@ def sequences(spec: RecordedSpec) -> list[str]:
             f"no {spec.format} sequences under {root} (see ut3_gym.world.recorded)"
         )
     return found
+
+
+def frame_counts(spec: RecordedSpec) -> dict[str, int]:
+    """Frames per sequence (by name, in :func:`sequences` order), from file names only."""
+    root = Path(spec.path).expanduser()
+    names = sequences(spec)
+    if spec.format == "shift":
+        index = _shift_index(_shift_sources(root)[0], _SHIFT_IMG)
+        return {n: len(index[n]) for n in names}
+    if spec.format == "kitti":
+        return {n: len(list((root / n / "image_02" / "data").glob("*.png"))) for n in names}
+    return {n: len(list((root / n / "rgb").glob("*.png"))) for n in names}
 
 
 def read_sequence(
@@ -656,10 +703,12 @@ def fit(raw: RawSequence, height: int, width: int) -> tuple[np.ndarray, ...]:
     x0, y0 = (w0 - cw) // 2, (h0 - ch) // 2
     sx, sy = width / cw, height / ch
     K = raw.K.astype(np.float64).copy()
-    K[0, 2] -= x0
-    K[1, 2] -= y0
-    K[0] *= sx
-    K[1] *= sy
+    # Pixel u is the integer index of its centre (as in the renderer and the warping), and
+    # cv2.resize aligns pixel centres: u' = (u − x0 + 0.5)·s − 0.5.
+    K[0, 0] *= sx
+    K[1, 1] *= sy
+    K[0, 2] = (K[0, 2] - x0 + 0.5) * sx - 0.5
+    K[1, 2] = (K[1, 2] - y0 + 0.5) * sy - 0.5
     T = len(raw.rgb)
     rgb = np.empty((T, height, width, 3), np.uint8)
     depth = np.zeros((T, height, width), np.float32)
@@ -681,7 +730,7 @@ def fit(raw: RawSequence, height: int, width: int) -> tuple[np.ndarray, ...]:
             out = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
         else:
             d = np.where(ok, d, 0.0).astype(np.float32)
-            out = _resize(d, width, height, cv2.INTER_NEAREST)
+            out = _resize(d, width, height, cv2.INTER_NEAREST_EXACT)  # centre-aligned
         depth[t] = out
         valid[t] = (out > 1e-3) & (out <= MAX_DEPTH)
     return rgb, depth, valid, K.astype(np.float32)
@@ -723,9 +772,9 @@ def write_shift(
         assert ok and ok2
         files["img"][f"{sequence}/{n}_img_front.jpg"] = jpg.tobytes()
         files["depth"][f"{sequence}/{n}_depth_front.png"] = png.tobytes()
-        world_to_cam = np.linalg.inv(stream.poses[t].astype(np.float64))
-        R = _CARLA_TO_CV.T @ world_to_cam[:3, :3] @ _CARLA_WORLD_FLIP
-        loc = _CARLA_TO_CV.T @ world_to_cam[:3, 3]
+        pose = stream.poses[t].astype(np.float64)  # the inverse of _shift_pose
+        R = _CARLA_WORLD_FLIP @ pose[:3, :3] @ _CARLA_TO_CV
+        loc = _CARLA_WORLD_FLIP @ pose[:3, 3]
         kind, s = stream.kind[t], float(stream.intensity[t])
         level = "heavy" if s > 2 / 3 else ("mid" if s > 1 / 3 else "small")
         weather = f"{level} {kind}" if kind in ("fog", "rain") else "clear"
@@ -744,7 +793,10 @@ def write_shift(
                     "focal": [float(K[0, 0]), float(K[1, 1])],
                     "center": [float(K[0, 2]), float(K[1, 2])],
                 },
-                "extrinsics": {"location": loc.tolist(), "rotation": _euler_of(R).tolist()},
+                "extrinsics": {
+                    "location": loc.tolist(),
+                    "rotation": np.rad2deg(_euler_of(R)).tolist(),
+                },
                 "attributes": {"weather_coarse": weather, "timeofday_coarse": tod},
             }
         )

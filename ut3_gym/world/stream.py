@@ -253,7 +253,8 @@ def read_recorded(spec: TaskSpec, seed: int, length: int) -> Stream:
     if len(raw.rgb) < length:
         raise recorded.RecordedDataError(
             f"sequence {names[seed]} under {spec.folder.path} has {len(raw.rgb)} frames, fewer "
-            f"than the episode length {length}; pass length={len(raw.rgb)} or less"
+            f"than the episode length {length}"
+            + (f"; pass length={len(raw.rgb)} or less" if len(raw.rgb) >= 2 else "")
         )
     rgb, depth, valid, K = recorded.fit(raw, spec.height, spec.width)
     return Stream(
@@ -274,7 +275,9 @@ def _recorded(spec: TaskSpec, seed: int, length: int, use_cache: bool) -> Stream
         return read_recorded(spec, seed, length)
     key = f"recorded:{spec.name}-{spec.stream_digest()}-{seed}-{length}"
     stream = _MEMO.get(key)
-    if stream is None:
+    if stream is not None:
+        _MEMO.move_to_end(key)
+    else:
         stream = read_recorded(spec, seed, length)
         for name in _ARRAYS:
             getattr(stream, name).setflags(write=False)

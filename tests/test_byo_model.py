@@ -92,6 +92,13 @@ def test_protocol_is_checked_with_clear_messages() -> None:
     with pytest.raises(TypeError, match="predict_depth must return"):
         check_model(Wrong())
 
+    class Bare(TinyNet):
+        def encode(self, x: Tensor) -> Any:
+            return self.encoder(x)  # a tensor, not a list of features
+
+    with pytest.raises(TypeError, match="batch-first feature tensors"):
+        check_model(Bare())
+
 
 def test_ttt_adapts_a_second_architecture_deterministically(tiny_source) -> None:
     stream = make_stream("Foggy", 2, length=LENGTH)

@@ -16,7 +16,11 @@ They use a network through exactly this surface and nothing else:
   ``to_dict()`` (a JSON-able description of the architecture: it enters the weights digest that
   keys tables);
 - the ``nn.Module`` machinery: ``parameters``, ``modules`` (BatchNorm layers, if any, get the
-  TTT statistics policy), ``state_dict`` / ``load_state_dict``, ``train`` / ``eval``.
+  TTT statistics policy), ``state_dict`` / ``load_state_dict``, ``train`` / ``eval``; the TTT
+  engine works on a ``copy.deepcopy`` of the network, on the CPU, in float32.
+
+Inference runs the clean and the masked frame as one batch of 2B and splits the features with
+``f[:B]`` / ``f[B:]``, so every feature tensor must be batch-first.
 
 Wrap a trained network with :func:`ut3_gym.model.checkpoint.source_from_model` and pass the
 result as ``gym.make(..., source=...)``; :func:`check_model` reports what is missing.
@@ -77,7 +81,7 @@ class DepthModel(Protocol):
 
 def check_model(model: Any, height: int = 64, width: int = 224) -> None:
     """Raise ``TypeError`` naming what ``model`` lacks of :class:`DepthModel`, or what its
-    outputs get wrong on a gray [1, 3, height, width] image."""
+    outputs get wrong on gray [2, 3, height, width] images split as inference splits them."""
     if not isinstance(model, nn.Module):
         raise TypeError(f"a depth model must be a torch.nn.Module, got {type(model).__name__}")
     missing = [
@@ -103,10 +107,14 @@ def check_model(model: Any, height: int = 64, width: int = 224) -> None:
     m.eval()
     try:
         with torch.no_grad():
-            x = torch.full((1, 3, height, width), 0.5)
-            feats = m.encode(x)
-            out = m.predict_depth(feats)
-            rec = m.reconstruct(feats)
+            x = torch.full((2, 3, height, width), 0.5)
+            feats = m.encode(x)  # as inference does: a batch of 2, split batch-first
+            if not isinstance(feats, list | tuple) or not all(
+                isinstance(f, torch.Tensor) and f.shape[0] == 2 for f in feats
+            ):
+                raise TypeError("encode must return a list of batch-first feature tensors")
+            out = m.predict_depth([f[:1] for f in feats])
+            rec = m.reconstruct([f[1:] for f in feats])
     finally:
         m.train(was_training)
     shape = (1, 1, height, width)

@@ -189,34 +189,23 @@ def bench_oracle(task: str = "Night") -> tuple[float, float]:
 def bench_ttt(task: str = "Night", repeats: int = 15, threads: int = 2) -> dict[str, float]:
     """[ms] per TTT step of each objective and per inference pass, torch threads fixed; the
     photometric objectives also with the depth-independent terms recomputed every step (the
-    reference, same run, interleaved so that a noisy neighbour slows both alike). Medians."""
+    reference, same run; :func:`ut3_gym.profile.interleaved_ms`). Medians."""
     import torch
 
     from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.profile import interleaved_ms
     from ut3_gym.tasks import OBJECTIVES
-    from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
+    from ut3_gym.ttt import TTTConfig, TTTEngine
     from ut3_gym.world.stream import make_stream
 
     torch.set_num_threads(threads)
     source = source_model()
     stream = make_stream(task, _first_test_seed(task), length=3)
-    frame = frame_from_stream(stream, 2)
     engines = {}
     for objective in OBJECTIVES:
         engines[objective] = TTTEngine(source, TTTConfig(objective=objective))
         if objective != "mae":
-            ref = TTTEngine(source, TTTConfig(objective=objective))
-            ref.precompute = False
-            engines[f"{objective} (per-step terms)"] = ref
-    for eng in engines.values():
-        eng.adapt(frame, 2)
-    runs: dict[str, list[float]] = {name: [] for name in engines}
-    runs["inference"] = []
-    infer_engine = engines["photo+mae"]
-    for _ in range(repeats):
-        for name, eng in engines.items():
-            runs[name].append(eng.adapt(frame, 8).ms / 8)
-        t0 = time.perf_counter()
-        infer_engine.infer(stream.rgb[2:3], stream.seed, [2])
-        runs["inference"].append((time.perf_counter() - t0) * 1000.0)
-    return {name: float(np.median(v)) for name, v in runs.items()}
+            reference = TTTEngine(source, TTTConfig(objective=objective))
+            reference.precompute = False
+            engines[f"{objective} (per-step terms)"] = reference
+    return interleaved_ms(engines, stream, 2, repeats)

@@ -41,12 +41,13 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from ut3_gym.world import make_stream, recorded
 
     stream = make_stream(args.task, args.seed, args.length)
-    writers = {
-        "shift": lambda: recorded.write_shift(stream, args.out),
-        "kitti": lambda: recorded.write_kitti(stream, args.out),
-        "folder": lambda: recorded.write_folder(stream, args.out),
+    writers: dict[str, Callable[..., object]] = {
+        "shift": recorded.write_shift,
+        "kitti": recorded.write_kitti,
+        "folder": recorded.write_folder,
     }
-    path = writers[args.format]()
+    writer = writers[args.format]
+    path = writer(stream, args.out)
     print(
         f"wrote {stream.stream_id} in the {args.format} layout to {path}; read it back with "
         f"gym.make('UT3Stream-Folder-v0', path='{args.out}', format='{args.format}', "

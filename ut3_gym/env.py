@@ -343,8 +343,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         terminated = self._t >= T
         intensity = self._intensity[t]
         obs = np.zeros(len(OBS_NAMES), np.float32) if terminated else self._observe(new, self._t)
-        drawn = float("nan") if intensity is None else intensity
-        self._history.append((drawn, out.stats[0].item(), k > 0))
+        self._history.append((float(self._stream.intensity[t]), out.stats[0].item(), k > 0))
         info: dict[str, Any] = dict(zip(METRIC_NAMES, m, strict=True))
         self.last_wall_ms = wall_ms + (time.perf_counter() - t0) * 1000.0
         if self.cost == "measured":

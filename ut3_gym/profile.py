@@ -14,6 +14,7 @@ import platform
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -83,48 +84,55 @@ def load_profile(profile: str | Path) -> DeviceProfile:
     )
 
 
+def interleaved_ms(engines: dict[str, Any], stream: Any, t: int, repeats: int) -> dict[str, float]:
+    """Medians [ms] of a TTT step of each engine (the mean over 8 steps on frame ``t`` of
+    ``stream``) and of an inference pass (key ``inference``, with the first engine's weights).
+
+    Each repeat times 3 inference passes, then 8 steps of every engine in turn, so that a noisy
+    neighbour on a shared host slows all of them alike.
+    """
+    from ut3_gym.ttt import frame_from_stream
+
+    if repeats < 1:
+        raise ValueError(f"repeats must be ≥ 1, got {repeats}")
+    frame = frame_from_stream(stream, t)
+    for eng in engines.values():  # warm-up: allocator, oneDNN kernels
+        eng.adapt(frame, 2)
+    first = next(iter(engines.values()))
+    runs: dict[str, list[float]] = {"inference": [], **{name: [] for name in engines}}
+    for _ in range(repeats):
+        for _ in range(3):
+            t0 = time.perf_counter()
+            first.infer(stream.rgb[t : t + 1], stream.seed, [t])
+            runs["inference"].append((time.perf_counter() - t0) * 1000.0)
+        for name, eng in engines.items():
+            runs[name].append(eng.adapt(frame, 8).ms / 8)
+    return {name: float(np.median(v)) for name, v in runs.items()}
+
+
 def measure_profile(
     name: str = "local",
     threads: int | None = None,
     repeats: int = 15,
     checkpoint: str | None = None,
 ) -> DeviceProfile:
-    """Time an inference pass and a TTT step per objective with the source checkpoint.
-
-    On a real ``Night`` frame. The measurements are interleaved (each repeat times inference and
-    then 8 steps of every objective) so that a noisy neighbour on a shared host slows all of them
-    alike; each figure is the median over ``repeats`` (a step: the 8-step mean).
-    """
+    """Time an inference pass and a TTT step per objective with the source checkpoint, on a real
+    ``Night`` frame, interleaved (:func:`interleaved_ms`); medians over ``repeats``."""
     from ut3_gym.model.checkpoint import load_checkpoint
-    from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
+    from ut3_gym.ttt import TTTConfig, TTTEngine
     from ut3_gym.world.stream import make_stream
 
-    if repeats < 1:
-        raise ValueError(f"repeats must be ≥ 1, got {repeats}")
     if threads is not None:
         torch.set_num_threads(threads)
     source = load_checkpoint(checkpoint)
     stream = make_stream("Night", 1, length=3)
-    frame = frame_from_stream(stream, 2)
-    engine = TTTEngine(source)
     engines = {o: TTTEngine(source, TTTConfig(objective=o)) for o in OBJECTIVES}
-    for eng in engines.values():  # warm-up: allocator, oneDNN kernels
-        eng.adapt(frame, 2)
-    inference: list[float] = []
-    steps: dict[str, list[float]] = {o: [] for o in OBJECTIVES}
-    for _ in range(repeats):
-        for _ in range(3):
-            t0 = time.perf_counter()
-            engine.infer(stream.rgb[2:3], stream.seed, [2])
-            inference.append((time.perf_counter() - t0) * 1000.0)
-        for objective, eng in engines.items():
-            steps[objective].append(eng.adapt(frame, 8).ms / 8)
-    ms_inf = float(np.median(inference))
+    ms = interleaved_ms(engines, stream, 2, repeats)
     H, W = stream.rgb.shape[1:3]
     return DeviceProfile(
         name=name,
-        ms_inference=round(ms_inf, 3),
-        ms_step={k: round(float(np.median(v)), 3) for k, v in steps.items()},
+        ms_inference=round(ms["inference"], 3),
+        ms_step={o: round(ms[o], 3) for o in OBJECTIVES},
         threads=torch.get_num_threads(),
         resolution=(H, W),
         device=f"{platform.machine()} {platform.processor()} torch {torch.__version__}".strip(),

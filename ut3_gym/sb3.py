@@ -140,31 +140,20 @@ def train_scheduler(
     venv = make_vec_env(
         lambda: TaskMixEnv(train, cfg.length, tables_dir), n_envs=cfg.n_envs, seed=cfg.seed
     )
+    common: dict[str, Any] = {
+        "gamma": cfg.gamma,
+        "learning_rate": cfg.learning_rate,
+        "seed": cfg.seed,
+        "device": "cpu",
+        "verbose": 0,
+    }
     model: Any
     if cfg.algo == "ppo":
         model = sb3.PPO(
-            "MlpPolicy",
-            venv,
-            gamma=cfg.gamma,
-            ent_coef=cfg.ent_coef,
-            learning_rate=cfg.learning_rate,
-            n_steps=512,
-            batch_size=256,
-            seed=cfg.seed,
-            device="cpu",
-            verbose=0,
+            "MlpPolicy", venv, ent_coef=cfg.ent_coef, n_steps=512, batch_size=256, **common
         )
     elif cfg.algo == "dqn":
-        model = sb3.DQN(
-            "MlpPolicy",
-            venv,
-            gamma=cfg.gamma,
-            learning_rate=cfg.learning_rate,
-            seed=cfg.seed,
-            device="cpu",
-            verbose=0,
-            learning_starts=2000,
-        )
+        model = sb3.DQN("MlpPolicy", venv, learning_starts=2000, **common)
     else:
         raise ValueError(f"unknown algo {cfg.algo!r}; valid: 'ppo', 'dqn'")
     model.learn(total_timesteps=cfg.timesteps, progress_bar=progress)

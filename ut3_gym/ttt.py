@@ -235,7 +235,7 @@ class TTTEngine:
             K = torch.from_numpy(np.array(frame.K, np.float32))[None]  # a writable copy
             T = torch.from_numpy(np.asarray(frame.T_cur_to_prev, np.float32))[None]
             # Depth-independent terms (target SSIM statistics, the auto-mask's identity error,
-            # rays, edge weights) once per frame, not per step: same loss, ~4 ms/step less.
+            # rays, edge weights) once per frame, not per step: same loss, ~10 % less time.
             pair = prepare_photometric(x, prev, K) if self.precompute else None
             edges = edge_weights(x) if self.precompute else None
         mc = self.model.config

@@ -123,6 +123,8 @@ class RawSequence:
 
 _LISTINGS: dict[tuple[str, int], list[str]] = {}
 """Recursive listings of folders by (path, modification time)."""
+_LABELS: dict[tuple[str, int], dict[tuple[str, str], dict] | None] = {}
+"""Parsed Scalabel label files by (path, modification time); ``None``: not a label file."""
 
 
 class _Files:
@@ -186,6 +188,15 @@ def _check_frame_numbers(numbers: list[int], name_of: Callable[[int], str]) -> N
             raise RecordedDataError(
                 f"missing frame {name_of(a + step)} (frames advance by {step} elsewhere)"
             )
+
+
+def _append_frame(rgb: list[np.ndarray], data: bytes, where: str) -> np.ndarray:
+    """Decode one RGB frame, check it against the sequence's first, append and return it."""
+    img = _read_rgb(data, where)
+    if rgb:
+        _check_size(img, rgb[0].shape[:2], where)
+    rgb.append(img)
+    return img
 
 
 def _check_size(img: np.ndarray, shape: tuple[int, int], where: str) -> None:
@@ -277,18 +288,24 @@ def _shift_labels(root: Path) -> dict[tuple[str, str], dict]:
     for path in candidates:
         if not path.is_file():
             continue
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise RecordedDataError(f"cannot read label file {path}: {err}") from err
-        frames = data.get("frames") if isinstance(data, dict) else None
-        if isinstance(frames, list):
-            out = {}
-            for f in frames:
-                m = re.match(r"(\d{8})", str(f.get("name", "")))
-                if m and "videoName" in f:
-                    out[(str(f["videoName"]), m.group(1))] = f
-            return out
+        key = (str(path), path.stat().st_mtime_ns)
+        if key not in _LABELS:  # SHIFT's label files reach hundreds of MB: parse each once
+            try:
+                data = json.loads(path.read_text())
+            except (OSError, json.JSONDecodeError) as err:
+                raise RecordedDataError(f"cannot read label file {path}: {err}") from err
+            frames = data.get("frames") if isinstance(data, dict) else None
+            out = None
+            if isinstance(frames, list):
+                out = {}
+                for f in frames:
+                    m = re.match(r"(\d{8})", str(f.get("name", "")))
+                    if m and "videoName" in f:
+                        out[(str(f["videoName"]), m.group(1))] = f
+            _LABELS[key] = out
+        labels = _LABELS[key]
+        if labels is not None:
+            return labels
     return {}
 
 
@@ -335,11 +352,7 @@ def _read_shift(root: Path, sequence: str, length: int | None) -> RawSequence:
     poses: list[np.ndarray] = []
     K = None
     for n in numbers:
-        where = img_files.where(images[n])
-        img = _read_rgb(img_files.read(images[n]), where)
-        if rgb:
-            _check_size(img, rgb[0].shape[:2], where)
-        rgb.append(img)
+        img = _append_frame(rgb, img_files.read(images[n]), img_files.where(images[n]))
         d = None
         if n in depths:
             dwhere = depth_files.where(depths[n])
@@ -481,10 +494,7 @@ def _read_kitti(root: Path, sequence: str, length: int | None) -> RawSequence:
     poses: list[np.ndarray] = []
     scale = None
     for p in frames:
-        img = _read_rgb(_read_bytes(p), str(p))
-        if rgb:
-            _check_size(img, rgb[0].shape[:2], str(p))
-        rgb.append(img)
+        img = _append_frame(rgb, _read_bytes(p), str(p))
         gt = gt_dir / p.name
         d = None
         if gt.is_file():
@@ -560,10 +570,7 @@ def _read_folder(
     rgb: list[np.ndarray] = []
     depth: list[np.ndarray | None] = []
     for p in frames:
-        img = _read_rgb(_read_bytes(p), str(p))
-        if rgb:
-            _check_size(img, rgb[0].shape[:2], str(p))
-        rgb.append(img)
+        img = _append_frame(rgb, _read_bytes(p), str(p))
         npy, png = seq / "depth" / f"{p.stem}.npy", seq / "depth" / f"{p.stem}.png"
         d = None
         if npy.is_file():

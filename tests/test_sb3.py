@@ -46,3 +46,18 @@ def test_task_mix_env_visits_every_task() -> None:
         env.reset(seed=seed)
         seen.add(env._cur.spec_task.name)
     assert seen == {"Clear", "Night"}
+
+
+def test_rebuild_command_parses_back_to_its_config() -> None:
+    import shlex
+    from dataclasses import replace
+
+    from ut3_gym.cli import build_parser, scheduler_config
+    from ut3_gym.sb3 import rebuild_command
+
+    cfg = replace(SchedulerConfig(), timesteps=12345, seed=3, n_epochs=5, learning_rate=1e-3)
+    argv = shlex.split(rebuild_command(cfg))[1:]
+    assert scheduler_config(build_parser().parse_args(argv)) == cfg
+    assert rebuild_command(SchedulerConfig()) == "ut3-gym train-scheduler --algo ppo"
+    with pytest.raises(SystemExit, match="KEY=VALUE"):
+        scheduler_config(build_parser().parse_args(["train-scheduler", "--set", "nope=1"]))

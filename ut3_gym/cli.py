@@ -7,9 +7,11 @@ package; the logic lives in the modules, the CLI only wires it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -229,17 +231,37 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_train_scheduler(args: argparse.Namespace) -> int:
+def scheduler_config(args: argparse.Namespace) -> Any:
+    """The :class:`~ut3_gym.sb3.SchedulerConfig` a ``train-scheduler`` command line asks for."""
     from dataclasses import replace
 
-    from ut3_gym.sb3 import SchedulerConfig, train_scheduler
+    from ut3_gym.sb3 import SchedulerConfig
 
     cfg = replace(SchedulerConfig(), algo=args.algo)
     if args.timesteps is not None:
         cfg = replace(cfg, timesteps=args.timesteps)
     if args.seed is not None:
         cfg = replace(cfg, seed=args.seed)
-    manifest = train_scheduler(cfg, out=args.out)
+    fields = {f.name: f for f in dataclasses.fields(SchedulerConfig)}
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields or key == "algo":
+            raise SystemExit(
+                f"--set takes KEY=VALUE with KEY one of {sorted(set(fields) - {'algo'})};"
+                f" got {item!r}"
+            )
+        kind = type(getattr(cfg, key))
+        try:
+            cfg = replace(cfg, **{key: kind(float(value)) if kind is int else kind(value)})
+        except ValueError as err:
+            raise SystemExit(f"--set {item}: {err}") from err
+    return cfg
+
+
+def _cmd_train_scheduler(args: argparse.Namespace) -> int:
+    from ut3_gym.sb3 import train_scheduler
+
+    manifest = train_scheduler(scheduler_config(args), out=args.out)
     print(json.dumps(manifest["validation_normalized_score"], indent=2))
     return 0
 
@@ -347,6 +369,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timesteps", type=int, default=None)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--out", default=None, help="default: policies/sb3_<algo>.zip")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a SchedulerConfig field (repeatable), e.g. --set n_epochs=5",
+    )
     p.set_defaults(func=_cmd_train_scheduler)
 
     return parser

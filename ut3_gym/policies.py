@@ -14,9 +14,10 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from ut3_gym.env import OBS_NAMES
+from ut3_gym.env import OBS_NAMES, SINCE_CAP
 
 _MEAN_Z = OBS_NAMES.index("entropy_mean_z")
+_SINCE = OBS_NAMES.index("frames_since_keyframe")
 _ADAPTED = OBS_NAMES.index("adapted")
 
 
@@ -140,19 +141,45 @@ class Quantile(BasePolicy):
     same way at reset, so the comparison is exact. The adapted weights are kept until the next
     keyframe (scratch init).
 
-    ``reset_below`` (a z-score, optional) adds a reset in the spirit of MADNet's: adapted
-    weights make the entropy *fall* on the frames after a keyframe — also when the shift has
-    passed and they no longer fit — so the one-sided rule alone never lets go of them. With
-    ``reset_below`` set, adapted weights whose frame entropy drops below it are reset.
+    Two optional resets address what the one-sided rule does with adapted weights, whose
+    entropy is not on the source's scale:
+
+    - ``reset_below`` (a z-score), in the spirit of MADNet's reset: adapted weights make the
+      entropy *fall* on the frames after a keyframe — also when the shift has passed and they
+      no longer fit — so the rule alone never lets go of them. Adapted weights whose frame
+      entropy drops below ``reset_below`` are reset.
+    - ``revert_above`` (in σ of the source calibration): on the frame after a keyframe that
+      the entropy triggered, when the entropy under the new weights exceeds the keyframe
+      frame's entropy (under the weights before it) by more than ``revert_above``, the
+      adaptation raised the uncertainty instead of lowering it — as adapting an in-domain frame
+      does — and the weights are reset, so the next decision is made on the source's scale.
+      Without it, one keyframe on a clear frame lifts the entropy of the next frame above τ_q
+      and pulls in the next keyframe.
+
+    ``refresh`` (frames, optional) re-adapts held weights that many frames after their
+    keyframe: the domain drifts on, and below τ_q the entropy of adapted weights cannot say
+    whether they still fit; ``reset_below`` lets go of them. A refresh is scheduled, not
+    triggered by the entropy, so ``revert_above`` does not judge it.
     """
 
     name = "quantile"
 
-    def __init__(self, q: float = 0.95, k: int = 16, reset_below: float | None = None) -> None:
+    def __init__(
+        self,
+        q: float = 0.95,
+        k: int = 16,
+        reset_below: float | None = None,
+        revert_above: float | None = None,
+        refresh: int | None = None,
+    ) -> None:
         if not 0.0 <= q <= 1.0:
             raise ValueError(f"q must lie in [0, 1], got {q}")
+        if refresh is not None and not 1 <= refresh < SINCE_CAP:
+            raise ValueError(f"refresh must lie in [1, {SINCE_CAP}) frames, got {refresh}")
         self.q, self.k = float(q), int(k)
         self.reset_below = None if reset_below is None else float(reset_below)
+        self.revert_above = None if revert_above is None else float(revert_above)
+        self.refresh = None if refresh is None else int(refresh)
 
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
         super().reset(env, seed)
@@ -160,13 +187,30 @@ class Quantile(BasePolicy):
         cal = _u(env).source.calibration
         self._tau_z = (cal.tau(self.q) - cal.mean[0]) / cal.scale[0]
         self._reset = len(_u(env).ks) + 1
+        self._z_keyframe: float | None = None  # entropy z of the frame just adapted on
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        z = obs[_MEAN_Z]
-        if z > self._tau_z:
-            return self._a
-        if self.reset_below is not None and obs[_ADAPTED] > 0.5 and z < self.reset_below:
+        z = float(obs[_MEAN_Z])
+        z_keyframe, self._z_keyframe = self._z_keyframe, None
+        adapted = obs[_ADAPTED] > 0.5
+        if (
+            self.revert_above is not None
+            and z_keyframe is not None
+            and adapted
+            and z - z_keyframe > self.revert_above
+        ):
             return self._reset
+        if z > self._tau_z:
+            self._z_keyframe = z
+            return self._a
+        if self.reset_below is not None and adapted and z < self.reset_below:
+            return self._reset
+        if (
+            self.refresh is not None
+            and adapted
+            and round(float(obs[_SINCE]) * SINCE_CAP) >= self.refresh
+        ):
+            return self._a
         return 0
 
 
@@ -235,7 +279,7 @@ def make_policy(name: str, **params: Any) -> Any:
     module is imported and runs as your code).
 
     >>> make_policy("quantile", q=0.9, k=8)
-    Quantile(q=0.9, k=8, reset_below=None)
+    Quantile(q=0.9, k=8, reset_below=None, revert_above=None, refresh=None)
     """
     if ":" in name:
         module, _, attr = name.partition(":")

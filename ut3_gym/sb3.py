@@ -87,6 +87,23 @@ class SchedulerConfig:
     gamma: float = 0.97
     ent_coef: float = 0.01
     learning_rate: float = 3e-4
+    n_steps: int = 512
+    """PPO: steps per env between updates."""
+    batch_size: int = 256
+    """PPO, DQN: minibatch size."""
+    n_epochs: int = 10
+    """PPO: passes over each rollout."""
+
+
+def rebuild_command(cfg: SchedulerConfig) -> str:
+    """The ``ut3-gym train-scheduler`` command line that trains ``cfg``."""
+    default = SchedulerConfig()
+    cmd = f"ut3-gym train-scheduler --algo {cfg.algo}"
+    for key, value in asdict(cfg).items():
+        if key == "algo" or value == getattr(default, key):
+            continue
+        cmd += f" --{key} {value}" if key in ("timesteps", "seed") else f" --set {key}={value}"
+    return cmd
 
 
 def _score(env: UT3StreamEnv, policy: Any, stream: int) -> tuple[float, float, float]:
@@ -150,10 +167,18 @@ def train_scheduler(
     model: Any
     if cfg.algo == "ppo":
         model = sb3.PPO(
-            "MlpPolicy", venv, ent_coef=cfg.ent_coef, n_steps=512, batch_size=256, **common
+            "MlpPolicy",
+            venv,
+            ent_coef=cfg.ent_coef,
+            n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            **common,
         )
     elif cfg.algo == "dqn":
-        model = sb3.DQN("MlpPolicy", venv, learning_starts=2000, **common)
+        model = sb3.DQN(
+            "MlpPolicy", venv, learning_starts=2000, batch_size=cfg.batch_size, **common
+        )
     else:
         raise ValueError(f"unknown algo {cfg.algo!r}; valid: 'ppo', 'dqn'")
     model.learn(total_timesteps=cfg.timesteps, progress_bar=progress)
@@ -169,7 +194,7 @@ def train_scheduler(
     }
     manifest = {
         "kind": "ut3-gym learned scheduler",
-        "rebuild": f"ut3-gym train-scheduler --algo {cfg.algo}",
+        "rebuild": rebuild_command(cfg),
         "config": asdict(cfg),
         "train_seeds": train,
         "val_seeds": val,

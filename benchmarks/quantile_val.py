@@ -4,9 +4,10 @@ The rule's knobs beyond q — keyframe k, ``reset_below``, ``revert_above``, ``r
 :class:`ut3_gym.policies.Quantile`) — are swept on val streams through the table backend; the
 selection criterion is fixed here, before any test figure is read:
 
-1. On each shifted task whose always-16 gain over never is clear on val (Night, Foggy; Rainy's
-   is ~0 on val as on test, so its ratio is undefined), the setting reaches ≥ 90 % of always-16's
-   abs_rel gain at ≤ 35 % of its ms per frame (the issue's headline).
+1. On Night and Foggy the setting reaches ≥ 90 % of always-16's abs_rel gain over never at
+   ≤ 35 % of its ms per frame (the issue's headline). Rainy is left out: always-16 barely beats
+   never there (val streams 7, 8: 0.1261 vs 0.1275; on test it is worse), so the ratio is
+   undefined.
 2. On Clear it adapts on ≤ 10 % of the frames.
 3. Among the passing settings, the one with the largest worst-case margin
    min(gain − 90 %, 35 % − ms) over the tasks of (1) wins: its variant (k, revert_above,
@@ -14,7 +15,7 @@ selection criterion is fixed here, before any test figure is read:
 
 The val tables are not shipped (the cache holds them); build them first, e.g.
 ``ut3-gym tabulate --task Night --split val --seeds 7,8,9,10,5,6 --out ~/.cache/ut3_gym/tables``
-(≈ 2.2 min per 100-frame stream on 2 cores), likewise Foggy, Rainy and Clear.
+(≈ 2.2 min per 100-frame stream on 2 cores), likewise Foggy and Clear.
 
 Usage: python benchmarks/quantile_val.py [--seeds 7,8,9,10,5,6] [--csv out.csv]
 """
@@ -38,7 +39,7 @@ KS = (4, 8, 16)
 REFRESH = (None, 3, 5, 10)
 REVERT = (None, 0.0)
 HEADLINE_TASKS = ("Night", "Foggy")
-TASKS = (*HEADLINE_TASKS, "Rainy", "Clear")
+TASKS = (*HEADLINE_TASKS, "Clear")
 
 
 def evaluate(task: str, seeds: list[int], policy: object) -> dict[str, float]:

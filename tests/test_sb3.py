@@ -11,7 +11,9 @@ import torch
 from ut3_gym.policies import make_policy
 from ut3_gym.sb3 import SchedulerConfig, TaskMixEnv, train_scheduler
 
-TINY = SchedulerConfig(timesteps=256, train_streams=1, val_streams=1, length=4, n_envs=2)
+TINY = SchedulerConfig(
+    timesteps=256, train_streams=1, val_streams=1, length=4, n_envs=2, n_steps=64, batch_size=64
+)
 
 
 @pytest.fixture(scope="module")
@@ -61,3 +63,23 @@ def test_rebuild_command_parses_back_to_its_config() -> None:
     assert rebuild_command(SchedulerConfig()) == "ut3-gym train-scheduler --algo ppo"
     with pytest.raises(SystemExit, match="KEY=VALUE"):
         scheduler_config(build_parser().parse_args(["train-scheduler", "--set", "nope=1"]))
+
+
+def test_ppo_acts_on_the_most_probable_outcome(runs: tuple[Path, Path, dict]) -> None:
+    import gymnasium as gym
+
+    a, _, _ = runs
+    policy = make_policy("sb3", path=str(a))
+    env = gym.make("UT3Stream-Night-v0", length=4, backend="live")
+    policy.reset(env, 0)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        obs = rng.normal(size=8).astype(np.float32)
+        obs[7] = 0.0  # source weights: skip (0) and reset (6) are one outcome
+        obs_t, _ = policy._model.policy.obs_to_tensor(obs)
+        with torch.no_grad():
+            p = policy._model.policy.get_distribution(obs_t).distribution.probs[0].numpy()
+        merged = np.r_[p[0] + p[6], p[1:6]]
+        assert policy.act(obs, {}) == int(np.argmax(merged))
+        obs[7] = 1.0  # adapted: SB3's own deterministic action
+        assert policy.act(obs, {}) == int(policy._model.predict(obs, deterministic=True)[0])

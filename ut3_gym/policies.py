@@ -264,9 +264,25 @@ class SB3(BasePolicy):
             raise ValueError(f"unknown algo {algo!r}; valid: 'ppo', 'dqn'")
         self._model = cls.load(str(p), device="cpu")
 
+    def reset(self, env: gym.Env, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        self._reset = len(_u(env).ks) + 1
+
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        action, _ = self._model.predict(obs, deterministic=True)
-        return int(action)
+        if self.algo != "ppo" or obs[_ADAPTED] > 0.5 or not hasattr(self, "_reset"):
+            action, _ = self._model.predict(obs, deterministic=True)
+            return int(action)
+        # Deterministic = the most probable *outcome*: under the source weights, skip and reset
+        # are the same action, so their probabilities add up (SB3's argmax would split them).
+        import torch
+
+        with torch.no_grad():
+            obs_t, _ = self._model.policy.obs_to_tensor(obs)
+            dist = self._model.policy.get_distribution(obs_t)
+            probs = dist.distribution.probs[0].numpy().astype(np.float64)
+        probs[0] += probs[self._reset]
+        probs[self._reset] = 0.0
+        return int(np.argmax(probs))
 
 
 POLICIES: dict[str, type[BasePolicy]] = {

@@ -87,9 +87,11 @@ class SchedulerConfig:
     gamma: float = 0.97
     ent_coef: float = 0.01
     learning_rate: float = 3e-4
-    n_steps: int = 512
-    """PPO: steps per env between updates."""
-    batch_size: int = 256
+    n_steps: int = 2048
+    """PPO: steps per env between updates. With 4 envs, 8 192 steps per update: the TTT-1 that
+    a clear frame does not need costs ~0.003 reward, and smaller rollouts (512 steps, minibatch
+    256) left the policy adapting on 23 % of the Clear val frames (14 % with these)."""
+    batch_size: int = 1024
     """PPO, DQN: minibatch size."""
     n_epochs: int = 10
     """PPO: passes over each rollout."""

@@ -141,8 +141,9 @@ class Quantile(BasePolicy):
     same way at reset, so the comparison is exact. The adapted weights are kept until the next
     keyframe (scratch init).
 
-    Two optional resets address what the one-sided rule does with adapted weights, whose
-    entropy is not on the source's scale:
+    Three optional knobs address what the one-sided rule does with adapted weights, whose
+    entropy is not on the source's scale (``benchmarks/quantile_val.py`` measures them on val
+    streams):
 
     - ``reset_below`` (a z-score), in the spirit of MADNet's reset: adapted weights make the
       entropy *fall* on the frames after a keyframe — also when the shift has passed and they
@@ -156,10 +157,10 @@ class Quantile(BasePolicy):
       Without it, one keyframe on a clear frame lifts the entropy of the next frame above τ_q
       and pulls in the next keyframe.
 
-    ``refresh`` (frames, optional) re-adapts held weights that many frames after their
-    keyframe: the domain drifts on, and below τ_q the entropy of adapted weights cannot say
-    whether they still fit; ``reset_below`` lets go of them. A refresh is scheduled, not
-    triggered by the entropy, so ``revert_above`` does not judge it.
+    - ``refresh`` (frames): held weights are re-adapted that many frames after their keyframe:
+      the domain drifts on, and below τ_q the entropy of adapted weights cannot say whether
+      they still fit; ``reset_below`` lets go of them. A refresh is scheduled, not triggered by
+      the entropy, so ``revert_above`` does not judge it.
     """
 
     name = "quantile"

@@ -389,8 +389,7 @@ def plot_pareto(entries: list[Entry], table: pd.DataFrame, out: Path) -> Path:
             if ge.empty:
                 continue
             style = {"marker": "*", "ms": 9, "ls": "none"} if e.bound else {"marker": "o", "ms": 3}
-            # tab20: one distinct colour per entry up to 20 entries (tab10's cycle repeats at 11).
-            color = plt.get_cmap("tab20")(n % 20)
+            color = entry_color(n)
             ax.plot(ge["ms_per_frame"], ge["abs_rel"], label=e.name, color=color, **style)
         ax.set_xscale("log")
         ax.set_title(task, fontsize=9)
@@ -403,6 +402,14 @@ def plot_pareto(entries: list[Entry], table: pd.DataFrame, out: Path) -> Path:
     fig.savefig(out)
     plt.close(fig)
     return out
+
+
+def entry_color(index: int) -> tuple[float, float, float, float]:
+    """The colour of the ``index``-th entry on every plot: tab20, distinct up to 20 entries
+    (tab10's cycle repeats at the 11th)."""
+    import matplotlib
+
+    return matplotlib.colormaps["tab20"](index % 20)
 
 
 def plot_timeline(
@@ -427,7 +434,7 @@ def plot_timeline(
     axes[0].set_ylabel("intensity s")
     for i, e in enumerate(chosen):
         tr = traces[(e.name, e.headline, task, stream_seed, e.seeds[0])]
-        color = f"C{i % 10}"
+        color = entry_color(entries.index(e))  # as on the Pareto plot
         axes[1].plot(tr["frame"], tr["entropy_mean_z"], color=color, lw=1, label=e.name)
         keys = tr["frame"][tr["k"] > 0]
         axes[1].scatter(keys, np.full(len(keys), -1.5 - 0.5 * i), marker="|", color=color, s=25)

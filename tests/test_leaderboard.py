@@ -79,3 +79,17 @@ def test_entry_files_resolve_next_to_their_entry(tmp_path: Path) -> None:
     )
     (entry,) = load_entries(tmp_path)
     assert entry.settings[0]["path"] == str((tmp_path / "mine.zip").resolve())
+
+
+@pytest.mark.slow
+def test_ray_engine_equals_local(entries: list) -> None:
+    pytest.importorskip("ray")
+    chosen = [e for e in entries if e.name in ("never", "oracle", "ut3-quantile", "random")]
+    local, _ = evaluate(chosen, ["Night"], progress=False)
+    ray_, _ = evaluate(chosen, ["Night"], engine="ray", workers=2, progress=False)
+    key = ["entry", "setting", "task", "stream_seed", "seed"]
+    a, b = (
+        local.sort_values(key).reset_index(drop=True),
+        ray_.sort_values(key).reset_index(drop=True),
+    )
+    pd.testing.assert_frame_equal(a, b)

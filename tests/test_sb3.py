@@ -63,6 +63,10 @@ def test_rebuild_command_parses_back_to_its_config() -> None:
     assert rebuild_command(SchedulerConfig()) == "ut3-gym train-scheduler --algo ppo"
     with pytest.raises(SystemExit, match="KEY=VALUE"):
         scheduler_config(build_parser().parse_args(["train-scheduler", "--set", "nope=1"]))
+    with pytest.raises(SystemExit, match="integer"):
+        scheduler_config(build_parser().parse_args(["train-scheduler", "--set", "n_steps=1.5"]))
+    args = build_parser().parse_args(["train-scheduler", "--set", "n_steps=1e3"])
+    assert scheduler_config(args).n_steps == 1000
 
 
 def test_ppo_acts_on_the_most_probable_outcome(runs: tuple[Path, Path, dict]) -> None:

@@ -252,7 +252,10 @@ def scheduler_config(args: argparse.Namespace) -> Any:
             )
         kind = type(getattr(cfg, key))
         try:
-            cfg = replace(cfg, **{key: kind(float(value)) if kind is int else kind(value)})
+            parsed = kind(value) if kind is not int else float(value)  # 1e6 is an int too
+            if kind is int and parsed != int(parsed):
+                raise ValueError(f"{key} takes an integer")
+            cfg = replace(cfg, **{key: kind(parsed)})
         except ValueError as err:
             raise SystemExit(f"--set {item}: {err}") from err
     return cfg

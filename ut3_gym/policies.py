@@ -156,7 +156,6 @@ class Quantile(BasePolicy):
       does — and the weights are reset, so the next decision is made on the source's scale.
       Without it, one keyframe on a clear frame lifts the entropy of the next frame above τ_q
       and pulls in the next keyframe.
-
     - ``refresh`` (frames): held weights are re-adapted that many frames after their keyframe:
       the domain drifts on, and below τ_q the entropy of adapted weights cannot say whether
       they still fit; ``reset_below`` lets go of them. A refresh is scheduled, not triggered by

@@ -42,9 +42,8 @@ HEADLINE_TASKS = ("Night", "Foggy")
 TASKS = (*HEADLINE_TASKS, "Clear")
 
 
-def evaluate(task: str, seeds: list[int], policy: object) -> dict[str, float]:
-    """Mean abs_rel, ms per frame and TTT fraction over the val streams ``seeds``."""
-    env = gym.make(f"UT3Stream-{task}-v0", split="val", backend="table")
+def evaluate(env: gym.Env, seeds: list[int], policy: object) -> dict[str, float]:
+    """Mean abs_rel, ms per frame and TTT fraction over the val streams ``seeds`` of ``env``."""
     traces = [rollout(env, policy, s) for s in seeds]  # type: ignore[arg-type]
     return {
         "abs_rel": float(np.mean([t["abs_rel"].mean() for t in traces])),
@@ -59,10 +58,11 @@ def main() -> None:
     ap.add_argument("--csv", default=None)
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
+    envs = {t: gym.make(f"UT3Stream-{t}-v0", split="val", backend="table") for t in TASKS}
     try:
         ref = {
-            t: (evaluate(t, seeds, make_policy("never")), evaluate(t, seeds, make_policy("always")))
-            for t in TASKS
+            t: (evaluate(e, seeds, make_policy("never")), evaluate(e, seeds, make_policy("always")))
+            for t, e in envs.items()
         }
     except TableError as err:
         raise SystemExit(f"{err}\nbuild the val tables first (see the docstring)") from err
@@ -71,7 +71,7 @@ def main() -> None:
         params = {"q": q, "k": k, "reset_below": -3.0, "revert_above": revert, "refresh": refresh}
         row: dict[str, object] = {"variant": f"k={k} refresh={refresh} revert={revert}", "q": q}
         for t in TASKS:
-            m = evaluate(t, seeds, make_policy("quantile", **params))
+            m = evaluate(envs[t], seeds, make_policy("quantile", **params))
             never, always = ref[t]
             row[f"{t}_gain_%"] = (
                 100 * (never["abs_rel"] - m["abs_rel"]) / (never["abs_rel"] - always["abs_rel"])

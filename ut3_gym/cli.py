@@ -233,23 +233,20 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
 
 def scheduler_config(args: argparse.Namespace) -> Any:
     """The :class:`~ut3_gym.sb3.SchedulerConfig` a ``train-scheduler`` command line asks for."""
-    from dataclasses import replace
-
     from ut3_gym.sb3 import SchedulerConfig
+
+    replace = dataclasses.replace
 
     cfg = replace(SchedulerConfig(), algo=args.algo)
     if args.timesteps is not None:
         cfg = replace(cfg, timesteps=args.timesteps)
     if args.seed is not None:
         cfg = replace(cfg, seed=args.seed)
-    fields = {f.name: f for f in dataclasses.fields(SchedulerConfig)}
+    keys = {f.name for f in dataclasses.fields(SchedulerConfig)} - {"algo"}
     for item in args.set or []:
         key, sep, value = item.partition("=")
-        if not sep or key not in fields or key == "algo":
-            raise SystemExit(
-                f"--set takes KEY=VALUE with KEY one of {sorted(set(fields) - {'algo'})};"
-                f" got {item!r}"
-            )
+        if not sep or key not in keys:
+            raise SystemExit(f"--set takes KEY=VALUE with KEY one of {sorted(keys)}; got {item!r}")
         kind = type(getattr(cfg, key))
         try:
             parsed = kind(value) if kind is not int else float(value)  # 1e6 is an int too

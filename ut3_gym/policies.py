@@ -26,6 +26,11 @@ def _u(env: gym.Env) -> Any:
     return env.unwrapped
 
 
+def _reset_action(env: gym.Env) -> int:
+    """The reset action: the last one, after skip and the TTT-k of the env's k-set."""
+    return len(_u(env).ks) + 1
+
+
 def _action_of(env: gym.Env, k: int) -> int:
     ks = _u(env).ks
     if k not in ks:
@@ -186,7 +191,7 @@ class Quantile(BasePolicy):
         self._a = _action_of(env, self.k)
         cal = _u(env).source.calibration
         self._tau_z = (cal.tau(self.q) - cal.mean[0]) / cal.scale[0]
-        self._reset = len(_u(env).ks) + 1
+        self._reset = _reset_action(env)
         self._z_keyframe: float | None = None  # entropy z of the frame just adapted on
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
@@ -257,6 +262,7 @@ class SB3(BasePolicy):
                 f"SB3 model {p} does not exist; train one with `ut3-gym train-scheduler`"
             )
         self.path, self.algo = str(path), algo
+        self._reset: int | None = None  # known once reset() has seen the env
         import stable_baselines3 as sb3
 
         cls: Any = {"ppo": sb3.PPO, "dqn": sb3.DQN}.get(algo)
@@ -266,10 +272,10 @@ class SB3(BasePolicy):
 
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
         super().reset(env, seed)
-        self._reset = len(_u(env).ks) + 1
+        self._reset = _reset_action(env)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        if self.algo != "ppo" or obs[_ADAPTED] > 0.5 or not hasattr(self, "_reset"):
+        if self.algo != "ppo" or obs[_ADAPTED] > 0.5 or self._reset is None:
             action, _ = self._model.predict(obs, deterministic=True)
             return int(action)
         # Deterministic = the most probable *outcome*: under the source weights, skip and reset

@@ -1,7 +1,7 @@
 """The learned scheduler: a Stable-Baselines3 agent trained on the train streams of all tasks
 through the table backend (``ut3-gym train-scheduler``).
 
-Training streams are shorter than test streams (``length``, default 30 frames) so that their
+Training streams are shorter than test streams (``length``, default 20 frames) so that their
 tables fit the compute budget; they are tabulated on demand into the cache
 (``$UT3_GYM_CACHE/tables``). Validation uses the tasks' val streams, never a test stream.
 """

@@ -15,8 +15,9 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from ut3_gym.metrics import batch_errors
+from ut3_gym.metrics import STREAM_METRIC_NAMES, batch_errors, lagged_errors
 from ut3_gym.model.checkpoint import SourceModel
+from ut3_gym.streaming.clock import LAG_MAX
 from ut3_gym.ttt import StateDict, TTTConfig, TTTEngine, frame_from_stream
 from ut3_gym.world.stream import Stream
 
@@ -46,6 +47,8 @@ class Backend(Protocol):
     def adapt(self, label: Label, t: int, k: int) -> Label: ...
 
     def maps(self, label: Label, t: int) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def lagged(self, label: Label, t: int) -> np.ndarray: ...
 
     def take_wall_ms(self) -> float: ...
 
@@ -118,6 +121,17 @@ class LiveBackend:
         self._cache = {key: v for key, v in self._cache.items() if key[0] in self._states}
         self.wall_ms += (time.perf_counter() - t0) * 1000.0
         return new
+
+    def lagged(self, label: Label, t: int) -> np.ndarray:
+        """[LAG_MAX + 1, 2] abs_rel and a1 of frame t's depth under ``label`` against frames
+        t … t + LAG_MAX (NaN past the stream's end): what the streaming protocol scores."""
+        s = self._stream
+        assert s is not None, "begin() first"
+        depth, _ = self.maps(label, t)
+        out = np.empty((LAG_MAX + 1, len(STREAM_METRIC_NAMES)))
+        out[0] = self.outcome(label, t).metrics[[0, 4]]
+        out[1:] = lagged_errors(s.depth, s.valid, depth[None], t, LAG_MAX)[0]
+        return out
 
     def maps(self, label: Label, t: int) -> tuple[np.ndarray, np.ndarray]:
         """Predicted depth [H, W] (m) and σ [H, W] of frame t under ``label`` (for render)."""

@@ -135,6 +135,10 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012 (Gymnasium API)
+    obs_names: tuple[str, ...] = OBS_NAMES
+    """The observation's fields, index → name."""
+    trace_info: tuple[str, ...] = ()
+    """``info`` keys a trace keeps besides the common ones (:func:`~ut3_gym.rollout.rollout`)."""
 
     def __init__(
         self,
@@ -360,6 +364,27 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             stream_seed=self._stream.seed,
         )
         return obs, float(reward), terminated, False, info
+
+    def table(self) -> Any:
+        """The :class:`~ut3_gym.tables.Table` the current episode replays.
+
+        Raises:
+            TableError: when the episode runs live (no table for its stream).
+        """
+        from ut3_gym.tables import TableBackend, TableError
+
+        if not isinstance(self._backend, TableBackend):
+            raise TableError(
+                "this episode runs live; the oracle needs the table of the stream "
+                "(backend='table', or 'auto' with a table present)"
+            )
+        return self._backend.table
+
+    def optimal_actions(self) -> np.ndarray:
+        """[T] the clairvoyant oracle's actions for the current episode (from its table)."""
+        from ut3_gym import oracle
+
+        return oracle.solve(self.table(), self.lam, self.profile, self.objective).actions
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

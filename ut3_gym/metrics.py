@@ -150,6 +150,40 @@ def batch_errors(
     return out
 
 
+STREAM_METRIC_NAMES = ("abs_rel", "a1")
+"""Metrics a table holds for an output scored on later frames (the streaming protocol)."""
+_STREAM_COLS = [METRIC_NAMES.index(m) for m in STREAM_METRIC_NAMES]
+
+
+def lagged_errors(
+    gt: np.ndarray, valid: np.ndarray, pred: np.ndarray, first: int, lag_max: int
+) -> np.ndarray:
+    """Errors of predictions against the ground truth of *later* frames.
+
+    Args:
+        gt: [T, H, W] ground-truth depth [m] of the whole stream.
+        valid: [T, H, W] bool mask of pixels with ground truth.
+        pred: [N, H, W] predicted depth [m] of frames ``first … first + N − 1``.
+        first: the frame of ``pred[0]``.
+        lag_max: [frames] how many later frames each prediction is scored on.
+
+    Returns:
+        [N, lag_max, 2] float64: abs_rel and a1 (:data:`STREAM_METRIC_NAMES`) of ``pred[r]``
+        against frame ``first + r + l`` at ``[r, l − 1]``, l = 1 … lag_max; NaN past the
+        stream's end or where the frame has no evaluated pixel.
+    """
+    T, n = len(gt), len(pred)
+    out = np.full((n, lag_max, len(STREAM_METRIC_NAMES)), np.nan)
+    for lag in range(1, lag_max + 1):
+        m = min(n, T - first - lag)
+        if m <= 0:
+            break
+        a = first + lag
+        errs = batch_errors(gt[a : a + m], pred[:m], valid[a : a + m])
+        out[:m, lag - 1] = errs[:, _STREAM_COLS]
+    return out
+
+
 def auroc(shifted_scores: np.ndarray, clear_scores: np.ndarray) -> float:
     """One-sided AUROC: P(score of a shifted frame > score of a clear frame), ties counting ½.
 

@@ -220,23 +220,14 @@ class Quantile(BasePolicy):
 
 
 class Oracle(BasePolicy):
-    """The clairvoyant bound: the exact optimal schedule from the stream's table."""
+    """The clairvoyant bound: the exact optimal schedule from the stream's table (the env's
+    ``optimal_actions``: the λ oracle, or the streaming oracle on ``UT3StreamRT`` envs)."""
 
     name = "oracle"
 
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
         super().reset(env, seed)
-        from ut3_gym import oracle
-        from ut3_gym.tables import TableBackend, TableError
-
-        u = _u(env)
-        backend = u._backend
-        if not isinstance(backend, TableBackend):
-            raise TableError(
-                "the oracle needs the table of the stream (backend='table' or 'auto'"
-                " with a table present)"
-            )
-        self._actions = oracle.solve(backend.table, u.lam, u.profile, u.objective).actions
+        self._actions = _u(env).optimal_actions()  # λ or streaming oracle, by the env
         self._t = 0
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:

@@ -14,6 +14,7 @@ import gymnasium as gym
 from ut3_gym.tasks import TaskSpec, add_task, folder_task, parse_task, tasks
 
 ENTRY_POINT = "ut3_gym.env:UT3StreamEnv"
+RT_ENTRY_POINT = "ut3_gym.streaming.env:UT3StreamRTEnv"
 FOLDER_ID = "UT3Stream-Folder-v0"
 """``gym.make(FOLDER_ID, path=…, format="shift"|"kitti"|"folder")``: recorded data, no TOML."""
 
@@ -21,6 +22,11 @@ FOLDER_ID = "UT3Stream-Folder-v0"
 def env_id(task: str, measured: bool = False) -> str:
     """``UT3Stream-<task>-v0``, or ``UT3StreamMeasured-<task>-v0`` for wall-clock cost."""
     return f"UT3Stream{'Measured' if measured else ''}-{task}-v0"
+
+
+def rt_env_id(task: str) -> str:
+    """``UT3StreamRT-<task>-v0``: the streaming protocol (:mod:`ut3_gym.streaming`)."""
+    return f"UT3StreamRT-{task}-v0"
 
 
 def register_task(spec: TaskSpec) -> list[str]:
@@ -43,6 +49,14 @@ def register_task(spec: TaskSpec) -> list[str]:
             disable_env_checker=False,
         )
         new.append(eid)
+    rid = rt_env_id(spec.name)
+    if rid not in gym.registry:
+        gym.register(
+            id=rid,
+            entry_point=RT_ENTRY_POINT,
+            kwargs={"task": spec.name, **({"split": "test"} if spec.kind == "folder" else {})},
+        )
+        new.append(rid)
     return new
 
 

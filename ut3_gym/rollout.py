@@ -19,10 +19,16 @@ class Policy(Protocol):
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int: ...
 
 
-TRACE_COLUMNS = (
-    "frame", "action", "k", *METRIC_NAMES, "cost_ms", "wall_ms", "reward", "keyframe",
-    *OBS_NAMES, "intensity", "kind", "stream_seed",
-)  # fmt: skip
+def trace_columns(obs_names: tuple[str, ...] = OBS_NAMES, extra: tuple[str, ...] = ()) -> tuple:
+    """A trace's columns for an env with these observation fields and extra ``info`` keys."""
+    return (
+        "frame", "action", "k", *METRIC_NAMES, "cost_ms", "wall_ms", "reward", "keyframe",
+        *obs_names, "intensity", "kind", "stream_seed", *extra,
+    )  # fmt: skip
+
+
+TRACE_COLUMNS = trace_columns()
+"""The columns of a λ-protocol trace (a streaming trace adds its fields)."""
 
 
 def rollout(env: gym.Env, policy: Policy, stream_seed: int, seed: int = 0) -> pd.DataFrame:
@@ -37,6 +43,9 @@ def rollout(env: gym.Env, policy: Policy, stream_seed: int, seed: int = 0) -> pd
         stream_seed: which stream to play.
         seed: passed to ``env.reset`` and ``policy.reset`` (policy randomness).
     """
+    u = env.unwrapped
+    obs_names = tuple(getattr(u, "obs_names", OBS_NAMES))
+    columns = trace_columns(obs_names, tuple(getattr(u, "trace_info", ())))
     obs, info = env.reset(seed=seed, options={"stream_seed": stream_seed})
     if hasattr(policy, "reset"):
         policy.reset(env, seed)
@@ -46,9 +55,9 @@ def rollout(env: gym.Env, policy: Policy, stream_seed: int, seed: int = 0) -> pd
         action = int(policy.act(obs, info))
         next_obs, reward, terminated, truncated, info = env.step(action)
         row = {"action": action, "reward": reward}
-        row.update(zip(OBS_NAMES, (float(v) for v in obs), strict=True))
-        row.update({c: info[c] for c in TRACE_COLUMNS if c in info})
+        row.update(zip(obs_names, (float(v) for v in obs), strict=True))
+        row.update({c: info[c] for c in columns if c in info})
         row["wall_ms"] = float(getattr(env.unwrapped, "last_wall_ms", np.nan))
         rows.append(row)
         obs, done = next_obs, terminated or truncated
-    return pd.DataFrame(rows, columns=list(TRACE_COLUMNS))
+    return pd.DataFrame(rows, columns=list(columns))

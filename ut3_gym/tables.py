@@ -3,7 +3,11 @@
 In scratch mode the weights at frame t are the source weights or "TTT-k on an earlier frame j
 from the source weights", so every outcome is a cell ``outcome[state, t]`` with state ∈
 {source} ∪ {(j, k) : j ≤ t}. A table stores, per cell, the seven depth metrics and the three raw
-entropy statistics (float32 by default): T + |K|·T(T+1)/2 rows, 25 350 for T = 100 and five ks.
+entropy statistics, then (for the streaming protocol, :mod:`ut3_gym.streaming`) abs_rel and a1
+of that depth map against the ground truth of frames t + 1 … t + L (L = ``LAG_MAX`` = 8; NaN
+past the stream's end): 26 float32 columns, T + |K|·T(T+1)/2 rows, 25 350 for T = 100 and five
+ks. One format serves both protocols; its number is in the manifest's key, so a table of an
+older format is refused with the command that rebuilds it.
 
 Rows are packed: the source's T rows first, then for each j a block of |K|·(T − j) rows,
 (j, i, t) at ``T + |K|·(j·T − j(j−1)/2) + i·(T − j) + (t − j)``.
@@ -33,21 +37,25 @@ from tqdm import tqdm
 from ut3_gym import __version__
 from ut3_gym.backends import Label, LiveBackend, Outcome
 from ut3_gym.io import atomic_write, ray_module, sha256_file
-from ut3_gym.metrics import batch_errors
+from ut3_gym.metrics import STREAM_METRIC_NAMES, batch_errors, lagged_errors
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
 from ut3_gym.model.inference import frame_masks, infer, to_tensor
 from ut3_gym.tasks import TaskSpec, get_task
+from ut3_gym.streaming.clock import LAG_MAX
 from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
 from ut3_gym.world.stream import cache_dir, make_stream
 
 if TYPE_CHECKING:
     from ut3_gym.env import UT3StreamEnv
 
-N_COLS = 10
-"""Per cell: 7 depth metrics, then entropy mean, std, p90 [nats]."""
+N_BASE = 10
+"""Per cell: 7 depth metrics, then entropy mean, std, p90 [nats] (what the λ protocol reads)."""
+N_COLS = N_BASE + LAG_MAX * len(STREAM_METRIC_NAMES)
+"""Then abs_rel at lags 1 … LAG_MAX, then a1 at lags 1 … LAG_MAX."""
 SHIPPED_TABLES = Path(__file__).resolve().parent / "data" / "tables"
 """Tables shipped with the package (the leaderboard's test splits)."""
-TABLE_FORMAT = 1
+TABLE_FORMAT = 2
+"""1: the λ protocol's 10 columns; 2: plus the streaming lags."""
 
 
 class TableError(RuntimeError):
@@ -242,7 +250,17 @@ class TableBackend:
             T = self._T
             r = row_of(T, self._nk, j, self._kindex[k], t)
         row = self._data[r]
-        return Outcome(metrics=row[:7], stats=row[7:])
+        return Outcome(metrics=row[:7], stats=row[7:N_BASE])
+
+    def lagged(self, label: Label, t: int) -> np.ndarray:
+        """[LAG_MAX + 1, 2] abs_rel and a1 of frame t's depth under ``label`` against frames
+        t … t + LAG_MAX (NaN past the stream's end)."""
+        row = self._data[self.table.row(label, t)]
+        out = np.empty((LAG_MAX + 1, len(STREAM_METRIC_NAMES)))
+        out[0] = row[[0, 4]]
+        out[1:, 0] = row[N_BASE : N_BASE + LAG_MAX]
+        out[1:, 1] = row[N_BASE + LAG_MAX : N_COLS]
+        return out
 
     def adapt(self, label: Label, t: int, k: int) -> Label:
         return (t, k)
@@ -296,8 +314,11 @@ def compute_table(
         for a in range(t0, T, batch):
             b = min(T, a + batch)
             inf = infer(engine.model, x_all[a:b], masks_all[a:b])
-            err = batch_errors(stream.depth[a:b], inf.depth.numpy(), stream.valid[a:b])
-            out.append(np.concatenate([err, inf.stats.double().numpy()], axis=1))
+            pred = inf.depth.numpy()
+            err = batch_errors(stream.depth[a:b], pred, stream.valid[a:b])
+            lag = lagged_errors(stream.depth, stream.valid, pred, a, LAG_MAX)  # [n, L, 2]
+            lag_cols = lag.transpose(0, 2, 1).reshape(len(pred), -1)  # abs_rel lags, a1 lags
+            out.append(np.concatenate([err, inf.stats.double().numpy(), lag_cols], axis=1))
         return np.concatenate(out)
 
     engine.load(engine.source_state)

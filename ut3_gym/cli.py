@@ -215,19 +215,28 @@ def _cmd_tabulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_leaderboard(args: argparse.Namespace) -> int:
-    from ut3_gym.leaderboard import BOARD_DIR, run_leaderboard
+    import time
+    from pathlib import Path
 
+    from ut3_gym.leaderboard import run_leaderboard
+
+    # A user's board goes to --out, else to its --policies folder, else the current directory;
+    # only leaderboard/run.py points --out at the shipped board.
+    out = Path(args.out or args.policies or Path.cwd())
+    t0 = time.perf_counter()
     table = run_leaderboard(
-        out_dir=args.out,
+        out_dir=out,
         policies_dir=args.policies,
         task_names=args.tasks,
         engine=args.engine,
         workers=args.workers,
+        cache_dir=args.traces,
     )
+    wall_s = time.perf_counter() - t0
     overall = table[table["task"] == "overall"].sort_values("score", ascending=False)
     cols = ["entry", "params", "score", "abs_rel", "ms_per_frame", "ttt_fraction"]
     print(overall[cols].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
-    print(f"wrote {(args.out or BOARD_DIR)}/LEADERBOARD.md, results.csv and plots")
+    print(f"wrote {out}/LEADERBOARD.md, results.csv, episodes.csv and plots in {wall_s:.0f} s")
     return 0
 
 
@@ -358,10 +367,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tasks", type=_str_list, default=None, help="default: all tasks")
     p.add_argument("--engine", choices=["local", "ray"], default="local")
     p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--out", default=None, help="default: the repository's leaderboard/")
     p.add_argument(
-        "--policies", default=None, help="folder of entry TOML files (default: policies/)"
+        "--out",
+        default=None,
+        help="folder the board is written to (default: the --policies folder, else the current "
+        "directory)",
     )
+    p.add_argument(
+        "--policies",
+        default=None,
+        help="folder of entry TOML files (default: the shipped policies/; never and oracle are "
+        "added from there when missing)",
+    )
+    p.add_argument("--traces", default=None, help="live-trace cache folder (default: OUT/traces)")
     p.set_defaults(func=_cmd_leaderboard)
 
     p = sub.add_parser("train-scheduler", help="train the learned SB3 scheduler")

@@ -1,0 +1,76 @@
+"""One board end to end: entries → episodes → statistics → ``LEADERBOARD.md``, CSVs, plots.
+
+The board is written where the caller points it (``out_dir``; default: the current directory),
+never into the installed package. Only ``leaderboard/run.py`` points at the repository's
+``leaderboard/`` folder, the shipped board.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from ut3_gym.leaderboard.entries import load_entries, with_references
+from ut3_gym.leaderboard.evaluation import SHIPPED_TRACES, evaluate, prune_traces
+from ut3_gym.leaderboard.plots import plot_pareto, plot_timeline
+from ut3_gym.leaderboard.report import write_board
+from ut3_gym.leaderboard.statistics import aggregate
+
+BOARD_DIR = SHIPPED_TRACES.parent
+"""The shipped board of a repository checkout (``leaderboard/``; what ``leaderboard/run.py``
+writes). An installed wheel has none."""
+TRACE_CACHE = SHIPPED_TRACES
+"""The shipped trace cache (``leaderboard/traces``)."""
+OUTPUTS = ("LEADERBOARD.md", "results.csv", "episodes.csv", "pareto.png", "timeline.png")
+"""The files a board writes into its folder."""
+
+
+def run_leaderboard(
+    out_dir: str | Path | None = None,
+    policies_dir: str | Path | None = None,
+    task_names: list[str] | None = None,
+    engine: str = "local",
+    workers: int = 1,
+    progress: bool = True,
+    timeline: tuple[str, int] = ("Night", 1),
+    cache_dir: str | Path | None = None,
+) -> pd.DataFrame:
+    """Evaluate every entry of ``policies_dir`` (default: the shipped ``policies/``) and write
+    :data:`OUTPUTS` into ``out_dir`` (default: the current directory). The reference entries
+    (never, oracle) are taken from the shipped ones where the folder lacks them.
+
+    Live traces are cached in ``cache_dir`` (default: ``out_dir/traces``) and only there; the
+    shipped cache is read where it exists. A full board (default entries, every task) prunes
+    the traces its cache no longer uses (:func:`~ut3_gym.leaderboard.evaluation.prune_traces`).
+    Returns the aggregated table (what ``results.csv`` holds)."""
+    start = time.time() - 1.0  # file-system timestamps may be coarser than time.time()
+    out = Path(out_dir) if out_dir is not None else Path.cwd()
+    cache = Path(cache_dir) if cache_dir is not None else out / "traces"
+    entries = with_references(load_entries(policies_dir))  # every entry checked before a run
+    out.mkdir(parents=True, exist_ok=True)
+    read_only = (str(SHIPPED_TRACES),) if SHIPPED_TRACES.is_dir() else ()
+    episodes, traces = evaluate(
+        entries, task_names, engine, workers, progress, cache_dir=cache, read_only=read_only
+    )
+    table = aggregate(episodes)
+    table.insert(
+        2,
+        "params",
+        [
+            json.dumps(next(e for e in entries if e.name == n).settings[s])
+            for n, s in zip(table["entry"], table["setting"], strict=True)
+        ],
+    )
+    table.to_csv(out / "results.csv", index=False, float_format="%.6g")
+    episodes.to_csv(out / "episodes.csv", index=False, float_format="%.6g")
+    plot_pareto(entries, table, out / "pareto.png")
+    task, seed = timeline
+    if task in set(episodes["task"]):
+        plot_timeline(traces, entries, task, seed, out / "timeline.png")
+    write_board(entries, table, out)
+    if policies_dir is None and task_names is None and cache.is_dir():
+        prune_traces(cache, before=start)
+    return table

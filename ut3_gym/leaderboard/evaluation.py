@@ -1,0 +1,261 @@
+"""Episodes: every (entry, setting, task, test stream, seed) job, and the live-trace cache.
+
+Episodes run from the shipped tables (microseconds per step) and live where no table exists
+(warm init); live traces are cached with a manifest (the trace's SHA-256), as tables are, so a
+rerun recomputes only what a changed entry, checkpoint or task invalidates. A trace whose
+manifest is missing, unreadable or does not match is named in a warning and rebuilt.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import inspect
+import json
+import os
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import pandas as pd
+from tqdm import tqdm
+
+from ut3_gym.io import atomic_write, ray_module, sha256_file
+from ut3_gym.leaderboard.entries import Entry, check_references, entry_policy, importable_from
+from ut3_gym.leaderboard.statistics import normalized_scores, summarize
+from ut3_gym.registration import env_id
+from ut3_gym.rollout import rollout
+from ut3_gym.tasks import get_task, tasks
+
+SHIPPED_TRACES = Path(__file__).resolve().parents[2] / "leaderboard" / "traces"
+"""The trace cache shipped with a repository checkout (absent in an installed wheel): read,
+never written, by boards that write elsewhere."""
+
+TraceKey = tuple[str, int, str, int, int]
+"""(entry, setting, task, stream seed, policy seed) of one episode."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode to run."""
+
+    entry: str
+    policy: str
+    setting: int
+    params: dict[str, Any] = field(hash=False)
+    task: str = ""
+    stream_seed: int = 0
+    seed: int = 0
+    folder: str = ""
+    """The entry file's folder: a ``module:Class`` policy is imported from there."""
+
+
+def _env_for(policy: Any, task: str) -> gym.Env:
+    kwargs = dict(getattr(policy, "env_kwargs", {}) or {})
+    return gym.make(env_id(task), split="test", **kwargs)
+
+
+def _policy_code(name: str, folder: str = "") -> str:
+    """Hash of the policy class's source: a changed policy invalidates its cached traces."""
+    from ut3_gym.policies import POLICIES
+
+    cls = POLICIES.get(name)
+    if cls is None:
+        module, _, attr = name.partition(":")
+        with importable_from(folder):
+            cls = getattr(importlib.import_module(module), attr)
+    try:
+        src = inspect.getsource(cls)
+    except (OSError, TypeError):
+        src = name
+    return hashlib.sha256(src.encode()).hexdigest()[:12]
+
+
+def _trace_key(job: Job, env: gym.Env) -> str:
+    u: Any = env.unwrapped
+    key: dict[str, Any] = {}
+    model = job.params.get("path")
+    if isinstance(model, str) and Path(model).is_file():
+        key["model_sha256"] = sha256_file(Path(model))  # a retrained model invalidates its traces
+    blob = json.dumps(
+        {
+            **key,
+            "policy": job.policy,
+            "policy_code": _policy_code(job.policy, job.folder),
+            "params": job.params,
+            "task": u.spec_task.stream_digest(),
+            "ks": list(u.ks),
+            "stream_seed": job.stream_seed,
+            "seed": job.seed,
+            "length": u.length,
+            "init": u.init,
+            "checkpoint": u.source.sha256,
+            "ttt": u.ttt_config.digest(),
+            "profile": u.profile.to_json(),
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def read_cached_trace(path: Path, touch: bool = True) -> pd.DataFrame | None:
+    """The cached trace at ``path`` (a ``.csv`` beside its ``.json`` manifest), or ``None`` when
+    it is absent. A present trace whose manifest is unreadable or whose SHA-256 does not match
+    is named in a ``UserWarning`` and ``None`` is returned (the caller rebuilds it). ``touch``
+    marks a good trace as in use (see :func:`prune_traces`)."""
+    manifest_path = path.with_suffix(".json")
+    if not path.is_file() and not manifest_path.is_file():
+        return None
+    problem = None
+    if not path.is_file():
+        problem = "its trace is missing"
+    elif not manifest_path.is_file():
+        problem = "its manifest is missing"
+    else:
+        try:
+            manifest = json.loads(manifest_path.read_text())
+            if not isinstance(manifest, dict) or "sha256" not in manifest:
+                problem = "its manifest has no 'sha256'"
+            elif manifest["sha256"] != sha256_file(path):
+                problem = "its SHA-256 does not match the manifest"
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            problem = f"its manifest is not JSON ({err})"
+    if problem is not None:
+        warnings.warn(f"corrupt cached trace {path}: {problem}; rebuilding it", stacklevel=2)
+        return None
+    if touch:
+        for used in (path, manifest_path):
+            os.utime(used)
+    return pd.read_csv(path)
+
+
+def write_cached_trace(path: Path, trace: pd.DataFrame, job: Job) -> None:
+    """Write ``trace`` and its manifest (the job and the trace's SHA-256) atomically."""
+    atomic_write(path, lambda f: f.write(trace.to_csv(index=False).encode()))
+    job_fields = {k: v for k, v in job.__dict__.items() if not (k == "folder" and not v)}
+    manifest = {"job": job_fields, "sha256": sha256_file(path)}
+    text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
+    atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()))
+
+
+def run_job(
+    job: Job, cache_dir: str | Path | None = None, read_only: tuple[str | Path, ...] = ()
+) -> pd.DataFrame:
+    """One episode's trace. A live episode is read from ``cache_dir`` (or, unchanged, from a
+    ``read_only`` cache such as the repository's shipped one) when it was already evaluated;
+    otherwise it runs and its trace is written to ``cache_dir`` only (nowhere without one)."""
+    policy = entry_policy(job.policy, job.params, job.folder)
+    env = _env_for(policy, job.task)
+    from ut3_gym.tables import find_table
+
+    u: Any = env.unwrapped
+    uses_table = u.init == "scratch" and find_table(u, job.stream_seed) is not None
+    path = None
+    if not uses_table and (cache_dir is not None or read_only):
+        name = f"{job.task}-{job.stream_seed}-{_trace_key(job, env)}.csv"
+        path = Path(cache_dir) / name if cache_dir is not None else None
+        found = read_cached_trace(path) if path is not None else None
+        for other in read_only:
+            if found is None and Path(other).resolve() != Path(cache_dir or "").resolve():
+                found = read_cached_trace(Path(other) / name, touch=False)
+        if found is not None:
+            env.close()
+            # Outcomes do not depend on λ; the reward is re-weighted with the task's λ.
+            found["reward"] = -found["abs_rel"].fillna(0.0) - u.lam * found["cost_ms"]
+            return found
+    trace = rollout(env, policy, job.stream_seed, seed=job.seed)
+    env.close()
+    if path is not None:
+        write_cached_trace(path, trace, job)
+    return trace
+
+
+def jobs_for(entries: list[Entry], task_names: list[str]) -> list[Job]:
+    """Every episode of ``entries`` on the test streams of ``task_names``."""
+    return [
+        Job(e.name, e.policy, i, e.settings[i], t, s, seed, e.folder)
+        for e in entries
+        for i in range(len(e.settings))
+        for t in task_names
+        for s in get_task(t).seeds.test
+        for seed in e.seeds
+    ]
+
+
+def evaluate(
+    entries: list[Entry],
+    task_names: list[str] | None = None,
+    engine: str = "local",
+    workers: int = 1,
+    progress: bool = True,
+    cache_dir: str | Path | None = None,
+    read_only: tuple[str | Path, ...] | None = None,
+) -> tuple[pd.DataFrame, dict[TraceKey, pd.DataFrame]]:
+    """Run every job; returns per-episode rows (with the normalized ``score``) and the traces by
+    (entry, setting, task, stream, seed). Live traces are written to ``cache_dir`` only (no cache:
+    none are written); ``read_only`` caches are read (default: :data:`SHIPPED_TRACES` where it
+    exists). Raises ``ValueError`` before any episode runs when a
+    reference entry (never, oracle) or the engine is missing."""
+    check_references(entries)
+    if engine not in ("local", "ray"):
+        raise ValueError(f"unknown engine {engine!r}; valid: 'local', 'ray'")
+    task_names = task_names or list(tasks())
+    jobs = jobs_for(entries, task_names)
+    cache = str(cache_dir) if cache_dir is not None else None
+    if read_only is None:
+        read_only = (str(SHIPPED_TRACES),) if SHIPPED_TRACES.is_dir() else ()
+    traces: dict[TraceKey, pd.DataFrame] = {}
+    bar = tqdm(total=len(jobs), desc="leaderboard", unit="episode", disable=not progress)
+    if engine == "ray":
+        ray = ray_module()
+        remote = ray.remote(run_job)
+        results = ray.get([remote.remote(j, cache, read_only) for j in jobs])
+        for j, tr in zip(jobs, results, strict=True):
+            traces[(j.entry, j.setting, j.task, j.stream_seed, j.seed)] = tr
+            bar.update()
+    elif workers > 1:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        n = len(jobs)
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            results_it = pool.map(run_job, jobs, [cache] * n, [read_only] * n)
+            for j, tr in zip(jobs, results_it, strict=True):
+                traces[(j.entry, j.setting, j.task, j.stream_seed, j.seed)] = tr
+                bar.update()
+    else:
+        for j in jobs:
+            traces[(j.entry, j.setting, j.task, j.stream_seed, j.seed)] = run_job(
+                j, cache, read_only
+            )
+            bar.update()
+    bar.close()
+    rows = []
+    for (name, i, task, stream, seed), tr in traces.items():
+        rows.append(
+            {
+                "entry": name,
+                "setting": i,
+                "task": task,
+                "stream_seed": stream,
+                "seed": seed,
+                **summarize(tr),
+            }
+        )
+    episodes = normalized_scores(pd.DataFrame(rows))
+    return episodes, traces
+
+
+def prune_traces(cache: Path, before: float) -> list[Path]:
+    """Delete cached traces not used since ``before`` (a ``time.time()``): after a full board
+    every trace still valid was read or written, so the rest belong to changed entries,
+    checkpoints, profiles or tasks. Returns the deleted files."""
+    gone = []
+    for path in sorted(cache.glob("*.csv")) + sorted(cache.glob("*.json")):
+        if path.stat().st_mtime < before:
+            path.unlink()
+            gone.append(path)
+    return gone

@@ -4,6 +4,7 @@ scores are normalized, and the board, results and plots are written."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 import pytest
@@ -93,3 +94,155 @@ def test_ray_engine_equals_local(entries: list) -> None:
         ray_.sort_values(key).reset_index(drop=True),
     )
     pd.testing.assert_frame_equal(a, b)
+
+
+def _shipped(name: str) -> str:
+    from ut3_gym.tasks import POLICIES_DIR
+
+    return (POLICIES_DIR / name).read_text()
+
+
+def test_user_board_goes_to_its_folder_not_the_shipped_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`ut3-gym leaderboard --policies DIR` writes its board into DIR (or --out), never into
+    the shipped leaderboard/; the wall time is printed, not written into LEADERBOARD.md."""
+    import re
+
+    import ut3_gym.leaderboard as lb
+    from ut3_gym.cli import main
+
+    shipped = tmp_path / "shipped"  # stands in for the repository's leaderboard/
+    monkeypatch.setattr(lb, "BOARD_DIR", shipped, raising=False)
+    monkeypatch.setattr(lb, "TRACE_CACHE", shipped / "traces", raising=False)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "quantile.toml").write_text(_shipped("quantile.toml"))
+    monkeypatch.chdir(tmp_path)
+    assert main(["leaderboard", "--policies", str(mine), "--tasks", "Foggy"]) == 0
+    for name in ("LEADERBOARD.md", "results.csv", "episodes.csv", "pareto.png"):
+        assert (mine / name).is_file(), name
+    assert not shipped.exists() and not (tmp_path / "results.csv").exists()
+    assert re.search(r"in \d+ s", capsys.readouterr().out)
+    board = (mine / "LEADERBOARD.md").read_text()
+    assert not re.search(r"\d s\.", board), "the wall time belongs on stdout"
+    out = tmp_path / "elsewhere"
+    argv = ["leaderboard", "--policies", str(mine), "--tasks", "Foggy", "--out", str(out)]
+    assert main(argv) == 0
+    assert (out / "results.csv").read_bytes() == (mine / "results.csv").read_bytes()
+    assert (out / "LEADERBOARD.md").read_bytes() == board.encode()
+
+
+def test_references_come_from_the_shipped_entries(tmp_path: Path) -> None:
+    """A folder with only the user's entry gets never and oracle from the shipped entries."""
+    (tmp_path / "mine.toml").write_text(_shipped("quantile.toml").replace("ut3-quantile", "mine"))
+    run_leaderboard(out_dir=tmp_path, policies_dir=tmp_path, task_names=["Clear"], progress=False)
+    results = pd.read_csv(tmp_path / "results.csv")
+    assert {"never", "oracle", "mine"} == set(results["entry"])
+
+
+def test_missing_references_fail_before_any_episode(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import ut3_gym.leaderboard.evaluation as ev
+
+    def no_episode(*args: object, **kwargs: object) -> None:
+        raise AssertionError("an episode ran before the check")
+
+    monkeypatch.setattr(ev, "run_job", no_episode)
+    (tmp_path / "mine.toml").write_text(_shipped("quantile.toml"))
+    with pytest.raises(ValueError, match=r"'never', 'oracle'.*missing"):
+        evaluate(load_entries(tmp_path), ["Clear"], progress=False)
+
+
+def test_module_class_imports_from_the_entry_folder(tmp_path: Path) -> None:
+    """`policy = "pkg.mod:Class"` is imported relative to the entry file's folder, and its
+    `params` become constructor keywords (also in spawned workers)."""
+    import sys
+
+    pkg = tmp_path / "ut3_test_entry_pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "schedulers.py").write_text(
+        "class MyScheduler:\n"
+        "    def __init__(self, threshold: float) -> None:\n"
+        "        self.threshold = threshold\n"
+        "    def act(self, obs, info):\n"
+        "        return 3 if obs[0] > self.threshold else 0\n"
+    )
+    (tmp_path / "mine.toml").write_text(
+        'name = "mine"\npolicy = "ut3_test_entry_pkg.schedulers:MyScheduler"\n'
+        "params = [{ threshold = 2.0 }, { threshold = 1e9 }]\n"
+    )
+    from ut3_gym.leaderboard import with_references
+
+    entries = with_references(load_entries(tmp_path))
+    assert str(tmp_path) not in sys.path
+    episodes, _ = evaluate(entries, ["Clear"], progress=False, workers=2)
+    mine = episodes[episodes.entry == "mine"]
+    assert len(mine) == 4
+    assert (mine[mine.setting == 1]["ttt_fraction"] == 0).all()  # threshold 1e9: never adapts
+    assert str(tmp_path) not in sys.path
+
+
+def _warm_folder(tmp_path: Path) -> Path:
+    folder = tmp_path / "entries"
+    folder.mkdir(exist_ok=True)
+    (folder / "warm.toml").write_text(
+        'name = "warm"\npolicy = "uniform"\nparams = [{ n = 7, k = 16, init = "warm" }]\n'
+    )
+    return folder
+
+
+@pytest.fixture
+def cheap_live(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Live episodes replaced by a table-backed `never` episode of the same stream (the cache,
+    not the network, is under test); returns the list the number of live runs is counted in."""
+    import gymnasium as gym
+
+    import ut3_gym.leaderboard.evaluation as ev
+    from ut3_gym.policies import make_policy
+    from ut3_gym.rollout import rollout
+
+    calls: list[int] = []
+
+    def fake(env: gym.Env, policy: Any, stream_seed: int, seed: int = 0) -> pd.DataFrame:
+        if env.unwrapped.init != "warm":  # type: ignore[attr-defined]
+            return rollout(env, policy, stream_seed, seed=seed)  # a table episode
+        calls.append(stream_seed)
+        task = env.unwrapped.spec_task.name  # type: ignore[attr-defined]
+        table_env = gym.make(f"UT3Stream-{task}-v0", split="test", backend="table")
+        return rollout(table_env, make_policy("never"), stream_seed, seed=seed)
+
+    monkeypatch.setattr(ev, "rollout", fake)
+    return calls
+
+
+def test_traces_go_only_to_the_chosen_cache(tmp_path: Path, cheap_live: list[int]) -> None:
+    from ut3_gym.leaderboard import SHIPPED_TRACES
+
+    before = sorted(p.name for p in SHIPPED_TRACES.glob("*"))
+    out = tmp_path / "board"
+    run_leaderboard(out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"])
+    assert len(cheap_live) == 2  # the two Clear test streams, live
+    assert len(list((out / "traces").glob("*.csv"))) == 2
+    assert len(list((out / "traces").glob("*.json"))) == 2
+    assert sorted(p.name for p in SHIPPED_TRACES.glob("*")) == before
+    run_leaderboard(out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"])
+    assert len(cheap_live) == 2, "the second board reads the cache"
+
+
+def test_corrupt_trace_manifest_is_named_and_rebuilt(tmp_path: Path, cheap_live: list[int]) -> None:
+    import json
+
+    out = tmp_path / "board"
+    folder = _warm_folder(tmp_path)
+    run_leaderboard(out_dir=out, policies_dir=folder, task_names=["Clear"])
+    first = (out / "results.csv").read_bytes()
+    manifest = sorted((out / "traces").glob("*.json"))[0]
+    manifest.write_text('{"sha256": "trunc')
+    with pytest.warns(UserWarning, match=rf"corrupt cached trace .*{manifest.stem}.*not JSON"):
+        run_leaderboard(out_dir=out, policies_dir=folder, task_names=["Clear"])
+    assert len(cheap_live) == 3  # only the corrupt one was rebuilt
+    assert "sha256" in json.loads(manifest.read_text())
+    assert (out / "results.csv").read_bytes() == first

@@ -170,7 +170,7 @@ def test_render_rgb_array() -> None:
     env.reset(seed=0)
     env.step(1)
     img = env.render()
-    assert img.dtype == np.uint8 and img.shape == (64 + 40, 3 * 224, 3)
+    assert img.dtype == np.uint8 and img.shape == (2 * (16 + 64) + 56, 2 * 3 * 224, 3)
 
 
 @pytest.mark.parametrize("mode", ["sync", "async"])

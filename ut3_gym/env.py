@@ -88,8 +88,12 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
     predicted again). ``info["reward_vector"] = [−abs_rel, −cost_ms]`` for multi-objective use.
     The measured wall-clock of each step is ``env.unwrapped.last_wall_ms``; with
     ``cost="measured"`` (ids ``UT3StreamMeasured-<Task>-v0``, registered nondeterministic) it is
-    also ``info["wall_ms"]`` and the charged cost. Deterministic ids keep ``info`` a pure
-    function of (stream, actions), so Gymnasium's determinism check holds.
+    also ``info["wall_ms"]`` and the charged cost. A measured-cost env always runs the network
+    live: a table replays outcomes without the work whose wall-clock would be charged
+    (``backend="table"`` is refused, saying so). ``UT3StreamMO-<Task>-v0`` (:mod:`ut3_gym.mo`)
+    returns the vector as the reward, with a ``reward_space``, for MO-Gymnasium. Deterministic
+    ids keep ``info`` a pure function of (stream, actions), so Gymnasium's determinism check
+    holds.
     A frame without valid ground truth gives no depth term (``info["valid"] = False``, its
     metrics NaN) — on recorded data (``kind = "folder"`` tasks) a frame may lack depth. There,
     ``info["intensity"]`` is ``None`` and ``info["kind"]`` ``unknown`` where the recording does
@@ -114,8 +118,23 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
     ``backend`` (``auto``, ``live``, ``table``), ``tables`` (an extra table folder),
     ``checkpoint`` (path), ``source`` (a :class:`~ut3_gym.model.checkpoint.SourceModel`: your own
     network, see :mod:`ut3_gym.model.protocol`), ``ttt_config`` (a
-    :class:`~ut3_gym.ttt.TTTConfig`), ``render_mode`` (``rgb_array``). Unknown keywords or values
-    raise errors naming the valid.
+    :class:`~ut3_gym.ttt.TTTConfig`), ``render_mode`` (``rgb_array``), ``threads`` (torch CPU
+    threads for the network, set per process at ``reset``/``step``; default ``None`` leaves
+    torch's setting, one per core: pass 1 on a shared or busy host or when several envs share a
+    machine, e.g. vector envs or workers), ``render_ttt`` (default ``False``: on the table
+    backend ``render()`` shows the source weights' prediction, one inference; ``True`` re-runs
+    the current keyframe's TTT live once per keyframe to show the adapted one). Unknown keywords
+    or values raise errors naming the valid.
+
+    ## Rendering
+
+    ``render()`` (``render_mode="rgb_array"``) returns uint8 ``[2·(16 + H) + 56, 2·3·W, 3]``
+    (224 × 1344 for 64 × 224 frames): labelled panels *frame*, *predicted depth* (naming the
+    weights shown) and *uncertainty σ*, above a timeline of intensity, frame entropy and
+    keyframes so far. Its cost: on the live backend the maps of the step are kept, so nothing
+    is recomputed (a few ms to draw); on the table backend one source-weights inference per
+    frame (the first call builds the network, ≈ 1 s on a CPU; then ms), or with
+    ``render_ttt=True`` a TTT-k re-run per new keyframe (seconds on a CPU).
 
     >>> import gymnasium as gym
     >>> import ut3_gym
@@ -152,6 +171,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         ttt_config: TTTConfig | None = None,
         render_mode: str | None = None,
         source: SourceModel | None = None,
+        threads: int | None = None,
+        render_ttt: bool = False,
         **unknown: Any,
     ) -> None:
         if unknown:
@@ -181,6 +202,13 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self.profile: DeviceProfile = load_profile(profile or env.profile)
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; valid: {BACKENDS}")
+        if backend == "table" and cost == "measured":
+            raise ValueError(
+                "cost='measured' charges the wall-clock of the network work a step does, and a "
+                "table replays outcomes without doing it (microseconds, nothing to measure); "
+                "use cost='profile' to replay tables (`ut3-gym calibrate` measures a profile "
+                "of your machine) or backend='live'"
+            )
         if backend == "table" and self.init == "warm":
             raise ValueError(
                 "warm init has no table (its weights depend on the whole history); "
@@ -199,6 +227,12 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: ['rgb_array']")
         self.render_mode = render_mode
+        self.render_ttt = bool(render_ttt)
+        if threads is not None and (
+            isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+        ):
+            raise ValueError(f"threads must be None or an integer ≥ 1, got {threads!r}")
+        self.threads = threads
         self.ks = tuple(env.ks)
         self.action_meanings = ("skip", *(f"ttt-{k}" for k in self.ks), "reset")
         self.action_space = spaces.Discrete(len(self.action_meanings))
@@ -239,11 +273,20 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             return self._live_backend()
         return tables.TableBackend(table, self)
 
+    def _apply_threads(self) -> None:
+        """``torch.set_num_threads(self.threads)`` when set (torch's setting is per process)."""
+        if self.threads is not None:
+            import torch
+
+            if torch.get_num_threads() != self.threads:
+                torch.set_num_threads(self.threads)
+
     # -- Gymnasium API -------------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
+        self._apply_threads()
         options = dict(options or {})
         unknown = set(options) - set(_OPTIONS)
         if unknown:
@@ -311,6 +354,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             raise ValueError(
                 f"action must be an integer in [0, {self._n_actions - 1}], got {action!r}"
             )
+        self._apply_threads()
         t0 = time.perf_counter()
         backend, t, label = self._backend, self._t, self._label
         k = 0
@@ -369,11 +413,17 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             raise RuntimeError("call reset() before render()")
         from ut3_gym.viz import env_frame
 
+        self._apply_threads()
         t = max(self._t - 1, 0)
         backend = self._backend
         assert backend is not None
-        depth, sigma = backend.maps(self._label, t)
-        return env_frame(self._stream, t, depth, sigma, self._history)
+        label = self._label
+        # A table holds outcomes, not depth maps: adapted maps would need the TTT re-run live
+        # (seconds per keyframe on a CPU). Unless asked to, show the source weights' prediction.
+        source_only = label is not None and not self.render_ttt and backend is not self._live
+        depth, sigma = backend.maps(None if source_only else label, t)
+        weights = "source weights" if source_only or label is None else "adapted weights"
+        return env_frame(self._stream, t, depth, sigma, self._history, weights=weights)
 
     def close(self) -> None:
         self._backend = None

@@ -1,4 +1,5 @@
-"""Register one Gymnasium id per task spec: ``UT3Stream-<Task>-v0`` (and a measured-cost twin).
+"""Register one Gymnasium id per task spec: ``UT3Stream-<Task>-v0`` (and a measured-cost twin,
+``UT3StreamMeasured-<Task>-v0``, and a multi-objective variant, ``UT3StreamMO-<Task>-v0``).
 
 Called on ``import ut3_gym``; safe to call again (ids already registered are left alone), so
 ``gym.make("ut3_gym:UT3Stream-Night-v0")`` works without a prior import.
@@ -14,6 +15,7 @@ import gymnasium as gym
 from ut3_gym.tasks import TaskSpec, add_task, folder_task, parse_task, tasks
 
 ENTRY_POINT = "ut3_gym.env:UT3StreamEnv"
+MO_ENTRY_POINT = "ut3_gym.mo:UT3StreamMOEnv"
 FOLDER_ID = "UT3Stream-Folder-v0"
 """``gym.make(FOLDER_ID, path=…, format="shift"|"kitti"|"folder")``: recorded data, no TOML."""
 
@@ -21,6 +23,12 @@ FOLDER_ID = "UT3Stream-Folder-v0"
 def env_id(task: str, measured: bool = False) -> str:
     """``UT3Stream-<task>-v0``, or ``UT3StreamMeasured-<task>-v0`` for wall-clock cost."""
     return f"UT3Stream{'Measured' if measured else ''}-{task}-v0"
+
+
+def mo_env_id(task: str) -> str:
+    """``UT3StreamMO-<task>-v0``: the multi-objective variant (reward ``[−abs_rel, −cost_ms]``,
+    see :mod:`ut3_gym.mo`)."""
+    return f"UT3StreamMO-{task}-v0"
 
 
 def register_task(spec: TaskSpec) -> list[str]:
@@ -43,6 +51,17 @@ def register_task(spec: TaskSpec) -> list[str]:
             disable_env_checker=False,
         )
         new.append(eid)
+    eid = mo_env_id(spec.name)
+    if eid not in gym.registry:
+        split = {"split": "test"} if spec.kind == "folder" else {}
+        # Gymnasium's checker expects a scalar reward; MO-Gymnasium's make() disables it too.
+        gym.register(
+            id=eid,
+            entry_point=MO_ENTRY_POINT,
+            kwargs={"task": spec.name, **split},
+            disable_env_checker=True,
+        )
+        new.append(eid)
     return new
 
 
@@ -58,14 +77,15 @@ def register_envs() -> list[str]:
 
 def register_task_file(path: str | Path) -> list[str]:
     """Parse a task TOML file (synthetic or ``kind = "folder"``), make the task known to this
-    process and register its ids; returns them (``UT3Stream-<name>-v0`` and its measured twin).
+    process and register its ids; returns them (``UT3Stream-<name>-v0``, its measured twin and its
+    multi-objective variant ``UT3StreamMO-<name>-v0``).
 
     Worker processes (tabulation, the leaderboard) do not see tasks added this way: put the file
     in a folder named by ``$UT3_GYM_ENVS`` for those.
     """
     spec = add_task(parse_task(Path(path)))
     register_task(spec)
-    return [env_id(spec.name, measured) for measured in (False, True)]
+    return [*(env_id(spec.name, measured) for measured in (False, True)), mo_env_id(spec.name)]
 
 
 def make_folder_env(

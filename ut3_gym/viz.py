@@ -8,8 +8,14 @@ import numpy as np
 from ut3_gym.world.sheet import depth_colormap
 from ut3_gym.world.stream import Stream
 
-STRIP_HEIGHT = 40
-"""[px] Height of the timeline strip under the panels."""
+SCALE = 2
+"""Upscaling of the rendered panels (64 × 224 frames become 128 × 448 per panel)."""
+HEADER_HEIGHT = 16
+"""[px, before :data:`SCALE`] Height of the label above each panel."""
+STRIP_HEIGHT = 56
+"""[px, final] Height of the timeline strip under the panels."""
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+_INTENSITY, _ENTROPY, _KEY = (80, 150, 255), (255, 160, 40), (230, 40, 40)
 
 
 def sigma_colormap(sigma: np.ndarray) -> np.ndarray:
@@ -20,38 +26,67 @@ def sigma_colormap(sigma: np.ndarray) -> np.ndarray:
     return (matplotlib.colormaps["viridis"](x)[..., :3] * 255).round().astype(np.uint8)
 
 
+def _text(img: np.ndarray, text: str, x: int, y: int, color: tuple[int, int, int]) -> None:
+    cv2.putText(img, text, (x, y), _FONT, 0.45, color, 1, cv2.LINE_AA)
+
+
+def _panel(image: np.ndarray, label: str) -> np.ndarray:
+    """``image`` [H, W, 3] upscaled by :data:`SCALE` under a header naming it."""
+    H, W = image.shape[:2]
+    big = cv2.resize(image, (W * SCALE, H * SCALE), interpolation=cv2.INTER_NEAREST)
+    header = np.full((HEADER_HEIGHT * SCALE, W * SCALE, 3), 24, np.uint8)
+    _text(header, label, 6, HEADER_HEIGHT * SCALE - 10, (235, 235, 235))
+    return np.concatenate([header, big], axis=0)
+
+
 def env_frame(
     stream: Stream,
     t: int,
     depth: np.ndarray,
     sigma: np.ndarray,
     history: list[tuple[float, float, bool]],
+    weights: str = "",
 ) -> np.ndarray:
-    """frame | predicted depth | uncertainty σ, above a strip of intensity (blue), frame
-    entropy (orange) and keyframes (red ticks) so far. Returns uint8 [H + 40, 3·W, 3]."""
-    W = depth.shape[1]
+    """Labelled panels *frame* | *predicted depth* | *uncertainty σ* (``weights`` names the
+    weights the depth comes from), above a timeline strip of intensity (blue), frame entropy
+    (orange, min–max scaled) and keyframes (red ticks) so far.
+
+    Returns uint8 [SCALE·(16 + H) + 56, SCALE·3·W, 3] (224 × 1344 for 64 × 224 frames)."""
     valid = np.ones_like(depth, dtype=bool)
-    top = np.concatenate(
-        [stream.rgb[t], depth_colormap(depth, valid), sigma_colormap(sigma)], axis=1
-    )
-    strip = np.full((STRIP_HEIGHT, 3 * W, 3), 24, np.uint8)
     T = len(stream)
+    depth_label = "predicted depth" + (f" ({weights})" if weights else "")
+    top = np.concatenate(
+        [
+            _panel(stream.rgb[t], f"frame {t + 1}/{T}"),
+            _panel(depth_colormap(depth, valid), depth_label),
+            _panel(sigma_colormap(sigma), "uncertainty sigma"),
+        ],
+        axis=1,
+    )
+    width = top.shape[1]
+    strip = np.full((STRIP_HEIGHT, width, 3), 24, np.uint8)
+    x0, y0, y1 = 6, 18, STRIP_HEIGHT - 3  # plot area: below the legend line
+    _text(strip, "timeline:", x0, 13, (235, 235, 235))
+    for i, (name, color) in enumerate(
+        (("intensity", _INTENSITY), ("frame entropy", _ENTROPY), ("keyframes", _KEY))
+    ):
+        _text(strip, name, 90 + 130 * i, 13, color)
     if history:
         arr = np.array([(s, e) for s, e, _ in history], np.float64)
-        xs = (np.arange(len(history)) * (3 * W - 1) / max(T - 1, 1)).round().astype(np.int32)
+        xs = (x0 + np.arange(len(history)) * (width - 1 - 2 * x0) / max(T - 1, 1)).round()
+        xs = xs.astype(np.int32)
 
         def line(values: np.ndarray, color: tuple[int, int, int]) -> None:
-            ys = ((1.0 - values) * (STRIP_HEIGHT - 4) + 2).round().astype(np.int32)
+            ys = (y1 - values * (y1 - y0)).round().astype(np.int32)
             pts = np.stack([xs, ys], axis=1)[:, None]
             cv2.polylines(strip, [pts], False, color, 1, cv2.LINE_AA)
 
-        line(np.clip(arr[:, 0], 0, 1), (80, 150, 255))
+        intensity = np.nan_to_num(arr[:, 0], nan=0.0)
+        line(np.clip(intensity, 0, 1), _INTENSITY)
         e = arr[:, 1]
         span = max(float(np.ptp(e)), 1e-6)
-        line((e - e.min()) / span, (255, 160, 40))
+        line((e - e.min()) / span, _ENTROPY)
         for x, (_, _, key) in zip(xs, history, strict=True):
             if key:
-                cv2.line(
-                    strip, (int(x), STRIP_HEIGHT - 8), (int(x), STRIP_HEIGHT - 1), (230, 40, 40), 1
-                )
+                cv2.line(strip, (int(x), y1 - 8), (int(x), y1), _KEY, 2)
     return np.concatenate([top, strip], axis=0)

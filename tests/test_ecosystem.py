@@ -124,3 +124,24 @@ def test_measured_cost_refuses_tables_saying_why() -> None:
 def test_registered_ids_include_the_mo_variant() -> None:
     assert "UT3StreamMO-Night-v0" in gym.registry
     assert ut3_gym.registration.mo_env_id("Night") == "UT3StreamMO-Night-v0"
+
+
+def test_bench_reference_runs_on_one_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The reference workload is pinned to one BLAS and one torch thread, then restored."""
+    import torch
+    from threadpoolctl import threadpool_info
+
+    from ut3_gym import bench
+
+    seen: list[tuple[list[int], int]] = []
+
+    def spy(fn: object, repeats: int = 5, number: int = 1) -> float:
+        seen.append(([p["num_threads"] for p in threadpool_info()], torch.get_num_threads()))
+        return 1.0
+
+    monkeypatch.setattr(bench, "time_ms", spy)
+    before = torch.get_num_threads()
+    assert bench.reference_numpy_ms() == 1.0
+    ((pools, torch_threads),) = seen
+    assert pools and set(pools) == {1} and torch_threads == 1
+    assert torch.get_num_threads() == before

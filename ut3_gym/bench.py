@@ -6,8 +6,9 @@ machine; absolute milliseconds are printed too. Timings are never asserted in un
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,8 +48,26 @@ def time_ms(fn: Callable[[], object], repeats: int = 5, number: int = 1) -> floa
     return float(np.median(runs))
 
 
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """BLAS/OpenMP thread pools (threadpoolctl) and torch's intra-op threads limited to one for
+    the duration; restored after."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    before = torch.get_num_threads()
+    try:
+        with threadpool_limits(limits=1):
+            torch.set_num_threads(1)
+            yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def reference_numpy_ms(repeats: int = 5) -> float:
-    """[ms] A fixed numpy workload: a 256×256 float32 matmul chain plus elementwise math."""
+    """[ms] A fixed numpy workload: a 256×256 float32 matmul chain plus elementwise math, on one
+    thread (:func:`one_thread`), so its time, and every ratio to it, does not depend on how many
+    BLAS threads the host gives numpy."""
     rng = np.random.default_rng(0)
     a = rng.standard_normal((256, 256), dtype=np.float32)
     x = rng.standard_normal((64, 224, 8), dtype=np.float32)
@@ -60,7 +79,8 @@ def reference_numpy_ms(repeats: int = 5) -> float:
         np.exp(-np.abs(x)).sum()
         np.argmin(x, axis=2)
 
-    return time_ms(work, repeats=repeats, number=5)
+    with one_thread():
+        return time_ms(work, repeats=repeats, number=5)
 
 
 def bench_world(task: str = "Night", frames: int = 40, seed: int = 0) -> Timing:

@@ -246,3 +246,19 @@ def test_corrupt_trace_manifest_is_named_and_rebuilt(tmp_path: Path, cheap_live:
     assert len(cheap_live) == 3  # only the corrupt one was rebuilt
     assert "sha256" in json.loads(manifest.read_text())
     assert (out / "results.csv").read_bytes() == first
+
+
+def test_plot_styles_are_distinct_and_outliers_do_not_squash_a_panel() -> None:
+    import itertools
+
+    import numpy as np
+
+    from ut3_gym.leaderboard.plots import entry_style, robust_top
+
+    pairs = [(s["color"], s["marker"]) for s in map(entry_style, range(20))]
+    assert len(set(pairs)) == 20
+    assert all(a[0] != b[0] and a[1] != b[1] for a, b in itertools.pairwise(pairs))
+    mixed = np.array([*np.linspace(0.2, 0.3, 18), 0.7, 0.76])  # Mixed: one entry far above
+    top = robust_top(mixed)
+    assert top is not None and 0.3 < top < 0.7
+    assert robust_top(np.array([0.2, 0.21, 0.25, 0.3, 0.33, 0.31])) is None

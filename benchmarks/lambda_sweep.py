@@ -2,8 +2,8 @@
 
 For every task, every table found for it (default: the shipped test tables) and every λ on a
 grid, solve the oracle and report the fraction of frames it adapts on (TTT fraction) and its
-mean abs_rel. DESIGN: the oracle should adapt on roughly 10–40 % of the frames of a shifted
-task and on almost none of Clear.
+mean abs_rel. The rule (``docs/DESIGN.md``): the oracle should adapt on roughly 10–40 % of
+the frames of a shifted task and on almost none of Clear.
 
 Usage: python benchmarks/lambda_sweep.py [--tables DIR] [--length 100]
 """

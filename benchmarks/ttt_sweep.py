@@ -4,6 +4,10 @@ TTT-16, scratch, on every 4th frame with intensity ≥ 0.5 of one val stream per
 (all frames of Clear, every 4th), for a grid of learning rates, BatchNorm policies and
 parameter sets. Prints abs_rel per task and its change against the source model (k = 0).
 
+The committed ``docs/ttt_sweep.csv`` is this script's output for the main grid;
+``python -m ut3_gym.docgen`` turns it into the sweep table of ``docs/RESULTS.md`` (printed here
+too).
+
 Usage: python benchmarks/ttt_sweep.py [--seed 7] [--out runs/ttt_sweep.csv]
 """
 
@@ -16,6 +20,7 @@ import pandas as pd
 import torch
 
 from ut3_gym.curves import ttt_curve
+from ut3_gym.docgen import ttt_sweep_table
 from ut3_gym.model.checkpoint import load_checkpoint
 from ut3_gym.ttt import TTTConfig
 
@@ -83,6 +88,8 @@ def main() -> None:
             index=["lr", "bn_momentum", "params"], columns="task", values="change_%"
         ).round(1)
     )
+    if not args.fine:
+        print(ttt_sweep_table(df))
 
 
 if __name__ == "__main__":

@@ -5,7 +5,10 @@ predict frame t", so the tables hold the paper's *TTT on every frame* for every 
 Frames: intensity ≥ 0.5 on shifted tasks, all frames on Clear (as in Table 1). Also reports the
 mean frame entropy before (source weights) and after (adapted weights) on those frames.
 
-Usage: python benchmarks/ttt_targets.py [--tables DIR]
+Writes ``--out`` (the committed ``docs/ttt_targets.csv``, which ``python -m ut3_gym.docgen``
+turns into the TTT table of ``docs/RESULTS.md``).
+
+Usage: python benchmarks/ttt_targets.py [--tables DIR] [--out docs/ttt_targets.csv]
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ut3_gym.docgen import ttt_targets_table
 from ut3_gym.tables import SHIPPED_TABLES, load_table, row_of
 from ut3_gym.tasks import get_task, tasks
 from ut3_gym.world.stream import make_stream
@@ -24,6 +28,7 @@ from ut3_gym.world.stream import make_stream
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--tables", default=str(SHIPPED_TABLES))
+    ap.add_argument("--out", default="runs/ttt_targets.csv")
     args = ap.parse_args()
     rows = []
     for name in tasks():
@@ -60,10 +65,13 @@ def main() -> None:
                 }
             )
     df = pd.DataFrame(rows)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    df.to_csv(args.out, index=False)
     print(df.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
     best = df[df.k > 0].loc[lambda d: d.groupby("task")["abs_rel"].idxmin()]
     print("\nbest k per task:")
     print(best.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+    print("\n" + ttt_targets_table(df))
 
 
 if __name__ == "__main__":

@@ -4,9 +4,9 @@ its intensity s ∈ [0, 1] and a generator.
 Images are float32 [H, W, 3] in [0, 1]; ``ray`` is the distance along each pixel's ray [m]
 (``inf`` for sky). At s = 0 every shift returns the clear image unchanged.
 
-References (DESIGN.md, *Physical models*): Koschmieder's law as in Foggy Cityscapes for fog;
-RoboDepth's low-light corruption (gain, γ = 2, Poisson–Gaussian noise) for night; rain streaks,
-veil and wet road as in rain-rendering work on SHIFT/KITTI.
+References (``docs/DESIGN.md``, *Physical models of the shifts*): Koschmieder's law as in
+Foggy Cityscapes for fog; RoboDepth's low-light corruption (gain, γ = 2, Poisson–Gaussian
+noise) for night; rain streaks, veil and wet road as in rain-rendering work on SHIFT/KITTI.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ per k.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -134,9 +135,10 @@ def ttt_curve(
     return agg[list(COLUMNS)]
 
 
-def plot_curve(table: pd.DataFrame, out: str | Path) -> Path:
-    """abs_rel and rmse_log against k, one curve per objective (PNG)."""
+def curve_figure(table: pd.DataFrame) -> Any:
+    """The figure of :func:`plot_curve`: abs_rel and rmse_log against k, ticks at each k."""
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -146,16 +148,53 @@ def plot_curve(table: pd.DataFrame, out: str | Path) -> Path:
         g = g.sort_values("k")
         for ax, col in zip(axes, ("abs_rel", "rmse_log"), strict=True):
             ax.plot(g["k"], g[col], marker="o", ms=3, label=f"{task} {objective} ({init})")
+    ks = sorted(int(k) for k in table["k"].unique())
     for ax, col in zip(axes, ("abs_rel", "rmse_log"), strict=True):
-        ax.set_xscale("symlog", linthresh=1)
-        ax.set_xlabel("TTT steps k per frame")
+        # symlog keeps k = 0 (the source model) on the axis; ticks at the measured k only
+        ax.set_xscale("symlog", linthresh=1, linscale=0.5)
+        ax.set_xticks(ks, [str(k) for k in ks])
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+        ax.set_xlabel("TTT steps k per frame (0: source model)")
         ax.set_ylabel(col)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    fig.suptitle("TTT on every frame (k = 0: source model)", fontsize=9)
+    fig.suptitle("TTT on every frame", fontsize=9)
     fig.tight_layout()
+    return fig
+
+
+def plot_curve(table: pd.DataFrame, out: str | Path) -> Path:
+    """abs_rel and rmse_log against k, one curve per objective (PNG)."""
+    import matplotlib.pyplot as plt
+
+    fig = curve_figure(table)
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def replot(csv: str | Path) -> Path:
+    """Redraw the PNG beside a ``ttt-curve`` CSV from the CSV alone (nothing is recomputed)."""
+    path = Path(csv)
+    table = pd.read_csv(path)
+    missing = [c for c in COLUMNS if c not in table.columns]
+    if missing:
+        raise ValueError(f"{path} is not a ttt-curve CSV: it lacks the columns {missing}")
+    return plot_curve(table, path.with_suffix(".png"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m ut3_gym.curves CSV [CSV …]``: redraw each curve's PNG from its CSV."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m ut3_gym.curves", description=main.__doc__)
+    ap.add_argument("csv", nargs="+", help="CSV files written by `ut3-gym ttt-curve --out`")
+    for csv in ap.parse_args(argv).csv:
+        print(f"wrote {replot(csv)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -31,6 +31,5 @@ def test_replot_from_csv(tmp_path: Path) -> None:
 
 
 def test_replot_refuses_another_csv() -> None:
-
     with pytest.raises(ValueError, match="not a ttt-curve CSV"):
         replot(DOCS / "ttt_sweep.csv")

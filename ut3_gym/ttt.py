@@ -52,7 +52,8 @@ StateDict = dict[str, Tensor]
 class TTTConfig:
     """Optimizer, loss weights and BatchNorm policy of test-time training.
 
-    The defaults were chosen by measurement on this world (README, *TTT*; ``ut3-gym ttt-sweep``).
+    The defaults were chosen by measurement on this world (``docs/RESULTS.md``, *TTT*;
+    ``python benchmarks/ttt_sweep.py``).
     """
 
     objective: str = "photo+mae"

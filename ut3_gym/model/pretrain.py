@@ -4,7 +4,7 @@ Joint objective (UT³'s Y-network): L = λ_T·L_T + λ_uSS·L_uSS with L_T the l
 valid pixels and L_uSS the heteroscedastic reconstruction loss (eq. 5) on a patch-masked copy.
 λ_T = 1 and λ_uSS = 0.5: both terms are O(1) nats/log-metres at the start; halving L_uSS keeps
 the depth features in charge of the shared encoder while the S head still learns a calibrated
-σ (measured: see the README's pretraining section).
+σ (measured: ``docs/RESULTS.md``, *Source model*).
 
 The run is a pure function of its :class:`PretrainConfig`: batch indices, augmentations and masks
 of step i come from generators seeded by (seed, i), so an interrupted run resumes from its last

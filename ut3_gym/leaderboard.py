@@ -61,9 +61,10 @@ class Entry:
 
 
 def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
-    value = params.get("path")
-    if isinstance(value, str) and not Path(value).is_absolute() and (folder / value).is_file():
-        params["path"] = str((folder / value).resolve())
+    for name in ("path", "vecnormalize"):  # model files named relative to the entry
+        value = params.get(name)
+        if isinstance(value, str) and not Path(value).is_absolute() and (folder / value).is_file():
+            params[name] = str((folder / value).resolve())
     return params
 
 
@@ -75,6 +76,7 @@ def load_entries(directory: str | Path | None = None) -> list[Entry]:
         with open(path, "rb") as f:
             raw = tomllib.load(f)
         allowed = {"name", "policy", "params", "seeds", "headline", "description", "bound"}
+        allowed.add("trusted")  # the entry's model files may be unpickled (code the board runs)
         unknown = set(raw) - allowed
         if unknown:
             raise ValueError(f"{path}: unknown keys {sorted(unknown)}; valid: {sorted(allowed)}")
@@ -86,6 +88,8 @@ def load_entries(directory: str | Path | None = None) -> list[Entry]:
         if d.resolve() != POLICIES_DIR.resolve():
             # A file named by a relative ``path`` (a trained model) lives next to its entry.
             params = [_beside(dict(p), path.parent) for p in params]
+        if raw.get("trusted", False) is True:
+            params = [{**p, "trusted": True} for p in params]
         entry = Entry(
             name=str(raw["name"]),
             policy=str(raw["policy"]),

@@ -245,50 +245,98 @@ class Oracle(BasePolicy):
 
 
 class SB3(BasePolicy):
-    """A trained Stable-Baselines3 model (PPO or DQN zip), acting deterministically."""
+    """A trained Stable-Baselines3 model (any SB3 algorithm by name), acting deterministically.
+
+    The zip is loaded without unpickling (:func:`ut3_gym.sb3_load.load_sb3`) and checked
+    against its manifest's sha256 where one lies next to it; ``trusted=True`` allows a zip that
+    needs unpickling (code from the file runs). A model trained under ``VecNormalize`` needs its
+    statistics file (``vecnormalize``, resolved like ``path``); without it the model is refused,
+    since it would act on unnormalized observations. Under the source weights, skip and reset
+    are one outcome: a model with a categorical policy (PPO, A2C …) plays the most probable
+    outcome, their probabilities merged (see :mod:`ut3_gym.sb3`).
+    """
 
     name = "sb3"
 
-    def __init__(self, path: str, algo: str = "ppo") -> None:
-        from pathlib import Path
+    def __init__(
+        self,
+        path: str,
+        algo: str = "ppo",
+        vecnormalize: str | None = None,
+        trusted: bool = False,
+    ) -> None:
+        from ut3_gym import sb3_load
 
-        from ut3_gym.tasks import POLICIES_DIR
-
-        p = Path(path)
-        if not p.is_absolute() and not p.exists():
-            p = POLICIES_DIR / path
-        if not p.is_file():
-            raise FileNotFoundError(
-                f"SB3 model {p} does not exist; train one with `ut3-gym train-scheduler`"
-            )
-        self.path, self.algo = str(path), algo
+        p = _model_path(path)
+        self.path, self.algo = str(path), str(algo)
+        self.vecnormalize, self.trusted = vecnormalize, bool(trusted)
         self._reset: int | None = None  # known once reset() has seen the env
-        import stable_baselines3 as sb3
-
-        cls: Any = {"ppo": sb3.PPO, "dqn": sb3.DQN}.get(algo)
-        if cls is None:
-            raise ValueError(f"unknown algo {algo!r}; valid: 'ppo', 'dqn'")
-        self._model = cls.load(str(p), device="cpu")
+        sb3_load.algorithm(algo)  # an unknown name fails before the file is read
+        self._model = sb3_load.load_sb3(p, algo, trusted=self.trusted)
+        self._normalize: sb3_load.ObsNormalizer | None = None
+        if vecnormalize is not None:
+            self._normalize = sb3_load.load_vecnormalize(
+                _model_path(vecnormalize, what="VecNormalize statistics"), trusted=self.trusted
+            )
+        else:
+            why = sb3_load.trained_under_vecnormalize(p)
+            if why:
+                raise ValueError(
+                    f"SB3 model {p} was trained under VecNormalize ({why}); pass its statistics "
+                    "file as vecnormalize=PATH (VecNormalize.save), or the model acts on "
+                    "unnormalized observations"
+                )
+        space = self._model.action_space
+        if not isinstance(space, gym.spaces.Discrete):
+            raise ValueError(
+                f"SB3 model {p} ({algo}) acts in {space}; ut3-gym's actions are Discrete — "
+                "train an algorithm that supports discrete actions (a2c, dqn, ppo)"
+            )
+        self._categorical = hasattr(self._model.policy, "get_distribution")
 
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
         super().reset(env, seed)
+        n = env.action_space.n if isinstance(env.action_space, gym.spaces.Discrete) else None
+        if n != self._model.action_space.n:
+            raise ValueError(
+                f"SB3 model {self.path} has {self._model.action_space.n} actions; the env has "
+                f"{env.action_space}"
+            )
         self._reset = _reset_action(env)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        if self.algo != "ppo" or obs[_ADAPTED] > 0.5 or self._reset is None:
-            action, _ = self._model.predict(obs, deterministic=True)
+        x = obs if self._normalize is None else self._normalize(obs)
+        if not self._categorical or obs[_ADAPTED] > 0.5 or self._reset is None:
+            action, _ = self._model.predict(x, deterministic=True)
             return int(action)
         # Deterministic = the most probable *outcome*: under the source weights, skip and reset
         # are the same action, so their probabilities add up (SB3's argmax would split them).
         import torch
 
         with torch.no_grad():
-            obs_t, _ = self._model.policy.obs_to_tensor(obs)
+            obs_t, _ = self._model.policy.obs_to_tensor(x)
             dist = self._model.policy.get_distribution(obs_t)
             probs = dist.distribution.probs[0].numpy().astype(np.float64)
         probs[0] += probs[self._reset]
         probs[self._reset] = 0.0
         return int(np.argmax(probs))
+
+
+def _model_path(path: str, what: str = "SB3 model") -> Any:
+    """``path`` as given, or under the shipped ``policies/`` folder where it is relative and
+    absent; ``FileNotFoundError`` naming it when neither exists."""
+    from pathlib import Path
+
+    from ut3_gym.tasks import POLICIES_DIR
+
+    p = Path(path)
+    if not p.is_absolute() and not p.exists():
+        p = POLICIES_DIR / path
+    if not p.is_file():
+        raise FileNotFoundError(
+            f"{what} {p} does not exist; train one with `ut3-gym train-scheduler`"
+        )
+    return p
 
 
 POLICIES: dict[str, type[BasePolicy]] = {

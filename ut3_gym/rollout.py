@@ -19,13 +19,39 @@ class Policy(Protocol):
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int: ...
 
 
+@runtime_checkable
+class Predictor(Protocol):
+    """A Stable-Baselines3-style model: ``predict(obs, deterministic=True) -> (action, state)``."""
+
+    def predict(self, observation: Any, *args: Any, **kwargs: Any) -> Any: ...
+
+
+def _actor(policy: Policy | Predictor) -> Any:
+    """``obs, info -> int`` for a policy with ``act`` or a model with SB3's ``predict``."""
+    if hasattr(policy, "act"):
+        return policy.act
+    if hasattr(policy, "predict"):
+
+        def act(obs: np.ndarray, info: dict[str, Any]) -> int:
+            action, _ = policy.predict(obs, deterministic=True)
+            return int(np.asarray(action).reshape(-1)[0])
+
+        return act
+    raise TypeError(
+        f"{type(policy).__name__} is no policy: it needs act(obs, info) or SB3's "
+        "predict(obs, deterministic=True)"
+    )
+
+
 TRACE_COLUMNS = (
     "frame", "action", "k", *METRIC_NAMES, "cost_ms", "wall_ms", "reward", "keyframe",
     *OBS_NAMES, "intensity", "kind", "stream_seed",
 )  # fmt: skip
 
 
-def rollout(env: gym.Env, policy: Policy, stream_seed: int, seed: int = 0) -> pd.DataFrame:
+def rollout(
+    env: gym.Env, policy: Policy | Predictor, stream_seed: int, seed: int = 0
+) -> pd.DataFrame:
     """Play ``policy`` on the stream ``stream_seed`` of ``env``'s task.
 
     Each row holds the action taken at frame t, the outcome of frame t (metrics, cost, reward)
@@ -33,17 +59,20 @@ def rollout(env: gym.Env, policy: Policy, stream_seed: int, seed: int = 0) -> pd
 
     Args:
         env: a ut3-gym environment (wrapped or not).
-        policy: an object with ``act(obs, info) -> int`` and optional ``reset(env, seed)``.
+        policy: an object with ``act(obs, info) -> int`` and optional ``reset(env, seed)``,
+            or a model with SB3's ``predict(obs, deterministic=True)`` (e.g. ``PPO.load(…)``),
+            which plays SB3's own deterministic action.
         stream_seed: which stream to play.
         seed: passed to ``env.reset`` and ``policy.reset`` (policy randomness).
     """
+    act = _actor(policy)
     obs, info = env.reset(seed=seed, options={"stream_seed": stream_seed})
-    if hasattr(policy, "reset"):
+    if hasattr(policy, "act") and hasattr(policy, "reset"):
         policy.reset(env, seed)
     rows = []
     done = False
     while not done:
-        action = int(policy.act(obs, info))
+        action = int(act(obs, info))
         next_obs, reward, terminated, truncated, info = env.step(action)
         row = {"action": action, "reward": reward}
         row.update(zip(OBS_NAMES, (float(v) for v in obs), strict=True))

@@ -1,0 +1,237 @@
+"""SB3 models load without running code from the file; any algorithm by name; VecNormalize
+statistics are applied or the model is refused; ``rollout`` plays SB3's ``predict``."""
+
+from __future__ import annotations
+
+import base64
+import json
+import pickle
+import shutil
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+import ut3_gym
+from ut3_gym.env import OBS_NAMES, UT3StreamEnv
+from ut3_gym.leaderboard import load_entries
+from ut3_gym.policies import make_policy
+from ut3_gym.sb3_load import UnsafeModelError, algorithms, load_sb3
+from ut3_gym.tasks import POLICIES_DIR
+
+
+class FakeEnv(gym.Env):
+    """The spaces of a UT3 env, no network (models are built and saved in milliseconds)."""
+
+    def __init__(self, continuous: bool = False) -> None:
+        env = UT3StreamEnv(task="Night", backend="live")
+        self.observation_space = env.observation_space
+        self.action_space = (
+            spaces.Box(-1.0, 1.0, (1,), np.float32) if continuous else env.action_space
+        )
+
+    def reset(self, *, seed: int | None = None, options: Any = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+def _save(algo: str, path: Path, continuous: bool = False) -> Path:
+    cls = algorithms()[algo]
+    kwargs: dict[str, Any] = {"n_steps": 8} if algo in ("ppo", "a2c") else {}
+    if algo == "ppo":
+        kwargs["batch_size"] = 8
+    if algo in ("sac", "td3", "ddpg", "dqn"):
+        kwargs["buffer_size"] = 100
+    cls("MlpPolicy", FakeEnv(continuous), seed=0, device="cpu", **kwargs).save(str(path))
+    return path
+
+
+class _Exec:
+    """Unpickling this runs ``code``: what a crafted model file would do."""
+
+    def __init__(self, code: str) -> None:
+        self.code = code
+
+    def __reduce__(self) -> tuple:
+        return (exec, (self.code,))
+
+
+def _craft(src: Path, dst: Path, key: str, marker: Path) -> Path:
+    """``src`` with data[key] replaced by a serialized entry that creates ``marker``."""
+    payload = base64.b64encode(pickle.dumps(_Exec(f"open({str(marker)!r}, 'w').close()")))
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for name in zin.namelist():
+            blob = zin.read(name)
+            if name == "data":
+                data = json.loads(blob)
+                data[key] = {
+                    ":type:": "<class 'builtins.object'>",
+                    ":serialized:": payload.decode(),
+                }
+                blob = json.dumps(data).encode()
+            zout.writestr(name, blob)
+    return dst
+
+
+@pytest.fixture(scope="module")
+def ppo_zip(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _save("ppo", tmp_path_factory.mktemp("ppo") / "model.zip")
+
+
+@pytest.mark.parametrize("key", ["evil", "policy_kwargs"])
+def test_crafted_zip_is_refused_and_runs_nothing(ppo_zip: Path, tmp_path: Path, key: str) -> None:
+    marker = tmp_path / "pwned"
+    bad = _craft(ppo_zip, tmp_path / "bad.zip", key, marker)
+    with pytest.raises(UnsafeModelError, match=rf"unpickling.*{key}.*trusted = true"):
+        make_policy("sb3", path=str(bad))
+    assert not marker.exists()
+    (tmp_path / "entry.toml").write_text(
+        'name = "bad"\npolicy = "sb3"\nparams = [{ path = "bad.zip" }]\n'
+    )
+    with pytest.raises(UnsafeModelError):
+        load_entries(tmp_path)
+    assert not marker.exists()
+
+
+def test_trusted_entry_unpickles(ppo_zip: Path, tmp_path: Path) -> None:
+    marker = tmp_path / "ran"
+    _craft(ppo_zip, tmp_path / "m.zip", "evil", marker)
+    (tmp_path / "entry.toml").write_text(
+        'name = "m"\npolicy = "sb3"\ntrusted = true\nparams = [{ path = "m.zip" }]\n'
+    )
+    (entry,) = load_entries(tmp_path)
+    assert entry.settings[0]["trusted"] is True and marker.exists()
+
+
+def test_payload_in_a_replaced_entry_never_runs(ppo_zip: Path, tmp_path: Path) -> None:
+    marker = tmp_path / "pwned"
+    bad = _craft(ppo_zip, tmp_path / "bad.zip", "lr_schedule", marker)
+    make_policy("sb3", path=str(bad))
+    assert not marker.exists()
+
+
+def test_no_entry_is_unpickled(monkeypatch: pytest.MonkeyPatch, ppo_zip: Path) -> None:
+    import stable_baselines3.common.save_util as save_util
+
+    def refuse(*args: Any, **kwargs: Any) -> Any:
+        raise AssertionError("cloudpickle.loads was called")
+
+    monkeypatch.setattr(save_util.cloudpickle, "loads", refuse)
+    monkeypatch.setattr(pickle, "loads", refuse)
+    for path in (ppo_zip, POLICIES_DIR / "sb3_ppo.zip"):
+        policy = make_policy("sb3", path=str(path))
+        assert policy._model.action_space == spaces.Discrete(7)
+
+
+def test_shipped_zip_matches_its_manifest(tmp_path: Path) -> None:
+    from ut3_gym.io import sha256_file
+
+    src = POLICIES_DIR / "sb3_ppo.zip"
+    manifest = json.loads(src.with_suffix(".json").read_text())
+    assert sha256_file(src) == manifest["sha256"]
+    safe = load_sb3(src, "ppo").policy.state_dict()
+    trusted = load_sb3(src, "ppo", trusted=True).policy.state_dict()
+    assert all(torch.equal(safe[k], trusted[k]) for k in trusted)
+    copy = tmp_path / "sb3_ppo.zip"
+    shutil.copy(src, copy)
+    shutil.copy(src.with_suffix(".json"), copy.with_suffix(".json"))
+    with open(copy, "r+b") as f:
+        f.seek(-10, 2)
+        f.write(b"\0" * 10)
+    with pytest.raises(UnsafeModelError, match=r"sb3_ppo\.zip.*sha256.*train-scheduler"):
+        make_policy("sb3", path=str(copy))
+
+
+@pytest.mark.parametrize("algo", ["a2c", "dqn", "ppo"])
+def test_any_discrete_algorithm_by_name(tmp_path: Path, algo: str) -> None:
+    path = _save(algo, tmp_path / f"{algo}.zip")
+    policy = make_policy("sb3", path=str(path), algo=algo.upper())
+    env = gym.make("UT3Stream-Clear-v0", length=3, backend="live")
+    policy.reset(env, 0)
+    obs = np.zeros(8, np.float32)
+    obs[7] = 1.0  # adapted: SB3's own deterministic action
+    assert policy.act(obs, {}) == int(policy._model.predict(obs, deterministic=True)[0])
+
+
+def test_bad_algorithms_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"unknown SB3 algorithm 'nope'; valid: .*'a2c'"):
+        make_policy("sb3", path="sb3_ppo.zip", algo="nope")
+    sac = _save("sac", tmp_path / "sac.zip", continuous=True)
+    with pytest.raises(ValueError, match="Discrete"):
+        make_policy("sb3", path=str(sac), algo="sac")
+
+
+def test_rollout_plays_an_sb3_model(ppo_zip: Path) -> None:
+    model = algorithms()["ppo"].load(str(ppo_zip), device="cpu")
+    env = gym.make("UT3Stream-Clear-v0", length=3, backend="live")
+    trace = ut3_gym.rollout(env, model, stream_seed=0)
+    obs = trace[list(OBS_NAMES)].to_numpy(np.float32)
+    expected = [int(model.predict(o, deterministic=True)[0]) for o in obs]
+    assert list(trace["action"]) == expected
+    with pytest.raises(TypeError, match="predict"):
+        ut3_gym.rollout(env, object(), stream_seed=0)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def normalized(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Any]:
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    d = tmp_path_factory.mktemp("vecnorm")
+    venv = VecNormalize(DummyVecEnv([FakeEnv]))
+    model = algorithms()["ppo"]("MlpPolicy", venv, n_steps=16, batch_size=16, seed=0, device="cpu")
+    model.learn(16)
+    (d / "model").mkdir()
+    model.save(str(d / "model" / "m.zip"))
+    venv.save(str(d / "stats.pkl"))
+    return d / "model" / "m.zip", d / "stats.pkl", venv
+
+
+def test_vecnormalize_model_without_statistics_is_refused(normalized: tuple) -> None:
+    path, _, _ = normalized
+    with pytest.raises(ValueError, match="VecNormalize.*vecnormalize=PATH"):
+        make_policy("sb3", path=str(path))
+
+
+def test_vecnormalize_statistics_are_applied(normalized: tuple, tmp_path: Path) -> None:
+    path, stats, venv = normalized
+    policy = make_policy("sb3", path=str(path), vecnormalize=str(stats))
+    policy.reset(gym.make("UT3Stream-Clear-v0", length=3, backend="live"), 0)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        obs = rng.normal(size=8).astype(np.float32)
+        obs[7] = 1.0
+        x = venv.normalize_obs(obs[None])[0]
+        assert policy.act(obs, {}) == int(policy._model.predict(x, deterministic=True)[0])
+    # In an entry, vecnormalize is a file next to it, like path.
+    shutil.copy(path, tmp_path / "m.zip")
+    shutil.copy(stats, tmp_path / "stats.pkl")
+    (tmp_path / "e.toml").write_text(
+        'name = "n"\npolicy = "sb3"\nparams = [{ path = "m.zip", vecnormalize = "stats.pkl" }]\n'
+    )
+    (entry,) = load_entries(tmp_path)
+    assert entry.settings[0]["vecnormalize"] == str((tmp_path / "stats.pkl").resolve())
+
+
+def test_sibling_statistics_mark_a_normalized_model(ppo_zip: Path, tmp_path: Path) -> None:
+    shutil.copy(ppo_zip, tmp_path / "m.zip")
+    (tmp_path / "vecnormalize.pkl").write_bytes(b"")
+    with pytest.raises(ValueError, match=r"vecnormalize\.pkl lies next to it"):
+        make_policy("sb3", path=str(tmp_path / "m.zip"))
+
+
+def test_crafted_statistics_file_runs_nothing(normalized: tuple, tmp_path: Path) -> None:
+    path, _, _ = normalized
+    marker = tmp_path / "pwned"
+    bad = tmp_path / "stats.pkl"
+    bad.write_bytes(pickle.dumps(_Exec(f"open({str(marker)!r}, 'w').close()")))
+    with pytest.raises(UnsafeModelError, match="builtins.exec"):
+        make_policy("sb3", path=str(path), vecnormalize=str(bad))
+    assert not marker.exists()

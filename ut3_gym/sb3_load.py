@@ -1,0 +1,367 @@
+"""Loading Stable-Baselines3 models without running code from the file.
+
+An SB3 ``.zip`` holds the weights (``*.pth``, loaded by SB3 with ``torch.load(weights_only=True)``)
+and a JSON ``data`` file whose non-JSON values are ``:serialized:`` cloudpickle blobs: unpickling
+them runs whatever the file's author put there. :func:`load_sb3` never unpickles: every
+serialized entry is replaced through SB3's ``custom_objects`` by an object built here from the
+entry's readable fields (spaces from their shape and bounds, the policy class from its name,
+schedules by constants — they only matter for training), dropped (buffers of the last
+rollout), or — ``policy_kwargs`` and the like — read by an unpickler that admits only plain data
+and references to torch layer and optimizer classes and SB3's network parts (a reference
+imports nothing new and calls nothing). A zip with a serialized entry this cannot rebuild is refused unless the caller trusts
+it (``trusted=True``: the leaderboard entry says ``trusted = true``), in which case SB3 loads it
+as usual — that is code the caller runs.
+
+A ``VecNormalize`` statistics file is a pickle too; :func:`load_vecnormalize` unpickles it with
+an allow-list of the classes such a file holds (numpy arrays, SB3's ``RunningMeanStd``,
+Gymnasium spaces), refusing anything else.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import pickle
+import re
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ut3_gym.io import sha256_file
+
+
+class UnsafeModelError(ValueError):
+    """A model file needs unpickling (code from the file would run), or fails its manifest."""
+
+
+_DROPPED = frozenset(
+    {
+        "_last_obs",
+        "_last_episode_starts",
+        "_last_original_obs",
+        "ep_info_buffer",
+        "ep_success_buffer",
+        "rollout_buffer_class",
+        "replay_buffer_class",
+        "action_noise",
+        "_episode_storage",
+    }
+)
+"""Serialized entries that only training uses: replaced by ``None`` (SB3 rebuilds defaults)."""
+
+_SCHEDULES = frozenset(
+    {"lr_schedule", "clip_range", "clip_range_vf", "exploration_schedule", "learning_rate"}
+)
+"""Serialized entries that are schedules: replaced by a constant (inference never calls them
+except ``lr_schedule(1)`` when the optimizer is built)."""
+
+_NUMBER = r"[-+]?(?:\d+\.?\d*(?:[eE][-+]?\d+)?|inf|nan)"
+
+
+def algorithms() -> dict[str, type]:
+    """Every SB3 algorithm class by lower-case name (``a2c``, ``dqn``, ``ppo``, ``sac`` …),
+    looked up in ``stable_baselines3`` (and ``sb3_contrib`` where installed)."""
+    import importlib
+
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    out: dict[str, type] = {}
+    for module_name in ("stable_baselines3", "sb3_contrib"):
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError:
+            continue
+        for attr in dir(module):
+            obj = getattr(module, attr)
+            if (
+                isinstance(obj, type)
+                and issubclass(obj, BaseAlgorithm)
+                and obj is not BaseAlgorithm
+            ):
+                out.setdefault(attr.lower(), obj)
+    return out
+
+
+def algorithm(name: str) -> type:
+    """The SB3 algorithm class named ``name`` (case-insensitive).
+
+    Raises:
+        ValueError: naming the valid algorithms.
+    """
+    algos = algorithms()
+    cls = algos.get(str(name).lower())
+    if cls is None:
+        raise ValueError(f"unknown SB3 algorithm {name!r}; valid: {sorted(algos)}")
+    return cls
+
+
+def check_manifest(path: Path) -> None:
+    """Verify ``path`` against the sha256 of its manifest ``<stem>.json`` where one exists
+    (``ut3-gym train-scheduler`` writes it).
+
+    Raises:
+        UnsafeModelError: naming the file, both digests and the rebuild command.
+    """
+    mpath = path.with_suffix(".json")
+    if not mpath.is_file():
+        return
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise UnsafeModelError(f"manifest {mpath} of model {path} is unreadable ({err})") from err
+    expected = manifest.get("sha256") if isinstance(manifest, dict) else None
+    if not expected:
+        return
+    digest = sha256_file(path)
+    if digest != expected:
+        rebuild = manifest.get("rebuild", "ut3-gym train-scheduler")
+        raise UnsafeModelError(
+            f"model {path} does not match its manifest {mpath.name}: sha256 {digest[:12]}… ≠ "
+            f"{str(expected)[:12]}… (corrupted or replaced); rebuild it with `{rebuild}`"
+        )
+
+
+def _space(key: str, fields: dict[str, Any]) -> Any:
+    """A Box or Discrete space from the readable fields SB3 stores next to its pickle."""
+    from gymnasium import spaces
+
+    kind = str(fields.get(":type:", ""))
+    if kind.endswith("discrete.Discrete'>"):
+        return spaces.Discrete(int(fields["n"]), start=int(fields.get("start", 0)))
+    if kind.endswith("box.Box'>"):
+        shape = tuple(int(v) for v in re.findall(r"\d+", str(fields["_shape"])))
+        dtype = np.dtype(str(fields["dtype"]))
+
+        def values(text: str) -> np.ndarray:
+            found = re.findall(_NUMBER, str(text))
+            arr = np.array([float(v) for v in found], dtype=dtype)
+            if arr.size != int(np.prod(shape)):
+                raise UnsafeModelError(f"{key}: cannot read its bounds without unpickling")
+            return arr.reshape(shape)
+
+        return spaces.Box(values(fields["low"]), values(fields["high"]), dtype=dtype)
+    raise UnsafeModelError(f"{key}: a {kind or 'space'} is rebuilt only by unpickling")
+
+
+def _schedule(fields: dict[str, Any]) -> Any:
+    """A constant schedule of the value a ``ConstantSchedule`` / ``FloatSchedule`` reads."""
+    from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule
+
+    text = " ".join(str(v) for k, v in fields.items() if k != ":serialized:")
+    found = re.search(r"val=(" + _NUMBER + ")", text) or re.search(r"start=(" + _NUMBER + ")", text)
+    return FloatSchedule(ConstantSchedule(float(found.group(1)) if found else 0.0))
+
+
+def _policy_class(cls: type, fields: dict[str, Any]) -> type:
+    """The policy class among ``cls.policy_aliases`` whose name and module the entry records."""
+    name = re.search(r"<function (\w+)\.__init__", str(fields.get("__init__", "")))
+    module = fields.get("__module__")
+    for candidate in getattr(cls, "policy_aliases", {}).values():
+        if name and candidate.__name__ == name.group(1) and candidate.__module__ == module:
+            return candidate
+    aliases = sorted(getattr(cls, "policy_aliases", {}))
+    raise UnsafeModelError(
+        f"policy_class: {name.group(1) if name else 'a custom class'} from {module} is not one "
+        f"of {cls.__name__}'s policies {aliases}; it is rebuilt only by unpickling"
+    )
+
+
+class _ClassRefUnpickler(pickle.Unpickler):
+    """Unpickles plain data and *references* to torch layer and optimizer classes and SB3's
+    network parts (``policy_kwargs`` such as ``activation_fn=nn.ReLU``); nothing else."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        import torch
+
+        allowed = module.startswith(("torch.nn.modules.", "torch.optim.")) or module in (
+            "stable_baselines3.common.torch_layers",
+            "stable_baselines3.common.preprocessing",
+        )
+        obj = super().find_class(module, name) if allowed else None
+        if not (
+            isinstance(obj, type)
+            and issubclass(obj, torch.nn.Module | torch.optim.Optimizer)
+            or module == "stable_baselines3.common.torch_layers"
+            and isinstance(obj, type)
+        ):
+            raise UnsafeModelError(f"it references {module}.{name}")
+        return obj
+
+
+def _class_refs(item: dict[str, Any]) -> Any:
+    """The value of a serialized entry that holds only data and allowed class references."""
+    blob = base64.b64decode(str(item[":serialized:"]).encode())
+    try:
+        return _ClassRefUnpickler(io.BytesIO(blob)).load()
+    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError) as err:
+        raise UnsafeModelError(str(err)) from err
+
+
+def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str]]:
+    """``custom_objects`` that replace every serialized entry of ``path``'s data, and the names
+    of the entries that cannot be replaced (empty: the zip loads without unpickling)."""
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(archive.read("data").decode())
+    custom: dict[str, Any] = {}
+    refused: list[str] = []
+    for key, item in data.items():
+        if not (isinstance(item, dict) and ":serialized:" in item):
+            continue
+        try:
+            if key in _DROPPED:
+                custom[key] = None
+            elif key == "train_freq":  # off-policy training only; SB3 wants an int here
+                custom[key] = 1
+            elif key in _SCHEDULES:
+                custom[key] = _schedule(item)
+            elif key in ("observation_space", "action_space"):
+                custom[key] = _space(key, item)
+            elif key == "policy_class":
+                custom[key] = _policy_class(cls, item)
+            else:  # e.g. policy_kwargs: data and references to torch / SB3 classes only
+                custom[key] = _class_refs(item)
+        except (UnsafeModelError, KeyError, ValueError, TypeError):
+            refused.append(key)
+    return custom, refused
+
+
+def trained_under_vecnormalize(path: Path) -> str:
+    """Why ``path`` looks trained under ``VecNormalize`` ('' when it does not): SB3 keeps the
+    last unnormalized observation (``_last_original_obs``) only for a normalized env, and
+    ``VecNormalize.save`` files conventionally sit next to the model."""
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(archive.read("data").decode())
+    if data.get("_last_original_obs") is not None:
+        return f"{path.name} records normalized training (_last_original_obs is set)"
+    siblings = sorted(
+        p.name
+        for p in path.parent.glob("*.pkl")
+        if re.search(r"vec_?normali[sz]e", p.name, re.IGNORECASE)
+    )
+    if siblings:
+        return f"{siblings[0]} lies next to it"
+    return ""
+
+
+def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
+    """Load the SB3 ``algo`` model at ``path`` on the CPU without unpickling its data.
+
+    Raises:
+        UnsafeModelError: the zip fails its manifest, or needs unpickling and is not
+            ``trusted``; the message names the entries.
+        ValueError: an unknown algorithm or a file that is no SB3 zip.
+    """
+    path = Path(path)
+    cls: Any = algorithm(algo)
+    check_manifest(path)
+    if trusted:
+        return cls.load(str(path), device="cpu")
+    try:
+        custom, refused = safe_custom_objects(path, cls)
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path} is not a Stable-Baselines3 zip ({err})") from err
+    if refused:
+        raise UnsafeModelError(
+            f"model {path} needs unpickling to load {sorted(refused)} — code from the file "
+            "would run; if you trust the file, set `trusted = true` in its entry "
+            "(make_policy('sb3', ..., trusted=True))"
+        )
+    return cls.load(str(path), device="cpu", custom_objects=custom)
+
+
+_ALLOWED_GLOBALS = frozenset(
+    {
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy._core.multiarray", "scalar"),
+        ("numpy.random._pickle", "__generator_ctor"),
+        ("numpy.random._pickle", "__bit_generator_ctor"),
+        ("numpy.random._pcg64", "PCG64"),
+        ("collections", "OrderedDict"),
+        ("stable_baselines3.common.running_mean_std", "RunningMeanStd"),
+        ("stable_baselines3.common.vec_env.vec_normalize", "VecNormalize"),
+        ("gymnasium.spaces.box", "Box"),
+        ("gymnasium.spaces.discrete", "Discrete"),
+    }
+)
+
+
+_RNG_MODULES = frozenset(
+    {
+        "numpy.random._pickle",
+        "numpy.random.bit_generator",
+        "numpy.random._pcg64",
+        "numpy.random._mt19937",
+        "numpy.random._philox",
+        "numpy.random._sfc64",
+        "numpy.random._generator",
+    }
+)
+"""Numpy's random generators (a pickled space's ``_np_random``): their constructors only."""
+
+
+class _StatsUnpickler(pickle.Unpickler):
+    """Unpickles only the classes a ``VecNormalize.save`` file holds."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) not in _ALLOWED_GLOBALS and module not in _RNG_MODULES:
+            raise UnsafeModelError(f"it references {module}.{name}, which is not allowed")
+        return super().find_class(module, name)
+
+
+@dataclass(frozen=True)
+class ObsNormalizer:
+    """``VecNormalize``'s observation normalization: clip((obs − mean)/√(var + ε), ±clip)."""
+
+    mean: np.ndarray
+    """Running mean of the observations, shape (n_obs,)."""
+    var: np.ndarray
+    """Running variance, shape (n_obs,)."""
+    epsilon: float
+    clip_obs: float
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        z = (np.asarray(obs, np.float64) - self.mean) / np.sqrt(self.var + self.epsilon)
+        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
+
+
+def load_vecnormalize(path: str | Path, trusted: bool = False) -> ObsNormalizer | None:
+    """The observation statistics of a ``VecNormalize.save`` file (``None`` when it does not
+    normalize observations), unpickled with an allow-list unless ``trusted``.
+
+    Raises:
+        UnsafeModelError: the file references anything beyond the allow-list.
+        FileNotFoundError: naming the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"VecNormalize statistics {path} do not exist")
+    raw = path.read_bytes()
+    try:
+        obj = pickle.loads(raw) if trusted else _StatsUnpickler(io.BytesIO(raw)).load()  # noqa: S301
+    except UnsafeModelError as err:
+        raise UnsafeModelError(
+            f"VecNormalize file {path} is refused: {err}; if you trust the file, set "
+            "`trusted = true` in its entry"
+        ) from err
+    except (pickle.UnpicklingError, EOFError, AttributeError, ValueError) as err:
+        raise ValueError(f"VecNormalize file {path} cannot be read ({err})") from err
+    state = obj if isinstance(obj, dict) else getattr(obj, "__dict__", {})
+    if not state.get("norm_obs", False):
+        return None
+    rms = state["obs_rms"]
+    if isinstance(rms, dict):
+        raise ValueError(f"VecNormalize file {path} normalizes a dict observation space")
+    return ObsNormalizer(
+        mean=np.asarray(rms.mean, np.float64),
+        var=np.asarray(rms.var, np.float64),
+        epsilon=float(state.get("epsilon", 1e-8)),
+        clip_obs=float(state.get("clip_obs", 10.0)),
+    )

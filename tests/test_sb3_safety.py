@@ -196,7 +196,7 @@ def normalized(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, An
 
 def test_vecnormalize_model_without_statistics_is_refused(normalized: tuple) -> None:
     path, _, _ = normalized
-    with pytest.raises(ValueError, match="VecNormalize.*vecnormalize=PATH"):
+    with pytest.raises(ValueError, match=r"VecNormalize.*vecnormalize=PATH"):
         make_policy("sb3", path=str(path))
 
 
@@ -232,6 +232,6 @@ def test_crafted_statistics_file_runs_nothing(normalized: tuple, tmp_path: Path)
     marker = tmp_path / "pwned"
     bad = tmp_path / "stats.pkl"
     bad.write_bytes(pickle.dumps(_Exec(f"open({str(marker)!r}, 'w').close()")))
-    with pytest.raises(UnsafeModelError, match="builtins.exec"):
+    with pytest.raises(UnsafeModelError, match=r"builtins\.exec"):
         make_policy("sb3", path=str(path), vecnormalize=str(bad))
     assert not marker.exists()

@@ -1,16 +1,16 @@
 """Loading Stable-Baselines3 models without running code from the file.
 
-An SB3 ``.zip`` holds the weights (``*.pth``, loaded by SB3 with ``torch.load(weights_only=True)``)
-and a JSON ``data`` file whose non-JSON values are ``:serialized:`` cloudpickle blobs: unpickling
-them runs whatever the file's author put there. :func:`load_sb3` never unpickles: every
-serialized entry is replaced through SB3's ``custom_objects`` by an object built here from the
-entry's readable fields (spaces from their shape and bounds, the policy class from its name,
-schedules by constants — they only matter for training), dropped (buffers of the last
-rollout), or — ``policy_kwargs`` and the like — read by an unpickler that admits only plain data
-and references to torch layer and optimizer classes and SB3's network parts (a reference
-imports nothing new and calls nothing). A zip with a serialized entry this cannot rebuild is refused unless the caller trusts
-it (``trusted=True``: the leaderboard entry says ``trusted = true``), in which case SB3 loads it
-as usual — that is code the caller runs.
+An SB3 ``.zip`` holds the weights (``*.pth``, checked here with ``torch.load(weights_only=True)``
+before SB3 reads them) and a JSON ``data`` file whose non-JSON values are ``:serialized:``
+cloudpickle blobs: unpickling them runs whatever the file's author put there. :func:`load_sb3`
+never unpickles them: every serialized entry is replaced through SB3's ``custom_objects`` by an
+object built here from the entry's readable fields (spaces from their shape and bounds, the
+policy class from its name, schedules by constants — they only matter for training), dropped
+(buffers of the last rollout), or — ``policy_kwargs`` and the like — read by an unpickler that
+admits only plain data and references to torch layer and optimizer classes and SB3's network
+parts (nothing else can be imported or called). A zip with a serialized entry this cannot
+rebuild is refused unless the caller trusts it (``trusted=True``: the leaderboard entry says
+``trusted = true``), in which case SB3 loads it as usual — that is code the caller runs.
 
 A ``VecNormalize`` statistics file is a pickle too; :func:`load_vecnormalize` unpickles it with
 an allow-list of the classes such a file holds (numpy arrays, SB3's ``RunningMeanStd``,
@@ -83,6 +83,7 @@ def algorithms() -> dict[str, type]:
                 and obj is not BaseAlgorithm
             ):
                 out.setdefault(attr.lower(), obj)
+    out.pop("basealgorithm", None)
     return out
 
 
@@ -182,12 +183,9 @@ class _ClassRefUnpickler(pickle.Unpickler):
             "stable_baselines3.common.preprocessing",
         )
         obj = super().find_class(module, name) if allowed else None
-        if not (
-            isinstance(obj, type)
-            and issubclass(obj, torch.nn.Module | torch.optim.Optimizer)
-            or module == "stable_baselines3.common.torch_layers"
-            and isinstance(obj, type)
-        ):
+        layer = isinstance(obj, type) and issubclass(obj, torch.nn.Module | torch.optim.Optimizer)
+        sb3_part = isinstance(obj, type) and module == "stable_baselines3.common.torch_layers"
+        if not (layer or sb3_part):
             raise UnsafeModelError(f"it references {module}.{name}")
         return obj
 
@@ -247,6 +245,25 @@ def trained_under_vecnormalize(path: Path) -> str:
     return ""
 
 
+def _check_tensors(path: Path) -> None:
+    """Every ``*.pth`` of the zip loads with ``torch.load(weights_only=True)`` (whatever the
+    installed SB3 does): tensors and plain containers only."""
+    import torch
+
+    with zipfile.ZipFile(path) as archive:
+        for name in archive.namelist():
+            if name.endswith(".pth"):
+                with archive.open(name) as f:
+                    try:
+                        torch.load(io.BytesIO(f.read()), map_location="cpu", weights_only=True)
+                    except pickle.UnpicklingError as err:
+                        first = str(err).strip().splitlines()[0]
+                        raise UnsafeModelError(
+                            f"model {path}: {name} holds more than tensors ({first}); if you "
+                            "trust the file, set `trusted = true` in its entry"
+                        ) from err
+
+
 def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
     """Load the SB3 ``algo`` model at ``path`` on the CPU without unpickling its data.
 
@@ -262,6 +279,7 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
         return cls.load(str(path), device="cpu")
     try:
         custom, refused = safe_custom_objects(path, cls)
+        _check_tensors(path)
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{path} is not a Stable-Baselines3 zip ({err})") from err
     if refused:
@@ -345,7 +363,7 @@ def load_vecnormalize(path: str | Path, trusted: bool = False) -> ObsNormalizer 
         raise FileNotFoundError(f"VecNormalize statistics {path} do not exist")
     raw = path.read_bytes()
     try:
-        obj = pickle.loads(raw) if trusted else _StatsUnpickler(io.BytesIO(raw)).load()  # noqa: S301
+        obj = pickle.loads(raw) if trusted else _StatsUnpickler(io.BytesIO(raw)).load()
     except UnsafeModelError as err:
         raise UnsafeModelError(
             f"VecNormalize file {path} is refused: {err}; if you trust the file, set "

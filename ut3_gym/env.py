@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import bisect
 import inspect
+import math
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -37,6 +39,23 @@ SINCE_CAP = 100
 COSTS = ("profile", "measured")
 BACKENDS = ("auto", "live", "table")
 _OPTIONS = ("stream_seed",)
+
+
+def _action_index(action: Any, n: int) -> int:
+    """``action`` as an int in [0, n), accepting Python and numpy integers (also a 0-d array,
+    as SB3's ``predict`` returns); ``ValueError`` naming the value otherwise (bool, float,
+    NaN, an array of shape (1,) …)."""
+    value = action
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value[()]
+    ok = isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+    if not ok or not 0 <= int(value) < n:
+        shape = f" (an array of shape {action.shape})" if isinstance(action, np.ndarray) else ""
+        raise ValueError(
+            f"action must be an integer in [0, {n - 1}] (one of the action_space), got "
+            f"{action!r}{shape}"
+        )
+    return int(value)
 
 
 class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
@@ -163,6 +182,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self.split = split
         self.seeds = self.spec_task.seeds.get(split)
         self.lam = float(env.lam if lam is None else lam)
+        if isinstance(lam, bool) or not (math.isfinite(self.lam) and self.lam >= 0.0):
+            raise ValueError(f"lam must be a finite number ≥ 0 [1/ms], got {lam!r}")
         self.init = ttt_init or env.init
         if self.init not in INITS:
             raise ValueError(f"unknown ttt_init {self.init!r}; valid: {INITS}")
@@ -244,13 +265,18 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
+        if options is not None and not isinstance(options, Mapping):
+            raise TypeError(
+                f"options must be a mapping such as {{'stream_seed': 3}}, got {options!r}"
+            )
         options = dict(options or {})
         unknown = set(options) - set(_OPTIONS)
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; valid: {list(_OPTIONS)}")
         if "stream_seed" in options:
             stream_seed = options["stream_seed"]
-            if not isinstance(stream_seed, int | np.integer) or stream_seed < 0:
+            integer = isinstance(stream_seed, int | np.integer)
+            if not integer or isinstance(stream_seed, bool) or stream_seed < 0:
                 raise ValueError(f"stream_seed must be a non-negative integer, got {stream_seed!r}")
             stream_seed = int(stream_seed)
         else:
@@ -306,11 +332,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         T = self._T
         if self._t >= T:
             raise RuntimeError("the episode has ended; call reset()")
-        a = int(action)
-        if not 0 <= a < self._n_actions or a != action:
-            raise ValueError(
-                f"action must be an integer in [0, {self._n_actions - 1}], got {action!r}"
-            )
+        a = _action_index(action, self._n_actions)
         t0 = time.perf_counter()
         backend, t, label = self._backend, self._t, self._label
         k = 0

@@ -16,12 +16,61 @@ def atomic_write(path: Path, write: Callable[[IO[bytes]], Any], suffix: str = ".
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=suffix)
     try:
+        # mkstemp creates 0600; the final file gets the user's umask, as open() would give it,
+        # so a cache shared by a group stays readable to the group.
+        os.chmod(tmp, 0o666 & ~current_umask())
         with os.fdopen(fd, "wb") as f:
             write(f)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def current_umask() -> int:
+    """The process's umask (read from ``/proc`` where it can be, so no thread ever sees a
+    changed one; else set and restored)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def die_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """Make this (worker) process exit when ``parent_pid`` is no longer its parent: a pool
+    initializer, so workers do not outlive a killed parent (SIGKILL runs no clean-up).
+
+    A daemon thread polls the parent pid every ``poll_s`` seconds; on Linux the kernel is also
+    asked to send SIGKILL when the parent exits (``PR_SET_PDEATHSIG``)."""
+    import sys
+    import threading
+    import time
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
 
 
 def sha256_file(path: Path) -> str:

@@ -9,7 +9,9 @@ the reference 2-core CPU by ``ut3-gym calibrate``; run it on your machine and pa
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
 import platform
 import time
 from dataclasses import asdict, dataclass
@@ -52,6 +54,10 @@ class DeviceProfile:
             objective = "mae"
         return self.cost_ms(1 + int(changed), k, objective)
 
+    def digest(self) -> str:
+        """sha256 of the profile's content (:meth:`to_json`): what its costs are keyed by."""
+        return hashlib.sha256(self.to_json().encode()).hexdigest()
+
     def to_json(self) -> str:
         d = asdict(self)
         d["resolution"] = list(self.resolution)
@@ -70,11 +76,32 @@ def load_profile(profile: str | Path) -> DeviceProfile:
     if not path.is_file():
         shipped = sorted(p.stem for p in PROFILES_DIR.glob("*.json"))
         raise ValueError(f"unknown device profile {profile!r}; shipped: {shipped}, or a JSON path")
-    d = json.loads(path.read_text())
+    try:
+        d = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(
+            f"profile {path} is not valid JSON (truncated?): {err}; rewrite it with "
+            "`ut3-gym calibrate`"
+        ) from err
+    if not isinstance(d, dict):
+        raise ValueError(f"profile {path} is not a JSON object")
     missing = {"ms_inference", "ms_step"} - set(d)
-    if missing or set(OBJECTIVES) - set(d.get("ms_step", {})):
-        raise ValueError(f"profile {path} lacks {sorted(missing) or 'ms_step for every objective'}")
-    return DeviceProfile(
+    if missing or not isinstance(d["ms_step"], dict) or set(OBJECTIVES) - set(d["ms_step"]):
+        raise ValueError(
+            f"profile {path} lacks {sorted(missing) or 'ms_step for every objective'}; "
+            f"required: ms_inference and ms_step for {list(OBJECTIVES)}"
+        )
+    costs = {
+        "ms_inference": d["ms_inference"],
+        **{f"ms_step.{k}": v for k, v in d["ms_step"].items()},
+    }
+    for field_name, value in costs.items():
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if not ok or not math.isfinite(value) or value <= 0:
+            raise ValueError(
+                f"profile {path}: {field_name} must be a finite cost > 0 ms, got {value!r}"
+            )
+    profile = DeviceProfile(
         name=str(d.get("name", path.stem)),
         ms_inference=float(d["ms_inference"]),
         ms_step={k: float(v) for k, v in d["ms_step"].items()},
@@ -82,6 +109,13 @@ def load_profile(profile: str | Path) -> DeviceProfile:
         resolution=tuple(d.get("resolution", (64, 224))),  # type: ignore[arg-type]
         device=str(d.get("device", "")),
     )
+    recorded = d.get("sha256")
+    if recorded is not None and recorded != profile.digest():
+        raise ValueError(
+            f"profile {path} does not match its recorded sha256 ({str(recorded)[:12]}… ≠ "
+            f"{profile.digest()[:12]}…): edited or corrupted"
+        )
+    return profile
 
 
 def interleaved_ms(engines: dict[str, Any], stream: Any, t: int, repeats: int) -> dict[str, float]:

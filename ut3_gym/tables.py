@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from ut3_gym import __version__
 from ut3_gym.backends import Label, LiveBackend, Outcome
-from ut3_gym.io import atomic_write, ray_module, sha256_file
+from ut3_gym.io import atomic_write, die_with_parent, ray_module, sha256_file
 from ut3_gym.metrics import batch_errors
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
 from ut3_gym.model.inference import frame_masks, infer, to_tensor
@@ -162,13 +162,18 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
         manifest = json.loads(mpath.read_text())
         key = TableKey(**{**manifest["key"], "ks": tuple(manifest["key"]["ks"])})
     except (OSError, KeyError, TypeError, json.JSONDecodeError) as err:
-        raise TableError(f"table {path} has no readable manifest ({err})") from err
+        fix = f"; rebuild it with `{expected.rebuild_command()}`" if expected is not None else ""
+        raise TableError(f"table {path} has no readable manifest ({err}){fix}") from err
     hint = f"rebuild it with `{key.rebuild_command()}`"
     if expected is not None and key != expected:
         diff = [f for f in key.__dict__ if getattr(key, f) != getattr(expected, f)]
         raise TableError(f"table {path} is stale (differs in {', '.join(diff)}); {hint}")
-    if not path.is_file() or sha256_file(path) != manifest.get("sha256"):
-        raise TableError(f"table {path} is truncated or corrupted (sha256 mismatch); {hint}")
+    digest = sha256_file(path) if path.is_file() else "missing"
+    if digest != manifest.get("sha256"):
+        raise TableError(
+            f"table {path} is truncated or corrupted (sha256 {digest[:12]}… ≠ manifest's "
+            f"{str(manifest.get('sha256'))[:12]}…); {hint}"
+        )
     data = np.load(path, mmap_mode="r", allow_pickle=False)
     if data.shape != (n_rows(key.length, len(key.ks)), N_COLS):
         raise TableError(f"table {path} has shape {data.shape}; {hint}")
@@ -193,23 +198,16 @@ def find_table(env: UT3StreamEnv, stream_seed: int, required: bool = False) -> T
             raise TableError("tables exist for scratch init with the profile cost model only")
         return None
     key = table_key(env.spec_task, stream_seed, env.length, env.source, env.ttt_config)
-    errors = []
     for d in search_dirs(env.tables_dir):
         path = d / key.filename()
-        if path.with_suffix(".json").is_file():
-            try:
-                return load_table(path, key)
-            except TableError as err:
-                errors.append(str(err))
+        if path.with_suffix(".json").is_file():  # no manifest: an interrupted write, no table
+            # A table that exists but fails its check is an error under every backend (a
+            # silent fall-back to live would run minutes of TTT and hide the damage).
+            return load_table(path, key)
     if required:
-        detail = (
-            "; ".join(errors)
-            if errors
-            else f"none found in {[str(d) for d in search_dirs(env.tables_dir)]}"
-        )
         raise TableError(
-            f"no usable table for {key.filename()}: {detail}; build it with "
-            f"`{key.rebuild_command()}`"
+            f"no table for {key.filename()} in {[str(d) for d in search_dirs(env.tables_dir)]}"
+            f"; build it with `{key.rebuild_command()}`"
         )
     return None
 
@@ -390,6 +388,9 @@ def tabulate(
         raise ValueError(f"task {task} uses warm init, which has no table")
     if precision not in ("float32", "float16"):
         raise ValueError(f"precision must be 'float32' or 'float16', got {precision!r}")
+    bad_length = isinstance(length, bool) or not isinstance(length, int) or length < 2
+    if length is not None and bad_length:
+        raise ValueError(f"length must be an integer ≥ 2 frames, got {length!r}")
     length = length or spec.length
     out = Path(out_dir) if out_dir is not None else SHIPPED_TABLES
     source = source_model(checkpoint)
@@ -427,7 +428,12 @@ def tabulate(
                 bar.update()
         else:
             ctx = multiprocessing.get_context("spawn")  # forking a torch process can deadlock
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            with ProcessPoolExecutor(
+                max_workers=workers,
+                mp_context=ctx,
+                initializer=die_with_parent,  # workers exit when a killed parent leaves them
+                initargs=(os.getpid(),),
+            ) as pool:
                 futures = [pool.submit(_tabulate_one, *a) for a in args]
                 for fut in as_completed(futures):
                     done.append(Path(fut.result()[2]))

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import tomllib
 import warnings
 from dataclasses import asdict, dataclass, field
@@ -109,6 +110,21 @@ class RecordedSpec:
             raise ValueError(f"depth_scale must be positive, got {self.depth_scale!r}")
 
 
+TASK_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}")
+"""What a task name may be (a Gymnasium id part and a file name)."""
+
+
+def check_task_name(name: Any, where: str = "") -> str:
+    """``name`` when it is a valid task name (:data:`TASK_NAME`); else ``ValueError``."""
+    if not isinstance(name, str) or not TASK_NAME.fullmatch(name):
+        prefix = f"{where}: " if where else ""
+        raise ValueError(
+            f"{prefix}task name {name!r} is not an identifier: use letters, digits and _, "
+            f"starting with a letter (pattern {TASK_NAME.pattern})"
+        )
+    return name
+
+
 @dataclass(frozen=True)
 class TaskSpec:
     """A task: which shift, how its intensity evolves, how long streams are, which seeds."""
@@ -133,6 +149,11 @@ class TaskSpec:
     """One of :data:`TASK_KINDS`."""
     folder: RecordedSpec | None = None
     """The recorded data of a ``folder`` task."""
+
+    def __post_init__(self) -> None:
+        # The name becomes a Gymnasium id part and a file-name part (tables, caches): one
+        # identifier, so it can neither leave the cache folder nor make a subfolder.
+        check_task_name(self.name)
 
     def digest(self) -> str:
         """A stable hash of the whole spec."""
@@ -314,8 +335,12 @@ def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
 def parse_task(path: Path) -> TaskSpec:
     """Parse one task TOML file into a :class:`TaskSpec`, validating every field."""
     where = str(path)
-    with open(path, "rb") as f:
-        raw = tomllib.load(f)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as err:  # its message names the line and column
+        raise ValueError(f"{where}: not valid TOML: {err}") from err
+    check_task_name(raw.get("name", path.stem), where)
     if raw.get("kind", "synthetic") == "folder":
         return _parse_folder_task(path, raw)
     if raw.get("kind", "synthetic") not in TASK_KINDS:
@@ -365,7 +390,7 @@ def _load_tasks(directory: str, lenient: bool = False) -> dict[str, TaskSpec]:
     for path in sorted(Path(directory).glob("*.toml")):
         try:
             spec = parse_task(path)
-        except ValueError as err:
+        except (ValueError, TypeError, OSError) as err:
             # A user's folder task whose data is unreachable (an unmounted drive, say) must not
             # break `import ut3_gym`: it is left out, with a warning naming the file.
             if not lenient:

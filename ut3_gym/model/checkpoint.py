@@ -96,7 +96,8 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
 
     Raises:
         CheckpointError: naming the file and the command that rebuilds it, when the file is
-            missing, unreadable, or its sha256 differs from its manifest.
+            missing, unreadable, has no manifest (or one without ``sha256``), or its sha256
+            differs from its manifest.
     """
     path = Path(path) if path is not None else SOURCE_CHECKPOINT
     hint = f"rebuild it with `{REBUILD} --out {path}`"
@@ -104,16 +105,22 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
         raise CheckpointError(f"checkpoint {path} does not exist; {hint}")
     digest = sha256_file(path)
     mpath = manifest_path(path)
-    if mpath.is_file():
-        try:
-            expected = json.loads(mpath.read_text()).get("sha256")
-        except json.JSONDecodeError as err:
-            raise CheckpointError(f"manifest {mpath} is not valid JSON; {hint}") from err
-        if expected and expected != digest:
-            raise CheckpointError(
-                f"checkpoint {path} is corrupted or was replaced: its sha256 {digest[:12]}… "
-                f"does not match the manifest's {expected[:12]}…; {hint}"
-            )
+    if not mpath.is_file():
+        raise CheckpointError(
+            f"checkpoint {path} has no manifest {mpath.name} (its sha256 cannot be checked); {hint}"
+        )
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise CheckpointError(f"manifest {mpath} is not valid JSON; {hint}") from err
+    expected = manifest.get("sha256") if isinstance(manifest, dict) else None
+    if not isinstance(expected, str) or not expected:
+        raise CheckpointError(f"manifest {mpath} records no sha256 of {path.name}; {hint}")
+    if expected != digest:
+        raise CheckpointError(
+            f"checkpoint {path} is corrupted or was replaced: its sha256 {digest[:12]}… "
+            f"does not match the manifest's {expected[:12]}…; {hint}"
+        )
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
         config = ModelConfig.from_dict(payload["config"])

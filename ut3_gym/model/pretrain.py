@@ -17,6 +17,7 @@ import contextlib
 import json
 import math
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -223,6 +224,30 @@ def recalibrate(
     return save_checkpoint(path, source.model, calibration, manifest)
 
 
+def _resume_state(state_path: Path, cfg: PretrainConfig) -> dict[str, Any] | None:
+    """The saved state of an interrupted run of ``cfg``, or ``None`` (no state, another config,
+    or a truncated or corrupted file — which is removed, with a warning naming it, so the run
+    starts over instead of failing the same way on every rerun)."""
+    if not state_path.is_file():
+        return None
+    try:
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
+        if state.get("cfg") != json.dumps(asdict(cfg), sort_keys=True):
+            return None
+        missing = {"model", "opt", "step", "history"} - set(state)
+        if missing:
+            raise KeyError(f"no {sorted(missing)}")
+        return dict(state)
+    except Exception as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        warnings.warn(
+            f"pretraining state {state_path} is unreadable ({first}); removed, starting over",
+            stacklevel=2,
+        )
+        state_path.unlink(missing_ok=True)
+        return None
+
+
 def pretrain(
     cfg: PretrainConfig,
     out: str | Path = SOURCE_CHECKPOINT,
@@ -266,13 +291,12 @@ def pretrain(
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     state_path = work / "state.pt"
     start, history = 0, []
-    if state_path.is_file():
-        state = torch.load(state_path, map_location="cpu", weights_only=True)
-        if state.get("cfg") == json.dumps(asdict(cfg), sort_keys=True):
-            model.load_state_dict(state["model"])
-            opt.load_state_dict(state["opt"])
-            start = int(state["step"])
-            history = [tuple(h) for h in state["history"].tolist()]
+    state = _resume_state(state_path, cfg)
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        start = int(state["step"])
+        history = [tuple(h) for h in state["history"].tolist()]
     H, W = data.rgb.shape[1:3]
     mc = model.config
     bar = tqdm(

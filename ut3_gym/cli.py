@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -17,12 +18,77 @@ Handler = Callable[[argparse.Namespace], int]
 
 
 def _int_list(text: str) -> list[int]:
+    """Comma-separated non-negative integers (``1,2,5``); an empty item (``1,,2``) is refused."""
+    parts = [x.strip() for x in text.split(",")]
     try:
-        return [int(x) for x in text.split(",") if x.strip()]
+        if not parts or any(not x for x in parts):
+            raise ValueError
+        values = [int(x) for x in parts]
     except ValueError as err:
         raise argparse.ArgumentTypeError(
-            f"expected comma-separated integers, got {text!r}"
+            f"expected comma-separated integers such as 1,2,5, got {text!r}"
         ) from err
+    if any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
+    return values
+
+
+def _at_least(minimum: int, what: str = "") -> Callable[[str], int]:
+    """An argparse type: an integer ≥ ``minimum`` (``what`` names the unit in the error)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from err
+        if value < minimum:
+            raise argparse.ArgumentTypeError(
+                f"must be ≥ {minimum}{' ' + what if what else ''}, got {value}"
+            )
+        return value
+
+    parse.__name__ = f"integer ≥ {minimum}"
+    return parse
+
+
+_length = _at_least(2, "frames")
+_positive = _at_least(1)
+_seed = _at_least(0)
+
+
+def check_writable(path: str) -> None:
+    """Fail now, not after the work, when ``path`` (a file or folder to be written) cannot be
+    written: its nearest existing ancestor must be a folder in which a file can be created.
+
+    Raises:
+        OSError: naming the path.
+    """
+    import tempfile
+    from pathlib import Path
+
+    p = Path(path).expanduser().absolute()
+    if p.exists() and not p.is_dir() and not os.access(p, os.W_OK):
+        raise PermissionError(f"--out {path}: the file exists and is not writable")
+    probe = p if p.is_dir() else p.parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise NotADirectoryError(f"--out {path}: {probe} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=probe):
+            pass
+    except OSError as err:
+        raise PermissionError(f"--out {path}: cannot write in {probe} ({err.strerror})") from err
+
+
+def _own_error(err: BaseException) -> bool:
+    """Whether ``err`` is one the CLI reports in one line: the project's error types and
+    ``OSError``s (which name their path)."""
+    from ut3_gym.model.checkpoint import CheckpointError
+    from ut3_gym.tables import TableError
+    from ut3_gym.world.recorded import RecordedDataError
+
+    return isinstance(err, ValueError | OSError | CheckpointError | TableError | RecordedDataError)
 
 
 def _str_list(text: str) -> list[str]:
@@ -275,9 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("render", help="write a contact sheet of one stream (PNG)")
     p.add_argument("--task", default="Night", help="task name (see envs/)")
-    p.add_argument("--seed", type=int, default=0, help="stream seed (any non-negative int)")
-    p.add_argument("--length", type=int, default=None, help="frames (default: the task's)")
-    p.add_argument("--frames", type=int, default=6, help="frames shown on the sheet")
+    p.add_argument("--seed", type=_seed, default=0, help="stream seed (any non-negative int)")
+    p.add_argument("--length", type=_length, default=None, help="frames (default: the task's)")
+    p.add_argument("--frames", type=_positive, default=6, help="frames shown on the sheet")
     p.add_argument("--out", default="sheet.png", help="output PNG")
     p.set_defaults(func=_cmd_render)
 
@@ -285,8 +351,8 @@ def build_parser() -> argparse.ArgumentParser:
         "export", help="write a rendered stream in the SHIFT, KITTI or plain-folder layout"
     )
     p.add_argument("--task", default="Night", help="task name (see envs/)")
-    p.add_argument("--seed", type=int, default=0, help="stream seed")
-    p.add_argument("--length", type=int, default=None, help="frames (default: the task's)")
+    p.add_argument("--seed", type=_seed, default=0, help="stream seed")
+    p.add_argument("--length", type=_length, default=None, help="frames (default: the task's)")
     p.add_argument("--format", choices=["shift", "kitti", "folder"], required=True)
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_cmd_export)
@@ -294,16 +360,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="benchmarks, printed with a ratio to a reference")
     p.add_argument("what", choices=["world", "env", "ttt"], help="what to benchmark")
     p.add_argument("--task", default="Night")
-    p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--frames", type=_positive, default=40)
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("pretrain", help="train the source checkpoint on Clear train streams")
     p.add_argument("--out", default=None, help="checkpoint path (default: the shipped one)")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--steps", type=int, default=None, help="optimizer steps")
-    p.add_argument("--streams", type=int, default=None, help="training streams")
-    p.add_argument("--stream-length", type=int, default=None, help="frames per training stream")
-    p.add_argument("--batch", type=int, default=None)
+    p.add_argument("--seed", type=_seed, default=None)
+    p.add_argument("--steps", type=_positive, default=None, help="optimizer steps")
+    p.add_argument("--streams", type=_positive, default=None, help="training streams")
+    p.add_argument("--stream-length", type=_length, default=None, help="frames per training stream")
+    p.add_argument("--batch", type=_positive, default=None)
     p.add_argument(
         "--calibrate-only",
         action="store_true",
@@ -314,7 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval-source", help="the source model per task (the paper's Table 1)")
     p.add_argument("--seeds", type=_int_list, default=None, help="default: each task's test seeds")
     p.add_argument("--tasks", type=_str_list, default=["Clear", "Night", "Foggy", "Rainy"])
-    p.add_argument("--length", type=int, default=None)
+    p.add_argument("--length", type=_length, default=None)
     p.add_argument("--checkpoint", default=None, help="default: the shipped checkpoint")
     p.add_argument("--out", default=None, help="CSV path")
     p.set_defaults(func=_cmd_eval_source)
@@ -325,18 +391,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objectives", type=_str_list, default=["photo+mae", "mae", "photo"])
     p.add_argument("--ks", type=_int_list, default=[0, 1, 2, 4, 8, 16, 32])
     p.add_argument("--init", choices=["scratch", "warm"], default="scratch")
-    p.add_argument("--length", type=int, default=None)
+    p.add_argument("--length", type=_length, default=None)
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--lr", type=float, default=None, help="override the TTT learning rate")
     p.add_argument("--bn-momentum", type=float, default=None, help="negative: BatchNorm frozen")
     p.add_argument("--params", choices=["all", "norm"], default=None)
-    p.add_argument("--every", type=int, default=1, help="scratch: every n-th eligible frame")
+    p.add_argument("--every", type=_positive, default=1, help="scratch: every n-th eligible frame")
     p.add_argument("--out", default="curve.csv", help="CSV path; the PNG goes next to it")
     p.set_defaults(func=_cmd_ttt_curve)
 
     p = sub.add_parser("calibrate", help="measure a device profile (ms per pass and step)")
     p.add_argument("--name", default="local")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument(
+        "--threads", type=_positive, default=None, help="torch threads (default: torch's)"
+    )
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--out", default=None, help="JSON path (default: <name>.json)")
     p.set_defaults(func=_cmd_calibrate)
@@ -345,19 +413,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", required=True)
     p.add_argument("--split", default="test", choices=["train", "val", "test"])
     p.add_argument("--seeds", type=_int_list, default=None, help="default: the split's seeds")
-    p.add_argument("--length", type=int, default=None)
+    p.add_argument("--length", type=_length, default=None)
     p.add_argument("--out", default=None, help="default: the package's shipped tables folder")
     p.add_argument("--engine", choices=["local", "ray"], default="local")
-    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--workers", type=_positive, default=None)
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--precision", choices=["float32", "float16"], default="float32")
-    p.add_argument("--threads", type=int, default=None, help="torch threads per worker")
+    p.add_argument("--threads", type=_positive, default=None, help="torch threads per worker")
     p.set_defaults(func=_cmd_tabulate)
 
     p = sub.add_parser("leaderboard", help="rank every entry in policies/ on every task")
     p.add_argument("--tasks", type=_str_list, default=None, help="default: all tasks")
     p.add_argument("--engine", choices=["local", "ray"], default="local")
-    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--workers", type=_positive, default=1)
     p.add_argument("--out", default=None, help="default: the repository's leaderboard/")
     p.add_argument(
         "--policies", default=None, help="folder of entry TOML files (default: policies/)"
@@ -366,8 +434,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train-scheduler", help="train the learned SB3 scheduler")
     p.add_argument("--algo", choices=["ppo", "dqn"], default="ppo")
-    p.add_argument("--timesteps", type=int, default=None)
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--timesteps", type=_positive, default=None)
+    p.add_argument("--seed", type=_seed, default=None)
     p.add_argument("--out", default=None, help="default: policies/sb3_<algo>.zip")
     p.add_argument(
         "--set",
@@ -385,9 +453,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     func: Handler = args.func
     try:
+        if getattr(args, "out", None):
+            check_writable(args.out)
         return func(args)
-    except ValueError as err:
-        print(f"ut3-gym {args.command}: error: {err}", file=sys.stderr)
+    except Exception as err:
+        if not _own_error(err):
+            raise
+        message = " ".join(str(err).split()) or type(err).__name__
+        print(f"ut3-gym {args.command}: error: {message}", file=sys.stderr)
         return 2
 
 

@@ -71,10 +71,17 @@ def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
 def load_entries(directory: str | Path | None = None) -> list[Entry]:
     """Every ``*.toml`` entry in ``directory`` (default: the repository's ``policies/``)."""
     d = Path(directory) if directory is not None else POLICIES_DIR
+    if not d.is_dir():
+        raise ValueError(f"policies folder {d} does not exist")
+    if not any(d.glob("*.toml")):
+        raise ValueError(f"policies folder {d} holds no entry *.toml files")
     entries = []
     for path in sorted(d.glob("*.toml")):
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
+        try:
+            with open(path, "rb") as f:
+                raw = tomllib.load(f)
+        except tomllib.TOMLDecodeError as err:  # its message names the line and column
+            raise ValueError(f"{path}: not valid TOML: {err}") from err
         allowed = {"name", "policy", "params", "seeds", "headline", "description", "bound"}
         allowed.add("trusted")  # the entry's model files may be unpickled (code the board runs)
         unknown = set(raw) - allowed

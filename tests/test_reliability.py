@@ -1,0 +1,375 @@
+"""Reliability: bad values are refused before the work, nothing corrupt is used silently,
+caches heal, files get the user's umask, pool workers die with their parent (issue 14)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from ut3_gym import tables
+from ut3_gym.cli import _own_error, build_parser, main
+from ut3_gym.env import UT3StreamEnv
+from ut3_gym.io import atomic_write
+from ut3_gym.model.checkpoint import SOURCE_CHECKPOINT, CheckpointError, load_checkpoint
+from ut3_gym.model.pretrain import PretrainConfig, _resume_state
+from ut3_gym.profile import PROFILES_DIR, load_profile
+from ut3_gym.tasks import ENVS_DIR, SeedSplits, TaskSpec, parse_task, tasks
+from ut3_gym.world.recorded import RecordedDataError
+
+ROOT = Path(__file__).resolve().parent.parent
+CLEAR = (ENVS_DIR / "clear.toml").read_text()
+
+
+def _env_with_pythonpath() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    return env
+
+
+# -- 14.2 task names ---------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["../../x", "x/Night", "My Drive", "", "1st", "a-b", "Night.v2"])
+def test_task_names_are_identifiers(name: str, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="not an identifier"):
+        TaskSpec(name=name, shift="none", seeds=SeedSplits((1,), (2,), (3,)))
+    path = tmp_path / "t.toml"
+    path.write_text(CLEAR.replace('name = "Clear"', f"name = {json.dumps(name)}"))
+    with pytest.raises(ValueError, match=r"t\.toml: task name"):
+        parse_task(path)
+
+
+def test_bad_files_in_envs_folders_are_skipped_with_a_warning(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "My Drive.toml").write_text(CLEAR.replace('name = "Clear"\n', ""))
+    (tmp_path / "evil.toml").write_text(CLEAR.replace('"Clear"', '"../../x"'))
+    (tmp_path / "broken.toml").write_text("name = \n")
+    (tmp_path / "good.toml").write_text(CLEAR.replace('"Clear"', '"Clear2"'))
+    monkeypatch.setenv("UT3_GYM_ENVS", str(tmp_path))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        known = tasks()
+    messages = " ".join(str(w.message) for w in caught)
+    assert "Clear2" in known and not any("/" in n or " " in n for n in known)
+    assert "My Drive.toml" in messages and "evil.toml" in messages
+    assert "broken.toml" in messages and "line 1" in messages
+    # `import ut3_gym` registers the env ids of every task: it must survive the folder.
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import ut3_gym, gymnasium as g; print(g.spec('UT3Stream-Clear2-v0').id)",
+        ],
+        env={**_env_with_pythonpath(), "UT3_GYM_ENVS": str(tmp_path)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "UT3Stream-Clear2-v0" in out.stdout
+    assert not (tmp_path.parent.parent / "x").exists()
+
+
+# -- 14.3 a corrupt table is an error under every backend --------------------------------------
+@pytest.mark.parametrize("backend", ["auto", "table"])
+def test_corrupt_table_is_an_error_under_every_backend(backend: str, tmp_path: Path) -> None:
+    src = tables.SHIPPED_TABLES / "Night" / "1-100.npy"
+    (tmp_path / "Night").mkdir()
+    data = bytearray(src.read_bytes())
+    data[-5] ^= 0xFF
+    (tmp_path / "Night" / src.name).write_bytes(bytes(data))
+    shutil.copy(src.with_suffix(".json"), tmp_path / "Night" / src.with_suffix(".json").name)
+    env = gym.make("UT3Stream-Night-v0", split="test", backend=backend, tables=str(tmp_path))
+    with pytest.raises(tables.TableError, match=r"1-100\.npy.*sha256 .*≠.*ut3-gym tabulate"):
+        env.reset(options={"stream_seed": 1})
+    if backend == "auto":  # where no table exists, auto plays live
+        short = gym.make("UT3Stream-Night-v0", length=3, tables=str(tmp_path)).unwrapped
+        short.reset(options={"stream_seed": 1})
+        assert not isinstance(short._backend, tables.TableBackend)
+
+
+# -- 14.4 a truncated pretraining state heals ---------------------------------------------------
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 truncated", None])
+def test_truncated_pretraining_state_is_rebuilt(content: bytes | None, tmp_path: Path) -> None:
+    cfg = PretrainConfig()
+    state = tmp_path / "state.pt"
+    if content is None:  # a readable file that lacks the optimizer state
+        torch.save({"cfg": json.dumps(cfg.__dict__, sort_keys=True), "step": 3}, state)
+    else:
+        state.write_bytes(content)
+    with pytest.warns(UserWarning, match=r"state\.pt is unreadable.*starting over"):
+        assert _resume_state(state, cfg) is None
+    assert not state.exists()
+    assert _resume_state(state, cfg) is None  # and the next run starts cleanly
+
+
+# -- 14.5 profiles and checkpoint manifests ----------------------------------------------------
+SHIPPED_PROFILE = json.loads((PROFILES_DIR / "reference-cpu2.json").read_text())
+
+
+@pytest.mark.parametrize(
+    ("change", "needle"),
+    [
+        ({"ms_inference": 0}, "finite cost > 0"),
+        ({"ms_inference": -1.0}, "finite cost > 0"),
+        ({"ms_inference": math.nan}, "finite cost > 0"),
+        ({"ms_inference": math.inf}, "finite cost > 0"),
+        ({"ms_inference": True}, "finite cost > 0"),
+        ({"ms_inference": "9"}, "finite cost > 0"),
+        ({"ms_step": {"mae": 1.0, "photo": 1.0, "photo+mae": 0.0}}, r"ms_step\.photo\+mae"),
+        ({"ms_step": {"mae": 1.0}}, "ms_step for every objective"),
+        ({"ms_step": None}, "required"),
+        ({"ms_inference": None}, "finite cost"),
+        ({"sha256": "0" * 64}, "recorded sha256"),
+    ],
+)
+def test_bad_profiles_are_refused(change: dict, needle: str, tmp_path: Path) -> None:
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps({**SHIPPED_PROFILE, **change}))
+    with pytest.raises(ValueError, match=needle):
+        load_profile(str(path))
+    missing = tmp_path / "missing.json"
+    missing.write_text(json.dumps({k: v for k, v in SHIPPED_PROFILE.items() if k != "ms_step"}))
+    with pytest.raises(ValueError, match=r"missing\.json lacks \['ms_step'\]"):
+        load_profile(str(missing))
+
+
+def test_truncated_profile_names_its_file_and_digest_checks(tmp_path: Path) -> None:
+    text = (PROFILES_DIR / "reference-cpu2.json").read_text()
+    path = tmp_path / "cut.json"
+    path.write_text(text[: len(text) // 2])
+    with pytest.raises(ValueError, match=r"cut\.json is not valid JSON.*calibrate"):
+        load_profile(str(path))
+    profile = load_profile("reference-cpu2")
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps({**json.loads(profile.to_json()), "sha256": profile.digest()}))
+    assert load_profile(str(good)).digest() == profile.digest()
+
+
+def test_checkpoint_without_a_checked_manifest_is_refused(tmp_path: Path) -> None:
+    ckpt = tmp_path / "source.pt"
+    shutil.copy(SOURCE_CHECKPOINT, ckpt)
+    with pytest.raises(CheckpointError, match=r"source\.pt has no manifest.*ut3-gym pretrain"):
+        load_checkpoint(ckpt)
+    manifest = json.loads(SOURCE_CHECKPOINT.with_suffix(".json").read_text())
+    del manifest["sha256"]
+    ckpt.with_suffix(".json").write_text(json.dumps(manifest))
+    with pytest.raises(CheckpointError, match=r"records no sha256"):
+        load_checkpoint(ckpt)
+    shutil.copy(SOURCE_CHECKPOINT.with_suffix(".json"), ckpt.with_suffix(".json"))
+    assert load_checkpoint(ckpt).sha256 == load_checkpoint().sha256
+
+
+# -- 14.6 env values -----------------------------------------------------------------------------
+@pytest.mark.parametrize("lam", [-1.0, math.nan, math.inf, -math.inf, True])
+def test_bad_lam_is_refused(lam: float) -> None:
+    with pytest.raises(ValueError, match="lam must be a finite number ≥ 0"):
+        UT3StreamEnv(task="Night", lam=lam)
+
+
+@pytest.fixture(scope="module")
+def short_env() -> Any:
+    return gym.make("UT3Stream-Clear-v0", length=3, backend="live").unwrapped
+
+
+@pytest.mark.parametrize(
+    "action", [True, False, np.array([3]), math.nan, 3.0, "1", None, np.float32(2), np.bool_(1)]
+)
+def test_bad_actions_are_refused(short_env: Any, action: Any) -> None:
+    short_env.reset(options={"stream_seed": 0})
+    with pytest.raises(ValueError, match=r"action must be an integer in \[0, 6\]"):
+        short_env.step(action)
+
+
+@pytest.mark.parametrize("action", [np.int64(3), np.array(3), np.uint8(0), 6])
+def test_integer_actions_are_accepted(short_env: Any, action: Any) -> None:
+    short_env.reset(options={"stream_seed": 0})
+    assert short_env.step(action)[4]["frame"] == 0
+
+
+@pytest.mark.parametrize("options", [3, "stream_seed", [("stream_seed", 1)]])
+def test_reset_options_must_be_a_mapping(short_env: Any, options: Any) -> None:
+    with pytest.raises(TypeError, match="options must be a mapping"):
+        short_env.reset(options=options)
+
+
+@pytest.mark.parametrize("seed", [True, -1, 1.0, "1", np.float64(2)])
+def test_bad_stream_seeds_are_refused(short_env: Any, seed: Any) -> None:
+    with pytest.raises(ValueError, match="stream_seed must be a non-negative integer"):
+        short_env.reset(options={"stream_seed": seed})
+
+
+# -- 14.7 CLI arguments --------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["render", "--length", "0"],
+        ["render", "--length", "1"],
+        ["tabulate", "--task", "Night", "--length", "1"],
+        ["pretrain", "--steps", "0"],
+        ["pretrain", "--steps", "-5"],
+        ["pretrain", "--batch", "0"],
+        ["pretrain", "--streams", "0"],
+        ["pretrain", "--stream-length", "1"],
+        ["ttt-curve", "--every", "0"],
+        ["render", "--frames", "-3"],
+        ["bench", "world", "--frames", "0"],
+        ["calibrate", "--threads", "-1"],
+        ["tabulate", "--task", "Night", "--threads", "0"],
+        ["tabulate", "--task", "Night", "--workers", "0"],
+        ["leaderboard", "--workers", "0"],
+        ["tabulate", "--task", "Night", "--seeds", "1,,2"],
+        ["tabulate", "--task", "Night", "--seeds", "1,-2"],
+        ["eval-source", "--seeds", ","],
+        ["render", "--seed", "-1"],
+        ["train-scheduler", "--timesteps", "0"],
+    ],
+)
+def test_bad_cli_arguments_are_refused_up_front(argv: list[str], capsys: Any) -> None:
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(argv)
+    assert exc.value.code == 2
+    assert "argument" in capsys.readouterr().err
+
+
+def test_unwritable_out_fails_at_once(tmp_path: Path, capsys: Any) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    t0 = time.perf_counter()
+    rc = main(["tabulate", "--task", "Night", "--seeds", "1", "--out", str(blocker / "tables")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "a-file is a file, not a folder" in err and len(err.splitlines()) == 1
+    assert time.perf_counter() - t0 < 60  # refused before any tabulation (minutes)
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty", "bad-toml"])
+def test_policies_folder_is_checked(kind: str, tmp_path: Path, capsys: Any) -> None:
+    folder = tmp_path / "entries"
+    if kind != "missing":
+        folder.mkdir()
+    if kind == "bad-toml":
+        (folder / "mine.toml").write_text('name = "x"\npolicy = \n')
+    rc = main(["leaderboard", "--policies", str(folder), "--out", str(tmp_path / "board")])
+    err = capsys.readouterr().err
+    needle = {"missing": "does not exist", "empty": "holds no entry", "bad-toml": "line 2"}[kind]
+    assert rc == 2 and needle in err and len(err.splitlines()) == 1
+    if kind == "bad-toml":
+        assert "mine.toml" in err
+
+
+@pytest.mark.parametrize(
+    "err",
+    [
+        tables.TableError("t"),
+        CheckpointError("c"),
+        RecordedDataError("r"),
+        FileNotFoundError("f"),
+        PermissionError("p"),
+        ValueError("v"),
+    ],
+)
+def test_own_errors_are_one_line(err: BaseException) -> None:
+    assert _own_error(err)
+
+
+def test_cli_error_is_one_line_without_traceback(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ut3_gym.cli",
+            "eval-source",
+            "--checkpoint",
+            str(tmp_path / "x.pt"),
+        ],
+        env=_env_with_pythonpath(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 2
+    assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert "x.pt does not exist" in out.stderr
+
+
+# -- 14.8 pool workers exit when their parent dies ---------------------------------------------
+PARENT = """
+import multiprocessing, os, sys, time
+from concurrent.futures import ProcessPoolExecutor
+from ut3_gym.io import die_with_parent
+
+def pid():
+    return os.getpid()
+
+if __name__ == "__main__":
+    ctx = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(2, mp_context=ctx, initializer=die_with_parent,
+                               initargs=(os.getpid(),))
+    pids = {pool.submit(pid).result() for _ in range(4)}
+    print(" ".join(map(str, pids)), flush=True)
+    time.sleep(600)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie waiting for its (gone) parent to reap it counts as exited
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return True
+
+
+def test_workers_exit_when_their_parent_is_killed(tmp_path: Path) -> None:
+    script = tmp_path / "parent.py"
+    script.write_text(PARENT)
+    proc = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=_env_with_pythonpath()
+    )
+    try:
+        assert proc.stdout is not None
+        workers = [int(p) for p in proc.stdout.readline().split()]
+        assert workers and all(_alive(p) for p in workers)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in workers)
+    finally:
+        proc.kill()
+
+
+# -- 14.9 files get the user's umask ---------------------------------------------------------------
+@pytest.mark.parametrize(("umask", "mode"), [(0o002, 0o664), (0o022, 0o644), (0o077, 0o600)])
+def test_written_files_follow_the_umask(umask: int, mode: int, tmp_path: Path) -> None:
+    old = os.umask(umask)
+    try:
+        path = tmp_path / "sub" / "f.bin"
+        atomic_write(path, lambda f: f.write(b"x"))
+        table = tables.write_table(
+            tmp_path,
+            tables.load_table(tables.SHIPPED_TABLES / "Night" / "1-100.npy").key,
+            np.zeros((2, 2), np.float32),
+            {},
+        )
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == mode
+    assert table.stat().st_mode & 0o777 == mode
+    assert table.with_suffix(".json").stat().st_mode & 0o777 == mode

@@ -116,7 +116,7 @@ def test_missing_and_corrupted_checkpoints_name_file_and_command(tiny, tmp_path:
     with pytest.raises(CheckpointError, match=r"bad\.pt.*corrupted.*ut3-gym pretrain"):
         load_checkpoint(bad)
     bad.write_bytes(b"not a checkpoint")
-    bad.with_suffix(".json").unlink()
+    bad.with_suffix(".json").write_text(json.dumps({"sha256": sha256_file(bad)}))
     with pytest.raises(CheckpointError, match=r"cannot be read.*ut3-gym pretrain"):
         load_checkpoint(bad)
 

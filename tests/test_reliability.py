@@ -373,3 +373,47 @@ def test_written_files_follow_the_umask(umask: int, mode: int, tmp_path: Path) -
     assert path.stat().st_mode & 0o777 == mode
     assert table.stat().st_mode & 0o777 == mode
     assert table.with_suffix(".json").stat().st_mode & 0o777 == mode
+
+
+# -- concurrency and determinism ----------------------------------------------------------------
+def test_concurrent_writers_never_leave_a_mixed_file(tmp_path: Path) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    path = tmp_path / "shared.bin"
+
+    def write_many(tag: int) -> None:
+        for _ in range(30):
+            atomic_write(path, lambda f: [f.write(bytes([tag]) * 4096) for _ in range(16)])
+
+    with ThreadPoolExecutor(4) as pool:
+        list(pool.map(write_many, [1, 2, 3, 4]))
+    data = path.read_bytes()
+    assert len(data) == 65536 and len(set(data)) == 1
+    assert not [p for p in tmp_path.iterdir() if p.name != "shared.bin"]  # no temp file left
+
+
+EPISODE = """
+import sys, gymnasium as gym, ut3_gym
+class Cycle:
+    def __init__(self): self.t = 0
+    def act(self, obs, info):
+        self.t += 1
+        return [0, 3, 0, 6, 5][self.t % 5]
+env = gym.make("UT3Stream-Night-v0", split="test", backend="table")
+trace = ut3_gym.rollout(env, Cycle(), stream_seed=1).drop(columns="wall_ms")
+sys.stdout.write(trace.to_csv(index=False))
+"""
+
+
+def test_episodes_are_bit_identical_across_processes() -> None:
+    other = subprocess.run(
+        [sys.executable, "-c", EPISODE],
+        env=_env_with_pythonpath(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
+    here: dict[str, Any] = {}
+    exec(EPISODE.replace("sys.stdout.write(", "result = ("), here)
+    assert here["result"] == other and len(other.splitlines()) == 101

@@ -4,6 +4,23 @@ through the table backend (``ut3-gym train-scheduler``).
 Training streams are shorter than test streams (``length``, default 20 frames) so that their
 tables fit the compute budget; they are tabulated on demand into the cache
 (``$UT3_GYM_CACHE/tables``). Validation uses the tasks' val streams, never a test stream.
+
+Any SB3 model plays on the board through the built-in ``sb3`` policy
+(:class:`ut3_gym.policies.SB3`): ``algo`` names any SB3 algorithm (``a2c``, ``dqn``, ``ppo`` …;
+looked up in SB3, an unknown name lists the valid ones; a model with a continuous action space
+is refused, ut3-gym's actions are discrete). The zip is loaded without unpickling
+(:mod:`ut3_gym.sb3_load`); a model trained under ``VecNormalize`` needs
+``vecnormalize = "stats.pkl"`` (its ``VecNormalize.save`` file, resolved next to the entry like
+``path``) and is refused without it — detected by the ``_last_original_obs`` SB3 saves for a
+normalized env, or by a ``*vecnormalize*.pkl`` file next to the zip.
+
+How the ``sb3`` policy acts differs from ``model.predict(obs, deterministic=True)`` (what
+``ut3_gym.rollout(env, model)`` plays when given the SB3 model itself): under the source
+weights (observation ``adapted`` = 0) skip and reset are one outcome — both keep the source
+weights and predict the frame alike — so for a model with a categorical policy (PPO, A2C) the
+board adds their probabilities and takes the argmax over outcomes. ``predict`` takes the argmax
+over actions and can pick a TTT action whose probability is below skip + reset combined. Once
+adapted, and for value-based models (DQN), both are SB3's own deterministic action.
 """
 
 from __future__ import annotations
@@ -73,7 +90,7 @@ class SchedulerConfig:
     """Training run of the learned scheduler."""
 
     algo: str = "ppo"
-    """``ppo`` or ``dqn``."""
+    """``ppo`` or ``dqn`` (for training here; the ``sb3`` policy plays any SB3 algorithm)."""
     timesteps: int = 1_000_000
     seed: int = 0
     train_streams: int = 10

@@ -253,7 +253,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     profile = measure_profile(name=args.name, threads=args.threads, checkpoint=args.checkpoint)
     out = Path(args.out or f"{args.name}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(profile.to_json())
+    recorded = {**json.loads(profile.to_json()), "sha256": profile.digest()}  # checked on load
+    out.write_text(json.dumps(recorded, indent=2, sort_keys=True) + "\n")
     print(profile.to_json(), end="")
     print(f"wrote {out}; use it with gym.make(..., profile={str(out)!r})")
     return 0

@@ -101,7 +101,7 @@ def load_profile(profile: str | Path) -> DeviceProfile:
             raise ValueError(
                 f"profile {path}: {field_name} must be a finite cost > 0 ms, got {value!r}"
             )
-    profile = DeviceProfile(
+    loaded = DeviceProfile(
         name=str(d.get("name", path.stem)),
         ms_inference=float(d["ms_inference"]),
         ms_step={k: float(v) for k, v in d["ms_step"].items()},
@@ -110,12 +110,12 @@ def load_profile(profile: str | Path) -> DeviceProfile:
         device=str(d.get("device", "")),
     )
     recorded = d.get("sha256")
-    if recorded is not None and recorded != profile.digest():
+    if recorded is not None and recorded != loaded.digest():
         raise ValueError(
             f"profile {path} does not match its recorded sha256 ({str(recorded)[:12]}… ≠ "
-            f"{profile.digest()[:12]}…): edited or corrupted"
+            f"{loaded.digest()[:12]}…): edited or corrupted"
         )
-    return profile
+    return loaded
 
 
 def interleaved_ms(engines: dict[str, Any], stream: Any, t: int, repeats: int) -> dict[str, float]:

@@ -235,3 +235,35 @@ def test_crafted_statistics_file_runs_nothing(normalized: tuple, tmp_path: Path)
     with pytest.raises(UnsafeModelError, match=r"builtins\.exec"):
         make_policy("sb3", path=str(path), vecnormalize=str(bad))
     assert not marker.exists()
+
+
+def _global_ref(module: str, name: str) -> dict[str, str]:
+    """A serialized entry whose pickle references ``module``.``name`` (protocol 4)."""
+    blob = b"\x80\x04"
+    for part in (module, name):
+        blob += b"\x8c" + bytes([len(part)]) + part.encode()
+    blob += b"\x93."  # STACK_GLOBAL, STOP
+    return {":serialized:": base64.b64encode(blob).decode()}
+
+
+@pytest.mark.parametrize(
+    ("module", "name"),
+    [
+        ("stable_baselines3.common.torch_layers", "th.multiprocessing.Process"),
+        ("torch.nn.modules.module", "Module.register_forward_hook"),
+        ("torch.nn.modules.activation", "warnings"),
+        ("os", "system"),
+        ("stable_baselines3.common.torch_layers", "FlattenExtractor"),
+    ],
+)
+def test_class_references_are_allow_listed(module: str, name: str) -> None:
+    from ut3_gym.sb3_load import _class_refs
+
+    entry = _global_ref(module, name)
+    if name == "FlattenExtractor":
+        from stable_baselines3.common.torch_layers import FlattenExtractor
+
+        assert _class_refs(entry) is FlattenExtractor
+    else:
+        with pytest.raises(UnsafeModelError, match="references"):
+            _class_refs(entry)

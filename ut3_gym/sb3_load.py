@@ -178,14 +178,18 @@ class _ClassRefUnpickler(pickle.Unpickler):
     def find_class(self, module: str, name: str) -> Any:
         import torch
 
-        allowed = module.startswith(("torch.nn.modules.", "torch.optim.")) or module in (
-            "stable_baselines3.common.torch_layers",
-            "stable_baselines3.common.preprocessing",
+        # No dotted names (they walk attributes to anything a module imported); only classes
+        # defined in the named module, and only torch layers and optimizers.
+        allowed = "." not in name and (
+            module.startswith(("torch.nn.modules.", "torch.optim."))
+            or module == "stable_baselines3.common.torch_layers"
         )
         obj = super().find_class(module, name) if allowed else None
-        layer = isinstance(obj, type) and issubclass(obj, torch.nn.Module | torch.optim.Optimizer)
-        sb3_part = isinstance(obj, type) and module == "stable_baselines3.common.torch_layers"
-        if not (layer or sb3_part):
+        if not (
+            isinstance(obj, type)
+            and obj.__module__ == module
+            and issubclass(obj, torch.nn.Module | torch.optim.Optimizer)
+        ):
             raise UnsafeModelError(f"it references {module}.{name}")
         return obj
 
@@ -322,6 +326,21 @@ _RNG_MODULES = frozenset(
         "numpy.random._generator",
     }
 )
+_RNG_NAMES = frozenset(
+    {
+        "__generator_ctor",
+        "__bit_generator_ctor",
+        "__randomstate_ctor",
+        "__pyx_unpickle_SeedSequence",
+        "SeedSequence",
+        "Generator",
+        "PCG64",
+        "PCG64DXSM",
+        "MT19937",
+        "Philox",
+        "SFC64",
+    }
+)
 """Numpy's random generators (a pickled space's ``_np_random``): their constructors only."""
 
 
@@ -329,7 +348,8 @@ class _StatsUnpickler(pickle.Unpickler):
     """Unpickles only the classes a ``VecNormalize.save`` file holds."""
 
     def find_class(self, module: str, name: str) -> Any:
-        if (module, name) not in _ALLOWED_GLOBALS and module not in _RNG_MODULES:
+        rng = module in _RNG_MODULES and name in _RNG_NAMES
+        if (module, name) not in _ALLOWED_GLOBALS and not rng:
             raise UnsafeModelError(f"it references {module}.{name}, which is not allowed")
         return super().find_class(module, name)
 

@@ -21,7 +21,8 @@ from ut3_gym.tasks import POLICIES_DIR
 
 REFERENCES = ("never", "oracle")
 """Entries the normalized score needs (never = 0, oracle = 1); a board always has them."""
-ENTRY_KEYS = ("name", "policy", "params", "seeds", "headline", "description", "bound")
+ENTRY_KEYS = ("name", "policy", "params", "seeds", "headline", "description", "bound", "trusted")
+"""``trusted = true``: the entry's model files may be unpickled — code the board runs."""
 
 
 @dataclass(frozen=True)
@@ -74,17 +75,21 @@ def entry_policy(policy: str, params: dict[str, Any], folder: str | Path | None 
 
 
 def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
-    value = params.get("path")
-    if isinstance(value, str) and not Path(value).is_absolute() and (folder / value).is_file():
-        params["path"] = str((folder / value).resolve())
+    for name in ("path", "vecnormalize"):  # model files named relative to the entry
+        value = params.get(name)
+        if isinstance(value, str) and not Path(value).is_absolute() and (folder / value).is_file():
+            params[name] = str((folder / value).resolve())
     return params
 
 
 def load_entry(path: str | Path) -> Entry:
     """One entry file; raises ``ValueError`` naming the file and what is wrong."""
     path = Path(path)
-    with open(path, "rb") as f:
-        raw = tomllib.load(f)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as err:  # its message names the line and column
+        raise ValueError(f"{path}: not valid TOML: {err}") from err
     unknown = set(raw) - set(ENTRY_KEYS)
     if unknown:
         raise ValueError(f"{path}: unknown keys {sorted(unknown)}; valid: {sorted(ENTRY_KEYS)}")
@@ -96,6 +101,8 @@ def load_entry(path: str | Path) -> Entry:
     if path.parent.resolve() != POLICIES_DIR.resolve():
         # A file named by a relative ``path`` (a trained model) lives next to its entry.
         params = [_beside(dict(p), path.parent) for p in params]
+    if raw.get("trusted", False) is True:
+        params = [{**p, "trusted": True} for p in params]
     entry = Entry(
         name=str(raw["name"]),
         policy=str(raw["policy"]),
@@ -123,7 +130,9 @@ def load_entries(directory: str | Path | None = None) -> list[Entry]:
     file name."""
     d = Path(directory) if directory is not None else POLICIES_DIR
     if not d.is_dir():
-        raise ValueError(f"no entry folder {d}")
+        raise ValueError(f"policies folder {d} does not exist")
+    if not any(d.glob("*.toml")):
+        raise ValueError(f"policies folder {d} holds no entry *.toml files")
     entries = [load_entry(path) for path in sorted(d.glob("*.toml"))]
     names = [e.name for e in entries]
     if len(set(names)) != len(names):

@@ -4,8 +4,10 @@ Time runs on an integer grid so that the env and the oracle agree exactly (no fl
 deadline) and the oracle's time axis stays small: one tick is :data:`TICK_MS` of the *profile's*
 device, i.e. ``TICK_MS / speed`` ms of wall-clock on a device ``speed`` times faster. A pass and
 a TTT step each cost their profile time rounded to whole ticks (at least one): at the reference
-profile 10 ms and 30 ms instead of 9.535 and 29.518. Δ is rounded to the grid too. Frames arrive every Δ = 1000/fps ms (frame i at i·Δ); frame i's
-deadline is (i + 1)·Δ. The device runs one job at a time:
+profile 10 ms and 30 ms instead of 9.535 and 29.518. Δ is rounded to the grid too.
+
+Frames arrive every Δ = 1000/fps ms (frame i at i·Δ); frame i's deadline is (i + 1)·Δ. The
+device runs one job at a time:
 
 1. When it is free at time τ it takes the newest arrived frame it has not processed, f (frames
    that arrived while it was busy and are no longer newest are *dropped*); with none it idles

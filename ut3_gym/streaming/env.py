@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from ut3_gym.env import OBS_NAMES, SINCE_CAP, UT3StreamEnv
+from ut3_gym.env import OBS_NAMES, SINCE_CAP, UT3StreamEnv, _action_index
 from ut3_gym.metrics import STREAM_METRIC_NAMES
 from ut3_gym.streaming.clock import DEFAULT_FPS, LAG_MAX, Clock, plan_job
 
@@ -101,7 +101,8 @@ class UT3StreamRTEnv(UT3StreamEnv):
 
     def __init__(
         self,
-        *args: Any,
+        task: Any = "Night",
+        *,
         fps: float = DEFAULT_FPS,
         speed: float = 1.0,
         lam: float | None = None,
@@ -118,7 +119,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
             if v <= 0:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        super().__init__(*args, lam=0.0 if lam is None else lam, cost=cost, **kwargs)
+        super().__init__(task, lam=0.0 if lam is None else lam, cost=cost, **kwargs)
         self.fps = float(fps)
         self.speed = float(speed)
         self.metadata = {**self.metadata, "render_fps": self.fps}
@@ -161,7 +162,8 @@ class UT3StreamRTEnv(UT3StreamEnv):
             raise RuntimeError("call reset() before step()")
         if self._t >= self._T:
             raise RuntimeError("the episode has ended; call reset()")
-        a = self._check_action(action)
+        a = _action_index(action, self._n_actions)
+        self._apply_threads()
         backend, f, start, held = self._backend, self._f, self._start, self._label
         # The held weights' output of f first: a live backend keeps one adapted state only.
         held_errs = backend.lagged(held, f)  # [LAG_MAX + 1, 2]
@@ -225,7 +227,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
             return obs, reward, True, False, info
         f2, start2 = job.next
         info["dropped"] = f2 - f - 1
-        self._f, self._start, self._t = f2, start2, f2
+        self._f, self._start, self._t = f2, start2, f + 1  # render() shows frame f
         self._since = f2 - self._keyframe if self._keyframe is not None else SINCE_CAP
         lag = self._lag(f2, start2)
         obs = self._rt_obs(self._observe(new, f2), lag, f2 - f - 1)
@@ -236,14 +238,3 @@ class UT3StreamRTEnv(UT3StreamEnv):
         from ut3_gym.streaming.oracle import solve_streaming
 
         return solve_streaming(self.table(), self.clock, self.lam).actions
-
-    def _check_action(self, action: Any) -> int:
-        """The action as an int in range, or a ValueError naming it and the valid range."""
-        valid = isinstance(action, int | np.integer) and not isinstance(action, bool | np.bool_)
-        if not valid and isinstance(action, np.ndarray) and action.shape == ():
-            valid, action = action.dtype.kind in "iu", action.item()
-        if not valid or not 0 <= int(action) < self._n_actions:
-            raise ValueError(
-                f"action must be an integer in [0, {self._n_actions - 1}], got {action!r}"
-            )
-        return int(action)

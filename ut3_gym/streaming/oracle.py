@@ -66,7 +66,7 @@ def solve_streaming(table: Table, clock: Clock, lam: float = 0.0) -> StreamingOr
     frontier = {(0, 0)}
     by_frame: dict[int, set[int]] = {}
     while frontier:
-        nxt_frontier = set()
+        nxt_frontier: set[tuple[int, int]] = set()
         for f, s in frontier:
             if (f, s) in jobs:
                 continue

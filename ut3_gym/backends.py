@@ -15,7 +15,13 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from ut3_gym.metrics import STREAM_METRIC_NAMES, batch_errors, lagged_errors
+from ut3_gym.metrics import (
+    STREAM_METRIC_NAMES,
+    LagTargets,
+    batch_errors,
+    lag_targets,
+    lagged_errors,
+)
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.streaming.clock import LAG_MAX
 from ut3_gym.ttt import StateDict, TTTConfig, TTTEngine, frame_from_stream
@@ -74,6 +80,7 @@ class LiveBackend:
 
     def begin(self, stream: Stream) -> None:
         self._stream = stream
+        self._targets: LagTargets | None = None
         self._states = {None: self.engine.source_state}
         self._loaded = "unloaded"  # type: ignore[assignment]
         self._cache.clear()
@@ -130,7 +137,9 @@ class LiveBackend:
         depth, _ = self.maps(label, t)
         out = np.empty((LAG_MAX + 1, len(STREAM_METRIC_NAMES)))
         out[0] = self.outcome(label, t).metrics[[0, 4]]
-        out[1:] = lagged_errors(s.depth, s.valid, depth[None], t, LAG_MAX)[0]
+        if self._targets is None:
+            self._targets = lag_targets(s.depth, s.valid)
+        out[1:] = lagged_errors(self._targets, depth[None], t, LAG_MAX)[0]
         return out
 
     def maps(self, label: Label, t: int) -> tuple[np.ndarray, np.ndarray]:

@@ -152,35 +152,75 @@ def batch_errors(
 
 STREAM_METRIC_NAMES = ("abs_rel", "a1")
 """Metrics a table holds for an output scored on later frames (the streaming protocol)."""
-_STREAM_COLS = [METRIC_NAMES.index(m) for m in STREAM_METRIC_NAMES]
+
+
+class LagTargets(NamedTuple):
+    """A stream's ground truth prepared once for :func:`lagged_errors` ([T, H, W] each)."""
+
+    inv_gt: np.ndarray
+    """float32 1/gt on evaluated pixels, 0 elsewhere."""
+    gt: np.ndarray
+    """float32 gt on evaluated pixels, 0 elsewhere."""
+    lo: np.ndarray
+    """float32 gt/1.25 on evaluated pixels, +inf elsewhere (a1's lower bound)."""
+    hi: np.ndarray
+    """float32 1.25·gt on evaluated pixels, −inf elsewhere (a1's upper bound)."""
+    n: np.ndarray
+    """[T] evaluated pixels per frame."""
+
+
+def lag_targets(
+    gt: np.ndarray, valid: np.ndarray, min_depth: float = 1e-3, max_depth: float = 80.0
+) -> LagTargets:
+    """Prepare ``gt`` [T, H, W] [m] and ``valid`` [T, H, W] for :func:`lagged_errors` (the
+    evaluation mask of :func:`batch_errors`)."""
+    gt64 = np.asarray(gt, dtype=np.float64)
+    mask = _eval_mask(gt64, np.asarray(valid), min_depth, max_depth)
+    g = np.where(mask, gt64, 0.0).astype(np.float32)
+    with np.errstate(divide="ignore"):
+        inv = np.where(mask, 1.0 / np.where(mask, gt64, 1.0), 0.0).astype(np.float32)
+    lo = np.where(mask, gt64 / 1.25, np.inf).astype(np.float32)
+    hi = np.where(mask, gt64 * 1.25, -np.inf).astype(np.float32)
+    return LagTargets(inv, g, lo, hi, mask.sum(axis=(1, 2)).astype(np.float64))
 
 
 def lagged_errors(
-    gt: np.ndarray, valid: np.ndarray, pred: np.ndarray, first: int, lag_max: int
+    targets: LagTargets,
+    pred: np.ndarray,
+    first: int,
+    lag_max: int,
+    min_depth: float = 1e-3,
+    max_depth: float = 80.0,
 ) -> np.ndarray:
-    """Errors of predictions against the ground truth of *later* frames.
+    """Errors of predictions against the ground truth of *later* frames (the streaming
+    protocol scores a depth map on the frames that arrive before the next one is out).
 
     Args:
-        gt: [T, H, W] ground-truth depth [m] of the whole stream.
-        valid: [T, H, W] bool mask of pixels with ground truth.
+        targets: the stream's ground truth (:func:`lag_targets`).
         pred: [N, H, W] predicted depth [m] of frames ``first … first + N − 1``.
         first: the frame of ``pred[0]``.
         lag_max: [frames] how many later frames each prediction is scored on.
 
     Returns:
         [N, lag_max, 2] float64: abs_rel and a1 (:data:`STREAM_METRIC_NAMES`) of ``pred[r]``
-        against frame ``first + r + l`` at ``[r, l − 1]``, l = 1 … lag_max; NaN past the
-        stream's end or where the frame has no evaluated pixel.
+        against frame ``first + r + l`` at ``[r, l − 1]``, l = 1 … lag_max, on that frame's
+        evaluated pixels (as :func:`batch_errors`: predictions clipped to the depth range); NaN
+        past the stream's end or where the frame has no evaluated pixel.
     """
-    T, n = len(gt), len(pred)
+    T, n = len(targets.n), len(pred)
+    p = np.clip(np.asarray(pred, dtype=np.float32), min_depth, max_depth)
     out = np.full((n, lag_max, len(STREAM_METRIC_NAMES)), np.nan)
     for lag in range(1, lag_max + 1):
         m = min(n, T - first - lag)
         if m <= 0:
             break
-        a = first + lag
-        errs = batch_errors(gt[a : a + m], pred[:m], valid[a : a + m])
-        out[:m, lag - 1] = errs[:, _STREAM_COLS]
+        sl = slice(first + lag, first + lag + m)
+        q = p[:m]
+        abs_sum = (np.abs(targets.gt[sl] - q) * targets.inv_gt[sl]).sum(axis=(1, 2), dtype=float)
+        a1_sum = ((q > targets.lo[sl]) & (q < targets.hi[sl])).sum(axis=(1, 2))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[:m, lag - 1, 0] = abs_sum / targets.n[sl]
+            out[:m, lag - 1, 1] = a1_sum / targets.n[sl]
     return out
 
 

@@ -37,7 +37,7 @@ from tqdm import tqdm
 from ut3_gym import __version__
 from ut3_gym.backends import Label, LiveBackend, Outcome
 from ut3_gym.io import atomic_write, die_with_parent, ray_module, sha256_file
-from ut3_gym.metrics import STREAM_METRIC_NAMES, batch_errors, lagged_errors
+from ut3_gym.metrics import STREAM_METRIC_NAMES, batch_errors, lag_targets, lagged_errors
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
 from ut3_gym.model.inference import frame_masks, infer, to_tensor
 from ut3_gym.streaming.clock import LAG_MAX
@@ -307,6 +307,8 @@ def compute_table(
     cells = np.zeros((n_rows(T, nk), N_COLS), np.float32)
     adapt_ms = np.zeros((T, nk), np.float32)
 
+    targets = lag_targets(stream.depth, stream.valid)
+
     def evaluate(t0: int) -> np.ndarray:
         out = []
         for a in range(t0, T, batch):
@@ -314,7 +316,7 @@ def compute_table(
             inf = infer(engine.model, x_all[a:b], masks_all[a:b])
             pred = inf.depth.numpy()
             err = batch_errors(stream.depth[a:b], pred, stream.valid[a:b])
-            lag = lagged_errors(stream.depth, stream.valid, pred, a, LAG_MAX)  # [n, L, 2]
+            lag = lagged_errors(targets, pred, a, LAG_MAX)  # [n, L, 2]
             lag_cols = lag.transpose(0, 2, 1).reshape(len(pred), -1)  # abs_rel lags, a1 lags
             out.append(np.concatenate([err, inf.stats.double().numpy(), lag_cols], axis=1))
         return np.concatenate(out)

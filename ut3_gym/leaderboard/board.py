@@ -13,18 +13,28 @@ from pathlib import Path
 
 import pandas as pd
 
-from ut3_gym.leaderboard.entries import load_entries, with_references
+from ut3_gym.leaderboard.entries import Entry, load_entries, with_references
 from ut3_gym.leaderboard.evaluation import SHIPPED_TRACES, evaluate, prune_traces
 from ut3_gym.leaderboard.plots import plot_pareto, plot_timeline
 from ut3_gym.leaderboard.report import write_board
 from ut3_gym.leaderboard.statistics import aggregate
+from ut3_gym.leaderboard.streaming import (
+    SPEEDS,
+    plot_streaming_timeline,
+    rank_table,
+    streaming_markdown,
+    streaming_table,
+)
 
 BOARD_DIR = SHIPPED_TRACES.parent
 """The shipped board of a repository checkout (``leaderboard/``; what ``leaderboard/run.py``
 writes). An installed wheel has none."""
 TRACE_CACHE = SHIPPED_TRACES
 """The shipped trace cache (``leaderboard/traces``)."""
-OUTPUTS = ("LEADERBOARD.md", "results.csv", "episodes.csv", "pareto.png", "timeline.png")
+OUTPUTS = (
+    "LEADERBOARD.md", "results.csv", "episodes.csv", "pareto.png", "timeline.png",
+    "streaming.csv", "streaming_episodes.csv", "ranks.csv", "streaming_timeline.png",
+)  # fmt: skip
 """The files a board writes into its folder."""
 
 
@@ -37,6 +47,7 @@ def run_leaderboard(
     progress: bool = True,
     timeline: tuple[str, int] = ("Night", 1),
     cache_dir: str | Path | None = None,
+    speeds: tuple[float, ...] = SPEEDS,
 ) -> pd.DataFrame:
     """Evaluate every entry of ``policies_dir`` (default: the shipped ``policies/``) and write
     :data:`OUTPUTS` into ``out_dir`` (default: the current directory). The reference entries
@@ -45,7 +56,8 @@ def run_leaderboard(
     Live traces are cached in ``cache_dir`` (default: ``out_dir/traces``) and only there; the
     shipped cache is read where it exists. A full board (default entries, every task) prunes
     the traces its cache no longer uses (:func:`~ut3_gym.leaderboard.evaluation.prune_traces`).
-    Returns the aggregated table (what ``results.csv`` holds)."""
+    The streaming board (:mod:`~ut3_gym.leaderboard.streaming`) runs at ``speeds`` (none: no
+    streaming board). Returns the aggregated table (what ``results.csv`` holds)."""
     start = time.time() - 1.0  # file-system timestamps may be coarser than time.time()
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     cache = Path(cache_dir) if cache_dir is not None else out / "traces"
@@ -56,21 +68,37 @@ def run_leaderboard(
         entries, task_names, engine, workers, progress, cache_dir=cache, read_only=read_only
     )
     table = aggregate(episodes)
-    table.insert(
-        2,
-        "params",
-        [
-            json.dumps(next(e for e in entries if e.name == n).settings[s])
-            for n, s in zip(table["entry"], table["setting"], strict=True)
-        ],
-    )
+    _insert_params(table, entries)
     table.to_csv(out / "results.csv", index=False, float_format="%.6g")
     episodes.to_csv(out / "episodes.csv", index=False, float_format="%.6g")
     plot_pareto(entries, table, out / "pareto.png")
     task, seed = timeline
     if task in set(episodes["task"]):
         plot_timeline(traces, entries, task, seed, out / "timeline.png")
-    write_board(entries, table, out)
+    streaming = ""
+    if speeds:
+        st, st_episodes = streaming_table(entries, task_names, engine, workers, progress, speeds)
+        _insert_params(st, entries, at=3)
+        st.to_csv(out / "streaming.csv", index=False, float_format="%.6g")
+        st_episodes.to_csv(out / "streaming_episodes.csv", index=False, float_format="%.6g")
+        ranks, taus = rank_table(entries, table, st)
+        ranks.to_csv(out / "ranks.csv", float_format="%.6g", index_label="entry")
+        streaming = streaming_markdown(entries, st, ranks, taus)
+        if task in set(st_episodes["task"]):
+            plot_streaming_timeline(entries, task, seed, speeds[0], out / "streaming_timeline.png")
+    write_board(entries, table, out, streaming)
     if policies_dir is None and task_names is None and cache.is_dir():
         prune_traces(cache, before=start)
     return table
+
+
+def _insert_params(table: pd.DataFrame, entries: list[Entry], at: int = 2) -> None:
+    """Insert each row's setting as JSON (column ``params``) at column ``at``."""
+    table.insert(
+        at,
+        "params",
+        [
+            json.dumps(next(e for e in entries if e.name == n).settings[s])
+            for n, s in zip(table["entry"], table["setting"], strict=True)
+        ],
+    )

@@ -25,8 +25,8 @@ from tqdm import tqdm
 
 from ut3_gym.io import atomic_write, ray_module, sha256_file
 from ut3_gym.leaderboard.entries import Entry, check_references, entry_policy, importable_from
-from ut3_gym.leaderboard.statistics import normalized_scores, summarize
-from ut3_gym.registration import env_id
+from ut3_gym.leaderboard.statistics import normalized_scores, summarize, summarize_streaming
+from ut3_gym.registration import env_id, rt_env_id
 from ut3_gym.rollout import rollout
 from ut3_gym.tasks import get_task, tasks
 
@@ -51,10 +51,24 @@ class Job:
     seed: int = 0
     folder: str = ""
     """The entry file's folder: a ``module:Class`` policy is imported from there."""
+    protocol: str = "lambda"
+    """``lambda`` (``UT3Stream``) or ``streaming`` (``UT3StreamRT``, from tables only)."""
+    speed: float = 1.0
+    """The streaming device's speed-up over the profile (streaming only)."""
 
 
-def _env_for(policy: Any, task: str) -> gym.Env:
+PROTOCOLS = ("lambda", "streaming")
+
+
+def streamable(policy: Any) -> bool:
+    """Whether a policy can play the streaming board (tables only: not warm init)."""
+    return (getattr(policy, "env_kwargs", {}) or {}).get("ttt_init", "scratch") != "warm"
+
+
+def _env_for(policy: Any, task: str, protocol: str = "lambda", speed: float = 1.0) -> gym.Env:
     kwargs = dict(getattr(policy, "env_kwargs", {}) or {})
+    if protocol == "streaming":
+        return gym.make(rt_env_id(task), split="test", backend="table", speed=speed, **kwargs)
     return gym.make(env_id(task), split="test", **kwargs)
 
 
@@ -148,7 +162,11 @@ def run_job(
     ``read_only`` cache such as the repository's shipped one) when it was already evaluated;
     otherwise it runs and its trace is written to ``cache_dir`` only (nowhere without one)."""
     policy = entry_policy(job.policy, job.params, job.folder)
-    env = _env_for(policy, job.task)
+    env = _env_for(policy, job.task, job.protocol, job.speed)
+    if job.protocol == "streaming":  # from tables only: nothing to cache
+        trace = rollout(env, policy, job.stream_seed, seed=job.seed)
+        env.close()
+        return trace
     from ut3_gym.tables import find_table
 
     u: Any = env.unwrapped
@@ -173,12 +191,18 @@ def run_job(
     return trace
 
 
-def jobs_for(entries: list[Entry], task_names: list[str]) -> list[Job]:
-    """Every episode of ``entries`` on the test streams of ``task_names``."""
+def jobs_for(
+    entries: list[Entry], task_names: list[str], protocol: str = "lambda", speed: float = 1.0
+) -> list[Job]:
+    """Every episode of ``entries`` on the test streams of ``task_names`` (on the streaming
+    board: the settings that can play from tables, see :func:`streamable`)."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {protocol!r}; valid: {PROTOCOLS}")
     return [
-        Job(e.name, e.policy, i, e.settings[i], t, s, seed, e.folder)
+        Job(e.name, e.policy, i, e.settings[i], t, s, seed, e.folder, protocol, speed)
         for e in entries
         for i in range(len(e.settings))
+        if protocol == "lambda" or streamable(entry_policy(e.policy, e.settings[i], e.folder))
         for t in task_names
         for s in get_task(t).seeds.test
         for seed in e.seeds
@@ -193,22 +217,26 @@ def evaluate(
     progress: bool = True,
     cache_dir: str | Path | None = None,
     read_only: tuple[str | Path, ...] | None = None,
+    protocol: str = "lambda",
+    speed: float = 1.0,
 ) -> tuple[pd.DataFrame, dict[TraceKey, pd.DataFrame]]:
     """Run every job; returns per-episode rows (with the normalized ``score``) and the traces by
     (entry, setting, task, stream, seed). Live traces are written to ``cache_dir`` only (no cache:
     none are written); ``read_only`` caches are read (default: :data:`SHIPPED_TRACES` where it
-    exists). Raises ``ValueError`` before any episode runs when a
-    reference entry (never, oracle) or the engine is missing."""
+    exists). ``protocol="streaming"`` plays ``UT3StreamRT`` at ``speed`` from the tables.
+    Raises ``ValueError`` before any episode runs when a reference entry (never, oracle) or the
+    engine is missing."""
     check_references(entries)
     if engine not in ("local", "ray"):
         raise ValueError(f"unknown engine {engine!r}; valid: 'local', 'ray'")
     task_names = task_names or list(tasks())
-    jobs = jobs_for(entries, task_names)
+    jobs = jobs_for(entries, task_names, protocol, speed)
     cache = str(cache_dir) if cache_dir is not None else None
     if read_only is None:
         read_only = (str(SHIPPED_TRACES),) if SHIPPED_TRACES.is_dir() else ()
     traces: dict[TraceKey, pd.DataFrame] = {}
-    bar = tqdm(total=len(jobs), desc="leaderboard", unit="episode", disable=not progress)
+    desc = "leaderboard" if protocol == "lambda" else f"streaming ×{speed:g}"
+    bar = tqdm(total=len(jobs), desc=desc, unit="episode", disable=not progress)
     if engine == "ray":
         ray = ray_module()
         remote = ray.remote(run_job)
@@ -234,6 +262,7 @@ def evaluate(
             bar.update()
     bar.close()
     rows = []
+    summary = summarize if protocol == "lambda" else summarize_streaming
     for (name, i, task, stream, seed), tr in traces.items():
         rows.append(
             {
@@ -242,7 +271,7 @@ def evaluate(
                 "task": task,
                 "stream_seed": stream,
                 "seed": seed,
-                **summarize(tr),
+                **summary(tr),
             }
         )
     episodes = normalized_scores(pd.DataFrame(rows))

@@ -9,11 +9,12 @@ import pandas as pd
 from ut3_gym.leaderboard.entries import Entry
 
 
-def _fmt(row: pd.Series, col: str, digits: int = 3) -> str:
+def fmt_ci(row: pd.Series, col: str, digits: int = 3) -> str:
+    """``row[col]`` with its CI as ``m [lo, hi]``."""
     return f"{row[col]:.{digits}f} [{row[col + '_lo']:.{digits}f}, {row[col + '_hi']:.{digits}f}]"
 
 
-def board_markdown(entries: list[Entry], table: pd.DataFrame) -> str:
+def board_markdown(entries: list[Entry], table: pd.DataFrame, streaming: str = "") -> str:
     """The board as Markdown (a function of the entries and the aggregated table only, so a
     rerun on unchanged inputs writes the same bytes)."""
     by_name = {e.name: e for e in entries}
@@ -52,19 +53,23 @@ def board_markdown(entries: list[Entry], table: pd.DataFrame) -> str:
             e = by_name[r["entry"]]
             rank_s = "bound" if e.bound else str(rank := rank + 1)
             lines.append(
-                f"| {rank_s} | {e.name} | {e.label(int(r['setting']))} | {_fmt(r, 'score')} | "
-                f"{_fmt(r, 'abs_rel')} | {_fmt(r, 'rmse', 2)} | {_fmt(r, 'a1')} | "
-                f"{_fmt(r, 'ms_per_frame', 0)} | {_fmt(r, 'ttt_fraction', 2)} | "
-                f"{_fmt(r, 'return', 2)} |"
+                f"| {rank_s} | {e.name} | {e.label(int(r['setting']))} | {fmt_ci(r, 'score')} | "
+                f"{fmt_ci(r, 'abs_rel')} | {fmt_ci(r, 'rmse', 2)} | {fmt_ci(r, 'a1')} | "
+                f"{fmt_ci(r, 'ms_per_frame', 0)} | {fmt_ci(r, 'ttt_fraction', 2)} | "
+                f"{fmt_ci(r, 'return', 2)} |"
             )
         lines.append("")
     lines += ["## Entries", ""]
     lines += [f"- **{e.name}** (`{e.policy}`): {e.description}" for e in entries]
-    return "\n".join(lines) + "\n"
+    text = "\n".join(lines) + "\n"
+    return text + ("\n" + streaming if streaming else "")
 
 
-def write_board(entries: list[Entry], table: pd.DataFrame, out_dir: Path) -> Path:
-    """Write ``out_dir/LEADERBOARD.md`` (see :func:`board_markdown`); returns its path."""
+def write_board(
+    entries: list[Entry], table: pd.DataFrame, out_dir: Path, streaming: str = ""
+) -> Path:
+    """Write ``out_dir/LEADERBOARD.md`` (see :func:`board_markdown`; ``streaming``: the
+    streaming board's section); returns its path."""
     path = Path(out_dir) / "LEADERBOARD.md"
-    path.write_text(board_markdown(entries, table))
+    path.write_text(board_markdown(entries, table, streaming))
     return path

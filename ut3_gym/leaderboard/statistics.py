@@ -18,6 +18,10 @@ N_BOOT = 2000
 """Bootstrap resamples per confidence interval."""
 SUMMARY = ("abs_rel", "rmse", "a1", "ms_per_frame", "ttt_fraction", "return", "score")
 """The per-episode columns aggregated into ``results.csv``."""
+STREAMING_SUMMARY = (
+    "abs_rel", "a1", "lag", "dropped_fraction", "ttt_fraction", "ms_per_frame", "return", "score",
+)  # fmt: skip
+"""The per-episode columns of the streaming board (``streaming.csv``)."""
 
 
 def summarize(trace: pd.DataFrame) -> dict[str, float]:
@@ -30,6 +34,35 @@ def summarize(trace: pd.DataFrame) -> dict[str, float]:
         "ttt_fraction": float((trace["k"] > 0).mean()),
         "return": float(trace["reward"].sum()),
     }
+
+
+def summarize_streaming(trace: pd.DataFrame) -> dict[str, float]:
+    """One streaming episode (a trace of decisions): abs_rel and a1 over every frame as scored
+    at its deadline, the mean lag [frames], the fraction of frames never processed, the fraction
+    of processed frames adapted on, device time [ms per frame] and the return."""
+    n = float(trace["n_scored"].sum())  # every frame of the stream, once
+    return {
+        "abs_rel": float(trace["abs_rel_sum"].sum()) / n,
+        "a1": float(trace["a1_sum"].sum()) / n,
+        "lag": float(trace["lag_sum"].sum()) / n,
+        "dropped_fraction": float(trace["dropped"].sum()) / n,
+        "ttt_fraction": float((trace["k"] > 0).mean()),
+        "ms_per_frame": float(trace["cost_ms"].sum()) / n,
+        "return": float(trace["reward"].sum()),
+    }
+
+
+def kendall_tau(a: list[float], b: list[float]) -> float:
+    """Kendall's τ-b between two rankings (or scores) of the same items; NaN under two items."""
+    x, y = np.asarray(a, float), np.asarray(b, float)
+    if len(x) < 2:
+        return float("nan")
+    i, j = np.triu_indices(len(x), 1)
+    dx, dy = np.sign(x[i] - x[j]), np.sign(y[i] - y[j])
+    n0 = len(i)
+    tx, ty = np.sum(dx == 0), np.sum(dy == 0)
+    denom = np.sqrt((n0 - tx) * (n0 - ty))
+    return float(np.sum(dx * dy) / denom) if denom else float("nan")
 
 
 def normalized_scores(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -67,7 +100,9 @@ def stratified_bootstrap_ci(
     return point, float(lo), float(hi)
 
 
-def aggregate(episodes: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
+def aggregate(
+    episodes: pd.DataFrame, seed: int = 0, columns: tuple[str, ...] = SUMMARY
+) -> pd.DataFrame:
     """Per (entry, setting) and task, and ``overall``: means with 95 % bootstrap CIs.
 
     ``overall`` pools the *shifted* tasks (stratified by task). ``Clear`` is the control: its
@@ -81,7 +116,7 @@ def aggregate(episodes: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
         for task, gt in [*g.groupby("task", sort=False), ("overall", pooled)]:
             row: dict[str, Any] = {"entry": name, "setting": i, "task": task, "episodes": len(gt)}
             strata = gt["task"].to_numpy()
-            for col in SUMMARY:
+            for col in columns:
                 point, lo, hi = stratified_bootstrap_ci(gt[col].to_numpy(float), strata, seed=seed)
                 row[col], row[f"{col}_lo"], row[f"{col}_hi"] = point, lo, hi
             rows.append(row)

@@ -63,7 +63,8 @@ class UT3StreamRTEnv(UT3StreamEnv):
     decision's first output and the next decision's first output (or the stream's end): exactly
     the frames scored with this job's outputs. ``lam`` [1/ms] is an optional price of device
     time, 0 by default (no λ). ``info`` holds ``scored`` (those frames), ``lags`` (i − f for
-    each), ``dropped`` (frames skipped over before the next decision), ``cost_ms`` (the job's
+    each), ``scored_abs_rel`` (each one's abs_rel; NaN without ground truth), ``dropped``
+    (frames skipped over before the next decision), ``cost_ms`` (the job's
     device time), ``abs_rel`` / ``a1`` (means over the scored frames, NaN if none) and the sums
     ``abs_rel_sum``, ``a1_sum``, ``lag_sum``, ``n_scored`` for exact episode means.
 
@@ -180,6 +181,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
         job = plan_job(self.clock, f, start, a)
         scored: list[int] = []
         lags: list[int] = []
+        errors: list[float] = []
         sums = np.zeros(len(STREAM_METRIC_NAMES))
         for seg, label in ((job.before, held), (job.after, new)):
             if seg.last < seg.first:
@@ -188,6 +190,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
             for i in range(seg.first, seg.last + 1):
                 scored.append(i)
                 lags.append(i - f)
+                errors.append(float(errs[i - f, 0]))
                 sums += np.nan_to_num(errs[i - f], nan=0.0)
         backend.take_wall_ms()
         cost_ms = (job.end - start) * self.clock.tick_ms
@@ -206,6 +209,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
             "keyframe": k > 0,
             "scored": scored,
             "lags": lags,
+            "scored_abs_rel": errors,
             "n_scored": n,
             "abs_rel_sum": float(sums[0]),
             "a1_sum": float(sums[1]),

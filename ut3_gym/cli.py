@@ -313,12 +313,12 @@ def scheduler_config(args: argparse.Namespace) -> Any:
 
     replace = dataclasses.replace
 
-    cfg = replace(SchedulerConfig(), algo=args.algo)
+    cfg = replace(SchedulerConfig(), algo=args.algo, protocol=args.protocol)
     if args.timesteps is not None:
         cfg = replace(cfg, timesteps=args.timesteps)
     if args.seed is not None:
         cfg = replace(cfg, seed=args.seed)
-    keys = {f.name for f in dataclasses.fields(SchedulerConfig)} - {"algo"}
+    keys = {f.name for f in dataclasses.fields(SchedulerConfig)} - {"algo", "protocol"}
     for item in args.set or []:
         key, sep, value = item.partition("=")
         if not sep or key not in keys:
@@ -453,9 +453,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train-scheduler", help="train the learned SB3 scheduler")
     p.add_argument("--algo", choices=["ppo", "dqn"], default="ppo")
+    p.add_argument(
+        "--protocol",
+        choices=["lambda", "streaming"],
+        default="lambda",
+        help="lambda: UT3Stream (−abs_rel − λ·ms); streaming: UT3StreamRT (stale depth, no λ)",
+    )
     p.add_argument("--timesteps", type=_positive, default=None)
     p.add_argument("--seed", type=_seed, default=None)
-    p.add_argument("--out", default=None, help="default: policies/sb3_<algo>.zip")
+    p.add_argument("--out", default=None, help="default: policies/sb3_<algo>.zip (…_streaming.zip)")
     p.add_argument(
         "--set",
         action="append",

@@ -296,6 +296,10 @@ class SB3(BasePolicy):
         self._reset = _reset_action(env)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        # A streaming observation extends the λ env's fields: a model trained on the λ env reads
+        # the prefix it knows.
+        n = self._model.observation_space.shape[0]
+        obs = obs[:n] if obs.shape[0] > n else obs
         x = obs if self._normalize is None else self._normalize(obs)
         if not self._categorical or obs[_ADAPTED] > 0.5 or self._reset is None:
             action, _ = self._model.predict(x, deterministic=True)

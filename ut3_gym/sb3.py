@@ -34,12 +34,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ut3_gym import oracle
 from ut3_gym.env import UT3StreamEnv
 from ut3_gym.io import sha256_file
 from ut3_gym.policies import make_policy
 from ut3_gym.rollout import rollout
-from ut3_gym.tables import TableBackend, tabulate
+from ut3_gym.tables import tabulate
 from ut3_gym.tasks import POLICIES_DIR, get_task, tasks
 from ut3_gym.world.stream import cache_dir
 
@@ -59,11 +58,11 @@ class TaskMixEnv(gym.Env):
         length: int,
         tables_dir: str | None,
         backend: str = "table",
+        protocol: str = "lambda",
     ) -> None:
+        cls = env_class(protocol)
         self.envs = {
-            t: UT3StreamEnv(
-                task=t, split="train", length=length, backend=backend, tables=tables_dir
-            )
+            t: cls(task=t, split="train", length=length, backend=backend, tables=tables_dir)
             for t in seeds
         }
         self.seeds = seeds
@@ -91,6 +90,8 @@ class SchedulerConfig:
 
     algo: str = "ppo"
     """``ppo`` or ``dqn`` (for training here; the ``sb3`` policy plays any SB3 algorithm)."""
+    protocol: str = "lambda"
+    """``lambda`` (``UT3Stream``, reward −abs_rel − λ·ms) or ``streaming`` (``UT3StreamRT``)."""
     timesteps: int = 1_000_000
     seed: int = 0
     train_streams: int = 10
@@ -121,29 +122,41 @@ def rebuild_command(cfg: SchedulerConfig) -> str:
     for key, value in asdict(cfg).items():
         if key == "algo" or value == getattr(default, key):
             continue
-        cmd += f" --{key} {value}" if key in ("timesteps", "seed") else f" --set {key}={value}"
+        flag = key in ("timesteps", "seed", "protocol")
+        cmd += f" --{key} {value}" if flag else f" --set {key}={value}"
     return cmd
+
+
+def env_class(protocol: str) -> type[UT3StreamEnv]:
+    """The env class of a protocol (``lambda`` or ``streaming``)."""
+    from ut3_gym.streaming.env import UT3StreamRTEnv
+
+    classes: dict[str, type[UT3StreamEnv]] = {"lambda": UT3StreamEnv, "streaming": UT3StreamRTEnv}
+    if protocol not in classes:
+        raise ValueError(f"unknown protocol {protocol!r}; valid: {sorted(classes)}")
+    return classes[protocol]
 
 
 def _score(env: UT3StreamEnv, policy: Any, stream: int) -> tuple[float, float, float]:
     """(return, never's return, oracle's return) on one stream."""
     ret = float(rollout(env, policy, stream)["reward"].sum())
     never = float(rollout(env, make_policy("never"), stream)["reward"].sum())
-    env.reset(options={"stream_seed": stream})
-    assert isinstance(env._backend, TableBackend)
-    best = oracle.solve(env._backend.table, env.lam, env.profile, env.objective).ret
+    best = float(rollout(env, make_policy("oracle"), stream)["reward"].sum())
     return ret, never, best
 
 
 def validate(
-    policy: Any, seeds: dict[str, list[int]], length: int, tables_dir: str
+    policy: Any,
+    seeds: dict[str, list[int]],
+    length: int,
+    tables_dir: str,
+    protocol: str = "lambda",
 ) -> dict[str, float]:
     """Mean normalized score of ``policy`` per task on the given val streams."""
     out = {}
+    cls = env_class(protocol)
     for task, ss in seeds.items():
-        env = UT3StreamEnv(
-            task=task, split="val", length=length, backend="table", tables=tables_dir
-        )
+        env = cls(task=task, split="val", length=length, backend="table", tables=tables_dir)
         scores = []
         for s in ss:
             r, n, b = _score(env, policy, s)
@@ -164,7 +177,9 @@ def train_scheduler(
     from stable_baselines3.common.env_util import make_vec_env
 
     t0 = time.perf_counter()
-    out = Path(out) if out is not None else POLICIES_DIR / f"sb3_{cfg.algo}.zip"
+    env_class(cfg.protocol)  # refuse an unknown protocol before any work
+    suffix = "" if cfg.protocol == "lambda" else f"_{cfg.protocol}"
+    out = Path(out) if out is not None else POLICIES_DIR / f"sb3_{cfg.algo}{suffix}.zip"
     tables_dir = str(cache_dir() / "tables")
     # Synthetic tasks only: a recorded (folder) task has no train split to learn from.
     names = [t for t, spec in tasks().items() if spec.kind == "synthetic"]
@@ -174,7 +189,9 @@ def train_scheduler(
         tabulate(t, train[t] + val[t], length=cfg.length, out_dir=tables_dir, progress=progress)
     torch.manual_seed(cfg.seed)
     venv = make_vec_env(
-        lambda: TaskMixEnv(train, cfg.length, tables_dir), n_envs=cfg.n_envs, seed=cfg.seed
+        lambda: TaskMixEnv(train, cfg.length, tables_dir, protocol=cfg.protocol),
+        n_envs=cfg.n_envs,
+        seed=cfg.seed,
     )
     common: dict[str, Any] = {
         "gamma": cfg.gamma,
@@ -204,12 +221,15 @@ def train_scheduler(
     out.parent.mkdir(parents=True, exist_ok=True)
     model.save(str(out))
     learned = make_policy("sb3", path=str(out), algo=cfg.algo)
+    proto = cfg.protocol
     scores = {
-        "learned": validate(learned, val, cfg.length, tables_dir),
+        "learned": validate(learned, val, cfg.length, tables_dir, proto),
         "ut3-quantile q=0.9": validate(
-            make_policy("quantile", q=0.9, k=16), val, cfg.length, tables_dir
+            make_policy("quantile", q=0.9, k=16), val, cfg.length, tables_dir, proto
         ),
-        "uniform n=5": validate(make_policy("uniform", n=5, k=16), val, cfg.length, tables_dir),
+        "uniform n=5": validate(
+            make_policy("uniform", n=5, k=16), val, cfg.length, tables_dir, proto
+        ),
     }
     manifest = {
         "kind": "ut3-gym learned scheduler",
@@ -224,10 +244,12 @@ def train_scheduler(
     }
     out.with_suffix(".json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     entry = out.with_suffix(".toml")
+    name = f"learned-{cfg.algo}" + ("" if cfg.protocol == "lambda" else f"-{cfg.protocol}")
     entry.write_text(
-        f'name = "learned-{cfg.algo}"\npolicy = "sb3"\n'
+        f'name = "{name}"\npolicy = "sb3"\n'
         f'description = "Stable-Baselines3 {cfg.algo.upper()} trained on the train streams of all '
-        f'tasks through the table backend (`ut3-gym train-scheduler`)."\n'
+        f'tasks through the table backend, {cfg.protocol} protocol (`{rebuild_command(cfg)}`)."\n'
+        f'protocols = ["{cfg.protocol}"]\n'
         f'params = [{{ path = "{out.name}", algo = "{cfg.algo}" }}]\n'
     )
     return manifest

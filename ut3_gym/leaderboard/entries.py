@@ -21,7 +21,10 @@ from ut3_gym.tasks import POLICIES_DIR
 
 REFERENCES = ("never", "oracle")
 """Entries the normalized score needs (never = 0, oracle = 1); a board always has them."""
-ENTRY_KEYS = ("name", "policy", "params", "seeds", "headline", "description", "bound", "trusted")
+ENTRY_KEYS = (
+    "name", "policy", "params", "seeds", "headline", "description", "bound", "trusted",
+    "protocols",
+)  # fmt: skip
 """``trusted = true``: the entry's model files may be unpickled — code the board runs."""
 
 
@@ -40,6 +43,9 @@ class Entry:
     """An upper bound (the oracle), shown but not ranked."""
     path: str = ""
     """The entry's TOML file."""
+    protocols: tuple[str, ...] = ("lambda", "streaming")
+    """The boards the entry plays (a scheduler trained on one protocol's observation plays
+    that one)."""
 
     def label(self, i: int) -> str:
         """The ``i``-th setting as ``key=value, …`` (``-`` when it has none)."""
@@ -112,7 +118,14 @@ def load_entry(path: str | Path) -> Entry:
         description=str(raw.get("description", "")),
         bound=bool(raw.get("bound", False)),
         path=str(path),
+        protocols=tuple(str(p) for p in raw.get("protocols", ("lambda", "streaming"))),
     )
+    bad = set(entry.protocols) - {"lambda", "streaming"}
+    if bad or not entry.protocols:
+        raise ValueError(
+            f"{path}: protocols {list(entry.protocols)} must be a non-empty subset of "
+            "['lambda', 'streaming']"
+        )
     if not 0 <= entry.headline < len(entry.settings):
         raise ValueError(f"{path}: headline {entry.headline} is not a setting index")
     try:

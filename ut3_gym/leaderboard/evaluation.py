@@ -201,6 +201,7 @@ def jobs_for(
     return [
         Job(e.name, e.policy, i, e.settings[i], t, s, seed, e.folder, protocol, speed)
         for e in entries
+        if protocol in e.protocols
         for i in range(len(e.settings))
         if protocol == "lambda" or streamable(entry_policy(e.policy, e.settings[i], e.folder))
         for t in task_names

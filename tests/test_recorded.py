@@ -174,7 +174,7 @@ def test_missing_frame_names_the_file(stream, tmp_path: Path) -> None:
 
 def test_mismatched_size_names_the_file(stream, tmp_path: Path) -> None:
     write_folder(stream, tmp_path)
-    recorded._write_png(tmp_path / "rgb" / "000002.png", np.zeros((10, 20, 3), np.uint8))
+    recorded.common.write_png(tmp_path / "rgb" / "000002.png", np.zeros((10, 20, 3), np.uint8))
     with pytest.raises(RecordedDataError, match=r"000002\.png is 20×10 px"):
         _read(tmp_path, "folder")
     write_folder(stream, tmp_path)
@@ -343,7 +343,7 @@ def test_export_command_writes_a_readable_layout(tmp_path: Path, capsys) -> None
 
 def test_shift_extrinsics_are_camera_to_world_in_degrees() -> None:
     """As SHIFT's labels give them: the camera's position (z = its height) and orientation [°]."""
-    pose = recorded._shift_pose([32.5, -67.7, 1.54], [0.0, 0.0, 180.0])
+    pose = recorded.shift.shift_pose([32.5, -67.7, 1.54], [0.0, 0.0, 180.0])
     np.testing.assert_allclose(pose[:3, 3], [32.5, 67.7, 1.54])  # CARLA's y flipped
     np.testing.assert_allclose(pose[:3, 2], [-1.0, 0.0, 0.0], atol=1e-12)  # looks along −x
     np.testing.assert_allclose(-pose[:3, 1], [0.0, 0.0, 1.0], atol=1e-12)  # camera up = world up
@@ -377,5 +377,111 @@ def test_kitti_ground_truth_from_the_depth_benchmark_layout(stream, tmp_path: Pa
     out = make_stream(spec, 0, LENGTH, use_cache=False)
     np.testing.assert_array_equal(out.valid, stream.valid)
     shutil.rmtree(moved.parent)
-    with pytest.raises(RecordedDataError, match="no ground truth for"):
-        make_stream(folder_task(tmp_path, "kitti", length=LENGTH), 0, LENGTH, use_cache=False)
+    with pytest.warns(UserWarning, match=rf"no ground truth for .*: {LENGTH} frames kept"):
+        out = make_stream(folder_task(tmp_path, "kitti", length=LENGTH), 0, LENGTH, use_cache=False)
+    assert not out.valid.any()
+
+
+# -- real-data pitfalls (issue 13, items 12-15) -------------------------------------------------
+
+
+def _resource_forks(folder: Path) -> None:
+    """What macOS leaves on an exFAT drive: a ``._<name>`` companion per file, and more."""
+    for p in sorted(folder.glob("*.png")):
+        (folder / f"._{p.name}").write_bytes(b"\x00\x05\x16\x07 not an image")
+    (folder / ".DS_Store").write_bytes(b"junk")
+
+
+@pytest.mark.parametrize("fmt", ["kitti", "folder"])
+def test_hidden_and_resource_fork_files_are_not_frames(stream, tmp_path: Path, fmt: str) -> None:
+    if fmt == "kitti":
+        frames = write_kitti(stream, tmp_path) / "image_02" / "data"
+        (tmp_path / "._2011_09_26").write_bytes(b"junk")
+    else:
+        write_folder(stream, tmp_path / "seq")
+        frames = tmp_path / "seq" / "rgb"
+        (tmp_path / ".hidden" / "rgb").mkdir(parents=True)
+    _resource_forks(frames)
+    spec = folder_task(tmp_path, fmt)
+    assert spec.length == LENGTH  # the default length counts frames the reader reads
+    assert recorded.sequences(spec.folder) == recorded.sequences(spec.folder)[:1]
+    env = gym.make(
+        "UT3Stream-Folder-v0", path=str(tmp_path), format=fmt, backend="live", length=LENGTH
+    )
+    env.reset(seed=0)
+    assert env.step(0)[4]["frame"] == 0
+    assert recorded.visible("a/b.png") and not recorded.visible("a/._b.png")
+    assert not recorded.visible("__MACOSX/seq/x.jpg") and not recorded.visible(".git/x")
+
+
+def _set_calib_size(drive: Path, w: int, h: int) -> None:
+    cc = drive.parent / "calib_cam_to_cam.txt"
+    lines = [ln for ln in cc.read_text().splitlines() if not ln.startswith("S_rect_02")]
+    cc.write_text("\n".join([*lines, f"S_rect_02: {w}.0 {h}.0"]) + "\n")
+
+
+def test_kitti_frame_size_is_checked_against_the_calibration(stream, tmp_path: Path) -> None:
+    drive = write_kitti(stream, tmp_path)
+    spec = folder_task(tmp_path, "kitti")
+    h, w = stream.rgb.shape[1:3]
+    K = recorded.read_sequence(spec.folder, recorded.sequences(spec.folder)[0], h, w).K
+    np.testing.assert_allclose(K, stream.K, atol=1e-4)  # S_rect_02 is the frames' size
+    _set_calib_size(drive, 2 * w, 2 * h)  # the frames: a copy resized by ½
+    with pytest.warns(UserWarning, match=rf"is {w}×{h} px, the calibration's S_rect_02 {2 * w}"):
+        half = recorded.read_sequence(spec.folder, recorded.sequences(spec.folder)[0], h, w).K
+    # K was calibrated at 2w × 2h: f scales by ½, c by ½ about pixel centres.
+    np.testing.assert_allclose(half[0, 0], 0.5 * stream.K[0, 0], rtol=1e-5)
+    np.testing.assert_allclose(half[0, 2], (stream.K[0, 2] + 0.5) * 0.5 - 0.5, rtol=1e-5)
+    _set_calib_size(drive, 3 * w, h)  # not a uniform resize: refused, naming both sizes
+    with pytest.raises(RecordedDataError, match=rf"is {w}×{h} px, but .* {3 * w}×{h} px"):
+        recorded.read_sequence(spec.folder, recorded.sequences(spec.folder)[0], h, w)
+
+
+def test_raw_kitti_without_annotated_depth_keeps_frames_invalid(stream, tmp_path: Path) -> None:
+    import shutil
+
+    drive = write_kitti(stream, tmp_path)
+    shutil.rmtree(drive / "proj_depth")
+    with pytest.warns(UserWarning, match="3 frames kept without depth"):
+        env = gym.make(
+            "UT3Stream-Folder-v0", path=str(tmp_path), format="kitti", backend="live", length=3
+        )
+        env.reset(seed=0)
+    _, reward, _, _, info = env.step(0)
+    assert np.isnan(info["abs_rel"])
+    assert reward == pytest.approx(-env.unwrapped.lam * info["cost_ms"])
+
+
+def test_kitti_ground_truth_beside_the_raw_root(stream, tmp_path: Path) -> None:
+    """raw/ and the annotated depth (its own train/, val/) side by side in one folder."""
+    import shutil
+
+    drive = write_kitti(stream, tmp_path / "raw")
+    moved = tmp_path / "kitti_depth" / "val" / drive.name / "proj_depth"
+    moved.parent.mkdir(parents=True)
+    shutil.move(str(drive / "proj_depth"), str(moved))
+    out = _read(tmp_path / "raw", "kitti")
+    np.testing.assert_array_equal(out.valid, stream.valid)
+
+
+def test_one_frame_sequence_says_no_length_helps(stream, tmp_path: Path) -> None:
+    write_folder(stream, tmp_path)
+    for p in sorted((tmp_path / "rgb").glob("*.png"))[1:]:
+        p.unlink()
+    with pytest.raises(RecordedDataError, match=r"1 frame.*at least 2, so no length helps") as e:
+        folder_task(tmp_path, "folder")
+    assert "shorter length" not in str(e.value)
+
+
+def test_misleading_shift_roots_name_what_was_found(stream, tmp_path: Path) -> None:
+    hdf5 = tmp_path / "hdf5"
+    hdf5.mkdir()
+    (hdf5 / "img.hdf5").write_bytes(b"\x89HDF")
+    with pytest.raises(RecordedDataError, match=r"found 1 HDF5 file.*img\.hdf5.*zip download"):
+        folder_task(hdf5, "shift")
+    write_shift(stream, tmp_path / "val" / "front")
+    with pytest.raises(RecordedDataError, match=r"img\.zip one level down in front/.*set path"):
+        folder_task(tmp_path / "val", "shift")
+    (tmp_path / "val" / "front" / "img.zip").unlink()
+    with pytest.raises(RecordedDataError, match=r"depth\.zip but no img\.zip"):
+        folder_task(tmp_path / "val" / "front", "shift")

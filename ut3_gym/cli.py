@@ -40,15 +40,11 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from ut3_gym.world import make_stream, recorded
+    from ut3_gym.world import make_stream
+    from ut3_gym.world.recorded import get_format
 
+    writer = get_format(args.format).write  # an unknown format names the registered ones
     stream = make_stream(args.task, args.seed, args.length)
-    writers: dict[str, Callable[..., object]] = {
-        "shift": recorded.write_shift,
-        "kitti": recorded.write_kitti,
-        "folder": recorded.write_folder,
-    }
-    writer = writers[args.format]
     path = writer(stream, args.out)
     print(
         f"wrote {stream.stream_id} in the {args.format} layout to {path}; read it back with "
@@ -282,12 +278,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_render)
 
     p = sub.add_parser(
-        "export", help="write a rendered stream in the SHIFT, KITTI or plain-folder layout"
+        "export", help="write a rendered stream in a recorded layout (shift, kitti, folder, …)"
     )
     p.add_argument("--task", default="Night", help="task name (see envs/)")
     p.add_argument("--seed", type=int, default=0, help="stream seed")
     p.add_argument("--length", type=int, default=None, help="frames (default: the task's)")
-    p.add_argument("--format", choices=["shift", "kitti", "folder"], required=True)
+    p.add_argument(
+        "--format", required=True, help="a recorded layout of ut3_gym.world.recorded.FORMATS"
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_cmd_export)
 

@@ -24,9 +24,6 @@ TASK_KINDS = ("synthetic", "folder")
 """``synthetic``: streams rendered by :mod:`ut3_gym.world`; ``folder``: recorded streams read
 from disk (:mod:`ut3_gym.world.recorded`). A folder task's ``shift`` is ``recorded``."""
 
-RECORDED_FORMATS = ("shift", "kitti", "folder")
-"""Layouts of recorded data (see :mod:`ut3_gym.world.recorded`)."""
-
 SCHEDULE_FAMILIES = ("ramp", "plateau", "fluctuate", "onset")
 """Intensity-curve families a stream can draw from (see :mod:`ut3_gym.world.schedules`)."""
 
@@ -98,13 +95,14 @@ class RecordedSpec:
     """Root folder of the data (absolute; a TOML file's relative path is resolved against the
     file's folder)."""
     format: str
-    """One of :data:`RECORDED_FORMATS`."""
+    """A registered layout, one of :data:`ut3_gym.world.recorded.FORMATS`."""
     depth_scale: float = 1.0 / 256.0
     """[m per unit] of 16-bit depth PNGs in the ``folder`` layout."""
 
     def __post_init__(self) -> None:
-        if self.format not in RECORDED_FORMATS:
-            raise ValueError(f"format must be one of {RECORDED_FORMATS}, got {self.format!r}")
+        from ut3_gym.world.recorded import get_format
+
+        get_format(self.format)  # an unknown format names the registered ones
         if not self.depth_scale > 0:
             raise ValueError(f"depth_scale must be positive, got {self.depth_scale!r}")
 
@@ -256,10 +254,16 @@ def folder_task(
     name_short, shortest = min((counts[s] for s in used), key=lambda c: c[1])
     if length is None:
         length = shortest
-    if shortest < length or shortest < 2:
+    if shortest < 2:
+        raise RecordedDataError(
+            f"sequence {name_short} under {folder.path} has {shortest} frame(s); an episode "
+            "needs at least 2, so no length helps: add frames to it, or leave its seed out "
+            "with a [seeds] table"
+        )
+    if shortest < length:
         raise RecordedDataError(
             f"sequence {name_short} under {folder.path} has {shortest} frames; episodes need "
-            f"{max(length, 2)} (set a shorter length, at least 2, or leave those seeds out)"
+            f"{length} (set a shorter length, at least 2, or leave those seeds out)"
         )
     spec = TaskSpec(
         name=name,

@@ -1,0 +1,295 @@
+"""What every recorded-data format shares: the error type, the raw sequence, the format record
+and its registry, the one listing rule, and file access (a folder or a zip archive)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import zipfile
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+UNKNOWN_KIND = "unknown"
+"""``kind`` of a recorded frame whose conditions are not recorded."""
+
+
+class RecordedDataError(ValueError):
+    """Recorded data is missing, inconsistent or unreadable; the message names the file."""
+
+
+class RecordedSource(Protocol):
+    """Where recorded data lives and how to read it (:class:`ut3_gym.tasks.RecordedSpec`)."""
+
+    @property
+    def path(self) -> str: ...
+    @property
+    def format(self) -> str: ...
+    @property
+    def depth_scale(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class RawSequence:
+    """A sequence as read, before fitting to the model's resolution."""
+
+    rgb: list[np.ndarray]
+    """T × [H0, W0, 3] uint8."""
+    depth: list[np.ndarray | None]
+    """T × [H0, W0] float [m] (0 where invalid), or ``None`` for a frame without ground truth."""
+    K: np.ndarray
+    """[3, 3] intrinsics [px] at H0 × W0."""
+    poses: np.ndarray
+    """[T, 4, 4] camera-to-world (OpenCV axes), NaN when unknown."""
+    kind: list[str]
+    intensity: np.ndarray
+    """[T] float32."""
+    sparse: bool
+    """Depth is a sparse sample (LiDAR): resized by the mean of valid samples."""
+
+
+@dataclass(frozen=True)
+class Format:
+    """One recorded-data layout: how to list, count, read and write its sequences."""
+
+    name: str
+    """The ``format`` a task file names, e.g. ``kitti``."""
+    sequences: Callable[[Path], list[str]]
+    """root → sequence names, sorted; raises :class:`RecordedDataError` when there are none,
+    naming what was found instead and what to do."""
+    frame_count: Callable[[Path, str], int]
+    """(root, sequence) → number of frames, from file names only (the reader's listing)."""
+    read: Callable[[Path, str, int | None, RecordedSource, int, int], RawSequence]
+    """(root, sequence, length, source, height, width) → the first ``length`` frames."""
+    write: Callable[..., Path]
+    """(stream, root, …) → the folder written: a fixture, or a way to try the reader."""
+
+
+FORMATS: dict[str, Format] = {}
+"""Recorded formats by name: the one table that task specs, the CLI and the readers consult."""
+
+
+def register_format(fmt: Format) -> Format:
+    """Add ``fmt`` to :data:`FORMATS` (a second format of the same name is an error)."""
+    if fmt.name in FORMATS and FORMATS[fmt.name] is not fmt:
+        raise ValueError(f"recorded format {fmt.name!r} is already registered")
+    FORMATS[fmt.name] = fmt
+    return fmt
+
+
+def get_format(name: str) -> Format:
+    """The registered format ``name``; an unknown one names the valid ones."""
+    if name not in FORMATS:
+        raise ValueError(f"format must be one of {tuple(FORMATS)}, got {name!r}")
+    return FORMATS[name]
+
+
+# ---------------------------------------------------------------------------------------------
+# The listing rule
+# ---------------------------------------------------------------------------------------------
+
+
+def visible(name: str) -> bool:
+    """Whether a relative POSIX name counts as data: no component is hidden (``.DS_Store``,
+    macOS/exFAT ``._*`` resource forks) or an archive's ``__MACOSX`` folder."""
+    return not any(p.startswith(".") or p == "__MACOSX" for p in name.split("/") if p)
+
+
+def list_dir(folder: Path, suffix: str = "", dirs: bool = False) -> list[Path]:
+    """Visible entries of ``folder`` (files ending in ``suffix``, or folders), sorted by name;
+    ``[]`` when ``folder`` is not a folder."""
+    if not folder.is_dir():
+        return []
+    out = [
+        p
+        for p in folder.iterdir()
+        if visible(p.name) and (p.is_dir() if dirs else p.is_file() and p.name.endswith(suffix))
+    ]
+    return sorted(out)
+
+
+_LISTINGS: dict[tuple[str, int], list[str]] = {}
+"""Recursive listings of folders by (path, modification time)."""
+
+
+class Files:
+    """Visible files under a folder or inside a zip archive, addressed by relative POSIX names."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._zip: zipfile.ZipFile | None = None
+        if path.suffix == ".zip":
+            try:
+                self._zip = zipfile.ZipFile(path)
+            except (OSError, zipfile.BadZipFile) as err:
+                raise RecordedDataError(f"cannot open archive {path}: {err}") from err
+            names: Iterable[str] = (n for n in self._zip.namelist() if not n.endswith("/"))
+            self._names = sorted(n for n in names if visible(n))
+        else:
+            # Listing a large unpacked dataset takes seconds: once per folder state.
+            key = (str(path), path.stat().st_mtime_ns)
+            if key not in _LISTINGS:
+                rel = (p.relative_to(path).as_posix() for p in path.rglob("*") if p.is_file())
+                _LISTINGS[key] = sorted(n for n in rel if visible(n))
+            self._names = _LISTINGS[key]
+
+    @property
+    def archive(self) -> bool:
+        """Whether the files are inside a zip archive."""
+        return self._zip is not None
+
+    def names(self) -> list[str]:
+        """Relative names of the visible files, sorted."""
+        return self._names
+
+    def where(self, name: str) -> str:
+        """How a message names file ``name``."""
+        return f"{self.path}:{name}" if self._zip is not None else str(self.path / name)
+
+    def read(self, name: str) -> bytes:
+        """The bytes of file ``name``."""
+        try:
+            if self._zip is not None:
+                return self._zip.read(name)
+            return (self.path / name).read_bytes()
+        except (OSError, KeyError, zipfile.BadZipFile, RuntimeError) as err:
+            raise RecordedDataError(f"cannot read {self.where(name)}: {err}") from err
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+# ---------------------------------------------------------------------------------------------
+
+
+def read_bytes(path: Path) -> bytes:
+    """The bytes of ``path``; an unreadable file is a :class:`RecordedDataError`."""
+    try:
+        return path.read_bytes()
+    except OSError as err:
+        raise RecordedDataError(f"cannot read {path}: {err}") from err
+
+
+def read_text(path: Path) -> str:
+    """The text of ``path``; an unreadable file is a :class:`RecordedDataError`."""
+    try:
+        return path.read_text()
+    except OSError as err:
+        raise RecordedDataError(f"cannot read {path}: {err}") from err
+
+
+def decode(data: bytes, where: str, flags: int) -> np.ndarray:
+    """An image decoded by OpenCV (``flags``: ``cv2.IMREAD_*``)."""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
+    if img is None:
+        raise RecordedDataError(f"{where} is not a readable image")
+    return img
+
+
+def read_rgb(data: bytes, where: str) -> np.ndarray:
+    """[H, W, 3] uint8 RGB from an encoded image."""
+    img = decode(data, where, cv2.IMREAD_COLOR)
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+def check_size(img: np.ndarray, shape: tuple[int, int], where: str) -> None:
+    """``img`` must be ``shape`` (H, W) [px], the sequence's first frame's size."""
+    if img.shape[:2] != shape:
+        raise RecordedDataError(
+            f"{where} is {img.shape[1]}×{img.shape[0]} px; the sequence's first frame is "
+            f"{shape[1]}×{shape[0]} px"
+        )
+
+
+def append_frame(rgb: list[np.ndarray], data: bytes, where: str) -> np.ndarray:
+    """Decode one RGB frame, check it against the sequence's first, append and return it."""
+    img = read_rgb(data, where)
+    if rgb:
+        check_size(img, rgb[0].shape[:2], where)
+    rgb.append(img)
+    return img
+
+
+def check_frame_numbers(numbers: list[int], name_of: Callable[[int], str]) -> None:
+    """Frame numbers must advance by one constant step; a gap names the first missing file."""
+    if len(numbers) < 2:
+        return
+    steps = np.diff(numbers)
+    step = int(steps.min())
+    if step <= 0:
+        raise RecordedDataError(f"duplicate frame {name_of(numbers[int(np.argmin(steps)) + 1])}")
+    for a, b in itertools.pairwise(numbers):
+        if b - a != step:
+            raise RecordedDataError(
+                f"missing frame {name_of(a + step)} (frames advance by {step} elsewhere)"
+            )
+
+
+def read_depth_png16(path: Path, shape: tuple[int, int], scale: float) -> np.ndarray:
+    """[H, W] float64 depth [m] = a 16-bit single-channel PNG's values × ``scale``."""
+    raw = decode(read_bytes(path), str(path), cv2.IMREAD_UNCHANGED)
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        raise RecordedDataError(f"{path} is not a 16-bit single-channel depth PNG")
+    check_size(raw, shape, str(path))
+    return raw.astype(np.float64) * scale
+
+
+def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
+    """A whitespace-separated matrix of ``shape`` from a text file."""
+    try:
+        values = np.array([float(v) for v in path.read_text().split()], np.float64)
+    except (OSError, ValueError) as err:
+        raise RecordedDataError(f"cannot read {path}: {err}") from err
+    if values.size != shape[0] * shape[1]:
+        raise RecordedDataError(f"{path} holds {values.size} numbers, expected {shape}")
+    return values.reshape(shape)
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry helpers and writing
+# ---------------------------------------------------------------------------------------------
+
+
+def euler_xyz(angles: np.ndarray) -> np.ndarray:
+    """R = Rz(c)·Ry(b)·Rx(a) for extrinsic x-y-z Euler angles (a, b, c) [rad]."""
+    a, b, c = (float(v) for v in angles)
+    rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+    ry = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
+    rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def euler_of(R: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`euler_xyz` (away from gimbal lock) [rad]."""
+    b = -math.asin(max(-1.0, min(1.0, float(R[2, 0]))))
+    a = math.atan2(float(R[2, 1]), float(R[2, 2]))
+    c = math.atan2(float(R[1, 0]), float(R[0, 0]))
+    return np.array([a, b, c])
+
+
+def rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """[4, 4] transform from a rotation (9 numbers) and a translation (3 numbers)."""
+    T = np.eye(4)
+    T[:3, :3] = R.reshape(3, 3)
+    T[:3, 3] = t.reshape(3)
+    return T
+
+
+def write_png(path: Path, img: np.ndarray) -> None:
+    """Write ``img`` (BGR or single-channel) as a PNG, creating folders."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), img):
+        raise OSError(f"could not write {path}")
+
+
+def bgr(rgb: np.ndarray) -> np.ndarray:
+    """RGB → BGR (OpenCV's order), contiguous."""
+    return np.ascontiguousarray(rgb[..., ::-1])
+
+
+def no_sequences(fmt: str, root: Path, found: str, todo: str) -> RecordedDataError:
+    """The error for a root without sequences: what was ``found`` there and what to do."""
+    return RecordedDataError(f"no {fmt} sequences under {root}: found {found}; {todo}")

@@ -1,0 +1,154 @@
+"""A plain folder of your own: reader and fixture writer.
+
+``<seq>/rgb/*.png`` (sorted by name), ``<seq>/depth/<stem>.npy`` (float [m]) or ``<stem>.png``
+(16-bit, times the stated ``depth_scale`` [m per unit]), optional ``<seq>/poses.txt`` (one
+camera-to-world pose per frame: 12 numbers of a 3 × 4 matrix, or 16 of a 4 × 4, row-major) and
+``<seq>/K.txt`` (3 × 3 [px]; default: the benchmark's normalized intrinsics). ``path`` may
+itself be one sequence (it holds ``rgb/``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ut3_gym.world.recorded.common import (
+    UNKNOWN_KIND,
+    Format,
+    RawSequence,
+    RecordedDataError,
+    RecordedSource,
+    append_frame,
+    bgr,
+    check_size,
+    list_dir,
+    no_sequences,
+    read_bytes,
+    read_depth_png16,
+    read_matrix,
+    read_text,
+    register_format,
+    write_png,
+)
+
+
+def _seq_dir(root: Path, sequence: str) -> Path:
+    return root / sequence if sequence != "." else root
+
+
+def _frames(seq: Path) -> list[Path]:
+    """A sequence's frames: the visible ``rgb/*.png`` files, sorted by name."""
+    return list_dir(seq / "rgb", ".png")
+
+
+def sequences(root: Path) -> list[str]:
+    """``["."]`` when ``root`` holds ``rgb/``, else its subfolders that do, sorted."""
+    if (root / "rgb").is_dir():
+        return ["."]
+    dirs = list_dir(root, dirs=True)
+    found = [d.name for d in dirs if (d / "rgb").is_dir()]
+    if not found:
+        names = ", ".join(f"{d.name}/" for d in dirs[:4]) or "no folders"
+        raise no_sequences(
+            "folder", root, names, "expected rgb/*.png there or in <seq>/rgb/ per sequence"
+        )
+    return found
+
+
+def frame_count(root: Path, sequence: str) -> int:
+    """Frames of ``sequence``, by the reader's own listing."""
+    return len(_frames(_seq_dir(root, sequence)))
+
+
+def _default_K(height: int, width: int) -> np.ndarray:
+    """The benchmark's intrinsics divided by (W, H): [3, 3], multiplied by a frame's size."""
+    from ut3_gym.world.render import Renderer
+
+    return Renderer(height, width).K / np.array([[width], [height], [1.0]])
+
+
+def read(
+    root: Path, sequence: str, length: int | None, source: RecordedSource, height: int, width: int
+) -> RawSequence:
+    """The first ``length`` frames of ``sequence`` at the recorded resolution."""
+    seq = _seq_dir(root, sequence)
+    rgb_dir = seq / "rgb"
+    frames = _frames(seq)
+    if not frames:
+        raise RecordedDataError(f"no frames *.png in {rgb_dir}")
+    frames = frames[:length] if length is not None else frames
+    rgb: list[np.ndarray] = []
+    depth: list[np.ndarray | None] = []
+    for p in frames:
+        img = append_frame(rgb, read_bytes(p), str(p))
+        npy, png = seq / "depth" / f"{p.stem}.npy", seq / "depth" / f"{p.stem}.png"
+        d = None
+        if npy.is_file():
+            try:
+                d = np.load(npy, allow_pickle=False).astype(np.float64)
+            except (OSError, ValueError) as err:
+                raise RecordedDataError(f"cannot read {npy}: {err}") from err
+            if d.ndim != 2:
+                raise RecordedDataError(f"{npy} has shape {d.shape}, expected [H, W]")
+            check_size(d, img.shape[:2], str(npy))
+        elif png.is_file():
+            d = read_depth_png16(png, img.shape[:2], source.depth_scale)
+        depth.append(d)
+    n = len(rgb)
+    poses = np.full((n, 4, 4), np.nan)
+    pose_path = seq / "poses.txt"
+    if pose_path.is_file():
+        lines = [ln for ln in read_text(pose_path).splitlines() if ln.strip()]
+        if len(lines) < n:
+            raise RecordedDataError(f"{pose_path} has {len(lines)} poses for {n} frames")
+        for i, line in enumerate(lines[:n]):
+            try:
+                v = np.array([float(x) for x in line.split()], np.float64)
+            except ValueError as err:
+                raise RecordedDataError(f"{pose_path} line {i + 1}: {err}") from err
+            if v.size not in (12, 16):
+                raise RecordedDataError(
+                    f"{pose_path} line {i + 1} has {v.size} numbers, not 12 (3 × 4) or 16 (4 × 4)"
+                )
+            poses[i] = np.eye(4)
+            poses[i][: v.size // 4] = v.reshape(-1, 4)
+    K_path = seq / "K.txt"
+    h, w = rgb[0].shape[:2]
+    if K_path.is_file():
+        K = read_matrix(K_path, (3, 3))
+    else:
+        K = _default_K(height, width) * [[w], [h], [1.0]]
+    return RawSequence(
+        rgb, depth, K, poses, [UNKNOWN_KIND] * n, np.full(n, np.nan, np.float32), sparse=False
+    )
+
+
+def write_folder(
+    stream, root: str | Path, depth_format: str = "npy", depth_scale: float = 1.0 / 256.0
+) -> Path:
+    """Write ``stream`` as a plain folder (``rgb/``, ``depth/``, ``poses.txt``, ``K.txt``)."""
+    root = Path(root)
+    if depth_format not in ("npy", "png"):
+        raise ValueError(f"depth_format must be 'npy' or 'png', got {depth_format!r}")
+    (root / "depth").mkdir(parents=True, exist_ok=True)
+    for t in range(len(stream)):
+        name = f"{t:06d}"
+        write_png(root / "rgb" / f"{name}.png", bgr(stream.rgb[t]))
+        d = np.where(stream.valid[t], stream.depth[t], 0.0)
+        if depth_format == "npy":
+            np.save(root / "depth" / f"{name}.npy", d.astype(np.float32))
+        else:
+            v = np.clip(np.round(d / depth_scale), 0, 65535).astype(np.uint16)
+            write_png(root / "depth" / f"{name}.png", v)
+    lines = [
+        " ".join(repr(float(x)) for x in p[:3].ravel()) for p in stream.poses.astype(np.float64)
+    ]
+    (root / "poses.txt").write_text("\n".join(lines) + "\n")
+    (root / "K.txt").write_text(
+        "\n".join(" ".join(repr(float(x)) for x in r) for r in stream.K) + "\n"
+    )
+    return root
+
+
+FORMAT = register_format(Format("folder", sequences, frame_count, read, write_folder))

@@ -211,3 +211,37 @@ def test_task_spec_is_data(tmp_path: Path) -> None:
     path.write_text(re.sub(r"(?m)^val = .*$", "val = [1, 8]", text))  # 1 is a test seed
     with pytest.raises(ValueError, match="disjoint"):
         parse_task(path)
+
+
+def _sepia(rgb: np.ndarray, frame: shifts.ShiftFrame, s: float, rng: np.random.Generator):
+    """A toy shift: towards sepia with s, darker where the frame's render says road is far."""
+    tone = rgb @ np.array([[0.39, 0.35, 0.27], [0.77, 0.69, 0.53], [0.19, 0.17, 0.13]], np.float32)
+    far = np.clip(np.minimum(frame.render.ray, 1e4) / 80.0, 0.0, 1.0)[..., None]
+    return ((1 - s) * rgb + s * np.clip(tone * (1 - 0.3 * far), 0, 1)).astype(np.float32)
+
+
+def test_a_shift_registered_from_a_test_module_renders(tmp_path: Path) -> None:
+    """Adding a shift = one registered function + one task file naming it."""
+    shifts.register_shift(shifts.Shift("sepia", _sepia))
+    try:
+        text = (Path(__file__).resolve().parent.parent / "envs" / "foggy.toml").read_text()
+        path = tmp_path / "sepia.toml"
+        path.write_text(text.replace('name = "Foggy"', 'name = "Sepia"').replace("fog", "sepia"))
+        spec = parse_task(path)
+        assert spec.shift == "sepia"
+        s = make_stream(spec, 1, length=30, use_cache=False)
+        clear = make_stream("Clear", 1, length=30)
+        assert set(s.kind) <= {"clear", "sepia"} and "sepia" in s.kind
+        unshifted = s.intensity == 0
+        np.testing.assert_array_equal(s.rgb[unshifted], clear.rgb[unshifted])
+        assert not np.array_equal(s.rgb[~unshifted], clear.rgb[~unshifted])
+        np.testing.assert_array_equal(s.depth, clear.depth)
+        mixed = 'shift = "mixed"\nmixed_kinds = ["sepia", "night"]'
+        path.write_text(path.read_text().replace('shift = "sepia"', mixed))
+        m = make_stream(parse_task(path), 2, length=30, use_cache=False)
+        assert set(m.kind) <= {"clear", "sepia", "night"} and "sepia" in m.kind
+    finally:
+        del shifts.SHIFTS["sepia"]
+    path.write_text(text.replace('shift = "fog"', 'shift = "sepia"'))
+    with pytest.raises(ValueError, match=r"shift must be one of .*'fog'.*got 'sepia'"):
+        parse_task(path)

@@ -17,8 +17,9 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-SHIFT_KINDS = ("none", "fog", "night", "rain", "mixed")
-"""Shift kinds a synthetic task can declare. ``mixed`` visits several of fog, night and rain."""
+SHIFT_KINDS = ("none", "mixed")
+"""Shifts a synthetic task can declare besides a registered one (``ut3_gym.world.shifts.SHIFTS``):
+``none`` renders clear streams, ``mixed`` visits several registered shifts (``mixed_kinds``)."""
 
 TASK_KINDS = ("synthetic", "folder")
 """``synthetic``: streams rendered by :mod:`ut3_gym.world`; ``folder``: recorded streams read
@@ -114,7 +115,7 @@ class TaskSpec:
     name: str
     """Task name, e.g. ``Night``; the env id is ``UT3Stream-<name>-v0``."""
     shift: str
-    """One of :data:`SHIFT_KINDS`."""
+    """A registered shift's name (``ut3_gym.world.shifts.SHIFTS``) or one of :data:`SHIFT_KINDS`."""
     seeds: SeedSplits
     schedule: ScheduleSpec = field(default_factory=ScheduleSpec)
     mixed_kinds: tuple[str, ...] = ("fog", "night", "rain")
@@ -327,8 +328,11 @@ def parse_task(path: Path) -> TaskSpec:
     top = {"name", "kind", "shift", "description", "length", "height", "width", "mixed_kinds"}
     _reject_unknown(raw, top | {"schedule", "seeds", "env"}, where)
     shift = raw.get("shift")
-    if shift not in SHIFT_KINDS:
-        raise ValueError(f"{where}: shift must be one of {SHIFT_KINDS}, got {shift!r}")
+    from ut3_gym.world.shifts import SHIFTS  # the registry; imported when a file is parsed
+
+    valid = (*SHIFT_KINDS, *SHIFTS)
+    if shift not in valid:
+        raise ValueError(f"{where}: shift must be one of {valid}, got {shift!r}")
     sched_raw = raw.get("schedule", {})
     _reject_unknown(sched_raw, {"families", "level"}, f"{where} [schedule]")
     families = tuple(sched_raw.get("families", ScheduleSpec.families))
@@ -344,8 +348,8 @@ def parse_task(path: Path) -> TaskSpec:
     seeds = _parse_splits(seeds_raw, where, required=True)
     env = _parse_env(raw.get("env", {}), where)
     mixed = tuple(raw.get("mixed_kinds", ("fog", "night", "rain")))
-    if any(k not in ("fog", "night", "rain") for k in mixed):
-        raise ValueError(f"{where}: mixed_kinds must be among fog, night, rain")
+    if any(k not in SHIFTS for k in mixed):
+        raise ValueError(f"{where}: mixed_kinds must be among {tuple(SHIFTS)}, got {mixed}")
     spec = TaskSpec(
         name=str(raw.get("name", path.stem)),
         shift=shift,

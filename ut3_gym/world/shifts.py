@@ -1,23 +1,31 @@
 """Physically modeled domain shifts, each a function of the clear image, the frame's geometry,
-its intensity s ∈ [0, 1] and a generator.
+its intensity s ∈ [0, 1] and a generator, and the registry of shifts (:data:`SHIFTS`).
 
 Images are float32 [H, W, 3] in [0, 1]; ``ray`` is the distance along each pixel's ray [m]
 (``inf`` for sky). At s = 0 every shift returns the clear image unchanged.
 
-References (DESIGN.md, *Physical models*): Koschmieder's law as in Foggy Cityscapes for fog;
-RoboDepth's low-light corruption (gain, γ = 2, Poisson–Gaussian noise) for night; rain streaks,
-veil and wet road as in rain-rendering work on SHIFT/KITTI.
+Physical models: Koschmieder's law as in Foggy Cityscapes for fog; RoboDepth's low-light
+corruption (gain, γ = 2, Poisson–Gaussian noise) for night; rain streaks, veil and wet road as
+in rain-rendering work on SHIFT/KITTI.
+
+Every shift is registered with one signature, ``apply(rgb, frame, s, rng) -> rgb``, where
+``frame`` (:class:`ShiftFrame`) reaches the render and everything else a shift may need (scene,
+camera, ray slopes, per-stream conditions). :data:`SHIFTS` is the one table that the renderer
+(:func:`ut3_gym.world.stream.render_stream`), task specs (a task's ``shift`` and
+``mixed_kinds``) and the recorded-data conditions (:func:`recorded_condition`) read. Adding a
+shift is one :func:`register_shift` call and one ``envs/*.toml`` naming it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from ut3_gym.world.render import Render
-from ut3_gym.world.scene import ROAD, SIDEWALK
+from ut3_gym.world.scene import ROAD, SIDEWALK, Scene
 
 FOG_BETA_MAX = 0.1
 """[1/m] Extinction coefficient at s = 1 (visibility ln 20 / β ≈ 30 m)."""
@@ -235,4 +243,142 @@ def rain(
     return np.clip(out, 0.0, 1.0).astype(np.float32)
 
 
-__all__ = ["NightLights", "RainState", "draw_rain_state", "fog", "night", "rain"]
+# ---------------------------------------------------------------------------------------------
+# The registry
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ShiftFrame:
+    """What a shift can reach for one frame: its geometry and the stream's conditions."""
+
+    render: Render
+    """The frame's geometry (albedo, emissive, depth, ray, material, points)."""
+    scene: Scene
+    """The stream's street (lamp positions and the like)."""
+    camera: np.ndarray
+    """[3] float32 camera position (x, h, z) [m]."""
+    yaw: float
+    """[rad] Camera yaw."""
+    a: np.ndarray
+    """[W] horizontal ray slopes (u − c_x)/f_x."""
+    b: np.ndarray
+    """[H] vertical ray slopes (v − c_y)/f_y."""
+    frame: int
+    """Frame index t in the stream."""
+    airlight: float
+    """[-] The stream's fog airlight A."""
+    rain: RainState
+    """The stream's wind and lens droplets."""
+
+
+ShiftFn = Callable[[np.ndarray, ShiftFrame, float, np.random.Generator], np.ndarray]
+"""``apply(rgb [H, W, 3] float32 in [0, 1], frame, s ∈ [0, 1], rng) -> rgb``."""
+
+
+@dataclass(frozen=True)
+class Shift:
+    """One registered domain shift."""
+
+    name: str
+    """A task's ``shift`` value and the per-frame ``kind`` where s > 0, e.g. ``fog``."""
+    apply: ShiftFn
+    """The shift itself; at s = 0 it must return ``rgb`` unchanged."""
+    recorded: Callable[[str, str], float | None] | None = None
+    """(weather, time of day) attribute strings of a recorded frame (lower case) → this
+    shift's intensity, or ``None`` when the frame does not show it."""
+    precedence: int = 0
+    """Lower first when a recorded frame shows several shifts (weather before time of day)."""
+
+
+SHIFTS: dict[str, Shift] = {}
+"""Registered shifts by name, in registration order."""
+NO_SHIFT = "none"
+"""A task ``shift`` that renders clear streams."""
+MIXED = "mixed"
+"""A task ``shift`` that visits several registered shifts (its ``mixed_kinds``)."""
+
+
+def register_shift(shift: Shift) -> Shift:
+    """Add ``shift`` to :data:`SHIFTS` (a different shift of the same name is an error)."""
+    if shift.name in (NO_SHIFT, MIXED, "clear", "unknown"):
+        raise ValueError(f"shift name {shift.name!r} is reserved")
+    if shift.name in SHIFTS and SHIFTS[shift.name] != shift:
+        raise ValueError(f"shift {shift.name!r} is already registered")
+    SHIFTS[shift.name] = shift
+    return shift
+
+
+def get_shift(name: str) -> Shift:
+    """The registered shift ``name``; an unknown one names the valid ones."""
+    if name not in SHIFTS:
+        raise ValueError(f"unknown shift {name!r}; valid: {sorted(SHIFTS)}")
+    return SHIFTS[name]
+
+
+def recorded_condition(weather: str, tod: str) -> tuple[str, float] | None:
+    """(kind, intensity) of the first registered shift (by precedence) that a recorded frame's
+    weather and time-of-day attributes show, or ``None``."""
+    for shift in sorted(SHIFTS.values(), key=lambda sh: sh.precedence):
+        if shift.recorded is not None:
+            level = shift.recorded(weather, tod)
+            if level is not None:
+                return shift.name, level
+    return None
+
+
+def _weather_level(word: str) -> Callable[[str, str], float | None]:
+    def level(weather: str, tod: str) -> float | None:
+        if word not in weather:
+            return None
+        if "heavy" in weather:
+            return 1.0
+        if "small" in weather or "light" in weather:
+            return 1.0 / 3.0
+        return 2.0 / 3.0
+
+    return level
+
+
+def _night_level(weather: str, tod: str) -> float | None:
+    if "night" in tod:
+        return 1.0
+    if "dawn" in tod or "dusk" in tod:
+        return 0.5
+    return None
+
+
+def _apply_fog(rgb: np.ndarray, f: ShiftFrame, s: float, rng: np.random.Generator) -> np.ndarray:
+    return fog(rgb, f.render.ray, s, f.airlight)
+
+
+def _apply_night(rgb: np.ndarray, f: ShiftFrame, s: float, rng: np.random.Generator):
+    lights = NightLights(lamps=f.scene.lamps, camera=f.camera, yaw=f.yaw)
+    return night(rgb, f.render, lights, f.a, f.b, s, rng)
+
+
+def _apply_rain(rgb: np.ndarray, f: ShiftFrame, s: float, rng: np.random.Generator):
+    return rain(rgb, f.render, f.b, f.rain, f.frame, s, rng)
+
+
+register_shift(Shift("fog", _apply_fog, _weather_level("fog")))
+register_shift(Shift("night", _apply_night, _night_level, precedence=1))
+register_shift(Shift("rain", _apply_rain, _weather_level("rain")))
+
+
+__all__ = [
+    "MIXED",
+    "NO_SHIFT",
+    "SHIFTS",
+    "NightLights",
+    "RainState",
+    "Shift",
+    "ShiftFrame",
+    "draw_rain_state",
+    "fog",
+    "get_shift",
+    "night",
+    "rain",
+    "recorded_condition",
+    "register_shift",
+]

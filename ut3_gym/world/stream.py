@@ -27,9 +27,8 @@ from ut3_gym.world.scene import CAMERA_HEIGHT, LANE_CENTER, make_scene
 
 FPS = 10
 """[Hz] Frame rate of every stream."""
-KINDS = ("clear", "fog", "night", "rain")
-"""Per-frame kind names."""
-_SHIFT_TO_KIND = {"fog": "fog", "night": "night", "rain": "rain"}
+KINDS = ("clear", *shifts.SHIFTS)
+"""Per-frame kind names: ``clear`` and the shifts registered when the world is imported."""
 
 
 @dataclass(frozen=True)
@@ -130,17 +129,17 @@ def render_stream(spec: TaskSpec, seed: int, length: int) -> Stream:
     scene = make_scene(np.random.default_rng([seed, 0]), float(zs[0]), float(zs[-1]))
     code = _task_code(spec.name)
     sched_rng = np.random.default_rng([seed, 2, code])
-    if spec.shift == "none":
+    if spec.shift == shifts.NO_SHIFT:
         intensity = np.zeros(length, dtype=np.float32)
         kind = ["clear"] * length
-    elif spec.shift == "mixed":
+    elif spec.shift == shifts.MIXED:
         intensity, kind = schedules.draw_mixed(
             sched_rng, spec.mixed_kinds, length, spec.schedule.level
         )
     else:
         family = spec.schedule.families[int(sched_rng.integers(len(spec.schedule.families)))]
         intensity = schedules.draw_intensity(sched_rng, family, length, spec.schedule.level)
-        name = _SHIFT_TO_KIND[spec.shift]
+        name = shifts.get_shift(spec.shift).name
         kind = [name if s > 0 else "clear" for s in intensity]
     airlight = float(sched_rng.uniform(0.72, 0.88))
     rain_state = shifts.draw_rain_state(sched_rng, H, W)
@@ -153,17 +152,19 @@ def render_stream(spec: TaskSpec, seed: int, length: int) -> Stream:
         img = r.day(renderer.sky)
         s = float(intensity[t])
         frame_rng = np.random.default_rng([seed, 3, code, t])
-        if kind[t] == "fog":
-            img = shifts.fog(img, r.ray, s, airlight)
-        elif kind[t] == "night":
-            lights = shifts.NightLights(
-                lamps=scene.lamps,
+        if kind[t] != "clear":
+            where = shifts.ShiftFrame(
+                render=r,
+                scene=scene,
                 camera=np.array([xs[t], CAMERA_HEIGHT, zs[t]], np.float32),
                 yaw=float(yaws[t]),
+                a=renderer.a,
+                b=renderer.b,
+                frame=t,
+                airlight=airlight,
+                rain=rain_state,
             )
-            img = shifts.night(img, r, lights, renderer.a, renderer.b, s, frame_rng)
-        elif kind[t] == "rain":
-            img = shifts.rain(img, r, renderer.b, rain_state, t, s, frame_rng)
+            img = shifts.get_shift(kind[t]).apply(img, where, s, frame_rng)
         rgb[t] = np.round(np.clip(img, 0.0, 1.0) * 255.0).astype(np.uint8)
         depth[t] = np.where(np.isfinite(r.depth), r.depth, 0.0)
         poses[t] = _pose(float(xs[t]), float(zs[t]), float(yaws[t]))

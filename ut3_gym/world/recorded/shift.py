@@ -41,6 +41,7 @@ from ut3_gym.world.recorded.common import (
     no_sequences,
     register_format,
 )
+from ut3_gym.world.shifts import recorded_condition
 
 SHIFT_DEPTH_SCALE = 1000.0 / 2**24
 """[m per unit] SHIFT's 24-bit depth quantum."""
@@ -66,7 +67,8 @@ def shift_condition(attributes: dict[str, str] | None) -> tuple[str, float]:
     Fog and rain (from ``weather_fine``, else ``weather_coarse``) take precedence over time of
     day: ``small``/``light`` → 1/3, ``mid``/``moderate`` → 2/3, ``heavy`` → 1 (a bare
     ``foggy``/``rainy`` → 2/3). ``night`` → night at 1, ``dawn/dusk`` → night at 0.5; anything
-    else is clear at 0. No attributes → (``unknown``, NaN).
+    else is clear at 0. No attributes → (``unknown``, NaN). The kinds and levels are those of
+    the registered shifts (:func:`ut3_gym.world.shifts.recorded_condition`).
     """
     if not attributes:
         return UNKNOWN_KIND, float("nan")
@@ -74,18 +76,7 @@ def shift_condition(attributes: dict[str, str] | None) -> tuple[str, float]:
     weather = weather.lower()
     tod = str(attributes.get("timeofday_fine") or attributes.get("timeofday_coarse") or "")
     tod = tod.lower()
-    for kind in ("fog", "rain"):
-        if kind in weather:
-            if "heavy" in weather:
-                return kind, 1.0
-            if "small" in weather or "light" in weather:
-                return kind, 1.0 / 3.0
-            return kind, 2.0 / 3.0
-    if "night" in tod:
-        return "night", 1.0
-    if "dawn" in tod or "dusk" in tod:
-        return "night", 0.5
-    return "clear", 0.0
+    return recorded_condition(weather, tod) or ("clear", 0.0)
 
 
 def shift_pose(location: list[float], rotation_deg: list[float]) -> np.ndarray:

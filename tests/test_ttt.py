@@ -129,3 +129,54 @@ def test_ttt_benchmark_reports_every_figure() -> None:
     expected = {"inference", "mae", "photo", "photo+mae"}
     assert expected | {"photo (per-step terms)", "photo+mae (per-step terms)"} == set(ms)
     assert all(v > 0 for v in ms.values())  # no timing asserted: only that each was measured
+
+
+def test_a_toy_objective_registered_from_a_test_module_adapts(source, stream) -> None:
+    """An objective is a record: a new one (here L_uSS training the S head alone) adapts with
+    no change to the engine, and a profile calibrated before it still loads."""
+    import json
+
+    from ut3_gym.objectives import OBJECTIVES, Objective, register_objective
+    from ut3_gym.profile import PROFILES_DIR, DeviceProfile, load_profile
+
+    register_objective(Objective("uss-head", ("uss",), ("ss_head",), needs_pair=False))
+    try:
+        engine = TTTEngine(source, TTTConfig(objective="uss-head", bn_momentum=None))
+        out = engine.adapt(frame_from_stream(stream, _frame(stream)), 2)
+        changed = {k for k in out.state if not torch.equal(out.state[k], engine.source_state[k])}
+        assert changed and all(k.startswith("ss_head.") for k in changed)
+        assert not out.fell_back and len(out.losses) == 2
+        shipped = load_profile("reference-cpu2")  # calibrated before "uss-head" existed
+        assert (
+            shipped.ms_step
+            == json.loads((PROFILES_DIR / "reference-cpu2.json").read_text())["ms_step"]
+        )
+        assert shipped.cost_ms(1, 2, "photo") == pytest.approx(
+            shipped.ms_inference + 2 * shipped.ms_step["photo"]
+        )
+        with pytest.raises(ValueError, match=r"no cost for objective 'uss-head' \(it lists"):
+            shipped.cost_ms(1, 2, "uss-head")
+        mine = DeviceProfile("mine", 1.0, {**shipped.ms_step, "uss-head": 2.0}, 2, (64, 224))
+        assert mine.step_cost_ms("uss-head", 5, True, 3) == pytest.approx(2.0 + 3 * 2.0)
+    finally:
+        del OBJECTIVES["uss-head"]
+    with pytest.raises(ValueError, match=r"unknown objective 'uss-head'; valid: \('photo\+mae'"):
+        TTTConfig(objective="uss-head")
+
+
+def test_a_profile_lacking_an_objective_loads_and_refuses_only_that_one(tmp_path) -> None:
+    import json
+
+    import gymnasium as gym
+
+    from ut3_gym.profile import PROFILES_DIR, load_profile
+
+    d = json.loads((PROFILES_DIR / "reference-cpu2.json").read_text())
+    del d["ms_step"]["photo"]
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(d))
+    old = load_profile(path)
+    assert old.cost_ms(1, 4, "mae") == pytest.approx(d["ms_inference"] + 4 * d["ms_step"]["mae"])
+    with pytest.raises(ValueError, match="no cost for objective 'photo'"):
+        gym.make("UT3Stream-Night-v0", profile=str(path), objective="photo", length=3)
+    gym.make("UT3Stream-Night-v0", profile=str(path), objective="mae", length=3)

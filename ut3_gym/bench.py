@@ -193,8 +193,8 @@ def bench_ttt(task: str = "Night", repeats: int = 15, threads: int = 2) -> dict[
     import torch
 
     from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.objectives import OBJECTIVES
     from ut3_gym.profile import interleaved_ms
-    from ut3_gym.tasks import OBJECTIVES
     from ut3_gym.ttt import TTTConfig, TTTEngine
     from ut3_gym.world.stream import make_stream
 
@@ -204,7 +204,7 @@ def bench_ttt(task: str = "Night", repeats: int = 15, threads: int = 2) -> dict[
     engines = {}
     for objective in OBJECTIVES:
         engines[objective] = TTTEngine(source, TTTConfig(objective=objective))
-        if objective != "mae":
+        if OBJECTIVES[objective].uses("photo"):
             reference = TTTEngine(source, TTTConfig(objective=objective))
             reference.precompute = False
             engines[f"{objective} (per-step terms)"] = reference

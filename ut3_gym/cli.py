@@ -81,7 +81,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "ttt":
         steps = bench.bench_ttt(task=args.task)
         print(f"inference pass: {steps['inference']:.1f} ms (64×224, 2 threads)")
-        for objective in ("photo+mae", "photo", "mae"):
+        from ut3_gym.objectives import OBJECTIVES
+
+        for objective in OBJECTIVES:
             line = f"TTT step {objective}: {steps[objective]:.1f} ms"
             reference = steps.get(f"{objective} (per-step terms)")
             if reference is not None:
@@ -320,7 +322,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("ttt-curve", help="TTT on every frame against k (the paper's Figure 4)")
     p.add_argument("--task", default="Night")
     p.add_argument("--seeds", type=_int_list, default=None, help="default: the task's test seeds")
-    p.add_argument("--objectives", type=_str_list, default=["photo+mae", "mae", "photo"])
+    p.add_argument(
+        "--objectives", type=_str_list, default=None, help="comma-separated (default: all)"
+    )
     p.add_argument("--ks", type=_int_list, default=[0, 1, 2, 4, 8, 16, 32])
     p.add_argument("--init", choices=["scratch", "warm"], default="scratch")
     p.add_argument("--length", type=int, default=None)

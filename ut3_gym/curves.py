@@ -18,6 +18,7 @@ from tqdm import tqdm
 from ut3_gym.metrics import METRIC_NAMES, batch_errors
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.evaluate import SHIFT_THRESHOLD
+from ut3_gym.objectives import OBJECTIVES
 from ut3_gym.tasks import get_task
 from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
 from ut3_gym.world.stream import Stream, make_stream
@@ -105,7 +106,7 @@ def ttt_curve(
     every: int = 1,
 ) -> pd.DataFrame:
     """One row per (objective, k): mean metrics over evaluated frames of all streams."""
-    objectives = objectives or ["photo+mae", "mae", "photo"]
+    objectives = objectives or list(OBJECTIVES)
     ks = ks if ks is not None else [0, 1, 2, 4, 8, 16, 32]
     seeds = seeds if seeds is not None else list(get_task(task).seeds.test)
     out = []

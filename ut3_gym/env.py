@@ -14,8 +14,9 @@ from gymnasium import spaces
 from ut3_gym.backends import Backend, Label, LiveBackend
 from ut3_gym.metrics import METRIC_NAMES
 from ut3_gym.model.checkpoint import SourceModel, source_model
+from ut3_gym.objectives import get_objective
 from ut3_gym.profile import DeviceProfile, load_profile
-from ut3_gym.tasks import INITS, OBJECTIVES, TaskSpec, get_task
+from ut3_gym.tasks import INITS, TaskSpec, get_task
 from ut3_gym.ttt import TTTConfig
 from ut3_gym.world.stream import Stream, make_stream
 
@@ -167,8 +168,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         if self.init not in INITS:
             raise ValueError(f"unknown ttt_init {self.init!r}; valid: {INITS}")
         objective = objective or (ttt_config.objective if ttt_config else env.objective)
-        if objective not in OBJECTIVES:
-            raise ValueError(f"unknown objective {objective!r}; valid: {OBJECTIVES}")
+        get_objective(objective)  # an unknown name lists the registered ones
         base = ttt_config or TTTConfig()
         self.ttt_config = TTTConfig(**{**base.__dict__, "objective": objective})
         self.objective = objective
@@ -179,6 +179,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             raise ValueError(f"unknown cost {cost!r}; valid: {COSTS}")
         self.cost = cost
         self.profile: DeviceProfile = load_profile(profile or env.profile)
+        self.profile.ms_per_step(objective)  # a profile calibrated without it: a clear error
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; valid: {BACKENDS}")
         if backend == "table" and self.init == "warm":

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ut3_gym.tasks import OBJECTIVES
+from ut3_gym.objectives import OBJECTIVES, get_objective
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
 
@@ -32,7 +32,8 @@ class DeviceProfile:
     ms_inference: float
     """[ms] One inference pass: E on [frame; masked frame], T and S (depth and entropy)."""
     ms_step: dict[str, float]
-    """[ms] One TTT step per objective."""
+    """[ms] One TTT step per objective it was calibrated for (a profile older than an objective
+    lacks it: it still loads, and charging that objective is an error)."""
     threads: int
     """torch intra-op threads during the measurement."""
     resolution: tuple[int, int]
@@ -40,16 +41,26 @@ class DeviceProfile:
     device: str = ""
     """Free-form description of the machine."""
 
+    def ms_per_step(self, objective: str) -> float:
+        """[ms] One TTT step of ``objective``; an objective the profile was not calibrated for
+        is an error naming the ones it has."""
+        if objective not in self.ms_step:
+            raise ValueError(
+                f"device profile {self.name!r} has no cost for objective {objective!r} (it lists "
+                f"{sorted(self.ms_step)}); measure one with `ut3-gym calibrate`"
+            )
+        return self.ms_step[objective]
+
     def cost_ms(self, n_inference: int, k: int, objective: str) -> float:
         """[ms] Modeled cost of ``n_inference`` passes and ``k`` TTT steps of ``objective``."""
-        return n_inference * self.ms_inference + (k * self.ms_step[objective] if k else 0.0)
+        return n_inference * self.ms_inference + (k * self.ms_per_step(objective) if k else 0.0)
 
     def step_cost_ms(self, objective: str, t: int, changed: bool, k: int) -> float:
         """[ms] Modeled cost of one env step: the frame's inference pass, a second pass when the
         action changed the weights, and k TTT steps (``mae`` on a stream's first frame, where
         the photometric objectives fall back)."""
-        if t == 0 and objective != "mae":
-            objective = "mae"
+        if t == 0:
+            objective = get_objective(objective).for_frame(paired=False).name
         return self.cost_ms(1 + int(changed), k, objective)
 
     def to_json(self) -> str:
@@ -72,8 +83,8 @@ def load_profile(profile: str | Path) -> DeviceProfile:
         raise ValueError(f"unknown device profile {profile!r}; shipped: {shipped}, or a JSON path")
     d = json.loads(path.read_text())
     missing = {"ms_inference", "ms_step"} - set(d)
-    if missing or set(OBJECTIVES) - set(d.get("ms_step", {})):
-        raise ValueError(f"profile {path} lacks {sorted(missing) or 'ms_step for every objective'}")
+    if missing or not isinstance(d["ms_step"], dict) or not d["ms_step"]:
+        raise ValueError(f"profile {path} lacks {sorted(missing) or 'ms_step per objective'}")
     return DeviceProfile(
         name=str(d.get("name", path.stem)),
         ms_inference=float(d["ms_inference"]),

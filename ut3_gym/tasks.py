@@ -17,6 +17,8 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+from ut3_gym.objectives import OBJECTIVES
+
 SHIFT_KINDS = ("none", "mixed")
 """Shifts a synthetic task can declare besides a registered one (``ut3_gym.world.shifts.SHIFTS``):
 ``none`` renders clear streams, ``mixed`` visits several registered shifts (``mixed_kinds``)."""
@@ -27,9 +29,6 @@ from disk (:mod:`ut3_gym.world.recorded`). A folder task's ``shift`` is ``record
 
 SCHEDULE_FAMILIES = ("ramp", "plateau", "fluctuate", "onset")
 """Intensity-curve families a stream can draw from (see :mod:`ut3_gym.world.schedules`)."""
-
-OBJECTIVES = ("photo+mae", "mae", "photo")
-"""TTT objectives (see :mod:`ut3_gym.ttt`)."""
 
 INITS = ("scratch", "warm")
 """TTT init modes: ``scratch`` starts every TTT from the source weights, ``warm`` continues."""
@@ -81,7 +80,7 @@ class EnvSpec:
     ks: tuple[int, ...] = (1, 2, 4, 8, 16)
     """TTT step counts of actions 1..len(ks)."""
     objective: str = "photo+mae"
-    """TTT objective, one of :data:`OBJECTIVES`."""
+    """TTT objective, a registered one (:data:`ut3_gym.objectives.OBJECTIVES`)."""
     init: str = "scratch"
     """TTT init mode, one of :data:`INITS`."""
     profile: str = "reference-cpu2"
@@ -202,7 +201,7 @@ def _parse_env(env_raw: dict[str, Any], where: str) -> EnvSpec:
         profile=str(env_raw.get("profile", EnvSpec.profile)),
     )
     if env.objective not in OBJECTIVES:
-        raise ValueError(f"{where}: env.objective must be one of {OBJECTIVES}")
+        raise ValueError(f"{where}: env.objective must be one of {tuple(OBJECTIVES)}")
     if env.init not in INITS:
         raise ValueError(f"{where}: env.init must be one of {INITS}")
     if not env.ks or any(k < 1 for k in env.ks):

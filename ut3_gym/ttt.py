@@ -1,12 +1,8 @@
 """The TTT engine: adapt the Y-network to the frame in front of it, deterministically.
 
-Objectives (UT³ §3 and Table 2):
-
-- ``mae``: L_uSS (eq. 5) on a masked copy of the current frame; E and S trainable, T frozen.
-- ``photo``: monodepth2 self-supervision on (previous → current) with the stream's known
-  ego-motion as the pose; E and T trainable. On a stream's first frame there is no previous
-  frame: the step falls back to ``mae`` and :class:`Adaptation` reports it.
-- ``photo+mae``: both; E, T and S trainable (the paper's best, the default).
+Objectives (``mae``, ``photo``, ``photo+mae``) are records of :mod:`ut3_gym.objectives`: which
+loss terms a step sums, which submodules train, and the fallback on a frame without a
+predecessor (reported by :class:`Adaptation`).
 
 Init modes are the caller's choice of starting weights: ``scratch`` passes the source weights,
 ``warm`` the current adapted ones; ``reset`` is loading the source weights.
@@ -43,7 +39,7 @@ from ut3_gym.model.losses import (
     uss_loss,
 )
 from ut3_gym.model.protocol import DepthModel
-from ut3_gym.tasks import OBJECTIVES
+from ut3_gym.objectives import Objective, get_objective
 
 StateDict = dict[str, Tensor]
 
@@ -56,7 +52,7 @@ class TTTConfig:
     """
 
     objective: str = "photo+mae"
-    """One of :data:`ut3_gym.tasks.OBJECTIVES`."""
+    """A registered objective's name (:data:`ut3_gym.objectives.OBJECTIVES`)."""
     lr: float = 1e-5
     """Adam learning rate (measured: 1e-4 and above hurt Clear by ≥ 28 % at k = 16)."""
     bn_momentum: float | None = 0.3
@@ -73,8 +69,7 @@ class TTTConfig:
     """Edge-aware smoothness weight (monodepth2)."""
 
     def __post_init__(self) -> None:
-        if self.objective not in OBJECTIVES:
-            raise ValueError(f"unknown objective {self.objective!r}; valid: {OBJECTIVES}")
+        get_objective(self.objective)  # an unknown name lists the registered ones
         if self.params not in ("all", "norm"):
             raise ValueError(f"params must be 'all' or 'norm', got {self.params!r}")
         if self.lr <= 0:
@@ -108,7 +103,8 @@ class Adaptation(NamedTuple):
     losses: list[float]
     """Total loss before each step."""
     fell_back: bool
-    """``True`` when ``photo`` was requested but the frame had no predecessor (``mae`` used)."""
+    """``True`` when the objective needs a pair but the frame had no predecessor (its fallback,
+    ``mae`` for the photometric ones, was used)."""
     ms: float
     """[ms] wall-clock of the k steps."""
 
@@ -163,20 +159,18 @@ class TTTEngine:
         return infer(self.model, x, masks)
 
     # -- adaptation ----------------------------------------------------------------------
-    def _trainable(self, objective: str) -> list[nn.Parameter]:
+    def _trainable(self, objective: Objective) -> list[nn.Parameter]:
         m = self.model
-        heads: list[nn.Module] = []
-        if objective in ("photo", "photo+mae"):
-            heads.append(m.depth_head)
-        if objective in ("mae", "photo+mae"):
-            heads.append(m.ss_head)
-        if self.config.params == "all":
-            enc = list(m.encoder.parameters())
-        else:
-            enc = [p for b in _bn_layers(m.encoder) for p in (b.weight, b.bias)]
-        return enc + [p for h in heads for p in h.parameters()]
+        out: list[nn.Parameter] = []
+        for name in objective.trains:
+            module: nn.Module = getattr(m, name)
+            if name == "encoder" and self.config.params == "norm":
+                out += [p for b in _bn_layers(module) for p in (b.weight, b.bias)]
+            else:
+                out += list(module.parameters())
+        return out
 
-    def _set_mode(self, objective: str) -> None:
+    def _set_mode(self, objective: Objective) -> None:
         m = self.model
         m.eval()
         for p in m.parameters():
@@ -213,10 +207,9 @@ class TTTEngine:
         k = ks[-1]
         self.load(init if init is not None else self.source_state)
         cfg = self.config
-        objective = cfg.objective
-        fell_back = False
-        if objective in ("photo", "photo+mae") and frame.prev_rgb is None:
-            objective, fell_back = "mae", True
+        requested = get_objective(cfg.objective)
+        objective = requested.for_frame(paired=frame.prev_rgb is not None)
+        fell_back = objective is not requested
         results: dict[int, Adaptation] = {}
         if ks[0] == 0:
             results[0] = Adaptation(self.state(), [], fell_back, 0.0)
@@ -228,8 +221,8 @@ class TTTEngine:
         opt = torch.optim.Adam(params, lr=cfg.lr, fused=True)  # ~3 ms/step cheaper on CPU
         x = to_tensor(frame.rgb)  # [1, 3, H, W]
         H, W = x.shape[2:]
-        use_photo = objective in ("photo", "photo+mae")
-        use_mae = objective in ("mae", "photo+mae")
+        use_photo = objective.uses("photo")
+        use_mae = objective.uses("uss")
         if use_photo:
             prev = to_tensor(frame.prev_rgb)  # type: ignore[arg-type]
             K = torch.from_numpy(np.array(frame.K, np.float32))[None]  # a writable copy

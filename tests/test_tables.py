@@ -52,9 +52,9 @@ def test_table_backend_equals_live(table_dir: Path) -> None:
 def test_auto_uses_the_table(table_dir: Path) -> None:
     env = gym.make("UT3Stream-Foggy-v0", length=LENGTH, tables=str(table_dir)).unwrapped
     env.reset(options={"stream_seed": SEED})
-    assert isinstance(env._backend, tables.TableBackend)
+    assert env.replay_table is not None and env.replay_table.key.seed == SEED
     env.reset(options={"stream_seed": SEED + 1})  # no table: live
-    assert not isinstance(env._backend, tables.TableBackend)
+    assert env.replay_table is None
 
 
 def test_tabulate_resumes(table_dir: Path) -> None:

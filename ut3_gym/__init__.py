@@ -3,12 +3,10 @@
 Importing the package registers one environment id per task spec (``UT3Stream-<Task>-v0``).
 """
 
+from ut3_gym._version import __version__
+from ut3_gym.registration import env_id, env_ids, register_envs, register_task_file
 from ut3_gym.tasks import TaskSpec, get_task, tasks
 from ut3_gym.world import Stream, make_stream
-
-__version__ = "0.1.0"
-
-from ut3_gym.registration import env_id, env_ids, register_envs, register_task_file
 
 register_envs()
 

@@ -101,6 +101,10 @@ class LiveBackend:
         self._maps = {key: (depth[0], inf.sigma[0].numpy())}
         return out
 
+    def holds(self, label: Label) -> bool:
+        """Whether the weights ``label`` are at hand (the source's, or the latest adaptation)."""
+        return label in self._states
+
     def adapt(self, label: Label, t: int, k: int) -> Label:
         s = self._stream
         assert s is not None, "begin() first"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import bisect
 import inspect
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -19,6 +19,9 @@ from ut3_gym.profile import DeviceProfile, load_profile
 from ut3_gym.tasks import INITS, TaskSpec, get_task
 from ut3_gym.ttt import TTTConfig
 from ut3_gym.world.stream import Stream, make_stream
+
+if TYPE_CHECKING:
+    from ut3_gym.tables import Table, TableKey
 
 OBS_NAMES = (
     "entropy_mean_z",
@@ -235,10 +238,40 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             return self._live_backend()
         from ut3_gym import tables
 
-        table = tables.find_table(self, stream_seed, required=self.backend_name == "table")
+        table = self.find_table(stream_seed, required=self.backend_name == "table")
         if table is None:
             return self._live_backend()
-        return tables.TableBackend(table, self)
+        return tables.TableBackend(
+            table, lambda: LiveBackend(self.source, self.ttt_config, "scratch")
+        )
+
+    def table_key(self, stream_seed: int) -> TableKey:
+        """The key of the replay table of ``stream_seed`` under this env's configuration."""
+        from ut3_gym import tables
+
+        return tables.table_key(
+            self.spec_task, stream_seed, self.length, self.source, self.ttt_config
+        )
+
+    def find_table(self, stream_seed: int, required: bool = False) -> Table | None:
+        """The replay table of ``stream_seed`` for this configuration, if one exists (tables
+        exist for scratch init with the profile cost model only)."""
+        from ut3_gym import tables
+
+        if self.init != "scratch" or self.cost != "profile":
+            if required:
+                raise tables.TableError(
+                    "tables exist for scratch init with the profile cost model only"
+                )
+            return None
+        return tables.find_table(self.table_key(stream_seed), self.tables_dir, required)
+
+    @property
+    def replay_table(self) -> Table | None:
+        """The table the current episode replays, or ``None`` when it runs live."""
+        from ut3_gym.tables import TableBackend
+
+        return self._backend.table if isinstance(self._backend, TableBackend) else None
 
     # -- Gymnasium API -------------------------------------------------------------------
     def reset(

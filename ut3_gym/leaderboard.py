@@ -170,10 +170,8 @@ def run_job(job: Job, cache_dir: str | None = None) -> pd.DataFrame:
     """One episode's trace, from the cache when a live episode was already evaluated."""
     policy = make_policy(job.policy, **job.params)
     env = _env_for(policy, job.task)
-    from ut3_gym.tables import find_table
-
     u: Any = env.unwrapped
-    uses_table = u.init == "scratch" and find_table(u, job.stream_seed) is not None
+    uses_table = u.init == "scratch" and u.find_table(job.stream_seed) is not None
     cache = Path(cache_dir) if cache_dir else TRACE_CACHE
     path = None
     if not uses_table:

@@ -227,16 +227,16 @@ class Oracle(BasePolicy):
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
         super().reset(env, seed)
         from ut3_gym import oracle
-        from ut3_gym.tables import TableBackend, TableError
+        from ut3_gym.tables import TableError
 
         u = _u(env)
-        backend = u._backend
-        if not isinstance(backend, TableBackend):
+        table = u.replay_table
+        if table is None:
             raise TableError(
                 "the oracle needs the table of the stream (backend='table' or 'auto'"
                 " with a table present)"
             )
-        self._actions = oracle.solve(backend.table, u.lam, u.profile, u.objective).actions
+        self._actions = oracle.solve(table, u.lam, u.profile, u.objective).actions
         self._t = 0
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:

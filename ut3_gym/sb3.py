@@ -22,7 +22,7 @@ from ut3_gym.env import UT3StreamEnv
 from ut3_gym.io import sha256_file
 from ut3_gym.policies import make_policy
 from ut3_gym.rollout import rollout
-from ut3_gym.tables import TableBackend, tabulate
+from ut3_gym.tables import tabulate
 from ut3_gym.tasks import POLICIES_DIR, get_task, tasks
 from ut3_gym.world.stream import cache_dir
 
@@ -113,8 +113,9 @@ def _score(env: UT3StreamEnv, policy: Any, stream: int) -> tuple[float, float, f
     ret = float(rollout(env, policy, stream)["reward"].sum())
     never = float(rollout(env, make_policy("never"), stream)["reward"].sum())
     env.reset(options={"stream_seed": stream})
-    assert isinstance(env._backend, TableBackend)
-    best = oracle.solve(env._backend.table, env.lam, env.profile, env.objective).ret
+    table = env.replay_table
+    assert table is not None, "the oracle's return needs the stream's table"
+    best = oracle.solve(table, env.lam, env.profile, env.objective).ret
     return ret, never, best
 
 

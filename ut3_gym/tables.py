@@ -21,16 +21,17 @@ import json
 import multiprocessing
 import os
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from ut3_gym import __version__
+from ut3_gym._version import __version__
 from ut3_gym.backends import Label, LiveBackend, Outcome
 from ut3_gym.io import atomic_write, ray_module, sha256_file
 from ut3_gym.metrics import batch_errors
@@ -39,9 +40,6 @@ from ut3_gym.model.inference import frame_masks, infer, to_tensor
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
 from ut3_gym.world.stream import cache_dir, make_stream
-
-if TYPE_CHECKING:
-    from ut3_gym.env import UT3StreamEnv
 
 N_COLS = 10
 """Per cell: 7 depth metrics, then entropy mean, std, p90 [nats]."""
@@ -186,15 +184,13 @@ def search_dirs(extra: str | Path | None = None) -> list[Path]:
     return dirs
 
 
-def find_table(env: UT3StreamEnv, stream_seed: int, required: bool = False) -> Table | None:
-    """The table for ``env``'s current configuration and ``stream_seed``, if one exists."""
-    if env.init != "scratch" or env.cost != "profile":
-        if required:
-            raise TableError("tables exist for scratch init with the profile cost model only")
-        return None
-    key = table_key(env.spec_task, stream_seed, env.length, env.source, env.ttt_config)
+def find_table(
+    key: TableKey, tables_dir: str | None = None, required: bool = False
+) -> Table | None:
+    """The table of ``key`` in :func:`search_dirs` (``tables_dir`` first), if one exists;
+    ``required``: a missing or refused one is a :class:`TableError` naming the rebuild command."""
     errors = []
-    for d in search_dirs(env.tables_dir):
+    for d in search_dirs(tables_dir):
         path = d / key.filename()
         if path.with_suffix(".json").is_file():
             try:
@@ -205,7 +201,7 @@ def find_table(env: UT3StreamEnv, stream_seed: int, required: bool = False) -> T
         detail = (
             "; ".join(errors)
             if errors
-            else f"none found in {[str(d) for d in search_dirs(env.tables_dir)]}"
+            else f"none found in {[str(d) for d in search_dirs(tables_dir)]}"
         )
         raise TableError(
             f"no usable table for {key.filename()}: {detail}; build it with "
@@ -215,11 +211,17 @@ def find_table(env: UT3StreamEnv, stream_seed: int, required: bool = False) -> T
 
 
 class TableBackend:
-    """Answers the env's questions from a table; a live backend renders on demand."""
+    """Answers the env's questions from a table; a live backend renders on demand.
 
-    def __init__(self, table: Table, env: UT3StreamEnv) -> None:
+    Args:
+        table: the stream's table.
+        live: makes the scratch-mode :class:`~ut3_gym.backends.LiveBackend` that rendering
+            uses (called once, on the first :meth:`maps`).
+    """
+
+    def __init__(self, table: Table, live: Callable[[], LiveBackend]) -> None:
         self.table = table
-        self.env = env
+        self._make_live = live
         self.wall_ms = 0.0
         self._T = table.T
         self._nk = len(table.key.ks)
@@ -250,10 +252,10 @@ class TableBackend:
     def maps(self, label: Label, t: int) -> tuple[np.ndarray, np.ndarray]:
         """Rendering needs the weights: adapt live (once per label) and infer."""
         if self._live is None:
-            self._live = LiveBackend(self.env.source, self.env.ttt_config, "scratch")
+            self._live = self._make_live()
             self._live.begin(self._stream)
         live = self._live
-        if label is not None and label not in live._states:
+        if label is not None and not live.holds(label):
             live.adapt(None, label[0], label[1])
         return live.maps(label, t)
 

@@ -92,3 +92,19 @@ def calibrate(model: DepthModel, streams: list[tuple[np.ndarray, int]]) -> Calib
 
 
 __all__ = ["Calibration", "calibrate", "stream_stats"]
+
+
+def stream_calibration(
+    model: DepthModel, task: str, seeds: list[int], length: int, progress: bool = False
+) -> Calibration:
+    """:func:`calibrate` on streams ``seeds`` of ``task``, ``length`` [frames] each (rendered
+    without the cache)."""
+    from tqdm import tqdm
+
+    from ut3_gym.world.stream import make_stream
+
+    streams = []
+    for seed in tqdm(seeds, desc="calibration", disable=not progress):
+        s = make_stream(task, seed, length, use_cache=False)
+        streams.append((s.rgb, s.seed))
+    return calibrate(model, streams)

@@ -155,9 +155,12 @@ def source_from_model(
     check_model(model, height, width)
     model.eval()
     if calibration is None:
-        from ut3_gym.model.pretrain import PretrainConfig, source_calibration
+        from ut3_gym.model.calibration import stream_calibration
+        from ut3_gym.model.pretrain_config import PretrainConfig, calibration_seeds
 
-        calibration = source_calibration(model, PretrainConfig(), progress=False)
+        cfg = PretrainConfig()
+        seeds = calibration_seeds(cfg)
+        calibration = stream_calibration(model, cfg.task, seeds, cfg.calibration_length)
     digest = weights_digest(model)
     h = hashlib.sha256(digest.encode())
     for name, tensor in sorted(calibration.to_tensors().items()):

@@ -25,9 +25,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ut3_gym import __version__
+from ut3_gym._version import __version__
 from ut3_gym.metrics import batch_errors
-from ut3_gym.model.calibration import Calibration, calibrate
+from ut3_gym.model.calibration import Calibration, stream_calibration
 from ut3_gym.model.checkpoint import (
     SOURCE_CHECKPOINT,
     load_checkpoint,
@@ -44,50 +44,10 @@ from ut3_gym.model.losses import (
     uss_loss,
 )
 from ut3_gym.model.network import UT3Net, count_parameters
+from ut3_gym.model.pretrain_config import PretrainConfig, calibration_seeds
 from ut3_gym.model.protocol import DepthModel
 from ut3_gym.tasks import get_task
 from ut3_gym.world.stream import WORLD_VERSION, make_stream
-
-
-@dataclass(frozen=True)
-class PretrainConfig:
-    """Hyper-parameters of a pretraining run."""
-
-    seed: int = 0
-    """Seed of initialization, batches, augmentation and masks."""
-    task: str = "Clear"
-    """Source task; its first train seeds feed training, its last ones the calibration."""
-    n_streams: int = 160
-    """Training streams (the first ``n_streams`` train seeds of the task)."""
-    stream_length: int = 40
-    """[frames] Length of each training stream."""
-    n_val_streams: int = 4
-    """Validation streams (first val seeds) for the depth metrics of the manifest."""
-    n_calibration_streams: int = 40
-    """Streams of the entropy calibration (the *last* train seeds of the task: held out from
-    training). 40 scenes, not 4: frame entropy varies more between scenes than within one, and
-    4 val scenes put τ_0.99 below 7.5 % of the Clear test frames (40: 2.5 %)."""
-    calibration_length: int = 40
-    """[frames] Length of each calibration stream."""
-    steps: int = 6000
-    """Optimizer steps."""
-    batch: int = 16
-    """Frames per batch."""
-    lr: float = 2e-3
-    """Peak AdamW learning rate (linear warm-up, cosine decay)."""
-    warmup: int = 150
-    """[steps] Warm-up length."""
-    weight_decay: float = 1e-4
-    lambda_depth: float = 1.0
-    """λ_T: weight of the log-L1 depth loss."""
-    lambda_uss: float = 0.5
-    """λ_uSS: weight of the uncertainty-aware reconstruction loss."""
-    jitter: float = 0.1
-    """Brightness/contrast jitter amplitude (relative)."""
-    threads: int = 2
-    """torch intra-op threads (fixed: determinism and a comparable budget)."""
-    save_every: int = 250
-    """[steps] Interval of resumable state saves."""
 
 
 @dataclass(frozen=True)
@@ -169,27 +129,13 @@ def evaluate_depth(model: UT3Net, data: Dataset, batch: int = 50) -> dict[str, f
     return {n: float(v) for n, v in zip(names, m, strict=True)}
 
 
-def calibration_seeds(cfg: PretrainConfig) -> list[int]:
-    """The seeds of the calibration streams: the last ``n_calibration_streams`` train seeds."""
-    train = list(get_task(cfg.task).seeds.train)
-    n = cfg.n_calibration_streams
-    if not 1 <= n <= len(train) - cfg.n_streams:
-        raise ValueError(
-            f"n_calibration_streams must be in [1, {len(train) - cfg.n_streams}] so that the "
-            f"calibration streams stay disjoint from the {cfg.n_streams} training streams, got {n}"
-        )
-    return train[-n:]
-
-
 def source_calibration(
     model: DepthModel, cfg: PretrainConfig, progress: bool = True
 ) -> Calibration:
     """The entropy calibration of ``model`` on the held-out ``cfg.task`` calibration streams."""
-    streams = []
-    for seed in tqdm(calibration_seeds(cfg), desc="calibration", disable=not progress):
-        s = make_stream(cfg.task, seed, cfg.calibration_length, use_cache=False)
-        streams.append((s.rgb, s.seed))
-    return calibrate(model, streams)
+    return stream_calibration(
+        model, cfg.task, calibration_seeds(cfg), cfg.calibration_length, progress
+    )
 
 
 def _calibration_manifest(calibration: Calibration) -> dict[str, Any]:

@@ -43,15 +43,6 @@ from ut3_gym.world.recorded.kitti import KITTI_DEPTH_SCALE, write_kitti
 from ut3_gym.world.recorded.shift import SHIFT_DEPTH_SCALE, shift_condition, write_shift
 
 
-def __getattr__(name: str) -> object:
-    """``RecordedSpec`` (a task's ``[folder]`` table) lives in :mod:`ut3_gym.tasks`."""
-    if name == "RecordedSpec":
-        from ut3_gym.tasks import RecordedSpec
-
-        return RecordedSpec
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def _root(source: RecordedSource) -> Path:
     root = Path(source.path).expanduser()
     if not root.exists():

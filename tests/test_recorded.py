@@ -485,3 +485,45 @@ def test_misleading_shift_roots_name_what_was_found(stream, tmp_path: Path) -> N
     (tmp_path / "val" / "front" / "img.zip").unlink()
     with pytest.raises(RecordedDataError, match=r"depth\.zip but no img\.zip"):
         folder_task(tmp_path / "val" / "front", "shift")
+
+
+def test_a_format_registered_from_a_test_module_is_read_and_exported(
+    stream, tmp_path: Path, capsys
+) -> None:
+    """A new layout is one module: a :class:`Format` record registered in ``FORMATS`` (here a
+    toy one, one ``.npz`` per sequence) serves task specs, streams and ``ut3-gym export``."""
+    from ut3_gym.cli import main
+    from ut3_gym.world.recorded import FORMATS, Format, register_format
+
+    def names(root: Path) -> list[str]:
+        return sorted(p.stem for p in root.glob("*.npz") if recorded.visible(p.name))
+
+    def count(root: Path, seq: str) -> int:
+        return len(np.load(root / f"{seq}.npz")["rgb"])
+
+    def read(root: Path, seq: str, length, source, height: int, width: int) -> RawSequence:
+        z = np.load(root / f"{seq}.npz")
+        n = len(z["rgb"]) if length is None else length
+        return RawSequence(
+            list(z["rgb"][:n]), list(z["depth"][:n]), z["K"], z["poses"][:n],
+            ["unknown"] * n, np.full(n, np.nan, np.float32), sparse=False,
+        )  # fmt: skip
+
+    def write(s, root) -> Path:
+        Path(root).mkdir(parents=True, exist_ok=True)
+        gt = np.where(s.valid, s.depth, 0.0)
+        np.savez(Path(root) / "seq.npz", rgb=s.rgb, depth=gt, K=s.K, poses=s.poses)
+        return Path(root)
+
+    register_format(Format("npz", names, count, read, write))
+    try:
+        assert main(["export", "--task", "Night", "--seed", "3", "--length", str(LENGTH),
+                     "--format", "npz", "--out", str(tmp_path)]) == 0  # fmt: skip
+        assert "npz layout" in capsys.readouterr().out
+        out = _read(tmp_path, "npz")
+        np.testing.assert_array_equal(out.rgb, stream.rgb)
+        np.testing.assert_array_equal(out.valid, stream.valid)
+    finally:
+        del FORMATS["npz"]
+    with pytest.raises(ValueError, match=r"format must be one of \(.*'kitti'.*\), got 'npz'"):
+        folder_task(tmp_path, "npz")

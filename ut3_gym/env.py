@@ -182,7 +182,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             raise ValueError(f"unknown cost {cost!r}; valid: {COSTS}")
         self.cost = cost
         self.profile: DeviceProfile = load_profile(profile or env.profile)
-        self.profile.ms_per_step(objective)  # a profile calibrated without it: a clear error
+        if cost == "profile":  # a profile calibrated without the objective: a clear error
+            self.profile.ms_per_step(objective)
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; valid: {BACKENDS}")
         if backend == "table" and self.init == "warm":

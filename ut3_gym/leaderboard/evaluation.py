@@ -149,10 +149,8 @@ def run_job(
     otherwise it runs and its trace is written to ``cache_dir`` only (nowhere without one)."""
     policy = entry_policy(job.policy, job.params, job.folder)
     env = _env_for(policy, job.task)
-    from ut3_gym.tables import find_table
-
     u: Any = env.unwrapped
-    uses_table = u.init == "scratch" and find_table(u, job.stream_seed) is not None
+    uses_table = u.init == "scratch" and u.find_table(job.stream_seed) is not None
     path = None
     if not uses_table and (cache_dir is not None or read_only):
         name = f"{job.task}-{job.stream_seed}-{_trace_key(job, env)}.csv"

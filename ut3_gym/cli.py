@@ -106,15 +106,11 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from ut3_gym.world import make_stream, recorded
+    from ut3_gym.world import make_stream
+    from ut3_gym.world.recorded import get_format
 
+    writer = get_format(args.format).write  # an unknown format names the registered ones
     stream = make_stream(args.task, args.seed, args.length)
-    writers: dict[str, Callable[..., object]] = {
-        "shift": recorded.write_shift,
-        "kitti": recorded.write_kitti,
-        "folder": recorded.write_folder,
-    }
-    writer = writers[args.format]
     path = writer(stream, args.out)
     print(
         f"wrote {stream.stream_id} in the {args.format} layout to {path}; read it back with "
@@ -151,7 +147,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "ttt":
         steps = bench.bench_ttt(task=args.task)
         print(f"inference pass: {steps['inference']:.1f} ms (64×224, 2 threads)")
-        for objective in ("photo+mae", "photo", "mae"):
+        from ut3_gym.objectives import OBJECTIVES
+
+        for objective in OBJECTIVES:
             line = f"TTT step {objective}: {steps[objective]:.1f} ms"
             reference = steps.get(f"{objective} (per-step terms)")
             if reference is not None:
@@ -358,12 +356,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_render)
 
     p = sub.add_parser(
-        "export", help="write a rendered stream in the SHIFT, KITTI or plain-folder layout"
+        "export", help="write a rendered stream in a recorded layout (shift, kitti, folder, …)"
     )
     p.add_argument("--task", default="Night", help="task name (see envs/)")
     p.add_argument("--seed", type=_seed, default=0, help="stream seed")
     p.add_argument("--length", type=_length, default=None, help="frames (default: the task's)")
-    p.add_argument("--format", choices=["shift", "kitti", "folder"], required=True)
+    p.add_argument(
+        "--format", required=True, help="a recorded layout of ut3_gym.world.recorded.FORMATS"
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_cmd_export)
 
@@ -398,7 +398,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("ttt-curve", help="TTT on every frame against k (the paper's Figure 4)")
     p.add_argument("--task", default="Night")
     p.add_argument("--seeds", type=_int_list, default=None, help="default: the task's test seeds")
-    p.add_argument("--objectives", type=_str_list, default=["photo+mae", "mae", "photo"])
+    p.add_argument(
+        "--objectives", type=_str_list, default=None, help="comma-separated (default: all)"
+    )
     p.add_argument("--ks", type=_int_list, default=[0, 1, 2, 4, 8, 16, 32])
     p.add_argument("--init", choices=["scratch", "warm"], default="scratch")
     p.add_argument("--length", type=_length, default=None)

@@ -7,7 +7,7 @@ import inspect
 import math
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -16,10 +16,14 @@ from gymnasium import spaces
 from ut3_gym.backends import Backend, Label, LiveBackend
 from ut3_gym.metrics import METRIC_NAMES
 from ut3_gym.model.checkpoint import SourceModel, source_model
+from ut3_gym.objectives import get_objective
 from ut3_gym.profile import DeviceProfile, load_profile
-from ut3_gym.tasks import INITS, OBJECTIVES, TaskSpec, get_task
+from ut3_gym.tasks import INITS, TaskSpec, get_task
 from ut3_gym.ttt import TTTConfig
 from ut3_gym.world.stream import Stream, make_stream
+
+if TYPE_CHECKING:
+    from ut3_gym.tables import Table, TableKey
 
 OBS_NAMES = (
     "entropy_mean_z",
@@ -213,8 +217,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         if self.init not in INITS:
             raise ValueError(f"unknown ttt_init {self.init!r}; valid: {INITS}")
         objective = objective or (ttt_config.objective if ttt_config else env.objective)
-        if objective not in OBJECTIVES:
-            raise ValueError(f"unknown objective {objective!r}; valid: {OBJECTIVES}")
+        get_objective(objective)  # an unknown name lists the registered ones
         base = ttt_config or TTTConfig()
         self.ttt_config = TTTConfig(**{**base.__dict__, "objective": objective})
         self.objective = objective
@@ -225,6 +228,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             raise ValueError(f"unknown cost {cost!r}; valid: {COSTS}")
         self.cost = cost
         self.profile: DeviceProfile = load_profile(profile or env.profile)
+        if cost == "profile":  # a profile calibrated without the objective: a clear error
+            self.profile.ms_per_step(objective)
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; valid: {BACKENDS}")
         if backend == "table" and cost == "measured":
@@ -293,10 +298,40 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             return self._live_backend()
         from ut3_gym import tables
 
-        table = tables.find_table(self, stream_seed, required=self.backend_name == "table")
+        table = self.find_table(stream_seed, required=self.backend_name == "table")
         if table is None:
             return self._live_backend()
-        return tables.TableBackend(table, self)
+        return tables.TableBackend(
+            table, lambda: LiveBackend(self.source, self.ttt_config, "scratch")
+        )
+
+    def table_key(self, stream_seed: int) -> TableKey:
+        """The key of the replay table of ``stream_seed`` under this env's configuration."""
+        from ut3_gym import tables
+
+        return tables.table_key(
+            self.spec_task, stream_seed, self.length, self.source, self.ttt_config
+        )
+
+    def find_table(self, stream_seed: int, required: bool = False) -> Table | None:
+        """The replay table of ``stream_seed`` for this configuration, if one exists (tables
+        exist for scratch init with the profile cost model only)."""
+        from ut3_gym import tables
+
+        if self.init != "scratch" or self.cost != "profile":
+            if required:
+                raise tables.TableError(
+                    "tables exist for scratch init with the profile cost model only"
+                )
+            return None
+        return tables.find_table(self.table_key(stream_seed), self.tables_dir, required)
+
+    @property
+    def replay_table(self) -> Table | None:
+        """The table the current episode replays, or ``None`` when it runs live."""
+        from ut3_gym.tables import TableBackend
+
+        return self._backend.table if isinstance(self._backend, TableBackend) else None
 
     def _apply_threads(self) -> None:
         """``torch.set_num_threads(self.threads)`` when set (torch's setting is per process)."""
@@ -431,20 +466,21 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         )
         return obs, float(reward), terminated, False, info
 
-    def table(self) -> Any:
-        """The :class:`~ut3_gym.tables.Table` the current episode replays.
+    def table(self) -> Table:
+        """:attr:`replay_table`, required.
 
         Raises:
             TableError: when the episode runs live (no table for its stream).
         """
-        from ut3_gym.tables import TableBackend, TableError
+        from ut3_gym.tables import TableError
 
-        if not isinstance(self._backend, TableBackend):
+        table = self.replay_table
+        if table is None:
             raise TableError(
                 "this episode runs live; the oracle needs the table of the stream "
                 "(backend='table', or 'auto' with a table present)"
             )
-        return self._backend.table
+        return table
 
     def optimal_actions(self) -> np.ndarray:
         """[T] the clairvoyant oracle's actions for the current episode (from its table)."""

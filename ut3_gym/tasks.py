@@ -18,21 +18,18 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-SHIFT_KINDS = ("none", "fog", "night", "rain", "mixed")
-"""Shift kinds a synthetic task can declare. ``mixed`` visits several of fog, night and rain."""
+from ut3_gym.objectives import OBJECTIVES
+
+SHIFT_KINDS = ("none", "mixed")
+"""Shifts a synthetic task can declare besides a registered one (``ut3_gym.world.shifts.SHIFTS``):
+``none`` renders clear streams, ``mixed`` visits several registered shifts (``mixed_kinds``)."""
 
 TASK_KINDS = ("synthetic", "folder")
 """``synthetic``: streams rendered by :mod:`ut3_gym.world`; ``folder``: recorded streams read
 from disk (:mod:`ut3_gym.world.recorded`). A folder task's ``shift`` is ``recorded``."""
 
-RECORDED_FORMATS = ("shift", "kitti", "folder")
-"""Layouts of recorded data (see :mod:`ut3_gym.world.recorded`)."""
-
 SCHEDULE_FAMILIES = ("ramp", "plateau", "fluctuate", "onset")
 """Intensity-curve families a stream can draw from (see :mod:`ut3_gym.world.schedules`)."""
-
-OBJECTIVES = ("photo+mae", "mae", "photo")
-"""TTT objectives (see :mod:`ut3_gym.ttt`)."""
 
 INITS = ("scratch", "warm")
 """TTT init modes: ``scratch`` starts every TTT from the source weights, ``warm`` continues."""
@@ -84,7 +81,7 @@ class EnvSpec:
     ks: tuple[int, ...] = (1, 2, 4, 8, 16)
     """TTT step counts of actions 1..len(ks)."""
     objective: str = "photo+mae"
-    """TTT objective, one of :data:`OBJECTIVES`."""
+    """TTT objective, a registered one (:data:`ut3_gym.objectives.OBJECTIVES`)."""
     init: str = "scratch"
     """TTT init mode, one of :data:`INITS`."""
     profile: str = "reference-cpu2"
@@ -99,13 +96,14 @@ class RecordedSpec:
     """Root folder of the data (absolute; a TOML file's relative path is resolved against the
     file's folder)."""
     format: str
-    """One of :data:`RECORDED_FORMATS`."""
+    """A registered layout, one of :data:`ut3_gym.world.recorded.FORMATS`."""
     depth_scale: float = 1.0 / 256.0
     """[m per unit] of 16-bit depth PNGs in the ``folder`` layout."""
 
     def __post_init__(self) -> None:
-        if self.format not in RECORDED_FORMATS:
-            raise ValueError(f"format must be one of {RECORDED_FORMATS}, got {self.format!r}")
+        from ut3_gym.world.recorded import get_format
+
+        get_format(self.format)  # an unknown format names the registered ones
         if not self.depth_scale > 0:
             raise ValueError(f"depth_scale must be positive, got {self.depth_scale!r}")
 
@@ -132,7 +130,7 @@ class TaskSpec:
     name: str
     """Task name, e.g. ``Night``; the env id is ``UT3Stream-<name>-v0``."""
     shift: str
-    """One of :data:`SHIFT_KINDS`."""
+    """A registered shift's name (``ut3_gym.world.shifts.SHIFTS``) or one of :data:`SHIFT_KINDS`."""
     seeds: SeedSplits
     schedule: ScheduleSpec = field(default_factory=ScheduleSpec)
     mixed_kinds: tuple[str, ...] = ("fog", "night", "rain")
@@ -224,7 +222,7 @@ def _parse_env(env_raw: dict[str, Any], where: str) -> EnvSpec:
         profile=str(env_raw.get("profile", EnvSpec.profile)),
     )
     if env.objective not in OBJECTIVES:
-        raise ValueError(f"{where}: env.objective must be one of {OBJECTIVES}")
+        raise ValueError(f"{where}: env.objective must be one of {tuple(OBJECTIVES)}")
     if env.init not in INITS:
         raise ValueError(f"{where}: env.init must be one of {INITS}")
     if not env.ks or any(k < 1 for k in env.ks):
@@ -277,10 +275,16 @@ def folder_task(
     name_short, shortest = min((counts[s] for s in used), key=lambda c: c[1])
     if length is None:
         length = shortest
-    if shortest < length or shortest < 2:
+    if shortest < 2:
+        raise RecordedDataError(
+            f"sequence {name_short} under {folder.path} has {shortest} frame(s); an episode "
+            "needs at least 2, so no length helps: add frames to it, or leave its seed out "
+            "with a [seeds] table"
+        )
+    if shortest < length:
         raise RecordedDataError(
             f"sequence {name_short} under {folder.path} has {shortest} frames; episodes need "
-            f"{max(length, 2)} (set a shorter length, at least 2, or leave those seeds out)"
+            f"{length} (set a shorter length, at least 2, or leave those seeds out)"
         )
     spec = TaskSpec(
         name=name,
@@ -348,8 +352,11 @@ def parse_task(path: Path) -> TaskSpec:
     top = {"name", "kind", "shift", "description", "length", "height", "width", "mixed_kinds"}
     _reject_unknown(raw, top | {"schedule", "seeds", "env"}, where)
     shift = raw.get("shift")
-    if shift not in SHIFT_KINDS:
-        raise ValueError(f"{where}: shift must be one of {SHIFT_KINDS}, got {shift!r}")
+    from ut3_gym.world.shifts import SHIFTS  # the registry; imported when a file is parsed
+
+    valid = (*SHIFT_KINDS, *SHIFTS)
+    if shift not in valid:
+        raise ValueError(f"{where}: shift must be one of {valid}, got {shift!r}")
     sched_raw = raw.get("schedule", {})
     _reject_unknown(sched_raw, {"families", "level"}, f"{where} [schedule]")
     families = tuple(sched_raw.get("families", ScheduleSpec.families))
@@ -365,8 +372,8 @@ def parse_task(path: Path) -> TaskSpec:
     seeds = _parse_splits(seeds_raw, where, required=True)
     env = _parse_env(raw.get("env", {}), where)
     mixed = tuple(raw.get("mixed_kinds", ("fog", "night", "rain")))
-    if any(k not in ("fog", "night", "rain") for k in mixed):
-        raise ValueError(f"{where}: mixed_kinds must be among fog, night, rain")
+    if any(k not in SHIFTS for k in mixed):
+        raise ValueError(f"{where}: mixed_kinds must be among {tuple(SHIFTS)}, got {mixed}")
     spec = TaskSpec(
         name=str(raw.get("name", path.stem)),
         shift=shift,

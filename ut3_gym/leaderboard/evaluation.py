@@ -167,10 +167,8 @@ def run_job(
         trace = rollout(env, policy, job.stream_seed, seed=job.seed)
         env.close()
         return trace
-    from ut3_gym.tables import find_table
-
     u: Any = env.unwrapped
-    uses_table = u.init == "scratch" and find_table(u, job.stream_seed) is not None
+    uses_table = u.init == "scratch" and u.find_table(job.stream_seed) is not None
     path = None
     if not uses_table and (cache_dir is not None or read_only):
         name = f"{job.task}-{job.stream_seed}-{_trace_key(job, env)}.csv"

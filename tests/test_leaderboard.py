@@ -28,6 +28,32 @@ def test_oracle_bounds_every_baseline_on_every_stream(entries: list) -> None:
     assert (episodes[episodes.entry == "oracle"]["score"] == 1.0).all()
 
 
+@pytest.mark.parametrize("speed", [1.0, 4.0])
+def test_streaming_oracle_bounds_every_baseline_on_every_stream(
+    entries: list, speed: float
+) -> None:
+    episodes, _ = evaluate(
+        entries, ["Night", "Clear"], progress=False, protocol="streaming", speed=speed
+    )
+    best = episodes[episodes.entry == "oracle"].set_index(["task", "stream_seed"])["return"]
+    for _, row in episodes.iterrows():
+        assert row["return"] <= best[(row["task"], row["stream_seed"])] + 1e-9, row.to_dict()
+    assert (episodes[episodes.entry == "oracle"]["score"] == 1.0).all()
+    always16 = episodes[(episodes.entry == "always") & (episodes.setting == 4)]
+    never = episodes[episodes.entry == "never"]
+    assert (always16["lag"] > 1.0).all() and (always16["dropped_fraction"] > 0.0).all()
+    assert (never["lag"] == 0.0).all() and (never["dropped_fraction"] == 0.0).all()
+
+
+@pytest.mark.slow
+def test_streaming_oracle_bounds_every_shipped_entry_on_every_test_stream() -> None:
+    for speed in (1.0, 4.0):
+        episodes, _ = evaluate(load_entries(), progress=False, protocol="streaming", speed=speed)
+        best = episodes[episodes.entry == "oracle"].set_index(["task", "stream_seed"])["return"]
+        for _, row in episodes.iterrows():
+            assert row["return"] <= best[(row["task"], row["stream_seed"])] + 1e-9, row.to_dict()
+
+
 def test_board_is_written(entries: list, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     policies = tmp_path / "policies"
     policies.mkdir()
@@ -48,6 +74,14 @@ def test_board_is_written(entries: list, tmp_path: Path, monkeypatch: pytest.Mon
     assert set(table["task"]) == {"Foggy", "overall"}
     board = (tmp_path / "LEADERBOARD.md").read_text()
     assert "| bound | oracle |" in board and "ut3-quantile" in board
+    for name in ("streaming.csv", "streaming_episodes.csv", "ranks.csv", "streaming_timeline.png"):
+        assert (tmp_path / name).is_file(), name
+    streaming = pd.read_csv(tmp_path / "streaming.csv")
+    assert set(streaming["speed"]) == {1.0, 4.0}
+    assert {"lag", "dropped_fraction", "score_lo"} <= set(streaming.columns)
+    ranks = pd.read_csv(tmp_path / "ranks.csv", index_col="entry")
+    assert list(ranks.columns) == ["λ protocol", "streaming ×1", "streaming ×4"]
+    assert "# Streaming protocol" in board and "Kendall's τ" in board
 
 
 def test_prune_traces_keeps_what_the_run_used(tmp_path: Path) -> None:
@@ -136,7 +170,9 @@ def test_user_board_goes_to_its_folder_not_the_shipped_one(
 def test_references_come_from_the_shipped_entries(tmp_path: Path) -> None:
     """A folder with only the user's entry gets never and oracle from the shipped entries."""
     (tmp_path / "mine.toml").write_text(_shipped("quantile.toml").replace("ut3-quantile", "mine"))
-    run_leaderboard(out_dir=tmp_path, policies_dir=tmp_path, task_names=["Clear"], progress=False)
+    run_leaderboard(
+        out_dir=tmp_path, policies_dir=tmp_path, task_names=["Clear"], progress=False, speeds=()
+    )
     results = pd.read_csv(tmp_path / "results.csv")
     assert {"never", "oracle", "mine"} == set(results["entry"])
 
@@ -223,12 +259,16 @@ def test_traces_go_only_to_the_chosen_cache(tmp_path: Path, cheap_live: list[int
 
     before = sorted(p.name for p in SHIPPED_TRACES.glob("*"))
     out = tmp_path / "board"
-    run_leaderboard(out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"])
+    run_leaderboard(
+        out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"], speeds=()
+    )
     assert len(cheap_live) == 2  # the two Clear test streams, live
     assert len(list((out / "traces").glob("*.csv"))) == 2
     assert len(list((out / "traces").glob("*.json"))) == 2
     assert sorted(p.name for p in SHIPPED_TRACES.glob("*")) == before
-    run_leaderboard(out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"])
+    run_leaderboard(
+        out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"], speeds=()
+    )
     assert len(cheap_live) == 2, "the second board reads the cache"
 
 
@@ -237,12 +277,12 @@ def test_corrupt_trace_manifest_is_named_and_rebuilt(tmp_path: Path, cheap_live:
 
     out = tmp_path / "board"
     folder = _warm_folder(tmp_path)
-    run_leaderboard(out_dir=out, policies_dir=folder, task_names=["Clear"])
+    run_leaderboard(out_dir=out, policies_dir=folder, task_names=["Clear"], speeds=())
     first = (out / "results.csv").read_bytes()
     manifest = sorted((out / "traces").glob("*.json"))[0]
     manifest.write_text('{"sha256": "trunc')
     with pytest.warns(UserWarning, match=rf"corrupt cached trace .*{manifest.stem}.*not JSON"):
-        run_leaderboard(out_dir=out, policies_dir=folder, task_names=["Clear"])
+        run_leaderboard(out_dir=out, policies_dir=folder, task_names=["Clear"], speeds=())
     assert len(cheap_live) == 3  # only the corrupt one was rebuilt
     assert "sha256" in json.loads(manifest.read_text())
     assert (out / "results.csv").read_bytes() == first

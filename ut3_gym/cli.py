@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -93,6 +94,19 @@ def _own_error(err: BaseException) -> bool:
 
 def _str_list(text: str) -> list[str]:
     return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def _speeds(text: str) -> tuple[float, ...]:
+    """``1,4`` → (1.0, 4.0); ``none`` → () (no streaming board)."""
+    if text.strip().lower() == "none":
+        return ()
+    try:
+        speeds = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"speeds are numbers like 1,4 (or none), got {text!r}")
+    if not speeds or any(not (math.isfinite(v) and v > 0) for v in speeds):
+        raise argparse.ArgumentTypeError(f"speeds must be finite and > 0, got {text!r}")
+    return speeds
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
@@ -296,12 +310,19 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         engine=args.engine,
         workers=args.workers,
         cache_dir=args.traces,
+        speeds=args.speeds,
     )
     wall_s = time.perf_counter() - t0
     overall = table[table["task"] == "overall"].sort_values("score", ascending=False)
     cols = ["entry", "params", "score", "abs_rel", "ms_per_frame", "ttt_fraction"]
     print(overall[cols].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     print(f"wrote {out}/LEADERBOARD.md, results.csv, episodes.csv and plots in {wall_s:.0f} s")
+    ranks = out / "ranks.csv"
+    if args.speeds and ranks.is_file():
+        print("ranks (overall, headline settings), λ protocol vs streaming:")
+        import pandas as pd
+
+        print(pd.read_csv(ranks).to_string(index=False, float_format=lambda v: f"{v:.0f}"))
     return 0
 
 
@@ -451,6 +472,12 @@ def build_parser() -> argparse.ArgumentParser:
         "added from there when missing)",
     )
     p.add_argument("--traces", default=None, help="live-trace cache folder (default: OUT/traces)")
+    p.add_argument(
+        "--speeds",
+        type=_speeds,
+        default=(1.0, 4.0),
+        help="device speed-ups of the streaming board (default 1,4; none: no streaming board)",
+    )
     p.set_defaults(func=_cmd_leaderboard)
 
     p = sub.add_parser("train-scheduler", help="train the learned SB3 scheduler")

@@ -102,8 +102,9 @@ def _speeds(text: str) -> tuple[float, ...]:
         return ()
     try:
         speeds = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"speeds are numbers like 1,4 (or none), got {text!r}")
+    except ValueError as err:
+        msg = f"speeds are numbers like 1,4 (or none), got {text!r}"
+        raise argparse.ArgumentTypeError(msg) from err
     if not speeds or any(not (math.isfinite(v) and v > 0) for v in speeds):
         raise argparse.ArgumentTypeError(f"speeds must be finite and > 0, got {text!r}")
     return speeds

@@ -194,3 +194,22 @@ def test_same_seed_same_episode(table_dir: Path) -> None:
 def test_every_task_has_a_streaming_id() -> None:
     for name in ut3_gym.tasks():
         assert rt_env_id(name) in gym.registry
+
+
+def test_a_table_of_the_old_format_is_refused_with_the_rebuild_command(
+    table_dir: Path, tmp_path: Path
+) -> None:
+    import json
+    import shutil
+
+    for suffix in (".npy", ".json"):
+        src = table_dir / TASK / f"{SEED}-{LENGTH}{suffix}"
+        (tmp_path / TASK).mkdir(exist_ok=True)
+        shutil.copy(src, tmp_path / TASK / src.name)
+    manifest = tmp_path / TASK / f"{SEED}-{LENGTH}.json"
+    d = json.loads(manifest.read_text())
+    d["key"]["format"] = 1
+    manifest.write_text(json.dumps(d))
+    env = UT3StreamRTEnv(task=TASK, length=LENGTH, backend="table", tables=str(tmp_path))
+    with pytest.raises(tables.TableError, match=r"format.*ut3-gym tabulate --task Night"):
+        env.reset(options={"stream_seed": SEED})

@@ -87,8 +87,8 @@ class UT3StreamRTEnv(UT3StreamEnv):
     >>> obs.shape
     (10,)
     >>> obs, reward, terminated, truncated, info = env.step(5)  # TTT-16 at speed 1
-    >>> info["scored"], info["lags"], info["dropped"]
-    ([0, 1, 2, 3, 4], [0, 1, 2, 3, 4], 3)
+    >>> info["scored"], info["lags"], info["dropped"]  # frames 0, 1 served by the old depth
+    ([0, 1], [0, 1], 1)
 
     ## Version History
 

@@ -22,7 +22,7 @@ from ut3_gym.streaming.env import RT_OBS_NAMES, UT3StreamRTEnv
 from ut3_gym.streaming.oracle import solve_streaming
 
 LENGTH = 8
-SEED = 3
+SEED = 5000  # a fresh stream: no split of any task uses it
 TASK = "Night"
 
 

@@ -200,6 +200,42 @@ def board_headline_table(results: pd.DataFrame, headlines: Mapping[str, tuple[in
     return _table(header, rows)
 
 
+def streaming_overall_table(
+    streaming: pd.DataFrame, headlines: Mapping[str, tuple[int, bool]]
+) -> str:
+    """The streaming board overall (pooled shifted tasks), each entry's headline setting, at
+    every speed, with 95 % CIs (``leaderboard/streaming.csv``)."""
+    o = _overall(streaming)
+    keep = [headlines[n][0] == s for n, s in zip(o["entry"], o["setting"], strict=True)]
+    rows = []
+    for speed, g in o[keep].groupby("speed", sort=True):
+        for _, r in g.sort_values("score", ascending=False, kind="stable").iterrows():
+            rows.append(
+                [
+                    f"×{speed:g}",
+                    str(r["entry"]),
+                    _label(str(r["params"])),
+                    _ci(r, "score", 3),
+                    _ci(r, "abs_rel", 3),
+                    _ci(r, "lag", 2),
+                    _ci(r, "dropped_fraction", 2),
+                    _ci(r, "ttt_fraction", 2),
+                ]
+            )
+    header = ["speed", "entry", "setting", "score", "abs_rel", "lag", "dropped", "TTT fraction"]
+    return _table(header, rows)
+
+
+def ranks_table(ranks: pd.DataFrame) -> str:
+    """Each entry's overall rank under the λ protocol and under streaming (``ranks.csv``)."""
+    cols = [c for c in ranks.columns if c != "entry"]
+    rows = [
+        [str(r["entry"]), *("—" if pd.isna(r[c]) else f"{r[c]:.0f}" for c in cols)]
+        for _, r in ranks.iterrows()
+    ]
+    return _table(["entry", *cols], rows)
+
+
 def sections(root: Path = ROOT) -> dict[str, Callable[[], str]]:
     """Every section name and the function that writes it from the CSVs under ``root``."""
 
@@ -215,6 +251,10 @@ def sections(root: Path = ROOT) -> dict[str, Callable[[], str]]:
         "ttt-sweep": lambda: ttt_sweep_table(csv("docs/ttt_sweep.csv")),
         "board-overall": lambda: board(board_overall_table),
         "board-headline": lambda: board(board_headline_table),
+        "streaming-overall": lambda: streaming_overall_table(
+            csv("leaderboard/streaming.csv"), _headlines(root / "policies")
+        ),
+        "streaming-ranks": lambda: ranks_table(csv("leaderboard/ranks.csv")),
     }
 
 

@@ -87,3 +87,25 @@ def test_ppo_acts_on_the_most_probable_outcome(runs: tuple[Path, Path, dict]) ->
         assert policy.act(obs, {}) == int(np.argmax(merged))
         obs[7] = 1.0  # adapted: SB3's own deterministic action
         assert policy.act(obs, {}) == int(policy._model.predict(obs, deterministic=True)[0])
+
+
+def test_streaming_training_writes_a_streaming_only_entry(
+    runs: tuple[Path, Path, dict], tmp_path: Path
+) -> None:
+    import shlex
+    from dataclasses import replace
+
+    from ut3_gym.cli import build_parser, scheduler_config
+    from ut3_gym.leaderboard import load_entry
+    from ut3_gym.sb3 import rebuild_command
+
+    cfg = replace(TINY, protocol="streaming")  # the λ run's short tables serve both protocols
+    manifest = train_scheduler(cfg, out=tmp_path / "rt.zip", progress=False)
+    assert all(np.isfinite(v) for v in manifest["validation_normalized_score"]["learned"].values())
+    entry = load_entry(tmp_path / "rt.toml")
+    assert entry.protocols == ("streaming",)
+    policy = make_policy("sb3", path=str(tmp_path / "rt.zip"))
+    assert policy.act(np.zeros(10, np.float32), {"frame": 0}) in range(7)
+    argv = shlex.split(rebuild_command(cfg))[1:]
+    assert "--protocol streaming" in rebuild_command(cfg)
+    assert scheduler_config(build_parser().parse_args(argv)) == cfg

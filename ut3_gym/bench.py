@@ -206,6 +206,35 @@ def bench_oracle(task: str = "Night") -> tuple[float, float]:
     return ms, reference_numpy_ms()
 
 
+def bench_streaming(
+    task: str = "Night", speeds: tuple[float, ...] = (1.0, 4.0)
+) -> dict[str, float]:
+    """[ms] the streaming oracle per shipped 100-frame test stream at each speed, its decision
+    points, and the λ oracle on the same table (the same-run reference)."""
+    import functools
+
+    import gymnasium as gym
+
+    from ut3_gym import oracle
+    from ut3_gym.registration import rt_env_id
+    from ut3_gym.streaming.oracle import solve_streaming
+    from ut3_gym.tasks import get_task
+
+    spec = get_task(task)
+    out: dict[str, float] = {}
+    for speed in speeds:
+        env = gym.make(rt_env_id(task), split="test", backend="table", speed=speed).unwrapped
+        env.reset(options={"stream_seed": spec.seeds.test[0]})
+        solve = functools.partial(solve_streaming, env.table(), env.clock)
+        out[f"streaming x{speed:g}"] = time_ms(solve, repeats=3)
+        out[f"states x{speed:g}"] = float(solve().n_states)
+        reference = functools.partial(
+            oracle.solve, env.table(), spec.env.lam, env.profile, env.objective
+        )
+        out["lambda"] = time_ms(reference, repeats=3)
+    return out
+
+
 def bench_ttt(task: str = "Night", repeats: int = 15, threads: int = 2) -> dict[str, float]:
     """[ms] per TTT step of each objective and per inference pass, torch threads fixed; the
     photometric objectives also with the depth-independent terms recomputed every step (the

@@ -159,6 +159,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             f"{raw_ms:.2f} ms/step (ratio {env_ms / raw_ms:.3f})"
         )
         return 0
+    if args.what == "streaming":
+        ms = bench.bench_streaming(task=args.task)
+        for key in (k for k in ms if k.startswith("streaming")):
+            speed = key.split()[-1]
+            print(
+                f"streaming oracle {speed}: {ms[key]:.0f} ms per 100-frame stream, "
+                f"{ms['states ' + speed]:.0f} decision points (λ oracle on the same table: "
+                f"{ms['lambda']:.0f} ms, ratio {ms[key] / ms['lambda']:.1f})"
+            )
+        return 0
     if args.what == "ttt":
         steps = bench.bench_ttt(task=args.task)
         print(f"inference pass: {steps['inference']:.1f} ms (64×224, 2 threads)")
@@ -390,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("bench", help="benchmarks, printed with a ratio to a reference")
-    p.add_argument("what", choices=["world", "env", "ttt"], help="what to benchmark")
+    p.add_argument("what", choices=["world", "env", "ttt", "streaming"], help="what to benchmark")
     p.add_argument("--task", default="Night")
     p.add_argument("--frames", type=_positive, default=40)
     p.set_defaults(func=_cmd_bench)

@@ -223,7 +223,7 @@ def bench_streaming(
     spec = get_task(task)
     out: dict[str, float] = {}
     for speed in speeds:
-        env = gym.make(rt_env_id(task), split="test", backend="table", speed=speed).unwrapped
+        env: Any = gym.make(rt_env_id(task), split="test", backend="table", speed=speed).unwrapped
         env.reset(options={"stream_seed": spec.seeds.test[0]})
         solve = functools.partial(solve_streaming, env.table(), env.clock)
         out[f"streaming x{speed:g}"] = time_ms(solve, repeats=3)

@@ -160,13 +160,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         )
         return 0
     if args.what == "streaming":
-        ms = bench.bench_streaming(task=args.task)
-        for key in (k for k in ms if k.startswith("streaming")):
+        times = bench.bench_streaming(task=args.task)
+        for key in (k for k in times if k.startswith("streaming")):
             speed = key.split()[-1]
             print(
-                f"streaming oracle {speed}: {ms[key]:.0f} ms per 100-frame stream, "
-                f"{ms['states ' + speed]:.0f} decision points (λ oracle on the same table: "
-                f"{ms['lambda']:.0f} ms, ratio {ms[key] / ms['lambda']:.1f})"
+                f"streaming oracle {speed}: {times[key]:.0f} ms per 100-frame stream, "
+                f"{times['states ' + speed]:.0f} decision points (λ oracle on the same table: "
+                f"{times['lambda']:.0f} ms, ratio {times[key] / times['lambda']:.1f})"
             )
         return 0
     if args.what == "ttt":

@@ -145,7 +145,6 @@ class UT3StreamRTEnv(UT3StreamEnv):
             self.clock = self._make_clock(self._T)
         self._f, self._start = 0, 0
         self._keyframe: int | None = None
-        self._dropped = 0
         lag = self._lag(0, 0)
         info.update(lag=lag, dropped=0)
         return self._rt_obs(obs, lag, 0), info

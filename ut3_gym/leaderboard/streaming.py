@@ -20,7 +20,7 @@ import pandas as pd
 
 from ut3_gym.leaderboard.entries import Entry, entry_policy
 from ut3_gym.leaderboard.evaluation import evaluate
-from ut3_gym.leaderboard.plots import entry_styles
+from ut3_gym.leaderboard.plots import TIMELINE_COLOURS
 from ut3_gym.leaderboard.report import fmt_ci
 from ut3_gym.leaderboard.statistics import STREAMING_SUMMARY, aggregate, kendall_tau
 from ut3_gym.registration import rt_env_id
@@ -178,15 +178,15 @@ def plot_streaming_timeline(
 
     by_name = {e.name: e for e in entries}
     chosen = [by_name[n] for n in TIMELINE_ENTRIES if n in by_name]
-    styles = entry_styles(entries)
+    records = [frame_record(e, task, stream_seed, speed) for e in chosen]
+    top = max(0.5, max(float(np.nanmax(r["abs_rel"])) for r in records) * 1.05)
     fig, axes = plt.subplots(len(chosen), 1, figsize=(8, 1.5 * len(chosen) + 0.6), sharex=True)
     axes = np.atleast_1d(axes)
-    for ax, e in zip(axes, chosen, strict=True):
-        rec = frame_record(e, task, stream_seed, speed)
-        colour = styles[e.name]["color"]
+    for n, (ax, e, rec) in enumerate(zip(axes, chosen, records, strict=True)):
+        colour = "black" if e.bound else TIMELINE_COLOURS[n % len(TIMELINE_COLOURS)]
         ax.plot(rec["frame"], rec["abs_rel"], color=colour, lw=1.4, label="abs_rel as scored")
         ax.set_ylabel("abs_rel")
-        ax.set_ylim(0, max(0.5, float(np.nanmax(rec["abs_rel"])) * 1.1))
+        ax.set_ylim(0, top)
         lag_ax = ax.twinx()
         lag_ax.step(rec["frame"], rec["lag"], where="mid", color="0.5", lw=0.8, label="lag")
         lag_ax.set_ylim(0, 8)

@@ -130,7 +130,7 @@ SHIPPED_PROFILE = json.loads((PROFILES_DIR / "reference-cpu2.json").read_text())
         ({"ms_inference": True}, "finite cost > 0"),
         ({"ms_inference": "9"}, "finite cost > 0"),
         ({"ms_step": {"mae": 1.0, "photo": 1.0, "photo+mae": 0.0}}, r"ms_step\.photo\+mae"),
-        ({"ms_step": {"mae": 1.0}}, "ms_step for every objective"),
+        ({"ms_step": {}}, "ms_step per objective"),  # one objective is enough (registry)
         ({"ms_step": None}, "required"),
         ({"ms_inference": None}, "finite cost"),
         ({"sha256": "0" * 64}, "recorded sha256"),

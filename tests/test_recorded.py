@@ -199,7 +199,7 @@ def test_unreadable_archive_and_image_name_the_file(stream, tmp_path: Path) -> N
         _read(tmp_path, "shift")
     with pytest.raises(RecordedDataError, match="does not exist"):
         folder_task(tmp_path / "nothing", "kitti")
-    with pytest.raises(ValueError, match="format must be one of"):
+    with pytest.raises(ValueError, match="unknown recorded format"):
         folder_task(tmp_path, "nuscenes")
 
 
@@ -525,5 +525,5 @@ def test_a_format_registered_from_a_test_module_is_read_and_exported(
         np.testing.assert_array_equal(out.valid, stream.valid)
     finally:
         del FORMATS["npz"]
-    with pytest.raises(ValueError, match=r"format must be one of \(.*'kitti'.*\), got 'npz'"):
+    with pytest.raises(ValueError, match=r"unknown recorded format 'npz'; valid: \(.*'kitti'.*\)"):
         folder_task(tmp_path, "npz")

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ut3_gym.registry import Registry
+
 LOSSES = ("photo", "uss")
 """Loss terms the engine computes: ``photo`` (photometric reprojection + edge-aware smoothness,
 needs the previous frame and the relative pose), ``uss`` (L_uSS on a masked copy)."""
@@ -68,24 +70,19 @@ class Objective:
         return self
 
 
-OBJECTIVES: dict[str, Objective] = {}
+OBJECTIVES: Registry[Objective] = Registry("objective")
 """Registered objectives by name, in registration order (the order curves, calibration and
 benchmarks list them in)."""
 
 
 def register_objective(objective: Objective) -> Objective:
     """Add ``objective`` to :data:`OBJECTIVES` (a different one of the same name is an error)."""
-    if objective.name in OBJECTIVES and OBJECTIVES[objective.name] != objective:
-        raise ValueError(f"objective {objective.name!r} is already registered")
-    OBJECTIVES[objective.name] = objective
-    return objective
+    return OBJECTIVES.register(objective)
 
 
 def get_objective(name: str) -> Objective:
     """The registered objective ``name``; an unknown one names the valid ones."""
-    if name not in OBJECTIVES:
-        raise ValueError(f"unknown objective {name!r}; valid: {tuple(OBJECTIVES)}")
-    return OBJECTIVES[name]
+    return OBJECTIVES.lookup(name)
 
 
 register_objective(

@@ -14,6 +14,28 @@ def fmt_ci(row: pd.Series, col: str, digits: int = 3) -> str:
     return f"{row[col]:.{digits}f} [{row[col + '_lo']:.{digits}f}, {row[col + '_hi']:.{digits}f}]"
 
 
+LAMBDA_COLUMNS = (
+    ("score", 3), ("abs_rel", 3), ("rmse", 2), ("a1", 3), ("ms_per_frame", 0),
+    ("ttt_fraction", 2), ("return", 2),
+)  # fmt: skip
+"""The λ board's columns after rank, entry and setting: (column, digits)."""
+
+
+def ranked_rows(
+    g: pd.DataFrame, by_name: dict[str, Entry], columns: tuple[tuple[str, int], ...]
+) -> list[str]:
+    """Markdown rows ``| rank | entry | setting | col [lo, hi] | … |`` of ``g`` in its order;
+    bounds (the oracle) are shown as ``bound``, not ranked."""
+    rows, rank = [], 0
+    for _, r in g.iterrows():
+        e = by_name[r["entry"]]
+        rank_s = "bound" if e.bound else str(rank := rank + 1)
+        cells = [rank_s, e.name, e.label(int(r["setting"]))]
+        cells += [fmt_ci(r, col, digits) for col, digits in columns]
+        rows.append("| " + " | ".join(cells) + " |")
+    return rows
+
+
 def board_markdown(entries: list[Entry], table: pd.DataFrame, streaming: str = "") -> str:
     """The board as Markdown (a function of the entries and the aggregated table only, so a
     rerun on unchanged inputs writes the same bytes)."""
@@ -48,16 +70,7 @@ def board_markdown(entries: list[Entry], table: pd.DataFrame, streaming: str = "
             "| return |",
             "|---|---|---|---|---|---|---|---|---|---|",
         ]
-        rank = 0
-        for _, r in g.iterrows():
-            e = by_name[r["entry"]]
-            rank_s = "bound" if e.bound else str(rank := rank + 1)
-            lines.append(
-                f"| {rank_s} | {e.name} | {e.label(int(r['setting']))} | {fmt_ci(r, 'score')} | "
-                f"{fmt_ci(r, 'abs_rel')} | {fmt_ci(r, 'rmse', 2)} | {fmt_ci(r, 'a1')} | "
-                f"{fmt_ci(r, 'ms_per_frame', 0)} | {fmt_ci(r, 'ttt_fraction', 2)} | "
-                f"{fmt_ci(r, 'return', 2)} |"
-            )
+        lines += ranked_rows(g, by_name, LAMBDA_COLUMNS)
         lines.append("")
     lines += ["## Entries", ""]
     lines += [f"- **{e.name}** (`{e.policy}`): {e.description}" for e in entries]

@@ -21,12 +21,17 @@ import pandas as pd
 from ut3_gym.leaderboard.entries import Entry, entry_policy
 from ut3_gym.leaderboard.evaluation import evaluate
 from ut3_gym.leaderboard.plots import TIMELINE_COLOURS
-from ut3_gym.leaderboard.report import fmt_ci
+from ut3_gym.leaderboard.report import ranked_rows
 from ut3_gym.leaderboard.statistics import STREAMING_SUMMARY, aggregate, kendall_tau
 from ut3_gym.registration import rt_env_id
 
 SPEEDS = (1.0, 4.0)
 """Device speed-ups the streaming board runs at (1: the reference profile)."""
+STREAMING_COLUMNS = (
+    ("score", 3), ("abs_rel", 3), ("a1", 3), ("lag", 2), ("dropped_fraction", 2),
+    ("ttt_fraction", 2),
+)  # fmt: skip
+"""The streaming board's columns after rank, entry and setting: (column, digits)."""
 TIMELINE_ENTRIES = ("never", "always", "ut3-quantile-refresh", "learned-ppo", "oracle")
 """Entries the streaming timeline shows, when present."""
 
@@ -130,15 +135,7 @@ def streaming_markdown(
                 "| rank | entry | setting | score | abs_rel | a1 | lag | dropped | TTT fraction |",
                 "|---|---|---|---|---|---|---|---|---|",
             ]
-            rank = 0
-            for _, r in g.iterrows():
-                e = by_name[r["entry"]]
-                rank_s = "bound" if e.bound else str(rank := rank + 1)
-                lines.append(
-                    f"| {rank_s} | {e.name} | {e.label(int(r['setting']))} | {fmt_ci(r, 'score')} "
-                    f"| {fmt_ci(r, 'abs_rel')} | {fmt_ci(r, 'a1')} | {fmt_ci(r, 'lag', 2)} | "
-                    f"{fmt_ci(r, 'dropped_fraction', 2)} | {fmt_ci(r, 'ttt_fraction', 2)} |"
-                )
+            lines += ranked_rows(g, by_name, STREAMING_COLUMNS)
             lines.append("")
     return "\n".join(lines) + "\n"
 

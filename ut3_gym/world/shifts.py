@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ut3_gym.registry import Registry
 from ut3_gym.world.render import Render
 from ut3_gym.world.scene import ROAD, SIDEWALK, Scene
 
@@ -291,29 +292,22 @@ class Shift:
     """Lower first when a recorded frame shows several shifts (weather before time of day)."""
 
 
-SHIFTS: dict[str, Shift] = {}
-"""Registered shifts by name, in registration order."""
 NO_SHIFT = "none"
 """A task ``shift`` that renders clear streams."""
 MIXED = "mixed"
 """A task ``shift`` that visits several registered shifts (its ``mixed_kinds``)."""
+SHIFTS: Registry[Shift] = Registry("shift", reserved=(NO_SHIFT, MIXED, "clear", "unknown"))
+"""Registered shifts by name, in registration order."""
 
 
 def register_shift(shift: Shift) -> Shift:
     """Add ``shift`` to :data:`SHIFTS` (a different shift of the same name is an error)."""
-    if shift.name in (NO_SHIFT, MIXED, "clear", "unknown"):
-        raise ValueError(f"shift name {shift.name!r} is reserved")
-    if shift.name in SHIFTS and SHIFTS[shift.name] != shift:
-        raise ValueError(f"shift {shift.name!r} is already registered")
-    SHIFTS[shift.name] = shift
-    return shift
+    return SHIFTS.register(shift)
 
 
 def get_shift(name: str) -> Shift:
     """The registered shift ``name``; an unknown one names the valid ones."""
-    if name not in SHIFTS:
-        raise ValueError(f"unknown shift {name!r}; valid: {sorted(SHIFTS)}")
-    return SHIFTS[name]
+    return SHIFTS.lookup(name)
 
 
 def recorded_condition(weather: str, tod: str) -> tuple[str, float] | None:

@@ -14,6 +14,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from ut3_gym.registry import Registry
+
 UNKNOWN_KIND = "unknown"
 """``kind`` of a recorded frame whose conditions are not recorded."""
 
@@ -69,23 +71,18 @@ class Format:
     """(stream, root, …) → the folder written: a fixture, or a way to try the reader."""
 
 
-FORMATS: dict[str, Format] = {}
+FORMATS: Registry[Format] = Registry("recorded format")
 """Recorded formats by name: the one table that task specs, the CLI and the readers consult."""
 
 
 def register_format(fmt: Format) -> Format:
     """Add ``fmt`` to :data:`FORMATS` (a second format of the same name is an error)."""
-    if fmt.name in FORMATS and FORMATS[fmt.name] is not fmt:
-        raise ValueError(f"recorded format {fmt.name!r} is already registered")
-    FORMATS[fmt.name] = fmt
-    return fmt
+    return FORMATS.register(fmt)
 
 
 def get_format(name: str) -> Format:
     """The registered format ``name``; an unknown one names the valid ones."""
-    if name not in FORMATS:
-        raise ValueError(f"format must be one of {tuple(FORMATS)}, got {name!r}")
-    return FORMATS[name]
+    return FORMATS.lookup(name)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -28,7 +28,7 @@ def test_every_task_ships_its_test_tables() -> None:
             )
             load_table(SHIPPED_TABLES / key.filename(), expected=key)  # raises if stale
     total = sum(p.stat().st_size for p in SHIPPED_TABLES.glob("*/*.npy"))
-    assert total <= 40 * 2**20
+    assert total <= 96 * 10**6  # the budget of every shipped table (format 2: 2.6 MB a stream)
 
 
 def test_a_shipped_table_regenerates() -> None:

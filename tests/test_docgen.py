@@ -34,7 +34,8 @@ def test_check_mode_reports_a_stale_document(
 ) -> None:
     for rel in ("docs", "leaderboard", "policies"):
         (tmp_path / rel).mkdir()
-    for rel in ["docs/source.csv", "leaderboard/results.csv", *docgen.DOCUMENTS]:
+    board = ["leaderboard/results.csv", "leaderboard/streaming.csv", "leaderboard/ranks.csv"]
+    for rel in ["docs/source.csv", *board, *docgen.DOCUMENTS]:
         (tmp_path / rel).write_bytes((docgen.ROOT / rel).read_bytes())
     for p in (docgen.ROOT / "policies").glob("*.toml"):
         (tmp_path / "policies" / p.name).write_bytes(p.read_bytes())

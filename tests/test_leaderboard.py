@@ -41,7 +41,8 @@ def test_streaming_oracle_bounds_every_baseline_on_every_stream(
     assert (episodes[episodes.entry == "oracle"]["score"] == 1.0).all()
     always16 = episodes[(episodes.entry == "always") & (episodes.setting == 4)]
     never = episodes[episodes.entry == "never"]
-    assert (always16["lag"] > 1.0).all() and (always16["dropped_fraction"] > 0.0).all()
+    slow = 1.0 if speed == 1.0 else 0.1  # TTT-16 every frame: ≈ 2 frames stale at speed 1
+    assert (always16["lag"] > slow).all() and (always16["dropped_fraction"] > 0.0).all()
     assert (never["lag"] == 0.0).all() and (never["dropped_fraction"] == 0.0).all()
 
 

@@ -17,7 +17,6 @@ Usage: ``python -m ut3_gym.animation [--task Night] [--stream-seed 1] [--entry l
 from __future__ import annotations
 
 import argparse
-import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,14 +59,13 @@ class Episode:
 
 def entry_policy(name: str, policies_dir: str | Path | None = None) -> Any:
     """The policy of the entry called ``name`` in ``policies/`` at its headline setting."""
+    from ut3_gym.leaderboard.entries import entry_policy as policy_of
+    from ut3_gym.leaderboard.entries import load_entries
+
     folder = Path(policies_dir) if policies_dir is not None else POLICIES_DIR
-    for path in sorted(folder.glob("*.toml")):
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-        if raw.get("name") == name:
-            params = raw.get("params", [{}])
-            params = [params] if isinstance(params, dict) else params
-            return make_policy(str(raw["policy"]), **params[int(raw.get("headline", 0))])
+    for e in load_entries(folder):
+        if e.name == name:
+            return policy_of(e.policy, e.settings[e.headline], e.folder)
     raise ValueError(f"no entry named {name!r} in {folder}")
 
 

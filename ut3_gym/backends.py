@@ -16,6 +16,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from ut3_gym.metrics import (
+    STREAM_METRIC_INDEX,
     STREAM_METRIC_NAMES,
     LagTargets,
     batch_errors,
@@ -76,11 +77,12 @@ class LiveBackend:
         self._loaded: Label = "unloaded"  # type: ignore[assignment]
         self._cache: dict[tuple[Label, int], Outcome] = {}
         self._maps: dict[tuple[Label, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._targets: LagTargets | None = None  # the stream's ground truth for lagged errors
         self._n = 0
 
     def begin(self, stream: Stream) -> None:
         self._stream = stream
-        self._targets: LagTargets | None = None
+        self._targets = None
         self._states = {None: self.engine.source_state}
         self._loaded = "unloaded"  # type: ignore[assignment]
         self._cache.clear()
@@ -140,7 +142,7 @@ class LiveBackend:
         assert s is not None, "begin() first"
         depth, _ = self.maps(label, t)
         out = np.empty((LAG_MAX + 1, len(STREAM_METRIC_NAMES)))
-        out[0] = self.outcome(label, t).metrics[[0, 4]]
+        out[0] = self.outcome(label, t).metrics[list(STREAM_METRIC_INDEX)]
         if self._targets is None:
             self._targets = lag_targets(s.depth, s.valid)
         out[1:] = lagged_errors(self._targets, depth[None], t, LAG_MAX)[0]

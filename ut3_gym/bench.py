@@ -228,10 +228,11 @@ def bench_streaming(
         solve = functools.partial(solve_streaming, env.table(), env.clock)
         out[f"streaming x{speed:g}"] = time_ms(solve, repeats=3)
         out[f"states x{speed:g}"] = float(solve().n_states)
-        reference = functools.partial(
-            oracle.solve, env.table(), spec.env.lam, env.profile, env.objective
-        )
-        out["lambda"] = time_ms(reference, repeats=3)
+        if "lambda" not in out:  # the same table at every speed: one reference
+            reference = functools.partial(
+                oracle.solve, env.table(), spec.env.lam, env.profile, env.objective
+            )
+            out["lambda"] = time_ms(reference, repeats=3)
     return out
 
 

@@ -26,11 +26,12 @@ import argparse
 import json
 import re
 import sys
-import tomllib
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import pandas as pd
+
+from ut3_gym.io import read_toml
 
 ROOT = Path(__file__).resolve().parent.parent
 """The working tree (the committed CSVs and documents are not part of an installed wheel)."""
@@ -134,8 +135,7 @@ def _headlines(policies: Path) -> dict[str, tuple[int, bool]]:
     """Entry name → (headline setting index, is a bound) from the entries' TOML files."""
     out = {}
     for path in sorted(policies.glob("*.toml")):
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
+        raw = read_toml(path)
         out[str(raw["name"])] = (int(raw.get("headline", 0)), bool(raw.get("bound", False)))
     return out
 

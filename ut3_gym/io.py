@@ -1,10 +1,11 @@
-"""Small shared plumbing: atomic file writes and Ray start-up."""
+"""Small shared plumbing: atomic file writes, TOML reading and Ray start-up."""
 
 from __future__ import annotations
 
 import hashlib
 import os
 import tempfile
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
@@ -71,6 +72,16 @@ def die_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
                 os._exit(1)
 
     threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file as a dict; a malformed one is a ``ValueError`` naming the file and, through
+    tomllib's message, the line and column."""
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path}: not valid TOML: {err}") from err
 
 
 def sha256_file(path: Path) -> str:

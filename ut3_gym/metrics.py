@@ -152,6 +152,8 @@ def batch_errors(
 
 STREAM_METRIC_NAMES = ("abs_rel", "a1")
 """Metrics a table holds for an output scored on later frames (the streaming protocol)."""
+STREAM_METRIC_INDEX = tuple(METRIC_NAMES.index(m) for m in STREAM_METRIC_NAMES)
+"""Their columns among :data:`METRIC_NAMES` (lag 0 is read from the seven metrics)."""
 
 
 class LagTargets(NamedTuple):

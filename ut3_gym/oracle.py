@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ut3_gym.profile import DeviceProfile
-from ut3_gym.tables import Table, row_of
+from ut3_gym.tables import Table, held_rows, row_of
 
 
 class OracleResult(NamedTuple):
@@ -40,12 +40,7 @@ def solve(table: Table, lam: float, profile: DeviceProfile, objective: str) -> O
     policy: list[tuple[np.ndarray, np.ndarray]] = []
     for t in range(T - 1, -1, -1):
         n_lab = 1 + t * nk
-        rows = np.empty(n_lab, np.int64)
-        rows[0] = t
-        if t:
-            j = np.repeat(np.arange(t), nk)
-            i = np.tile(np.arange(nk), t)
-            rows[1:] = row_of(T, nk, j, i, t)
+        rows = held_rows(T, nk, t)
         c_skip = profile.step_cost_ms(objective, t, False, 0)
         skip = -err(rows) - lam * c_skip + V[:n_lab]
         ttt_rows = row_of(T, nk, t, np.arange(nk), t)

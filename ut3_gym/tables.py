@@ -38,7 +38,13 @@ from tqdm import tqdm
 from ut3_gym._version import __version__
 from ut3_gym.backends import Label, LiveBackend, Outcome
 from ut3_gym.io import atomic_write, die_with_parent, ray_module, sha256_file
-from ut3_gym.metrics import STREAM_METRIC_NAMES, batch_errors, lag_targets, lagged_errors
+from ut3_gym.metrics import (
+    STREAM_METRIC_INDEX,
+    STREAM_METRIC_NAMES,
+    batch_errors,
+    lag_targets,
+    lagged_errors,
+)
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
 from ut3_gym.model.inference import frame_masks, infer, to_tensor
 from ut3_gym.streaming.clock import LAG_MAX
@@ -67,6 +73,19 @@ def n_rows(T: int, n_k: int) -> int:
 def row_of(T: int, n_k: int, j: Any, i: Any, t: Any) -> Any:
     """Row of cell (state (j, ks[i]), frame t ≥ j); ``j``, ``i``, ``t`` may be int arrays."""
     return T + n_k * (j * T - j * (j - 1) // 2) + i * (T - j) + (t - j)
+
+
+def held_rows(T: int, n_k: int, t: int) -> np.ndarray:
+    """[1 + t·n_k] rows of frame t under every weight state a scratch episode can hold when it
+    reaches t: index 0 the source, 1 + j·n_k + i the state (j, ks[i]) for j < t (the label
+    indexing both oracles use)."""
+    rows = np.empty(1 + t * n_k, np.int64)
+    rows[0] = t
+    if t:
+        j = np.repeat(np.arange(t), n_k)
+        i = np.tile(np.arange(n_k), t)
+        rows[1:] = row_of(T, n_k, j, i, t)
+    return rows
 
 
 CODE_VERSION = f"{__version__}+cells1"
@@ -258,7 +277,7 @@ class TableBackend:
         t … t + LAG_MAX (NaN past the stream's end)."""
         row = self._data[self.table.row(label, t)]
         out = np.empty((LAG_MAX + 1, len(STREAM_METRIC_NAMES)))
-        out[0] = row[[0, 4]]
+        out[0] = row[list(STREAM_METRIC_INDEX)]
         out[1:, 0] = row[N_BASE : N_BASE + LAG_MAX]
         out[1:, 1] = row[N_BASE + LAG_MAX : N_COLS]
         return out

@@ -11,13 +11,13 @@ import hashlib
 import json
 import os
 import re
-import tomllib
 import warnings
 from dataclasses import asdict, dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import Any
 
+from ut3_gym.io import read_toml
 from ut3_gym.objectives import OBJECTIVES
 
 SHIFT_KINDS = ("none", "mixed")
@@ -339,11 +339,7 @@ def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
 def parse_task(path: Path) -> TaskSpec:
     """Parse one task TOML file into a :class:`TaskSpec`, validating every field."""
     where = str(path)
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except tomllib.TOMLDecodeError as err:  # its message names the line and column
-        raise ValueError(f"{where}: not valid TOML: {err}") from err
+    raw = read_toml(path)
     check_task_name(raw.get("name", path.stem), where)
     if raw.get("kind", "synthetic") == "folder":
         return _parse_folder_task(path, raw)

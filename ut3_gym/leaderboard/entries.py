@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import contextlib
 import sys
-import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ut3_gym.io import read_toml
 from ut3_gym.policies import make_policy
 from ut3_gym.tasks import POLICIES_DIR
 
@@ -91,11 +91,7 @@ def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
 def load_entry(path: str | Path) -> Entry:
     """One entry file; raises ``ValueError`` naming the file and what is wrong."""
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except tomllib.TOMLDecodeError as err:  # its message names the line and column
-        raise ValueError(f"{path}: not valid TOML: {err}") from err
+    raw = read_toml(path)
     unknown = set(raw) - set(ENTRY_KEYS)
     if unknown:
         raise ValueError(f"{path}: unknown keys {sorted(unknown)}; valid: {sorted(ENTRY_KEYS)}")

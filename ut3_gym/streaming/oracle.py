@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ut3_gym.streaming.clock import LAG_MAX, Clock, Job, Segment, plan_job
-from ut3_gym.tables import N_BASE, Table, row_of
+from ut3_gym.tables import N_BASE, Table, held_rows, row_of
 
 
 class StreamingOracleResult(NamedTuple):
@@ -76,19 +76,10 @@ def solve_streaming(table: Table, clock: Clock, lam: float = 0.0) -> StreamingOr
             nxt_frontier.update(j.next for j in js if j.next is not None)
         frontier = nxt_frontier
 
-    def label_rows(f: int) -> np.ndarray:
-        rows = np.empty(1 + f * nk, np.int64)
-        rows[0] = f
-        if f:
-            j = np.repeat(np.arange(f), nk)
-            i = np.tile(np.arange(nk), f)
-            rows[1:] = row_of(T, nk, j, i, f)
-        return rows
-
     values: dict[tuple[int, int], np.ndarray] = {}
     choices: dict[tuple[int, int], np.ndarray] = {}
     for f in sorted(by_frame, reverse=True):
-        held = csum[label_rows(f)]  # [n_lab, L + 2]
+        held = csum[held_rows(T, nk, f)]  # [n_lab, L + 2]
         n_lab = len(held)
         ttt_rows = row_of(T, nk, f, np.arange(nk), f)
         for s in by_frame[f]:

@@ -259,3 +259,60 @@ def bench_ttt(task: str = "Night", repeats: int = 15, threads: int = 2) -> dict[
             reference.precompute = False
             engines[f"{objective} (per-step terms)"] = reference
     return interleaved_ms(engines, stream, 2, repeats)
+
+
+def bench_tabulate(
+    task: str = "Night", length: int = 100, seed: int | None = None, threads: int = 1
+) -> dict[str, Any]:
+    """One exact table of ``length`` frames, timed, and its floor: the same inference passes
+    (same batch sizes, in order) and the same TTT runs timed alone, same run, same threads.
+
+    Returns:
+        ``wall_s`` of the table, ``passes``, ``batches``, ``steps``, ``keyframes``, the table's
+        own split (``infer_s``, ``ttt_s``, ``metrics_s``), and ``floor_passes_s``,
+        ``floor_steps_s``, ``floor_s`` (their sum), ``ratio`` = wall / floor.
+    """
+    import torch
+
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.model.inference import frame_masks, infer, to_tensor
+    from ut3_gym.tables import Work, compute_table
+    from ut3_gym.tasks import get_task
+    from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
+    from ut3_gym.world.stream import make_stream
+
+    torch.set_num_threads(threads)
+    spec = get_task(task)
+    seed = _first_test_seed(task) if seed is None else seed
+    source = source_model()
+    ttt = TTTConfig(objective=spec.env.objective)
+    stream = make_stream(spec, seed, length)
+    engine = TTTEngine(source, ttt)
+    engine.adapt(frame_from_stream(stream, 0), 1)  # warm-up: one-time imports and allocations
+    work = Work()
+    compute_table(spec, seed, length, source, ttt, work=work)
+
+    x = to_tensor(stream.rgb)
+    masks = frame_masks(engine.model, stream.seed, list(range(length)), -1, *x.shape[2:])
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        for n in work.batches or []:  # the batch sizes only: which frames does not change the cost
+            infer(engine.model, x[length - n :], masks[length - n :])
+    passes_s = time.perf_counter() - t0
+    ks = tuple(spec.env.ks)
+    t0 = time.perf_counter()
+    for j in work.keyframes or []:
+        engine.adapt_many(frame_from_stream(stream, j), ks)
+    steps_s = time.perf_counter() - t0
+    floor = passes_s + steps_s
+    return {
+        **work.__dict__,
+        "floor_passes_s": passes_s,
+        "floor_steps_s": steps_s,
+        "floor_s": floor,
+        "ratio": work.wall_s / floor,
+        "task": task,
+        "seed": seed,
+        "length": length,
+        "threads": threads,
+    }

@@ -139,7 +139,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from ut3_gym import bench
 
     if args.what == "world":
-        timing = bench.bench_world(task=args.task, frames=args.frames)
+        timing = bench.bench_world(task=args.task, frames=args.frames or 40)
         print(timing.line("frame"))
         return 0
     if args.what == "env":
@@ -183,6 +183,25 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                     f"{reference:.1f} ms; ratio {steps[objective] / reference:.2f})"
                 )
             print(line)
+        return 0
+    if args.what == "tabulate":
+        r = bench.bench_tabulate(task=args.task, length=args.frames or 100)
+        print(
+            f"one {r['length']}-frame table ({r['task']} seed {r['seed']}, {r['threads']} torch "
+            f"thread): {r['wall_s']:.1f} s; {r['passes']:,} inference passes in "
+            f"{len(r['batches'])} batches, {r['steps']:,} TTT steps ({len(r['keyframes'])} "
+            f"keyframes × {r['steps'] // max(1, len(r['keyframes']))})"
+        )
+        rest = r["wall_s"] - r["infer_s"] - r["ttt_s"] - r["metrics_s"]
+        print(
+            f"  inside the table: passes {r['infer_s']:.1f} s, TTT {r['ttt_s']:.1f} s, scoring "
+            f"{r['metrics_s']:.1f} s, the rest {rest:.1f} s"
+        )
+        print(
+            f"floor (the same passes and steps timed alone, same run): passes "
+            f"{r['floor_passes_s']:.1f} s + steps {r['floor_steps_s']:.1f} s = "
+            f"{r['floor_s']:.1f} s; table / floor = {r['ratio']:.3f}"
+        )
         return 0
     raise SystemExit(f"unknown benchmark {args.what!r}")
 
@@ -400,9 +419,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("bench", help="benchmarks, printed with a ratio to a reference")
-    p.add_argument("what", choices=["world", "env", "ttt", "streaming"], help="what to benchmark")
+    p.add_argument(
+        "what", choices=["world", "env", "ttt", "streaming", "tabulate"], help="what to benchmark"
+    )
     p.add_argument("--task", default="Night")
-    p.add_argument("--frames", type=_positive, default=40)
+    p.add_argument(
+        "--frames", type=_positive, default=None, help="frames (world: 40, tabulate: 100)"
+    )
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("pretrain", help="train the source checkpoint on Clear train streams")

@@ -115,8 +115,6 @@ def batch_errors(
     if gt.ndim != 3 or gt.shape != pred.shape:
         raise ValueError(f"need gt and pred of one shape [N, H, W], got {gt.shape}, {pred.shape}")
     mask = _eval_mask(gt, None if valid is None else np.asarray(valid), min_depth, max_depth)
-    n = mask.sum(axis=(1, 2)).astype(np.float64)  # [N]
-
     if median_scaling:
         with warnings.catch_warnings():
             # Frames without an evaluated pixel give an all-NaN slice; their rows become NaN.
@@ -125,27 +123,70 @@ def batch_errors(
                 np.where(mask, pred, np.nan), axis=(1, 2)
             )
         pred = pred * np.nan_to_num(ratio, nan=1.0)[:, None, None]
-    # Unevaluated pixels get gt = pred = 1 so that every term below is finite (and zero).
-    gt = np.where(mask, gt, 1.0)
-    pred = np.where(mask, np.clip(pred, min_depth, max_depth), 1.0)
+    return frame_errors(_frame_targets(gt, mask), pred, 0, min_depth, max_depth)
 
+
+class FrameTargets(NamedTuple):
+    """A batch's ground truth prepared once for :func:`frame_errors` ([T, H, W] float64 each,
+    1 on unevaluated pixels so that every term is finite there)."""
+
+    gt: np.ndarray
+    inv_gt: np.ndarray
+    log_gt: np.ndarray
+    mask: np.ndarray
+    """bool: the evaluated pixels."""
+    n: np.ndarray
+    """[T] evaluated pixels per frame."""
+
+
+def _frame_targets(gt64: np.ndarray, mask: np.ndarray) -> FrameTargets:
+    g = np.where(mask, gt64, 1.0)
+    return FrameTargets(g, 1.0 / g, np.log(g), mask, mask.sum(axis=(1, 2)).astype(np.float64))
+
+
+def frame_targets(
+    gt: np.ndarray, valid: np.ndarray | None, min_depth: float = 1e-3, max_depth: float = 80.0
+) -> FrameTargets:
+    """Prepare ``gt`` [T, H, W] [m] (and ``valid``) once for :func:`frame_errors` (a tabulator
+    scores hundreds of weight states on the same frames)."""
+    gt64 = np.asarray(gt, dtype=np.float64)
+    mask = _eval_mask(gt64, None if valid is None else np.asarray(valid), min_depth, max_depth)
+    return _frame_targets(gt64, mask)
+
+
+def frame_errors(
+    targets: FrameTargets,
+    pred: np.ndarray,
+    first: int,
+    min_depth: float = 1e-3,
+    max_depth: float = 80.0,
+) -> np.ndarray:
+    """The seven metrics of ``pred`` [N, H, W] [m] against frames ``first … first + N − 1`` of
+    ``targets``: [N, 7] float64 in :data:`METRIC_NAMES` order (the kernel of
+    :func:`batch_errors`, without median scaling); NaN rows where a frame has no evaluated
+    pixel."""
+    sl = slice(first, first + len(pred))
+    gt, inv_gt, mask = targets.gt[sl], targets.inv_gt[sl], targets.mask[sl]
+    if gt.shape != np.shape(pred):
+        raise ValueError(f"need pred of shape {gt.shape}, got {np.shape(pred)}")
+    pred = np.where(mask, np.clip(np.asarray(pred, dtype=np.float64), min_depth, max_depth), 1.0)
+    # One [N, 7] row of per-frame sums, a term at a time (a stacked [N, H, W, 7] array summed
+    # over H and W is strided and was 2-3x slower).
     diff = gt - pred
-    thresh = np.maximum(gt / pred, pred / gt)
-    log_diff = np.log(gt) - np.log(pred)
-    sums = np.stack(
-        [
-            np.abs(diff) / gt,
-            diff**2 / gt,
-            diff**2,
-            log_diff**2,
-            (thresh < 1.25) & mask,
-            (thresh < 1.25**2) & mask,
-            (thresh < 1.25**3) & mask,
-        ],
-        axis=-1,
-    ).sum(axis=(1, 2))  # [N, 7]
+    sq = diff * diff
+    log_diff = targets.log_gt[sl] - np.log(pred)
+    ratio = pred * inv_gt
+    thresh = np.maximum(ratio, 1.0 / ratio)
+    thresh[~mask] = np.inf
+    sums = np.empty((len(gt), len(METRIC_NAMES)))
+    sums[:, 0] = np.einsum("nhw,nhw->n", np.abs(diff), inv_gt)
+    sums[:, 1] = np.einsum("nhw,nhw->n", sq, inv_gt)
+    sums[:, 2] = sq.sum(axis=(1, 2))
+    sums[:, 3] = np.einsum("nhw,nhw->n", log_diff, log_diff)
+    for col, bound in ((4, 1.25), (5, 1.25**2), (6, 1.25**3)):
+        sums[:, col] = np.count_nonzero(thresh < bound, axis=(1, 2))
     with np.errstate(invalid="ignore", divide="ignore"):
-        out = sums / n[:, None]
+        out = sums / targets.n[sl, None]
     out[:, 2:4] = np.sqrt(out[:, 2:4])
     return out
 

@@ -41,7 +41,8 @@ from ut3_gym.io import atomic_write, die_with_parent, ray_module, sha256_file
 from ut3_gym.metrics import (
     STREAM_METRIC_INDEX,
     STREAM_METRIC_NAMES,
-    batch_errors,
+    frame_errors,
+    frame_targets,
     lag_targets,
     lagged_errors,
 )
@@ -302,6 +303,26 @@ class TableBackend:
 # -- tabulation ------------------------------------------------------------------------------
 
 
+@dataclass
+class Work:
+    """What one tabulation did and where its time went (:func:`compute_table` fills it)."""
+
+    passes: int = 0
+    """Inference passes (one frame under one weight state; a cell each)."""
+    batches: list[int] | None = None
+    """Sizes of the inference batches, in order."""
+    steps: int = 0
+    """TTT steps (one run of max(ks) steps per keyframe)."""
+    keyframes: list[int] | None = None
+    infer_s: float = 0.0
+    """[s] in inference passes."""
+    ttt_s: float = 0.0
+    """[s] in TTT runs."""
+    metrics_s: float = 0.0
+    """[s] scoring depth maps against the ground truth (all lags)."""
+    wall_s: float = 0.0
+
+
 def compute_table(
     spec: TaskSpec,
     seed: int,
@@ -311,14 +332,19 @@ def compute_table(
     batch: int = 50,
     progress: bool = False,
     keyframes: list[int] | None = None,
+    work: Work | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Every cell of one stream: (cells [n_rows, 10] float32, adapt_ms [T, |K|]).
+    """Every cell of one stream: (cells [n_rows, N_COLS] float32, adapt_ms [T, |K|]).
 
     For each keyframe j one run of max(k) steps yields every k (exact prefixes); each adapted
     state is then evaluated on frames j..T−1 in batches (BatchNorm in eval mode, so batching
     does not change the values). ``keyframes`` restricts the (j, k) blocks computed (the rest
-    stay zero): a cheap spot check of a shipped table.
+    stay zero): a cheap spot check of a shipped table. ``work`` is filled with the counts and
+    the time split (``ut3-gym bench tabulate``).
     """
+    t_start = time.perf_counter()
+    w = work if work is not None else Work()
+    w.batches, w.keyframes = [], list(range(length) if keyframes is None else keyframes)
     stream = make_stream(spec, seed, length)
     ks = tuple(spec.env.ks)
     T, nk = len(stream), len(ks)
@@ -329,16 +355,23 @@ def compute_table(
     cells = np.zeros((n_rows(T, nk), N_COLS), np.float32)
     adapt_ms = np.zeros((T, nk), np.float32)
 
+    truth = frame_targets(stream.depth, stream.valid)  # prepared once: ~3x cheaper metrics
     targets = lag_targets(stream.depth, stream.valid)
 
     def evaluate(t0: int) -> np.ndarray:
         out = []
         for a in range(t0, T, batch):
             b = min(T, a + batch)
+            c0 = time.perf_counter()
             inf = infer(engine.model, x_all[a:b], masks_all[a:b])
             pred = inf.depth.numpy()
-            err = batch_errors(stream.depth[a:b], pred, stream.valid[a:b])
+            c1 = time.perf_counter()
+            err = frame_errors(truth, pred, a)
             lag = lagged_errors(targets, pred, a, LAG_MAX)  # [n, L, 2]
+            w.metrics_s += time.perf_counter() - c1
+            w.infer_s += c1 - c0
+            w.passes += b - a
+            w.batches.append(b - a)  # type: ignore[union-attr]
             lag_cols = lag.transpose(0, 2, 1).reshape(len(pred), -1)  # abs_rel lags, a1 lags
             out.append(np.concatenate([err, inf.stats.double().numpy(), lag_cols], axis=1))
         return np.concatenate(out)
@@ -346,18 +379,22 @@ def compute_table(
     engine.load(engine.source_state)
     cells[:T] = evaluate(0)
     for j in tqdm(
-        range(T) if keyframes is None else keyframes,
+        w.keyframes,
         desc=f"{spec.name}-{seed}",
         unit="keyframe",
         disable=not progress,
         leave=False,
     ):
+        c0 = time.perf_counter()
         results = engine.adapt_many(frame_from_stream(stream, j), ks)
+        w.ttt_s += time.perf_counter() - c0
+        w.steps += max(ks)
         for i, k in enumerate(ks):
             engine.load(results[k].state)
             r0 = row_of(T, nk, j, i, j)
             cells[r0 : r0 + T - j] = evaluate(j)
             adapt_ms[j, i] = results[k].ms
+    w.wall_s = time.perf_counter() - t_start
     return cells, adapt_ms
 
 

@@ -303,23 +303,37 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _cmd_tabulate(args: argparse.Namespace) -> int:
-    from ut3_gym import tables
-    from ut3_gym.tasks import get_task
+    from pathlib import Path
 
-    spec = get_task(args.task)
-    seeds = args.seeds if args.seeds is not None else list(spec.seeds.get(args.split))
-    paths = tables.tabulate(
-        args.task,
-        seeds,
-        length=args.length,
-        out_dir=args.out,
-        engine=args.engine,
-        workers=args.workers,
-        checkpoint=args.checkpoint,
-        precision=args.precision,
-        threads=args.threads,
-    )
-    print(f"{len(paths)} tables for {args.task}: {sorted({str(p.parent) for p in paths})}")
+    from ut3_gym import tables
+    from ut3_gym.tasks import get_task, tasks
+    from ut3_gym.world.stream import cache_dir
+
+    if args.task is not None:
+        names = [args.task]
+    else:  # every task a table exists for: synthetic streams, scratch init
+        names = [t for t, s in tasks().items() if s.kind == "synthetic" and s.env.init == "scratch"]
+        if args.seeds is not None:
+            raise SystemExit("--seeds needs --task (seeds differ between tasks)")
+    # Test tables ship with the package (packed, the size budget); train and val tables go to
+    # the cache, every column float32.
+    out = args.out or str(tables.SHIPPED_TABLES if args.split == "test" else cache_dir() / "tables")
+    precision = args.precision or ("packed" if Path(out) == tables.SHIPPED_TABLES else "float32")
+    for name in names:
+        spec = get_task(name)
+        seeds = args.seeds if args.seeds is not None else list(spec.split_seeds(args.split))
+        paths = tables.tabulate(
+            name,
+            seeds,
+            length=args.length or spec.split_length(args.split),
+            out_dir=out,
+            engine=args.engine,
+            workers=args.workers,
+            checkpoint=args.checkpoint,
+            precision=precision,
+            threads=args.threads,
+        )
+        print(f"{len(paths)} {args.split} tables for {name} in {out}")
     return 0
 
 
@@ -477,15 +491,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("tabulate", help="exact replay tables of a task's streams")
-    p.add_argument("--task", required=True)
+    p.add_argument("--task", default=None, help="default: every task with tables")
     p.add_argument("--split", default="test", choices=["train", "val", "test"])
     p.add_argument("--seeds", type=_int_list, default=None, help="default: the split's seeds")
     p.add_argument("--length", type=_length, default=None)
-    p.add_argument("--out", default=None, help="default: the package's shipped tables folder")
+    p.add_argument("--out", default=None, help="default: the shipped folder (test), else the cache")
     p.add_argument("--engine", choices=["local", "ray"], default="local")
     p.add_argument("--workers", type=_positive, default=None)
     p.add_argument("--checkpoint", default=None)
-    p.add_argument("--precision", choices=["float32", "float16"], default="float32")
+    p.add_argument(
+        "--precision",
+        choices=["float32", "packed"],
+        default=None,
+        help="default: packed in the shipped folder, else float32",
+    )
     p.add_argument("--threads", type=_positive, default=None, help="torch threads per worker")
     p.set_defaults(func=_cmd_tabulate)
 

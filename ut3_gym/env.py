@@ -126,12 +126,16 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
 
     ``reset(seed=…)`` draws a stream from the task's seeds of ``split`` (``train`` by default)
     with ``self.np_random``; ``reset(options={"stream_seed": s})`` plays ``make_stream(task, s)``
-    for any s ≥ 0. Episodes start at frame 0 with the source weights.
+    for any s ≥ 0. Episodes start at frame 0 with the source weights. The train split is the
+    task's first ``[train] streams`` train seeds (50) at ``[train] length`` frames (20), the
+    streams ``ut3-gym tabulate --split train`` tabulates into the cache: the default env steps on
+    tables (``backend="auto"``), and raises, naming that command, where one of them is missing
+    (``backend="live"`` steps them live instead). Val and test streams are 100 frames.
 
     ## Episode End
 
-    ``terminated`` after the last frame of the stream (100 frames by default); the final
-    observation is all zeros. No truncation.
+    ``terminated`` after the last frame of the stream (20 frames on the train split, 100 on val
+    and test); the final observation is all zeros. No truncation.
 
     ## Arguments
 
@@ -209,7 +213,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self.spec_task: TaskSpec = get_task(task)
         env = self.spec_task.env
         self.split = split
-        self.seeds = self.spec_task.seeds.get(split)
+        self.seeds = self.spec_task.split_seeds(split)
         self.lam = float(env.lam if lam is None else lam)
         if isinstance(lam, bool) or not (math.isfinite(self.lam) and self.lam >= 0.0):
             raise ValueError(f"lam must be a finite number ≥ 0 [1/ms], got {lam!r}")
@@ -223,7 +227,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self.objective = objective
         if length is not None and (not isinstance(length, int) or length < 2):
             raise ValueError(f"length must be an integer ≥ 2, got {length!r}")
-        self.length = length or self.spec_task.length
+        self.length = length or self.spec_task.split_length(split)
         if cost not in COSTS:
             raise ValueError(f"unknown cost {cost!r}; valid: {COSTS}")
         self.cost = cost
@@ -298,7 +302,24 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             return self._live_backend()
         from ut3_gym import tables
 
-        table = self.find_table(stream_seed, required=self.backend_name == "table")
+        # A stream the split's tables cover is never stepped live behind the user's back:
+        # ``auto`` raises, naming the command that builds them and the live keyword.
+        covered = (
+            self.split == "train"
+            and self.cost == "profile"
+            and stream_seed in self.seeds
+            and self.length == self.spec_task.split_length("train")
+        )
+        try:
+            table = self.find_table(stream_seed, required=self.backend_name == "table" or covered)
+        except tables.TableError as err:
+            if not covered or self.backend_name == "table":
+                raise
+            raise tables.TableError(
+                f"{err}. The train split's tables are built once, with a progress bar, by "
+                f"`ut3-gym tabulate --split train --task {self.spec_task.name}` (every task: "
+                f"leave out --task); or step live with backend='live' (seconds a step)"
+            ) from err
         if table is None:
             return self._live_backend()
         return tables.TableBackend(

@@ -94,13 +94,15 @@ class SchedulerConfig:
     """``lambda`` (``UT3Stream``, reward −abs_rel − λ·ms) or ``streaming`` (``UT3StreamRT``)."""
     timesteps: int = 1_000_000
     seed: int = 0
-    train_streams: int = 10
-    """Train streams per task (the first seeds of each task's train split). 5 were too few: the
-    policy trained on them adapted on 71 % of the Clear test frames."""
+    train_streams: int = 50
+    """Train streams per task: the first seeds of each task's train split, the env's train
+    split (``[train] streams``; 5 were too few: the policy trained on them adapted on 71 % of
+    the Clear test frames; the scheduler shipped before had 10)."""
     val_streams: int = 2
     """Val streams per task."""
     length: int = 20
-    """[frames] Length of training and validation streams (tables are O(T²))."""
+    """[frames] Length of training and validation streams (tables are O(T²); the train
+    split's ``[train] length``)."""
     n_envs: int = 4
     gamma: float = 0.97
     ent_coef: float = 0.01
@@ -183,7 +185,7 @@ def train_scheduler(
     tables_dir = str(cache_dir() / "tables")
     # Synthetic tasks only: a recorded (folder) task has no train split to learn from.
     names = [t for t, spec in tasks().items() if spec.kind == "synthetic"]
-    train = {t: list(get_task(t).seeds.train[: cfg.train_streams]) for t in names}
+    train = {t: list(get_task(t).split_seeds("train")[: cfg.train_streams]) for t in names}
     val = {t: list(get_task(t).seeds.val[: cfg.val_streams]) for t in names}
     for t in names:
         tabulate(t, train[t] + val[t], length=cfg.length, out_dir=tables_dir, progress=progress)

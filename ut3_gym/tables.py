@@ -12,11 +12,18 @@ older format is refused with the command that rebuilds it.
 Rows are packed: the source's T rows first, then for each j a block of |K|·(T − j) rows,
 (j, i, t) at ``T + |K|·(j·T − j(j−1)/2) + i·(T − j) + (t − j)``.
 
-Files: ``<dir>/<task>/<seed>-<length>.npy`` (memory-mapped read-only, shared by vector-env
-workers without copies) and a ``.json`` manifest (task spec hash, source-weights sha256, TTT config
-hash, k-set, code version, the array's sha256). A table whose manifest mismatches, or whose
-file is truncated or altered, is refused with a message naming the file and the command that
-rebuilds it.
+Files: ``<dir>/<task>/<seed>-<length>.npy`` and a ``.json`` manifest (task spec hash,
+source-weights sha256, TTT config hash, k-set, code version, the array's sha256). A table whose
+manifest mismatches, or whose file is truncated or altered, is refused with a message naming the
+file and the command that rebuilds it.
+
+Storage (the manifest's ``dtype``): ``float32`` keeps every column exact (memory-mapped
+read-only, shared by vector-env workers without copies); ``packed`` (the shipped tables) keeps
+float32 only where an observation or a reward reads (:data:`EXACT_COLUMNS`: abs_rel, the
+entropy statistics, abs_rel at every lag), float16 where only reports read an unbounded metric
+(:data:`HALF_COLUMNS`) and 8-bit codes of 1/254 for the fractions that only reports read
+(:data:`FRACTION_COLUMNS`: a1, a2, a3, a1 at every lag; absolute error ≤ 1/508): 65 bytes a row
+instead of 104. Both load as the same float32 [n_rows, N_COLS] array.
 """
 
 from __future__ import annotations
@@ -39,6 +46,7 @@ from ut3_gym._version import __version__
 from ut3_gym.backends import Label, LiveBackend, Outcome
 from ut3_gym.io import atomic_write, die_with_parent, ray_module, sha256_file
 from ut3_gym.metrics import (
+    METRIC_NAMES,
     STREAM_METRIC_INDEX,
     STREAM_METRIC_NAMES,
     frame_errors,
@@ -47,7 +55,7 @@ from ut3_gym.metrics import (
     lagged_errors,
 )
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
-from ut3_gym.model.inference import frame_masks, infer, to_tensor
+from ut3_gym.model.inference import STAT_NAMES, frame_masks, infer, to_tensor
 from ut3_gym.streaming.clock import LAG_MAX
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
@@ -61,6 +69,58 @@ SHIPPED_TABLES = Path(__file__).resolve().parent / "data" / "tables"
 """Tables shipped with the package (the leaderboard's test splits)."""
 TABLE_FORMAT = 2
 """1: the λ protocol's 10 columns; 2: plus the streaming lags."""
+COLUMN_NAMES: tuple[str, ...] = (
+    *METRIC_NAMES,
+    *STAT_NAMES,
+    *(f"{m}@{lag}" for m in STREAM_METRIC_NAMES for lag in range(1, LAG_MAX + 1)),
+)
+"""The N_COLS columns; ``abs_rel@3`` is abs_rel against the ground truth 3 frames later."""
+EXACT_COLUMNS = tuple(
+    i for i, c in enumerate(COLUMN_NAMES) if c.split("@")[0] in ("abs_rel", *STAT_NAMES)
+)
+"""Columns the observation or a reward of either protocol reads: float32 in every storage."""
+FRACTION_COLUMNS = tuple(
+    i for i, c in enumerate(COLUMN_NAMES) if c.split("@")[0] in ("a1", "a2", "a3")
+)
+"""Fractions in [0, 1] that only reports read: 8-bit codes in packed storage."""
+HALF_COLUMNS = tuple(
+    i for i in range(len(COLUMN_NAMES)) if i not in EXACT_COLUMNS + FRACTION_COLUMNS
+)
+"""The other report-only metrics (sq_rel, rmse, rmse_log): float16 in packed storage."""
+FRACTION_SCALE = 254
+"""Packed fractions are round(254·v); the code 255 is NaN (lags past the stream's end)."""
+PACKED_DTYPE = np.dtype(
+    [
+        ("exact", "<f4", (len(EXACT_COLUMNS),)),
+        ("half", "<f2", (len(HALF_COLUMNS),)),
+        ("frac", "u1", (len(FRACTION_COLUMNS),)),
+    ]
+)
+PRECISIONS = ("float32", "packed")
+"""Storages of a table (``ut3-gym tabulate --precision``)."""
+
+
+def pack(cells: np.ndarray) -> np.ndarray:
+    """float32 cells [n, N_COLS] → packed records [n] (:data:`PACKED_DTYPE`)."""
+    out = np.empty(len(cells), PACKED_DTYPE)
+    out["exact"] = cells[:, EXACT_COLUMNS]
+    out["half"] = cells[:, HALF_COLUMNS]
+    frac = cells[:, FRACTION_COLUMNS]
+    codes = np.rint(np.clip(np.nan_to_num(frac, nan=0.0), 0.0, 1.0) * FRACTION_SCALE)
+    out["frac"] = np.where(np.isnan(frac), 255, codes).astype(np.uint8)
+    return out
+
+
+def unpack(records: np.ndarray) -> np.ndarray:
+    """Packed records [n] → float32 cells [n, N_COLS] (inverse of :func:`pack` up to the
+    storage's rounding)."""
+    cells = np.empty((len(records), N_COLS), np.float32)
+    cells[:, EXACT_COLUMNS] = records["exact"]
+    cells[:, HALF_COLUMNS] = records["half"]
+    codes = records["frac"]
+    frac = codes.astype(np.float32) / FRACTION_SCALE
+    cells[:, FRACTION_COLUMNS] = np.where(codes == 255, np.nan, frac)
+    return cells
 
 
 class TableError(RuntimeError):
@@ -139,7 +199,7 @@ def table_key(
 
 @dataclass(frozen=True)
 class Table:
-    """A loaded table: read-only cells [n_rows, 10] and its key."""
+    """A loaded table: read-only float32 cells [n_rows, N_COLS] and its key."""
 
     key: TableKey
     data: np.ndarray
@@ -201,6 +261,9 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
             f"{str(manifest.get('sha256'))[:12]}…); {hint}"
         )
     data = np.load(path, mmap_mode="r", allow_pickle=False)
+    if data.dtype == PACKED_DTYPE and data.ndim == 1:
+        data = unpack(data)
+        data.flags.writeable = False
     if data.shape != (n_rows(key.length, len(key.ks)), N_COLS):
         raise TableError(f"table {path} has shape {data.shape}; {hint}")
     return Table(key=key, data=data, path=path)
@@ -405,12 +468,29 @@ def write_table(out_dir: Path, key: TableKey, cells: np.ndarray, extra: dict[str
     manifest = {
         "key": key.to_dict(),
         "sha256": sha256_file(path),
-        "dtype": str(cells.dtype),
+        "dtype": "packed" if cells.dtype == PACKED_DTYPE else str(cells.dtype),
         **extra,
     }
     text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
     atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()), ".json.tmp")
     return path
+
+
+def repack(path: Path, precision: str = "packed", out_dir: Path | None = None) -> Path:
+    """Rewrite a table's storage (``float32`` ⇄ ``packed``) under the same key, keeping its
+    manifest's other fields; into ``out_dir`` (default: in place). No cell is recomputed."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; valid: {list(PRECISIONS)}")
+    table = load_table(path)
+    manifest = json.loads(path.with_suffix(".json").read_text())
+    cells = np.asarray(table.data, np.float32)
+    stored = pack(cells) if precision == "packed" else cells
+    extra = {k: v for k, v in manifest.items() if k not in ("key", "sha256", "dtype")}
+    extra["rebuild"] = table.key.rebuild_command() + (
+        f" --precision {precision}" if precision != "float32" else ""
+    )
+    _OPENED.clear()
+    return write_table(out_dir or path.parent.parent, table.key, stored, extra)
 
 
 def _tabulate_one(
@@ -428,18 +508,27 @@ def _tabulate_one(
     ttt = TTTConfig(objective=spec.env.objective)
     key = table_key(spec, seed, length, source, ttt)
     t0 = time.perf_counter()
-    cells, adapt_ms = compute_table(spec, seed, length, source, ttt)
+    work = Work()
+    cells, adapt_ms = compute_table(spec, seed, length, source, ttt, work=work)
     wall = time.perf_counter() - t0
-    cells = cells.astype(np.float16 if precision == "float16" else np.float32)
+    stored = pack(cells) if precision == "packed" else cells.astype(np.float32)
     write_table(
         Path(out_dir),
         key,
-        cells,
+        stored,
         {
             "wall_s": round(wall, 1),
             "threads": threads,
             "adapt_ms_mean": adapt_ms.mean(axis=0).tolist(),
-            "rebuild": key.rebuild_command(),
+            "work": {
+                "passes": work.passes,
+                "ttt_steps": work.steps,
+                "infer_s": round(work.infer_s, 1),
+                "ttt_s": round(work.ttt_s, 1),
+                "scoring_s": round(work.metrics_s, 1),
+            },
+            "rebuild": key.rebuild_command()
+            + (f" --precision {precision}" if precision != "float32" else ""),
         },
     )
     return seed, wall, str(Path(out_dir) / key.filename())
@@ -463,13 +552,14 @@ def tabulate(
         engine: ``local`` (process pool) or ``ray`` (``pip install "ut3-gym[ray]"``).
         workers: parallel streams (default: as many as cores, up to the number of streams);
             torch threads per worker = ``threads`` or cores // workers.
-        precision: ``float32`` (exact replay) or ``float16`` (half the size).
+        precision: a storage of :data:`PRECISIONS`: ``float32`` (every column exact) or
+            ``packed`` (exact where observations and rewards read, 62 % of the size).
     """
     spec = get_task(task)
     if spec.env.init != "scratch":
         raise ValueError(f"task {task} uses warm init, which has no table")
-    if precision not in ("float32", "float16"):
-        raise ValueError(f"precision must be 'float32' or 'float16', got {precision!r}")
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; valid: {list(PRECISIONS)}")
     bad_length = isinstance(length, bool) or not isinstance(length, int) or length < 2
     if length is not None and bad_length:
         raise ValueError(f"length must be an integer ≥ 2 frames, got {length!r}")

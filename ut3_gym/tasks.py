@@ -147,6 +147,26 @@ class TaskSpec:
     """One of :data:`TASK_KINDS`."""
     folder: RecordedSpec | None = None
     """The recorded data of a ``folder`` task."""
+    train_streams: int | None = None
+    """The env's train split: the first ``train_streams`` train seeds (TOML ``[train]
+    streams``; None: all of them). ``ut3-gym tabulate --split train`` tabulates exactly these,
+    so the default env steps on tables; pretraining draws on the whole train range."""
+    train_length: int | None = None
+    """[frames] Episode length of the train split (TOML ``[train] length``; None: ``length``)."""
+
+    def split_seeds(self, split: str) -> tuple[int, ...]:
+        """The seeds an env of ``split`` draws from (the train split's tabulated subset)."""
+        seeds = self.seeds.get(split)
+        if split == "train" and self.train_streams is not None:
+            seeds = seeds[: self.train_streams]
+        return seeds
+
+    def split_length(self, split: str) -> int:
+        """[frames] The default episode length of ``split``."""
+        self.seeds.get(split)  # an unknown split names the valid ones
+        if split == "train" and self.train_length is not None:
+            return self.train_length
+        return self.length
 
     def __post_init__(self) -> None:
         # The name becomes a Gymnasium id part and a file-name part (tables, caches): one
@@ -346,7 +366,7 @@ def parse_task(path: Path) -> TaskSpec:
     if raw.get("kind", "synthetic") not in TASK_KINDS:
         raise ValueError(f"{where}: kind must be one of {TASK_KINDS}, got {raw.get('kind')!r}")
     top = {"name", "kind", "shift", "description", "length", "height", "width", "mixed_kinds"}
-    _reject_unknown(raw, top | {"schedule", "seeds", "env"}, where)
+    _reject_unknown(raw, top | {"schedule", "seeds", "env", "train"}, where)
     shift = raw.get("shift")
     from ut3_gym.world.shifts import SHIFTS  # the registry; imported when a file is parsed
 
@@ -367,6 +387,21 @@ def parse_task(path: Path) -> TaskSpec:
         raise ValueError(f"{where}: a [seeds] table with train, val and test is required")
     seeds = _parse_splits(seeds_raw, where, required=True)
     env = _parse_env(raw.get("env", {}), where)
+    train_raw = raw.get("train", {})
+    if not isinstance(train_raw, dict):
+        raise ValueError(f"{where}: [train] must be a table with streams and length")
+    _reject_unknown(train_raw, {"streams", "length"}, f"{where} [train]")
+    for key, low in (("streams", 1), ("length", 2)):
+        value = train_raw.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
+            raise ValueError(f"{where}: train.{key} must be an integer ≥ {low}, got {value!r}")
+        if value is not None and value < low:
+            raise ValueError(f"{where}: train.{key} must be an integer ≥ {low}, got {value!r}")
+    if train_raw.get("streams", 0) > len(seeds.train):
+        raise ValueError(
+            f"{where}: train.streams = {train_raw['streams']} but the train split has "
+            f"{len(seeds.train)} seeds"
+        )
     mixed = tuple(raw.get("mixed_kinds", ("fog", "night", "rain")))
     if any(k not in SHIFTS for k in mixed):
         raise ValueError(f"{where}: mixed_kinds must be among {tuple(SHIFTS)}, got {mixed}")
@@ -381,6 +416,8 @@ def parse_task(path: Path) -> TaskSpec:
         width=int(raw.get("width", 224)),
         env=env,
         description=str(raw.get("description", "")),
+        train_streams=train_raw.get("streams"),
+        train_length=train_raw.get("length"),
     )
     if spec.length < 2 or spec.height < 16 or spec.width < 16:
         raise ValueError(f"{where}: length ≥ 2 and a resolution of at least 16×16 are required")

@@ -367,6 +367,31 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         import pandas as pd
 
         print(pd.read_csv(ranks).to_string(index=False, float_format=lambda v: f"{v:.0f}"))
+    if args.fresh:
+        from ut3_gym.leaderboard.fresh import run_fresh
+
+        name = f"fresh-n{args.fresh}-s{args.draw}" + (
+            f"-{args.fresh_length}f" if args.fresh_length else ""
+        )
+        fresh_out = out / name
+        _, side, times = run_fresh(
+            args.fresh,
+            args.draw,
+            fresh_out,
+            table,
+            policies_dir=args.policies,
+            task_names=args.tasks,
+            length=args.fresh_length,
+            speeds=args.speeds,
+        )
+        side.to_csv(fresh_out / "side_by_side.csv", float_format="%.6g", index_label="entry")
+        print(f"overall score, public test board vs {args.fresh} fresh streams a task (draw "
+              f"{args.draw}; {fresh_out}):")  # fmt: skip
+        print(side.to_string(float_format=lambda v: f"{v:.3f}"))
+        print(
+            f"Kendall's τ of the two rankings: {times['tau']:.2f}; fresh tables "
+            f"{times['tabulate']:.0f} s, fresh board {times['board']:.0f} s"
+        )
     return 0
 
 
@@ -525,6 +550,17 @@ def build_parser() -> argparse.ArgumentParser:
         "added from there when missing)",
     )
     p.add_argument("--traces", default=None, help="live-trace cache folder (default: OUT/traces)")
+    p.add_argument(
+        "--fresh",
+        type=_positive,
+        default=None,
+        metavar="N",
+        help="also rank on N unseen streams per task (tabulated into the cache), beside the board",
+    )
+    p.add_argument("--draw", type=_seed, default=0, metavar="S", help="which fresh streams")
+    p.add_argument(
+        "--fresh-length", type=_length, default=None, help="[frames] of the fresh streams"
+    )
     p.add_argument(
         "--speeds",
         type=_speeds,

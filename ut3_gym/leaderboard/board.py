@@ -14,7 +14,7 @@ from pathlib import Path
 import pandas as pd
 
 from ut3_gym.leaderboard.entries import Entry, load_entries, with_references
-from ut3_gym.leaderboard.evaluation import SHIPPED_TRACES, evaluate, prune_traces
+from ut3_gym.leaderboard.evaluation import SHIPPED_TRACES, Streams, evaluate, prune_traces
 from ut3_gym.leaderboard.plots import plot_pareto, plot_timeline
 from ut3_gym.leaderboard.report import write_board
 from ut3_gym.leaderboard.statistics import aggregate
@@ -48,6 +48,8 @@ def run_leaderboard(
     timeline: tuple[str, int] = ("Night", 1),
     cache_dir: str | Path | None = None,
     speeds: tuple[float, ...] = SPEEDS,
+    streams: Streams | None = None,
+    length: int | None = None,
 ) -> pd.DataFrame:
     """Evaluate every entry of ``policies_dir`` (default: the shipped ``policies/``) and write
     :data:`OUTPUTS` into ``out_dir`` (default: the current directory). The reference entries
@@ -57,7 +59,9 @@ def run_leaderboard(
     shipped cache is read where it exists. A full board (default entries, every task) prunes
     the traces its cache no longer uses (:func:`~ut3_gym.leaderboard.evaluation.prune_traces`).
     The streaming board (:mod:`~ut3_gym.leaderboard.streaming`) runs at ``speeds`` (none: no
-    streaming board). Returns the aggregated table (what ``results.csv`` holds)."""
+    streaming board). ``streams`` (seeds per task) and ``length`` [frames] replace the test
+    split (the fresh-seed board, :mod:`~ut3_gym.leaderboard.fresh`). Returns the aggregated
+    table (what ``results.csv`` holds)."""
     start = time.time() - 1.0  # file-system timestamps may be coarser than time.time()
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     cache = Path(cache_dir) if cache_dir is not None else out / "traces"
@@ -65,7 +69,15 @@ def run_leaderboard(
     out.mkdir(parents=True, exist_ok=True)
     read_only = (str(SHIPPED_TRACES),) if SHIPPED_TRACES.is_dir() else ()
     episodes, traces = evaluate(
-        entries, task_names, engine, workers, progress, cache_dir=cache, read_only=read_only
+        entries,
+        task_names,
+        engine,
+        workers,
+        progress,
+        cache_dir=cache,
+        read_only=read_only,
+        streams=streams,
+        length=length,
     )
     table = aggregate(episodes)
     _insert_params(table, entries)
@@ -73,21 +85,25 @@ def run_leaderboard(
     episodes.to_csv(out / "episodes.csv", index=False, float_format="%.6g")
     plot_pareto(entries, table, out / "pareto.png")
     task, seed = timeline
+    if streams is not None and task in streams:
+        seed = streams[task][0]
     if task in set(episodes["task"]):
         plot_timeline(traces, entries, task, seed, out / "timeline.png")
     streaming = ""
     if speeds:
-        st, st_episodes = streaming_table(entries, task_names, engine, workers, progress, speeds)
+        st, st_episodes = streaming_table(
+            entries, task_names, engine, workers, progress, speeds, streams, length
+        )
         _insert_params(st, entries, at=3)
         st.to_csv(out / "streaming.csv", index=False, float_format="%.6g")
         st_episodes.to_csv(out / "streaming_episodes.csv", index=False, float_format="%.6g")
         ranks, taus = rank_table(entries, table, st)
         ranks.to_csv(out / "ranks.csv", float_format="%.6g", index_label="entry")
         streaming = streaming_markdown(entries, st, ranks, taus)
-        if task in set(st_episodes["task"]):
+        if task in set(st_episodes["task"]) and streams is None:
             plot_streaming_timeline(entries, task, seed, speeds[0], out / "streaming_timeline.png")
-    write_board(entries, table, out, streaming)
-    if policies_dir is None and task_names is None and cache.is_dir():
+    write_board(entries, table, out, streaming, episodes)
+    if policies_dir is None and task_names is None and streams is None and cache.is_dir():
         prune_traces(cache, before=start)
     return table
 

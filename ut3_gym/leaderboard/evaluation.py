@@ -55,6 +55,8 @@ class Job:
     """``lambda`` (``UT3Stream``) or ``streaming`` (``UT3StreamRT``, from tables only)."""
     speed: float = 1.0
     """The streaming device's speed-up over the profile (streaming only)."""
+    length: int | None = None
+    """[frames] Stream length (None: the test split's, 100)."""
 
 
 PROTOCOLS = ("lambda", "streaming")
@@ -65,8 +67,12 @@ def streamable(policy: Any) -> bool:
     return (getattr(policy, "env_kwargs", {}) or {}).get("ttt_init", "scratch") != "warm"
 
 
-def _env_for(policy: Any, task: str, protocol: str = "lambda", speed: float = 1.0) -> gym.Env:
+def _env_for(
+    policy: Any, task: str, protocol: str = "lambda", speed: float = 1.0, length: int | None = None
+) -> gym.Env:
     kwargs = dict(getattr(policy, "env_kwargs", {}) or {})
+    if length is not None:
+        kwargs["length"] = length
     if protocol == "streaming":
         return gym.make(rt_env_id(task), split="test", backend="table", speed=speed, **kwargs)
     return gym.make(env_id(task), split="test", **kwargs)
@@ -162,7 +168,7 @@ def run_job(
     ``read_only`` cache such as the repository's shipped one) when it was already evaluated;
     otherwise it runs and its trace is written to ``cache_dir`` only (nowhere without one)."""
     policy = entry_policy(job.policy, job.params, job.folder)
-    env = _env_for(policy, job.task, job.protocol, job.speed)
+    env = _env_for(policy, job.task, job.protocol, job.speed, job.length)
     if job.protocol == "streaming":  # from tables only: nothing to cache
         trace = rollout(env, policy, job.stream_seed, seed=job.seed)
         env.close()
@@ -189,21 +195,32 @@ def run_job(
     return trace
 
 
+Streams = dict[str, list[int]]
+"""Stream seeds per task (a board on other streams than the test split's)."""
+
+
 def jobs_for(
-    entries: list[Entry], task_names: list[str], protocol: str = "lambda", speed: float = 1.0
+    entries: list[Entry],
+    task_names: list[str],
+    protocol: str = "lambda",
+    speed: float = 1.0,
+    streams: Streams | None = None,
+    length: int | None = None,
 ) -> list[Job]:
-    """Every episode of ``entries`` on the test streams of ``task_names`` (on the streaming
-    board: the settings that can play from tables, see :func:`streamable`)."""
+    """Every episode of ``entries`` on the test streams of ``task_names`` (or on ``streams``,
+    of ``length`` frames; on the streaming board: the settings that can play from tables, see
+    :func:`streamable`)."""
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}; valid: {PROTOCOLS}")
+    seeds = {t: (streams or {}).get(t, list(get_task(t).seeds.test)) for t in task_names}
     return [
-        Job(e.name, e.policy, i, e.settings[i], t, s, seed, e.folder, protocol, speed)
+        Job(e.name, e.policy, i, e.settings[i], t, s, seed, e.folder, protocol, speed, length)
         for e in entries
         if protocol in e.protocols
         for i in range(len(e.settings))
         if protocol == "lambda" or streamable(entry_policy(e.policy, e.settings[i], e.folder))
         for t in task_names
-        for s in get_task(t).seeds.test
+        for s in seeds[t]
         for seed in e.seeds
     ]
 
@@ -218,18 +235,22 @@ def evaluate(
     read_only: tuple[str | Path, ...] | None = None,
     protocol: str = "lambda",
     speed: float = 1.0,
+    streams: Streams | None = None,
+    length: int | None = None,
 ) -> tuple[pd.DataFrame, dict[TraceKey, pd.DataFrame]]:
     """Run every job; returns per-episode rows (with the normalized ``score``) and the traces by
     (entry, setting, task, stream, seed). Live traces are written to ``cache_dir`` only (no cache:
     none are written); ``read_only`` caches are read (default: :data:`SHIPPED_TRACES` where it
     exists). ``protocol="streaming"`` plays ``UT3StreamRT`` at ``speed`` from the tables.
+    ``streams`` and ``length`` replace the test split (:func:`jobs_for`).
     Raises ``ValueError`` before any episode runs when a reference entry (never, oracle) or the
     engine is missing."""
     check_references(entries)
     if engine not in ("local", "ray"):
         raise ValueError(f"unknown engine {engine!r}; valid: 'local', 'ray'")
     task_names = task_names or list(tasks())
-    jobs = jobs_for(entries, task_names, protocol, speed)
+    task_names = [t for t in task_names if streams is None or t in streams]
+    jobs = jobs_for(entries, task_names, protocol, speed, streams, length)
     cache = str(cache_dir) if cache_dir is not None else None
     if read_only is None:
         read_only = (str(SHIPPED_TRACES),) if SHIPPED_TRACES.is_dir() else ()

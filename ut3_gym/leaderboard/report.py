@@ -7,6 +7,12 @@ from pathlib import Path
 import pandas as pd
 
 from ut3_gym.leaderboard.entries import Entry
+from ut3_gym.leaderboard.statistics import (
+    HV_REFERENCE,
+    paired_difference,
+    sweep_hypervolume,
+)
+from ut3_gym.tasks import get_task
 
 
 def fmt_ci(row: pd.Series, col: str, digits: int = 3) -> str:
@@ -15,8 +21,8 @@ def fmt_ci(row: pd.Series, col: str, digits: int = 3) -> str:
 
 
 LAMBDA_COLUMNS = (
-    ("score", 3), ("abs_rel", 3), ("rmse", 2), ("a1", 3), ("ms_per_frame", 0),
-    ("ttt_fraction", 2), ("return", 2),
+    ("score", 3), ("score_iqm", 3), ("regret", 4), ("abs_rel", 3), ("rmse", 2), ("a1", 3),
+    ("ms_per_frame", 0), ("ttt_fraction", 2), ("return", 2),
 )  # fmt: skip
 """The λ board's columns after rank, entry and setting: (column, digits)."""
 
@@ -36,13 +42,115 @@ def ranked_rows(
     return rows
 
 
-def board_markdown(entries: list[Entry], table: pd.DataFrame, streaming: str = "") -> str:
-    """The board as Markdown (a function of the entries and the aggregated table only, so a
-    rerun on unchanged inputs writes the same bytes)."""
+def headline_rows(entries: list[Entry], table: pd.DataFrame) -> pd.DataFrame:
+    """The rows of each entry's headline setting."""
     by_name = {e.name: e for e in entries}
-    head = table[
-        [by_name[n].headline == s for n, s in zip(table["entry"], table["setting"], strict=True)]
+    keep = [
+        n in by_name and by_name[n].headline == s
+        for n, s in zip(table["entry"], table["setting"], strict=True)
     ]
+    return table[keep]
+
+
+def task_order(g: pd.DataFrame, task: str) -> pd.DataFrame:
+    """A task's rows best first: by score, or on a control task (shift ``none``, where the
+    score's denominator nearly vanishes) by regret per frame."""
+    if task != "overall" and get_task(task).shift == "none":
+        return g.sort_values("regret", ascending=True)
+    return g.sort_values("score", ascending=False)
+
+
+def comparisons(entries: list[Entry], table: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
+    """Each ranked entry's headline setting (overall order) against the next-ranked and
+    against the best: paired score differences with 95 % CIs and verdicts."""
+    by_name = {e.name: e for e in entries}
+    head = headline_rows(entries, table)
+    order = head[head["task"] == "overall"].sort_values("score", ascending=False)
+    ranked = [(n, int(s)) for n, s in zip(order["entry"], order["setting"], strict=True)]
+    ranked = [r for r in ranked if not by_name[r[0]].bound]
+    rows = []
+    for i, a in enumerate(ranked):
+        row: dict[str, object] = {"entry": a[0], "rank": i + 1}
+        for label, b in (("next", ranked[i + 1] if i + 1 < len(ranked) else None),
+                         ("best", ranked[0] if i else None)):  # fmt: skip
+            if b is None:
+                continue
+            d, lo, hi, v = paired_difference(episodes, a, b)
+            row.update({f"{label}": b[0], f"{label}_diff": d, f"{label}_lo": lo,
+                        f"{label}_hi": hi, f"{label}_verdict": v})  # fmt: skip
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def hypervolumes(entries: list[Entry], episodes: pd.DataFrame) -> pd.DataFrame:
+    """Every entry's sweep hypervolume (:func:`sweep_hypervolume`) with its CI, best first."""
+    rows = []
+    for e in entries:
+        if e.name in set(episodes["entry"]):
+            hv, lo, hi, n = sweep_hypervolume(episodes, e.name)
+            rows.append({"entry": e.name, "settings": n, "hv": hv, "hv_lo": lo, "hv_hi": hi})
+    return pd.DataFrame(rows).sort_values("hv", ascending=False)
+
+
+def _fmt(d: float, lo: float, hi: float) -> str:
+    return f"{d:+.3f} [{lo:+.3f}, {hi:+.3f}]"
+
+
+def comparison_markdown(comp: pd.DataFrame, hv: pd.DataFrame) -> list[str]:
+    """The paired-comparison and hypervolume sections."""
+    lines = [
+        "## Paired comparisons (overall score)",
+        "",
+        "Every entry ran on the same streams, so entries compare per stream: the difference of",
+        "overall scores (mean of per-task mean differences) with a 95 % paired stratified",
+        "bootstrap CI, and the verdict at 95 % (*better*/*worse*: the CI excludes 0).",
+        "",
+        "| rank | entry | vs next-ranked | Δ score [95 % CI] | verdict | vs best | Δ score "
+        "[95 % CI] | verdict |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for _, r in comp.iterrows():
+        cells = [str(r["rank"]), str(r["entry"])]
+        for label in ("next", "best"):
+            if isinstance(r.get(label), str):
+                cells += [
+                    str(r[label]),
+                    _fmt(r[f"{label}_diff"], r[f"{label}_lo"], r[f"{label}_hi"]),
+                    str(r[f"{label}_verdict"]),
+                ]
+            else:
+                cells += ["-", "-", "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+    rx, ry = HV_REFERENCE
+    lines += [
+        "",
+        "## Without λ: each sweep's hypervolume",
+        "",
+        "Each setting of an entry's sweep is a point (abs_rel, ms per frame), means over the",
+        "shifted tasks; the hypervolume is the area its front dominates below the fixed",
+        f"reference point (abs_rel {rx:g}, {ry:g} ms per frame), as a fraction of that box",
+        "(higher is better; 95 % CI: streams resampled within tasks).",
+        "",
+        "| entry | settings | hypervolume [95 % CI] |",
+        "|---|---|---|",
+    ]
+    lines += [
+        f"| {r['entry']} | {r['settings']} | {r['hv']:.3f} [{r['hv_lo']:.3f}, {r['hv_hi']:.3f}] |"
+        for _, r in hv.iterrows()
+    ]
+    return [*lines, ""]
+
+
+def board_markdown(
+    entries: list[Entry],
+    table: pd.DataFrame,
+    streaming: str = "",
+    episodes: pd.DataFrame | None = None,
+) -> str:
+    """The board as Markdown (a function of the entries, the aggregated table and the
+    episodes only, so a rerun on unchanged inputs writes the same bytes)."""
+    by_name = {e.name: e for e in entries}
+    head = headline_rows(entries, table)
     lines = [
         "# ut3-gym leaderboard",
         "",
@@ -50,9 +158,11 @@ def board_markdown(entries: list[Entry], table: pd.DataFrame, streaming: str = "
         "shipped tables and trace cache. Each cell: mean over the task's test",
         "streams with a 95 % stratified-bootstrap CI. Score: (R − R_never) / (R_oracle − R_never)",
         "on the same stream (never = 0, oracle = 1); the oracle is clairvoyant (an upper bound,",
-        "not ranked). `overall` pools the shifted tasks; on `Clear`, the control, the oracle",
-        "barely beats never, so its scores have a near-zero denominator (read its abs_rel and",
-        "TTT fraction instead). The setting shown per entry is its a-priori headline setting;",
+        "not ranked). IQM: the interquartile mean of the same scores (rliable's definition).",
+        "Regret: (R_oracle − R) per frame, in reward units. `overall` pools the shifted tasks",
+        "and excludes `Clear`, the control: there the oracle barely beats never, so scores have",
+        "a near-zero denominator; `Clear` is ranked by regret. The setting shown per entry is its",
+        "a-priori headline setting;",
         "every setting is in `results.csv` and on the Pareto plot. Reward: −abs_rel − λ·cost_ms",
         "with each task's λ (`envs/*.toml`) and the reference device profile.",
         "",
@@ -62,16 +172,20 @@ def board_markdown(entries: list[Entry], table: pd.DataFrame, streaming: str = "
         "",
     ]
     for task in [*sorted(set(head["task"]) - {"overall"}), "overall"]:
-        g = head[head["task"] == task].sort_values("score", ascending=False)
+        g = task_order(head[head["task"] == task], task)
         lines += [
             f"## {task}",
             "",
-            "| rank | entry | setting | score | abs_rel | rmse | a1 | ms/frame | TTT fraction "
-            "| return |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| rank | entry | setting | score | IQM | regret/frame | abs_rel | rmse | a1 "
+            "| ms/frame | TTT fraction | return |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         lines += ranked_rows(g, by_name, LAMBDA_COLUMNS)
         lines.append("")
+    if episodes is not None:
+        lines += comparison_markdown(
+            comparisons(entries, table, episodes), hypervolumes(entries, episodes)
+        )
     lines += ["## Entries", ""]
     lines += [f"- **{e.name}** (`{e.policy}`): {e.description}" for e in entries]
     text = "\n".join(lines) + "\n"
@@ -79,10 +193,14 @@ def board_markdown(entries: list[Entry], table: pd.DataFrame, streaming: str = "
 
 
 def write_board(
-    entries: list[Entry], table: pd.DataFrame, out_dir: Path, streaming: str = ""
+    entries: list[Entry],
+    table: pd.DataFrame,
+    out_dir: Path,
+    streaming: str = "",
+    episodes: pd.DataFrame | None = None,
 ) -> Path:
     """Write ``out_dir/LEADERBOARD.md`` (see :func:`board_markdown`; ``streaming``: the
     streaming board's section); returns its path."""
     path = Path(out_dir) / "LEADERBOARD.md"
-    path.write_text(board_markdown(entries, table, streaming))
+    path.write_text(board_markdown(entries, table, streaming, episodes))
     return path

@@ -1,8 +1,14 @@
 """Statistics of the board: per-episode summaries, normalized scores and bootstrap CIs.
 
-The normalized score of an episode is (R − R_never) / (R_oracle − R_never) on the same stream.
-Per task and overall: the mean over episodes with a 95 % stratified-bootstrap confidence
-interval (rliable's method: episodes resampled within each task; seeded).
+The normalized score of an episode is (R − R_never) / (R_oracle − R_never) on the same stream;
+its regret per frame is (R_oracle − R) / frames in reward units (no denominator that can
+vanish: the Clear control's number). Per task and overall: the mean and the interquartile mean
+(IQM: the mean of the middle 50 % of the pooled episodes, rliable's ``aggregate_iqm``) with 95 %
+stratified-bootstrap confidence intervals (rliable's method: episodes resampled within each
+task; percentile intervals; seeded). Every entry runs on the same streams, so two entries
+compare *paired*: the bootstrap of the per-stream score difference (:func:`paired_difference`).
+rliable itself is not a dependency: its ``arch`` dependency fails to import beside pandas 3
+(``deprecate_kwarg``), so its two definitions used here are written out and tested.
 """
 
 from __future__ import annotations
@@ -16,10 +22,14 @@ from ut3_gym.tasks import get_task
 
 N_BOOT = 2000
 """Bootstrap resamples per confidence interval."""
-SUMMARY = ("abs_rel", "rmse", "a1", "ms_per_frame", "ttt_fraction", "return", "score")
+SUMMARY = (
+    "abs_rel", "rmse", "a1", "ms_per_frame", "ttt_fraction", "return", "score", "score_iqm",
+    "regret",
+)  # fmt: skip
 """The per-episode columns aggregated into ``results.csv``."""
 STREAMING_SUMMARY = (
     "abs_rel", "a1", "lag", "dropped_fraction", "ttt_fraction", "ms_per_frame", "return", "score",
+    "score_iqm", "regret",
 )  # fmt: skip
 """The per-episode columns of the streaming board (``streaming.csv``)."""
 
@@ -33,6 +43,7 @@ def summarize(trace: pd.DataFrame) -> dict[str, float]:
         "ms_per_frame": float(trace["cost_ms"].mean()),
         "ttt_fraction": float((trace["k"] > 0).mean()),
         "return": float(trace["reward"].sum()),
+        "frames": len(trace),
     }
 
 
@@ -49,6 +60,7 @@ def summarize_streaming(trace: pd.DataFrame) -> dict[str, float]:
         "ttt_fraction": float((trace["k"] > 0).mean()),
         "ms_per_frame": float(trace["cost_ms"].sum()) / n,
         "return": float(trace["reward"].sum()),
+        "frames": int(n),
     }
 
 
@@ -67,7 +79,8 @@ def kendall_tau(a: list[float], b: list[float]) -> float:
 
 def normalized_scores(episodes: pd.DataFrame) -> pd.DataFrame:
     """``episodes`` with a ``score`` column: (R − R_never) / (R_oracle − R_never) per stream
-    (0 where the oracle does not beat never by more than 1e-12)."""
+    (0 where the oracle does not beat never by more than 1e-12), ``score_iqm`` (the same
+    values; aggregated by IQM) and ``regret``: (R_oracle − R) / frames [reward per frame]."""
     never = episodes[episodes["entry"] == "never"].groupby(["task", "stream_seed"])["return"].mean()
     best = episodes[episodes["entry"] == "oracle"].groupby(["task", "stream_seed"])["return"].mean()
     if never.empty or best.empty:
@@ -81,23 +94,105 @@ def normalized_scores(episodes: pd.DataFrame) -> pd.DataFrame:
         (episodes["return"] - r_never) / np.where(np.abs(span) > 1e-12, span, 1.0),
         0.0,
     )
+    episodes["score_iqm"] = episodes["score"]
+    episodes["regret"] = (r_best - episodes["return"]) / episodes["frames"]
     return episodes
 
 
-def stratified_bootstrap_ci(
-    values: np.ndarray, strata: np.ndarray, n_boot: int = N_BOOT, seed: int = 0
-) -> tuple[float, float, float]:
-    """Mean of per-stratum means and its 95 % CI, resampling within each stratum."""
+IQM_CUT = 0.25
+"""Fraction cut from each end for the interquartile mean (rliable: ``trim_mean(x, 0.25)``)."""
+
+
+def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Interquartile mean along ``axis``: sort, drop ⌊0.25·n⌋ values at each end, average the
+    rest (scipy's ``trim_mean(x, 0.25)``, which rliable's ``aggregate_iqm`` calls on the
+    flattened runs × tasks matrix)."""
+    x = np.sort(np.asarray(values, float), axis=axis)
+    n = x.shape[axis]
+    cut = int(IQM_CUT * n)
+    return np.take(x, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
+
+
+def _resampled(values: np.ndarray, strata: np.ndarray, n_boot: int, seed: int) -> list:
+    """Per stratum: the point sample and its [n_boot, n] resamples (rows drawn with
+    replacement within the stratum, one generator: the same draws for the same inputs)."""
     rng = np.random.default_rng(seed)
-    groups = [values[strata == s] for s in np.unique(strata)]
-    point = float(np.mean([g.mean() for g in groups]))
-    boots = np.zeros(n_boot)
-    for g in groups:
-        idx = rng.integers(0, len(g), size=(n_boot, len(g)))
-        boots += g[idx].mean(axis=1)
-    boots /= len(groups)
+    out = []
+    for s in np.unique(strata):
+        g = values[strata == s]
+        out.append((g, g[rng.integers(0, len(g), size=(n_boot, len(g)))]))
+    return out
+
+
+def _interval(point: float, boots: np.ndarray) -> tuple[float, float, float]:
     lo, hi = np.percentile(boots, [2.5, 97.5])
-    return point, float(lo), float(hi)
+    return float(point), float(lo), float(hi)
+
+
+def stratified_bootstrap_ci(
+    values: np.ndarray,
+    strata: np.ndarray,
+    n_boot: int = N_BOOT,
+    seed: int = 0,
+    statistic: str = "mean",
+) -> tuple[float, float, float]:
+    """A statistic and its 95 % percentile CI, resampling within each stratum: ``mean`` (the
+    mean of per-stratum means: each task weighs the same) or ``iqm`` (the IQM of the pooled
+    episodes, rliable's definition)."""
+    parts = _resampled(np.asarray(values, float), np.asarray(strata), n_boot, seed)
+    if statistic == "mean":
+        point = float(np.mean([g.mean() for g, _ in parts]))
+        boots = np.mean([b.mean(axis=1) for _, b in parts], axis=0)
+    elif statistic == "iqm":
+        point = float(iqm(np.concatenate([g for g, _ in parts])))
+        boots = iqm(np.concatenate([b for _, b in parts], axis=1), axis=1)
+    else:
+        raise ValueError(f"unknown statistic {statistic!r}; valid: 'mean', 'iqm'")
+    return _interval(point, boots)
+
+
+VERDICTS = ("better", "worse", "not separable")
+"""Paired verdicts at 95 %: the CI of the difference above 0, below 0, or containing 0."""
+
+
+def verdict(lo: float, hi: float, tol: float = 1e-9) -> str:
+    """The plain reading of a difference's 95 % CI (:data:`VERDICTS`); a bound within ``tol``
+    of 0 (float noise of equal returns) counts as 0."""
+    return "better" if lo > tol else "worse" if hi < -tol else "not separable"
+
+
+def paired_difference(
+    episodes: pd.DataFrame,
+    a: tuple[str, int],
+    b: tuple[str, int],
+    tasks: list[str] | None = None,
+    column: str = "score",
+    n_boot: int = N_BOOT,
+    seed: int = 0,
+) -> tuple[float, float, float, str]:
+    """Paired comparison of (entry, setting) ``a`` against ``b`` on the streams both ran:
+    the mean over ``tasks`` (default: the shifted ones) of the per-task mean difference of
+    ``column``, its 95 % stratified-bootstrap CI (streams resampled within tasks; a stream's
+    two episodes stay together; several policy seeds are averaged per stream first) and the
+    verdict for ``a``.
+
+    Raises:
+        ValueError: when the two ran on different streams (no pairing).
+    """
+    if tasks is None:
+        tasks = [t for t in episodes["task"].unique() if get_task(t).shift != "none"]
+    sides = []
+    for name, setting in (a, b):
+        sel = episodes[(episodes["entry"] == name) & (episodes["setting"] == setting)]
+        sel = sel[sel["task"].isin(tasks)]
+        # An entry with several policy seeds (random) is averaged over them per stream.
+        sides.append(sel.groupby(["task", "stream_seed"])[column].mean())
+    if len(sides[0]) == 0 or set(sides[0].index) != set(sides[1].index):
+        raise ValueError(f"{a} and {b} did not run on the same streams: no paired comparison")
+    diff = sides[0] - sides[1].reindex(sides[0].index)
+    strata = diff.index.get_level_values("task").to_numpy()
+    point, lo, hi = stratified_bootstrap_ci(diff.to_numpy(float), strata, n_boot, seed)
+    return point, lo, hi, verdict(lo, hi)
 
 
 def aggregate(
@@ -117,7 +212,68 @@ def aggregate(
             row: dict[str, Any] = {"entry": name, "setting": i, "task": task, "episodes": len(gt)}
             strata = gt["task"].to_numpy()
             for col in columns:
-                point, lo, hi = stratified_bootstrap_ci(gt[col].to_numpy(float), strata, seed=seed)
+                stat = "iqm" if col.endswith("_iqm") else "mean"
+                values = gt[col].to_numpy(float)
+                point, lo, hi = stratified_bootstrap_ci(values, strata, seed=seed, statistic=stat)
                 row[col], row[f"{col}_lo"], row[f"{col}_hi"] = point, lo, hi
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+HV_REFERENCE = (0.40, 1000.0)
+"""The fixed reference point of every hypervolume: (abs_rel, ms per frame), worse than every
+shipped setting on both axes (the worst, quantile rules without reset, reach ≈ 0.36 on the
+shifted tasks; always-16 costs ≈ 490 ms a frame); a point beyond it on either axis adds
+nothing. Fixed in code, so hypervolumes compare across boards and runs."""
+
+
+def hypervolume(points: np.ndarray, reference: tuple[float, float] = HV_REFERENCE) -> float:
+    """Area dominated by ``points`` [n, 2] (both coordinates minimized) inside the box below
+    ``reference``, as a fraction of the box's area (0: nothing better than the reference
+    on both axes; 1: a point at (0, 0))."""
+    rx, ry = reference
+    p = np.asarray(points, float).reshape(-1, 2)
+    p = p[(p[:, 0] < rx) & (p[:, 1] < ry)]
+    if not len(p):
+        return 0.0
+    p = p[np.lexsort((p[:, 1], p[:, 0]))]  # by x, then y
+    area, best_y = 0.0, ry
+    xs = np.append(p[1:, 0], rx)
+    for (x, y), x_next in zip(p, xs, strict=True):
+        best_y = min(best_y, y)
+        area += (x_next - x) * (ry - best_y)
+    return float(area / (rx * ry))
+
+
+def sweep_hypervolume(
+    episodes: pd.DataFrame,
+    entry: str,
+    tasks: list[str] | None = None,
+    reference: tuple[float, float] = HV_REFERENCE,
+    n_boot: int = N_BOOT,
+    seed: int = 0,
+) -> tuple[float, float, float, int]:
+    """The λ-free summary of one entry: the hypervolume of its sweep's (abs_rel, ms per
+    frame) front — each setting's mean over ``tasks`` (default: the shifted ones) of per-task
+    means — with a 95 % stratified-bootstrap CI (streams resampled within tasks, the same draws
+    for every setting); and the number of settings."""
+    if tasks is None:
+        tasks = [t for t in episodes["task"].unique() if get_task(t).shift != "none"]
+    e = episodes[(episodes["entry"] == entry) & episodes["task"].isin(tasks)]
+    settings = sorted(e["setting"].unique())
+    rng = np.random.default_rng(seed)
+    point = np.zeros((len(settings), 2))
+    boots = np.zeros((len(settings), 2, n_boot))
+    for task in tasks:
+        g = e[e["task"] == task].pivot_table(
+            index=["stream_seed", "seed"], columns="setting", values=["abs_rel", "ms_per_frame"]
+        )
+        # [2, settings, streams]: every setting ran on the same streams
+        arr = np.stack([g[m][settings].to_numpy(float).T for m in ("abs_rel", "ms_per_frame")])
+        idx = rng.integers(0, arr.shape[2], size=(n_boot, arr.shape[2]))
+        point += arr.mean(axis=2).T / len(tasks)
+        boots += arr[:, :, idx].mean(axis=3).transpose(1, 0, 2) / len(tasks)
+    hv = hypervolume(point, reference)
+    hvs = np.array([hypervolume(boots[:, :, b], reference) for b in range(n_boot)])
+    _, lo, hi = _interval(hv, hvs)
+    return hv, lo, hi, len(settings)

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from ut3_gym.leaderboard.entries import Entry, entry_policy
-from ut3_gym.leaderboard.evaluation import evaluate
+from ut3_gym.leaderboard.evaluation import Streams, evaluate
 from ut3_gym.leaderboard.plots import TIMELINE_COLOURS
 from ut3_gym.leaderboard.report import ranked_rows
 from ut3_gym.leaderboard.statistics import STREAMING_SUMMARY, aggregate, kendall_tau
@@ -43,12 +43,23 @@ def streaming_table(
     workers: int = 1,
     progress: bool = True,
     speeds: tuple[float, ...] = SPEEDS,
+    streams: Streams | None = None,
+    length: int | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(aggregated table, episodes) of the streaming board, a ``speed`` column in each."""
+    """(aggregated table, episodes) of the streaming board, a ``speed`` column in each
+    (``streams``, ``length``: other streams than the test split's)."""
     tables, episodes = [], []
     for speed in speeds:
         eps, _ = evaluate(
-            entries, task_names, engine, workers, progress, protocol="streaming", speed=speed
+            entries,
+            task_names,
+            engine,
+            workers,
+            progress,
+            protocol="streaming",
+            speed=speed,
+            streams=streams,
+            length=length,
         )
         table = aggregate(eps, columns=STREAMING_SUMMARY)
         table.insert(0, "speed", speed)

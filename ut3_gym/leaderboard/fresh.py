@@ -1,0 +1,129 @@
+"""The fresh-seed board: N unseen streams per task, drawn by a seed S, tabulated into the
+cache and ranked beside the public test board.
+
+An entry tuned while its author read the public test board (the shipped quantile variants
+were) can fit those streams; streams nobody has seen cannot be fitted. The seeds come from
+:data:`FRESH_SEEDS`, a range no split of any shipped task uses (``tests/test_fresh.py``
+checks it, and a user task whose splits reach into it has those seeds skipped).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ut3_gym.leaderboard.evaluation import Streams
+from ut3_gym.leaderboard.statistics import kendall_tau
+from ut3_gym.tasks import get_task, tasks
+
+FRESH_SEEDS = (100_000, 1_000_000)
+"""[start, stop) of the fresh-seed range; every split of a shipped task lies below 1 100."""
+
+
+def fresh_streams(n: int, draw: int, task_names: list[str] | None = None) -> Streams:
+    """``n`` seeds per task from :data:`FRESH_SEEDS`, a pure function of (``n``, ``draw``,
+    task name): the same command draws the same streams, another ``draw`` others.
+
+    Raises:
+        ValueError: ``n`` or ``draw`` not a non-negative integer (``n`` ≥ 1).
+    """
+    for name, value, low in (("n", n, 1), ("draw", draw, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be an integer ≥ {low}, got {value!r}")
+    start, stop = FRESH_SEEDS
+    out: Streams = {}
+    for t in task_names or [t for t, s in tasks().items() if s.kind == "synthetic"]:
+        spec = get_task(t)
+        used = {*spec.seeds.train, *spec.seeds.val, *spec.seeds.test}
+        # One generator per (draw, task): adding a task does not change another's streams.
+        rng = np.random.default_rng([draw, *t.encode()])
+        seeds: list[int] = []
+        while len(seeds) < n:
+            s = int(rng.integers(start, stop))
+            if s not in used and s not in seeds:
+                seeds.append(s)
+        out[t] = sorted(seeds)
+    return out
+
+
+def run_fresh(
+    n: int,
+    draw: int,
+    out_dir: str | Path,
+    public: pd.DataFrame,
+    policies_dir: str | Path | None = None,
+    task_names: list[str] | None = None,
+    length: int | None = None,
+    workers: int | None = None,
+    speeds: tuple[float, ...] = (),
+    progress: bool = True,
+) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, float]]:
+    """Tabulate the fresh streams into the cache (skipped where present), run the board on
+    them into ``out_dir`` and set it beside ``public`` (the test board's aggregated table).
+
+    Returns:
+        (the fresh board's aggregated table, the side-by-side overall table, timings [s]:
+        ``tabulate``, ``board``, and Kendall's ``tau`` of the two rankings).
+    """
+    from ut3_gym.leaderboard.board import run_leaderboard
+    from ut3_gym.leaderboard.entries import load_entries, with_references
+    from ut3_gym.tables import tabulate
+    from ut3_gym.world.stream import cache_dir
+
+    streams = fresh_streams(n, draw, task_names)
+    t0 = time.perf_counter()
+    for t, seeds in streams.items():
+        spec = get_task(t)
+        if spec.env.init == "scratch":
+            tabulate(
+                t,
+                seeds,
+                length=length or spec.length,
+                out_dir=cache_dir() / "tables",
+                workers=workers,
+                progress=progress,
+            )
+    t1 = time.perf_counter()
+    fresh = run_leaderboard(
+        out_dir=out_dir,
+        policies_dir=policies_dir,
+        task_names=list(streams),
+        workers=1,
+        progress=progress,
+        speeds=speeds,
+        streams=streams,
+        length=length,
+    )
+    t2 = time.perf_counter()
+    entries = with_references(load_entries(policies_dir))
+    side = side_by_side(entries, public, fresh)
+    ranked = side.dropna(subset=["public_rank", "fresh_rank"])
+    tau = kendall_tau(list(ranked["public_rank"]), list(ranked["fresh_rank"]))
+    return fresh, side, {"tabulate": t1 - t0, "board": t2 - t1, "tau": tau}
+
+
+def side_by_side(entries: list, public: pd.DataFrame, fresh: pd.DataFrame) -> pd.DataFrame:
+    """Each entry's headline setting: overall score with CI and rank (bounds unranked) on
+    both boards, by public score."""
+    from ut3_gym.leaderboard.report import headline_rows
+
+    bounds = {e.name for e in entries if e.bound}
+    parts = []
+    for label, table in (("public", public), ("fresh", fresh)):
+        head = headline_rows(entries, table)
+        o = head[head["task"] == "overall"].set_index("entry")
+        part = pd.DataFrame(
+            {
+                f"{label}_score": o["score"],
+                f"{label}_lo": o["score_lo"],
+                f"{label}_hi": o["score_hi"],
+                f"{label}_rank": o["score"]
+                .where(~o.index.isin(bounds))
+                .rank(ascending=False, method="min"),
+            }
+        )
+        parts.append(part)
+    return pd.concat(parts, axis=1).sort_values("public_score", ascending=False)

@@ -11,6 +11,9 @@ import pytest
 
 from ut3_gym.leaderboard import evaluate, load_entries, run_leaderboard
 
+SOME = {"Night": [1, 2, 11], "Clear": [1, 2, 11], "Foggy": [1, 2]}
+"""Test streams the default suite plays (the slow test plays every one)."""
+
 
 @pytest.fixture(scope="module")
 def entries() -> list:
@@ -19,7 +22,7 @@ def entries() -> list:
 
 
 def test_oracle_bounds_every_baseline_on_every_stream(entries: list) -> None:
-    episodes, _ = evaluate(entries, ["Night", "Clear"], progress=False)
+    episodes, _ = evaluate(entries, ["Night", "Clear"], progress=False, streams=SOME)
     best = episodes[episodes.entry == "oracle"].set_index(["task", "stream_seed"])["return"]
     for _, row in episodes.iterrows():
         assert row["return"] <= best[(row["task"], row["stream_seed"])] + 1e-9, row.to_dict()
@@ -33,8 +36,9 @@ def test_streaming_oracle_bounds_every_baseline_on_every_stream(
     entries: list, speed: float
 ) -> None:
     episodes, _ = evaluate(
-        entries, ["Night", "Clear"], progress=False, protocol="streaming", speed=speed
-    )
+        entries, ["Night", "Clear"], progress=False, protocol="streaming", speed=speed,
+        streams=SOME,
+    )  # fmt: skip
     best = episodes[episodes.entry == "oracle"].set_index(["task", "stream_seed"])["return"]
     for _, row in episodes.iterrows():
         assert row["return"] <= best[(row["task"], row["stream_seed"])] + 1e-9, row.to_dict()
@@ -67,6 +71,7 @@ def test_board_is_written(entries: list, tmp_path: Path, monkeypatch: pytest.Mon
         task_names=["Foggy"],
         progress=False,
         timeline=("Foggy", 1),
+        streams=SOME,
     )
     for name in ("LEADERBOARD.md", "results.csv", "pareto.png", "timeline.png"):
         assert (tmp_path / name).is_file(), name
@@ -121,8 +126,8 @@ def test_entry_files_resolve_next_to_their_entry(tmp_path: Path) -> None:
 def test_ray_engine_equals_local(entries: list) -> None:
     pytest.importorskip("ray")
     chosen = [e for e in entries if e.name in ("never", "oracle", "ut3-quantile", "random")]
-    local, _ = evaluate(chosen, ["Night"], progress=False)
-    ray_, _ = evaluate(chosen, ["Night"], engine="ray", workers=2, progress=False)
+    local, _ = evaluate(chosen, ["Night"], progress=False, streams=SOME)
+    ray_, _ = evaluate(chosen, ["Night"], engine="ray", workers=2, progress=False, streams=SOME)
     key = ["entry", "setting", "task", "stream_seed", "seed"]
     a, b = (
         local.sort_values(key).reset_index(drop=True),
@@ -172,8 +177,9 @@ def test_references_come_from_the_shipped_entries(tmp_path: Path) -> None:
     """A folder with only the user's entry gets never and oracle from the shipped entries."""
     (tmp_path / "mine.toml").write_text(_shipped("quantile.toml").replace("ut3-quantile", "mine"))
     run_leaderboard(
-        out_dir=tmp_path, policies_dir=tmp_path, task_names=["Clear"], progress=False, speeds=()
-    )
+        out_dir=tmp_path, policies_dir=tmp_path, task_names=["Clear"], progress=False, speeds=(),
+        streams={"Clear": [1, 2]},
+    )  # fmt: skip
     results = pd.read_csv(tmp_path / "results.csv")
     assert {"never", "oracle", "mine"} == set(results["entry"])
 
@@ -215,7 +221,7 @@ def test_module_class_imports_from_the_entry_folder(tmp_path: Path) -> None:
 
     entries = with_references(load_entries(tmp_path))
     assert str(tmp_path) not in sys.path
-    episodes, _ = evaluate(entries, ["Clear"], progress=False, workers=2)
+    episodes, _ = evaluate(entries, ["Clear"], progress=False, workers=2, streams={"Clear": [1, 2]})
     mine = episodes[episodes.entry == "mine"]
     assert len(mine) == 4
     assert (mine[mine.setting == 1]["ttt_fraction"] == 0).all()  # threshold 1e9: never adapts
@@ -261,15 +267,17 @@ def test_traces_go_only_to_the_chosen_cache(tmp_path: Path, cheap_live: list[int
     before = sorted(p.name for p in SHIPPED_TRACES.glob("*"))
     out = tmp_path / "board"
     run_leaderboard(
-        out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"], speeds=()
-    )
+        out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"], speeds=(),
+        streams={"Clear": [1, 2]},
+    )  # fmt: skip
     assert len(cheap_live) == 2  # the two Clear test streams, live
     assert len(list((out / "traces").glob("*.csv"))) == 2
     assert len(list((out / "traces").glob("*.json"))) == 2
     assert sorted(p.name for p in SHIPPED_TRACES.glob("*")) == before
     run_leaderboard(
-        out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"], speeds=()
-    )
+        out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"], speeds=(),
+        streams={"Clear": [1, 2]},
+    )  # fmt: skip
     assert len(cheap_live) == 2, "the second board reads the cache"
 
 
@@ -278,12 +286,20 @@ def test_corrupt_trace_manifest_is_named_and_rebuilt(tmp_path: Path, cheap_live:
 
     out = tmp_path / "board"
     folder = _warm_folder(tmp_path)
-    run_leaderboard(out_dir=out, policies_dir=folder, task_names=["Clear"], speeds=())
+    run_leaderboard(
+        out_dir=out, policies_dir=folder, task_names=["Clear"], speeds=(), streams={"Clear": [1, 2]}
+    )
     first = (out / "results.csv").read_bytes()
     manifest = sorted((out / "traces").glob("*.json"))[0]
     manifest.write_text('{"sha256": "trunc')
     with pytest.warns(UserWarning, match=rf"corrupt cached trace .*{manifest.stem}.*not JSON"):
-        run_leaderboard(out_dir=out, policies_dir=folder, task_names=["Clear"], speeds=())
+        run_leaderboard(
+            out_dir=out,
+            policies_dir=folder,
+            task_names=["Clear"],
+            speeds=(),
+            streams={"Clear": [1, 2]},
+        )
     assert len(cheap_live) == 3  # only the corrupt one was rebuilt
     assert "sha256" in json.loads(manifest.read_text())
     assert (out / "results.csv").read_bytes() == first

@@ -370,10 +370,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     if args.fresh:
         from ut3_gym.leaderboard.fresh import run_fresh
 
-        name = f"fresh-n{args.fresh}-s{args.draw}" + (
-            f"-{args.fresh_length}f" if args.fresh_length else ""
-        )
-        fresh_out = out / name
+        fresh_out = out / "fresh"
         _, side, times = run_fresh(
             args.fresh,
             args.draw,
@@ -384,6 +381,20 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
             length=args.fresh_length,
             speeds=args.speeds,
         )
+        from ut3_gym.leaderboard.fresh import fresh_streams
+
+        about = {
+            "command": f"ut3-gym leaderboard --fresh {args.fresh} --draw {args.draw}"
+            + (f" --fresh-length {args.fresh_length}" if args.fresh_length else ""),
+            "n": args.fresh,
+            "draw": args.draw,
+            "length": args.fresh_length,
+            "streams": fresh_streams(args.fresh, args.draw, args.tasks),
+            "tabulate_s": round(times["tabulate"], 1),
+            "board_s": round(times["board"], 1),
+            "kendall_tau": round(times["tau"], 3),
+        }
+        (fresh_out / "fresh.json").write_text(json.dumps(about, indent=1) + "\n")
         side.to_csv(fresh_out / "side_by_side.csv", float_format="%.6g", index_label="entry")
         print(f"overall score, public test board vs {args.fresh} fresh streams a task (draw "
               f"{args.draw}; {fresh_out}):")  # fmt: skip

@@ -236,6 +236,51 @@ def ranks_table(ranks: pd.DataFrame) -> str:
     return _table(["entry", *cols], rows)
 
 
+def paired_table(comp: pd.DataFrame) -> str:
+    """Each ranked entry against the next-ranked and the best (``leaderboard/comparisons.csv``):
+    paired score differences with 95 % CIs and verdicts."""
+    rows = []
+    for _, r in comp.iterrows():
+        cells = [str(int(r["rank"])), str(r["entry"])]
+        for label in ("next", "best"):
+            if isinstance(r.get(label), str):
+                ci = f"{r[label + '_diff']:+.3f} [{r[label + '_lo']:+.3f}, {r[label + '_hi']:+.3f}]"
+                cells += [str(r[label]), ci, str(r[label + "_verdict"])]
+            else:
+                cells += ["—", "", ""]
+        rows.append(cells)
+    header = ["rank", "entry", "next-ranked", "Δ score", "verdict", "best", "Δ score", "verdict"]
+    return _table(header, rows)
+
+
+def hypervolume_table(hv: pd.DataFrame) -> str:
+    """Each entry's sweep hypervolume with its 95 % CI (``leaderboard/hypervolume.csv``)."""
+    rows = [
+        [str(r["entry"]), str(int(r["settings"])), _ci(r.rename({"hv": "v", "hv_lo": "v_lo",
+         "hv_hi": "v_hi"}), "v", 3)]
+        for _, r in hv.iterrows()
+    ]  # fmt: skip
+    return _table(["entry", "settings", "hypervolume [95 % CI]"], rows)
+
+
+def fresh_table(side: pd.DataFrame) -> str:
+    """The public test board beside the fresh-seed board (``leaderboard/fresh/side_by_side.csv``,
+    written by ``ut3-gym leaderboard --fresh N --draw S``)."""
+    rows = []
+    for _, r in side.iterrows():
+        rank = ["—" if pd.isna(r[c]) else f"{r[c]:.0f}" for c in ("public_rank", "fresh_rank")]
+        rows.append(
+            [
+                str(r["entry"]),
+                f"{r['public_score']:.3f} [{r['public_lo']:.3f}, {r['public_hi']:.3f}]",
+                rank[0],
+                f"{r['fresh_score']:.3f} [{r['fresh_lo']:.3f}, {r['fresh_hi']:.3f}]",
+                rank[1],
+            ]
+        )
+    return _table(["entry", "public score", "rank", "fresh score", "rank"], rows)
+
+
 def sections(root: Path = ROOT) -> dict[str, Callable[[], str]]:
     """Every section name and the function that writes it from the CSVs under ``root``."""
 
@@ -255,6 +300,9 @@ def sections(root: Path = ROOT) -> dict[str, Callable[[], str]]:
             csv("leaderboard/streaming.csv"), _headlines(root / "policies")
         ),
         "streaming-ranks": lambda: ranks_table(csv("leaderboard/ranks.csv")),
+        "board-paired": lambda: paired_table(csv("leaderboard/comparisons.csv")),
+        "board-hypervolume": lambda: hypervolume_table(csv("leaderboard/hypervolume.csv")),
+        "fresh-board": lambda: fresh_table(csv("leaderboard/fresh/side_by_side.csv")),
     }
 
 

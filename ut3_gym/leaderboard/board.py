@@ -16,7 +16,7 @@ import pandas as pd
 from ut3_gym.leaderboard.entries import Entry, load_entries, with_references
 from ut3_gym.leaderboard.evaluation import SHIPPED_TRACES, Streams, evaluate, prune_traces
 from ut3_gym.leaderboard.plots import plot_pareto, plot_timeline
-from ut3_gym.leaderboard.report import write_board
+from ut3_gym.leaderboard.report import comparisons, hypervolumes, write_board
 from ut3_gym.leaderboard.statistics import aggregate
 from ut3_gym.leaderboard.streaming import (
     SPEEDS,
@@ -34,6 +34,7 @@ TRACE_CACHE = SHIPPED_TRACES
 OUTPUTS = (
     "LEADERBOARD.md", "results.csv", "episodes.csv", "pareto.png", "timeline.png",
     "streaming.csv", "streaming_episodes.csv", "ranks.csv", "streaming_timeline.png",
+    "comparisons.csv", "hypervolume.csv",
 )  # fmt: skip
 """The files a board writes into its folder."""
 
@@ -102,7 +103,10 @@ def run_leaderboard(
         streaming = streaming_markdown(entries, st, ranks, taus)
         if task in set(st_episodes["task"]) and streams is None:
             plot_streaming_timeline(entries, task, seed, speeds[0], out / "streaming_timeline.png")
-    write_board(entries, table, out, streaming, episodes)
+    comp, hv = comparisons(entries, table, episodes), hypervolumes(entries, episodes)
+    comp.to_csv(out / "comparisons.csv", index=False, float_format="%.6g")
+    hv.to_csv(out / "hypervolume.csv", index=False, float_format="%.6g")
+    write_board(entries, table, out, streaming, (comp, hv))
     if policies_dir is None and task_names is None and streams is None and cache.is_dir():
         prune_traces(cache, before=start)
     return table

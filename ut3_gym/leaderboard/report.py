@@ -145,10 +145,11 @@ def board_markdown(
     entries: list[Entry],
     table: pd.DataFrame,
     streaming: str = "",
-    episodes: pd.DataFrame | None = None,
+    paired: tuple[pd.DataFrame, pd.DataFrame] | None = None,
 ) -> str:
     """The board as Markdown (a function of the entries, the aggregated table and the
-    episodes only, so a rerun on unchanged inputs writes the same bytes)."""
+    comparisons only, so a rerun on unchanged inputs writes the same bytes); ``paired``:
+    (:func:`comparisons`, :func:`hypervolumes`)."""
     by_name = {e.name: e for e in entries}
     head = headline_rows(entries, table)
     lines = [
@@ -182,10 +183,8 @@ def board_markdown(
         ]
         lines += ranked_rows(g, by_name, LAMBDA_COLUMNS)
         lines.append("")
-    if episodes is not None:
-        lines += comparison_markdown(
-            comparisons(entries, table, episodes), hypervolumes(entries, episodes)
-        )
+    if paired is not None:
+        lines += comparison_markdown(*paired)
     lines += ["## Entries", ""]
     lines += [f"- **{e.name}** (`{e.policy}`): {e.description}" for e in entries]
     text = "\n".join(lines) + "\n"
@@ -197,10 +196,10 @@ def write_board(
     table: pd.DataFrame,
     out_dir: Path,
     streaming: str = "",
-    episodes: pd.DataFrame | None = None,
+    paired: tuple[pd.DataFrame, pd.DataFrame] | None = None,
 ) -> Path:
     """Write ``out_dir/LEADERBOARD.md`` (see :func:`board_markdown`; ``streaming``: the
     streaming board's section); returns its path."""
     path = Path(out_dir) / "LEADERBOARD.md"
-    path.write_text(board_markdown(entries, table, streaming, episodes))
+    path.write_text(board_markdown(entries, table, streaming, paired))
     return path

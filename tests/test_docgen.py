@@ -32,9 +32,13 @@ def test_unknown_section_raises() -> None:
 def test_check_mode_reports_a_stale_document(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    for rel in ("docs", "leaderboard", "policies"):
+    for rel in ("docs", "leaderboard", "leaderboard/fresh", "policies"):
         (tmp_path / rel).mkdir()
-    board = ["leaderboard/results.csv", "leaderboard/streaming.csv", "leaderboard/ranks.csv"]
+    board = [
+        f"leaderboard/{name}"
+        for name in ("results.csv", "streaming.csv", "ranks.csv", "comparisons.csv",
+                     "hypervolume.csv", "fresh/side_by_side.csv")
+    ]  # fmt: skip
     for rel in ["docs/source.csv", *board, *docgen.DOCUMENTS]:
         (tmp_path / rel).write_bytes((docgen.ROOT / rel).read_bytes())
     for p in (docgen.ROOT / "policies").glob("*.toml"):

@@ -21,15 +21,15 @@ import pandas as pd
 from ut3_gym.leaderboard.entries import Entry, entry_policy
 from ut3_gym.leaderboard.evaluation import Streams, evaluate
 from ut3_gym.leaderboard.plots import TIMELINE_COLOURS
-from ut3_gym.leaderboard.report import ranked_rows
+from ut3_gym.leaderboard.report import headline_rows, ranked_rows, task_order
 from ut3_gym.leaderboard.statistics import STREAMING_SUMMARY, aggregate, kendall_tau
 from ut3_gym.registration import rt_env_id
 
 SPEEDS = (1.0, 4.0)
 """Device speed-ups the streaming board runs at (1: the reference profile)."""
 STREAMING_COLUMNS = (
-    ("score", 3), ("abs_rel", 3), ("a1", 3), ("lag", 2), ("dropped_fraction", 2),
-    ("ttt_fraction", 2),
+    ("score", 3), ("score_iqm", 3), ("regret", 4), ("abs_rel", 3), ("a1", 3), ("lag", 2),
+    ("dropped_fraction", 2), ("ttt_fraction", 2),
 )  # fmt: skip
 """The streaming board's columns after rank, entry and setting: (column, digits)."""
 TIMELINE_ENTRIES = ("never", "always", "ut3-quantile-refresh", "learned-ppo", "oracle")
@@ -70,12 +70,10 @@ def streaming_table(
 
 
 def _headline(entries: list[Entry], table: pd.DataFrame) -> pd.DataFrame:
-    by_name = {e.name: e for e in entries}
-    keep = [
-        n in by_name and by_name[n].headline == s and not by_name[n].bound
-        for n, s in zip(table["entry"], table["setting"], strict=True)
-    ]
-    return table[keep]
+    """The ranked entries' headline rows (bounds left out)."""
+    bounds = {e.name for e in entries if e.bound}
+    head = headline_rows(entries, table)
+    return head[~head["entry"].isin(bounds)]
 
 
 def rank_table(
@@ -130,21 +128,17 @@ def streaming_markdown(
         cells = ["—" if pd.isna(v) else str(int(v)) for v in row]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "Kendall's τ: " + "; ".join(f"{k}: {v:.2f}" for k, v in taus.items()), ""]
-    head = table[
-        [
-            n in by_name and by_name[n].headline == s
-            for n, s in zip(table["entry"], table["setting"], strict=True)
-        ]
-    ]
+    head = headline_rows(entries, table)
     for speed in sorted(set(head["speed"])):
         hs = head[head["speed"] == speed]
         for task in ["overall", *sorted(set(hs["task"]) - {"overall"})]:
-            g = hs[hs["task"] == task].sort_values("score", ascending=False)
+            g = task_order(hs[hs["task"] == task], task)
             lines += [
                 f"## Streaming ×{speed:g}: {task}",
                 "",
-                "| rank | entry | setting | score | abs_rel | a1 | lag | dropped | TTT fraction |",
-                "|---|---|---|---|---|---|---|---|---|",
+                "| rank | entry | setting | score | IQM | regret/frame | abs_rel | a1 | lag | dropped "
+                "| TTT fraction |",
+                "|---|---|---|---|---|---|---|---|---|---|---|",
             ]
             lines += ranked_rows(g, by_name, STREAMING_COLUMNS)
             lines.append("")

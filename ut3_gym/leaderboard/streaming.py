@@ -136,8 +136,8 @@ def streaming_markdown(
             lines += [
                 f"## Streaming ×{speed:g}: {task}",
                 "",
-                "| rank | entry | setting | score | IQM | regret/frame | abs_rel | a1 | lag | dropped "
-                "| TTT fraction |",
+                "| rank | entry | setting | score | IQM | regret/frame | abs_rel | a1 | lag "
+                "| dropped | TTT fraction |",
                 "|---|---|---|---|---|---|---|---|---|---|---|",
             ]
             lines += ranked_rows(g, by_name, STREAMING_COLUMNS)

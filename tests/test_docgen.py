@@ -36,8 +36,8 @@ def test_check_mode_reports_a_stale_document(
         (tmp_path / rel).mkdir()
     board = [
         f"leaderboard/{name}"
-        for name in ("results.csv", "streaming.csv", "ranks.csv", "comparisons.csv",
-                     "hypervolume.csv", "fresh/side_by_side.csv")
+        for name in ("results.csv", "episodes.csv", "streaming.csv", "ranks.csv",
+                     "comparisons.csv", "hypervolume.csv", "fresh/side_by_side.csv")
     ]  # fmt: skip
     for rel in ["docs/source.csv", *board, *docgen.DOCUMENTS]:
         (tmp_path / rel).write_bytes((docgen.ROOT / rel).read_bytes())

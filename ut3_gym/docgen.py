@@ -281,6 +281,31 @@ def fresh_table(side: pd.DataFrame) -> str:
     return _table(["entry", "public score", "rank", "fresh score", "rank"], rows)
 
 
+def key_pairs_table(results: pd.DataFrame, episodes: pd.DataFrame, policies: Path) -> str:
+    """The two comparisons the scale issue asks for, paired on the test streams (headline
+    settings, overall): the learned scheduler against the best heuristic, and the best
+    quantile variant against uniform."""
+    from ut3_gym.leaderboard.statistics import paired_difference
+
+    heads = _headlines(policies)
+    kinds = {
+        str(raw["name"]): str(raw["policy"])
+        for raw in (read_toml(p) for p in sorted(policies.glob("*.toml")))
+    }
+    o = _overall(results)
+    o = o[[heads[n][0] == s for n, s in zip(o["entry"], o["setting"], strict=True)]]
+    o = o[[not heads[n][1] for n in o["entry"]]].sort_values("score", ascending=False)
+    learned = [n for n in o["entry"] if kinds[n] == "sb3" and n in set(episodes["entry"])]
+    heuristic = [n for n in o["entry"] if kinds[n] not in ("sb3", "never")]
+    quantile = [n for n in o["entry"] if kinds[n] == "quantile"]
+    pairs = [(learned[0], heuristic[0]), (quantile[0], "uniform")]
+    rows = []
+    for a, b in pairs:
+        d, lo, hi, v = paired_difference(episodes, (a, heads[a][0]), (b, heads[b][0]))
+        rows.append([a, b, f"{d:+.3f} [{lo:+.3f}, {hi:+.3f}]", v])
+    return _table(["entry", "against", "Δ overall score [95 % CI]", "verdict"], rows)
+
+
 def sections(root: Path = ROOT) -> dict[str, Callable[[], str]]:
     """Every section name and the function that writes it from the CSVs under ``root``."""
 
@@ -301,6 +326,9 @@ def sections(root: Path = ROOT) -> dict[str, Callable[[], str]]:
         ),
         "streaming-ranks": lambda: ranks_table(csv("leaderboard/ranks.csv")),
         "board-paired": lambda: paired_table(csv("leaderboard/comparisons.csv")),
+        "board-key-pairs": lambda: key_pairs_table(
+            csv("leaderboard/results.csv"), csv("leaderboard/episodes.csv"), root / "policies"
+        ),
         "board-hypervolume": lambda: hypervolume_table(csv("leaderboard/hypervolume.csv")),
         "fresh-board": lambda: fresh_table(csv("leaderboard/fresh/side_by_side.csv")),
     }

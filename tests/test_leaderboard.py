@@ -159,7 +159,8 @@ def test_user_board_goes_to_its_folder_not_the_shipped_one(
     mine.mkdir()
     (mine / "quantile.toml").write_text(_shipped("quantile.toml"))
     monkeypatch.chdir(tmp_path)
-    assert main(["leaderboard", "--policies", str(mine), "--tasks", "Foggy"]) == 0
+    quick = ["--tasks", "Foggy", "--speeds", "none"]  # where the board goes is under test
+    assert main(["leaderboard", "--policies", str(mine), *quick]) == 0
     for name in ("LEADERBOARD.md", "results.csv", "episodes.csv", "pareto.png"):
         assert (mine / name).is_file(), name
     assert not shipped.exists() and not (tmp_path / "results.csv").exists()
@@ -167,7 +168,7 @@ def test_user_board_goes_to_its_folder_not_the_shipped_one(
     board = (mine / "LEADERBOARD.md").read_text()
     assert not re.search(r"\d s\.", board), "the wall time belongs on stdout"
     out = tmp_path / "elsewhere"
-    argv = ["leaderboard", "--policies", str(mine), "--tasks", "Foggy", "--out", str(out)]
+    argv = ["leaderboard", "--policies", str(mine), *quick, "--out", str(out)]
     assert main(argv) == 0
     assert (out / "results.csv").read_bytes() == (mine / "results.csv").read_bytes()
     assert (out / "LEADERBOARD.md").read_bytes() == board.encode()

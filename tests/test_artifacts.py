@@ -9,7 +9,17 @@ import numpy as np
 import pytest
 
 from ut3_gym.model.checkpoint import load_checkpoint
-from ut3_gym.tables import SHIPPED_TABLES, compute_table, load_table, row_of, table_key
+from ut3_gym.tables import (
+    EXACT_COLUMNS,
+    FRACTION_COLUMNS,
+    FRACTION_SCALE,
+    HALF_COLUMNS,
+    SHIPPED_TABLES,
+    compute_table,
+    load_table,
+    row_of,
+    table_key,
+)
 from ut3_gym.tasks import POLICIES_DIR, get_task, tasks
 from ut3_gym.ttt import TTTConfig
 
@@ -28,7 +38,7 @@ def test_every_task_ships_its_test_tables() -> None:
             )
             load_table(SHIPPED_TABLES / key.filename(), expected=key)  # raises if stale
     total = sum(p.stat().st_size for p in SHIPPED_TABLES.glob("*/*.npy"))
-    assert total <= 96 * 10**6  # the budget of every shipped table (format 2: 2.6 MB a stream)
+    assert total <= 96 * 10**6  # the budget of every shipped table (packed: 1.65 MB a stream)
 
 
 def test_a_shipped_table_regenerates() -> None:
@@ -46,9 +56,14 @@ def test_a_shipped_table_regenerates() -> None:
         TTTConfig(objective=spec.env.objective),
         keyframes=[j],
     )
-    np.testing.assert_allclose(cells[:T], table.data[:T], atol=1e-5, rtol=1e-5)
-    rows = slice(row_of(T, nk, j, 0, j), row_of(T, nk, j, nk - 1, T - 1) + 1)
-    np.testing.assert_allclose(cells[rows], table.data[rows], atol=1e-5, rtol=1e-5)
+    rows = np.r_[0:T, row_of(T, nk, j, 0, j) : row_of(T, nk, j, nk - 1, T - 1) + 1]
+    got, shipped = cells[rows], np.asarray(table.data)[rows]
+    # Packed storage: float32 where observations and rewards read (exact up to float noise),
+    # float16 and 1/254 codes where only reports do (tables.py).
+    exact, half, frac = (list(c) for c in (EXACT_COLUMNS, HALF_COLUMNS, FRACTION_COLUMNS))
+    np.testing.assert_allclose(got[:, exact], shipped[:, exact], atol=1e-5, rtol=1e-5)
+    np.testing.assert_allclose(got[:, half], shipped[:, half], rtol=2.0**-11 + 1e-5)
+    np.testing.assert_allclose(got[:, frac], shipped[:, frac], atol=0.5 / FRACTION_SCALE + 1e-5)
 
 
 def test_learned_scheduler_matches_its_manifest() -> None:

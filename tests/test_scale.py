@@ -132,10 +132,10 @@ def test_tabulate_command_builds_the_train_split_into_the_cache(
     assert {c[0] for c in calls} == {"Night", "Foggy", "Rainy", "Clear", "Mixed"}
     for _, seeds, kw in calls:
         assert seeds == list(range(100, 150)) and kw["length"] == 20
-        assert kw["out_dir"] == str(tmp_path / "tables") and kw["precision"] == "float32"
+        assert kw["out_dir"] == str(tmp_path / "tables") and kw["precision"] is None
     calls.clear()
     assert cli.main(["tabulate", "--task", "Night"]) == 0
-    assert calls[0][2]["precision"] == "packed" and len(calls[0][1]) == 12
+    assert calls[0][2]["out_dir"] == str(tables.SHIPPED_TABLES) and len(calls[0][1]) == 12
 
 
 # -- statistics --------------------------------------------------------------------------------

@@ -303,7 +303,6 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _cmd_tabulate(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     from ut3_gym import tables
     from ut3_gym.tasks import get_task, tasks
@@ -318,7 +317,6 @@ def _cmd_tabulate(args: argparse.Namespace) -> int:
     # Test tables ship with the package (packed, the size budget); train and val tables go to
     # the cache, every column float32.
     out = args.out or str(tables.SHIPPED_TABLES if args.split == "test" else cache_dir() / "tables")
-    precision = args.precision or ("packed" if Path(out) == tables.SHIPPED_TABLES else "float32")
     for name in names:
         spec = get_task(name)
         seeds = args.seeds if args.seeds is not None else list(spec.split_seeds(args.split))
@@ -330,7 +328,7 @@ def _cmd_tabulate(args: argparse.Namespace) -> int:
             engine=args.engine,
             workers=args.workers,
             checkpoint=args.checkpoint,
-            precision=precision,
+            precision=args.precision,
             threads=args.threads,
         )
         print(f"{len(paths)} {args.split} tables for {name} in {out}")

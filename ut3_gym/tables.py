@@ -542,7 +542,7 @@ def tabulate(
     engine: str = "local",
     workers: int | None = None,
     checkpoint: str | None = None,
-    precision: str = "float32",
+    precision: str | None = None,
     progress: bool = True,
     threads: int | None = None,
 ) -> list[Path]:
@@ -553,18 +553,21 @@ def tabulate(
         workers: parallel streams (default: as many as cores, up to the number of streams);
             torch threads per worker = ``threads`` or cores // workers.
         precision: a storage of :data:`PRECISIONS`: ``float32`` (every column exact) or
-            ``packed`` (exact where observations and rewards read, 62 % of the size).
+            ``packed`` (exact where observations and rewards read, 62 % of the size); default:
+            ``packed`` in the shipped folder (its size budget), else ``float32``.
     """
     spec = get_task(task)
     if spec.env.init != "scratch":
         raise ValueError(f"task {task} uses warm init, which has no table")
+    out = Path(out_dir) if out_dir is not None else SHIPPED_TABLES
+    if precision is None:
+        precision = "packed" if out.resolve() == SHIPPED_TABLES.resolve() else "float32"
     if precision not in PRECISIONS:
         raise ValueError(f"unknown precision {precision!r}; valid: {list(PRECISIONS)}")
     bad_length = isinstance(length, bool) or not isinstance(length, int) or length < 2
     if length is not None and bad_length:
         raise ValueError(f"length must be an integer ≥ 2 frames, got {length!r}")
     length = length or spec.length
-    out = Path(out_dir) if out_dir is not None else SHIPPED_TABLES
     source = source_model(checkpoint)
     ttt = TTTConfig(objective=spec.env.objective)
     todo, done = [], []

@@ -237,30 +237,18 @@ def ranks_table(ranks: pd.DataFrame) -> str:
 
 
 def paired_table(comp: pd.DataFrame) -> str:
-    """Each ranked entry against the next-ranked and the best (``leaderboard/comparisons.csv``):
-    paired score differences with 95 % CIs and verdicts."""
-    rows = []
-    for _, r in comp.iterrows():
-        cells = [str(int(r["rank"])), str(r["entry"])]
-        for label in ("next", "best"):
-            if isinstance(r.get(label), str):
-                ci = f"{r[label + '_diff']:+.3f} [{r[label + '_lo']:+.3f}, {r[label + '_hi']:+.3f}]"
-                cells += [str(r[label]), ci, str(r[label + "_verdict"])]
-            else:
-                cells += ["—", "", ""]
-        rows.append(cells)
-    header = ["rank", "entry", "next-ranked", "Δ score", "verdict", "best", "Δ score", "verdict"]
-    return _table(header, rows)
+    """Each ranked entry against the next-ranked and the best (``leaderboard/comparisons.csv``),
+    as on the board."""
+    from ut3_gym.leaderboard.report import comparison_table
+
+    return "\n".join(comparison_table(comp))
 
 
 def hypervolume_table(hv: pd.DataFrame) -> str:
     """Each entry's sweep hypervolume with its 95 % CI (``leaderboard/hypervolume.csv``)."""
-    rows = [
-        [str(r["entry"]), str(int(r["settings"])), _ci(r.rename({"hv": "v", "hv_lo": "v_lo",
-         "hv_hi": "v_hi"}), "v", 3)]
-        for _, r in hv.iterrows()
-    ]  # fmt: skip
-    return _table(["entry", "settings", "hypervolume [95 % CI]"], rows)
+    from ut3_gym.leaderboard import report
+
+    return "\n".join(report.hypervolume_table(hv))
 
 
 def fresh_table(side: pd.DataFrame) -> str:

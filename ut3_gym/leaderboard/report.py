@@ -96,21 +96,15 @@ def _fmt(d: float, lo: float, hi: float) -> str:
     return f"{d:+.3f} [{lo:+.3f}, {hi:+.3f}]"
 
 
-def comparison_markdown(comp: pd.DataFrame, hv: pd.DataFrame) -> list[str]:
-    """The paired-comparison and hypervolume sections."""
+def comparison_table(comp: pd.DataFrame) -> list[str]:
+    """Markdown lines of :func:`comparisons` (header first)."""
     lines = [
-        "## Paired comparisons (overall score)",
-        "",
-        "Every entry ran on the same streams, so entries compare per stream: the difference of",
-        "overall scores (mean of per-task mean differences) with a 95 % paired stratified",
-        "bootstrap CI, and the verdict at 95 % (*better*/*worse*: the CI excludes 0).",
-        "",
         "| rank | entry | vs next-ranked | Δ score [95 % CI] | verdict | vs best | Δ score "
         "[95 % CI] | verdict |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for _, r in comp.iterrows():
-        cells = [str(r["rank"]), str(r["entry"])]
+        cells = [str(int(r["rank"])), str(r["entry"])]
         for label in ("next", "best"):
             if isinstance(r.get(label), str):
                 cells += [
@@ -121,8 +115,33 @@ def comparison_markdown(comp: pd.DataFrame, hv: pd.DataFrame) -> list[str]:
             else:
                 cells += ["-", "-", "-"]
         lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def hypervolume_table(hv: pd.DataFrame) -> list[str]:
+    """Markdown lines of :func:`hypervolumes` (header first)."""
+    return [
+        "| entry | settings | hypervolume [95 % CI] |",
+        "|---|---|---|",
+        *(
+            f"| {r['entry']} | {int(r['settings'])} | {r['hv']:.3f} [{r['hv_lo']:.3f}, "
+            f"{r['hv_hi']:.3f}] |"
+            for _, r in hv.iterrows()
+        ),
+    ]
+
+
+def comparison_markdown(comp: pd.DataFrame, hv: pd.DataFrame) -> list[str]:
+    """The paired-comparison and hypervolume sections."""
     rx, ry = HV_REFERENCE
-    lines += [
+    return [
+        "## Paired comparisons (overall score)",
+        "",
+        "Every entry ran on the same streams, so entries compare per stream: the difference of",
+        "overall scores (mean of per-task mean differences) with a 95 % paired stratified",
+        "bootstrap CI, and the verdict at 95 % (*better*/*worse*: the CI excludes 0).",
+        "",
+        *comparison_table(comp),
         "",
         "## Without λ: each sweep's hypervolume",
         "",
@@ -131,14 +150,9 @@ def comparison_markdown(comp: pd.DataFrame, hv: pd.DataFrame) -> list[str]:
         f"reference point (abs_rel {rx:g}, {ry:g} ms per frame), as a fraction of that box",
         "(higher is better; 95 % CI: streams resampled within tasks).",
         "",
-        "| entry | settings | hypervolume [95 % CI] |",
-        "|---|---|---|",
+        *hypervolume_table(hv),
+        "",
     ]
-    lines += [
-        f"| {r['entry']} | {r['settings']} | {r['hv']:.3f} [{r['hv_lo']:.3f}, {r['hv_hi']:.3f}] |"
-        for _, r in hv.iterrows()
-    ]
-    return [*lines, ""]
 
 
 def board_markdown(

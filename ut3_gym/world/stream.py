@@ -195,7 +195,23 @@ _ARRAYS = ("rgb", "depth", "valid", "poses", "K", "intensity")
 _MEMO: OrderedDict[str, Stream] = OrderedDict()
 """Streams already loaded in this process (episodes replay streams; loading and hashing a
 cached stream costs milliseconds, a table-backend step microseconds)."""
-_MEMO_SIZE = 32
+_MEMO_BYTES = 1 << 30
+"""The memo's budget [bytes], least recently used first out: the 250 train streams of 20
+frames (≈ 2.2 MB each) fit, so an SB3 run over them stops re-reading and re-hashing a stream
+at every reset (a count of 32 streams made the scheduler's training ≈ 3× slower)."""
+
+
+def _nbytes(stream: Stream) -> int:
+    return sum(getattr(stream, name).nbytes for name in _ARRAYS)
+
+
+def _remember(key: str, stream: Stream) -> None:
+    """Memoize ``stream``, dropping the least recently used past :data:`_MEMO_BYTES`."""
+    _MEMO[key] = stream
+    total = sum(_nbytes(s) for s in _MEMO.values())
+    while len(_MEMO) > 1 and total > _MEMO_BYTES:
+        _, old = _MEMO.popitem(last=False)
+        total -= _nbytes(old)
 
 
 def _checksum(arrays: dict[str, np.ndarray], kind: tuple[str, ...]) -> str:
@@ -282,9 +298,7 @@ def _recorded(spec: TaskSpec, seed: int, length: int, use_cache: bool) -> Stream
         stream = read_recorded(spec, seed, length)
         for name in _ARRAYS:
             getattr(stream, name).setflags(write=False)
-        _MEMO[key] = stream
-        while len(_MEMO) > _MEMO_SIZE:
-            _MEMO.popitem(last=False)
+        _remember(key, stream)
     return stream
 
 
@@ -331,7 +345,5 @@ def make_stream(
         _save(path, stream)
     for name in _ARRAYS:  # shared between callers: read-only
         getattr(stream, name).setflags(write=False)
-    _MEMO[memo_key] = stream
-    while len(_MEMO) > _MEMO_SIZE:
-        _MEMO.popitem(last=False)
+    _remember(memo_key, stream)
     return stream

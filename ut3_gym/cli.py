@@ -331,7 +331,8 @@ def _cmd_tabulate(args: argparse.Namespace) -> int:
             precision=args.precision,
             threads=args.threads,
         )
-        print(f"{len(paths)} {args.split} tables for {name} in {out}")
+        which = "" if args.seeds is not None else f"{args.split} "
+        print(f"{len(paths)} {which}tables for {name} in {out}")
     return 0
 
 

@@ -221,7 +221,23 @@ def train_scheduler(
         raise ValueError(f"unknown algo {cfg.algo!r}; valid: 'ppo', 'dqn'")
     model.learn(total_timesteps=cfg.timesteps, progress_bar=progress)
     out.parent.mkdir(parents=True, exist_ok=True)
+    # The old manifest names the old zip's sha256: the new zip would be refused by it.
+    out.with_suffix(".json").unlink(missing_ok=True)
     model.save(str(out))
+    return record_scheduler(cfg, out, train, val, tables_dir, time.perf_counter() - t0)
+
+
+def record_scheduler(
+    cfg: SchedulerConfig,
+    out: Path,
+    train: dict[str, list[int]],
+    val: dict[str, list[int]],
+    tables_dir: str,
+    train_s: float,
+) -> dict[str, Any]:
+    """Validate the saved scheduler ``out`` and write its manifest and entry (the end of
+    :func:`train_scheduler`; ``train_s`` [s]: the time to tabulate and train)."""
+    t0 = time.perf_counter()
     learned = make_policy("sb3", path=str(out), algo=cfg.algo)
     proto = cfg.protocol
     scores = {
@@ -240,7 +256,7 @@ def train_scheduler(
         "train_seeds": train,
         "val_seeds": val,
         "validation_normalized_score": scores,
-        "wall_s": round(time.perf_counter() - t0, 1),
+        "wall_s": round(train_s + time.perf_counter() - t0, 1),
         "file": out.name,
         "sha256": sha256_file(out),
     }

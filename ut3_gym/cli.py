@@ -384,7 +384,8 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
 
         about = {
             "command": f"ut3-gym leaderboard --fresh {args.fresh} --draw {args.draw}"
-            + (f" --fresh-length {args.fresh_length}" if args.fresh_length else ""),
+            + (f" --fresh-length {args.fresh_length}" if args.fresh_length else "")
+            + (f" --tasks {','.join(args.tasks)}" if args.tasks else ""),
             "n": args.fresh,
             "draw": args.draw,
             "length": args.fresh_length,

@@ -267,7 +267,9 @@ def record_scheduler(
         f'name = "{name}"\npolicy = "sb3"\n'
         f'description = "Stable-Baselines3 {cfg.algo.upper()} trained on the train streams of all '
         f'tasks through the table backend, {cfg.protocol} protocol (`{rebuild_command(cfg)}`)."\n'
-        f'protocols = ["{cfg.protocol}"]\n'
-        f'params = [{{ path = "{out.name}", algo = "{cfg.algo}" }}]\n'
+        # A λ-trained scheduler plays both boards (the streaming observation extends the λ
+        # one); a streaming-trained one only the streaming board.
+        + ('protocols = ["streaming"]\n' if cfg.protocol == "streaming" else "")
+        + f'params = [{{ path = "{out.name}", algo = "{cfg.algo}" }}]\n'
     )
     return manifest

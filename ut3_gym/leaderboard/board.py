@@ -101,7 +101,7 @@ def run_leaderboard(
         ranks, taus = rank_table(entries, table, st)
         ranks.to_csv(out / "ranks.csv", float_format="%.6g", index_label="entry")
         streaming = streaming_markdown(entries, st, ranks, taus)
-        if task in set(st_episodes["task"]) and streams is None:
+        if task in set(st_episodes["task"]) and length is None:
             plot_streaming_timeline(entries, task, seed, speeds[0], out / "streaming_timeline.png")
     comp, hv = comparisons(entries, table, episodes), hypervolumes(entries, episodes)
     comp.to_csv(out / "comparisons.csv", index=False, float_format="%.6g")

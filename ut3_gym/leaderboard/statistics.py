@@ -151,6 +151,12 @@ def stratified_bootstrap_ci(
     return _interval(point, boots)
 
 
+def _pooled_tasks(episodes: pd.DataFrame) -> list[str]:
+    """The tasks ``overall`` pools: the shifted ones, or every task when none is shifted."""
+    present = list(episodes["task"].unique())
+    return [t for t in present if get_task(t).shift != "none"] or present
+
+
 VERDICTS = ("better", "worse", "not separable")
 """Paired verdicts at 95 %: the CI of the difference above 0, below 0, or containing 0."""
 
@@ -179,8 +185,7 @@ def paired_difference(
     Raises:
         ValueError: when the two ran on different streams (no pairing).
     """
-    if tasks is None:
-        tasks = [t for t in episodes["task"].unique() if get_task(t).shift != "none"]
+    tasks = tasks or _pooled_tasks(episodes)
     sides = []
     for name, setting in (a, b):
         sel = episodes[(episodes["entry"] == name) & (episodes["setting"] == setting)]
@@ -204,10 +209,10 @@ def aggregate(
     oracle barely beats never (adaptation should not pay there), so its normalized score has a
     near-zero denominator and is reported on its own row only.
     """
-    shifted = {t for t in episodes["task"].unique() if get_task(t).shift != "none"}
+    shifted = _pooled_tasks(episodes)
     rows = []
     for (name, i), g in episodes.groupby(["entry", "setting"], sort=False):
-        pooled = g[g["task"].isin(shifted)] if shifted else g
+        pooled = g[g["task"].isin(shifted)]
         for task, gt in [*g.groupby("task", sort=False), ("overall", pooled)]:
             row: dict[str, Any] = {"entry": name, "setting": i, "task": task, "episodes": len(gt)}
             strata = gt["task"].to_numpy()
@@ -257,8 +262,7 @@ def sweep_hypervolume(
     frame) front — each setting's mean over ``tasks`` (default: the shifted ones) of per-task
     means — with a 95 % stratified-bootstrap CI (streams resampled within tasks, the same draws
     for every setting); and the number of settings."""
-    if tasks is None:
-        tasks = [t for t in episodes["task"].unique() if get_task(t).shift != "none"]
+    tasks = tasks or _pooled_tasks(episodes)
     e = episodes[(episodes["entry"] == entry) & episodes["task"].isin(tasks)]
     settings = sorted(e["setting"].unique())
     rng = np.random.default_rng(seed)

@@ -79,8 +79,8 @@ def kendall_tau(a: list[float], b: list[float]) -> float:
 
 def normalized_scores(episodes: pd.DataFrame) -> pd.DataFrame:
     """``episodes`` with a ``score`` column: (R − R_never) / (R_oracle − R_never) per stream
-    (0 where the oracle does not beat never by more than 1e-12), ``score_iqm`` (the same
-    values; aggregated by IQM) and ``regret``: (R_oracle − R) / frames [reward per frame]."""
+    (0 where the oracle does not beat never by more than 1e-12) and ``regret``:
+    (R_oracle − R) / frames [reward per frame]."""
     never = episodes[episodes["entry"] == "never"].groupby(["task", "stream_seed"])["return"].mean()
     best = episodes[episodes["entry"] == "oracle"].groupby(["task", "stream_seed"])["return"].mean()
     if never.empty or best.empty:
@@ -94,7 +94,6 @@ def normalized_scores(episodes: pd.DataFrame) -> pd.DataFrame:
         (episodes["return"] - r_never) / np.where(np.abs(span) > 1e-12, span, 1.0),
         0.0,
     )
-    episodes["score_iqm"] = episodes["score"]
     episodes["regret"] = (r_best - episodes["return"]) / episodes["frames"]
     return episodes
 
@@ -217,8 +216,9 @@ def aggregate(
             row: dict[str, Any] = {"entry": name, "setting": i, "task": task, "episodes": len(gt)}
             strata = gt["task"].to_numpy()
             for col in columns:
+                # ``<column>_iqm``: the IQM of that column's episodes; anything else: the mean.
                 stat = "iqm" if col.endswith("_iqm") else "mean"
-                values = gt[col].to_numpy(float)
+                values = gt[col.removesuffix("_iqm")].to_numpy(float)
                 point, lo, hi = stratified_bootstrap_ci(values, strata, seed=seed, statistic=stat)
                 row[col], row[f"{col}_lo"], row[f"{col}_hi"] = point, lo, hi
             rows.append(row)

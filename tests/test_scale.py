@@ -87,7 +87,7 @@ def test_train_split_is_the_tabulated_subset() -> None:
         assert spec.split_length("train") == 20 and spec.split_length("test") == 100
     drift = {len(get_task(t).seeds.test) for t in ("Night", "Foggy", "Rainy")}
     control = {len(get_task(t).seeds.test) for t in ("Clear", "Mixed")}
-    assert drift == {12} and control == {4}  # equal within a family: rectangular matrices
+    assert drift == {12} and control == {8}  # equal within a family: rectangular matrices
 
 
 @pytest.mark.parametrize(

@@ -378,6 +378,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
             policies_dir=args.policies,
             task_names=args.tasks,
             length=args.fresh_length,
+            workers=args.workers,
             speeds=args.speeds,
         )
         from ut3_gym.leaderboard.fresh import fresh_streams

@@ -63,6 +63,7 @@ def run_fresh(
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, float]]:
     """Tabulate the fresh streams into the cache (skipped where present), run the board on
     them into ``out_dir`` and set it beside ``public`` (the test board's aggregated table).
+    ``workers`` processes tabulate (None: the tabulator's default) and play the board (None: 1).
 
     Returns:
         (the fresh board's aggregated table, the side-by-side overall table, timings [s]:
@@ -91,7 +92,7 @@ def run_fresh(
         out_dir=out_dir,
         policies_dir=policies_dir,
         task_names=list(streams),
-        workers=1,
+        workers=workers or 1,
         progress=progress,
         speeds=speeds,
         streams=streams,

@@ -320,3 +320,22 @@ def test_plot_styles_are_distinct_and_outliers_do_not_squash_a_panel() -> None:
     top = robust_top(mixed)
     assert top is not None and 0.3 < top < 0.7
     assert robust_top(np.array([0.2, 0.21, 0.25, 0.3, 0.33, 0.31])) is None
+
+
+def test_trace_manifests_name_no_machine_path(tmp_path: Path) -> None:
+    """A manifest records the policies folder relative to the repository (shipped traces are
+    committed); a folder elsewhere, a user's cache, keeps its path."""
+    import json
+
+    from ut3_gym.leaderboard.evaluation import REPOSITORY, SHIPPED_TRACES, _portable
+
+    assert _portable(REPOSITORY / "policies") == "policies"
+    assert _portable(tmp_path) == str(tmp_path)
+    manifests = [
+        *SHIPPED_TRACES.glob("*.json"),
+        *(REPOSITORY / "leaderboard/fresh/traces").glob("*.json"),
+    ]
+    assert manifests
+    for m in manifests:
+        folder = json.loads(m.read_text())["job"].get("folder", "")
+        assert not Path(folder).is_absolute(), (m.name, folder)

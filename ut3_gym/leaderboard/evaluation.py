@@ -30,7 +30,8 @@ from ut3_gym.registration import env_id, rt_env_id
 from ut3_gym.rollout import rollout
 from ut3_gym.tasks import get_task, tasks
 
-SHIPPED_TRACES = Path(__file__).resolve().parents[2] / "leaderboard" / "traces"
+REPOSITORY = Path(__file__).resolve().parents[2]
+SHIPPED_TRACES = REPOSITORY / "leaderboard" / "traces"
 """The trace cache shipped with a repository checkout (absent in an installed wheel): read,
 never written, by boards that write elsewhere."""
 
@@ -152,10 +153,21 @@ def read_cached_trace(path: Path, touch: bool = True) -> pd.DataFrame | None:
     return pd.read_csv(path)
 
 
+def _portable(folder: str | Path) -> str:
+    """``folder`` relative to the repository when inside it (a shipped manifest names no
+    machine's path), else as given."""
+    try:
+        return str(Path(folder).resolve().relative_to(REPOSITORY))
+    except ValueError:
+        return str(folder)
+
+
 def write_cached_trace(path: Path, trace: pd.DataFrame, job: Job) -> None:
     """Write ``trace`` and its manifest (the job and the trace's SHA-256) atomically."""
     atomic_write(path, lambda f: f.write(trace.to_csv(index=False).encode()))
     job_fields = {k: v for k, v in job.__dict__.items() if not (k == "folder" and not v)}
+    if job_fields.get("folder"):
+        job_fields["folder"] = _portable(job_fields["folder"])
     manifest = {"job": job_fields, "sha256": sha256_file(path)}
     text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
     atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()))

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from ut3_gym.io import read_toml
+from ut3_gym.io import REPOSITORY, read_toml
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = REPOSITORY
 """The working tree (the committed CSVs and documents are not part of an installed wheel)."""
 DOCUMENTS = ("docs/RESULTS.md", "README.md")
 _MARKER = re.compile(

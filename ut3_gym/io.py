@@ -1,4 +1,4 @@
-"""Small shared plumbing: atomic file writes, TOML reading and Ray start-up."""
+"""Small shared plumbing: atomic file writes, TOML reading, Ray start-up and the repository root."""
 
 from __future__ import annotations
 
@@ -9,6 +9,10 @@ import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
+
+REPOSITORY = Path(__file__).resolve().parent.parent
+"""The checkout's root, the folder above the package (in an installed wheel that folder holds
+no shipped envs, policies or traces: the package's ``_data`` does)."""
 
 
 def atomic_write(path: Path, write: Callable[[IO[bytes]], Any], suffix: str = ".tmp") -> None:

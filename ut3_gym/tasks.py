@@ -17,7 +17,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-from ut3_gym.io import read_toml
+from ut3_gym.io import REPOSITORY, read_toml
 from ut3_gym.objectives import OBJECTIVES
 
 SHIFT_KINDS = ("none", "mixed")
@@ -40,7 +40,7 @@ def _data_dir(name: str) -> Path:
     packaged = Path(__file__).resolve().parent / "_data" / name
     if packaged.is_dir():
         return packaged
-    return Path(__file__).resolve().parent.parent / name
+    return REPOSITORY / name
 
 
 ENVS_DIR = _data_dir("envs")

@@ -23,14 +23,13 @@ import gymnasium as gym
 import pandas as pd
 from tqdm import tqdm
 
-from ut3_gym.io import atomic_write, ray_module, sha256_file
+from ut3_gym.io import REPOSITORY, atomic_write, ray_module, sha256_file
 from ut3_gym.leaderboard.entries import Entry, check_references, entry_policy, importable_from
 from ut3_gym.leaderboard.statistics import normalized_scores, summarize, summarize_streaming
 from ut3_gym.registration import env_id, rt_env_id
 from ut3_gym.rollout import rollout
 from ut3_gym.tasks import get_task, tasks
 
-REPOSITORY = Path(__file__).resolve().parents[2]
 SHIPPED_TRACES = REPOSITORY / "leaderboard" / "traces"
 """The trace cache shipped with a repository checkout (absent in an installed wheel): read,
 never written, by boards that write elsewhere."""

@@ -125,4 +125,4 @@ def test_the_version_has_one_source() -> None:
     assert "version" not in project["project"] and "version" in project["project"]["dynamic"]
     assert project["tool"]["hatch"]["version"]["path"] == "ut3_gym/_version.py"
     assert ut3_gym.__version__ == _version.__version__
-    assert tables.CODE_VERSION.startswith(f"{_version.__version__}+")
+    assert "+cells" in tables.CODE_VERSION  # the cells' version, not the package's

@@ -42,7 +42,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ut3_gym._version import __version__
 from ut3_gym.backends import Label, LiveBackend, Outcome
 from ut3_gym.io import atomic_write, die_with_parent, ray_module, sha256_file
 from ut3_gym.metrics import (
@@ -149,9 +148,10 @@ def held_rows(T: int, n_k: int, t: int) -> np.ndarray:
     return rows
 
 
-CODE_VERSION = f"{__version__}+cells1"
-"""Version of the code that determines cell values. Bump the suffix when TTT, inference or the
-metrics change what a cell holds; ``tests/test_tables.py`` recomputes cells of a shipped table
+CODE_VERSION = "0.1.0+cells1"
+"""Version of the code that determines cell values, independent of the package's version (a
+release that leaves every cell as it is keeps every table valid). Bump the suffix when TTT,
+inference or the metrics change what a cell holds; ``tests/test_tables.py`` recomputes cells of a shipped table
 and compares, so a silent drift fails CI."""
 
 

@@ -407,6 +407,12 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_info(args: argparse.Namespace) -> int:
+    from ut3_gym.info import print_info
+
+    return print_info(as_json=args.json)
+
+
 def scheduler_config(args: argparse.Namespace) -> Any:
     """The :class:`~ut3_gym.sb3.SchedulerConfig` a ``train-scheduler`` command line asks for."""
     from ut3_gym.sb3 import SchedulerConfig
@@ -599,6 +605,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a SchedulerConfig field (repeatable), e.g. --set n_epochs=5",
     )
     p.set_defaults(func=_cmd_train_scheduler)
+
+    p = sub.add_parser("info", help="version, checkpoint, profile, tables and cache of this install")
+    p.add_argument("--json", action="store_true", help="one JSON object instead of text")
+    p.set_defaults(func=_cmd_info)
 
     return parser
 

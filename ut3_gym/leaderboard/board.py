@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
@@ -25,6 +27,7 @@ from ut3_gym.leaderboard.streaming import (
     streaming_markdown,
     streaming_table,
 )
+from ut3_gym.provenance import STAMP_FILE, played_tables, stamp
 
 BOARD_DIR = SHIPPED_TRACES.parent
 """The shipped board of a repository checkout (``leaderboard/``; what ``leaderboard/run.py``
@@ -34,7 +37,7 @@ TRACE_CACHE = SHIPPED_TRACES
 OUTPUTS = (
     "LEADERBOARD.md", "results.csv", "episodes.csv", "pareto.png", "timeline.png",
     "streaming.csv", "streaming_episodes.csv", "ranks.csv", "streaming_timeline.png",
-    "comparisons.csv", "hypervolume.csv",
+    "comparisons.csv", "hypervolume.csv", STAMP_FILE,
 )  # fmt: skip
 """The files a board writes into its folder."""
 
@@ -51,6 +54,7 @@ def run_leaderboard(
     speeds: tuple[float, ...] = SPEEDS,
     streams: Streams | None = None,
     length: int | None = None,
+    about: Mapping[str, Any] | None = None,
 ) -> pd.DataFrame:
     """Evaluate every entry of ``policies_dir`` (default: the shipped ``policies/``) and write
     :data:`OUTPUTS` into ``out_dir`` (default: the current directory). The reference entries
@@ -61,8 +65,10 @@ def run_leaderboard(
     the traces its cache no longer uses (:func:`~ut3_gym.leaderboard.evaluation.prune_traces`).
     The streaming board (:mod:`~ut3_gym.leaderboard.streaming`) runs at ``speeds`` (none: no
     streaming board). ``streams`` (seeds per task) and ``length`` [frames] replace the test
-    split (the fresh-seed board, :mod:`~ut3_gym.leaderboard.fresh`). Returns the aggregated
-    table (what ``results.csv`` holds)."""
+    split (the fresh-seed board, :mod:`~ut3_gym.leaderboard.fresh`). The board's provenance
+    (:func:`board_provenance`; ``about``: more of it, such as the fresh board's draw) goes into
+    ``provenance.json`` and the header of ``LEADERBOARD.md``. Returns the aggregated table
+    (what ``results.csv`` holds)."""
     start = time.time() - 1.0  # file-system timestamps may be coarser than time.time()
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     cache = Path(cache_dir) if cache_dir is not None else out / "traces"
@@ -80,6 +86,8 @@ def run_leaderboard(
         streams=streams,
         length=length,
     )
+    provenance = board_provenance(entries, episodes, length, speeds, about)
+    (out / STAMP_FILE).write_text(json.dumps(provenance, indent=1) + "\n")
     table = aggregate(episodes)
     _insert_params(table, entries)
     table.to_csv(out / "results.csv", index=False, float_format="%.6g")
@@ -106,10 +114,34 @@ def run_leaderboard(
     comp, hv = comparisons(entries, table, episodes), hypervolumes(entries, episodes)
     comp.to_csv(out / "comparisons.csv", index=False, float_format="%.6g")
     hv.to_csv(out / "hypervolume.csv", index=False, float_format="%.6g")
-    write_board(entries, table, out, streaming, (comp, hv))
+    write_board(entries, table, out, streaming, (comp, hv), provenance)
     if policies_dir is None and task_names is None and streams is None and cache.is_dir():
         prune_traces(cache, before=start)
     return table
+
+
+def board_provenance(
+    entries: list[Entry],
+    episodes: pd.DataFrame,
+    length: int | None = None,
+    speeds: tuple[float, ...] = SPEEDS,
+    about: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The :func:`~ut3_gym.provenance.stamp` of a board that played ``episodes`` (the tables
+    of its streams, ``length`` [frames]; None: the test split's), with a ``board`` section:
+    its entries, streams (seeds per task), length, streaming speeds and ``about``."""
+    streams = {
+        str(t): sorted({int(s) for s in g}) for t, g in episodes.groupby("task")["stream_seed"]
+    }
+    out = stamp(streams, played_tables(streams, length))
+    out["board"] = {
+        "entries": [e.name for e in entries],
+        "streams": streams,
+        "length": length,
+        "speeds": list(speeds),
+        **(about or {}),
+    }
+    return out
 
 
 def _insert_params(table: pd.DataFrame, entries: list[Entry], at: int = 2) -> None:

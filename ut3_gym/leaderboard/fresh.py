@@ -63,6 +63,7 @@ def run_fresh(
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, float]]:
     """Tabulate the fresh streams into the cache (skipped where present), run the board on
     them into ``out_dir`` and set it beside ``public`` (the test board's aggregated table).
+    The board's ``provenance.json`` and header name the draw and the cache tables it played.
     ``workers`` processes tabulate (None: the tabulator's default) and play the board (None: 1).
 
     Returns:
@@ -97,6 +98,7 @@ def run_fresh(
         speeds=speeds,
         streams=streams,
         length=length,
+        about={"fresh": {"n": n, "draw": draw}},
     )
     t2 = time.perf_counter()
     entries = with_references(load_entries(policies_dir))

@@ -2,4 +2,4 @@
 version; ``ut3_gym.__version__`` imports it from here). The tables' cell version is
 :data:`ut3_gym.tables.CODE_VERSION`, apart from this one, so a release keeps its tables."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

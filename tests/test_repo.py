@@ -1,4 +1,5 @@
-"""Repository contracts: the README's set-up commands and CI agree; artifacts have manifests."""
+"""Repository contracts: the README's set-up commands and CI agree; the module map (in
+CONTRIBUTING.md) names existing places."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ def test_ci_runs_exactly_the_readme_test_command() -> None:
 
 
 def test_module_map_names_existing_places() -> None:
-    text = (ROOT / "README.md").read_text()
+    text = (ROOT / "CONTRIBUTING.md").read_text()
     table = text.split("## Module map", 1)[1].split("\n## ", 1)[0]
     for place in re.findall(r"^\| `([^`]+)`", table, flags=re.M):
         for part in place.split(", "):

@@ -96,16 +96,41 @@ def test_prune_traces_keeps_what_the_run_used(tmp_path: Path) -> None:
 
     from ut3_gym.leaderboard import prune_traces
 
-    old, used = tmp_path / "Night-1-old.csv", tmp_path / "Night-1-used.csv"
-    for p in (old, used, old.with_suffix(".json"), used.with_suffix(".json")):
+    old, used = tmp_path / f"Night-1-{'a' * 20}.csv", tmp_path / f"Night-1-{'b' * 20}.csv"
+    for p in (old, used):
         p.write_text("x")
+        p.with_suffix(".json").write_text('{"job": {}, "sha256": "0"}')
+    for p in (old, used, old.with_suffix(".json"), used.with_suffix(".json")):
         os.utime(p, (time.time() - 3600, time.time() - 3600))
     start = time.time() - 1.0
     for p in (used, used.with_suffix(".json")):
         os.utime(p)  # what run_job does to a trace it reads
     gone = prune_traces(tmp_path, before=start)
-    assert sorted(p.name for p in gone) == ["Night-1-old.csv", "Night-1-old.json"]
+    assert sorted(p.name for p in gone) == [old.name, old.with_suffix(".json").name]
     assert used.is_file() and used.with_suffix(".json").is_file()
+
+
+def test_prune_traces_never_deletes_a_users_file(tmp_path: Path) -> None:
+    """Reliability row 2: a folder given as ``--traces`` may hold the user's own files; only
+    the board's traces (name pattern and manifest) are ever pruned."""
+    import os
+    import time
+
+    from ut3_gym.leaderboard import prune_traces
+
+    mine = {
+        "my_results.csv": "a,b\n1,2\n",
+        "settings.json": '{"lr": 1}',
+        f"Night-1-{'c' * 20}.csv": "x",  # a trace's name, but no manifest of the board's
+        f"Night-2-{'d' * 20}.csv": "x",
+        f"Night-2-{'d' * 20}.json": '{"lr": 1}',  # a manifest that is not the board's
+        "Night-3-notahexkey.csv": "x",
+    }
+    for name, text in mine.items():
+        (tmp_path / name).write_text(text)
+        os.utime(tmp_path / name, (time.time() - 3600, time.time() - 3600))
+    assert prune_traces(tmp_path, before=time.time()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(mine)
 
 
 def test_entry_files_resolve_next_to_their_entry(tmp_path: Path) -> None:
@@ -151,6 +176,7 @@ def test_user_board_goes_to_its_folder_not_the_shipped_one(
 
     import ut3_gym.leaderboard as lb
     from ut3_gym.cli import main
+    from ut3_gym.leaderboard.report import without_stamp
 
     shipped = tmp_path / "shipped"  # stands in for the repository's leaderboard/
     monkeypatch.setattr(lb, "BOARD_DIR", shipped, raising=False)
@@ -171,7 +197,8 @@ def test_user_board_goes_to_its_folder_not_the_shipped_one(
     argv = ["leaderboard", "--policies", str(mine), *quick, "--out", str(out)]
     assert main(argv) == 0
     assert (out / "results.csv").read_bytes() == (mine / "results.csv").read_bytes()
-    assert (out / "LEADERBOARD.md").read_bytes() == board.encode()
+    # The same board but for its provenance header (the commit may move between the runs).
+    assert without_stamp((out / "LEADERBOARD.md").read_text()) == without_stamp(board)
 
 
 def test_references_come_from_the_shipped_entries(tmp_path: Path) -> None:

@@ -14,6 +14,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
+from ut3_gym._internal.schema import SchemaError, check_call
 from ut3_gym.env import OBS_NAMES, SINCE_CAP
 
 _MEAN_Z = OBS_NAMES.index("entropy_mean_z")
@@ -260,7 +261,9 @@ class SB3(BasePolicy):
 
         p = _model_path(path)
         self.path, self.algo = str(path), str(algo)
-        self.vecnormalize, self.trusted = vecnormalize, bool(trusted)
+        if not isinstance(trusted, bool):  # bool("false") is True: only a real boolean counts
+            raise SchemaError(f"trusted must be true or false, got {trusted!r}")
+        self.vecnormalize, self.trusted = vecnormalize, trusted
         self._reset: int | None = None  # known once reset() has seen the env
         sb3_load.algorithm(algo)  # an unknown name fails before the file is read
         self._model = sb3_load.load_sb3(p, algo, trusted=self.trusted)
@@ -339,21 +342,40 @@ POLICIES: dict[str, type[BasePolicy]] = {
 }
 
 
-def make_policy(name: str, **params: Any) -> Any:
+def policy_class(name: str) -> Any:
+    """The class of a policy name (see :data:`POLICIES`) or ``"module:Class"`` (the module is
+    imported: it runs as your code). Raises ``ValueError`` naming the valid names."""
+    if ":" in name:
+        module, _, attr = name.partition(":")
+        if not module or not attr:
+            raise SchemaError(f"policy {name!r} must read 'module:Class'")
+        cls = getattr(importlib.import_module(module), attr, None)
+        if cls is None or not callable(cls):
+            raise SchemaError(f"policy {name!r}: module {module!r} has no class {attr!r}")
+        return cls
+    if name in POLICIES:
+        return POLICIES[name]
+    raise SchemaError(f"unknown policy {name!r}; valid: {sorted(POLICIES)} or 'module:Class'")
+
+
+def validate_params(cls: Any, params: Any, source: str = "") -> None:
+    """Check a policy's settings against its constructor's signature and type hints, strictly
+    (:func:`ut3_gym._internal.schema.check_call`: ``"false"`` is no boolean, ``2.9`` no
+    integer)."""
+    check_call(cls, params, source or f"policy {getattr(cls, '__name__', cls)}")
+
+
+def make_policy(name: str, _source: str = "", **params: Any) -> Any:
     """Build a policy by name (see :data:`POLICIES`) or ``"module:Class"`` (a plugin: the
-    module is imported and runs as your code).
+    module is imported and runs as your code), after :func:`validate_params`; ``_source``
+    names the setting in errors.
 
     >>> make_policy("quantile", q=0.9, k=8)
     Quantile(q=0.9, k=8, reset_below=None, revert_above=None, refresh=None)
     """
-    if ":" in name:
-        module, _, attr = name.partition(":")
-        cls = getattr(importlib.import_module(module), attr)
-    elif name in POLICIES:
-        cls = POLICIES[name]
-    else:
-        raise ValueError(f"unknown policy {name!r}; valid: {sorted(POLICIES)} or 'module:Class'")
+    cls = policy_class(name)
+    validate_params(cls, params, _source or f"policy {name!r}")
     try:
         return cls(**params)
     except TypeError as err:
-        raise ValueError(f"bad parameters {params} for policy {name!r}: {err}") from err
+        raise SchemaError(f"bad parameters {params} for policy {name!r}: {err}") from err

@@ -13,19 +13,17 @@ import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
+from pydantic import BaseModel, Field
+
+from ut3_gym._internal.schema import STRICT, SchemaError, bounded, validate
 from ut3_gym.io import read_toml
-from ut3_gym.policies import make_policy
+from ut3_gym.policies import make_policy, policy_class, validate_params
 from ut3_gym.tasks import POLICIES_DIR
 
 REFERENCES = ("never", "oracle")
 """Entries the normalized score needs (never = 0, oracle = 1); a board always has them."""
-ENTRY_KEYS = (
-    "name", "policy", "params", "seeds", "headline", "description", "bound", "trusted",
-    "protocols",
-)  # fmt: skip
-"""``trusted = true``: the entry's model files may be unpickled — code the board runs."""
 
 
 @dataclass(frozen=True)
@@ -73,11 +71,22 @@ def importable_from(folder: str | Path | None) -> Iterator[None]:
             sys.path.remove(entry)
 
 
-def entry_policy(policy: str, params: dict[str, Any], folder: str | Path | None = None) -> Any:
+def entry_policy(
+    policy: str, params: dict[str, Any], folder: str | Path | None = None, source: str = ""
+) -> Any:
     """The policy of one setting: ``make_policy(policy, **params)`` with a ``module:Class``
-    imported relative to ``folder`` (the entry file's folder)."""
+    imported relative to ``folder`` (the entry file's folder); ``source`` names the setting in
+    errors."""
     with importable_from(folder):
-        return make_policy(policy, **params)
+        return make_policy(policy, _source=source, **params)
+
+
+def check_policy_params(
+    policy: str, params: dict[str, Any], source: str, folder: str | Path | None = None
+) -> None:
+    """Check one setting against the policy's constructor signature without building it."""
+    with importable_from(folder):
+        validate_params(policy_class(policy), params, source)
 
 
 def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
@@ -88,49 +97,75 @@ def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
     return params
 
 
+PROTOCOL_NAMES = ("lambda", "streaming")
+"""The boards an entry may play."""
+
+
+class EntryFile(BaseModel):
+    """The schema of an entry ``*.toml`` file (strict: ``"false"`` is not a boolean)."""
+
+    model_config = STRICT
+
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.+-]+$")]
+    policy: Annotated[str, Field(min_length=1, max_length=200)]
+    params: list[dict[str, Any]] | dict[str, Any] = Field(
+        default_factory=lambda: [dict[str, Any]()]
+    )
+    """The settings: each table is the constructor keywords of one policy."""
+    seeds: Annotated[list[bounded("seed")], Field(min_length=1, max_length=1000)] = [0]  # type: ignore[valid-type]
+    headline: Annotated[int, Field(ge=0)] = 0
+    description: str = ""
+    bound: bool = False
+    """An upper bound (the oracle): shown, not ranked."""
+    trusted: bool = False
+    """``true``: the entry's model files may be unpickled — code the board runs."""
+    protocols: Annotated[
+        list[Literal["lambda", "streaming"]], Field(min_length=1, max_length=2)
+    ] = ["lambda", "streaming"]
+
+
 def load_entry(path: str | Path) -> Entry:
-    """One entry file; raises ``ValueError`` naming the file and what is wrong."""
+    """One entry file; raises ``ValueError`` (:class:`SchemaError`) naming the file, the field,
+    the value and what is valid."""
     path = Path(path)
-    raw = read_toml(path)
-    unknown = set(raw) - set(ENTRY_KEYS)
-    if unknown:
-        raise ValueError(f"{path}: unknown keys {sorted(unknown)}; valid: {sorted(ENTRY_KEYS)}")
-    if "name" not in raw or "policy" not in raw:
-        raise ValueError(f"{path}: an entry needs 'name' and 'policy'")
-    params = raw.get("params", [{}])
-    if isinstance(params, dict):
-        params = [params]
+    raw = validate(EntryFile, read_toml(path), str(path))
+    params = [raw.params] if isinstance(raw.params, dict) else list(raw.params)
+    if not params:
+        raise SchemaError(f"{path}: field 'params' is empty; give at least one setting ({{}})")
     if path.parent.resolve() != POLICIES_DIR.resolve():
         # A file named by a relative ``path`` (a trained model) lives next to its entry.
         params = [_beside(dict(p), path.parent) for p in params]
-    if raw.get("trusted", False) is True:
+    if raw.trusted:
         params = [{**p, "trusted": True} for p in params]
     entry = Entry(
-        name=str(raw["name"]),
-        policy=str(raw["policy"]),
+        name=raw.name,
+        policy=raw.policy,
         settings=tuple(dict(p) for p in params),
-        seeds=tuple(int(s) for s in raw.get("seeds", [0])),
-        headline=int(raw.get("headline", 0)),
-        description=str(raw.get("description", "")),
-        bound=bool(raw.get("bound", False)),
+        seeds=tuple(raw.seeds),
+        headline=raw.headline,
+        description=raw.description,
+        bound=raw.bound,
         path=str(path),
-        protocols=tuple(str(p) for p in raw.get("protocols", ("lambda", "streaming"))),
+        protocols=tuple(dict.fromkeys(raw.protocols)),
     )
-    bad = set(entry.protocols) - {"lambda", "streaming"}
-    if bad or not entry.protocols:
-        raise ValueError(
-            f"{path}: protocols {list(entry.protocols)} must be a non-empty subset of "
-            "['lambda', 'streaming']"
+    if not entry.headline < len(entry.settings):
+        raise SchemaError(
+            f"{path}: field 'headline' = {entry.headline} is not a setting index; valid: "
+            f"0 … {len(entry.settings) - 1}"
         )
-    if not 0 <= entry.headline < len(entry.settings):
-        raise ValueError(f"{path}: headline {entry.headline} is not a setting index")
-    try:
-        entry_policy(entry.policy, entry.settings[0], entry.folder)  # fail early on a bad entry
-    except ModuleNotFoundError as err:
-        raise ValueError(
-            f"{path}: policy {entry.policy!r}: {err} (a 'module:Class' is imported from the "
-            f"entry's folder {entry.folder} or the installed packages)"
-        ) from err
+    for i, setting in enumerate(entry.settings):
+        # Every setting is checked against the policy's signature before any work (the first
+        # is also built, so that a model file that cannot load fails here).
+        try:
+            if i == 0:
+                entry_policy(entry.policy, setting, entry.folder, f"{path}: params[{i}]")
+            else:
+                check_policy_params(entry.policy, setting, f"{path}: params[{i}]", entry.folder)
+        except ModuleNotFoundError as err:
+            raise SchemaError(
+                f"{path}: policy {entry.policy!r}: {err} (a 'module:Class' is imported from "
+                f"the entry's folder {entry.folder} or the installed packages)"
+            ) from err
     return entry
 
 

@@ -13,6 +13,7 @@ import importlib
 import inspect
 import json
 import os
+import re
 import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -309,13 +310,34 @@ def evaluate(
     return episodes, traces
 
 
+TRACE_NAME = re.compile(r"[A-Za-z0-9_.]+-\d+-[0-9a-f]{20}")
+"""The stem of a cached trace the board writes: ``<task>-<stream seed>-<trace key>``."""
+
+
+def is_board_trace(path: Path) -> bool:
+    """Whether ``path`` (a ``.csv`` or its ``.json``) is one half of a trace the board wrote: a
+    :data:`TRACE_NAME` stem whose manifest is a JSON object with ``job`` and ``sha256``."""
+    if path.suffix not in (".csv", ".json") or not TRACE_NAME.fullmatch(path.stem):
+        return False
+    try:
+        manifest = json.loads(path.with_suffix(".json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(manifest, dict) and {"job", "sha256"} <= set(manifest)
+
+
 def prune_traces(cache: Path, before: float) -> list[Path]:
     """Delete cached traces not used since ``before`` (a ``time.time()``): after a full board
     every trace still valid was read or written, so the rest belong to changed entries,
-    checkpoints, profiles or tasks. Returns the deleted files."""
+    checkpoints, profiles or tasks. Only the board's own traces are candidates
+    (:func:`is_board_trace`: name pattern and manifest); any other file in ``cache`` is left
+    alone, whatever its age. Returns the deleted files."""
+    old = [
+        p for p in sorted(cache.glob("*.csv")) if is_board_trace(p) and p.stat().st_mtime < before
+    ]
     gone = []
-    for path in sorted(cache.glob("*.csv")) + sorted(cache.glob("*.json")):
-        if path.stat().st_mtime < before:
-            path.unlink()
-            gone.append(path)
+    for path in old:
+        for half in (path, path.with_suffix(".json")):
+            half.unlink(missing_ok=True)
+            gone.append(half)
     return gone

@@ -1,0 +1,1 @@
+"""Private plumbing shared by the packages: validation (more to come with the restructuring)."""

@@ -1,0 +1,182 @@
+"""One strict validation layer for every input surface (files, env keyword arguments, reset
+options, CLI arguments, policy settings), built on pydantic v2 in strict mode.
+
+The rules, the same everywhere:
+
+- **No coercion.** ``"false"`` is not a boolean, ``2.9`` is not a length, ``True`` is not an
+  integer; an integer is accepted where a float is expected.
+- **Ranges and upper bounds stated once** (:data:`BOUNDS`, with units), so that no input can ask
+  for an unbounded amount of memory or time.
+- **One-line errors** (:class:`SchemaError`, a ``ValueError``) naming the source (a file, an env
+  id, a CLI flag), the field, the value given and what is valid.
+
+>>> def policy(k: int = 16) -> int:
+...     return k
+>>> check_call(policy, {"k": "4"}, "entry.toml: params[0]")  # doctest: +ELLIPSIS
+Traceback (most recent call last):
+...
+ut3_gym._internal.schema.SchemaError: entry.toml: params[0]: field 'k': ... (got '4')
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Annotated, Any, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
+
+STRICT = ConfigDict(strict=True, extra="forbid", frozen=True, arbitrary_types_allowed=True)
+"""The configuration of every schema: strict types, unknown fields refused, immutable."""
+
+
+@dataclass(frozen=True)
+class Bound:
+    """An inclusive range of one size, with its unit and why it stops there."""
+
+    lo: float
+    hi: float
+    unit: str
+    why: str
+
+    def check(self, value: float, name: str, source: str = "") -> None:
+        """Raise :class:`SchemaError` unless ``lo ≤ value ≤ hi`` (and finite)."""
+        if not (isinstance(value, int | float) and math.isfinite(value)):
+            raise SchemaError(f"{_prefix(source)}{name} must be a finite number, got {value!r}")
+        if not self.lo <= value <= self.hi:
+            raise SchemaError(
+                f"{_prefix(source)}{name} = {value!r} is out of range; valid: "
+                f"{_num(self.lo)} … {_num(self.hi)} {self.unit} ({self.why})"
+            )
+
+
+BOUNDS: dict[str, Bound] = {
+    "length": Bound(1, 10_000, "frames", "a rendered stream is held in memory: ≈ 0.2 MB a frame"),
+    "train_streams": Bound(1, 100_000, "streams", "seeds an env's train split draws from"),
+    "seed": Bound(0, 2**31 - 1, "", "a 31-bit seed (numpy's and torch's range)"),
+    "seed_range": Bound(1, 1_000_000, "seeds", "seeds a task's split may list"),
+    "k": Bound(1, 1024, "TTT steps", "one action's adaptation; 1024 steps ≈ 5 min on a CPU"),
+    "n_ks": Bound(1, 16, "step counts", "the action space's TTT actions"),
+    "threads": Bound(1, 256, "threads", "torch CPU threads"),
+    "workers": Bound(1, 256, "processes", "parallel workers"),
+    "image_side": Bound(8, 4096, "px", "the network's input; the encoder downsamples by 8"),
+    "lam": Bound(0.0, 1.0, "1/ms", "reward weight λ; 1/ms already prices 1 ms as the worst error"),
+    "lr": Bound(0.0, 10.0, "", "a TTT learning rate; larger ones diverge"),
+    "speed": Bound(0.01, 1000.0, "×", "the streaming clock's slow-down of the device"),
+    "fps": Bound(0.1, 1000.0, "frames/s", "the stream's frame rate"),
+    "timesteps": Bound(1, 100_000_000, "steps", "a scheduler's training budget"),
+    "episodes": Bound(1, 1_000_000, "episodes", "episodes a run plays"),
+    "budget_ms": Bound(0.0, 1e9, "ms", "device time an episode may spend"),
+    "ms": Bound(0.0, 1e7, "ms", "a cost in the device profile"),
+}
+"""Every size an input may name, in one table (docs/RELIABILITY.md lists it)."""
+
+
+def _num(x: float) -> str:
+    return f"{int(x):,}".replace(",", " ") if float(x).is_integer() else f"{x:g}"
+
+
+def _prefix(source: str) -> str:
+    return f"{source}: " if source else ""
+
+
+class SchemaError(ValueError):
+    """An input that fails its schema: one line naming the source, field, value and the rule."""
+
+
+def bounded(name: str, kind: type = int) -> Any:
+    """An ``Annotated`` type for a size of :data:`BOUNDS` (strict ``int`` or ``float``)."""
+    b = BOUNDS[name]
+    if kind is int:
+        return Annotated[int, Field(ge=int(b.lo), le=int(b.hi), strict=True)]
+    return Annotated[float, Field(ge=b.lo, le=b.hi, allow_inf_nan=False)]
+
+
+def format_error(err: ValidationError, source: str) -> str:
+    """A pydantic error as one line: ``source: field 'a.b': message (got value)``."""
+    parts = []
+    for e in err.errors()[:3]:
+        loc = ".".join(str(x) for x in e["loc"]) or "(value)"
+        msg = e["msg"]
+        if e["type"] in ("extra_forbidden", "unexpected_keyword_argument"):
+            parts.append(f"unknown field {loc!r}")
+            continue
+        if e["type"] == "missing":
+            parts.append(f"field {loc!r} is required")
+            continue
+        got = e.get("input")
+        parts.append(f"field {loc!r}: {msg} (got {_short(got)})")
+    more = len(err.errors()) - 3
+    tail = f"; and {more} more" if more > 0 else ""
+    return f"{_prefix(source)}{'; '.join(parts)}{tail}"
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "…"
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def validate(model: type[M], data: Any, source: str) -> M:
+    """``data`` checked against ``model``; a :class:`SchemaError` naming ``source`` if not.
+
+    The valid fields are named when one is unknown."""
+    if not isinstance(data, Mapping):
+        raise SchemaError(f"{_prefix(source)}expected a table of fields, got {_short(data)}")
+    try:
+        return model.model_validate(dict(data))
+    except ValidationError as err:
+        msg = format_error(err, source)
+        if any(e["type"] == "extra_forbidden" for e in err.errors()):
+            msg += f"; valid fields: {sorted(model.model_fields)}"
+        raise SchemaError(msg) from None
+
+
+_CALL_SCHEMAS: dict[Any, type[BaseModel]] = {}
+
+
+def call_schema(fn: Callable[..., Any]) -> type[BaseModel]:
+    """A strict model of ``fn``'s keyword parameters from its signature and type hints
+    (unannotated parameters accept anything; ``**kwargs`` accepts extra fields)."""
+    if fn in _CALL_SCHEMAS:
+        return _CALL_SCHEMAS[fn]
+    target = fn.__init__ if inspect.isclass(fn) else fn  # type: ignore[misc]
+    try:
+        hints = typing.get_type_hints(target)
+    except Exception:  # an annotation that names what its module cannot resolve
+        hints = {}
+    fields: dict[str, Any] = {}
+    extra = "forbid"
+    params = list(inspect.signature(target).parameters.values())
+    if inspect.isclass(fn) and params and params[0].name == "self":
+        params = params[1:]
+    for p in params:
+        if p.kind is inspect.Parameter.VAR_KEYWORD:
+            extra = "allow"
+            continue
+        if p.kind is inspect.Parameter.VAR_POSITIONAL:
+            continue
+        default = ... if p.default is inspect.Parameter.empty else p.default
+        fields[p.name] = (hints.get(p.name, Any), default)
+    config = ConfigDict(strict=True, extra=extra, arbitrary_types_allowed=True)  # type: ignore[typeddict-item]
+    model = create_model(f"{getattr(fn, '__qualname__', 'call')}", __config__=config, **fields)
+    _CALL_SCHEMAS[fn] = model
+    return model
+
+
+def check_call(fn: Callable[..., Any], params: Any, source: str) -> None:
+    """Raise :class:`SchemaError` unless ``fn(**params)`` would receive what its signature
+    says (:func:`call_schema`; no coercion). Nothing is called."""
+    if not isinstance(params, Mapping):
+        raise SchemaError(f"{_prefix(source)}expected a table of parameters, got {_short(params)}")
+    model = call_schema(fn)
+    try:
+        model.model_validate(dict(params))
+    except ValidationError as err:
+        valid = sorted(model.model_fields)
+        raise SchemaError(f"{format_error(err, source)}; valid parameters: {valid}") from None

@@ -267,3 +267,44 @@ def test_class_references_are_allow_listed(module: str, name: str) -> None:
     else:
         with pytest.raises(UnsafeModelError, match="references"):
             _class_refs(entry)
+
+
+def _blob(raw: bytes) -> dict[str, str]:
+    return {":serialized:": base64.b64encode(raw).decode()}
+
+
+def test_a_class_the_file_names_is_never_called(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Reliability row 9: a pickle that *calls* an allowed class (``Linear(2, 2)`` here; a
+    crafted file asks for ``Linear(100000, 100000)``, 40 GB) is refused before any call."""
+    from ut3_gym.sb3_load import _class_refs
+
+    calls: list[tuple] = []
+    monkeypatch.setattr(torch.nn.Linear, "__init__", lambda self, *a, **k: calls.append(a))
+    reduce_linear = b"ctorch.nn.modules.linear\nLinear\n(I2\nI2\ntR."  # Linear(2, 2)
+    with pytest.raises(UnsafeModelError, match="calls a class"):
+        _class_refs(_blob(reduce_linear))
+    assert calls == []
+
+
+@pytest.mark.parametrize(
+    "kwargs, ok",
+    [
+        ({"net_arch": [64, 64], "activation_fn": torch.nn.Tanh}, True),
+        ({"net_arch": {"pi": [32], "vf": [32]}, "ortho_init": False}, True),
+        ({"net_arch": [100000]}, False),  # a 10¹⁰-weight layer
+        ({"net_arch": [64] * 50}, False),
+        ({"net_arch": [64.5]}, False),
+        ({"ortho_init": "false"}, False),
+        ({"features_extractor_kwargs": {"features_dim": 10**9}}, False),
+        ({"unknown_knob": 1}, False),
+    ],
+)
+def test_policy_kwargs_are_schema_checked(ppo_zip: Path, kwargs: dict, ok: bool) -> None:
+    from ut3_gym.sb3_load import _policy_kwargs
+
+    item = _blob(pickle.dumps(kwargs, protocol=4))
+    if ok:
+        assert _policy_kwargs(item) == kwargs
+    else:
+        with pytest.raises(UnsafeModelError, match="policy_kwargs"):
+            _policy_kwargs(item)

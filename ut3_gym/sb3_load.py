@@ -7,8 +7,9 @@ never unpickles them: every serialized entry is replaced through SB3's ``custom_
 object built here from the entry's readable fields (spaces from their shape and bounds, the
 policy class from its name, schedules by constants — they only matter for training), dropped
 (buffers of the last rollout), or — ``policy_kwargs`` and the like — read by an unpickler that
-admits only plain data and references to torch layer and optimizer classes and SB3's network
-parts (nothing else can be imported or called). A zip with a serialized entry this cannot
+admits only plain data and the *names* of torch layer and optimizer classes and SB3's network
+parts (nothing can be imported, called or built; ``policy_kwargs`` is then checked against a
+bounded schema, :class:`PolicyKwargs`). A zip with a serialized entry this cannot
 rebuild is refused unless the caller trusts it (``trusted=True``: the leaderboard entry says
 ``trusted = true``), in which case SB3 loads it as usual — that is code the caller runs.
 
@@ -27,10 +28,12 @@ import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from ut3_gym._internal.schema import format_error
 from ut3_gym.io import sha256_file
 
 
@@ -171,36 +174,114 @@ def _policy_class(cls: type, fields: dict[str, Any]) -> type:
     )
 
 
-class _ClassRefUnpickler(pickle.Unpickler):
-    """Unpickles plain data and *references* to torch layer and optimizer classes and SB3's
-    network parts (``policy_kwargs`` such as ``activation_fn=nn.ReLU``); nothing else."""
+@dataclass(frozen=True)
+class _ClassRef:
+    """A class named by a pickle, held as a name: not callable, so a pickle that would *call*
+    a class (``torch.nn.Linear(100000, 100000)``: a 40 GB allocation) fails to load."""
 
-    def find_class(self, module: str, name: str) -> Any:
+    module: str
+    name: str
+
+    def resolve(self) -> type:
+        """The named class, if it is a torch layer or optimizer or one of SB3's network parts
+        defined in that module (no dotted names: they walk attributes to anything)."""
+        import importlib
+
         import torch
 
-        # No dotted names (they walk attributes to anything a module imported); only classes
-        # defined in the named module, and only torch layers and optimizers.
-        allowed = "." not in name and (
-            module.startswith(("torch.nn.modules.", "torch.optim."))
-            or module == "stable_baselines3.common.torch_layers"
+        allowed = "." not in self.name and (
+            self.module.startswith(("torch.nn.modules.", "torch.optim."))
+            or self.module == "stable_baselines3.common.torch_layers"
         )
-        obj = super().find_class(module, name) if allowed else None
+        obj = getattr(importlib.import_module(self.module), self.name, None) if allowed else None
         if not (
             isinstance(obj, type)
-            and obj.__module__ == module
+            and obj.__module__ == self.module
             and issubclass(obj, torch.nn.Module | torch.optim.Optimizer)
         ):
-            raise UnsafeModelError(f"it references {module}.{name}")
+            raise UnsafeModelError(f"it references {self.module}.{self.name}")
         return obj
+
+
+class _ClassRefUnpickler(pickle.Unpickler):
+    """Unpickles plain data (the pickle opcodes for numbers, strings, lists, tuples and dicts)
+    and class *names* (:class:`_ClassRef`); nothing can be imported, called or built."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        ref = _ClassRef(module, name)
+        ref.resolve()  # refuse a disallowed reference at once, naming it
+        return ref
+
+
+_PLAIN = (str, int, float, bool, type(None), bytes)
+
+
+def _resolved(value: Any, depth: int = 0) -> Any:
+    """``value`` with every :class:`_ClassRef` replaced by its class; anything that is neither
+    plain data nor a reference is refused."""
+    if depth > 16:
+        raise UnsafeModelError("it nests deeper than 16 levels")
+    if isinstance(value, _ClassRef):
+        return value.resolve()
+    if isinstance(value, _PLAIN):
+        return value
+    if isinstance(value, list | tuple):
+        return type(value)(_resolved(v, depth + 1) for v in value)
+    if isinstance(value, dict):
+        return {_resolved(k, depth + 1): _resolved(v, depth + 1) for k, v in value.items()}
+    raise UnsafeModelError(f"it holds a {type(value).__name__}, not plain data")
 
 
 def _class_refs(item: dict[str, Any]) -> Any:
     """The value of a serialized entry that holds only data and allowed class references."""
     blob = base64.b64decode(str(item[":serialized:"]).encode())
     try:
-        return _ClassRefUnpickler(io.BytesIO(blob)).load()
+        raw = _ClassRefUnpickler(io.BytesIO(blob)).load()
     except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError) as err:
         raise UnsafeModelError(str(err)) from err
+    except TypeError as err:  # a REDUCE/NEWOBJ on a class name: the pickle calls a class
+        raise UnsafeModelError(f"it calls a class it names ({err})") from err
+    return _resolved(raw)
+
+
+_WIDTH = Annotated[int, Field(ge=1, le=2048, strict=True)]
+_LAYERS = Annotated[list[_WIDTH], Field(max_length=8)]
+_KWARG = int | float | bool | str | None | tuple[float, ...] | list[float]
+
+
+class PolicyKwargs(BaseModel):
+    """What an SB3 zip's ``policy_kwargs`` may hold without ``trusted``: plain, bounded data
+    (layer widths ≤ 2048, ≤ 8 layers) and allow-listed classes, which SB3 instantiates with
+    its own arguments. A file can name a class but never call one."""
+
+    model_config = ConfigDict(strict=True, extra="forbid", arbitrary_types_allowed=True)
+
+    net_arch: _LAYERS | dict[str, _LAYERS] | list[dict[str, _LAYERS]] | None = None
+    activation_fn: type | None = None
+    ortho_init: bool | None = None
+    log_std_init: float | None = None
+    full_std: bool | None = None
+    use_expln: bool | None = None
+    squash_output: bool | None = None
+    share_features_extractor: bool | None = None
+    normalize_images: bool | None = None
+    n_critics: Annotated[int, Field(ge=1, le=16)] | None = None
+    n_quantiles: Annotated[int, Field(ge=1, le=1024)] | None = None
+    features_extractor_class: type | None = None
+    features_extractor_kwargs: dict[str, Annotated[int, Field(ge=0, le=4096)] | bool] | None = None
+    optimizer_class: type | None = None
+    optimizer_kwargs: dict[str, _KWARG] | None = None
+
+
+def _policy_kwargs(item: dict[str, Any]) -> dict[str, Any]:
+    value = _class_refs(item)
+    if not isinstance(value, dict):
+        raise UnsafeModelError("policy_kwargs is not a dict")
+    try:
+        PolicyKwargs.model_validate(value)
+    except ValidationError as err:
+        raise UnsafeModelError(format_error(err, "policy_kwargs")) from None
+    return value
 
 
 def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str]]:
@@ -224,6 +305,8 @@ def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str
                 custom[key] = _space(key, item)
             elif key == "policy_class":
                 custom[key] = _policy_class(cls, item)
+            elif key == "policy_kwargs":
+                custom[key] = _policy_kwargs(item)
             else:  # e.g. policy_kwargs: data and references to torch / SB3 classes only
                 custom[key] = _class_refs(item)
         except (UnsafeModelError, KeyError, ValueError, TypeError):

@@ -46,7 +46,7 @@ class PlayedTable:
     sha256: str
     """sha256 of the ``.npy`` file, as its manifest records it (checked when it is loaded)."""
     folder: str
-    """Where it was found: ``shipped``, ``cache``, ``UT3_GYM_TABLES`` or ``other``."""
+    """Where it was found: ``shipped``, ``cache`` or ``UT3_GYM_TABLES`` (:func:`table_folders`)."""
 
 
 # -- git --------------------------------------------------------------------------------------
@@ -59,7 +59,9 @@ def _git(args: list[str], stdin: bytes | None = None) -> bytes | None:
         return None
     try:
         done = subprocess.run(
-            ["git", "-C", str(REPOSITORY), *args],
+            # No optional locks: a status that refreshes the index would take index.lock
+            # and could fail a commit running beside the board.
+            ["git", "--no-optional-locks", "-C", str(REPOSITORY), *args],
             input=stdin,
             capture_output=True,
             timeout=GIT_TIMEOUT_S,
@@ -89,18 +91,19 @@ def committed_files(paths: Iterable[str]) -> dict[str, bytes | None] | None:
     out = _git(["cat-file", "--batch"], "".join(f"HEAD:{p}\n" for p in wanted).encode())
     if out is None:
         return None
-    found: dict[str, bytes | None] = {}
+    found: dict[str, bytes | None] = dict.fromkeys(wanted)
     at = 0
     for path in wanted:  # each answer: "<oid> <type> <size>\n<bytes>\n" or "<name> missing\n"
-        end = out.index(b"\n", at)
+        end = out.find(b"\n", at)
+        if end < 0:  # a short answer: the rest reads as absent
+            break
         header = out[at:end].split()
         at = end + 1
-        if len(header) == 3 and header[1] == b"blob":
+        if len(header) == 3 and header[2].isdigit():
             size = int(header[2])
-            found[path] = out[at : at + size]
+            if header[1] == b"blob":
+                found[path] = out[at : at + size]
             at += size + 1
-        else:
-            found[path] = None
     return found
 
 

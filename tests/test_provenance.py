@@ -168,3 +168,23 @@ def test_a_board_on_other_tables_says_so(tmp_path: Path, monkeypatch: pytest.Mon
     assert tables["folders"] == {"UT3_GYM_TABLES": 1, "shipped": 1}
     assert tables["sha256"] != tables["shipped_sha256"]
     assert "tables differ from the shipped set" in board
+
+
+def test_the_fresh_board_names_its_draw(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fresh-seed board stamps its draw (its streams here: two test streams, so that no
+    table is built)."""
+    from ut3_gym import tables
+    from ut3_gym.leaderboard import fresh, run_leaderboard
+
+    monkeypatch.setattr(fresh, "fresh_streams", lambda n, draw, names: {"Clear": [1, 2]})
+    monkeypatch.setattr(tables, "tabulate", lambda *args, **kwargs: [])
+    policies = _references(tmp_path / "policies")
+    public = run_leaderboard(
+        out_dir=tmp_path / "public", policies_dir=policies, task_names=["Clear"],
+        progress=False, speeds=(), streams={"Clear": [1, 2]},
+    )  # fmt: skip
+    fresh.run_fresh(2, 7, tmp_path / "fresh", public, policies, ["Clear"], progress=False)
+    stamp = json.loads((tmp_path / "fresh" / "provenance.json").read_text())
+    assert stamp["board"]["fresh"] == {"n": 2, "draw": 7}
+    assert stamp["board"]["streams"] == {"Clear": [1, 2]}
+    assert STAMP_BEGIN in (tmp_path / "fresh" / "LEADERBOARD.md").read_text()

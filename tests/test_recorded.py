@@ -527,3 +527,53 @@ def test_a_format_registered_from_a_test_module_is_read_and_exported(
         del FORMATS["npz"]
     with pytest.raises(ValueError, match=r"unknown recorded format 'npz'; valid: \(.*'kitti'.*\)"):
         folder_task(tmp_path, "npz")
+
+
+@pytest.mark.parametrize(
+    "K, needle",
+    [
+        ("nan 0 1\n0 nan 1\n0 0 1", "not a finite"),
+        ("inf 0 100\n0 inf 30\n0 0 1", "not a finite"),
+        ("1e39 0 100\n0 1e39 30\n0 0 1", "not a finite"),  # float64 holds it; float32 is inf
+        ("0 0 0\n0 0 0\n0 0 0", "focal lengths"),
+        ("-50 0 100\n0 50 30\n0 0 1", "focal lengths"),
+        ("50 0 5000\n0 50 30\n0 0 1", "principal point"),
+        ("50 0 100\n0 50 30\n1 0 1", "invertible"),
+    ],
+)
+def test_bad_intrinsics_are_refused_when_read(stream, tmp_path: Path, K: str, needle: str) -> None:
+    """Reliability row 3: intrinsics that would segfault TTT's backward or make a solver fail
+    mid-episode are refused when the data is read, naming the sequence and the fault."""
+    write_folder(stream, tmp_path)
+    (tmp_path / "K.txt").write_text(K + "\n")
+    with pytest.raises(RecordedDataError, match=needle):
+        _read(tmp_path, "folder", length=3)
+
+
+@pytest.mark.parametrize("pose", ["nan", "rotation", "row"])
+def test_bad_poses_are_refused_when_read(stream, tmp_path: Path, pose: str) -> None:
+    write_folder(stream, tmp_path)
+    lines = (tmp_path / "poses.txt").read_text().splitlines()
+    values = [float(v) for v in lines[1].split()]
+    if pose == "nan":
+        values[3] = float("nan")
+    elif pose == "rotation":
+        values[0] = 5.0
+    lines[1] = " ".join(repr(v) for v in values)
+    if pose == "row":
+        lines[1] = " ".join(["1"] * 16)
+    (tmp_path / "poses.txt").write_text("\n".join(lines) + "\n")
+    with pytest.raises(RecordedDataError, match="pose of frame 1"):
+        _read(tmp_path, "folder", length=3)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 100), (4, 224)])
+def test_tiny_frames_are_refused_with_the_bound(tmp_path: Path, shape: tuple[int, int]) -> None:
+    """Reliability row 10: 1×1 or 1×100 px frames were a ZeroDivisionError in fitting."""
+    (tmp_path / "rgb").mkdir()
+    for i in range(3):
+        recorded.common.write_png(
+            tmp_path / "rgb" / f"{i:06d}.png", np.zeros((*shape, 3), np.uint8)
+        )
+    with pytest.raises(RecordedDataError, match="each side must lie in 8"):
+        _read(tmp_path, "folder", length=3)

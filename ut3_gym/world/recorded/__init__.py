@@ -33,6 +33,7 @@ from ut3_gym.world.recorded.common import (
     RawSequence,
     RecordedDataError,
     RecordedSource,
+    check_sequence,
     get_format,
     register_format,
     visible,
@@ -74,7 +75,9 @@ def read_sequence(
     """Read one sequence at its recorded resolution (first ``length`` frames; ``height`` ×
     ``width`` [px] is the model's resolution, for a format's default intrinsics)."""
     fmt = get_format(source.format)
-    return fmt.read(_root(source), sequence, length, source, height, width)
+    raw = fmt.read(_root(source), sequence, length, source, height, width)
+    check_sequence(raw, f"{_root(source)} sequence {sequence!r}")
+    return raw
 
 
 __all__ = [

@@ -245,6 +245,54 @@ def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
     return values.reshape(shape)
 
 
+MIN_SIDE, MAX_SIDE = 8, 8192
+"""[px] The smallest and largest recorded frame side read (smaller ones cannot be cropped to the
+model's aspect; larger ones are no camera this benchmark models)."""
+
+
+def check_sequence(raw: RawSequence, where: str) -> None:
+    """Refuse geometry that would reach the network as NaN or crash a solver later: frame sides
+    in [:data:`MIN_SIDE`, :data:`MAX_SIDE`] px; intrinsics finite with positive focal lengths,
+    the principal point inside the image and an invertible matrix; each pose finite (or wholly
+    NaN: unknown) and rigid (orthonormal rotation, last row 0 0 0 1)."""
+    if not raw.rgb:
+        raise RecordedDataError(f"{where}: the sequence has no frames")
+    h, w = raw.rgb[0].shape[:2]
+    if not (MIN_SIDE <= h <= MAX_SIDE and MIN_SIDE <= w <= MAX_SIDE):
+        raise RecordedDataError(
+            f"{where}: frames are {w}×{h} px; each side must lie in {MIN_SIDE} … {MAX_SIDE} px"
+        )
+    K = np.asarray(raw.K, np.float64)
+    problem = ""
+    if K.shape != (3, 3) or not (np.isfinite(K).all() and (np.abs(K) < 1e30).all()):
+        problem = "is not a finite 3 × 3 matrix (float32 range: |value| < 1e30)"
+    elif not (K[0, 0] > 0 and K[1, 1] > 0):
+        problem = f"has focal lengths fx = {K[0, 0]:g}, fy = {K[1, 1]:g}; both must be > 0 px"
+    elif not (0 <= K[0, 2] <= w and 0 <= K[1, 2] <= h):
+        problem = (
+            f"puts the principal point at ({K[0, 2]:g}, {K[1, 2]:g}) px, outside the {w}×{h} "
+            "px image"
+        )
+    elif not np.allclose(K[2], [0, 0, 1]) or np.linalg.cond(K) > 1e12:
+        problem = "is not an invertible pinhole matrix (its last row must be 0 0 1)"
+    if problem:
+        raise RecordedDataError(f"{where}: the intrinsics K {problem}")
+    poses = np.asarray(raw.poses, np.float64)
+    for t, P in enumerate(poses):
+        if np.isnan(P).all():
+            continue
+        R = P[:3, :3]
+        if not np.isfinite(P).all():
+            why = "is not finite (a pose is all numbers, or all NaN when unknown)"
+        elif not np.allclose(P[3], [0, 0, 0, 1], atol=1e-6):
+            why = "has a last row other than 0 0 0 1"
+        elif not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) <= 0:
+            why = "has a rotation that is not orthonormal"
+        else:
+            continue
+        raise RecordedDataError(f"{where}: the pose of frame {t} {why}")
+
+
 # ---------------------------------------------------------------------------------------------
 # Geometry helpers and writing
 # ---------------------------------------------------------------------------------------------

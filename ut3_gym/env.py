@@ -127,10 +127,11 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
     ``reset(seed=…)`` draws a stream from the task's seeds of ``split`` (``train`` by default)
     with ``self.np_random``; ``reset(options={"stream_seed": s})`` plays ``make_stream(task, s)``
     for any s ≥ 0. Episodes start at frame 0 with the source weights. The train split is the
-    task's first ``[train] streams`` train seeds (50) at ``[train] length`` frames (20), the
-    streams ``ut3-gym tabulate --split train`` tabulates into the cache: the default env steps on
-    tables (``backend="auto"``), and raises, naming that command, where one of them is missing
-    (``backend="live"`` steps them live instead). Val and test streams are 100 frames.
+    task's first ``[train] streams`` train seeds (50) at ``[train] length`` frames (20), whose
+    tables ship with the package: the default env steps on tables (``backend="auto"``) on a
+    fresh install, and raises, naming the command that rebuilds it, where one is missing or
+    stale (``backend="live"`` steps the same streams live instead). Val and test streams are
+    100 frames.
 
     ## Episode End
 
@@ -316,9 +317,10 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             if not covered or self.backend_name == "table":
                 raise
             raise tables.TableError(
-                f"{err}. The train split's tables are built once, with a progress bar, by "
-                f"`ut3-gym tabulate --split train --task {self.spec_task.name}` (every task: "
-                f"leave out --task); or step live with backend='live' (seconds a step)"
+                f"{err}. The train split's tables ship with the package; rebuild a task's "
+                f"with `ut3-gym tabulate --split train --task {self.spec_task.name} --out "
+                f"{tables.SHIPPED_TABLES}` (every task: leave out --task); or step live with "
+                f"backend='live' (seconds a step)"
             ) from err
         if table is None:
             return self._live_backend()

@@ -111,8 +111,8 @@ def test_threads_keyword_sets_torch_threads() -> None:
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
-    for bad in (0, -2, 1.5, True):
-        with pytest.raises(ValueError, match=rf"threads must be None or an integer ≥ 1, got {bad}"):
+    for bad in (0, -2, 1.5, True, 100_000):
+        with pytest.raises(ValueError, match=rf"field 'threads': .*\(got {bad}\)"):
             gym.make("UT3Stream-Night-v0", threads=bad)
 
 

@@ -174,10 +174,32 @@ def test_checkpoint_without_a_checked_manifest_is_refused(tmp_path: Path) -> Non
 
 
 # -- 14.6 env values -----------------------------------------------------------------------------
-@pytest.mark.parametrize("lam", [-1.0, math.nan, math.inf, -math.inf, True])
+@pytest.mark.parametrize("lam", [-1.0, math.nan, math.inf, -math.inf, True, 1e308, "1e-4"])
 def test_bad_lam_is_refused(lam: float) -> None:
-    with pytest.raises(ValueError, match="lam must be a finite number ≥ 0"):
+    with pytest.raises(ValueError, match="field 'lam'"):
         UT3StreamEnv(task="Night", lam=lam)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"length": 2.9}, "length"),
+        ({"length": 10**9}, "length"),  # row 5: refused at once, not rendered until OOM
+        ({"threads": 100_000}, "threads"),
+        ({"render_ttt": "no"}, "render_ttt"),  # row 11: "no" was True
+        ({"ttt_config": {"lr": 1.0}}, "ttt_config"),  # row 10: a dict, not a TTTConfig
+        ({"split": "tests"}, "split"),
+        ({"backend": "gpu"}, "backend"),
+        ({"cost": "free"}, "cost"),
+        ({"ttt_init": "hot"}, "ttt_init"),
+        ({"render_mode": "ansi"}, "render_mode"),
+        ({"source": "model.pt"}, "source"),
+    ],
+)
+def test_env_kwargs_pass_one_schema(kwargs: dict, field: str) -> None:
+    with pytest.raises(ValueError, match=f"field '{field}'") as err:
+        gym.make("UT3Stream-Night-v0", **kwargs)
+    assert "\n" not in str(err.value)
 
 
 @pytest.fixture(scope="module")
@@ -417,3 +439,53 @@ def test_episodes_are_bit_identical_across_processes() -> None:
     here: dict[str, Any] = {}
     exec(EPISODE.replace("sys.stdout.write(", "result = ("), here)
     assert here["result"] == other and len(other.splitlines()) == 101
+
+
+# -- row 4: a diverging adaptation is an error, never a reward ---------------------------------
+
+
+@pytest.mark.parametrize(
+    "change, needle",
+    [
+        ({"lr": 1e30}, "'lr'"),
+        ({"lr": math.inf}, "'lr'"),
+        ({"lr": math.nan}, "'lr'"),
+        ({"lr": 0.0}, "'lr'"),
+        ({"bn_momentum": math.nan}, "'bn_momentum'"),
+        ({"bn_momentum": 5.0}, "'bn_momentum'"),
+        ({"lambda_uss": -1.0}, "'lambda_uss'"),
+        ({"lr": "1e-5"}, "'lr'"),
+        ({"lr": True}, "'lr'"),
+    ],
+)
+def test_ttt_settings_are_validated(change: dict, needle: str) -> None:
+    from ut3_gym.ttt import TTTConfig
+
+    with pytest.raises(ValueError, match=needle) as err:
+        TTTConfig(**change)
+    assert "\n" not in str(err.value)
+
+
+def test_ttt_curve_refuses_a_non_finite_setting(capsys: Any) -> None:
+    for flag in (["--lr", "inf"], ["--bn-momentum", "nan"], ["--bn-momentum", "5"]):
+        assert main(["ttt-curve", "--task", "Clear", *flag]) == 2
+        assert "error:" in capsys.readouterr().err
+
+
+def test_a_non_finite_prediction_is_an_error_not_a_skipped_frame() -> None:
+    """A NaN depth used to score as "no ground truth": the cost-only reward, i.e. a diverging
+    adaptation earned reward. Now the env raises, naming the divergence."""
+    import copy
+
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.ttt import DivergedError
+
+    torch.set_num_threads(1)
+    broken = copy.deepcopy(source_model())
+    with torch.no_grad():
+        for p in broken.model.parameters():
+            p.fill_(math.nan)
+    env = gym.make("UT3Stream-Clear-v0", length=3, backend="live", source=broken).unwrapped
+    with pytest.raises(DivergedError, match="not finite"):  # the first observation infers
+        env.reset(options={"stream_seed": 0})
+        env.step(0)

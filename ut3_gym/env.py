@@ -4,21 +4,22 @@ from __future__ import annotations
 
 import bisect
 import inspect
-import math
 import time
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from pydantic import Field
 
+from ut3_gym._internal.schema import BOUNDS, check_call
 from ut3_gym.backends import Backend, Label, LiveBackend
 from ut3_gym.metrics import METRIC_NAMES
 from ut3_gym.model.checkpoint import SourceModel, source_model
 from ut3_gym.objectives import get_objective
 from ut3_gym.profile import DeviceProfile, load_profile
-from ut3_gym.tasks import INITS, TaskSpec, get_task
+from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.ttt import TTTConfig
 from ut3_gym.world.stream import Stream, make_stream
 
@@ -42,6 +43,12 @@ SINCE_CAP = 100
 """[frames] frames_since_keyframe saturates here (observation 1.0)."""
 COSTS = ("profile", "measured")
 BACKENDS = ("auto", "live", "table")
+
+
+def _task_name(task: Any) -> str:
+    return str(getattr(task, "name", task))[:40]
+
+
 _OPTIONS = ("stream_seed",)
 
 
@@ -190,20 +197,21 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
     def __init__(
         self,
         task: str | TaskSpec = "Night",
-        split: str = "train",
-        lam: float | None = None,
-        ttt_init: str | None = None,
+        split: Literal["train", "val", "test"] = "train",
+        lam: Annotated[float, Field(ge=0.0, le=BOUNDS["lam"].hi, allow_inf_nan=False)]
+        | None = None,
+        ttt_init: Literal["scratch", "warm"] | None = None,
         objective: str | None = None,
-        length: int | None = None,
-        cost: str = "profile",
+        length: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))] | None = None,
+        cost: Literal["profile", "measured"] = "profile",
         profile: str | None = None,
-        backend: str = "auto",
+        backend: Literal["auto", "live", "table"] = "auto",
         tables: str | None = None,
         checkpoint: str | None = None,
         ttt_config: TTTConfig | None = None,
-        render_mode: str | None = None,
+        render_mode: Literal["rgb_array"] | None = None,
         source: SourceModel | None = None,
-        threads: int | None = None,
+        threads: Annotated[int, Field(ge=1, le=int(BOUNDS["threads"].hi))] | None = None,
         render_ttt: bool = False,
         **unknown: Any,
     ) -> None:
@@ -211,32 +219,26 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             params = inspect.signature(UT3StreamEnv.__init__).parameters
             valid = [p for p in params if p not in ("self", "unknown")]
             raise TypeError(f"unknown arguments {sorted(unknown)}; valid: {valid}")
+        # The schema layer checks every argument against the signature above (strict types,
+        # the ranges of ut3_gym._internal.schema.BOUNDS): one line naming the field.
+        given = {k: v for k, v in locals().items() if k not in ("self", "unknown", "__class__")}
+        check_call(UT3StreamEnv.__init__, given, f"{type(self).__name__}({_task_name(task)})")
         self.spec_task: TaskSpec = get_task(task)
         env = self.spec_task.env
         self.split = split
         self.seeds = self.spec_task.split_seeds(split)
         self.lam = float(env.lam if lam is None else lam)
-        if isinstance(lam, bool) or not (math.isfinite(self.lam) and self.lam >= 0.0):
-            raise ValueError(f"lam must be a finite number ≥ 0 [1/ms], got {lam!r}")
         self.init = ttt_init or env.init
-        if self.init not in INITS:
-            raise ValueError(f"unknown ttt_init {self.init!r}; valid: {INITS}")
         objective = objective or (ttt_config.objective if ttt_config else env.objective)
         get_objective(objective)  # an unknown name lists the registered ones
         base = ttt_config or TTTConfig()
         self.ttt_config = TTTConfig(**{**base.__dict__, "objective": objective})
         self.objective = objective
-        if length is not None and (not isinstance(length, int) or length < 2):
-            raise ValueError(f"length must be an integer ≥ 2, got {length!r}")
         self.length = length or self.spec_task.split_length(split)
-        if cost not in COSTS:
-            raise ValueError(f"unknown cost {cost!r}; valid: {COSTS}")
         self.cost = cost
         self.profile: DeviceProfile = load_profile(profile or env.profile)
         if cost == "profile":  # a profile calibrated without the objective: a clear error
             self.profile.ms_per_step(objective)
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown backend {backend!r}; valid: {BACKENDS}")
         if backend == "table" and cost == "measured":
             raise ValueError(
                 "cost='measured' charges the wall-clock of the network work a step does, and a "
@@ -253,20 +255,9 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self.tables_dir = tables
         if source is not None and checkpoint is not None:
             raise ValueError("pass a checkpoint path or a source model, not both")
-        if source is not None and not isinstance(source, SourceModel):
-            raise TypeError(
-                "source must be a SourceModel; wrap your network with "
-                "ut3_gym.model.checkpoint.source_from_model"
-            )
         self.checkpoint = checkpoint
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; valid: ['rgb_array']")
         self.render_mode = render_mode
-        self.render_ttt = bool(render_ttt)
-        if threads is not None and (
-            isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
-        ):
-            raise ValueError(f"threads must be None or an integer ≥ 1, got {threads!r}")
+        self.render_ttt = render_ttt
         self.threads = threads
         self.ks = tuple(env.ks)
         self.action_meanings = ("skip", *(f"ttt-{k}" for k in self.ks), "reset")

@@ -117,7 +117,7 @@ def make_folder_env(
     from ut3_gym.env import UT3StreamEnv
 
     spec = folder_task(path, format, name=name, depth_scale=depth_scale, length=length)
-    return UT3StreamEnv(task=spec, split=split, length=length, **kwargs)
+    return UT3StreamEnv(task=spec, split=split, length=length, **kwargs)  # type: ignore[arg-type]  # the env checks it
 
 
 def env_ids(measured: bool = False) -> list[str]:

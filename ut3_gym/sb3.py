@@ -62,7 +62,7 @@ class TaskMixEnv(gym.Env):
     ) -> None:
         cls = env_class(protocol)
         self.envs = {
-            t: cls(task=t, split="train", length=length, backend=backend, tables=tables_dir)
+            t: cls(task=t, split="train", length=length, backend=backend, tables=tables_dir)  # type: ignore[arg-type]  # the env checks it
             for t in seeds
         }
         self.seeds = seeds

@@ -21,12 +21,14 @@ import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass
-from typing import Any, NamedTuple
+from typing import Annotated, Any, NamedTuple
 
 import numpy as np
 import torch
+from pydantic import Field
 from torch import Tensor, nn
 
+from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.inference import Inference, frame_masks, infer, to_tensor
 from ut3_gym.model.losses import (
@@ -43,6 +45,14 @@ from ut3_gym.objectives import Objective, get_objective
 
 StateDict = dict[str, Tensor]
 
+_Weight = Annotated[float, Field(ge=0.0, le=100.0, allow_inf_nan=False)]
+"""A loss weight: finite, in [0, 100]."""
+
+
+class DivergedError(FloatingPointError):
+    """A prediction or adapted weights that are not finite: adaptation diverged. Never scored
+    (a NaN depth would otherwise read as "no ground truth" and earn the cost-only reward)."""
+
 
 @dataclass(frozen=True)
 class TTTConfig:
@@ -54,27 +64,28 @@ class TTTConfig:
 
     objective: str = "photo+mae"
     """A registered objective's name (:data:`ut3_gym.objectives.OBJECTIVES`)."""
-    lr: float = 1e-5
-    """Adam learning rate (measured: 1e-4 and above hurt Clear by ≥ 28 % at k = 16)."""
-    bn_momentum: float | None = 0.3
+    lr: Annotated[float, Field(gt=0.0, le=BOUNDS["lr"].hi, allow_inf_nan=False)] = 1e-5
+    """Adam learning rate, in (0, 10] (measured: 1e-4 and above hurt Clear by ≥ 28 % at
+    k = 16)."""
+    bn_momentum: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] | None = 0.3
     """BatchNorm during TTT: train mode with this running-statistics momentum (a statistics
     refresh towards the frame); ``None`` keeps BatchNorm in eval mode (frozen statistics)."""
     params: str = "all"
     """``all`` trains every parameter of the objective's modules; ``norm`` only BatchNorm affine
     parameters of the encoder plus the heads (Tent-like)."""
-    lambda_photo: float = 1.0
+    lambda_photo: _Weight = 1.0
     """Weight of the photometric term."""
-    lambda_uss: float = 0.5
+    lambda_uss: _Weight = 0.5
     """Weight of L_uSS (as in pretraining)."""
-    smoothness: float = 1e-3
+    smoothness: _Weight = 1e-3
     """Edge-aware smoothness weight (monodepth2)."""
 
     def __post_init__(self) -> None:
+        # The schema layer: strict types and the ranges above, one line naming the field.
+        check_call(type(self), asdict(self), "TTTConfig")
         get_objective(self.objective)  # an unknown name lists the registered ones
         if self.params not in ("all", "norm"):
-            raise ValueError(f"params must be 'all' or 'norm', got {self.params!r}")
-        if self.lr <= 0:
-            raise ValueError("lr must be positive")
+            raise SchemaError(f"TTTConfig: params must be 'all' or 'norm', got {self.params!r}")
 
     def digest(self) -> str:
         """A stable hash of the configuration (keys tables)."""
@@ -157,7 +168,13 @@ class TTTEngine:
         weights (observation masks of (stream_seed, frame))."""
         x = to_tensor(rgb)
         masks = frame_masks(self.model, stream_seed, frames, -1, x.shape[2], x.shape[3])
-        return infer(self.model, x, masks)
+        out = infer(self.model, x, masks)
+        if not (torch.isfinite(out.depth).all() and torch.isfinite(out.stats).all()):
+            raise DivergedError(
+                f"stream {stream_seed}: the prediction of frames {frames} is not finite — the "
+                f"working weights diverged (TTT {self.config}); lower lr or check the weights"
+            )
+        return out
 
     # -- adaptation ----------------------------------------------------------------------
     def _trainable(self, objective: Objective) -> list[nn.Parameter]:
@@ -202,8 +219,10 @@ class TTTEngine:
         Exact: step i uses the same mask and the same fresh optimizer trajectory whatever the
         final k, so TTT-8 is the 8-step prefix of TTT-16. The working weights end at max(ks).
         """
-        if not ks or min(ks) < 0:
-            raise ValueError(f"ks must be non-negative step counts, got {ks}")
+        if not ks or min(ks) < 0 or max(ks) > BOUNDS["k"].hi:
+            raise SchemaError(
+                f"ks must be step counts in 0 … {int(BOUNDS['k'].hi)}, got {list(ks)}"
+            )
         ks = sorted(set(int(k) for k in ks))
         k = ks[-1]
         self.load(init if init is not None else self.source_state)
@@ -260,6 +279,11 @@ class TTTEngine:
             loss.backward()
             opt.step()
             losses.append(loss.item())
+            if not np.isfinite(losses[-1]):
+                raise DivergedError(
+                    f"stream {seed} frame {t}: TTT step {i + 1} of {k} has loss {losses[-1]} — "
+                    f"adaptation diverged (TTT {cfg}); lower lr"
+                )
             if i + 1 in ks:
                 ms = (time.perf_counter() - t0) * 1000.0
                 results[i + 1] = Adaptation(self.state(), list(losses), fell_back, ms)

@@ -108,7 +108,9 @@ def format_error(err: ValidationError, source: str) -> str:
             parts.append(f"field {loc!r} is required")
             continue
         got = e.get("input")
-        parts.append(f"field {loc!r}: {msg} (got {_short(got)})")
+        valid = (e.get("ctx") or {}).get("expected")
+        tail = f"; valid: {valid}" if valid else ""
+        parts.append(f"field {loc!r}: {msg} (got {_short(got)}){tail}")
     more = len(err.errors()) - 3
     tail = f"; and {more} more" if more > 0 else ""
     return f"{_prefix(source)}{'; '.join(parts)}{tail}"
@@ -147,13 +149,13 @@ def call_schema(fn: Callable[..., Any]) -> type[BaseModel]:
         return _CALL_SCHEMAS[fn]
     target = fn.__init__ if inspect.isclass(fn) else fn  # type: ignore[misc]
     try:
-        hints = typing.get_type_hints(target)
+        hints = typing.get_type_hints(target, include_extras=True)
     except Exception:  # an annotation that names what its module cannot resolve
         hints = {}
     fields: dict[str, Any] = {}
     extra = "forbid"
     params = list(inspect.signature(target).parameters.values())
-    if inspect.isclass(fn) and params and params[0].name == "self":
+    if params and params[0].name == "self":
         params = params[1:]
     for p in params:
         if p.kind is inspect.Parameter.VAR_KEYWORD:
@@ -178,5 +180,9 @@ def check_call(fn: Callable[..., Any], params: Any, source: str) -> None:
     try:
         model.model_validate(dict(params))
     except ValidationError as err:
-        valid = sorted(model.model_fields)
-        raise SchemaError(f"{format_error(err, source)}; valid parameters: {valid}") from None
+        msg = format_error(err, source)
+        if any(
+            e["type"] in ("extra_forbidden", "unexpected_keyword_argument") for e in err.errors()
+        ):
+            msg += f"; valid parameters: {sorted(model.model_fields)}"
+        raise SchemaError(msg) from None

@@ -2,18 +2,24 @@
 
 from __future__ import annotations
 
-import math
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from gymnasium import spaces
+from pydantic import Field
 
+from ut3_gym._internal.schema import BOUNDS, check_call
 from ut3_gym.env import OBS_NAMES, SINCE_CAP, UT3StreamEnv, _action_index
 from ut3_gym.metrics import STREAM_METRIC_NAMES
 from ut3_gym.streaming.clock import DEFAULT_FPS, LAG_MAX, Clock, plan_job
 
 RT_OBS_NAMES = (*OBS_NAMES, "output_lag", "frames_dropped")
 """Observation layout of the streaming env: the λ env's eight fields, then two."""
+
+Fps = Annotated[float, Field(ge=BOUNDS["fps"].lo, le=BOUNDS["fps"].hi, allow_inf_nan=False)]
+"""[frames/s] The stream's frame rate."""
+Speed = Annotated[float, Field(ge=BOUNDS["speed"].lo, le=BOUNDS["speed"].hi, allow_inf_nan=False)]
+"""[×] How much slower the device runs than its profile."""
 
 
 class UT3StreamRTEnv(UT3StreamEnv):
@@ -104,8 +110,8 @@ class UT3StreamRTEnv(UT3StreamEnv):
         self,
         task: Any = "Night",
         *,
-        fps: float = DEFAULT_FPS,
-        speed: float = 1.0,
+        fps: Fps = DEFAULT_FPS,
+        speed: Speed = 1.0,
         lam: float | None = None,
         cost: str = "profile",
         **kwargs: Any,
@@ -115,12 +121,10 @@ class UT3StreamRTEnv(UT3StreamEnv):
                 f"the streaming clock runs on a device profile; cost={cost!r} is not supported "
                 "(valid: 'profile'; pass profile=PATH for your device's costs)"
             )
-        for name, v in (("fps", fps), ("speed", speed)):
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-            if v <= 0:
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        super().__init__(task, lam=0.0 if lam is None else lam, cost=cost, **kwargs)
+        # fps and speed through the schema layer (the rest is the λ env's own check).
+        mine = {"task": task, "fps": fps, "speed": speed, "lam": lam, "cost": cost}
+        check_call(UT3StreamRTEnv.__init__, mine, f"{type(self).__name__}({task})")
+        super().__init__(task, lam=0.0 if lam is None else lam, cost=cost, **kwargs)  # type: ignore[arg-type]
         self.fps = float(fps)
         self.speed = float(speed)
         self.metadata = {**self.metadata, "render_fps": self.fps}

@@ -466,12 +466,6 @@ def test_ttt_settings_are_validated(change: dict, needle: str) -> None:
     assert "\n" not in str(err.value)
 
 
-def test_ttt_curve_refuses_a_non_finite_setting(capsys: Any) -> None:
-    for flag in (["--lr", "inf"], ["--bn-momentum", "nan"], ["--bn-momentum", "5"]):
-        assert main(["ttt-curve", "--task", "Clear", *flag]) == 2
-        assert "error:" in capsys.readouterr().err
-
-
 def test_a_non_finite_prediction_is_an_error_not_a_skipped_frame() -> None:
     """A NaN depth used to score as "no ground truth": the cost-only reward, i.e. a diverging
     adaptation earned reward. Now the env raises, naming the divergence."""
@@ -489,3 +483,179 @@ def test_a_non_finite_prediction_is_an_error_not_a_skipped_frame() -> None:
     with pytest.raises(DivergedError, match="not finite"):  # the first observation infers
         env.reset(options={"stream_seed": 0})
         env.step(0)
+
+
+# -- rows 5, 7, 12: command lines refused before any work, in one true line --------------------
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["render", "--length", "1000000000"],  # row 5: 23.8 GB, OOM-killed after 97 s
+        ["ttt-curve", "--ks", "1000000"],
+        ["tabulate", "--task", "Night", "--threads", "100000"],
+        ["tabulate", "--task", "Night", "--seeds", "1,99999999999"],
+        ["leaderboard", "--speeds", "1e-9"],  # row 7: was refused only after the λ board
+        ["leaderboard", "--speeds", "nan"],
+        ["leaderboard", "--fresh", "100000"],
+        ["ttt-curve", "--lr", "inf"],
+        ["ttt-curve", "--bn-momentum", "nan"],
+        ["render", "--frames", "1000"],
+    ],
+)
+def test_sizes_are_bounded_at_the_parser(argv: list[str], capsys: Any) -> None:
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(argv)
+    assert exc.value.code == 2
+    assert "argument" in capsys.readouterr().err
+
+
+def _forbid(monkeypatch: pytest.MonkeyPatch, target: str) -> None:
+    """Make ``target`` (``module:function``) fail the test if the command reaches it."""
+    import importlib
+
+    module, _, name = target.partition(":")
+
+    def reached(*args: Any, **kwargs: Any) -> None:
+        raise AssertionError(f"{target} ran: the command was not refused before its work")
+
+    monkeypatch.setattr(importlib.import_module(module), name, reached)
+
+
+@pytest.mark.parametrize(
+    "argv, work, needle",
+    [
+        (["pretrain", "--out", "{dir}"], "ut3_gym.model.pretrain:pretrain", "is a folder"),
+        (["calibrate", "--name", "/proc/nope"], "ut3_gym.profile:measure_profile", "plain name"),
+        (
+            ["calibrate", "--name", "x", "--out", "{dir}"],
+            "ut3_gym.profile:measure_profile",
+            "folder",
+        ),
+        (["train-scheduler", "--set", "n_envs=0"], "ut3_gym.sb3:train_scheduler", "n_envs"),
+        (["train-scheduler", "--set", "timesteps=-5"], "ut3_gym.sb3:train_scheduler", "timesteps"),
+        (["train-scheduler", "--set", "gamma=nan"], "ut3_gym.sb3:train_scheduler", "gamma"),
+        (["train-scheduler", "--set", "nope=1"], "ut3_gym.sb3:train_scheduler", "KEY one of"),
+        (["render", "--out", ""], "ut3_gym.world:make_stream", "--out is empty"),
+        (["render", "--out", "{dir}"], "ut3_gym.world:make_stream", "is a folder"),
+        (["eval-source", "--checkpoint", "{dir}"], "ut3_gym.model.evaluate:eval_source", "folder"),
+        (["eval-source", "--tasks", "Nigth"], "ut3_gym.model.evaluate:eval_source", "valid"),
+        (["tabulate", "--seeds", "1"], "ut3_gym.tables:tabulate", "needs --task"),
+        (["export", "--format", "folder", "--out", "{file}"], "ut3_gym.world:make_stream", "file"),
+    ],
+)
+def test_commands_are_refused_before_their_work(
+    argv: list[str], work: str, needle: str, tmp_path: Path, capsys: Any, monkeypatch: Any
+) -> None:
+    _forbid(monkeypatch, work)
+    (tmp_path / "f").write_text("")
+    argv = [a.format(dir=tmp_path, file=tmp_path / "f") for a in argv]
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert needle in err and "error:" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_an_entry_with_no_seeds_is_refused_before_the_board(
+    tmp_path: Path, capsys: Any, monkeypatch: Any
+) -> None:
+    """Row 8: the board ran, wrote its files, then an IndexError and no LEADERBOARD.md."""
+    _forbid(monkeypatch, "ut3_gym.leaderboard.board:evaluate")
+    (tmp_path / "e.toml").write_text('name = "e"\npolicy = "never"\nseeds = []\n')
+    rc = main(["leaderboard", "--policies", str(tmp_path), "--tasks", "Clear", "--speeds", "none"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "seeds" in err and "e.toml" in err
+
+
+def test_a_full_device_is_reported_not_printed_as_written(capsys: Any) -> None:
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full here")
+    rc = main(["render", "--task", "Clear", "--length", "2", "--frames", "1", "--out", "/dev/full"])
+    captured = capsys.readouterr()
+    assert rc == 2 and "error:" in captured.err and "wrote" not in captured.out
+
+
+def test_a_sheet_path_without_png_is_the_file_written(tmp_path: Path, capsys: Any) -> None:
+    rc = main(
+        [
+            "render",
+            "--task",
+            "Clear",
+            "--length",
+            "2",
+            "--frames",
+            "1",
+            "--out",
+            str(tmp_path / "s"),
+        ]
+    )
+    assert rc == 0 and (tmp_path / "s").read_bytes()[:4] == b"\x89PNG"
+    assert not (tmp_path / "s.png").exists() and str(tmp_path / "s") in capsys.readouterr().out
+
+
+def test_a_huge_train_range_in_a_task_file_is_refused(tmp_path: Path) -> None:
+    """Row 5: ``train = "0:30000000"`` made every ``import ut3_gym`` take 13 s and 2.8 GB."""
+    path = tmp_path / "big.toml"
+    path.write_text(
+        CLEAR.replace('name = "Clear"', 'name = "Big"').replace('"100:1100"', '"0:30000000"')
+    )
+    with pytest.raises(ValueError, match="at most"):
+        parse_task(path)
+
+
+@pytest.mark.parametrize("case", ["redefines", "twice", "missing"])
+def test_a_bad_envs_folder_warns_and_never_breaks_the_cli(case: str, tmp_path: Path) -> None:
+    """Row 6: ``import ut3_gym`` raised and ``ut3-gym --help`` exited 1 with a traceback."""
+    folder = tmp_path / "envs"
+    if case != "missing":
+        folder.mkdir()
+    if case == "redefines":
+        (folder / "night.toml").write_text(
+            (ENVS_DIR / "night.toml").read_text().replace("lam = 1e-4", "lam = 2e-4")
+        )
+    if case == "twice":
+        for name in ("a.toml", "b.toml"):
+            (folder / name).write_text(CLEAR.replace('name = "Clear"', 'name = "Twin"'))
+    out = subprocess.run(
+        [sys.executable, "-m", "ut3_gym.cli", "--help"],
+        env={**_env_with_pythonpath(), "UT3_GYM_ENVS": str(folder)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "Traceback" not in out.stderr and out.stderr.count("Warning") == 1, out.stderr
+    assert {"redefines": "redefines", "twice": "b.toml", "missing": "not a folder"}[
+        case
+    ] in out.stderr
+
+
+def test_a_swapped_manifest_names_the_table_this_file_should_hold(tmp_path: Path) -> None:
+    """Row 12: the rebuild hint named the seed of the manifest swapped in."""
+    src = tables.SHIPPED_TABLES / "Night"
+    (tmp_path / "Night").mkdir()
+    shutil.copy(src / "1-100.npy", tmp_path / "Night" / "1-100.npy")
+    shutil.copy(src / "2-100.json", tmp_path / "Night" / "1-100.json")
+    env = gym.make("UT3Stream-Night-v0", split="test", tables=str(tmp_path)).unwrapped
+    with pytest.raises(tables.TableError, match="--seeds 1 ") as err:
+        env.reset(options={"stream_seed": 1})
+    assert "seed 2 ≠ 1" in str(err.value)
+
+
+def test_a_streaming_scheduler_on_a_lambda_env_names_its_protocol() -> None:
+    from ut3_gym.policies import make_policy
+    from ut3_gym.tasks import POLICIES_DIR
+
+    policy = make_policy("sb3", path=str(POLICIES_DIR / "sb3_ppo_streaming.zip"))
+    env = gym.make("UT3Stream-Night-v0", split="test")
+    with pytest.raises(ValueError, match="streaming protocol"):
+        policy.reset(env)
+
+
+def test_a_missing_model_names_every_place_looked() -> None:
+    from ut3_gym.policies import make_policy
+    from ut3_gym.tasks import POLICIES_DIR
+
+    with pytest.raises(FileNotFoundError, match="entry's folder") as err:
+        make_policy("sb3", path="mine/none.zip")
+    assert str(POLICIES_DIR / "mine" / "none.zip") in str(err.value)

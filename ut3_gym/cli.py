@@ -18,8 +18,15 @@ from typing import Any
 Handler = Callable[[argparse.Namespace], int]
 
 
-def _int_list(text: str) -> list[int]:
-    """Comma-separated non-negative integers (``1,2,5``); an empty item (``1,,2``) is refused."""
+def _bound(name: str) -> Any:
+    from ut3_gym._internal.schema import BOUNDS
+
+    return BOUNDS[name]
+
+
+def _int_list(text: str, bound: str = "seed", max_items: int = 10_000) -> list[int]:
+    """Comma-separated integers within :data:`~ut3_gym._internal.schema.BOUNDS` ``bound``
+    (``1,2,5``); an empty item (``1,,2``) is refused."""
     parts = [x.strip() for x in text.split(",")]
     try:
         if not parts or any(not x for x in parts):
@@ -29,32 +36,63 @@ def _int_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(
             f"expected comma-separated integers such as 1,2,5, got {text!r}"
         ) from err
-    if any(v < 0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
+    b = _bound(bound)
+    bad = [v for v in values if not b.lo <= v <= b.hi]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"{bad[0]} is out of range; valid: {int(b.lo)} … {int(b.hi)} {b.unit}".rstrip()
+        )
+    if len(values) > max_items:
+        raise argparse.ArgumentTypeError(f"at most {max_items} values, got {len(values)}")
     return values
 
 
-def _at_least(minimum: int, what: str = "") -> Callable[[str], int]:
-    """An argparse type: an integer ≥ ``minimum`` (``what`` names the unit in the error)."""
+def _ks(text: str) -> list[int]:
+    """TTT step counts: comma-separated integers in 0 … BOUNDS['k'] (0: no adaptation)."""
+    values = _int_list(text, "seed", max_items=64)
+    hi = int(_bound("k").hi)
+    if any(v > hi for v in values):
+        raise argparse.ArgumentTypeError(f"step counts must lie in 0 … {hi}, got {text!r}")
+    return values
+
+
+def _bounded(name: str, minimum: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer in the range of ``BOUNDS[name]`` (or from ``minimum``)."""
 
     def parse(text: str) -> int:
+        b = _bound(name)
+        lo = int(b.lo if minimum is None else minimum)
         try:
             value = int(text)
         except ValueError as err:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from err
-        if value < minimum:
+        if not lo <= value <= b.hi:
             raise argparse.ArgumentTypeError(
-                f"must be ≥ {minimum}{' ' + what if what else ''}, got {value}"
+                f"{value} is out of range; valid: {lo} … {int(b.hi)} {b.unit} ({b.why})"
             )
         return value
 
-    parse.__name__ = f"integer ≥ {minimum}"
+    parse.__name__ = f"integer ({name})"
     return parse
 
 
-_length = _at_least(2, "frames")
-_positive = _at_least(1)
-_seed = _at_least(0)
+def _finite(text: str) -> float:
+    """An argparse type: a finite number."""
+    try:
+        value = float(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from err
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+_length = _bounded("length", minimum=2)
+_seed = _bounded("seed")
+_threads = _bounded("threads")
+_workers = _bounded("workers")
+_frames = _bounded("length")
+_count = _bounded("episodes")
 
 
 def check_writable(path: str) -> None:
@@ -105,8 +143,11 @@ def _speeds(text: str) -> tuple[float, ...]:
     except ValueError as err:
         msg = f"speeds are numbers like 1,4 (or none), got {text!r}"
         raise argparse.ArgumentTypeError(msg) from err
-    if not speeds or any(not (math.isfinite(v) and v > 0) for v in speeds):
-        raise argparse.ArgumentTypeError(f"speeds must be finite and > 0, got {text!r}")
+    b = _bound("speed")
+    if not speeds or any(not (math.isfinite(v) and b.lo <= v <= b.hi) for v in speeds):
+        raise argparse.ArgumentTypeError(
+            f"speeds must lie in {b.lo:g} … {b.hi:g} {b.unit}, got {text!r}"
+        )
     return speeds
 
 
@@ -293,10 +334,12 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from ut3_gym.profile import measure_profile
 
     profile = measure_profile(name=args.name, threads=args.threads, checkpoint=args.checkpoint)
+    from ut3_gym.io import atomic_write
+
     out = Path(args.out or f"{args.name}.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
     recorded = {**json.loads(profile.to_json()), "sha256": profile.digest()}  # checked on load
-    out.write_text(json.dumps(recorded, indent=2, sort_keys=True) + "\n")
+    text = json.dumps(recorded, indent=2, sort_keys=True) + "\n"
+    atomic_write(out, lambda f: f.write(text.encode()))
     print(profile.to_json(), end="")
     print(f"wrote {out}; use it with gym.make(..., profile={str(out)!r})")
     return 0
@@ -312,8 +355,6 @@ def _cmd_tabulate(args: argparse.Namespace) -> int:
         names = [args.task]
     else:  # every task a table exists for: synthetic streams, scratch init
         names = [t for t, s in tasks().items() if s.kind == "synthetic" and s.env.init == "scratch"]
-        if args.seeds is not None:
-            raise SystemExit("--seeds needs --task (seeds differ between tasks)")
     # Test tables ship with the package (packed, the size budget); train and val tables go to
     # the cache, every column float32.
     out = args.out or str(tables.SHIPPED_TABLES if args.split == "test" else cache_dir() / "tables")
@@ -428,7 +469,7 @@ def scheduler_config(args: argparse.Namespace) -> Any:
     for item in args.set or []:
         key, sep, value = item.partition("=")
         if not sep or key not in keys:
-            raise SystemExit(f"--set takes KEY=VALUE with KEY one of {sorted(keys)}; got {item!r}")
+            raise ValueError(f"--set takes KEY=VALUE with KEY one of {sorted(keys)}; got {item!r}")
         kind = type(getattr(cfg, key))
         try:
             parsed = kind(value) if kind is not int else float(value)  # 1e6 is an int too
@@ -436,7 +477,7 @@ def scheduler_config(args: argparse.Namespace) -> Any:
                 raise ValueError(f"{key} takes an integer")
             cfg = replace(cfg, **{key: kind(parsed)})
         except ValueError as err:
-            raise SystemExit(f"--set {item}: {err}") from err
+            raise ValueError(f"--set {item}: {err}") from err
     return cfg
 
 
@@ -459,7 +500,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default="Night", help="task name (see envs/)")
     p.add_argument("--seed", type=_seed, default=0, help="stream seed (any non-negative int)")
     p.add_argument("--length", type=_length, default=None, help="frames (default: the task's)")
-    p.add_argument("--frames", type=_positive, default=6, help="frames shown on the sheet")
+    p.add_argument(
+        "--frames", type=_bounded("sheet_frames"), default=6, help="frames shown on the sheet"
+    )
     p.add_argument("--out", default="sheet.png", help="output PNG")
     p.set_defaults(func=_cmd_render)
 
@@ -480,18 +523,18 @@ def build_parser() -> argparse.ArgumentParser:
         "what", choices=["world", "env", "ttt", "streaming", "tabulate"], help="what to benchmark"
     )
     p.add_argument("--task", default="Night")
-    p.add_argument(
-        "--frames", type=_positive, default=None, help="frames (world: 40, tabulate: 100)"
-    )
+    p.add_argument("--frames", type=_frames, default=None, help="frames (world: 40, tabulate: 100)")
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("pretrain", help="train the source checkpoint on Clear train streams")
     p.add_argument("--out", default=None, help="checkpoint path (default: the shipped one)")
     p.add_argument("--seed", type=_seed, default=None)
-    p.add_argument("--steps", type=_positive, default=None, help="optimizer steps")
-    p.add_argument("--streams", type=_positive, default=None, help="training streams")
+    p.add_argument("--steps", type=_bounded("steps"), default=None, help="optimizer steps")
+    p.add_argument(
+        "--streams", type=_bounded("train_streams"), default=None, help="training streams"
+    )
     p.add_argument("--stream-length", type=_length, default=None, help="frames per training stream")
-    p.add_argument("--batch", type=_positive, default=None)
+    p.add_argument("--batch", type=_bounded("batch"), default=None)
     p.add_argument(
         "--calibrate-only",
         action="store_true",
@@ -513,21 +556,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--objectives", type=_str_list, default=None, help="comma-separated (default: all)"
     )
-    p.add_argument("--ks", type=_int_list, default=[0, 1, 2, 4, 8, 16, 32])
+    p.add_argument("--ks", type=_ks, default=[0, 1, 2, 4, 8, 16, 32])
     p.add_argument("--init", choices=["scratch", "warm"], default="scratch")
     p.add_argument("--length", type=_length, default=None)
     p.add_argument("--checkpoint", default=None)
-    p.add_argument("--lr", type=float, default=None, help="override the TTT learning rate")
-    p.add_argument("--bn-momentum", type=float, default=None, help="negative: BatchNorm frozen")
+    p.add_argument("--lr", type=_finite, default=None, help="override the TTT learning rate")
+    p.add_argument("--bn-momentum", type=_finite, default=None, help="negative: BatchNorm frozen")
     p.add_argument("--params", choices=["all", "norm"], default=None)
-    p.add_argument("--every", type=_positive, default=1, help="scratch: every n-th eligible frame")
+    p.add_argument("--every", type=_frames, default=1, help="scratch: every n-th eligible frame")
     p.add_argument("--out", default="curve.csv", help="CSV path; the PNG goes next to it")
     p.set_defaults(func=_cmd_ttt_curve)
 
     p = sub.add_parser("calibrate", help="measure a device profile (ms per pass and step)")
     p.add_argument("--name", default="local")
     p.add_argument(
-        "--threads", type=_positive, default=None, help="torch threads (default: torch's)"
+        "--threads", type=_threads, default=None, help="torch threads (default: torch's)"
     )
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--out", default=None, help="JSON path (default: <name>.json)")
@@ -540,7 +583,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--length", type=_length, default=None)
     p.add_argument("--out", default=None, help="default: the shipped folder (test), else the cache")
     p.add_argument("--engine", choices=["local", "ray"], default="local")
-    p.add_argument("--workers", type=_positive, default=None)
+    p.add_argument("--workers", type=_workers, default=None)
     p.add_argument("--checkpoint", default=None)
     p.add_argument(
         "--precision",
@@ -548,13 +591,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="default: packed in the shipped folder, else float32",
     )
-    p.add_argument("--threads", type=_positive, default=None, help="torch threads per worker")
+    p.add_argument("--threads", type=_threads, default=None, help="torch threads per worker")
     p.set_defaults(func=_cmd_tabulate)
 
     p = sub.add_parser("leaderboard", help="rank every entry in policies/ on every task")
     p.add_argument("--tasks", type=_str_list, default=None, help="default: all tasks")
     p.add_argument("--engine", choices=["local", "ray"], default="local")
-    p.add_argument("--workers", type=_positive, default=1)
+    p.add_argument("--workers", type=_workers, default=1)
     p.add_argument(
         "--out",
         default=None,
@@ -570,7 +613,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--traces", default=None, help="live-trace cache folder (default: OUT/traces)")
     p.add_argument(
         "--fresh",
-        type=_positive,
+        type=_bounded("fresh"),
         default=None,
         metavar="N",
         help="also rank on N unseen streams per task (tabulated into the cache), beside the board",
@@ -595,7 +638,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="lambda",
         help="lambda: UT3Stream (−abs_rel − λ·ms); streaming: UT3StreamRT (stale depth, no λ)",
     )
-    p.add_argument("--timesteps", type=_positive, default=None)
+    p.add_argument("--timesteps", type=_bounded("timesteps"), default=None)
     p.add_argument("--seed", type=_seed, default=None)
     p.add_argument("--out", default=None, help="default: policies/sb3_<algo>.zip (…_streaming.zip)")
     p.add_argument(
@@ -606,11 +649,66 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_train_scheduler)
 
-    p = sub.add_parser("info", help="version, checkpoint, profile, tables and cache of this install")
+    p = sub.add_parser(
+        "info", help="version, checkpoint, profile, tables and cache of this install"
+    )
     p.add_argument("--json", action="store_true", help="one JSON object instead of text")
     p.set_defaults(func=_cmd_info)
 
     return parser
+
+
+FILE_OUTPUTS = ("render", "eval-source", "ttt-curve", "calibrate", "pretrain", "train-scheduler")
+"""Commands whose ``--out`` is a file (the others write a folder)."""
+PROFILE_NAME = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
+"""A device profile's name (``calibrate --name``): it becomes a file name."""
+
+
+def precheck(args: argparse.Namespace) -> None:
+    """Everything a command line can be refused for, checked before any work (one-line
+    ``ValueError`` / ``OSError``): output paths (file or folder, writable), names, checkpoint
+    paths, task names and flag combinations. Ranges are checked by the argument types."""
+    import re
+    from pathlib import Path
+
+    cmd = args.command
+    out = getattr(args, "out", None)
+    if cmd == "calibrate":
+        if not re.fullmatch(PROFILE_NAME, args.name):
+            raise ValueError(
+                f"--name {args.name!r} must be a plain name ({PROFILE_NAME}); "
+                "give a path with --out"
+            )
+        out = out if out is not None else f"{args.name}.json"
+    if out is not None:
+        if not str(out).strip():
+            raise ValueError("--out is empty; give a path")
+        kind = "file" if cmd in FILE_OUTPUTS else "folder"
+        if kind == "file" and Path(out).is_dir():
+            raise IsADirectoryError(f"--out {out} is a folder; {cmd} writes a file: name it")
+        if kind == "folder" and Path(out).exists() and not Path(out).is_dir():
+            raise NotADirectoryError(f"--out {out} is a file; {cmd} writes a folder")
+        check_writable(out)
+    if getattr(args, "traces", None):
+        check_writable(args.traces)
+    checkpoint = getattr(args, "checkpoint", None)
+    if checkpoint is not None:
+        if Path(checkpoint).is_dir():
+            raise IsADirectoryError(f"--checkpoint {checkpoint} is a folder, not a checkpoint")
+        if not Path(checkpoint).is_file():
+            raise FileNotFoundError(f"--checkpoint {checkpoint} does not exist")
+    if cmd == "tabulate" and args.task is None and args.seeds is not None:
+        raise ValueError("--seeds needs --task (seeds differ between tasks)")
+    if getattr(args, "task", None) is not None or getattr(args, "tasks", None):
+        from ut3_gym.tasks import get_task
+
+        for name in [getattr(args, "task", None), *(getattr(args, "tasks", None) or [])]:
+            if name is not None:
+                get_task(name)  # an unknown name lists the valid ones
+    if cmd == "train-scheduler":
+        scheduler_config(args)  # --set values through the schema, before any tabulation
+    if cmd == "ttt-curve":
+        _ttt_config(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -618,8 +716,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     func: Handler = args.func
     try:
-        if getattr(args, "out", None):
-            check_writable(args.out)
+        precheck(args)
         return func(args)
     except Exception as err:
         if not _own_error(err):

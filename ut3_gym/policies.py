@@ -296,6 +296,25 @@ class SB3(BasePolicy):
                 f"SB3 model {self.path} has {self._model.action_space.n} actions; the env has "
                 f"{env.action_space}"
             )
+        n_obs = self._model.observation_space.shape[0]
+        env_obs = env.observation_space.shape
+        if env_obs is None or env_obs[0] < n_obs:
+            import json
+            from pathlib import Path
+
+            manifest = Path(self.path).with_suffix(".json")
+            protocol = "another protocol"
+            if manifest.is_file():
+                try:
+                    cfg = json.loads(manifest.read_text()).get("config", {})
+                    protocol = f"the {cfg.get('protocol', '?')} protocol"
+                except (OSError, ValueError, AttributeError):
+                    pass
+            raise ValueError(
+                f"SB3 model {self.path} was trained on {protocol} ({n_obs} observation fields); "
+                f"this env ({type(_u(env)).__name__}) observes {env_obs}: play it on the env it "
+                "was trained on (its entry's protocols)"
+            )
         self._reset = _reset_action(env)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
@@ -328,13 +347,21 @@ def _model_path(path: str, what: str = "SB3 model") -> Any:
     from ut3_gym.tasks import POLICIES_DIR
 
     p = Path(path)
-    if not p.is_absolute() and not p.exists():
-        p = POLICIES_DIR / path
-    if not p.is_file():
-        raise FileNotFoundError(
-            f"{what} {p} does not exist; train one with `ut3-gym train-scheduler`"
-        )
-    return p
+    if p.is_file():
+        return p
+    if p.is_absolute():
+        looked = [str(p)]
+    else:
+        if (POLICIES_DIR / path).is_file():
+            return POLICIES_DIR / path
+        # An entry resolves a relative path beside itself first (entries._beside); reaching
+        # here means it lies in neither place.
+        looked = [f"{path} (relative to the entry's folder or the working directory)"]
+        looked.append(str(POLICIES_DIR / path))
+    raise FileNotFoundError(
+        f"{what} {path!r} not found; looked for {' and '.join(looked)}; train one with "
+        "`ut3-gym train-scheduler` or fix the entry's path"
+    )
 
 
 POLICIES: dict[str, type[BasePolicy]] = {

@@ -26,16 +26,19 @@ adapted, and for value-based models (DQN), both are SB3's own deterministic acti
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import gymnasium as gym
 import numpy as np
+from pydantic import Field
 
+from ut3_gym._internal.schema import BOUNDS, check_call
 from ut3_gym.env import UT3StreamEnv
-from ut3_gym.io import sha256_file
+from ut3_gym.io import atomic_write, sha256_file
 from ut3_gym.policies import make_policy
 from ut3_gym.rollout import rollout
 from ut3_gym.tables import tabulate
@@ -88,33 +91,38 @@ class TaskMixEnv(gym.Env):
 class SchedulerConfig:
     """Training run of the learned scheduler."""
 
-    algo: str = "ppo"
+    algo: Literal["ppo", "dqn"] = "ppo"
     """``ppo`` or ``dqn`` (for training here; the ``sb3`` policy plays any SB3 algorithm)."""
-    protocol: str = "lambda"
+    protocol: Literal["lambda", "streaming"] = "lambda"
     """``lambda`` (``UT3Stream``, reward −abs_rel − λ·ms) or ``streaming`` (``UT3StreamRT``)."""
-    timesteps: int = 1_000_000
-    seed: int = 0
-    train_streams: int = 50
+    timesteps: Annotated[int, Field(ge=1, le=int(BOUNDS["timesteps"].hi))] = 1_000_000
+    seed: Annotated[int, Field(ge=0, le=int(BOUNDS["seed"].hi))] = 0
+    train_streams: Annotated[int, Field(ge=1, le=int(BOUNDS["train_streams"].hi))] = 50
     """Train streams per task: the first seeds of each task's train split, the env's train
     split (``[train] streams``; 5 were too few: the policy trained on them adapted on 71 % of
     the Clear test frames; the scheduler shipped before had 10)."""
-    val_streams: int = 2
+    val_streams: Annotated[int, Field(ge=1, le=1000)] = 2
     """Val streams per task."""
-    length: int = 20
+    length: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))] = 20
     """[frames] Length of training and validation streams (tables are O(T²); the train
     split's ``[train] length``)."""
-    n_envs: int = 4
-    gamma: float = 0.97
-    ent_coef: float = 0.01
-    learning_rate: float = 3e-4
-    n_steps: int = 2048
+    n_envs: Annotated[int, Field(ge=1, le=256)] = 4
+    gamma: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.97
+    ent_coef: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.01
+    learning_rate: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 3e-4
+    n_steps: Annotated[int, Field(ge=1, le=1_000_000)] = 2048
     """PPO: steps per env between updates. With 4 envs, 8 192 steps per update: the TTT-1 that
     a clear frame does not need costs ~0.003 reward, and smaller rollouts (512 steps, minibatch
     256) left the policy adapting on 23 % of the Clear val frames (14 % with these)."""
-    batch_size: int = 1024
+    batch_size: Annotated[int, Field(ge=1, le=1_000_000)] = 1024
     """PPO, DQN: minibatch size."""
-    n_epochs: int = 10
+    n_epochs: Annotated[int, Field(ge=1, le=1000)] = 10
     """PPO: passes over each rollout."""
+
+    def __post_init__(self) -> None:
+        # The schema layer: strict types and the ranges above (``--set n_envs=0`` is refused
+        # before any tabulation starts).
+        check_call(type(self), asdict(self), "SchedulerConfig")
 
 
 def rebuild_command(cfg: SchedulerConfig) -> str:
@@ -223,7 +231,10 @@ def train_scheduler(
     out.parent.mkdir(parents=True, exist_ok=True)
     # The old manifest names the old zip's sha256: the new zip would be refused by it.
     out.with_suffix(".json").unlink(missing_ok=True)
-    model.save(str(out))
+    # SB3 writes the zip in place; a crash mid-write must not leave a half zip under its name.
+    tmp = out.with_name(f".{out.stem}.partial.zip")
+    model.save(str(tmp))
+    os.replace(tmp, out)
     return record_scheduler(cfg, out, train, val, tables_dir, time.perf_counter() - t0)
 
 
@@ -260,10 +271,11 @@ def record_scheduler(
         "file": out.name,
         "sha256": sha256_file(out),
     }
-    out.with_suffix(".json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    text = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
+    atomic_write(out.with_suffix(".json"), lambda f: f.write(text.encode()))
     entry = out.with_suffix(".toml")
     name = f"learned-{cfg.algo}" + ("" if cfg.protocol == "lambda" else f"-{cfg.protocol}")
-    entry.write_text(
+    entry_text = (
         f'name = "{name}"\npolicy = "sb3"\n'
         f'description = "Stable-Baselines3 {cfg.algo.upper()} trained on the train streams of all '
         f'tasks through the table backend, {cfg.protocol} protocol (`{rebuild_command(cfg)}`)."\n'
@@ -272,4 +284,5 @@ def record_scheduler(
         + ('protocols = ["streaming"]\n' if cfg.protocol == "streaming" else "")
         + f'params = [{{ path = "{out.name}", algo = "{cfg.algo}" }}]\n'
     )
+    atomic_write(entry, lambda f: f.write(entry_text.encode()))
     return manifest

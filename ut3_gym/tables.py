@@ -250,10 +250,21 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
     except (OSError, KeyError, TypeError, json.JSONDecodeError) as err:
         fix = f"; rebuild it with `{expected.rebuild_command()}`" if expected is not None else ""
         raise TableError(f"table {path} has no readable manifest ({err}){fix}") from err
-    hint = f"rebuild it with `{key.rebuild_command()}`"
+    # The rebuild hint names the table this file should hold: the expected key where there is
+    # one (a manifest swapped in from another seed names that seed, not this file's).
+    hint = f"rebuild it with `{(expected or key).rebuild_command()}`"
     if expected is not None and key != expected:
-        diff = [f for f in key.__dict__ if getattr(key, f) != getattr(expected, f)]
-        raise TableError(f"table {path} is stale (differs in {', '.join(diff)}); {hint}")
+        diff = [
+            f"{f} {getattr(key, f)!r} ≠ {getattr(expected, f)!r}"
+            if f in ("task", "seed", "length")
+            else f
+            for f in key.__dict__
+            if getattr(key, f) != getattr(expected, f)
+        ]
+        raise TableError(
+            f"table {path} is stale or not this file's (its manifest differs in "
+            f"{', '.join(diff)}); {hint}"
+        )
     digest = sha256_file(path) if path.is_file() else "missing"
     if digest != manifest.get("sha256"):
         raise TableError(

@@ -15,8 +15,11 @@ import warnings
 from dataclasses import asdict, dataclass, field
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
+from pydantic import BaseModel, Field
+
+from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, validate
 from ut3_gym.io import REPOSITORY, read_toml
 from ut3_gym.objectives import OBJECTIVES
 
@@ -208,22 +211,28 @@ def _stream_digest(spec: TaskSpec) -> str:
 
 
 def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
-    """A seed list from a TOML value: a list of ints or a ``"start:stop"`` range string."""
+    """A seed list from a TOML value: a list of ints or a ``"start:stop"`` range string, each
+    seed and the count within :data:`~ut3_gym._internal.schema.BOUNDS` (``seed``,
+    ``seed_range``: a range of millions of seeds would cost every ``import ut3_gym`` seconds)."""
+    top, most = int(BOUNDS["seed"].hi), int(BOUNDS["seed_range"].hi)
     if isinstance(value, str):
-        try:
-            start, stop = (int(p) for p in value.split(":"))
-        except ValueError as err:
-            raise ValueError(
-                f"{where}: seed range must look like '1000:1400', got {value!r}"
-            ) from err
-        seeds = tuple(range(start, stop))
-    elif isinstance(value, list) and all(isinstance(s, int) for s in value):
-        seeds = tuple(value)
-    else:
-        raise ValueError(f"{where}: seeds must be a list of ints or 'start:stop', got {value!r}")
-    if any(s < 0 for s in seeds):
-        raise ValueError(f"{where}: seeds must be non-negative")
-    return seeds
+        match = re.fullmatch(r"\s*(\d+)\s*:\s*(\d+)\s*", value)
+        if match is None:
+            raise SchemaError(f"{where}: seed range must look like '1000:1400', got {value!r}")
+        start, stop = int(match.group(1)), int(match.group(2))
+        if not 0 <= stop - start <= most or stop > top + 1:
+            raise SchemaError(
+                f"{where}: seed range {value!r} holds {stop - start} seeds; valid: at most "
+                f"{most} seeds in 0 … {top}"
+            )
+        return tuple(range(start, stop))
+    if not (isinstance(value, list) and all(type(s) is int for s in value)):
+        raise SchemaError(
+            f"{where}: seeds must be a list of integers or 'start:stop', got {value!r}"[:300]
+        )
+    if len(value) > most or any(not 0 <= s <= top for s in value):
+        raise SchemaError(f"{where}: seeds must be at most {most} integers in 0 … {top}")
+    return tuple(value)
 
 
 def _reject_unknown(table: dict[str, Any], allowed: set[str], where: str) -> None:
@@ -232,22 +241,31 @@ def _reject_unknown(table: dict[str, Any], allowed: set[str], where: str) -> Non
         raise ValueError(f"{where}: unknown keys {sorted(unknown)}; valid: {sorted(allowed)}")
 
 
-def _parse_env(env_raw: dict[str, Any], where: str) -> EnvSpec:
-    _reject_unknown(env_raw, {"lam", "ks", "objective", "init", "profile"}, f"{where} [env]")
-    env = EnvSpec(
-        lam=float(env_raw.get("lam", EnvSpec.lam)),
-        ks=tuple(int(k) for k in env_raw.get("ks", EnvSpec.ks)),
-        objective=str(env_raw.get("objective", EnvSpec.objective)),
-        init=str(env_raw.get("init", EnvSpec.init)),
-        profile=str(env_raw.get("profile", EnvSpec.profile)),
-    )
-    if env.objective not in OBJECTIVES:
-        raise ValueError(f"{where}: env.objective must be one of {tuple(OBJECTIVES)}")
-    if env.init not in INITS:
-        raise ValueError(f"{where}: env.init must be one of {INITS}")
-    if not env.ks or any(k < 1 for k in env.ks):
-        raise ValueError(f"{where}: env.ks must be positive step counts")
-    return env
+class _EnvFile(BaseModel):
+    """The schema of a task file's ``[env]`` table."""
+
+    model_config = STRICT
+
+    lam: Annotated[float, Field(ge=0.0, le=BOUNDS["lam"].hi, allow_inf_nan=False)] = 1e-3
+    ks: Annotated[
+        list[Annotated[int, Field(ge=1, le=int(BOUNDS["k"].hi))]],
+        Field(min_length=1, max_length=int(BOUNDS["n_ks"].hi)),
+    ] = [1, 2, 4, 8, 16]
+    objective: str = "photo+mae"
+    init: Literal["scratch", "warm"] = "scratch"
+    profile: Annotated[str, Field(min_length=1, max_length=500)] = "reference-cpu2"
+
+
+def _parse_env(env_raw: Any, where: str) -> EnvSpec:
+    raw = validate(_EnvFile, env_raw, f"{where} [env]")
+    if raw.objective not in OBJECTIVES:
+        raise SchemaError(f"{where} [env]: objective {raw.objective!r}; valid: {tuple(OBJECTIVES)}")
+    if len(set(raw.ks)) != len(raw.ks):
+        raise SchemaError(f"{where} [env]: ks {raw.ks} repeats a step count")
+    return EnvSpec(
+        lam=float(raw.lam), ks=tuple(raw.ks), objective=raw.objective, init=raw.init,
+        profile=raw.profile,
+    )  # fmt: skip
 
 
 def _parse_splits(seeds_raw: dict[str, Any], where: str, required: bool) -> SeedSplits:
@@ -356,6 +374,50 @@ def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
         raise ValueError(f"{where}: {err}") from err
 
 
+_Length = Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))]
+"""[frames] An episode length."""
+_Side = Annotated[int, Field(ge=16, le=1024)]
+"""[px] A rendered stream's height or width (the ray caster holds a frame's rays in memory)."""
+
+
+class _ScheduleFile(BaseModel):
+    model_config = STRICT
+
+    families: Annotated[list[str], Field(min_length=1, max_length=16)] = list(ScheduleSpec.families)
+    level: Annotated[
+        list[Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]],
+        Field(min_length=2, max_length=2),
+    ] = list(ScheduleSpec.level)
+
+
+class _TrainFile(BaseModel):
+    model_config = STRICT
+
+    streams: Annotated[int, Field(ge=1, le=int(BOUNDS["train_streams"].hi))] | None = None
+    length: _Length | None = None
+
+
+class _SyntheticTaskFile(BaseModel):
+    """The schema of a synthetic task file (``envs/*.toml``); seeds and ``[env]`` are parsed by
+    :func:`_parse_splits` and :func:`_parse_env`."""
+
+    model_config = STRICT
+
+    name: str | None = None
+    """Default: the file's stem."""
+    kind: Literal["synthetic"] = "synthetic"
+    shift: str
+    description: Annotated[str, Field(max_length=2000)] = ""
+    length: _Length = 100
+    height: _Side = 64
+    width: _Side = 224
+    mixed_kinds: Annotated[list[str], Field(min_length=1, max_length=16)] = ["fog", "night", "rain"]
+    schedule: _ScheduleFile = _ScheduleFile()
+    seeds: dict[str, Any]
+    env: dict[str, Any] = {}
+    train: _TrainFile = _TrainFile()
+
+
 def parse_task(path: Path) -> TaskSpec:
     """Parse one task TOML file into a :class:`TaskSpec`, validating every field."""
     where = str(path)
@@ -365,63 +427,44 @@ def parse_task(path: Path) -> TaskSpec:
         return _parse_folder_task(path, raw)
     if raw.get("kind", "synthetic") not in TASK_KINDS:
         raise ValueError(f"{where}: kind must be one of {TASK_KINDS}, got {raw.get('kind')!r}")
-    top = {"name", "kind", "shift", "description", "length", "height", "width", "mixed_kinds"}
-    _reject_unknown(raw, top | {"schedule", "seeds", "env", "train"}, where)
-    shift = raw.get("shift")
+    file = validate(_SyntheticTaskFile, raw, where)
+    shift = file.shift
     from ut3_gym.world.shifts import SHIFTS  # the registry; imported when a file is parsed
 
     valid = (*SHIFT_KINDS, *SHIFTS)
     if shift not in valid:
-        raise ValueError(f"{where}: shift must be one of {valid}, got {shift!r}")
-    sched_raw = raw.get("schedule", {})
-    _reject_unknown(sched_raw, {"families", "level"}, f"{where} [schedule]")
-    families = tuple(sched_raw.get("families", ScheduleSpec.families))
+        raise SchemaError(f"{where}: shift must be one of {valid}, got {shift!r}")
+    families = tuple(file.schedule.families)
     bad = [f for f in families if f not in SCHEDULE_FAMILIES]
-    if bad or not families:
-        raise ValueError(f"{where}: schedule families {bad} invalid; valid: {SCHEDULE_FAMILIES}")
-    level = tuple(float(x) for x in sched_raw.get("level", ScheduleSpec.level))
-    if len(level) != 2 or not 0.0 <= level[0] <= level[1] <= 1.0:
-        raise ValueError(f"{where}: schedule level must be [lo, hi] with 0 ≤ lo ≤ hi ≤ 1")
-    seeds_raw = raw.get("seeds")
-    if not isinstance(seeds_raw, dict):
-        raise ValueError(f"{where}: a [seeds] table with train, val and test is required")
-    seeds = _parse_splits(seeds_raw, where, required=True)
+    if bad:
+        raise SchemaError(f"{where}: schedule families {bad} invalid; valid: {SCHEDULE_FAMILIES}")
+    level = tuple(float(x) for x in file.schedule.level)
+    if not level[0] <= level[1]:
+        raise SchemaError(f"{where}: schedule level must be [lo, hi] with 0 ≤ lo ≤ hi ≤ 1")
+    seeds = _parse_splits(raw["seeds"], where, required=True)
     env = _parse_env(raw.get("env", {}), where)
-    train_raw = raw.get("train", {})
-    if not isinstance(train_raw, dict):
-        raise ValueError(f"{where}: [train] must be a table with streams and length")
-    _reject_unknown(train_raw, {"streams", "length"}, f"{where} [train]")
-    for key, low in (("streams", 1), ("length", 2)):
-        value = train_raw.get(key)
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
-            raise ValueError(f"{where}: train.{key} must be an integer ≥ {low}, got {value!r}")
-        if value is not None and value < low:
-            raise ValueError(f"{where}: train.{key} must be an integer ≥ {low}, got {value!r}")
-    if train_raw.get("streams", 0) > len(seeds.train):
-        raise ValueError(
-            f"{where}: train.streams = {train_raw['streams']} but the train split has "
+    if file.train.streams is not None and file.train.streams > len(seeds.train):
+        raise SchemaError(
+            f"{where}: train.streams = {file.train.streams} but the train split has "
             f"{len(seeds.train)} seeds"
         )
-    mixed = tuple(raw.get("mixed_kinds", ("fog", "night", "rain")))
+    mixed = tuple(file.mixed_kinds)
     if any(k not in SHIFTS for k in mixed):
-        raise ValueError(f"{where}: mixed_kinds must be among {tuple(SHIFTS)}, got {mixed}")
-    spec = TaskSpec(
-        name=str(raw.get("name", path.stem)),
+        raise SchemaError(f"{where}: mixed_kinds must be among {tuple(SHIFTS)}, got {mixed}")
+    return TaskSpec(
+        name=file.name or path.stem,
         shift=shift,
         seeds=seeds,
         schedule=ScheduleSpec(families=families, level=(level[0], level[1])),
         mixed_kinds=mixed,
-        length=int(raw.get("length", 100)),
-        height=int(raw.get("height", 64)),
-        width=int(raw.get("width", 224)),
+        length=file.length,
+        height=file.height,
+        width=file.width,
         env=env,
-        description=str(raw.get("description", "")),
-        train_streams=train_raw.get("streams"),
-        train_length=train_raw.get("length"),
+        description=file.description,
+        train_streams=file.train.streams,
+        train_length=file.train.length,
     )
-    if spec.length < 2 or spec.height < 16 or spec.width < 16:
-        raise ValueError(f"{where}: length ≥ 2 and a resolution of at least 16×16 are required")
-    return spec
 
 
 @cache
@@ -435,12 +478,28 @@ def _load_tasks(directory: str, lenient: bool = False) -> dict[str, TaskSpec]:
             # break `import ut3_gym`: it is left out, with a warning naming the file.
             if not lenient:
                 raise
-            warnings.warn(f"task file {path} skipped: {err}", stacklevel=2)
+            _warn_once(f"task file {path} skipped: {err}")
             continue
         if spec.name in tasks:
-            raise ValueError(f"task {spec.name!r} is defined twice (second: {path})")
+            if not lenient:
+                raise ValueError(f"task {spec.name!r} is defined twice (second: {path})")
+            _warn_once(
+                f"task file {path} skipped: task {spec.name!r} is defined by an earlier file"
+            )
+            continue
         tasks[spec.name] = spec
     return tasks
+
+
+_WARNED: set[str] = set()
+
+
+def _warn_once(message: str) -> None:
+    """A ``UserWarning`` the first time ``message`` comes up in this process (task discovery
+    runs on every lookup)."""
+    if message not in _WARNED:
+        _WARNED.add(message)
+        warnings.warn(message, stacklevel=3)
 
 
 _USER_TASKS: dict[str, TaskSpec] = {}
@@ -456,12 +515,18 @@ def _extra_dirs() -> list[str]:
 def tasks() -> dict[str, TaskSpec]:
     """All task specs by name: shipped, from ``$UT3_GYM_ENVS`` folders, and added in-process."""
     out = dict(_load_tasks(str(ENVS_DIR)))
+    # A user's folder never breaks `import ut3_gym` or `ut3-gym --help`: what cannot be used is
+    # skipped with one warning naming the folder or file and the reason.
     for d in _extra_dirs():
         if not Path(d).is_dir():
-            raise ValueError(f"UT3_GYM_ENVS names {d}, which is not a folder")
+            _warn_once(f"UT3_GYM_ENVS names {d}, which is not a folder; skipped")
+            continue
         for name, spec in _load_tasks(str(Path(d).resolve()), lenient=True).items():
             if name in out and out[name] != spec:
-                raise ValueError(f"task {name!r} from {d} clashes with another task of that name")
+                _warn_once(
+                    f"task {name!r} in {d} skipped: it redefines a task of that name (rename it)"
+                )
+                continue
             out[name] = spec
     for name, spec in _USER_TASKS.items():
         if name in out and out[name] != spec:

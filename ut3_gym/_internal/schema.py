@@ -69,6 +69,10 @@ BOUNDS: dict[str, Bound] = {
     "fps": Bound(0.1, 1000.0, "frames/s", "the stream's frame rate"),
     "timesteps": Bound(1, 100_000_000, "steps", "a scheduler's training budget"),
     "episodes": Bound(1, 1_000_000, "episodes", "episodes a run plays"),
+    "sheet_frames": Bound(1, 64, "frames", "frames shown on one contact sheet"),
+    "steps": Bound(1, 10_000_000, "optimizer steps", "a pretraining run"),
+    "batch": Bound(1, 4096, "samples", "a pretraining batch"),
+    "fresh": Bound(1, 1000, "streams", "fresh streams a task on the fresh-seed board"),
     "budget_ms": Bound(0.0, 1e9, "ms", "device time an episode may spend"),
     "ms": Bound(0.0, 1e7, "ms", "a cost in the device profile"),
 }

@@ -101,6 +101,8 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
     """
     path = Path(path) if path is not None else SOURCE_CHECKPOINT
     hint = f"rebuild it with `{REBUILD} --out {path}`"
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint {path} is a folder; name the checkpoint file in it")
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist; {hint}")
     digest = sha256_file(path)

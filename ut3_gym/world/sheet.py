@@ -115,8 +115,10 @@ def contact_sheet(stream: Stream, out: str | Path, n_frames: int = 6) -> Path:
     fig.suptitle(
         f"{stream.task} · seed {stream.seed} · {T} frames", fontsize=fs + 1, y=1 - 0.1 / fig_h
     )
-    path = Path(out)
+    path = Path(out)  # written as given, whatever its suffix: the path returned is the file
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, pil_kwargs={"optimize": True})
-    plt.close(fig)
+    try:
+        fig.savefig(path, format="png", pil_kwargs={"optimize": True})
+    finally:
+        plt.close(fig)
     return path

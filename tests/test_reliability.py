@@ -123,28 +123,41 @@ SHIPPED_PROFILE = json.loads((PROFILES_DIR / "reference-cpu2.json").read_text())
 @pytest.mark.parametrize(
     ("change", "needle"),
     [
-        ({"ms_inference": 0}, "finite cost > 0"),
-        ({"ms_inference": -1.0}, "finite cost > 0"),
-        ({"ms_inference": math.nan}, "finite cost > 0"),
-        ({"ms_inference": math.inf}, "finite cost > 0"),
-        ({"ms_inference": True}, "finite cost > 0"),
-        ({"ms_inference": "9"}, "finite cost > 0"),
-        ({"ms_step": {"mae": 1.0, "photo": 1.0, "photo+mae": 0.0}}, r"ms_step\.photo\+mae"),
-        ({"ms_step": {}}, "ms_step per objective"),  # one objective is enough (registry)
-        ({"ms_step": None}, "required"),
-        ({"ms_inference": None}, "finite cost"),
+        ({"ms_inference": 0}, "field 'ms_inference'"),
+        ({"ms_inference": -1.0}, "field 'ms_inference'"),
+        ({"ms_inference": math.nan}, "field 'ms_inference'"),
+        ({"ms_inference": math.inf}, "field 'ms_inference'"),
+        ({"ms_inference": True}, "field 'ms_inference'"),
+        ({"ms_inference": "9"}, "field 'ms_inference'"),
+        ({"ms_step": {"mae": 1.0, "photo": 1.0, "photo+mae": 0.0}}, r"field 'ms_step\.photo\+mae'"),
+        ({"ms_step": {}}, "field 'ms_step'"),  # one objective is enough (registry)
+        ({"ms_step": None}, "field 'ms_step'"),
+        ({"ms_inference": None}, "field 'ms_inference'"),
+        ({"resolution": [64.0, 224]}, "field 'resolution.0'"),
+        ({"threads": "2"}, "field 'threads'"),
+        ({"overclocked": True}, "unknown field 'overclocked'"),
         ({"sha256": "0" * 64}, "recorded sha256"),
     ],
 )
 def test_bad_profiles_are_refused(change: dict, needle: str, tmp_path: Path) -> None:
     path = tmp_path / "mine.json"
     path.write_text(json.dumps({**SHIPPED_PROFILE, **change}))
-    with pytest.raises(ValueError, match=needle):
+    with pytest.raises(ValueError, match=needle) as err:
         load_profile(str(path))
+    assert "mine.json" in str(err.value) and "\n" not in str(err.value)
     missing = tmp_path / "missing.json"
     missing.write_text(json.dumps({k: v for k, v in SHIPPED_PROFILE.items() if k != "ms_step"}))
-    with pytest.raises(ValueError, match=r"missing\.json lacks \['ms_step'\]"):
+    with pytest.raises(ValueError, match=r"missing\.json: field 'ms_step' is required"):
         load_profile(str(missing))
+
+
+def test_a_profile_of_another_resolution_is_refused(tmp_path: Path) -> None:
+    """Row 11: a profile measured at another resolution was used anyway."""
+    path = tmp_path / "wide.json"
+    path.write_text(json.dumps({**SHIPPED_PROFILE, "resolution": [128, 448]}))
+    with pytest.raises(ValueError, match="measured at 128×448 px"):
+        gym.make("UT3Stream-Night-v0", profile=str(path))
+    gym.make("UT3Stream-Night-v0", profile=str(path), cost="measured")  # no profile cost used
 
 
 def test_truncated_profile_names_its_file_and_digest_checks(tmp_path: Path) -> None:

@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 from pydantic import Field
 
-from ut3_gym._internal.schema import BOUNDS, check_call
+from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call
 from ut3_gym.backends import Backend, Label, LiveBackend
 from ut3_gym.metrics import METRIC_NAMES
 from ut3_gym.model.checkpoint import SourceModel, source_model
@@ -239,6 +239,14 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self.profile: DeviceProfile = load_profile(profile or env.profile)
         if cost == "profile":  # a profile calibrated without the objective: a clear error
             self.profile.ms_per_step(objective)
+            shape = (self.spec_task.height, self.spec_task.width)
+            if tuple(self.profile.resolution) != shape:
+                raise SchemaError(
+                    f"device profile {self.profile.name!r} was measured at "
+                    f"{self.profile.resolution[0]}×{self.profile.resolution[1]} px; task "
+                    f"{self.spec_task.name} runs at {shape[0]}×{shape[1]} px (its costs would "
+                    "not apply): measure one with `ut3-gym calibrate` or pass cost='measured'"
+                )
         if backend == "table" and cost == "measured":
             raise ValueError(
                 "cost='measured' charges the wall-clock of the network work a step does, and a "

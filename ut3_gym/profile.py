@@ -11,16 +11,17 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import platform
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import torch
+from pydantic import BaseModel, Field
 
+from ut3_gym._internal.schema import BOUNDS, STRICT, validate
 from ut3_gym.objectives import OBJECTIVES, get_objective
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
@@ -75,6 +76,27 @@ class DeviceProfile:
         return json.dumps(d, indent=2, sort_keys=True) + "\n"
 
 
+_Cost = Annotated[float, Field(gt=0.0, le=BOUNDS["ms"].hi, allow_inf_nan=False)]
+"""[ms] A measured cost: finite and > 0."""
+
+
+class ProfileFile(BaseModel):
+    """The schema of a profile JSON file (``ut3-gym calibrate`` writes it)."""
+
+    model_config = STRICT
+
+    name: Annotated[str, Field(max_length=200)] | None = None
+    ms_inference: _Cost
+    ms_step: Annotated[dict[str, _Cost], Field(min_length=1, max_length=64)]
+    threads: Annotated[int, Field(ge=0, le=int(BOUNDS["threads"].hi))] = 0
+    resolution: Annotated[
+        list[Annotated[int, Field(ge=1, le=int(BOUNDS["image_side"].hi))]],
+        Field(min_length=2, max_length=2),
+    ] = [64, 224]
+    device: Annotated[str, Field(max_length=500)] = ""
+    sha256: str | None = None
+
+
 def load_profile(profile: str | Path) -> DeviceProfile:
     """A shipped profile by name (``reference-cpu2``) or a JSON file written by ``calibrate``.
 
@@ -94,31 +116,14 @@ def load_profile(profile: str | Path) -> DeviceProfile:
             f"profile {path} is not valid JSON (truncated?): {err}; rewrite it with "
             "`ut3-gym calibrate`"
         ) from err
-    if not isinstance(d, dict):
-        raise ValueError(f"profile {path} is not a JSON object")
-    missing = {"ms_inference", "ms_step"} - set(d)
-    if missing or not isinstance(d["ms_step"], dict) or not d["ms_step"]:
-        raise ValueError(
-            f"profile {path} lacks {sorted(missing) or 'ms_step per objective'}; required: "
-            "ms_inference and ms_step for at least one objective"
-        )
-    costs = {
-        "ms_inference": d["ms_inference"],
-        **{f"ms_step.{k}": v for k, v in d["ms_step"].items()},
-    }
-    for field_name, value in costs.items():
-        ok = isinstance(value, int | float) and not isinstance(value, bool)
-        if not ok or not math.isfinite(value) or value <= 0:
-            raise ValueError(
-                f"profile {path}: {field_name} must be a finite cost > 0 ms, got {value!r}"
-            )
+    f = validate(ProfileFile, d, f"profile {path}")
     loaded = DeviceProfile(
-        name=str(d.get("name", path.stem)),
-        ms_inference=float(d["ms_inference"]),
-        ms_step={k: float(v) for k, v in d["ms_step"].items()},
-        threads=int(d.get("threads", 0)),
-        resolution=tuple(d.get("resolution", (64, 224))),  # type: ignore[arg-type]
-        device=str(d.get("device", "")),
+        name=f.name if f.name is not None else path.stem,
+        ms_inference=float(f.ms_inference),
+        ms_step={k: float(v) for k, v in f.ms_step.items()},
+        threads=f.threads,
+        resolution=(f.resolution[0], f.resolution[1]),
+        device=f.device,
     )
     recorded = d.get("sha256")
     if recorded is not None and recorded != loaded.digest():

@@ -241,10 +241,15 @@ def test_reset_options_must_be_a_mapping(short_env: Any, options: Any) -> None:
         short_env.reset(options=options)
 
 
-@pytest.mark.parametrize("seed", [True, -1, 1.0, "1", np.float64(2)])
+@pytest.mark.parametrize("seed", [True, -1, 1.0, "1", np.float64(2), 2**40])
 def test_bad_stream_seeds_are_refused(short_env: Any, seed: Any) -> None:
-    with pytest.raises(ValueError, match="stream_seed must be a non-negative integer"):
+    with pytest.raises(ValueError, match="field 'stream_seed'"):
         short_env.reset(options={"stream_seed": seed})
+
+
+def test_unknown_reset_options_name_the_valid_ones(short_env: Any) -> None:
+    with pytest.raises(ValueError, match=r"unknown field 'seed'.*valid fields: \['stream_seed'\]"):
+        short_env.reset(options={"seed": 1})
 
 
 # -- 14.7 CLI arguments --------------------------------------------------------------------------

@@ -11,9 +11,9 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from pydantic import Field
+from pydantic import BaseModel, Field
 
-from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call
+from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, check_call, validate
 from ut3_gym.backends import Backend, Label, LiveBackend
 from ut3_gym.metrics import METRIC_NAMES
 from ut3_gym.model.checkpoint import SourceModel, source_model
@@ -49,7 +49,16 @@ def _task_name(task: Any) -> str:
     return str(getattr(task, "name", task))[:40]
 
 
-_OPTIONS = ("stream_seed",)
+class ResetOptions(BaseModel):
+    """The schema of ``reset(options=...)``."""
+
+    model_config = STRICT
+
+    stream_seed: Annotated[int, Field(ge=0, le=int(BOUNDS["seed"].hi))] | None = None
+    """The stream to play (any seed, listed in a split or not); default: drawn from the split."""
+
+
+_OPTIONS = tuple(ResetOptions.model_fields)
 
 
 def _action_index(action: Any, n: int) -> int:
@@ -374,15 +383,11 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
                 f"options must be a mapping such as {{'stream_seed': 3}}, got {options!r}"
             )
         options = dict(options or {})
-        unknown = set(options) - set(_OPTIONS)
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; valid: {list(_OPTIONS)}")
-        if "stream_seed" in options:
-            stream_seed = options["stream_seed"]
-            integer = isinstance(stream_seed, int | np.integer)
-            if not integer or isinstance(stream_seed, bool) or stream_seed < 0:
-                raise ValueError(f"stream_seed must be a non-negative integer, got {stream_seed!r}")
-            stream_seed = int(stream_seed)
+        if isinstance(options.get("stream_seed"), np.integer):  # numpy's integers are integers
+            options["stream_seed"] = int(options["stream_seed"])
+        opts = validate(ResetOptions, options, f"{type(self).__name__}.reset options")
+        if opts.stream_seed is not None:
+            stream_seed = opts.stream_seed
         else:
             if not self.seeds:
                 raise ValueError(

@@ -91,7 +91,7 @@ _length = _bounded("length", minimum=2)
 _seed = _bounded("seed")
 _threads = _bounded("threads")
 _workers = _bounded("workers")
-_frames = _bounded("length")
+_frames = _bounded("length", minimum=1)
 _count = _bounded("episodes")
 
 

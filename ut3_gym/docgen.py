@@ -35,7 +35,7 @@ from ut3_gym.io import REPOSITORY, read_toml
 
 ROOT = REPOSITORY
 """The working tree (the committed CSVs and documents are not part of an installed wheel)."""
-DOCUMENTS = ("docs/RESULTS.md", "README.md")
+DOCUMENTS = ("docs/RESULTS.md", "README.md", "docs/RELIABILITY.md")
 _MARKER = re.compile(
     r"(<!-- begin generated: (?P<name>[\w-]+) -->\n)(?P<body>.*?)"
     r"(<!-- end generated: (?P=name) -->)",
@@ -294,6 +294,17 @@ def key_pairs_table(results: pd.DataFrame, episodes: pd.DataFrame, policies: Pat
     return _table(["entry", "against", "Δ overall score [95 % CI]", "verdict"], rows)
 
 
+def bounds_table() -> str:
+    """The schema layer's size bounds (:data:`ut3_gym._internal.schema.BOUNDS`)."""
+    from ut3_gym._internal.schema import BOUNDS, _num
+
+    rows = [
+        [f"`{name}`", f"{_num(b.lo)} … {_num(b.hi)}", b.unit or "-", b.why]
+        for name, b in BOUNDS.items()
+    ]
+    return _table(["size", "valid", "unit", "why it stops there"], rows)
+
+
 def sections(root: Path = ROOT) -> dict[str, Callable[[], str]]:
     """Every section name and the function that writes it from the CSVs under ``root``."""
 
@@ -319,6 +330,7 @@ def sections(root: Path = ROOT) -> dict[str, Callable[[], str]]:
         ),
         "board-hypervolume": lambda: hypervolume_table(csv("leaderboard/hypervolume.csv")),
         "fresh-board": lambda: fresh_table(csv("leaderboard/fresh/side_by_side.csv")),
+        "bounds": bounds_table,
     }
 
 

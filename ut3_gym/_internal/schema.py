@@ -54,10 +54,12 @@ class Bound:
 
 
 BOUNDS: dict[str, Bound] = {
-    "length": Bound(1, 10_000, "frames", "a rendered stream is held in memory: ≈ 0.2 MB a frame"),
+    "length": Bound(2, 10_000, "frames", "a rendered stream is held in memory: ≈ 0.2 MB a frame"),
     "train_streams": Bound(1, 100_000, "streams", "seeds an env's train split draws from"),
     "seed": Bound(0, 2**31 - 1, "", "a 31-bit seed (numpy's and torch's range)"),
-    "seed_range": Bound(1, 1_000_000, "seeds", "seeds a task's split may list"),
+    "seed_range": Bound(
+        1, 100_000, "seeds", "seeds a task's split may list (each import reads every split)"
+    ),
     "k": Bound(1, 1024, "TTT steps", "one action's adaptation; 1024 steps ≈ 5 min on a CPU"),
     "n_ks": Bound(1, 16, "step counts", "the action space's TTT actions"),
     "threads": Bound(1, 256, "threads", "torch CPU threads"),

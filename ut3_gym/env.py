@@ -141,7 +141,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
     ## Starting State
 
     ``reset(seed=…)`` draws a stream from the task's seeds of ``split`` (``train`` by default)
-    with ``self.np_random``; ``reset(options={"stream_seed": s})`` plays ``make_stream(task, s)``
+    with ``self.np_random``, in epochs (each seed once, in a drawn order, before any repeats);
+    ``reset(options={"stream_seed": s})`` plays ``make_stream(task, s)``
     for any s ≥ 0. Episodes start at frame 0 with the source weights. The train split is the
     task's first ``[train] streams`` train seeds (50) at ``[train] length`` frames (20), whose
     tables ship with the package: the default env steps on tables (``backend="auto"``) on a
@@ -291,6 +292,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self._label: Label = None
         self._history: list[tuple[float, float, bool]] = []
         self._zcal: tuple | None = None
+        self._epoch: list[int] = []  # indices into self.seeds still to visit this epoch
         self.last_wall_ms = 0.0
         """[ms] measured wall-clock of the last step (network work and bookkeeping)."""
 
@@ -394,7 +396,12 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
                     f"task {self.spec_task.name!r} has no {self.split!r} streams; pass "
                     "options={'stream_seed': s} or another split"
                 )
-            stream_seed = int(self.seeds[int(self.np_random.integers(len(self.seeds)))])
+            # Epochs: every seed of the split once, in an order drawn from ``np_random``, before
+            # any repeats (60 resets visit ≥ 50 distinct streams of a 50-stream split; uniform
+            # draws would visit ≈ 35). A new seed starts a new epoch.
+            if seed is not None or not self._epoch:
+                self._epoch = [int(i) for i in self.np_random.permutation(len(self.seeds))]
+            stream_seed = int(self.seeds[self._epoch.pop()])
         self._stream = make_stream(self.spec_task, stream_seed, self.length)
         self._T = len(self._stream)
         # Recorded frames of unknown conditions have NaN intensity; info reports None for them

@@ -33,7 +33,7 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ut3_gym._internal.schema import format_error
+from ut3_gym._internal.schema import FileManifest, SchemaError, format_error, validate
 from ut3_gym.io import sha256_file
 
 
@@ -117,12 +117,14 @@ def check_manifest(path: Path) -> None:
         manifest = json.loads(mpath.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise UnsafeModelError(f"manifest {mpath} of model {path} is unreadable ({err})") from err
-    expected = manifest.get("sha256") if isinstance(manifest, dict) else None
-    if not expected:
-        return
+    try:
+        m = validate(FileManifest, manifest, f"manifest {mpath} of model {path}")
+    except SchemaError as err:
+        raise UnsafeModelError(str(err)) from None
+    expected = m.sha256
     digest = sha256_file(path)
     if digest != expected:
-        rebuild = manifest.get("rebuild", "ut3-gym train-scheduler")
+        rebuild = m.rebuild or "ut3-gym train-scheduler"
         raise UnsafeModelError(
             f"model {path} does not match its manifest {mpath.name}: sha256 {digest[:12]}… ≠ "
             f"{str(expected)[:12]}… (corrupted or replaced); rebuild it with `{rebuild}`"

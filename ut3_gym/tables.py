@@ -42,6 +42,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ut3_gym._internal.schema import SchemaError, TableManifest, validate
 from ut3_gym.backends import Label, LiveBackend, Outcome
 from ut3_gym.io import atomic_write, die_with_parent, ray_module, sha256_file
 from ut3_gym.metrics import (
@@ -244,12 +245,15 @@ def load_table(path: Path, expected: TableKey | None = None) -> Table:
 
 def _load_table(path: Path, expected: TableKey | None) -> Table:
     mpath = path.with_suffix(".json")
+    fix = f"; rebuild it with `{expected.rebuild_command()}`" if expected is not None else ""
     try:
         manifest = json.loads(mpath.read_text())
-        key = TableKey(**{**manifest["key"], "ks": tuple(manifest["key"]["ks"])})
-    except (OSError, KeyError, TypeError, json.JSONDecodeError) as err:
-        fix = f"; rebuild it with `{expected.rebuild_command()}`" if expected is not None else ""
+        m = validate(TableManifest, manifest, f"manifest {mpath}")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise TableError(f"table {path} has no readable manifest ({err}){fix}") from err
+    except SchemaError as err:
+        raise TableError(f"{err}{fix}") from None
+    key = TableKey(**{**m.key.model_dump(), "ks": tuple(m.key.ks)})
     # The rebuild hint names the table this file should hold: the expected key where there is
     # one (a manifest swapped in from another seed names that seed, not this file's).
     hint = f"rebuild it with `{(expected or key).rebuild_command()}`"
@@ -266,10 +270,10 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
             f"{', '.join(diff)}); {hint}"
         )
     digest = sha256_file(path) if path.is_file() else "missing"
-    if digest != manifest.get("sha256"):
+    if digest != m.sha256:
         raise TableError(
             f"table {path} is truncated or corrupted (sha256 {digest[:12]}… ≠ manifest's "
-            f"{str(manifest.get('sha256'))[:12]}…); {hint}"
+            f"{m.sha256[:12]}…); {hint}"
         )
     data = np.load(path, mmap_mode="r", allow_pickle=False)
     if data.dtype == PACKED_DTYPE and data.ndim == 1:

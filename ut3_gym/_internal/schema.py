@@ -25,7 +25,7 @@ import math
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
@@ -192,3 +192,37 @@ def check_call(fn: Callable[..., Any], params: Any, source: str) -> None:
         ):
             msg += f"; valid parameters: {sorted(model.model_fields)}"
         raise SchemaError(msg) from None
+
+
+class FileManifest(BaseModel):
+    """What every manifest beside an artifact holds at least: the artifact's sha256 (tables,
+    checkpoints, SB3 zips, traces; each kind adds fields of its own, kept as given)."""
+
+    model_config = ConfigDict(strict=True, extra="allow", frozen=True)
+
+    sha256: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
+    rebuild: str | None = None
+    """The command that regenerates the artifact."""
+
+
+class TableKeyFields(BaseModel):
+    """The schema of a table manifest's ``key`` (:class:`ut3_gym.tables.TableKey`)."""
+
+    model_config = STRICT
+
+    task: str
+    task_digest: str
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)]
+    length: Annotated[int, Field(ge=2, le=10_000)]
+    weights_sha256: str
+    ttt_digest: str
+    ks: list[Annotated[int, Field(ge=1, le=1024)]]
+    code_version: str
+    format: int
+
+
+class TableManifest(FileManifest):
+    """The schema of a table's ``.json`` manifest."""
+
+    key: TableKeyFields
+    dtype: Literal["float32", "packed"] = "float32"

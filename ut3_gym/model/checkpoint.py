@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 
+from ut3_gym._internal.schema import FileManifest, SchemaError, validate
 from ut3_gym.io import atomic_write, sha256_file
 from ut3_gym.model.calibration import Calibration
 from ut3_gym.model.config import ModelConfig
@@ -115,9 +116,10 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
         manifest = json.loads(mpath.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise CheckpointError(f"manifest {mpath} is not valid JSON; {hint}") from err
-    expected = manifest.get("sha256") if isinstance(manifest, dict) else None
-    if not isinstance(expected, str) or not expected:
-        raise CheckpointError(f"manifest {mpath} records no sha256 of {path.name}; {hint}")
+    try:
+        expected = validate(FileManifest, manifest, f"manifest {mpath}").sha256
+    except SchemaError as err:
+        raise CheckpointError(f"{err} (it records no sha256 of {path.name}); {hint}") from None
     if expected != digest:
         raise CheckpointError(
             f"checkpoint {path} is corrupted or was replaced: its sha256 {digest[:12]}… "

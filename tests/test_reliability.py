@@ -559,6 +559,8 @@ def _forbid(monkeypatch: pytest.MonkeyPatch, target: str) -> None:
         (["eval-source", "--checkpoint", "{dir}"], "ut3_gym.model.evaluate:eval_source", "folder"),
         (["eval-source", "--tasks", "Nigth"], "ut3_gym.model.evaluate:eval_source", "valid"),
         (["tabulate", "--seeds", "1"], "ut3_gym.tables:tabulate", "needs --task"),
+        (["ttt-curve", "--bn-momentum", "5"], "ut3_gym.curves:ttt_curve", "bn_momentum"),
+        (["ttt-curve", "--lr", "100"], "ut3_gym.curves:ttt_curve", "'lr'"),
         (["export", "--format", "folder", "--out", "{file}"], "ut3_gym.world:make_stream", "file"),
     ],
 )

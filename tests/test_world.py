@@ -245,3 +245,45 @@ def test_a_shift_registered_from_a_test_module_renders(tmp_path: Path) -> None:
     path.write_text(text.replace('shift = "fog"', 'shift = "sepia"'))
     with pytest.raises(ValueError, match=r"shift must be one of .*'fog'.*got 'sepia'"):
         parse_task(path)
+
+
+_USER_SHIFT = """
+import numpy as np
+from ut3_gym.world import shifts
+
+def tint(rgb, frame, s, rng):
+    return np.clip(rgb * (1 - {amount} * s), 0, 1).astype(np.float32)
+
+shifts.register_shift(shifts.Shift("tint", tint))
+"""
+_DIGEST = """
+import sys; sys.path.insert(0, sys.argv[1])
+import usershift, ut3_gym
+from pathlib import Path
+from ut3_gym.tasks import parse_task
+spec = parse_task(Path(sys.argv[2]))
+print(spec.stream_digest())
+"""
+
+
+def test_a_user_shift_whose_code_changes_gets_new_cache_keys(tmp_path: Path) -> None:
+    """The stale-cache trap: the stream, table and trace keys hashed only the package's world
+    files, so a user's shift whose code changed replayed what its old code had cached."""
+    import subprocess
+    import sys
+
+    text = (Path(__file__).resolve().parent.parent / "envs" / "foggy.toml").read_text()
+    task = tmp_path / "tint.toml"
+    task.write_text(text.replace('name = "Foggy"', 'name = "Tint"').replace('"fog"', '"tint"'))
+
+    def digest(amount: float) -> str:
+        (tmp_path / "usershift.py").write_text(_USER_SHIFT.format(amount=amount))
+        run = subprocess.run(
+            [sys.executable, "-c", _DIGEST, str(tmp_path), str(task)],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert run.returncode == 0, run.stderr
+        return run.stdout.strip().splitlines()[-1]
+
+    first, again, changed = digest(0.5), digest(0.5), digest(0.7)
+    assert first == again != changed  # the digest keys the stream cache, tables and traces

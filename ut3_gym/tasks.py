@@ -197,6 +197,12 @@ def _stream_digest(spec: TaskSpec) -> str:
         "height": spec.height,
         "width": spec.width,
     }
+    from ut3_gym.world.shifts import shift_fingerprint
+
+    # A user-registered shift's code (absent for the package's shifts: shipped keys unchanged).
+    code = {k: f for k in (spec.shift, *spec.mixed_kinds) if (f := shift_fingerprint(k))}
+    if code:
+        d["shift_code"] = code
     if spec.folder is not None:
         # Recorded data: the reader's settings and a fingerprint of the root's entries (name,
         # size, modification time), so that tables of changed data are refused.

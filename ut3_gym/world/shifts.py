@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -303,6 +304,29 @@ SHIFTS: Registry[Shift] = Registry("shift", reserved=(NO_SHIFT, MIXED, "clear", 
 def register_shift(shift: Shift) -> Shift:
     """Add ``shift`` to :data:`SHIFTS` (a different shift of the same name is an error)."""
     return SHIFTS.register(shift)
+
+
+def shift_fingerprint(name: str) -> str | None:
+    """A hash of the source of a shift registered from outside this package (its whole module
+    file, since the function may call helpers there), or ``None`` for the package's own shifts
+    (their code is in :data:`ut3_gym.world.stream.WORLD_VERSION` and the tables' cell
+    version). It enters the task's stream digest, and so the stream, table and trace keys: a
+    user's shift whose code changed never reuses what its old code cached."""
+    import hashlib
+    import inspect
+
+    if name in (NO_SHIFT, MIXED) or name not in SHIFTS:
+        return None
+    fn = SHIFTS[name].apply
+    module = getattr(fn, "__module__", "") or ""
+    if module == "ut3_gym" or module.startswith("ut3_gym."):
+        return None
+    try:
+        source = Path(inspect.getsourcefile(fn) or "").read_bytes()
+    except (OSError, TypeError):
+        code = getattr(fn, "__code__", None)  # no file (a REPL): the compiled code
+        source = repr((code.co_code, code.co_consts)).encode() if code else repr(fn).encode()
+    return hashlib.sha256(source).hexdigest()[:16]
 
 
 def get_shift(name: str) -> Shift:

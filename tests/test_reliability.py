@@ -679,3 +679,147 @@ def test_a_missing_model_names_every_place_looked() -> None:
     with pytest.raises(FileNotFoundError, match="entry's folder") as err:
         make_policy("sb3", path="mine/none.zip")
     assert str(POLICIES_DIR / "mine" / "none.zip") in str(err.value)
+
+
+# -- the second probe's cases ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "policy", ["shutil:rmtree", "os:system", "subprocess:Popen", "builtins:open"]
+)
+def test_an_entry_names_only_policy_classes(policy: str, tmp_path: Path) -> None:
+    """A data file must not name any callable and have the board call it with its params."""
+    from ut3_gym.leaderboard.entries import load_entry
+
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (tmp_path / "e.toml").write_text(
+        f'name = "a"\npolicy = "{policy}"\nparams = [{{ path = "{victim}" }}]\n'
+    )
+    with pytest.raises(ValueError, match="not a policy class"):
+        load_entry(tmp_path / "e.toml")
+    assert victim.is_dir()
+
+
+def test_trust_is_said_at_the_top_of_an_entry_only(tmp_path: Path) -> None:
+    from ut3_gym.leaderboard.entries import load_entry
+
+    (tmp_path / "e.toml").write_text(
+        'name = "a"\npolicy = "sb3"\nparams = [{ path = "x.zip", trusted = true }]\n'
+    )
+    with pytest.raises(ValueError, match="top-level `trusted = true`"):
+        load_entry(tmp_path / "e.toml")
+
+
+@pytest.mark.parametrize(
+    "change, needle",
+    [
+        ({"policy_kwargs": {"net_arch": [20000, 20000]}}, "net_arch"),  # plain JSON, no pickle
+        ({"policy_kwargs": {"net_arch": [-5]}}, "net_arch"),
+        ({"n_steps": 10**13}, "n_steps"),
+        ({"n_steps": 100_000, "n_envs": 256}, "n_steps × n_envs"),
+    ],
+)
+def test_plain_fields_of_an_sb3_zip_are_bounded(change: dict, needle: str, tmp_path: Path) -> None:
+    import zipfile
+
+    from ut3_gym.policies import make_policy
+    from ut3_gym.sb3_load import UnsafeModelError
+    from ut3_gym.tasks import POLICIES_DIR
+
+    out = tmp_path / "m.zip"
+    with zipfile.ZipFile(POLICIES_DIR / "sb3_ppo.zip") as src, zipfile.ZipFile(out, "w") as dst:
+        for name in src.namelist():
+            blob = src.read(name)
+            if name == "data":
+                blob = json.dumps({**json.loads(blob), **change}).encode()
+            dst.writestr(name, blob)
+    with pytest.raises(UnsafeModelError, match=needle):
+        make_policy("sb3", path=str(out))
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -5.0])
+def test_a_crafted_table_with_a_matching_checksum_is_refused(value: float, tmp_path: Path) -> None:
+    """A manifest whose sha256 matches crafted cells put NaN, −inf or +4.99 into rewards."""
+    from ut3_gym.io import sha256_file
+
+    src = tables.SHIPPED_TABLES / "Night"
+    (tmp_path / "Night").mkdir()
+    cells = np.load(src / "1-100.npy")
+    cells["exact"][5, 0] = value  # abs_rel of the source weights on frame 5
+    np.save(tmp_path / "Night" / "1-100.npy", cells)
+    manifest = json.loads((src / "1-100.json").read_text())
+    manifest["sha256"] = sha256_file(tmp_path / "Night" / "1-100.npy")
+    (tmp_path / "Night" / "1-100.json").write_text(json.dumps(manifest))
+    env = gym.make("UT3Stream-Night-v0", split="test", tables=str(tmp_path))
+    with pytest.raises(tables.TableError, match=r"no tabulation writes|without abs_rel"):
+        env.reset(options={"stream_seed": 1})
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["pretrain", "--out", "{tmp}/ck.json"], "name it *.pt"),  # the manifest overwrote it
+        (["ttt-curve", "--out", "{tmp}/data.png"], "name it *.csv"),  # the PNG overwrote the CSV
+        (["train-scheduler", "--out", "{tmp}/m.json"], "name it *.zip"),
+        (["export", "--format", "folder", "--out", "{tmp}/full"], "not empty"),
+        (["leaderboard", "--workers", "256"], "--workers 256"),
+        (["train-scheduler", "--set", "n_epochs=inf"], "n_epochs"),
+        (["train-scheduler", "--set", "n_envs=1e400"], "n_envs"),
+    ],
+)
+def test_outputs_and_sizes_that_would_lose_or_exhaust(
+    argv: list[str], needle: str, tmp_path: Path, capsys: Any
+) -> None:
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "poses.txt").write_text("mine")
+    rc = main([a.format(tmp=tmp_path) for a in argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+    assert (tmp_path / "full" / "poses.txt").read_text() == "mine"
+
+
+def test_a_diverging_ttt_curve_is_one_line(capsys: Any, monkeypatch: Any) -> None:
+    from ut3_gym.ttt import DivergedError
+
+    def diverge(*args: Any, **kwargs: Any) -> None:
+        raise DivergedError("stream 1 frame 0: TTT step 3 of 4 has loss nan")
+
+    monkeypatch.setattr("ut3_gym.curves.ttt_curve", diverge)
+    rc = main(["ttt-curve", "--task", "Rainy", "--lr", "10"])
+    err = capsys.readouterr().err
+    assert (rc == 2 and "diverged" not in err.lower()) or "loss nan" in err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("kind", ["fifo", "devzero", "deep"])
+def test_odd_files_in_an_envs_folder_are_skipped(kind: str, tmp_path: Path) -> None:
+    folder = tmp_path / "envs"
+    folder.mkdir()
+    if kind == "fifo":
+        os.mkfifo(folder / "a.toml")
+    elif kind == "devzero":
+        (folder / "a.toml").symlink_to("/dev/zero")
+    else:
+        (folder / "a.toml").write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    out = subprocess.run(
+        [sys.executable, "-m", "ut3_gym.cli", "--help"],
+        env={**_env_with_pythonpath(), "UT3_GYM_ENVS": str(folder)},
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 0 and "a.toml skipped" in out.stderr, out.stderr
+
+
+def test_recorded_depth_of_no_valid_value_is_refused(tmp_path: Path) -> None:
+    """A mis-scaled dataset scored every frame as "no ground truth" and beat the right one."""
+    from ut3_gym.tasks import folder_task
+    from ut3_gym.world import make_stream
+    from ut3_gym.world.recorded import write_folder
+
+    write_folder(make_stream("Clear", 0, length=3), tmp_path)
+    for p in (tmp_path / "depth").iterdir():
+        if p.suffix == ".npy":
+            np.save(p, np.full_like(np.load(p), 1e308, dtype=np.float64))
+    spec = folder_task(tmp_path, "folder", name="Scaled", length=3)
+    with pytest.raises(RecordedDataError, match="depth_scale"):
+        make_stream(spec, 0, 3, use_cache=False)

@@ -125,9 +125,11 @@ def _own_error(err: BaseException) -> bool:
     ``OSError``s (which name their path)."""
     from ut3_gym.model.checkpoint import CheckpointError
     from ut3_gym.tables import TableError
+    from ut3_gym.ttt import DivergedError
     from ut3_gym.world.recorded import RecordedDataError
 
-    return isinstance(err, ValueError | OSError | CheckpointError | TableError | RecordedDataError)
+    own = ValueError | OSError | CheckpointError | TableError | RecordedDataError | DivergedError
+    return isinstance(err, own)
 
 
 def _str_list(text: str) -> list[str]:
@@ -476,7 +478,7 @@ def scheduler_config(args: argparse.Namespace) -> Any:
             if kind is int and parsed != int(parsed):
                 raise ValueError(f"{key} takes an integer")
             cfg = replace(cfg, **{key: kind(parsed)})
-        except ValueError as err:
+        except (ValueError, OverflowError) as err:
             raise ValueError(f"--set {item}: {err}") from err
     return cfg
 
@@ -688,6 +690,16 @@ def precheck(args: argparse.Namespace) -> None:
             raise IsADirectoryError(f"--out {out} is a folder; {cmd} writes a file: name it")
         if kind == "folder" and Path(out).exists() and not Path(out).is_dir():
             raise NotADirectoryError(f"--out {out} is a file; {cmd} writes a folder")
+        suffix = {"pretrain": ".pt", "ttt-curve": ".csv", "train-scheduler": ".zip"}.get(cmd)
+        if suffix and Path(out).suffix != suffix:
+            # pretrain writes <out>.json beside its checkpoint, ttt-curve <out>.png beside its
+            # CSV, train-scheduler .json and .toml beside its zip: another suffix would write
+            # the second file over the first, or over a file of the user's.
+            raise ValueError(f"--out {out}: {cmd} writes a {suffix} file; name it *{suffix}")
+        if cmd == "export" and Path(out).is_dir() and any(Path(out).iterdir()):
+            raise FileExistsError(
+                f"--out {out} is a folder that is not empty; export writes a new one"
+            )
         check_writable(out)
     if getattr(args, "traces", None):
         check_writable(args.traces)
@@ -697,6 +709,11 @@ def precheck(args: argparse.Namespace) -> None:
             raise IsADirectoryError(f"--checkpoint {checkpoint} is a folder, not a checkpoint")
         if not Path(checkpoint).is_file():
             raise FileNotFoundError(f"--checkpoint {checkpoint} does not exist")
+    cores = os.cpu_count() or 1
+    if (getattr(args, "workers", None) or 1) > 4 * cores:
+        # Each worker holds the network and its tables (≈ 400 MB): more than a few a core only
+        # exhausts memory.
+        raise ValueError(f"--workers {args.workers}: at most {4 * cores} on this machine")
     if cmd == "tabulate" and args.task is None and args.seeds is not None:
         raise ValueError("--seeds needs --task (seeds differ between tasks)")
     if getattr(args, "task", None) is not None or getattr(args, "tasks", None):

@@ -357,7 +357,19 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
                     "tables exist for scratch init with the profile cost model only"
                 )
             return None
-        return tables.find_table(self.table_key(stream_seed), self.tables_dir, required)
+        table = tables.find_table(self.table_key(stream_seed), self.tables_dir, required)
+        # A rendered stream has ground truth on every frame: a NaN abs_rel would score as "no
+        # ground truth" (the cost-only reward), so it is refused.
+        if (
+            table is not None
+            and self.spec_task.kind == "synthetic"
+            and np.isnan(table.data[:, 0]).any()
+        ):
+            raise tables.TableError(
+                f"table {table.path} has frames without abs_rel, which a rendered stream "
+                f"never has; rebuild it with `{table.key.rebuild_command()}`"
+            )
+        return table
 
     @property
     def replay_table(self) -> Table | None:

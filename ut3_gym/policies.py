@@ -9,6 +9,7 @@ needs, e.g. ``{"ttt_init": "warm"}`` for warm uniform keyframes.
 from __future__ import annotations
 
 import importlib
+import inspect
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -377,8 +378,13 @@ def policy_class(name: str) -> Any:
         if not module or not attr:
             raise SchemaError(f"policy {name!r} must read 'module:Class'")
         cls = getattr(importlib.import_module(module), attr, None)
-        if cls is None or not callable(cls):
-            raise SchemaError(f"policy {name!r}: module {module!r} has no class {attr!r}")
+        # Only a policy class: a data file must not name any callable (`shutil:rmtree`,
+        # `os:system`) and have the board call it with the file's parameters.
+        if not (inspect.isclass(cls) and callable(getattr(cls, "act", None))):
+            raise SchemaError(
+                f"policy {name!r}: {module}.{attr} is not a policy class (a class with an "
+                "act(obs, info) method)"
+            )
         return cls
     if name in POLICIES:
         return POLICIES[name]
@@ -392,17 +398,22 @@ def validate_params(cls: Any, params: Any, source: str = "") -> None:
     check_call(cls, params, source or f"policy {getattr(cls, '__name__', cls)}")
 
 
-def make_policy(name: str, _source: str = "", **params: Any) -> Any:
-    """Build a policy by name (see :data:`POLICIES`) or ``"module:Class"`` (a plugin: the
-    module is imported and runs as your code), after :func:`validate_params`; ``_source``
-    names the setting in errors.
+def make_policy(name: str, /, **params: Any) -> Any:
+    """Build a policy by name (see :data:`POLICIES`) or ``"module:Class"`` (a plugin class: the
+    module is imported and runs as your code), after :func:`validate_params`.
 
     >>> make_policy("quantile", q=0.9, k=8)
     Quantile(q=0.9, k=8, reset_below=None, revert_above=None, refresh=None)
     """
+    return build_policy(name, params, f"policy {name!r}")
+
+
+def build_policy(name: str, params: dict[str, Any], source: str) -> Any:
+    """:func:`make_policy` with ``source`` naming the setting in errors (an entry's file and
+    setting index)."""
     cls = policy_class(name)
-    validate_params(cls, params, _source or f"policy {name!r}")
+    validate_params(cls, params, source)
     try:
         return cls(**params)
     except TypeError as err:
-        raise SchemaError(f"bad parameters {params} for policy {name!r}: {err}") from err
+        raise SchemaError(f"{source}: bad parameters {params}: {err}") from err

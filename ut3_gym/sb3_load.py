@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
 from ut3_gym._internal.schema import FileManifest, SchemaError, format_error, validate
 from ut3_gym.io import sha256_file
@@ -137,9 +137,15 @@ def _space(key: str, fields: dict[str, Any]) -> Any:
 
     kind = str(fields.get(":type:", ""))
     if kind.endswith("discrete.Discrete'>"):
-        return spaces.Discrete(int(fields["n"]), start=int(fields.get("start", 0)))
+        text = str(fields.get("n"))  # SB3 stores the readable fields as their str()
+        n = int(text) if re.fullmatch(r"\d{1,6}", text) else -1
+        if not 1 <= n <= 1024:
+            raise UnsafeModelError(f"{key}: n = {text!r}; valid: an integer in 1 … 1024")
+        return spaces.Discrete(n, start=int(fields.get("start", 0)))
     if kind.endswith("box.Box'>"):
         shape = tuple(int(v) for v in re.findall(r"\d+", str(fields["_shape"])))
+        if not shape or int(np.prod(shape)) > 4096:
+            raise UnsafeModelError(f"{key}: shape {shape}; valid: at most 4096 values")
         dtype = np.dtype(str(fields["dtype"]))
 
         def values(text: str) -> np.ndarray:
@@ -263,6 +269,8 @@ class PolicyKwargs(BaseModel):
     ortho_init: bool | None = None
     log_std_init: float | None = None
     full_std: bool | None = None
+    use_sde: bool | None = None
+    clip_mean: Annotated[float, Field(ge=0.0, le=100.0)] | None = None
     use_expln: bool | None = None
     squash_output: bool | None = None
     share_features_extractor: bool | None = None
@@ -274,9 +282,33 @@ class PolicyKwargs(BaseModel):
     optimizer_class: type | None = None
     optimizer_kwargs: dict[str, _KWARG] | None = None
 
+    @field_validator("activation_fn", "features_extractor_class", "optimizer_class")
+    @classmethod
+    def _role(cls, value: type | None, info: ValidationInfo) -> type | None:
+        """Each class slot takes only classes of its role (SB3 instantiates them)."""
+        if value is None:
+            return value
+        import torch
+        from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-def _policy_kwargs(item: dict[str, Any]) -> dict[str, Any]:
-    value = _class_refs(item)
+        ok = {
+            "activation_fn": lambda c: c.__module__ == "torch.nn.modules.activation",
+            "features_extractor_class": lambda c: (
+                issubclass(c, BaseFeaturesExtractor) and c is not BaseFeaturesExtractor
+            ),
+            "optimizer_class": lambda c: (
+                issubclass(c, torch.optim.Optimizer) and c is not torch.optim.Optimizer
+            ),
+        }[str(info.field_name)]
+        if not ok(value):
+            raise ValueError(f"{value.__module__}.{value.__name__} is not a {info.field_name}")
+        return value
+
+
+def _policy_kwargs(item: Any) -> dict[str, Any]:
+    """``policy_kwargs`` checked against :class:`PolicyKwargs`: a serialized entry (read by
+    :class:`_ClassRefUnpickler`) or plain JSON (held in the zip's data as it is)."""
+    value = _class_refs(item) if isinstance(item, dict) and ":serialized:" in item else item
     if not isinstance(value, dict):
         raise UnsafeModelError("policy_kwargs is not a dict")
     try:
@@ -286,13 +318,40 @@ def _policy_kwargs(item: dict[str, Any]) -> dict[str, Any]:
     return value
 
 
+_SIZES = {"n_steps": 10**6, "n_envs": 256, "batch_size": 10**6, "buffer_size": 10**7,
+          "n_epochs": 1000, "learning_starts": 10**8, "gradient_steps": 10**4}  # fmt: skip
+"""Plain integers of an SB3 zip's data that size what loading allocates (rollout and replay
+buffers), with their bounds."""
+_ROLLOUT_MAX = 10**7
+"""[transitions] n_steps × n_envs: the rollout buffer PPO and A2C allocate on load."""
+
+
+def _check_plain(path: Path, data: dict[str, Any]) -> None:
+    """Bound the plain (non-serialized) fields of a zip's data that SB3 uses as they are."""
+    for key, hi in _SIZES.items():
+        v = data.get(key)
+        if v is not None and not (type(v) is int and 0 <= v <= hi):
+            raise UnsafeModelError(f"model {path}: {key} = {v!r}; valid: an integer in 0 … {hi}")
+    rollout = int(data.get("n_steps") or 0) * int(data.get("n_envs") or 1)
+    if rollout > _ROLLOUT_MAX:
+        raise UnsafeModelError(
+            f"model {path}: n_steps × n_envs = {rollout} transitions; at most {_ROLLOUT_MAX}"
+        )
+
+
 def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str]]:
     """``custom_objects`` that replace every serialized entry of ``path``'s data, and the names
     of the entries that cannot be replaced (empty: the zip loads without unpickling)."""
     with zipfile.ZipFile(path) as archive:
         data = json.loads(archive.read("data").decode())
+    _check_plain(path, data)
     custom: dict[str, Any] = {}
     refused: list[str] = []
+    if isinstance(data.get("policy_kwargs"), dict) and ":serialized:" not in data["policy_kwargs"]:
+        try:
+            custom["policy_kwargs"] = _policy_kwargs(data["policy_kwargs"])  # plain JSON
+        except UnsafeModelError as err:
+            raise UnsafeModelError(f"model {path}: {err}") from None
     for key, item in data.items():
         if not (isinstance(item, dict) and ":serialized:" in item):
             continue

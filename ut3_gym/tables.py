@@ -281,7 +281,25 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
         data.flags.writeable = False
     if data.shape != (n_rows(key.length, len(key.ks)), N_COLS):
         raise TableError(f"table {path} has shape {data.shape}; {hint}")
+    check_cells(data, f"table {path}", hint)
     return Table(key=key, data=data, path=path)
+
+
+def check_cells(data: np.ndarray, where: str, hint: str = "") -> None:
+    """Refuse cells no tabulation writes, whatever the manifest says (a crafted file with a
+    matching sha256): entropy statistics must be finite, every metric finite and ≥ 0 or NaN
+    (no ground truth; lags past the stream's end)."""
+    stats = data[:, len(METRIC_NAMES) : N_BASE]
+    metrics = np.delete(data, np.s_[len(METRIC_NAMES) : N_BASE], axis=1)
+    bad = ""
+    if not np.isfinite(stats).all():
+        bad = "non-finite entropy statistics"
+    elif np.isinf(metrics).any():
+        bad = "infinite metrics"
+    elif (metrics < 0).any():
+        bad = "negative metrics"
+    if bad:
+        raise TableError(f"{where} holds {bad}, which no tabulation writes; {hint}".rstrip("; "))
 
 
 def search_dirs(extra: str | Path | None = None) -> list[Path]:

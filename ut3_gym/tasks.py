@@ -473,13 +473,23 @@ def parse_task(path: Path) -> TaskSpec:
     )
 
 
+MAX_TASK_FILE = 1 << 20
+"""[bytes] The largest task file a ``$UT3_GYM_ENVS`` folder may hold."""
+
+
 @cache
 def _load_tasks(directory: str, lenient: bool = False) -> dict[str, TaskSpec]:
     tasks: dict[str, TaskSpec] = {}
     for path in sorted(Path(directory).glob("*.toml")):
         try:
+            # Only regular files of a task file's size: a FIFO would block the import, a link
+            # to /dev/zero fill memory.
+            if lenient and not (path.is_file() and path.resolve().is_file()):
+                raise ValueError("not a regular file")
+            if lenient and path.stat().st_size > MAX_TASK_FILE:
+                raise ValueError(f"larger than {MAX_TASK_FILE} bytes")
             spec = parse_task(path)
-        except (ValueError, TypeError, OSError) as err:
+        except (ValueError, TypeError, OSError, RecursionError) as err:
             # A user's folder task whose data is unreachable (an unmounted drive, say) must not
             # break `import ut3_gym`: it is left out, with a warning naming the file.
             if not lenient:

@@ -19,7 +19,7 @@ from pydantic import BaseModel, Field
 
 from ut3_gym._internal.schema import STRICT, SchemaError, bounded, validate
 from ut3_gym.io import read_toml
-from ut3_gym.policies import make_policy, policy_class, validate_params
+from ut3_gym.policies import build_policy, policy_class, validate_params
 from ut3_gym.tasks import POLICIES_DIR
 
 REFERENCES = ("never", "oracle")
@@ -78,7 +78,7 @@ def entry_policy(
     imported relative to ``folder`` (the entry file's folder); ``source`` names the setting in
     errors."""
     with importable_from(folder):
-        return make_policy(policy, _source=source, **params)
+        return build_policy(policy, params, source or f"policy {policy!r}")
 
 
 def check_policy_params(
@@ -132,6 +132,12 @@ def load_entry(path: str | Path) -> Entry:
     params = [raw.params] if isinstance(raw.params, dict) else list(raw.params)
     if not params:
         raise SchemaError(f"{path}: field 'params' is empty; give at least one setting ({{}})")
+    for i, p in enumerate(params):
+        if isinstance(p, dict) and "trusted" in p:  # trust is the entry's, said once at the top
+            raise SchemaError(
+                f"{path}: params[{i}] sets 'trusted'; an entry trusts its model files only "
+                "with a top-level `trusted = true`"
+            )
     if path.parent.resolve() != POLICIES_DIR.resolve():
         # A file named by a relative ``path`` (a trained model) lives next to its entry.
         params = [_beside(dict(p), path.parent) for p in params]

@@ -277,6 +277,14 @@ def check_sequence(raw: RawSequence, where: str) -> None:
         problem = "is not an invertible pinhole matrix (its last row must be 0 0 1)"
     if problem:
         raise RecordedDataError(f"{where}: the intrinsics K {problem}")
+    scored = [d for d in raw.depth if d is not None]
+    if scored and not any(((d > 1e-3) & (d <= 1e3)).any() for d in scored):
+        # Every frame would score as "no ground truth" (the cost-only reward): a mis-scaled
+        # dataset would then beat a correct one.
+        raise RecordedDataError(
+            f"{where}: no depth value of any frame lies in (0.001, 1000] m; check depth_scale "
+            "(the factor that turns the stored values into metres)"
+        )
     poses = np.asarray(raw.poses, np.float64)
     for t, P in enumerate(poses):
         if np.isnan(P).all():

@@ -577,3 +577,18 @@ def test_tiny_frames_are_refused_with_the_bound(tmp_path: Path, shape: tuple[int
         )
     with pytest.raises(RecordedDataError, match="each side must lie in 8"):
         _read(tmp_path, "folder", length=3)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [({"depth_scale": "0.5"}, "depth_scale"), ({"depth_scale": True}, "depth_scale"),
+     ({"length": 2.9}, "length"), ({"height": 60000}, "height")],
+)  # fmt: skip
+def test_folder_task_arguments_pass_the_schema(
+    stream, tmp_path: Path, kwargs: dict, field: str
+) -> None:
+    """Folder tasks were parsed with int()/float(): 2.9 frames became 2, "0.5" a scale, and a
+    60000 px height a 20 GiB allocation at reset."""
+    write_folder(stream, tmp_path)
+    with pytest.raises(ValueError, match=f"field '{field}'"):
+        folder_task(tmp_path, "folder", **kwargs)

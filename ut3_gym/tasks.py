@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, Field
 
-from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, validate
+from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, check_call, validate
 from ut3_gym.io import REPOSITORY, read_toml
 from ut3_gym.objectives import OBJECTIVES
 
@@ -291,10 +291,10 @@ def folder_task(
     path: str | Path,
     format: str,
     name: str = "Folder",
-    depth_scale: float = 1.0 / 256.0,
-    length: int | None = None,
-    height: int = 64,
-    width: int = 224,
+    depth_scale: Annotated[float, Field(gt=0.0, le=1e3, allow_inf_nan=False)] = 1.0 / 256.0,
+    length: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))] | None = None,
+    height: Annotated[int, Field(ge=16, le=1024)] = 64,
+    width: Annotated[int, Field(ge=16, le=1024)] = 224,
     seeds: SeedSplits | None = None,
     env: EnvSpec | None = None,
     description: str = "",
@@ -307,6 +307,8 @@ def folder_task(
     """
     from ut3_gym.world.recorded import RecordedDataError, frame_counts
 
+    given = {k: v for k, v in locals().items() if k not in ("RecordedDataError", "frame_counts")}
+    check_call(folder_task, given, f"folder task {name!r}")  # strict types and bounds
     folder = RecordedSpec(str(Path(path).expanduser().resolve()), format, float(depth_scale))
     counts = list(frame_counts(folder).items())
     if seeds is None:
@@ -366,15 +368,15 @@ def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
     try:
         return folder_task(
             data,
-            str(folder_raw["format"]),
-            name=str(raw.get("name", path.stem)),
-            depth_scale=float(folder_raw.get("depth_scale", 1.0 / 256.0)),
-            length=int(raw["length"]) if "length" in raw else None,
-            height=int(raw.get("height", 64)),
-            width=int(raw.get("width", 224)),
+            folder_raw["format"],
+            name=raw.get("name", path.stem),
+            depth_scale=folder_raw.get("depth_scale", 1.0 / 256.0),
+            length=raw.get("length"),
+            height=raw.get("height", 64),
+            width=raw.get("width", 224),
             seeds=seeds,
             env=_parse_env(raw.get("env", {}), where),
-            description=str(raw.get("description", "")),
+            description=raw.get("description", ""),
         )
     except ValueError as err:
         raise ValueError(f"{where}: {err}") from err

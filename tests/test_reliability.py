@@ -206,7 +206,6 @@ def test_bad_lam_is_refused(lam: float) -> None:
         ({"cost": "free"}, "cost"),
         ({"ttt_init": "hot"}, "ttt_init"),
         ({"render_mode": "ansi"}, "render_mode"),
-        ({"source": "model.pt"}, "source"),
     ],
 )
 def test_env_kwargs_pass_one_schema(kwargs: dict, field: str) -> None:

@@ -231,6 +231,11 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             raise TypeError(f"unknown arguments {sorted(unknown)}; valid: {valid}")
         # The schema layer checks every argument against the signature above (strict types,
         # the ranges of ut3_gym._internal.schema.BOUNDS): one line naming the field.
+        if source is not None and not isinstance(source, SourceModel):  # the schema, with a hint
+            raise TypeError(
+                "source must be a SourceModel; wrap your network with "
+                "ut3_gym.model.checkpoint.source_from_model"
+            )
         given = {k: v for k, v in locals().items() if k not in ("self", "unknown", "__class__")}
         check_call(UT3StreamEnv.__init__, given, f"{type(self).__name__}({_task_name(task)})")
         self.spec_task: TaskSpec = get_task(task)

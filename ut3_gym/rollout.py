@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
@@ -71,22 +72,101 @@ def rollout(
         stream_seed: which stream to play.
         seed: passed to ``env.reset`` and ``policy.reset`` (policy randomness).
     """
+    return trace_frame(play(env, policy, stream_seed, seed))
+
+
+Columns = dict[str, Any]
+"""A trace by column (name → [steps] array or list), in :func:`trace_columns` order."""
+
+
+def play(env: gym.Env, policy: Policy | Predictor, stream_seed: int, seed: int = 0) -> Columns:
+    """:func:`rollout`'s episode by column, without the DataFrame (what a board that keeps
+    only each episode's summary needs: a trace's DataFrame costs more than its 100 table
+    steps). :func:`trace_frame` makes it the same DataFrame as :func:`rollout`'s."""
     u = env.unwrapped
     obs_names = tuple(getattr(u, "obs_names", OBS_NAMES))
     columns = trace_columns(obs_names, tuple(getattr(u, "trace_info", ())))
+    info_names = tuple(c for c in columns if c != "wall_ms")  # wall_ms: the env's, always
     act = _actor(policy)
     obs, info = env.reset(seed=seed, options={"stream_seed": stream_seed})
     if hasattr(policy, "act") and hasattr(policy, "reset"):
         policy.reset(env, seed)
-    rows = []
+    actions: list[int] = []
+    rewards: list[Any] = []  # as the env returns them (a float, as a rule)
+    walls: list[float] = []
+    observed: list[list[float]] = []
+    keys: list[tuple[str, ...]] = []
+    values: list[tuple] = []
+    seen: set[str] | None = None
+    names: tuple[str, ...] = ()
+    pick = _picker(names)
     done = False
     while not done:
         action = int(act(obs, info))
         next_obs, reward, terminated, truncated, info = env.step(action)
-        row = {"action": action, "reward": reward}
-        row.update(zip(obs_names, (float(v) for v in obs), strict=True))
-        row.update({c: info[c] for c in columns if c in info})
-        row["wall_ms"] = float(getattr(env.unwrapped, "last_wall_ms", np.nan))
-        rows.append(row)
+        actions.append(action)
+        rewards.append(reward)
+        o = np.asarray(obs, np.float64).tolist()  # exactly float(v) of each value
+        if len(o) != len(obs_names):
+            raise ValueError(f"an observation of {len(o)} values; the env names {obs_names}")
+        observed.append(o)
+        if info.keys() != seen:  # the keys of a step's info: the same every step, as a rule
+            seen = set(info)
+            names = tuple(c for c in info_names if c in seen)
+            pick = _picker(names)
+        keys.append(names)
+        values.append(pick(info))
+        walls.append(float(getattr(u, "last_wall_ms", np.nan)))
         obs, done = next_obs, terminated or truncated
-    return pd.DataFrame(rows, columns=list(columns))
+    if not actions or len(set(keys)) > 1:  # steps that differ in their keys: rows decide
+        rows = []
+        for i, names in enumerate(keys):
+            row = {"action": actions[i], "reward": rewards[i]}
+            row.update(zip(obs_names, observed[i], strict=True))
+            row.update(zip(names, values[i], strict=True))
+            row["wall_ms"] = walls[i]
+            rows.append(row)
+        return {ROWS: rows, **dict.fromkeys(columns)}
+    by_name: dict[str, Any] = {"action": actions, "reward": rewards}
+    by_name.update(zip(obs_names, map(list, zip(*observed, strict=True)), strict=True))
+    if keys[0]:  # info wins over an observation of the same name, as in a row
+        by_name.update(zip(keys[0], map(list, zip(*values, strict=True)), strict=True))
+    by_name["wall_ms"] = walls
+    n = len(actions)
+    return {c: _typed(by_name[c]) if c in by_name else np.full(n, np.nan) for c in columns}
+
+
+def _picker(names: tuple[str, ...]) -> Any:
+    """``info -> (info[n] for n in names)`` as a tuple, in C."""
+    if len(names) == 1:
+        name = names[0]
+        return lambda info: (info[name],)
+    return operator.itemgetter(*names) if names else lambda info: ()
+
+
+ROWS = "_rows"
+"""The key of a :func:`play` kept as rows (its steps differ in their info keys)."""
+
+
+_DTYPES: dict[type, type] = {float: np.float64, int: np.int64, bool: np.bool_}
+
+
+def _typed(values: list) -> Any:
+    """``values`` as the array pandas infers for a column of them, where that is plain
+    (Python floats, ints or bools only); else the list, for pandas to infer."""
+    kinds = set(map(type, values))
+    kind = kinds.pop() if len(kinds) == 1 else None
+    if kind in _DTYPES:
+        try:
+            return np.array(values, dtype=_DTYPES[kind])
+        except OverflowError:  # an int beyond int64: pandas decides
+            return values
+    return values
+
+
+def trace_frame(columns: Columns) -> pd.DataFrame:
+    """The DataFrame of a :func:`play` (what :func:`rollout` returns)."""
+    if ROWS in columns:
+        names = [c for c in columns if c != ROWS]
+        return pd.DataFrame(columns[ROWS], columns=names)
+    return pd.DataFrame(columns, columns=list(columns))

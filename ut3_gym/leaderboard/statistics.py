@@ -13,6 +13,7 @@ rliable itself is not a dependency: its ``arch`` dependency fails to import besi
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -34,32 +35,55 @@ STREAMING_SUMMARY = (
 """The per-episode columns of the streaming board (``streaming.csv``)."""
 
 
-def summarize(trace: pd.DataFrame) -> dict[str, float]:
-    """One episode's row: mean metrics, mean cost [ms per frame], TTT fraction, return."""
+def _mean(values: Any) -> float:
+    """pandas' ``Series.mean``: the sum of the values not NaN over their count (the same sum,
+    in the same order, so the same float)."""
+    v = np.asarray(values, np.float64)
+    nan = np.isnan(v)
+    n = len(v) - int(np.count_nonzero(nan))
+    return float(_sum(v, nan) / n) if n else float("nan")
+
+
+def _sum(values: Any, nan: np.ndarray | None = None) -> float:
+    """pandas' ``Series.sum``: NaN counts as 0."""
+    v = np.asarray(values, np.float64)
+    nan = np.isnan(v) if nan is None else nan
+    return float(np.where(nan, 0.0, v).sum() if nan.any() else v.sum())
+
+
+def _fraction(values: Any) -> float:
+    """The fraction of positive values (``(x > 0).mean()``)."""
+    v = np.asarray(values)
+    return float(np.count_nonzero(v > 0) / len(v)) if len(v) else float("nan")
+
+
+def summarize(trace: pd.DataFrame | Mapping[str, Any]) -> dict[str, float]:
+    """One episode's row: mean metrics, mean cost [ms per frame], TTT fraction, return.
+    ``trace``: a DataFrame or its columns (:func:`~ut3_gym.rollout.play`)."""
     return {
-        "abs_rel": float(trace["abs_rel"].mean()),
-        "rmse": float(trace["rmse"].mean()),
-        "a1": float(trace["a1"].mean()),
-        "ms_per_frame": float(trace["cost_ms"].mean()),
-        "ttt_fraction": float((trace["k"] > 0).mean()),
-        "return": float(trace["reward"].sum()),
-        "frames": len(trace),
+        "abs_rel": _mean(trace["abs_rel"]),
+        "rmse": _mean(trace["rmse"]),
+        "a1": _mean(trace["a1"]),
+        "ms_per_frame": _mean(trace["cost_ms"]),
+        "ttt_fraction": _fraction(trace["k"]),
+        "return": _sum(trace["reward"]),
+        "frames": len(trace["reward"]),
     }
 
 
-def summarize_streaming(trace: pd.DataFrame) -> dict[str, float]:
+def summarize_streaming(trace: pd.DataFrame | Mapping[str, Any]) -> dict[str, float]:
     """One streaming episode (a trace of decisions): abs_rel and a1 over every frame as scored
     at its deadline, the mean lag [frames], the fraction of frames never processed, the fraction
     of processed frames adapted on, device time [ms per frame] and the return."""
-    n = float(trace["n_scored"].sum())  # every frame of the stream, once
+    n = _sum(trace["n_scored"])  # every frame of the stream, once
     return {
-        "abs_rel": float(trace["abs_rel_sum"].sum()) / n,
-        "a1": float(trace["a1_sum"].sum()) / n,
-        "lag": float(trace["lag_sum"].sum()) / n,
-        "dropped_fraction": float(trace["dropped"].sum()) / n,
-        "ttt_fraction": float((trace["k"] > 0).mean()),
-        "ms_per_frame": float(trace["cost_ms"].sum()) / n,
-        "return": float(trace["reward"].sum()),
+        "abs_rel": _sum(trace["abs_rel_sum"]) / n,
+        "a1": _sum(trace["a1_sum"]) / n,
+        "lag": _sum(trace["lag_sum"]) / n,
+        "dropped_fraction": _sum(trace["dropped"]) / n,
+        "ttt_fraction": _fraction(trace["k"]),
+        "ms_per_frame": _sum(trace["cost_ms"]) / n,
+        "return": _sum(trace["reward"]),
         "frames": int(n),
     }
 
@@ -112,15 +136,30 @@ def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
     return np.take(x, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
 
 
-def _resampled(values: np.ndarray, strata: np.ndarray, n_boot: int, seed: int) -> list:
-    """Per stratum: the point sample and its [n_boot, n] resamples (rows drawn with
-    replacement within the stratum, one generator: the same draws for the same inputs)."""
+def _draws(strata: np.ndarray, n_boot: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per stratum (sorted): its rows and the [n_boot, n] positions of its resamples among
+    them (drawn with replacement, one generator: the same draws for the same strata,
+    whatever the values)."""
     rng = np.random.default_rng(seed)
     out = []
     for s in np.unique(strata):
-        g = values[strata == s]
-        out.append((g, g[rng.integers(0, len(g), size=(n_boot, len(g)))]))
+        rows = np.flatnonzero(strata == s)
+        out.append((rows, rng.integers(0, len(rows), size=(n_boot, len(rows)))))
     return out
+
+
+def _mean_cis(values: np.ndarray, draws: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """:func:`stratified_bootstrap_ci`'s ``mean`` of each row of ``values`` [C, n] on the same
+    ``draws``: [C, 3] (point, lo, hi). Each number is summed in the order the one-column
+    function sums it (reductions along the last, contiguous axis; across strata, the first
+    axis), so the floats are the same."""
+    c = np.ascontiguousarray  # a reduction sums pairwise along a contiguous axis only
+    parts = [(c(values[:, rows]), c(values[:, rows][:, idx])) for rows, idx in draws]
+    # [C, strata] → the mean of per-stratum means, as np.mean of a list of scalars
+    point = np.stack([g.mean(axis=1) for g, _ in parts], axis=1).mean(axis=1)
+    boots = np.mean([b.mean(axis=2) for _, b in parts], axis=0)  # [C, n_boot]
+    lo, hi = np.percentile(boots, [2.5, 97.5], axis=1)
+    return np.stack([point, lo, hi], axis=1)
 
 
 def _interval(point: float, boots: np.ndarray) -> tuple[float, float, float]:
@@ -138,7 +177,15 @@ def stratified_bootstrap_ci(
     """A statistic and its 95 % percentile CI, resampling within each stratum: ``mean`` (the
     mean of per-stratum means: each task weighs the same) or ``iqm`` (the IQM of the pooled
     episodes, rliable's definition)."""
-    parts = _resampled(np.asarray(values, float), np.asarray(strata), n_boot, seed)
+    draws = _draws(np.asarray(strata), n_boot, seed)
+    return _ci(np.asarray(values, float), draws, statistic)
+
+
+def _ci(
+    values: np.ndarray, draws: list[tuple[np.ndarray, np.ndarray]], statistic: str = "mean"
+) -> tuple[float, float, float]:
+    """:func:`stratified_bootstrap_ci` on given :func:`_draws`."""
+    parts = [(values[rows], values[rows][idx]) for rows, idx in draws]
     if statistic == "mean":
         point = float(np.mean([g.mean() for g, _ in parts]))
         boots = np.mean([b.mean(axis=1) for _, b in parts], axis=0)
@@ -214,12 +261,17 @@ def aggregate(
         pooled = g[g["task"].isin(shifted)]
         for task, gt in [*g.groupby("task", sort=False), ("overall", pooled)]:
             row: dict[str, Any] = {"entry": name, "setting": i, "task": task, "episodes": len(gt)}
-            strata = gt["task"].to_numpy()
+            # One set of draws for every column (the same seed and strata: the same draws).
+            draws = _draws(gt["task"].to_numpy(), N_BOOT, seed)
+            means = [c for c in columns if not c.endswith("_iqm")]
+            cis = dict(zip(means, _mean_cis(gt[means].to_numpy(float).T, draws), strict=True))
             for col in columns:
                 # ``<column>_iqm``: the IQM of that column's episodes; anything else: the mean.
-                stat = "iqm" if col.endswith("_iqm") else "mean"
-                values = gt[col.removesuffix("_iqm")].to_numpy(float)
-                point, lo, hi = stratified_bootstrap_ci(values, strata, seed=seed, statistic=stat)
+                if col.endswith("_iqm"):
+                    values = gt[col.removesuffix("_iqm")].to_numpy(float)
+                    point, lo, hi = _ci(values, draws, "iqm")
+                else:
+                    point, lo, hi = (float(v) for v in cis[col])
                 row[col], row[f"{col}_lo"], row[f"{col}_hi"] = point, lo, hi
             rows.append(row)
     return pd.DataFrame(rows)
@@ -236,18 +288,26 @@ def hypervolume(points: np.ndarray, reference: tuple[float, float] = HV_REFERENC
     """Area dominated by ``points`` [n, 2] (both coordinates minimized) inside the box below
     ``reference``, as a fraction of the box's area (0: nothing better than the reference
     on both axes; 1: a point at (0, 0))."""
+    return float(hypervolumes(np.asarray(points, float).reshape(1, -1, 2), reference)[0])
+
+
+def hypervolumes(fronts: np.ndarray, reference: tuple[float, float] = HV_REFERENCE) -> np.ndarray:
+    """:func:`hypervolume` of each of ``fronts`` [B, n, 2]: [B]. Sweep by x (then y) with the
+    running best y; a point outside the box is moved to its corner (rx, ry), where it adds
+    exactly 0 after the last point inside."""
     rx, ry = reference
-    p = np.asarray(points, float).reshape(-1, 2)
-    p = p[(p[:, 0] < rx) & (p[:, 1] < ry)]
-    if not len(p):
-        return 0.0
-    p = p[np.lexsort((p[:, 1], p[:, 0]))]  # by x, then y
-    area, best_y = 0.0, ry
-    xs = np.append(p[1:, 0], rx)
-    for (x, y), x_next in zip(p, xs, strict=True):
-        best_y = min(best_y, y)
-        area += (x_next - x) * (ry - best_y)
-    return float(area / (rx * ry))
+    p = np.asarray(fronts, float)
+    inside = (p[..., 0] < rx) & (p[..., 1] < ry)
+    x = np.where(inside, p[..., 0], rx)
+    y = np.where(inside, p[..., 1], ry)
+    order = np.lexsort((y, x), axis=-1)  # by x, then y
+    x, y = np.take_along_axis(x, order, -1), np.take_along_axis(y, order, -1)
+    x_next = np.concatenate([x[:, 1:], np.full((len(x), 1), rx)], axis=1)
+    area, best_y = np.zeros(len(x)), np.full(len(x), ry)
+    for i in range(x.shape[1]):
+        best_y = np.minimum(best_y, y[:, i])
+        area += (x_next[:, i] - x[:, i]) * (ry - best_y)
+    return area / (rx * ry)
 
 
 def sweep_hypervolume(
@@ -278,6 +338,6 @@ def sweep_hypervolume(
         point += arr.mean(axis=2).T / len(tasks)
         boots += arr[:, :, idx].mean(axis=3).transpose(1, 0, 2) / len(tasks)
     hv = hypervolume(point, reference)
-    hvs = np.array([hypervolume(boots[:, :, b], reference) for b in range(n_boot)])
+    hvs = hypervolumes(boots.transpose(2, 0, 1), reference)  # [n_boot]
     _, lo, hi = _interval(hv, hvs)
     return hv, lo, hi, len(settings)

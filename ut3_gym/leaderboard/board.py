@@ -101,8 +101,9 @@ def run_leaderboard(
     streaming = ""
     if speeds:
         st, st_episodes = streaming_table(
-            entries, task_names, engine, workers, progress, speeds, streams, length
-        )
+            entries, task_names, engine, workers, progress, speeds, streams, length, cache,
+            read_only,
+        )  # fmt: skip
         _insert_params(st, entries, at=3)
         st.to_csv(out / "streaming.csv", index=False, float_format="%.6g")
         st_episodes.to_csv(out / "streaming_episodes.csv", index=False, float_format="%.6g")

@@ -3,11 +3,19 @@
 Episodes run from the shipped tables (microseconds per step) and live where no table exists
 (warm init); live traces are cached with a manifest (the trace's SHA-256), as tables are, so a
 rerun recomputes only what a changed entry, checkpoint or task invalidates. A trace whose
-manifest is missing, unreadable or does not match is named in a warning and rebuilt.
+manifest is missing, unreadable or does not match is named in a warning and rebuilt. The
+streaming oracle's decisions (an exact dynamic program per stream and speed) are cached the
+same way, as one-column traces (``action``), and replayed through the env.
+
+In one process the episodes of an :func:`evaluate` share their envs and built-in policies
+(:class:`_Shared`), and a table episode is kept by column (:func:`~ut3_gym.rollout.play`)
+until its DataFrame is read (:class:`Traces`): built per episode, they cost more than the
+episode's 100 table steps.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
 import inspect
@@ -15,7 +23,9 @@ import json
 import os
 import re
 import warnings
+from collections.abc import Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +38,7 @@ from ut3_gym.io import REPOSITORY, atomic_write, ray_module, sha256_file
 from ut3_gym.leaderboard.entries import Entry, check_references, entry_policy, importable_from
 from ut3_gym.leaderboard.statistics import normalized_scores, summarize, summarize_streaming
 from ut3_gym.registration import env_id, rt_env_id
-from ut3_gym.rollout import rollout
+from ut3_gym.rollout import Columns, play, rollout, trace_frame
 from ut3_gym.tasks import get_task, tasks
 
 SHIPPED_TRACES = REPOSITORY / "leaderboard" / "traces"
@@ -77,6 +87,107 @@ def _env_for(
     if protocol == "streaming":
         return gym.make(rt_env_id(task), split="test", backend="table", speed=speed, **kwargs)
     return gym.make(env_id(task), split="test", **kwargs)
+
+
+class _Shared:
+    """What the episodes of one :func:`evaluate` share in a process (building them per
+    episode cost more than the episode): one env per configuration and one policy per
+    built-in setting.
+
+    An env is handed back only after an episode that replayed a table: ``reset`` rebuilds
+    all of an episode's state there (a live env, which holds a network, is closed). A
+    built-in policy's ``reset`` rebuilds all of its per-episode state (:mod:`ut3_gym.policies`;
+    an SB3 entry's model is loaded once, not once per stream); a ``module:Class`` policy is
+    the user's code and is built for every episode, as before.
+    """
+
+    def __init__(self) -> None:
+        self.envs: dict[tuple, gym.Env] = {}
+        self.policies: dict[tuple, Any] = {}
+        self.tables: dict[tuple, bool] = {}
+
+    def policy(self, name: str, params: dict[str, Any], folder: str = "") -> Any:
+        from ut3_gym.policies import POLICIES
+
+        if name not in POLICIES:
+            return entry_policy(name, params, folder)
+        key = (name, json.dumps(params, sort_keys=True, default=repr), folder)
+        if key not in self.policies:
+            self.policies[key] = entry_policy(name, params, folder)
+        return self.policies[key]
+
+    def close(self) -> None:
+        for env in self.envs.values():
+            env.close()
+        self.envs.clear()
+        self.policies.clear()
+        self.tables.clear()
+
+
+_SHARED: _Shared | None = None
+"""The sharing of the :func:`evaluate` running in this process (None: none, every episode
+builds its own policy and env)."""
+
+
+def _start_sharing() -> None:
+    """Start sharing envs and policies in this process (a worker's initializer)."""
+    global _SHARED
+    _SHARED = _Shared()
+
+
+@contextmanager
+def _sharing() -> Iterator[None]:
+    global _SHARED
+    outer = _SHARED
+    if outer is None:
+        _start_sharing()
+    try:
+        yield
+    finally:
+        if outer is None and _SHARED is not None:
+            _SHARED.close()
+            _SHARED = None
+
+
+def _policy_of(name: str, params: dict[str, Any], folder: str = "") -> Any:
+    if _SHARED is None:
+        return entry_policy(name, params, folder)
+    return _SHARED.policy(name, params, folder)
+
+
+def _env_key(policy: Any, job: Job) -> tuple:
+    kwargs = sorted((getattr(policy, "env_kwargs", {}) or {}).items())
+    return (job.task, job.protocol, job.speed, job.length, repr(kwargs))
+
+
+def _take_env(policy: Any, job: Job) -> gym.Env:
+    if _SHARED is not None:
+        env = _SHARED.envs.pop(_env_key(policy, job), None)
+        if env is not None:
+            return env
+    return _env_for(policy, job.task, job.protocol, job.speed, job.length)
+
+
+def _give_back(env: gym.Env, policy: Any, job: Job) -> None:
+    u: Any = env.unwrapped
+    if _SHARED is not None and u.replay_table is not None:
+        _SHARED.envs.setdefault(_env_key(policy, job), env)
+    else:
+        env.close()
+
+
+def _uses_table(env: gym.Env, policy: Any, job: Job) -> bool:
+    """Whether the job's episode replays a table (else it runs live: its trace is cached)."""
+    u: Any = env.unwrapped
+    if u.init != "scratch":
+        return False
+    key = (*_env_key(policy, job), job.stream_seed)
+    if _SHARED is not None and key in _SHARED.tables:
+        return _SHARED.tables[key]
+    found = u.find_table(job.stream_seed) is not None
+    if _SHARED is not None:
+        _SHARED.tables[key] = found
+    return found
 
 
 def _policy_code(name: str, folder: str = "") -> str:
@@ -178,33 +289,115 @@ def run_job(
 ) -> pd.DataFrame:
     """One episode's trace. A live episode is read from ``cache_dir`` (or, unchanged, from a
     ``read_only`` cache such as the repository's shipped one) when it was already evaluated;
-    otherwise it runs and its trace is written to ``cache_dir`` only (nowhere without one)."""
-    policy = entry_policy(job.policy, job.params, job.folder)
-    env = _env_for(policy, job.task, job.protocol, job.speed, job.length)
-    if job.protocol == "streaming":  # from tables only: nothing to cache
+    otherwise it runs and its trace is written to ``cache_dir`` only (nowhere without one).
+    The streaming oracle's decisions are cached in the same way (:func:`_streaming_oracle`)."""
+    trace = _play_job(job, cache_dir, read_only)
+    return trace if isinstance(trace, pd.DataFrame) else trace_frame(trace)
+
+
+def _play_job(
+    job: Job, cache_dir: str | Path | None = None, read_only: tuple[str | Path, ...] = ()
+) -> pd.DataFrame | Columns:
+    """:func:`run_job`'s episode; one that replays a table by column
+    (:func:`~ut3_gym.rollout.play`: a DataFrame only if one is read)."""
+    policy = _policy_of(job.policy, job.params, job.folder)
+    env = _take_env(policy, job)
+    try:
+        if job.protocol == "streaming":  # from tables only: no trace to cache
+            player = policy
+            if job.policy == "oracle" and (cache_dir is not None or read_only):
+                player = _streaming_oracle(env, job, cache_dir, read_only)
+            return play(env, player, job.stream_seed, seed=job.seed)
+        u: Any = env.unwrapped
+        if _uses_table(env, policy, job):
+            return play(env, policy, job.stream_seed, seed=job.seed)
+        path = None
+        if cache_dir is not None or read_only:
+            name = f"{job.task}-{job.stream_seed}-{_trace_key(job, env)}.csv"
+            path, found = _cached(name, cache_dir, read_only)
+            if found is not None:
+                # Outcomes do not depend on λ; the reward is re-weighted with the task's λ.
+                found["reward"] = -found["abs_rel"].fillna(0.0) - u.lam * found["cost_ms"]
+                return found
         trace = rollout(env, policy, job.stream_seed, seed=job.seed)
-        env.close()
+        if path is not None:
+            write_cached_trace(path, trace, job)
         return trace
+    finally:
+        _give_back(env, policy, job)
+
+
+def _cached(
+    name: str, cache_dir: str | Path | None, read_only: tuple[str | Path, ...]
+) -> tuple[Path | None, pd.DataFrame | None]:
+    """(where ``name`` goes in ``cache_dir``, the cached trace of that name in ``cache_dir`` or
+    else in a ``read_only`` cache, or None)."""
+    path = Path(cache_dir) / name if cache_dir is not None else None
+    found = read_cached_trace(path) if path is not None else None
+    for other in read_only:
+        if found is None and Path(other).resolve() != Path(cache_dir or "").resolve():
+            found = read_cached_trace(Path(other) / name, touch=False)
+    return path, found
+
+
+class _Schedule:
+    """A fixed schedule played as a policy: the streaming oracle's decisions as cached."""
+
+    def __init__(self, actions: list[int]) -> None:
+        self.actions = actions
+
+    def reset(self, env: gym.Env, seed: int | None = None) -> None:
+        self._t = 0
+
+    def act(self, obs: Any, info: dict[str, Any]) -> int:
+        t, self._t = self._t, self._t + 1
+        return self.actions[t]
+
+
+@functools.cache
+def _solver_code() -> str:
+    """Hash of the code the streaming oracle's decisions depend on: its dynamic program, the
+    clock, the tables' row layout and the env's call of the solver."""
+    from ut3_gym import tables
+    from ut3_gym.policies import Oracle
+    from ut3_gym.streaming import clock, oracle
+    from ut3_gym.streaming.env import UT3StreamRTEnv
+
+    parts = (oracle, clock, tables.row_of, tables.held_rows, Oracle, UT3StreamRTEnv.optimal_actions)
+    src = "".join(inspect.getsource(part) for part in parts)
+    return hashlib.sha256(src.encode()).hexdigest()[:12]
+
+
+def _streaming_oracle(
+    env: gym.Env, job: Job, cache_dir: str | Path | None, read_only: tuple[str | Path, ...]
+) -> _Schedule:
+    """The streaming oracle's decisions on the job's stream: cached like a live trace, keyed
+    by the solver's code, the table (its key and SHA-256), the clock and λ (one dynamic
+    program is a second or two; the 104 of a board, most of the streaming board's time). A
+    cached schedule is the ``action`` column of a trace-named CSV."""
+    env.reset(seed=job.seed, options={"stream_seed": job.stream_seed})  # its table and clock
     u: Any = env.unwrapped
-    uses_table = u.init == "scratch" and u.find_table(job.stream_seed) is not None
-    path = None
-    if not uses_table and (cache_dir is not None or read_only):
-        name = f"{job.task}-{job.stream_seed}-{_trace_key(job, env)}.csv"
-        path = Path(cache_dir) / name if cache_dir is not None else None
-        found = read_cached_trace(path) if path is not None else None
-        for other in read_only:
-            if found is None and Path(other).resolve() != Path(cache_dir or "").resolve():
-                found = read_cached_trace(Path(other) / name, touch=False)
-        if found is not None:
-            env.close()
-            # Outcomes do not depend on λ; the reward is re-weighted with the task's λ.
-            found["reward"] = -found["abs_rel"].fillna(0.0) - u.lam * found["cost_ms"]
-            return found
-    trace = rollout(env, policy, job.stream_seed, seed=job.seed)
-    env.close()
+    table = u.table()
+    manifest = json.loads(table.path.with_suffix(".json").read_text())
+    blob = json.dumps(
+        {
+            "policy": "oracle",
+            "solver": _solver_code(),
+            "table": table.key.to_dict(),
+            "table_sha256": manifest["sha256"],
+            "clock": repr(u.clock),
+            "lam": u.lam,
+        },
+        sort_keys=True,
+    )
+    name = f"{job.task}-{job.stream_seed}-{hashlib.sha256(blob.encode()).hexdigest()[:20]}.csv"
+    path, found = _cached(name, cache_dir, read_only)
+    if found is not None:
+        return _Schedule([int(a) for a in found["action"]])
+    actions = [int(a) for a in u.optimal_actions()]
     if path is not None:
-        write_cached_trace(path, trace, job)
-    return trace
+        write_cached_trace(path, pd.DataFrame({"action": actions}), job)
+    return _Schedule(actions)
 
 
 Streams = dict[str, list[int]]
@@ -230,7 +423,7 @@ def jobs_for(
         for e in entries
         if protocol in e.protocols
         for i in range(len(e.settings))
-        if protocol == "lambda" or streamable(entry_policy(e.policy, e.settings[i], e.folder))
+        if protocol == "lambda" or streamable(_policy_of(e.policy, e.settings[i], e.folder))
         for t in task_names
         for s in seeds[t]
         for seed in e.seeds
@@ -249,10 +442,11 @@ def evaluate(
     speed: float = 1.0,
     streams: Streams | None = None,
     length: int | None = None,
-) -> tuple[pd.DataFrame, dict[TraceKey, pd.DataFrame]]:
+) -> tuple[pd.DataFrame, Traces]:
     """Run every job; returns per-episode rows (with the normalized ``score``) and the traces by
-    (entry, setting, task, stream, seed). Live traces are written to ``cache_dir`` only (no cache:
-    none are written); ``read_only`` caches are read (default: :data:`SHIPPED_TRACES` where it
+    (entry, setting, task, stream, seed) (:class:`Traces`). Live traces, and on the streaming
+    board the streaming oracle's decisions, are written to ``cache_dir`` only (no cache: none
+    are written); ``read_only`` caches are read (default: :data:`SHIPPED_TRACES` where it
     exists). ``protocol="streaming"`` plays ``UT3StreamRT`` at ``speed`` from the tables.
     ``streams`` and ``length`` replace the test split (:func:`jobs_for`).
     Raises ``ValueError`` before any episode runs when a reference entry (never, oracle) or the
@@ -262,40 +456,41 @@ def evaluate(
         raise ValueError(f"unknown engine {engine!r}; valid: 'local', 'ray'")
     task_names = task_names or list(tasks())
     task_names = [t for t in task_names if streams is None or t in streams]
-    jobs = jobs_for(entries, task_names, protocol, speed, streams, length)
     cache = str(cache_dir) if cache_dir is not None else None
     if read_only is None:
         read_only = (str(SHIPPED_TRACES),) if SHIPPED_TRACES.is_dir() else ()
-    traces: dict[TraceKey, pd.DataFrame] = {}
+    traces = Traces()
     desc = "leaderboard" if protocol == "lambda" else f"streaming ×{speed:g}"
-    bar = tqdm(total=len(jobs), desc=desc, unit="episode", disable=not progress)
-    if engine == "ray":
-        ray = ray_module()
-        remote = ray.remote(run_job)
-        results = ray.get([remote.remote(j, cache, read_only) for j in jobs])
-        for j, tr in zip(jobs, results, strict=True):
-            traces[(j.entry, j.setting, j.task, j.stream_seed, j.seed)] = tr
-            bar.update()
-    elif workers > 1:
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("spawn")
-        n = len(jobs)
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            results_it = pool.map(run_job, jobs, [cache] * n, [read_only] * n)
-            for j, tr in zip(jobs, results_it, strict=True):
-                traces[(j.entry, j.setting, j.task, j.stream_seed, j.seed)] = tr
+    with _sharing():
+        jobs = jobs_for(entries, task_names, protocol, speed, streams, length)
+        bar = tqdm(total=len(jobs), desc=desc, unit="episode", disable=not progress)
+        if engine == "ray":
+            ray = ray_module()
+            remote = ray.remote(run_job)
+            results = ray.get([remote.remote(j, cache, read_only) for j in jobs])
+            for j, tr in zip(jobs, results, strict=True):
+                traces.add(j, tr)
                 bar.update()
-    else:
-        for j in jobs:
-            traces[(j.entry, j.setting, j.task, j.stream_seed, j.seed)] = run_job(
-                j, cache, read_only
-            )
-            bar.update()
-    bar.close()
+        elif workers > 1:
+            import multiprocessing
+
+            ctx = multiprocessing.get_context("spawn")
+            n = len(jobs)
+            with ProcessPoolExecutor(
+                max_workers=workers, mp_context=ctx, initializer=_start_sharing
+            ) as pool:
+                results_it = pool.map(_play_job, jobs, [cache] * n, [read_only] * n)
+                for j, tr in zip(jobs, results_it, strict=True):
+                    traces.add(j, tr)
+                    bar.update()
+        else:
+            for j in jobs:
+                traces.add(j, _play_job(j, cache, read_only))
+                bar.update()
+        bar.close()
     rows = []
     summary = summarize if protocol == "lambda" else summarize_streaming
-    for (name, i, task, stream, seed), tr in traces.items():
+    for (name, i, task, stream, seed), tr in traces.columns():
         rows.append(
             {
                 "entry": name,
@@ -308,6 +503,34 @@ def evaluate(
         )
     episodes = normalized_scores(pd.DataFrame(rows))
     return episodes, traces
+
+
+class Traces(Mapping[TraceKey, pd.DataFrame]):
+    """The traces of :func:`evaluate` by (entry, setting, task, stream, seed): a table
+    episode's DataFrame is built when it is first read (a board reads a few of thousands;
+    building them all would cost more than playing the episodes)."""
+
+    def __init__(self) -> None:
+        self._traces: dict[TraceKey, pd.DataFrame | Columns] = {}
+
+    def add(self, job: Job, trace: pd.DataFrame | Columns) -> None:
+        self._traces[(job.entry, job.setting, job.task, job.stream_seed, job.seed)] = trace
+
+    def columns(self) -> Iterator[tuple[TraceKey, pd.DataFrame | Columns]]:
+        """Every trace as played: a DataFrame or its columns (no DataFrame built)."""
+        return iter(self._traces.items())
+
+    def __getitem__(self, key: TraceKey) -> pd.DataFrame:
+        trace = self._traces[key]
+        if not isinstance(trace, pd.DataFrame):
+            trace = self._traces[key] = trace_frame(trace)
+        return trace
+
+    def __iter__(self) -> Iterator[TraceKey]:
+        return iter(self._traces)
+
+    def __len__(self) -> int:
+        return len(self._traces)
 
 
 TRACE_NAME = re.compile(r"[A-Za-z0-9_.]+-\d+-[0-9a-f]{20}")

@@ -7,6 +7,7 @@ safe) and a marker, the pair distinct per entry; bounds (the oracle) are black s
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -128,7 +129,7 @@ def plot_pareto(entries: list[Entry], table: pd.DataFrame, out: Path) -> Path:
 
 
 def plot_timeline(
-    traces: dict[TraceKey, pd.DataFrame],
+    traces: Mapping[TraceKey, pd.DataFrame],
     entries: list[Entry],
     task: str,
     stream_seed: int,

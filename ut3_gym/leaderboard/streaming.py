@@ -45,9 +45,13 @@ def streaming_table(
     speeds: tuple[float, ...] = SPEEDS,
     streams: Streams | None = None,
     length: int | None = None,
+    cache_dir: str | Path | None = None,
+    read_only: tuple[str | Path, ...] | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(aggregated table, episodes) of the streaming board, a ``speed`` column in each
-    (``streams``, ``length``: other streams than the test split's)."""
+    (``streams``, ``length``: other streams than the test split's). The streaming oracle's
+    decisions are cached in ``cache_dir`` and read from there or ``read_only`` (see
+    :func:`~ut3_gym.leaderboard.evaluation.evaluate`)."""
     tables, episodes = [], []
     for speed in speeds:
         eps, _ = evaluate(
@@ -56,6 +60,8 @@ def streaming_table(
             engine,
             workers,
             progress,
+            cache_dir=cache_dir,
+            read_only=read_only,
             protocol="streaming",
             speed=speed,
             streams=streams,
@@ -155,17 +161,16 @@ def frame_record(entry: Entry, task: str, stream_seed: int, speed: float) -> pd.
         policy.reset(env, entry.seeds[0])
     u: Any = env.unwrapped
     T = u.length
-    rec = pd.DataFrame({"frame": np.arange(T), "abs_rel": np.nan, "lag": np.nan})
-    rec["action"] = "dropped"
+    abs_rel, lag, action = np.full(T, np.nan), np.full(T, np.nan), ["dropped"] * T
     done = False
     while not done:
         a = int(policy.act(obs, info))
         obs, _, done, _, info = env.step(a)
-        rec.loc[info["frame"], "action"] = u.action_meanings[a]
-        rec.loc[info["scored"], "abs_rel"] = info["scored_abs_rel"]
-        rec.loc[info["scored"], "lag"] = info["lags"]
+        action[info["frame"]] = u.action_meanings[a]
+        abs_rel[info["scored"]] = info["scored_abs_rel"]
+        lag[info["scored"]] = info["lags"]
     env.close()
-    return rec
+    return pd.DataFrame({"frame": np.arange(T), "abs_rel": abs_rel, "lag": lag, "action": action})
 
 
 def plot_streaming_timeline(

@@ -50,6 +50,27 @@ def test_streaming_oracle_bounds_every_baseline_on_every_stream(
     assert (never["lag"] == 0.0).all() and (never["dropped_fraction"] == 0.0).all()
 
 
+def test_streaming_oracle_decisions_are_cached(
+    entries: list, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The streaming oracle's decisions go to the trace cache; a second board replays them
+    without solving again, to the same episodes."""
+    import ut3_gym.streaming.oracle as streaming_oracle
+
+    refs = [e for e in entries if e.name in ("never", "oracle")]
+    kw: dict[str, Any] = {"progress": False, "protocol": "streaming", "streams": {"Clear": [1, 2]}}
+    first, _ = evaluate(refs, ["Clear"], cache_dir=tmp_path, read_only=(), **kw)
+    assert len(list(tmp_path.glob("Clear-*.csv"))) == 2  # one schedule per stream
+    assert list(pd.read_csv(next(tmp_path.glob("*.csv"))).columns) == ["action"]
+
+    def no_solve(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the oracle was solved again")
+
+    monkeypatch.setattr(streaming_oracle, "solve_streaming", no_solve)
+    second, _ = evaluate(refs, ["Clear"], cache_dir=tmp_path, read_only=(), **kw)
+    pd.testing.assert_frame_equal(first, second, check_exact=True)
+
+
 @pytest.mark.slow
 def test_streaming_oracle_bounds_every_shipped_entry_on_every_test_stream() -> None:
     for speed in (1.0, 4.0):

@@ -61,9 +61,9 @@ def test_rebuild_command_parses_back_to_its_config() -> None:
     argv = shlex.split(rebuild_command(cfg))[1:]
     assert scheduler_config(build_parser().parse_args(argv)) == cfg
     assert rebuild_command(SchedulerConfig()) == "ut3-gym train-scheduler --algo ppo"
-    with pytest.raises(SystemExit, match="KEY=VALUE"):
+    with pytest.raises(ValueError, match="KEY=VALUE"):
         scheduler_config(build_parser().parse_args(["train-scheduler", "--set", "nope=1"]))
-    with pytest.raises(SystemExit, match="integer"):
+    with pytest.raises(ValueError, match="integer"):
         scheduler_config(build_parser().parse_args(["train-scheduler", "--set", "n_steps=1.5"]))
     args = build_parser().parse_args(["train-scheduler", "--set", "n_steps=1e3"])
     assert scheduler_config(args).n_steps == 1000

@@ -108,6 +108,7 @@ def test_default_env_raises_naming_the_build_command_when_train_tables_are_missi
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("UT3_GYM_CACHE", str(tmp_path))  # an empty cache
+    monkeypatch.setattr(tables, "SHIPPED_TABLES", tmp_path / "none")  # and no shipped tables
     env = gym.make("UT3Stream-Night-v0")
     with pytest.raises(tables.TableError, match="ut3-gym tabulate --split train"):
         env.reset(seed=0)

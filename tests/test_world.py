@@ -206,7 +206,7 @@ def test_task_spec_is_data(tmp_path: Path) -> None:
     s = make_stream(spec, 1, length=50, use_cache=False)
     assert s.intensity.max() == pytest.approx(1.0)
     path.write_text(text + "\nbogus = 1\n")
-    with pytest.raises(ValueError, match="unknown field .bogus."):
+    with pytest.raises(ValueError, match="unknown field 'bogus'"):
         parse_task(path)
     path.write_text(re.sub(r"(?m)^val = .*$", "val = [1, 8]", text))  # 1 is a test seed
     with pytest.raises(ValueError, match="disjoint"):

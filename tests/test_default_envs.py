@@ -17,7 +17,7 @@ from ut3_gym.tables import SHIPPED_TABLES, load_table, table_key
 from ut3_gym.tasks import get_task, tasks
 from ut3_gym.ttt import TTTConfig
 
-PENDING = ("Rainy",)
+PENDING: tuple[str, ...] = ()
 """Tasks whose train tables are still being tabulated (`ut3-gym tabulate --split train --out
 ut3_gym/data/tables --workers 2 --threads 1` resumes where it stopped): their cases are strict
 xfails, so they fail the suite once the tables ship and this tuple must be emptied."""

@@ -308,3 +308,62 @@ def test_policy_kwargs_are_schema_checked(ppo_zip: Path, kwargs: dict, ok: bool)
     else:
         with pytest.raises(UnsafeModelError, match="policy_kwargs"):
             _policy_kwargs(item)
+
+
+class _CallsWithArguments:
+    """Pickles as a call of an allowed class with arguments: a 10**9-long RunningMeanStd."""
+
+    def __reduce__(self) -> tuple:
+        from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+        return (RunningMeanStd, (1e-4, (10**9,)))
+
+
+class _HugeArray:
+    """Pickles as numpy's array builder asked for 10**10 elements."""
+
+    def __reduce__(self) -> tuple:
+        from numpy._core.multiarray import _reconstruct
+
+        return (_reconstruct, (np.ndarray, (10**10,), b"b"))
+
+
+@pytest.mark.parametrize("payload", [_CallsWithArguments(), _HugeArray()])
+def test_statistics_file_calls_no_allowed_class(
+    payload: object, normalized: tuple, tmp_path: Path
+) -> None:
+    path, _, _ = normalized
+    bad = tmp_path / "stats.pkl"
+    bad.write_bytes(pickle.dumps({"norm_obs": True, "obs_rms": payload}))
+    with pytest.raises(UnsafeModelError, match=r"with arguments|builds an array"):
+        make_policy("sb3", path=str(path), vecnormalize=str(bad))
+
+
+@pytest.mark.parametrize(
+    ("mean", "var", "needle"),
+    [
+        (np.zeros(5), np.ones(5), r"shape \(5,\), the model's observations \(8,\)"),
+        (np.zeros(8), np.full(8, np.nan), "not finite"),
+        (np.zeros(8), -np.ones(8), "negative"),
+    ],
+)
+def test_statistics_must_fit_the_model(
+    mean: np.ndarray, var: np.ndarray, needle: str, normalized: tuple, tmp_path: Path
+) -> None:
+    path, _, venv = normalized
+    venv.obs_rms.mean, venv.obs_rms.var = mean, var
+    try:
+        venv.save(str(tmp_path / "stats.pkl"))
+    finally:
+        venv.obs_rms.mean, venv.obs_rms.var = np.zeros(8), np.ones(8)
+    with pytest.raises(ValueError, match=needle):
+        make_policy("sb3", path=str(path), vecnormalize=str(tmp_path / "stats.pkl"))
+
+
+def test_oversized_statistics_file_is_refused_unread(normalized: tuple, tmp_path: Path) -> None:
+    path, _, _ = normalized
+    big = tmp_path / "stats.pkl"
+    with big.open("wb") as f:
+        f.truncate(2 << 20)
+    with pytest.raises(ValueError, match=r"statistics files are ≤ 1048576 bytes"):
+        make_policy("sb3", path=str(path), vecnormalize=str(big))

@@ -287,3 +287,15 @@ def test_a_user_shift_whose_code_changes_gets_new_cache_keys(tmp_path: Path) -> 
 
     first, again, changed = digest(0.5), digest(0.5), digest(0.7)
     assert first == again != changed  # the digest keys the stream cache, tables and traces
+
+
+@pytest.mark.parametrize("task", ["Clear", "Night", "Mixed"])
+def test_lazy_stream_draws_the_rendered_conditions(task: str) -> None:
+    from ut3_gym.world.stream import LazyStream
+
+    lazy = LazyStream(get_task(task), 5, 12)
+    assert lazy._full is None  # nothing rendered yet
+    full = make_stream(task, 5, length=12)
+    np.testing.assert_array_equal(lazy.intensity, full.intensity)
+    assert lazy.kind == full.kind and len(lazy) == len(full) and lazy.stream_id == full.stream_id
+    np.testing.assert_array_equal(lazy.rgb, full.rgb)  # pixels on first use

@@ -26,7 +26,7 @@ from ut3_gym.metrics import (
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.streaming.clock import LAG_MAX
 from ut3_gym.ttt import StateDict, TTTConfig, TTTEngine, frame_from_stream
-from ut3_gym.world.stream import Stream
+from ut3_gym.world.stream import LazyStream, Stream
 
 Label = tuple | None
 
@@ -47,7 +47,7 @@ class Backend(Protocol):
     wall_ms: float
     """[ms] wall-clock spent by the backend since the last :meth:`take_wall_ms`."""
 
-    def begin(self, stream: Stream) -> None: ...
+    def begin(self, stream: Stream | LazyStream) -> None: ...
 
     def outcome(self, label: Label, t: int) -> Outcome: ...
 
@@ -80,8 +80,8 @@ class LiveBackend:
         self._targets: LagTargets | None = None  # the stream's ground truth for lagged errors
         self._n = 0
 
-    def begin(self, stream: Stream) -> None:
-        self._stream = stream
+    def begin(self, stream: Stream | LazyStream) -> None:
+        self._stream = stream.full if isinstance(stream, LazyStream) else stream
         self._targets = None
         self._states = {None: self.engine.source_state}
         self._loaded = "unloaded"  # type: ignore[assignment]

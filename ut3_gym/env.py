@@ -21,7 +21,7 @@ from ut3_gym.objectives import get_objective
 from ut3_gym.profile import DeviceProfile, load_profile
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.ttt import TTTConfig
-from ut3_gym.world.stream import Stream, make_stream
+from ut3_gym.world.stream import LazyStream, Stream, make_stream
 
 if TYPE_CHECKING:
     from ut3_gym.tables import Table, TableKey
@@ -292,7 +292,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self._source: SourceModel | None = source
         self._live: LiveBackend | None = None
         self._backend: Backend | None = None
-        self._stream: Stream | None = None
+        self._stream: Stream | LazyStream | None = None
         self._t = 0
         self._label: Label = None
         self._history: list[tuple[float, float, bool]] = []
@@ -419,12 +419,16 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             if seed is not None or not self._epoch:
                 self._epoch = [int(i) for i in self.np_random.permutation(len(self.seeds))]
             stream_seed = int(self.seeds[self._epoch.pop()])
-        self._stream = make_stream(self.spec_task, stream_seed, self.length)
+        self._backend = self._choose_backend(stream_seed)
+        if self.spec_task.kind != "folder" and not isinstance(self._backend, LiveBackend):
+            # A replay looks every answer up: the pixels are rendered only if render() asks.
+            self._stream = LazyStream(self.spec_task, stream_seed, self.length)
+        else:
+            self._stream = make_stream(self.spec_task, stream_seed, self.length)
         self._T = len(self._stream)
         # Recorded frames of unknown conditions have NaN intensity; info reports None for them
         # (Gymnasium's determinism check compares info values, and NaN ≠ NaN).
         self._intensity = [v if v == v else None for v in self._stream.intensity.tolist()]
-        self._backend = self._choose_backend(stream_seed)
         self._backend.begin(self._stream)
         self._t = 0
         self._label = None
@@ -557,7 +561,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         source_only = label is not None and not self.render_ttt and backend is not self._live
         depth, sigma = backend.maps(None if source_only else label, t)
         weights = "source weights" if source_only or label is None else "adapted weights"
-        return env_frame(self._stream, t, depth, sigma, self._history, weights=weights)
+        stream = self._stream.full if isinstance(self._stream, LazyStream) else self._stream
+        return env_frame(stream, t, depth, sigma, self._history, weights=weights)
 
     def close(self) -> None:
         self._backend = None

@@ -271,7 +271,9 @@ class SB3(BasePolicy):
         self._normalize: sb3_load.ObsNormalizer | None = None
         if vecnormalize is not None:
             self._normalize = sb3_load.load_vecnormalize(
-                _model_path(vecnormalize, what="VecNormalize statistics"), trusted=self.trusted
+                _model_path(vecnormalize, what="VecNormalize statistics"),
+                trusted=self.trusted,
+                n_obs=int(np.prod(self._model.observation_space.shape)),
             )
         else:
             why = sb3_load.trained_under_vecnormalize(p)

@@ -386,7 +386,7 @@ class TableBackend:
         """Rendering needs the weights: adapt live (once per label) and infer."""
         if self._live is None:
             self._live = self._make_live()
-            self._live.begin(self._stream)
+            self._live.begin(self._stream)  # a LazyStream renders here
         live = self._live
         if label is not None and not live.holds(label):
             live.adapt(None, label[0], label[1])

@@ -121,6 +121,80 @@ def _pose(x: float, z: float, yaw: float) -> np.ndarray:
     return T
 
 
+def _draw_conditions(
+    spec: TaskSpec, sched_rng: np.random.Generator, length: int
+) -> tuple[np.ndarray, list[str]]:
+    """The shift intensity [length] and per-frame kind names, the schedule's first draws."""
+    if spec.shift == shifts.NO_SHIFT:
+        return np.zeros(length, dtype=np.float32), ["clear"] * length
+    if spec.shift == shifts.MIXED:
+        intensity, kind = schedules.draw_mixed(
+            sched_rng, spec.mixed_kinds, length, spec.schedule.level
+        )
+        return intensity, list(kind)
+    family = spec.schedule.families[int(sched_rng.integers(len(spec.schedule.families)))]
+    intensity = schedules.draw_intensity(sched_rng, family, length, spec.schedule.level)
+    name = shifts.get_shift(spec.shift).name
+    return intensity, [name if s > 0 else "clear" for s in intensity]
+
+
+class LazyStream:
+    """A synthetic stream whose conditions are drawn at once and whose pixels are rendered (or
+    read from the cache) on first use: what a table replay needs, which looks up every answer
+    and touches pixels only in ``render()``.
+
+    It has :class:`Stream`'s attributes; ``intensity`` and ``kind`` equal the rendered
+    stream's (the schedule's draws come first and are made the same way).
+    """
+
+    def __init__(self, spec: TaskSpec, seed: int, length: int) -> None:
+        if spec.kind == "folder":
+            raise ValueError(f"task {spec.name!r} is recorded; use make_stream")
+        self.task, self.seed = spec.name, int(seed)
+        self._spec, self._length = spec, int(length)
+        rng = np.random.default_rng([self.seed, 2, _task_code(spec.name)])
+        intensity, kind = _draw_conditions(spec, rng, self._length)
+        self.intensity: np.ndarray = intensity.astype(np.float32)
+        self.intensity.setflags(write=False)
+        self.kind: tuple[str, ...] = tuple(kind)
+        self._full: Stream | None = None
+
+    def __len__(self) -> int:
+        return self._length
+
+    @property
+    def stream_id(self) -> str:
+        """``<task>-<seed>-<length>``, as :attr:`Stream.stream_id`."""
+        return f"{self.task}-{self.seed}-{self._length}"
+
+    @property
+    def full(self) -> Stream:
+        """The rendered stream (cached on disk and in memory like :func:`make_stream`'s)."""
+        if self._full is None:
+            self._full = make_stream(self._spec, self.seed, self._length)
+        return self._full
+
+    @property
+    def rgb(self) -> np.ndarray:
+        return self.full.rgb
+
+    @property
+    def depth(self) -> np.ndarray:
+        return self.full.depth
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.full.valid
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self.full.poses
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.full.K
+
+
 def render_stream(spec: TaskSpec, seed: int, length: int) -> Stream:
     """Render a stream without the cache (see :func:`make_stream`)."""
     H, W = spec.height, spec.width
@@ -129,18 +203,7 @@ def render_stream(spec: TaskSpec, seed: int, length: int) -> Stream:
     scene = make_scene(np.random.default_rng([seed, 0]), float(zs[0]), float(zs[-1]))
     code = _task_code(spec.name)
     sched_rng = np.random.default_rng([seed, 2, code])
-    if spec.shift == shifts.NO_SHIFT:
-        intensity = np.zeros(length, dtype=np.float32)
-        kind = ["clear"] * length
-    elif spec.shift == shifts.MIXED:
-        intensity, kind = schedules.draw_mixed(
-            sched_rng, spec.mixed_kinds, length, spec.schedule.level
-        )
-    else:
-        family = spec.schedule.families[int(sched_rng.integers(len(spec.schedule.families)))]
-        intensity = schedules.draw_intensity(sched_rng, family, length, spec.schedule.level)
-        name = shifts.get_shift(spec.shift).name
-        kind = [name if s > 0 else "clear" for s in intensity]
+    intensity, kind = _draw_conditions(spec, sched_rng, length)
     airlight = float(sched_rng.uniform(0.72, 0.88))
     rain_state = shifts.draw_rain_state(sched_rng, H, W)
     renderer = _renderer(H, W)

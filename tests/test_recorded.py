@@ -592,3 +592,49 @@ def test_folder_task_arguments_pass_the_schema(
     write_folder(stream, tmp_path)
     with pytest.raises(ValueError, match=f"field '{field}'"):
         folder_task(tmp_path, "folder", **kwargs)
+
+
+def test_huge_image_is_refused_from_its_header(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A small PNG declaring 20000 × 20000 px was decoded (gigabytes) before its size was
+    checked: the header is read first, and the decoder never runs."""
+    import struct
+
+    (tmp_path / "rgb").mkdir()
+    for i in range(3):
+        recorded.common.write_png(
+            tmp_path / "rgb" / f"{i:06d}.png", np.zeros((64, 224, 3), np.uint8)
+        )
+    p = tmp_path / "rgb" / "000001.png"
+    data = bytearray(p.read_bytes())
+    data[16:24] = struct.pack(">II", 20000, 20000)
+    p.write_bytes(bytes(data))
+    decoded: list[int] = []
+    real = cv2.imdecode
+
+    def spy(buf: np.ndarray, flags: int) -> np.ndarray:
+        decoded.append(len(buf))
+        return real(buf, flags)
+
+    monkeypatch.setattr(cv2, "imdecode", spy)
+    with pytest.raises(RecordedDataError, match=r"000001\.png is 20000×20000 px; each side"):
+        _read(tmp_path, "folder", length=3)
+    assert len(decoded) == 1  # frame 0 only
+    (tmp_path / "rgb" / "000001.png").write_bytes(b"BM not a png")
+    with pytest.raises(RecordedDataError, match=r"000001\.png is not a PNG or JPEG image"):
+        _read(tmp_path, "folder", length=3)
+
+
+def test_oversized_files_are_refused_before_reading(
+    stream, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A zip member's declared size (and a plain file's) is checked before it is read."""
+    write_shift(stream, tmp_path, zipped=True)
+    monkeypatch.setattr(recorded.common, "MAX_FILE_BYTES", 100)
+    with pytest.raises(RecordedDataError, match=r"img\.zip:.* bytes; a recorded file may hold"):
+        _read(tmp_path, "shift")
+    folder = tmp_path / "f"
+    write_folder(stream, folder)
+    with pytest.raises(RecordedDataError, match=r"\.png is \d+ bytes; a recorded file may hold"):
+        _read(folder, "folder")

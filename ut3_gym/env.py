@@ -24,6 +24,8 @@ from ut3_gym.ttt import TTTConfig
 from ut3_gym.world.stream import LazyStream, Stream, make_stream
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from ut3_gym.tables import Table, TableKey
 
 OBS_NAMES = (
@@ -298,6 +300,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self._history: list[tuple[float, float, bool]] = []
         self._zcal: tuple | None = None
         self._epoch: list[int] = []  # indices into self.seeds still to visit this epoch
+        self._keys: dict[int, TableKey] = {}  # table keys by stream seed
+        self._checked: dict[Path, Table] = {}  # tables checked for ground truth, by file
         self.last_wall_ms = 0.0
         """[ms] measured wall-clock of the last step (network work and bookkeeping)."""
 
@@ -347,9 +351,13 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         """The key of the replay table of ``stream_seed`` under this env's configuration."""
         from ut3_gym import tables
 
-        return tables.table_key(
-            self.spec_task, stream_seed, self.length, self.source, self.ttt_config
-        )
+        key = self._keys.get(stream_seed)
+        if key is None:  # the rest of the key is fixed when the env is built
+            key = tables.table_key(
+                self.spec_task, stream_seed, self.length, self.source, self.ttt_config
+            )
+            self._keys[stream_seed] = key
+        return key
 
     def find_table(self, stream_seed: int, required: bool = False) -> Table | None:
         """The replay table of ``stream_seed`` for this configuration, if one exists (tables
@@ -365,15 +373,14 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         table = tables.find_table(self.table_key(stream_seed), self.tables_dir, required)
         # A rendered stream has ground truth on every frame: a NaN abs_rel would score as "no
         # ground truth" (the cost-only reward), so it is refused.
-        if (
-            table is not None
-            and self.spec_task.kind == "synthetic"
-            and np.isnan(table.data[:, 0]).any()
-        ):
+        if table is None or self._checked.get(table.path) is table:  # once per table version
+            return table
+        if self.spec_task.kind == "synthetic" and np.isnan(table.data[:, 0]).any():
             raise tables.TableError(
                 f"table {table.path} has frames without abs_rel, which a rendered stream "
                 f"never has; rebuild it with `{table.key.rebuild_command()}`"
             )
+        self._checked[table.path] = table
         return table
 
     @property

@@ -319,6 +319,7 @@ class SB3(BasePolicy):
                 "was trained on (its entry's protocols)"
             )
         self._reset = _reset_action(env)
+        self._model.policy.set_training_mode(False)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
         # A streaming observation extends the λ env's fields: a model trained on the λ env reads
@@ -326,17 +327,18 @@ class SB3(BasePolicy):
         n = self._model.observation_space.shape[0]
         obs = obs[:n] if obs.shape[0] > n else obs
         x = obs if self._normalize is None else self._normalize(obs)
-        if not self._categorical or obs[_ADAPTED] > 0.5 or self._reset is None:
-            action, _ = self._model.predict(x, deterministic=True)
-            return int(action)
-        # Deterministic = the most probable *outcome*: under the source weights, skip and reset
-        # are the same action, so their probabilities add up (SB3's argmax would split them).
         import torch
 
+        policy = self._model.policy  # in eval mode since it was loaded (set once, in reset)
         with torch.no_grad():
-            obs_t, _ = self._model.policy.obs_to_tensor(x)
-            dist = self._model.policy.get_distribution(obs_t)
-            probs = dist.distribution.probs[0].numpy().astype(np.float64)
+            obs_t, _ = policy.obs_to_tensor(x)
+            if not self._categorical or obs[_ADAPTED] > 0.5 or self._reset is None:
+                # SB3's predict(x, deterministic=True), without its per-call train(False).
+                return int(policy._predict(obs_t, deterministic=True).reshape(-1)[0])
+            # Deterministic = the most probable *outcome*: under the source weights, skip and
+            # reset are the same action, so their probabilities add up (SB3's argmax would
+            # split them).
+            probs = policy.get_distribution(obs_t).distribution.probs[0].numpy().astype(np.float64)
         probs[0] += probs[self._reset]
         probs[self._reset] = 0.0
         return int(np.argmax(probs))

@@ -333,6 +333,12 @@ def find_table(
     return None
 
 
+_LAG_COLUMNS = np.array(
+    [list(STREAM_METRIC_INDEX)] + [[N_BASE + i, N_BASE + LAG_MAX + i] for i in range(LAG_MAX)]
+)
+"""[LAG_MAX + 1, 2] the columns of a row holding abs_rel and a1 at lags 0 … LAG_MAX."""
+
+
 class TableBackend:
     """Answers the env's questions from a table; a live backend renders on demand.
 
@@ -372,12 +378,7 @@ class TableBackend:
     def lagged(self, label: Label, t: int) -> np.ndarray:
         """[LAG_MAX + 1, 2] abs_rel and a1 of frame t's depth under ``label`` against frames
         t … t + LAG_MAX (NaN past the stream's end)."""
-        row = self._data[self.table.row(label, t)]
-        out = np.empty((LAG_MAX + 1, len(STREAM_METRIC_NAMES)))
-        out[0] = row[list(STREAM_METRIC_INDEX)]
-        out[1:, 0] = row[N_BASE : N_BASE + LAG_MAX]
-        out[1:, 1] = row[N_BASE + LAG_MAX : N_COLS]
-        return out
+        return self._data[self.table.row(label, t)][_LAG_COLUMNS].astype(np.float64)
 
     def adapt(self, label: Label, t: int, k: int) -> Label:
         return (t, k)

@@ -302,15 +302,17 @@ def _play_job(
     (:func:`~ut3_gym.rollout.play`: a DataFrame only if one is read)."""
     policy = _policy_of(job.policy, job.params, job.folder)
     env = _take_env(policy, job)
+    # Episodes play the bare env: Gymnasium's checker and order wrappers change no value, and
+    # their calls cost more than a table step.
+    u: Any = env.unwrapped
     try:
         if job.protocol == "streaming":  # from tables only: no trace to cache
             player = policy
             if job.policy == "oracle" and (cache_dir is not None or read_only):
                 player = _streaming_oracle(env, job, cache_dir, read_only)
-            return play(env, player, job.stream_seed, seed=job.seed)
-        u: Any = env.unwrapped
+            return play(u, player, job.stream_seed, seed=job.seed)
         if _uses_table(env, policy, job):
-            return play(env, policy, job.stream_seed, seed=job.seed)
+            return play(u, policy, job.stream_seed, seed=job.seed)
         path = None
         if cache_dir is not None or read_only:
             name = f"{job.task}-{job.stream_seed}-{_trace_key(job, env)}.csv"

@@ -10,7 +10,6 @@ from pydantic import Field
 
 from ut3_gym._internal.schema import BOUNDS, check_call
 from ut3_gym.env import OBS_NAMES, SINCE_CAP, UT3StreamEnv, _action_index
-from ut3_gym.metrics import STREAM_METRIC_NAMES
 from ut3_gym.streaming.clock import DEFAULT_FPS, LAG_MAX, Clock, plan_job
 
 RT_OBS_NAMES = (*OBS_NAMES, "output_lag", "frames_dropped")
@@ -185,19 +184,21 @@ class UT3StreamRTEnv(UT3StreamEnv):
         scored: list[int] = []
         lags: list[int] = []
         errors: list[float] = []
-        sums = np.zeros(len(STREAM_METRIC_NAMES))
+        abs_rel_sum = a1_sum = 0.0  # frames without ground truth (NaN) add nothing
         for seg, label in ((job.before, held), (job.after, new)):
             if seg.last < seg.first:
                 continue
-            errs = held_errs if label == held else backend.lagged(label, f)
+            errs = (held_errs if label == held else backend.lagged(label, f)).tolist()
             for i in range(seg.first, seg.last + 1):
+                e, a1 = errs[i - f]
                 scored.append(i)
                 lags.append(i - f)
-                errors.append(float(errs[i - f, 0]))
-                sums += np.nan_to_num(errs[i - f], nan=0.0)
+                errors.append(e)
+                abs_rel_sum += e if e == e else 0.0
+                a1_sum += a1 if a1 == a1 else 0.0
         backend.take_wall_ms()
         cost_ms = (job.end - start) * self.clock.tick_ms
-        reward = -float(sums[0]) - self.lam * cost_ms
+        reward = -abs_rel_sum - self.lam * cost_ms
         if k:
             self._keyframe, self._k = f, k
         elif new is None:
@@ -214,15 +215,15 @@ class UT3StreamRTEnv(UT3StreamEnv):
             "lags": lags,
             "scored_abs_rel": errors,
             "n_scored": n,
-            "abs_rel_sum": float(sums[0]),
-            "a1_sum": float(sums[1]),
+            "abs_rel_sum": abs_rel_sum,
+            "a1_sum": a1_sum,
             "lag_sum": int(sum(lags)),
-            "abs_rel": float(sums[0]) / n if n else float("nan"),
-            "a1": float(sums[1]) / n if n else float("nan"),
+            "abs_rel": abs_rel_sum / n if n else float("nan"),
+            "a1": a1_sum / n if n else float("nan"),
             "cost_ms": cost_ms,
             "published_ms": job.published * self.clock.tick_ms,
             "end_ms": job.end * self.clock.tick_ms,
-            "reward_vector": np.array([-float(sums[0]), -cost_ms]),
+            "reward_vector": np.array([-abs_rel_sum, -cost_ms]),
             "intensity": self._intensity[f],
             "kind": stream.kind[f],
             "stream_seed": stream.seed,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import struct
 import zipfile
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -15,6 +16,12 @@ import cv2
 import numpy as np
 
 from ut3_gym.registry import Registry
+
+MIN_SIDE, MAX_SIDE = 8, 8192
+"""[px] Bounds on each side of a recorded frame (checked in the image header, before decoding)."""
+MAX_FILE_BYTES = 256 << 20
+"""[bytes] Largest single file read from a recorded dataset (a folder's or a zip's member),
+checked before it is read: a 16-bit 8192 × 8192 PNG stays below it."""
 
 UNKNOWN_KIND = "unknown"
 """``kind`` of a recorded frame whose conditions are not recorded."""
@@ -148,11 +155,15 @@ class Files:
         return f"{self.path}:{name}" if self._zip is not None else str(self.path / name)
 
     def read(self, name: str) -> bytes:
-        """The bytes of file ``name``."""
+        """The bytes of file ``name`` (at most :data:`MAX_FILE_BYTES`, checked before reading:
+        a zip member's declared size, which reading enforces)."""
         try:
             if self._zip is not None:
+                size = self._zip.getinfo(name).file_size
+                if size > MAX_FILE_BYTES:
+                    raise RecordedDataError(_too_big(self.where(name), size))
                 return self._zip.read(name)
-            return (self.path / name).read_bytes()
+            return read_bytes(self.path / name)
         except (OSError, KeyError, zipfile.BadZipFile, RuntimeError) as err:
             raise RecordedDataError(f"cannot read {self.where(name)}: {err}") from err
 
@@ -162,12 +173,48 @@ class Files:
 # ---------------------------------------------------------------------------------------------
 
 
+def _too_big(where: str, size: int) -> str:
+    return f"{where} is {size} bytes; a recorded file may hold at most {MAX_FILE_BYTES} bytes"
+
+
 def read_bytes(path: Path) -> bytes:
-    """The bytes of ``path``; an unreadable file is a :class:`RecordedDataError`."""
+    """The bytes of ``path`` (at most :data:`MAX_FILE_BYTES`); an unreadable file is a
+    :class:`RecordedDataError`."""
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise RecordedDataError(_too_big(str(path), size))
         return path.read_bytes()
     except OSError as err:
         raise RecordedDataError(f"cannot read {path}: {err}") from err
+
+
+_PNG = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+"""JPEG start-of-frame markers (the ones that carry the image size)."""
+
+
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) [px] from a PNG or JPEG header, without decoding; ``None`` for any other
+    bytes (not an image these formats accept)."""
+    if data[:8] == _PNG and data[12:16] == b"IHDR" and len(data) >= 24:
+        w, h = struct.unpack(">II", data[16:24])
+        return int(w), int(h)
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 9 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker in _JPEG_SOF:
+            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
+            return int(w), int(h)
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        i += 2 + struct.unpack(">H", data[i + 2 : i + 4])[0]
+    return None
 
 
 def read_text(path: Path) -> str:
@@ -179,8 +226,18 @@ def read_text(path: Path) -> str:
 
 
 def decode(data: bytes, where: str, flags: int) -> np.ndarray:
-    """An image decoded by OpenCV (``flags``: ``cv2.IMREAD_*``)."""
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
+    """A PNG or JPEG image decoded by OpenCV (``flags``: ``cv2.IMREAD_*``), after its header's
+    size is checked against [:data:`MIN_SIDE`, :data:`MAX_SIDE`] px: a small file that declares
+    a huge image is refused before any memory is spent on it."""
+    size = image_size(data)
+    if size is None:
+        raise RecordedDataError(f"{where} is not a PNG or JPEG image")
+    w, h = size
+    if not (MIN_SIDE <= h <= MAX_SIDE and MIN_SIDE <= w <= MAX_SIDE):
+        raise RecordedDataError(
+            f"{where} is {w}×{h} px; each side must lie in {MIN_SIDE} … {MAX_SIDE} px"
+        )
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     if img is None:
         raise RecordedDataError(f"{where} is not a readable image")
     return img
@@ -245,7 +302,6 @@ def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
     return values.reshape(shape)
 
 
-MIN_SIDE, MAX_SIDE = 8, 8192
 """[px] The smallest and largest recorded frame side read (smaller ones cannot be cropped to the
 model's aspect; larger ones are no camera this benchmark models)."""
 

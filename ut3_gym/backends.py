@@ -51,11 +51,18 @@ class Backend(Protocol):
 
     def outcome(self, label: Label, t: int) -> Outcome: ...
 
+    def values(self, label: Label, t: int) -> list[float]:
+        """:meth:`outcome` as 10 Python floats: the 7 metrics, then the 3 statistics."""
+        ...
+
     def adapt(self, label: Label, t: int, k: int) -> Label: ...
 
     def maps(self, label: Label, t: int) -> tuple[np.ndarray, np.ndarray]: ...
 
-    def lagged(self, label: Label, t: int) -> np.ndarray: ...
+    def lagged(self, label: Label, t: int) -> np.ndarray:
+        """[LAG_MAX + 1, 2] abs_rel and a1 of frame t's output at lags 0 … LAG_MAX (NaN past
+        the stream's end; float32 from a table, float64 live)."""
+        ...
 
     def take_wall_ms(self) -> float: ...
 
@@ -112,6 +119,10 @@ class LiveBackend:
         self._cache[key] = out
         self._maps = {key: (depth[0], inf.sigma[0].numpy())}
         return out
+
+    def values(self, label: Label, t: int) -> list[float]:
+        out = self.outcome(label, t)
+        return [*out.metrics.tolist(), *out.stats.tolist()]
 
     def holds(self, label: Label) -> bool:
         """Whether the weights ``label`` are at hand (the source's, or the latest adaptation)."""

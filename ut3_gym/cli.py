@@ -701,6 +701,13 @@ def precheck(args: argparse.Namespace) -> None:
                 f"--out {out} is a folder that is not empty; export writes a new one"
             )
         check_writable(out)
+    if cmd == "leaderboard":
+        from ut3_gym.leaderboard.board import check_board_folder
+
+        # The folder _cmd_leaderboard writes to; a user's files there are never replaced.
+        check_board_folder(Path(out or args.policies or Path.cwd()))
+        if args.fresh:
+            check_board_folder(Path(out or args.policies or Path.cwd()) / "fresh")
     if getattr(args, "traces", None):
         check_writable(args.traces)
     checkpoint = getattr(args, "checkpoint", None)

@@ -67,6 +67,9 @@ def _action_index(action: Any, n: int) -> int:
     """``action`` as an int in [0, n), accepting Python and numpy integers (also a 0-d array,
     as SB3's ``predict`` returns); ``ValueError`` naming the value otherwise (bool, float,
     NaN, an array of shape (1,) …)."""
+    kind = type(action)
+    if (kind is int or kind is np.int64) and 0 <= action < n:  # the common cases, first
+        return int(action)
     value = action
     if isinstance(value, np.ndarray) and value.ndim == 0:
         value = value[()]
@@ -301,6 +304,9 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         self._zcal: tuple | None = None
         self._epoch: list[int] = []  # indices into self.seeds still to visit this epoch
         self._keys: dict[int, TableKey] = {}  # table keys by stream seed
+        self._found: dict[int, Path] = {}  # where each stream's table was found
+        self._seen: tuple[int, Label, list[float]] | None = None  # see _values
+        self._costs: dict[tuple[bool, bool, int], float] = {}  # step costs [ms] by case
         self._checked: dict[Path, Table] = {}  # tables checked for ground truth, by file
         self.last_wall_ms = 0.0
         """[ms] measured wall-clock of the last step (network work and bookkeeping)."""
@@ -370,7 +376,18 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
                     "tables exist for scratch init with the profile cost model only"
                 )
             return None
-        table = tables.find_table(self.table_key(stream_seed), self.tables_dir, required)
+        key = self.table_key(stream_seed)
+        table = None
+        found = self._found.get(stream_seed)
+        if found is not None:  # where it was found before: one stat, not a search
+            try:
+                table = tables.load_table(found, key)
+            except tables.TableError:
+                table = None
+        if table is None:
+            table = tables.find_table(key, self.tables_dir, required)
+        if table is not None:
+            self._found[stream_seed] = table.path
         # A rendered stream has ground truth on every frame: a NaN abs_rel would score as "no
         # ground truth" (the cost-only reward), so it is refused.
         if table is None or self._checked.get(table.path) is table:  # once per table version
@@ -437,6 +454,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         # (Gymnasium's determinism check compares info values, and NaN ≠ NaN).
         self._intensity = [v if v == v else None for v in self._stream.intensity.tolist()]
         self._backend.begin(self._stream)
+        self._seen = None
         self._t = 0
         self._label = None
         self._since = SINCE_CAP
@@ -450,10 +468,20 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             "intensity": self._intensity[0],
         }
 
-    def _observe(self, label: Label, t: int) -> np.ndarray:
-        # Plain Python floats: a table-backend step must cost microseconds.
+    def _values(self, label: Label, t: int) -> list[float]:
+        """Frame t under ``label``: 7 metrics and 3 statistics as Python floats (the frame
+        observed last is kept: a skip scores the frame it observed)."""
+        seen = self._seen
+        if seen is not None and seen[0] == t and seen[1] == label:
+            return seen[2]
         assert self._backend is not None
-        s0, s1, s2 = self._backend.outcome(label, t).stats.tolist()
+        v = self._backend.values(label, t)
+        self._seen = (t, label, v)
+        return v
+
+    def _observe(self, label: Label, t: int, extra: tuple[float, ...] = ()) -> np.ndarray:
+        # Plain Python floats: a table-backend step must cost microseconds.
+        s0, s1, s2 = self._values(label, t)[7:]
         if self._zcal is None:
             cal = self.source.calibration
             self._zcal = (*cal.mean.tolist(), *cal.scale.tolist(), cal.sorted_mean.tolist())
@@ -467,7 +495,8 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         since = min(self._since, SINCE_CAP) / SINCE_CAP
         adapted = 0.0 if label is None else 1.0
         return np.array(
-            [z0, z1, z2, quantile, delta, since, self._k / self.ks[-1], adapted], dtype=np.float32
+            [z0, z1, z2, quantile, delta, since, self._k / self.ks[-1], adapted, *extra],
+            dtype=np.float32,
         )
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -489,13 +518,17 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
             k = self.ks[a - 1]
             new = backend.adapt(label, t, k)
         changed = new != label or k > 0
-        out = backend.outcome(new, t)
+        values = self._values(new, t)
         wall_ms = backend.take_wall_ms()
         if self.cost == "profile":
-            cost_ms = self.profile.step_cost_ms(self.objective, t, changed, k)
+            cost_key = (t == 0, changed, k)
+            cost_ms = self._costs.get(cost_key)
+            if cost_ms is None:
+                cost_ms = self.profile.step_cost_ms(self.objective, t, changed, k)
+                self._costs[cost_key] = cost_ms
         else:
             cost_ms = wall_ms
-        m = out.metrics.tolist()
+        m = values[:7]
         valid = m[0] == m[0]  # NaN when the frame has no valid ground truth
         abs_rel = m[0] if valid else 0.0
         reward = -abs_rel - self.lam * cost_ms
@@ -510,7 +543,7 @@ class UT3StreamEnv(gym.Env[np.ndarray, np.int64]):
         terminated = self._t >= T
         intensity = self._intensity[t]
         obs = np.zeros(len(OBS_NAMES), np.float32) if terminated else self._observe(new, self._t)
-        self._history.append((float(self._stream.intensity[t]), out.stats[0].item(), k > 0))
+        self._history.append((float(self._stream.intensity[t]), values[7], k > 0))
         info: dict[str, Any] = dict(zip(METRIC_NAMES, m, strict=True))
         self.last_wall_ms = wall_ms + (time.perf_counter() - t0) * 1000.0
         if self.cost == "measured":

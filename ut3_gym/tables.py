@@ -365,20 +365,24 @@ class TableBackend:
         self._stream = stream
         self.wall_ms = 0.0
 
-    def outcome(self, label: Label, t: int) -> Outcome:
+    def _row(self, label: Label, t: int) -> int:
         if label is None:
-            r = t
-        else:
-            j, k = label
-            T = self._T
-            r = row_of(T, self._nk, j, self._kindex[k], t)
-        row = self._data[r]
+            return t
+        j, k = label
+        return row_of(self._T, self._nk, j, self._kindex[k], t)
+
+    def outcome(self, label: Label, t: int) -> Outcome:
+        row = self._data[self._row(label, t)]
         return Outcome(metrics=row[:7], stats=row[7:N_BASE])
+
+    def values(self, label: Label, t: int) -> list[float]:
+        """:meth:`outcome` as 10 Python floats (the 7 metrics, the 3 statistics)."""
+        return self._data[self._row(label, t), :N_BASE].tolist()
 
     def lagged(self, label: Label, t: int) -> np.ndarray:
         """[LAG_MAX + 1, 2] abs_rel and a1 of frame t's depth under ``label`` against frames
         t … t + LAG_MAX (NaN past the stream's end)."""
-        return self._data[self.table.row(label, t)][_LAG_COLUMNS].astype(np.float64)
+        return self._data[self._row(label, t)][_LAG_COLUMNS]  # float32: the table's values
 
     def adapt(self, label: Label, t: int, k: int) -> Label:
         return (t, k)

@@ -27,7 +27,7 @@ from ut3_gym.leaderboard.streaming import (
     streaming_markdown,
     streaming_table,
 )
-from ut3_gym.provenance import STAMP_FILE, played_tables, stamp
+from ut3_gym.provenance import STAMP_FILE, STAMP_FORMAT, played_tables, stamp
 
 BOARD_DIR = SHIPPED_TRACES.parent
 """The shipped board of a repository checkout (``leaderboard/``; what ``leaderboard/run.py``
@@ -40,6 +40,29 @@ OUTPUTS = (
     "comparisons.csv", "hypervolume.csv", STAMP_FILE,
 )  # fmt: skip
 """The files a board writes into its folder."""
+
+
+def check_board_folder(folder: Path) -> None:
+    """Refuse a board folder that holds files of a board's names which no board wrote (no
+    readable ``provenance.json`` of a board beside them): a board replaces its own files only.
+
+    Raises:
+        FileExistsError: naming the files and what to do.
+    """
+    if not folder.is_dir():
+        return
+    clash = [n for n in OUTPUTS if (folder / n).exists()]
+    if not clash:
+        return
+    try:
+        written = json.loads((folder / STAMP_FILE).read_text()).get("format") == STAMP_FORMAT
+    except (OSError, ValueError, AttributeError):
+        written = False
+    if not written:
+        raise FileExistsError(
+            f"{folder} holds {', '.join(clash)}, which no board wrote (there is no board's "
+            f"{STAMP_FILE} beside them); a board would replace them: give another --out"
+        )
 
 
 def run_leaderboard(

@@ -10,7 +10,7 @@ from pydantic import Field
 
 from ut3_gym._internal.schema import BOUNDS, check_call
 from ut3_gym.env import OBS_NAMES, SINCE_CAP, UT3StreamEnv, _action_index
-from ut3_gym.streaming.clock import DEFAULT_FPS, LAG_MAX, Clock, plan_job
+from ut3_gym.streaming.clock import DEFAULT_FPS, LAG_MAX, Clock, Job, plan_job
 
 RT_OBS_NAMES = (*OBS_NAMES, "output_lag", "frames_dropped")
 """Observation layout of the streaming env: the λ env's eight fields, then two."""
@@ -129,6 +129,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
         self.metadata = {**self.metadata, "render_fps": self.fps}
         # Built once for the default length, to refuse a setting before any episode runs.
         self.clock = self._make_clock(self.length)
+        self._jobs: dict[tuple[int, int, int], Job] = {}  # plan_job's answers on this clock
         base = self.observation_space
         assert isinstance(base, spaces.Box)
         lo = np.concatenate([base.low, np.zeros(2, np.float32)])
@@ -146,6 +147,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
         obs, info = super().reset(seed=seed, options=options)
         if self.clock.n_frames != self._T:
             self.clock = self._make_clock(self._T)
+            self._jobs = {}
         self._f, self._start = 0, 0
         self._keyframe: int | None = None
         lag = self._lag(0, 0)
@@ -170,7 +172,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
         backend, f, start, held = self._backend, self._f, self._start, self._label
         # The held weights' output of f first: a live backend keeps one adapted state only.
         held_errs = backend.lagged(held, f)  # [LAG_MAX + 1, 2]
-        held_entropy = backend.outcome(held, f).stats[0].item()
+        held_entropy = self._values(held, f)[7]
         reset_action = self._n_actions - 1
         k = 0
         if a == 0 or (a == reset_action and held is None):
@@ -180,7 +182,9 @@ class UT3StreamRTEnv(UT3StreamEnv):
         else:
             k = self.ks[a - 1]
             new = backend.adapt(held, f, k)
-        job = plan_job(self.clock, f, start, a)
+        job = self._jobs.get((f, start, a))
+        if job is None:  # a pure function of the clock and its arguments
+            job = self._jobs[f, start, a] = plan_job(self.clock, f, start, a)
         scored: list[int] = []
         lags: list[int] = []
         errors: list[float] = []
@@ -238,7 +242,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
         self._f, self._start, self._t = f2, start2, f + 1  # render() shows frame f
         self._since = f2 - self._keyframe if self._keyframe is not None else SINCE_CAP
         lag = self._lag(f2, start2)
-        obs = self._rt_obs(self._observe(new, f2), lag, f2 - f - 1)
+        obs = self._observe(new, f2, (lag, f2 - f - 1))
         return obs, reward, False, False, info
 
     def optimal_actions(self) -> np.ndarray:

@@ -14,7 +14,7 @@ import os
 import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -138,6 +138,17 @@ def _draw_conditions(
     return intensity, [name if s > 0 else "clear" for s in intensity]
 
 
+@lru_cache(maxsize=4096)
+def _conditions(spec: TaskSpec, seed: int, length: int) -> tuple[np.ndarray, tuple[str, ...]]:
+    """A synthetic stream's read-only intensity [length] float32 and kinds (memoized: an
+    episode's reset must cost microseconds)."""
+    rng = np.random.default_rng([seed, 2, _task_code(spec.name)])
+    intensity, kind = _draw_conditions(spec, rng, length)
+    out = intensity.astype(np.float32)
+    out.setflags(write=False)
+    return out, tuple(kind)
+
+
 class LazyStream:
     """A synthetic stream whose conditions are drawn at once and whose pixels are rendered (or
     read from the cache) on first use: what a table replay needs, which looks up every answer
@@ -152,11 +163,7 @@ class LazyStream:
             raise ValueError(f"task {spec.name!r} is recorded; use make_stream")
         self.task, self.seed = spec.name, int(seed)
         self._spec, self._length = spec, int(length)
-        rng = np.random.default_rng([self.seed, 2, _task_code(spec.name)])
-        intensity, kind = _draw_conditions(spec, rng, self._length)
-        self.intensity: np.ndarray = intensity.astype(np.float32)
-        self.intensity.setflags(write=False)
-        self.kind: tuple[str, ...] = tuple(kind)
+        self.intensity, self.kind = _conditions(spec, self.seed, self._length)
         self._full: Stream | None = None
 
     def __len__(self) -> int:

@@ -387,3 +387,30 @@ def test_trace_manifests_name_no_machine_path(tmp_path: Path) -> None:
     for m in manifests:
         folder = json.loads(m.read_text())["job"].get("folder", "")
         assert not Path(folder).is_absolute(), (m.name, folder)
+
+
+def test_a_board_never_replaces_a_users_files(tmp_path: Path) -> None:
+    """A folder holding files of a board's names that no board wrote (no board's
+    provenance.json beside them) is refused before any work; a board's own folder is
+    rewritten."""
+    import json
+
+    from ut3_gym.cli import main
+    from ut3_gym.leaderboard.board import check_board_folder
+    from ut3_gym.provenance import STAMP_FILE, STAMP_FORMAT
+
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "quantile.toml").write_text(_shipped("quantile.toml"))
+    (mine / "results.csv").write_text("my,own\n1,2\n")
+    argv = ["leaderboard", "--policies", str(mine), "--tasks", "Foggy", "--speeds", "none"]
+    assert main(argv) == 2  # one-line error, nothing written
+    assert (mine / "results.csv").read_text() == "my,own\n1,2\n"
+    assert not (mine / "LEADERBOARD.md").exists()
+    with pytest.raises(FileExistsError, match=r"holds results\.csv, which no board wrote"):
+        check_board_folder(mine)
+    (mine / STAMP_FILE).write_text('{"format": "mine"}')
+    with pytest.raises(FileExistsError, match="no board wrote"):
+        check_board_folder(mine)
+    (mine / STAMP_FILE).write_text(json.dumps({"format": STAMP_FORMAT}))
+    check_board_folder(mine)  # a board's folder: its files are the board's to replace

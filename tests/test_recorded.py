@@ -638,3 +638,23 @@ def test_oversized_files_are_refused_before_reading(
     write_folder(stream, folder)
     with pytest.raises(RecordedDataError, match=r"\.png is \d+ bytes; a recorded file may hold"):
         _read(folder, "folder")
+
+
+def test_listing_is_bounded_and_skips_special_files(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A folder task on a huge root (``/usr``) was listed with a stat per file on every import
+    (11 s there); the listing is one scandir walk, regular files only, refused past its bound."""
+    import os
+
+    from ut3_gym.world.recorded.common import Files
+
+    (tmp_path / "a" / ".hidden").mkdir(parents=True)
+    for name in ("a/1.jpg", "a/2.jpg", "a/.hidden/3.jpg", "b.txt"):
+        (tmp_path / name).write_text("x")
+    os.mkfifo(tmp_path / "a" / "pipe.jpg")
+    assert Files(tmp_path).names() == ["a/1.jpg", "a/2.jpg", "b.txt"]
+    monkeypatch.setattr(recorded.common, "MAX_LISTED", 2)
+    (tmp_path / "c.txt").write_text("x")  # a new folder state: listed again
+    with pytest.raises(RecordedDataError, match=r"holds more than 2 files; point the task's"):
+        Files(tmp_path)

@@ -586,6 +586,23 @@ def test_an_entry_with_no_seeds_is_refused_before_the_board(
     assert rc == 2 and "seeds" in err and "e.toml" in err
 
 
+def test_a_k_outside_the_k_set_is_refused_before_any_episode(
+    tmp_path: Path, capsys: Any, monkeypatch: Any
+) -> None:
+    """A setting with k = 3 (not an action: the k-set is 1, 2, 4, 8, 16) failed at its first
+    episode; it is refused before any, naming the entry, the setting and the valid k."""
+    _forbid(monkeypatch, "ut3_gym.leaderboard.evaluation:jobs_for")
+    (tmp_path / "e.toml").write_text(
+        'name = "e"\npolicy = "always"\nparams = [{ k = 4 }, { k = 3 }]\n'
+    )
+    argv = ["leaderboard", "--policies", str(tmp_path), "--tasks", "Clear", "--speeds", "none"]
+    rc = main([*argv, "--out", str(tmp_path / "board")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "e.toml" in err and "setting 1 (k=3)" in err, err
+    assert "valid k: 1, 2, 4, 8, 16" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "board" / "LEADERBOARD.md").exists()
+
+
 def test_a_full_device_is_reported_not_printed_as_written(capsys: Any) -> None:
     if not Path("/dev/full").exists():
         pytest.skip("no /dev/full here")

@@ -432,6 +432,26 @@ def jobs_for(
     ]
 
 
+def check_ks(entries: list[Entry], task_names: list[str]) -> None:
+    """Every setting's ``k`` [TTT steps] must be in the k-set of every task it plays: refused
+    before any episode, naming the entry file, the setting and the valid k.
+
+    Raises:
+        ValueError: on the first setting whose k a task's actions do not offer.
+    """
+    for name in task_names:
+        ks = tuple(get_task(name).env.ks)
+        for e in entries:
+            for i, s in enumerate(e.settings):
+                k = s.get("k")
+                if isinstance(k, int) and not isinstance(k, bool) and k not in ks:
+                    raise ValueError(
+                        f"entry {e.name!r} ({e.path or 'built in'}), setting {i} "
+                        f"({e.label(i)}): k={k} is not an action of task {name!r}; valid k: "
+                        f"{', '.join(map(str, ks))}"
+                    )
+
+
 def evaluate(
     entries: list[Entry],
     task_names: list[str] | None = None,
@@ -458,6 +478,7 @@ def evaluate(
         raise ValueError(f"unknown engine {engine!r}; valid: 'local', 'ray'")
     task_names = task_names or list(tasks())
     task_names = [t for t in task_names if streams is None or t in streams]
+    check_ks(entries, task_names)
     cache = str(cache_dir) if cache_dir is not None else None
     if read_only is None:
         read_only = (str(SHIPPED_TRACES),) if SHIPPED_TRACES.is_dir() else ()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import struct
 import zipfile
 from collections.abc import Callable, Iterable
@@ -120,6 +121,38 @@ _LISTINGS: dict[tuple[str, int], list[str]] = {}
 """Recursive listings of folders by (path, modification time)."""
 
 
+MAX_LISTED = 1_000_000
+"""Most files a recorded folder's listing visits before it refuses the folder (a root such as
+``/usr`` instead of a dataset's; listing costs ≈ 6 µs a file)."""
+
+
+def _walk(root: Path) -> list[str]:
+    """Relative POSIX names of the visible files under ``root``, sorted; hidden folders are
+    not entered, symbolic links to folders not followed."""
+    names: list[str] = []
+    todo = [""]
+    while todo:
+        prefix = todo.pop()
+        try:
+            with os.scandir(root / prefix if prefix else root) as it:
+                entries = list(it)
+        except OSError:
+            continue  # an unreadable folder holds no frames
+        for e in entries:
+            if not visible(e.name):
+                continue
+            if e.is_dir(follow_symlinks=False):
+                todo.append(prefix + e.name + "/")
+            elif e.is_file():  # regular files (or links to them): never a FIFO or a device
+                names.append(prefix + e.name)
+        if len(names) > MAX_LISTED:
+            raise RecordedDataError(
+                f"{root} holds more than {MAX_LISTED} files; point the task's path at the "
+                "dataset's own folder"
+            )
+    return sorted(names)
+
+
 class Files:
     """Visible files under a folder or inside a zip archive, addressed by relative POSIX names."""
 
@@ -134,11 +167,10 @@ class Files:
             names: Iterable[str] = (n for n in self._zip.namelist() if not n.endswith("/"))
             self._names = sorted(n for n in names if visible(n))
         else:
-            # Listing a large unpacked dataset takes seconds: once per folder state.
+            # Listing a large unpacked dataset takes a while: once per folder state.
             key = (str(path), path.stat().st_mtime_ns)
             if key not in _LISTINGS:
-                rel = (p.relative_to(path).as_posix() for p in path.rglob("*") if p.is_file())
-                _LISTINGS[key] = sorted(n for n in rel if visible(n))
+                _LISTINGS[key] = _walk(path)
             self._names = _LISTINGS[key]
 
     @property

@@ -4,7 +4,7 @@ The board (``leaderboard/run.py``'s first part: every shipped entry × setting �
 stream × seed, from the shipped tables and trace cache, one process) does more per step than
 ``env.step``: the policy acts, the trace is recorded, each episode is reset and summarized.
 The raw rate is ``ut3-gym bench``'s: the unwrapped table env stepped with precomputed actions
-(:func:`ut3_gym.bench.bench_env_table`). The ratio is the board's cost of a step in raw steps
+(:func:`ut3_gym.cli.bench.bench_env_table`). The ratio is the board's cost of a step in raw steps
 (the goal: at most 5). Nothing is written: live traces are read from the shipped cache.
 
 It prints one JSON line: episodes, steps, the board's wall time [s], both rates [steps/s]
@@ -19,7 +19,7 @@ import argparse
 import json
 import time
 
-from ut3_gym.bench import bench_env_table
+from ut3_gym.cli.bench import bench_env_table
 from ut3_gym.leaderboard import evaluate, load_entries, with_references
 
 

@@ -26,8 +26,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 import ut3_gym
-from ut3_gym.bench import _steps_per_s
-from ut3_gym.registration import env_id, mo_env_id, rt_env_id
+from ut3_gym.cli.bench import _steps_per_s
+from ut3_gym.envs.registration import env_id, mo_env_id, rt_env_id
 
 import_s = time.perf_counter() - t0
 torch.set_num_threads(1)

@@ -16,10 +16,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ut3_gym import oracle
-from ut3_gym.profile import load_profile
-from ut3_gym.tables import SHIPPED_TABLES, load_table
+from ut3_gym._internal.paths import SHIPPED_TABLES
+from ut3_gym.replay import oracle
+from ut3_gym.replay.tables import load_table
 from ut3_gym.tasks import get_task, tasks
+from ut3_gym.ttt.cost import load_profile
 
 GRID = (0.0, 3e-5, 1e-4, 2e-4, 3e-4, 5e-4, 1e-3, 2e-3, 5e-3)
 

@@ -1,7 +1,8 @@
 """Choose the UT³ quantile rule's variant on the *validation* streams, never the test streams.
 
 The rule's knobs beyond q — keyframe k, ``reset_below``, ``revert_above``, ``refresh`` (see
-:class:`ut3_gym.policies.Quantile`) — are swept on val streams through the table backend; the
+:class:`ut3_gym.agents.baselines.Quantile`) — are swept on val streams through the table backend;
+the
 selection criterion is fixed here, before any test figure is read:
 
 1. On Night and Foggy the setting reaches ≥ 90 % of always-16's abs_rel gain over never at
@@ -30,9 +31,9 @@ import numpy as np
 import pandas as pd
 
 import ut3_gym  # noqa: F401  (registers the envs)
-from ut3_gym.policies import make_policy
-from ut3_gym.rollout import rollout
-from ut3_gym.tables import TableError
+from ut3_gym.agents.registry import make_policy
+from ut3_gym.agents.rollout import rollout
+from ut3_gym.replay.tables import TableError
 
 QS = (0.8, 0.9, 0.95, 0.99)
 KS = (4, 8, 16)

@@ -5,7 +5,7 @@ TTT-16, scratch, on every 4th frame with intensity ≥ 0.5 of one val stream per
 parameter sets. Prints abs_rel per task and its change against the source model (k = 0).
 
 The committed ``docs/ttt_sweep.csv`` is this script's output for the main grid;
-``python -m ut3_gym.docgen`` turns it into the sweep table of ``docs/RESULTS.md`` (printed here
+``python -m tools.docgen`` turns it into the sweep table of ``docs/RESULTS.md`` (printed here
 too).
 
 Usage: python benchmarks/ttt_sweep.py [--seed 7] [--out runs/ttt_sweep.csv]
@@ -19,10 +19,10 @@ from dataclasses import replace
 import pandas as pd
 import torch
 
-from ut3_gym.curves import ttt_curve
-from ut3_gym.docgen import ttt_sweep_table
+from tools.docgen import ttt_sweep_table
 from ut3_gym.model.checkpoint import load_checkpoint
-from ut3_gym.ttt import TTTConfig
+from ut3_gym.ttt.curves import ttt_curve
+from ut3_gym.ttt.engine import TTTConfig
 
 GRID = [
     {"lr": 1e-4, "bn_momentum": 0.3},

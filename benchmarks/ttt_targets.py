@@ -5,7 +5,7 @@ predict frame t", so the tables hold the paper's *TTT on every frame* for every 
 Frames: intensity ≥ 0.5 on shifted tasks, all frames on Clear (as in Table 1). Also reports the
 mean frame entropy before (source weights) and after (adapted weights) on those frames.
 
-Writes ``--out`` (the committed ``docs/ttt_targets.csv``, which ``python -m ut3_gym.docgen``
+Writes ``--out`` (the committed ``docs/ttt_targets.csv``, which ``python -m tools.docgen``
 turns into the TTT table of ``docs/RESULTS.md``).
 
 Usage: python benchmarks/ttt_targets.py [--tables DIR] [--out docs/ttt_targets.csv]
@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ut3_gym.docgen import ttt_targets_table
-from ut3_gym.tables import SHIPPED_TABLES, load_table, row_of
+from tools.docgen import ttt_targets_table
+from ut3_gym._internal.paths import SHIPPED_TABLES
+from ut3_gym.replay.tables import load_table, row_of
 from ut3_gym.tasks import get_task, tasks
 from ut3_gym.world.stream import make_stream
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ut3_gym.cli import main
+from ut3_gym.cli.app import main
 
 if __name__ == "__main__":
     args = sys.argv[1:]

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from ut3_gym.animation import episode_gif, error_colormap
-from ut3_gym.policies import make_policy
+from ut3_gym.agents.registry import make_policy
+from ut3_gym.leaderboard.animation import episode_gif, error_colormap
 
 
 def test_error_colormap_marks_pixels_without_ground_truth() -> None:

@@ -8,20 +8,20 @@ import json
 import numpy as np
 import pytest
 
+from ut3_gym._internal.paths import SHIPPED_TABLES
 from ut3_gym.model.checkpoint import load_checkpoint
-from ut3_gym.tables import (
+from ut3_gym.replay.tables import (
     EXACT_COLUMNS,
     FRACTION_COLUMNS,
     FRACTION_SCALE,
     HALF_COLUMNS,
-    SHIPPED_TABLES,
-    compute_table,
     load_table,
     row_of,
     table_key,
 )
+from ut3_gym.replay.tabulate import compute_table
 from ut3_gym.tasks import POLICIES_DIR, get_task, tasks
-from ut3_gym.ttt import TTTConfig
+from ut3_gym.ttt.engine import TTTConfig
 
 
 def _shipped() -> list:

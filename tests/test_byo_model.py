@@ -18,9 +18,10 @@ from ut3_gym.model.checkpoint import source_from_model, source_model
 from ut3_gym.model.losses import disp_to_depth
 from ut3_gym.model.network import DepthOutput, Reconstruction
 from ut3_gym.model.protocol import DepthModel, check_model
-from ut3_gym.tables import compute_table, table_key, write_table
+from ut3_gym.replay.tables import table_key, write_table
+from ut3_gym.replay.tabulate import compute_table
 from ut3_gym.tasks import get_task
-from ut3_gym.ttt import TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
 from ut3_gym.world.stream import make_stream
 
 LENGTH = 3

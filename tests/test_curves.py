@@ -9,7 +9,7 @@ import matplotlib.pyplot as plt
 import pandas as pd
 import pytest
 
-from ut3_gym.curves import curve_figure, main, replot
+from ut3_gym.ttt.curves import curve_figure, main, replot
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 

@@ -11,11 +11,12 @@ import pytest
 import torch
 
 import ut3_gym  # noqa: F401  (registers the ids)
+from ut3_gym._internal.paths import SHIPPED_TABLES
+from ut3_gym.envs.registration import env_id, mo_env_id, rt_env_id
 from ut3_gym.model.checkpoint import load_checkpoint
-from ut3_gym.registration import env_id, mo_env_id, rt_env_id
-from ut3_gym.tables import SHIPPED_TABLES, load_table, table_key
+from ut3_gym.replay.tables import load_table, table_key
 from ut3_gym.tasks import get_task, tasks
-from ut3_gym.ttt import TTTConfig
+from ut3_gym.ttt.engine import TTTConfig
 
 PENDING: tuple[str, ...] = ()
 """Tasks whose train tables are still being tabulated (`ut3-gym tabulate --split train --out

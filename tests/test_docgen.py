@@ -6,14 +6,14 @@ from pathlib import Path
 
 import pytest
 
-from ut3_gym import docgen
+from tools import docgen
 
 
 @pytest.mark.parametrize("document", docgen.DOCUMENTS)
 def test_committed_document_equals_the_generator_output(document: str) -> None:
     text = (docgen.ROOT / document).read_text()
     assert docgen.fill(text, docgen.sections()) == text, (
-        f"{document} is stale: run `python -m ut3_gym.docgen`"
+        f"{document} is stale: run `python -m tools.docgen`"
     )
 
 

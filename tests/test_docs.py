@@ -110,9 +110,9 @@ def test_history_wording_is_caught() -> None:
 
 
 def test_readme_lists_every_registered_id_and_its_arguments() -> None:
-    from ut3_gym.env import UT3StreamEnv
-    from ut3_gym.registration import FOLDER_ID, env_id, make_folder_env, mo_env_id, rt_env_id
-    from ut3_gym.streaming.env import UT3StreamRTEnv
+    from ut3_gym.envs.lam import UT3StreamEnv
+    from ut3_gym.envs.registration import FOLDER_ID, env_id, make_folder_env, mo_env_id, rt_env_id
+    from ut3_gym.envs.streaming import UT3StreamRTEnv
 
     text = (ROOT / "README.md").read_text()
     table = text.split("\n## Environments", 1)[1].split("\n## ", 1)[0]

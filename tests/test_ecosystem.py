@@ -83,7 +83,7 @@ def test_mo_gymnasium_linear_reward_reproduces_the_scalar_reward() -> None:
 def test_render_on_the_table_backend_runs_no_ttt(monkeypatch: pytest.MonkeyPatch) -> None:
     """After a TTT frame replayed from the table, render() does not re-run TTT (it shows the
     source weights' prediction, labelled so), and its panels have a readable height."""
-    from ut3_gym.ttt import TTTEngine
+    from ut3_gym.ttt.engine import TTTEngine
 
     env = gym.make("UT3Stream-Night-v0", split="test", render_mode="rgb_array")
     env.reset(options={"stream_seed": 1})
@@ -123,7 +123,7 @@ def test_measured_cost_refuses_tables_saying_why() -> None:
 
 def test_registered_ids_include_the_mo_variant() -> None:
     assert "UT3StreamMO-Night-v0" in gym.registry
-    assert ut3_gym.registration.mo_env_id("Night") == "UT3StreamMO-Night-v0"
+    assert ut3_gym.envs.registration.mo_env_id("Night") == "UT3StreamMO-Night-v0"
 
 
 def test_bench_reference_runs_on_one_thread(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -131,7 +131,7 @@ def test_bench_reference_runs_on_one_thread(monkeypatch: pytest.MonkeyPatch) -> 
     import torch
     from threadpoolctl import threadpool_info
 
-    from ut3_gym import bench
+    from ut3_gym.cli import bench
 
     seen: list[tuple[list[int], int]] = []
 

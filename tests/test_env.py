@@ -14,7 +14,8 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import ut3_gym
-from ut3_gym.env import OBS_NAMES, UT3StreamEnv
+from ut3_gym.envs.common import OBS_NAMES
+from ut3_gym.envs.lam import UT3StreamEnv
 
 IDS = ut3_gym.env_ids()
 
@@ -235,7 +236,7 @@ def test_measured_cost_charges_wall_clock() -> None:
 
 
 def test_calibrated_profile_is_accepted(tmp_path: Path) -> None:
-    from ut3_gym.profile import measure_profile
+    from ut3_gym.ttt.cost import measure_profile
 
     profile = measure_profile(name="mine", repeats=1)
     path = tmp_path / "mine.json"
@@ -244,3 +245,31 @@ def test_calibrated_profile_is_accepted(tmp_path: Path) -> None:
     env.reset(seed=0)
     assert env.profile.name == "mine"
     assert env.step(0)[4]["cost_ms"] == pytest.approx(profile.ms_inference)
+
+
+def test_a_protocol_registered_from_a_test_module_gets_an_id_per_task() -> None:
+    """A new protocol is one record: registration gives it ids for every task (CONTRIBUTING's
+    extension table)."""
+    from ut3_gym.envs.protocols import PROTOCOLS, Protocol, register_protocol
+    from ut3_gym.envs.registration import env_ids, register_envs
+
+    toy = Protocol(
+        name="toy",
+        id_prefix="UT3StreamToy",
+        entry_point="ut3_gym.envs.lam:UT3StreamEnv",
+        description="the λ protocol without a compute price",
+        kwargs={"lam": 0.0},
+    )
+    register_protocol(toy)
+    try:
+        new = register_envs()
+        assert "UT3StreamToy-Clear-v0" in new and "UT3StreamToy-Clear-v0" in env_ids(protocol="toy")
+        env = gym.make("UT3StreamToy-Clear-v0")
+        assert env.unwrapped.lam == 0.0
+        env.reset(seed=0)
+        _, reward, _, _, info = env.step(5)  # TTT-16: free when λ = 0
+        assert info["cost_ms"] > 0 and reward == -info["abs_rel"]
+    finally:
+        del PROTOCOLS["toy"]
+        for eid in [e for e in gym.registry if e.startswith("UT3StreamToy-")]:
+            del gym.registry[eid]

@@ -26,13 +26,14 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import ut3_gym
+from ut3_gym._internal.paths import PROFILES_DIR
 from ut3_gym._internal.schema import SchemaError
-from ut3_gym.cli import build_parser, precheck
+from ut3_gym.cli.app import build_parser, precheck
 from ut3_gym.leaderboard.entries import load_entry
 from ut3_gym.model.checkpoint import CheckpointError
-from ut3_gym.profile import PROFILES_DIR, load_profile
-from ut3_gym.tables import TableError
+from ut3_gym.replay.tables import TableError
 from ut3_gym.tasks import ENVS_DIR, parse_task
+from ut3_gym.ttt.cost import load_profile
 
 FAST, SLOW = 200, 2000
 """Examples per surface: the default suite, and ``-m slow``."""

@@ -55,7 +55,7 @@ def test_streaming_oracle_decisions_are_cached(
 ) -> None:
     """The streaming oracle's decisions go to the trace cache; a second board replays them
     without solving again, to the same episodes."""
-    import ut3_gym.streaming.oracle as streaming_oracle
+    import ut3_gym.replay.streaming_oracle as streaming_oracle
 
     refs = [e for e in entries if e.name in ("never", "oracle")]
     kw: dict[str, Any] = {"progress": False, "protocol": "streaming", "streams": {"Clear": [1, 2]}}
@@ -196,7 +196,7 @@ def test_user_board_goes_to_its_folder_not_the_shipped_one(
     import re
 
     import ut3_gym.leaderboard as lb
-    from ut3_gym.cli import main
+    from ut3_gym.cli.app import main
     from ut3_gym.leaderboard.report import without_stamp
 
     shipped = tmp_path / "shipped"  # stands in for the repository's leaderboard/
@@ -293,8 +293,8 @@ def cheap_live(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     import gymnasium as gym
 
     import ut3_gym.leaderboard.evaluation as ev
-    from ut3_gym.policies import make_policy
-    from ut3_gym.rollout import rollout
+    from ut3_gym.agents.registry import make_policy
+    from ut3_gym.agents.rollout import rollout
 
     calls: list[int] = []
 
@@ -311,7 +311,7 @@ def cheap_live(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 
 
 def test_traces_go_only_to_the_chosen_cache(tmp_path: Path, cheap_live: list[int]) -> None:
-    from ut3_gym.leaderboard import SHIPPED_TRACES
+    from ut3_gym._internal.paths import SHIPPED_TRACES
 
     before = sorted(p.name for p in SHIPPED_TRACES.glob("*"))
     out = tmp_path / "board"
@@ -375,7 +375,8 @@ def test_trace_manifests_name_no_machine_path(tmp_path: Path) -> None:
     committed); a folder elsewhere, a user's cache, keeps its path."""
     import json
 
-    from ut3_gym.leaderboard.evaluation import REPOSITORY, SHIPPED_TRACES, _portable
+    from ut3_gym._internal.paths import REPOSITORY, SHIPPED_TRACES
+    from ut3_gym.leaderboard.trace_cache import _portable
 
     assert _portable(REPOSITORY / "policies") == "policies"
     assert _portable(tmp_path) == str(tmp_path)
@@ -395,7 +396,7 @@ def test_a_board_never_replaces_a_users_files(tmp_path: Path) -> None:
     rewritten."""
     import json
 
-    from ut3_gym.cli import main
+    from ut3_gym.cli.app import main
     from ut3_gym.leaderboard.board import check_board_folder
     from ut3_gym.provenance import STAMP_FILE, STAMP_FORMAT
 

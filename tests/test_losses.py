@@ -9,21 +9,23 @@ import torch
 
 from ut3_gym.model.losses import (
     apply_mask,
-    backproject,
     disp_to_depth,
-    edge_weights,
     entropy_map,
     log_l1_loss,
     patch_normalize,
+    random_patch_mask,
+    silog_loss,
+    uss_loss,
+)
+from ut3_gym.model.photometric import (
+    backproject,
+    edge_weights,
     photometric_error,
     photometric_loss,
     prepare_photometric,
     project,
-    random_patch_mask,
-    silog_loss,
     smoothness_loss,
     ssim,
-    uss_loss,
     warp,
 )
 

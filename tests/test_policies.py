@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import ut3_gym
+from ut3_gym.agents.registry import POLICIES, make_policy
 from ut3_gym.leaderboard import load_entries, stratified_bootstrap_ci
-from ut3_gym.policies import POLICIES, make_policy
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +68,7 @@ def test_quantile_revert_resets_an_adaptation_that_raised_the_entropy(env) -> No
 
 
 def _obs(z: float, since: int, adapted: bool) -> np.ndarray:
-    from ut3_gym.env import OBS_NAMES, SINCE_CAP
+    from ut3_gym.envs.common import OBS_NAMES, SINCE_CAP
 
     o = np.zeros(len(OBS_NAMES), np.float32)
     o[OBS_NAMES.index("entropy_mean_z")] = z
@@ -111,7 +111,7 @@ def test_k_outside_the_k_set_raises(env) -> None:
 
 
 def test_plugin_policy_by_module_path() -> None:
-    p = make_policy("ut3_gym.policies:Never")
+    p = make_policy("ut3_gym.agents.baselines:Never")
     assert p.act(np.zeros(8, np.float32), {"frame": 0}) == 0
     assert {"never", "always", "random", "uniform", "shallow", "quantile", "oracle", "sb3"} <= set(
         POLICIES

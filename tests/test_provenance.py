@@ -13,11 +13,11 @@ import pytest
 import torch
 
 from ut3_gym import provenance
-from ut3_gym.io import REPOSITORY
+from ut3_gym._internal.paths import REPOSITORY, SHIPPED_TABLES
 from ut3_gym.leaderboard.report import STAMP_BEGIN, STAMP_END, provenance_markdown, without_stamp
-from ut3_gym.profile import load_profile
-from ut3_gym.tables import SHIPPED_TABLES, TableKey, repack
+from ut3_gym.replay.tables import TableKey, repack
 from ut3_gym.tasks import POLICIES_DIR, tasks
+from ut3_gym.ttt.cost import load_profile
 
 torch.set_num_threads(1)
 
@@ -106,7 +106,7 @@ def test_the_header_says_what_differs(clear_stamp: dict[str, Any]) -> None:
 
 
 def test_info_names_every_task(capsys: pytest.CaptureFixture[str]) -> None:
-    from ut3_gym.cli import main
+    from ut3_gym.cli.app import main
 
     assert main(["info"]) == 0
     out = capsys.readouterr().out
@@ -173,11 +173,11 @@ def test_a_board_on_other_tables_says_so(tmp_path: Path, monkeypatch: pytest.Mon
 def test_the_fresh_board_names_its_draw(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The fresh-seed board stamps its draw (its streams here: two test streams, so that no
     table is built)."""
-    from ut3_gym import tables
     from ut3_gym.leaderboard import fresh, run_leaderboard
+    from ut3_gym.replay import tabulate as tabulation
 
     monkeypatch.setattr(fresh, "fresh_streams", lambda n, draw, names: {"Clear": [1, 2]})
-    monkeypatch.setattr(tables, "tabulate", lambda *args, **kwargs: [])
+    monkeypatch.setattr(tabulation, "tabulate", lambda *args, **kwargs: [])
     policies = _references(tmp_path / "policies")
     public = run_leaderboard(
         out_dir=tmp_path / "public", policies_dir=policies, task_names=["Clear"],

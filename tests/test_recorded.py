@@ -15,7 +15,7 @@ import pytest
 
 import ut3_gym
 from ut3_gym.tasks import folder_task, get_task
-from ut3_gym.ttt import TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
 from ut3_gym.world import recorded
 from ut3_gym.world.recorded import (
     KITTI_DEPTH_SCALE,
@@ -174,7 +174,7 @@ def test_missing_frame_names_the_file(stream, tmp_path: Path) -> None:
 
 def test_mismatched_size_names_the_file(stream, tmp_path: Path) -> None:
     write_folder(stream, tmp_path)
-    recorded.common.write_png(tmp_path / "rgb" / "000002.png", np.zeros((10, 20, 3), np.uint8))
+    recorded.geometry.write_png(tmp_path / "rgb" / "000002.png", np.zeros((10, 20, 3), np.uint8))
     with pytest.raises(RecordedDataError, match=r"000002\.png is 20×10 px"):
         _read(tmp_path, "folder")
     write_folder(stream, tmp_path)
@@ -239,7 +239,7 @@ def test_folder_task_from_toml_registers_an_env(
     import sys
 
     # Keep the task out of other tests.
-    monkeypatch.setattr(sys.modules["ut3_gym.tasks"], "_USER_TASKS", {})
+    monkeypatch.setattr(sys.modules["ut3_gym.tasks.catalog"], "_USER_TASKS", {})
     for measured in ("", "Measured"):
         monkeypatch.delitem(gym.registry, f"UT3Stream{measured}-MyDrive-v0", raising=False)
     write_shift(stream, tmp_path / "data" / "a-seq", sequence="a-seq")
@@ -300,7 +300,7 @@ def test_envs_folder_task_is_tabulated_and_replayed(
 ) -> None:
     """A folder task in a ``$UT3_GYM_ENVS`` folder: tabulated like a synthetic task, and its
     table replays what the live backend computes."""
-    from ut3_gym.tables import tabulate
+    from ut3_gym.replay.tabulate import tabulate
 
     write_kitti(stream, tmp_path / "kitti")
     envs = tmp_path / "envs"
@@ -331,7 +331,7 @@ def test_envs_folder_task_is_tabulated_and_replayed(
 
 
 def test_export_command_writes_a_readable_layout(tmp_path: Path, capsys) -> None:
-    from ut3_gym.cli import main
+    from ut3_gym.cli.app import main
 
     assert main(["export", "--task", "Rainy", "--seed", "2", "--length", "3",
                  "--format", "kitti", "--out", str(tmp_path)]) == 0  # fmt: skip
@@ -492,7 +492,7 @@ def test_a_format_registered_from_a_test_module_is_read_and_exported(
 ) -> None:
     """A new layout is one module: a :class:`Format` record registered in ``FORMATS`` (here a
     toy one, one ``.npz`` per sequence) serves task specs, streams and ``ut3-gym export``."""
-    from ut3_gym.cli import main
+    from ut3_gym.cli.app import main
     from ut3_gym.world.recorded import FORMATS, Format, register_format
 
     def names(root: Path) -> list[str]:
@@ -572,7 +572,7 @@ def test_tiny_frames_are_refused_with_the_bound(tmp_path: Path, shape: tuple[int
     """Reliability row 10: 1×1 or 1×100 px frames were a ZeroDivisionError in fitting."""
     (tmp_path / "rgb").mkdir()
     for i in range(3):
-        recorded.common.write_png(
+        recorded.geometry.write_png(
             tmp_path / "rgb" / f"{i:06d}.png", np.zeros((*shape, 3), np.uint8)
         )
     with pytest.raises(RecordedDataError, match="each side must lie in 8"):
@@ -603,7 +603,7 @@ def test_huge_image_is_refused_from_its_header(
 
     (tmp_path / "rgb").mkdir()
     for i in range(3):
-        recorded.common.write_png(
+        recorded.geometry.write_png(
             tmp_path / "rgb" / f"{i:06d}.png", np.zeros((64, 224, 3), np.uint8)
         )
     p = tmp_path / "rgb" / "000001.png"

@@ -20,14 +20,16 @@ import numpy as np
 import pytest
 import torch
 
-from ut3_gym import tables
-from ut3_gym.cli import _own_error, build_parser, main
-from ut3_gym.env import UT3StreamEnv
-from ut3_gym.io import atomic_write
+from ut3_gym._internal.files import atomic_write
+from ut3_gym._internal.paths import PROFILES_DIR
+from ut3_gym.cli.app import _own_error, build_parser, main
+from ut3_gym.envs.lam import UT3StreamEnv
 from ut3_gym.model.checkpoint import SOURCE_CHECKPOINT, CheckpointError, load_checkpoint
 from ut3_gym.model.pretrain import PretrainConfig, _resume_state
-from ut3_gym.profile import PROFILES_DIR, load_profile
+from ut3_gym.replay import tables
+from ut3_gym.replay.table_backend import TableBackend
 from ut3_gym.tasks import ENVS_DIR, SeedSplits, TaskSpec, parse_task, tasks
+from ut3_gym.ttt.cost import load_profile
 from ut3_gym.world.recorded import RecordedDataError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -98,7 +100,7 @@ def test_corrupt_table_is_an_error_under_every_backend(backend: str, tmp_path: P
     if backend == "auto":  # where no table exists, auto plays live
         short = gym.make("UT3Stream-Night-v0", length=3, tables=str(tmp_path)).unwrapped
         short.reset(options={"stream_seed": 1})
-        assert not isinstance(short._backend, tables.TableBackend)
+        assert not isinstance(short._backend, TableBackend)
 
 
 # -- 14.4 a truncated pretraining state heals ---------------------------------------------------
@@ -348,7 +350,7 @@ def test_cli_error_is_one_line_without_traceback(tmp_path: Path) -> None:
 PARENT = """
 import multiprocessing, os, sys, time
 from concurrent.futures import ProcessPoolExecutor
-from ut3_gym.io import die_with_parent
+from ut3_gym._internal.files import die_with_parent
 
 def pid():
     return os.getpid()
@@ -476,7 +478,7 @@ def test_episodes_are_bit_identical_across_processes() -> None:
     ],
 )
 def test_ttt_settings_are_validated(change: dict, needle: str) -> None:
-    from ut3_gym.ttt import TTTConfig
+    from ut3_gym.ttt.engine import TTTConfig
 
     with pytest.raises(ValueError, match=needle) as err:
         TTTConfig(**change)
@@ -489,7 +491,7 @@ def test_a_non_finite_prediction_is_an_error_not_a_skipped_frame() -> None:
     import copy
 
     from ut3_gym.model.checkpoint import source_model
-    from ut3_gym.ttt import DivergedError
+    from ut3_gym.ttt.engine import DivergedError
 
     torch.set_num_threads(1)
     broken = copy.deepcopy(source_model())
@@ -539,27 +541,30 @@ def _forbid(monkeypatch: pytest.MonkeyPatch, target: str) -> None:
     monkeypatch.setattr(importlib.import_module(module), name, reached)
 
 
+TRAIN = "ut3_gym.agents.sb3.train:train_scheduler"
+
+
 @pytest.mark.parametrize(
     "argv, work, needle",
     [
         (["pretrain", "--out", "{dir}"], "ut3_gym.model.pretrain:pretrain", "is a folder"),
-        (["calibrate", "--name", "/proc/nope"], "ut3_gym.profile:measure_profile", "plain name"),
+        (["calibrate", "--name", "/proc/nope"], "ut3_gym.ttt.cost:measure_profile", "plain name"),
         (
             ["calibrate", "--name", "x", "--out", "{dir}"],
-            "ut3_gym.profile:measure_profile",
+            "ut3_gym.ttt.cost:measure_profile",
             "folder",
         ),
-        (["train-scheduler", "--set", "n_envs=0"], "ut3_gym.sb3:train_scheduler", "n_envs"),
-        (["train-scheduler", "--set", "timesteps=-5"], "ut3_gym.sb3:train_scheduler", "timesteps"),
-        (["train-scheduler", "--set", "gamma=nan"], "ut3_gym.sb3:train_scheduler", "gamma"),
-        (["train-scheduler", "--set", "nope=1"], "ut3_gym.sb3:train_scheduler", "KEY one of"),
+        (["train-scheduler", "--set", "n_envs=0"], TRAIN, "n_envs"),
+        (["train-scheduler", "--set", "timesteps=-5"], TRAIN, "timesteps"),
+        (["train-scheduler", "--set", "gamma=nan"], TRAIN, "gamma"),
+        (["train-scheduler", "--set", "nope=1"], TRAIN, "KEY one of"),
         (["render", "--out", ""], "ut3_gym.world:make_stream", "--out is empty"),
         (["render", "--out", "{dir}"], "ut3_gym.world:make_stream", "is a folder"),
         (["eval-source", "--checkpoint", "{dir}"], "ut3_gym.model.evaluate:eval_source", "folder"),
         (["eval-source", "--tasks", "Nigth"], "ut3_gym.model.evaluate:eval_source", "valid"),
-        (["tabulate", "--seeds", "1"], "ut3_gym.tables:tabulate", "needs --task"),
-        (["ttt-curve", "--bn-momentum", "5"], "ut3_gym.curves:ttt_curve", "bn_momentum"),
-        (["ttt-curve", "--lr", "100"], "ut3_gym.curves:ttt_curve", "'lr'"),
+        (["tabulate", "--seeds", "1"], "ut3_gym.replay.tabulate:tabulate", "needs --task"),
+        (["ttt-curve", "--bn-momentum", "5"], "ut3_gym.ttt.curves:ttt_curve", "bn_momentum"),
+        (["ttt-curve", "--lr", "100"], "ut3_gym.ttt.curves:ttt_curve", "'lr'"),
         (["export", "--format", "folder", "--out", "{file}"], "ut3_gym.world:make_stream", "file"),
     ],
 )
@@ -679,7 +684,7 @@ def test_a_swapped_manifest_names_the_table_this_file_should_hold(tmp_path: Path
 
 
 def test_a_streaming_scheduler_on_a_lambda_env_names_its_protocol() -> None:
-    from ut3_gym.policies import make_policy
+    from ut3_gym.agents.registry import make_policy
     from ut3_gym.tasks import POLICIES_DIR
 
     policy = make_policy("sb3", path=str(POLICIES_DIR / "sb3_ppo_streaming.zip"))
@@ -689,7 +694,7 @@ def test_a_streaming_scheduler_on_a_lambda_env_names_its_protocol() -> None:
 
 
 def test_a_missing_model_names_every_place_looked() -> None:
-    from ut3_gym.policies import make_policy
+    from ut3_gym.agents.registry import make_policy
     from ut3_gym.tasks import POLICIES_DIR
 
     with pytest.raises(FileNotFoundError, match="entry's folder") as err:
@@ -739,8 +744,8 @@ def test_trust_is_said_at_the_top_of_an_entry_only(tmp_path: Path) -> None:
 def test_plain_fields_of_an_sb3_zip_are_bounded(change: dict, needle: str, tmp_path: Path) -> None:
     import zipfile
 
-    from ut3_gym.policies import make_policy
-    from ut3_gym.sb3_load import UnsafeModelError
+    from ut3_gym.agents.registry import make_policy
+    from ut3_gym.agents.sb3.load import UnsafeModelError
     from ut3_gym.tasks import POLICIES_DIR
 
     out = tmp_path / "m.zip"
@@ -757,7 +762,7 @@ def test_plain_fields_of_an_sb3_zip_are_bounded(change: dict, needle: str, tmp_p
 @pytest.mark.parametrize("value", [math.nan, math.inf, -5.0])
 def test_a_crafted_table_with_a_matching_checksum_is_refused(value: float, tmp_path: Path) -> None:
     """A manifest whose sha256 matches crafted cells put NaN, −inf or +4.99 into rewards."""
-    from ut3_gym.io import sha256_file
+    from ut3_gym._internal.files import sha256_file
 
     src = tables.SHIPPED_TABLES / "Night"
     (tmp_path / "Night").mkdir()
@@ -796,12 +801,12 @@ def test_outputs_and_sizes_that_would_lose_or_exhaust(
 
 
 def test_a_diverging_ttt_curve_is_one_line(capsys: Any, monkeypatch: Any) -> None:
-    from ut3_gym.ttt import DivergedError
+    from ut3_gym.ttt.engine import DivergedError
 
     def diverge(*args: Any, **kwargs: Any) -> None:
         raise DivergedError("stream 1 frame 0: TTT step 3 of 4 has loss nan")
 
-    monkeypatch.setattr("ut3_gym.curves.ttt_curve", diverge)
+    monkeypatch.setattr("ut3_gym.ttt.curves.ttt_curve", diverge)
     rc = main(["ttt-curve", "--task", "Rainy", "--lr", "10"])
     err = capsys.readouterr().err
     assert (rc == 2 and "diverged" not in err.lower()) or "loss nan" in err

@@ -29,9 +29,16 @@ def test_ci_runs_exactly_the_readme_test_command() -> None:
     assert "pytest" in test_command and "ruff check" in test_command
 
 
-def test_module_map_names_existing_places() -> None:
+def test_package_layout_names_existing_places() -> None:
+    """Every file and folder CONTRIBUTING's layout table names exists, and every subpackage of
+    ut3_gym is in the table."""
     text = (ROOT / "CONTRIBUTING.md").read_text()
-    table = text.split("## Module map", 1)[1].split("\n## ", 1)[0]
-    for place in re.findall(r"^\| `([^`]+)`", table, flags=re.M):
-        for part in place.split(", "):
-            assert (ROOT / part.strip("`")).exists(), part
+    table = text.split("## Package layout", 1)[1].split("\n## ", 1)[0]
+    named = set()
+    for row in re.findall(r"^\| \d+ \| (.+?) \|", table, flags=re.M):
+        for place in re.findall(r"`([^`]+)`", row):
+            path = ROOT / "ut3_gym" / place.split(" ")[0]
+            assert path.exists(), place
+            named.add(place.rstrip("/").split("/")[0])
+    packages = {p.name for p in (ROOT / "ut3_gym").iterdir() if (p / "__init__.py").is_file()}
+    assert packages <= named, packages - named

@@ -18,10 +18,11 @@ import torch
 from gymnasium import spaces
 
 import ut3_gym
-from ut3_gym.env import OBS_NAMES, UT3StreamEnv
+from ut3_gym.agents.registry import make_policy
+from ut3_gym.agents.sb3.load import UnsafeModelError, algorithms, load_sb3
+from ut3_gym.envs.common import OBS_NAMES
+from ut3_gym.envs.lam import UT3StreamEnv
 from ut3_gym.leaderboard import load_entries
-from ut3_gym.policies import make_policy
-from ut3_gym.sb3_load import UnsafeModelError, algorithms, load_sb3
 from ut3_gym.tasks import POLICIES_DIR
 
 
@@ -132,7 +133,7 @@ def test_no_entry_is_unpickled(monkeypatch: pytest.MonkeyPatch, ppo_zip: Path) -
 
 
 def test_shipped_zip_matches_its_manifest(tmp_path: Path) -> None:
-    from ut3_gym.io import sha256_file
+    from ut3_gym._internal.files import sha256_file
 
     src = POLICIES_DIR / "sb3_ppo.zip"
     manifest = json.loads(src.with_suffix(".json").read_text())
@@ -257,7 +258,7 @@ def _global_ref(module: str, name: str) -> dict[str, str]:
     ],
 )
 def test_class_references_are_allow_listed(module: str, name: str) -> None:
-    from ut3_gym.sb3_load import _class_refs
+    from ut3_gym.agents.sb3.refs import _class_refs
 
     entry = _global_ref(module, name)
     if name == "FlattenExtractor":
@@ -276,7 +277,7 @@ def _blob(raw: bytes) -> dict[str, str]:
 def test_a_class_the_file_names_is_never_called(monkeypatch: pytest.MonkeyPatch) -> None:
     """Reliability row 9: a pickle that *calls* an allowed class (``Linear(2, 2)`` here; a
     crafted file asks for ``Linear(100000, 100000)``, 40 GB) is refused before any call."""
-    from ut3_gym.sb3_load import _class_refs
+    from ut3_gym.agents.sb3.refs import _class_refs
 
     calls: list[tuple] = []
     monkeypatch.setattr(torch.nn.Linear, "__init__", lambda self, *a, **k: calls.append(a))
@@ -300,7 +301,7 @@ def test_a_class_the_file_names_is_never_called(monkeypatch: pytest.MonkeyPatch)
     ],
 )
 def test_policy_kwargs_are_schema_checked(ppo_zip: Path, kwargs: dict, ok: bool) -> None:
-    from ut3_gym.sb3_load import _policy_kwargs
+    from ut3_gym.agents.sb3.refs import _policy_kwargs
 
     item = _blob(pickle.dumps(kwargs, protocol=4))
     if ok:

@@ -12,7 +12,6 @@ import pandas as pd
 import pytest
 
 import ut3_gym
-from ut3_gym import tables
 from ut3_gym.leaderboard import load_entries
 from ut3_gym.leaderboard.fresh import FRESH_SEEDS, fresh_streams, run_fresh
 from ut3_gym.leaderboard.report import task_order
@@ -26,6 +25,8 @@ from ut3_gym.leaderboard.statistics import (
     sweep_hypervolume,
     verdict,
 )
+from ut3_gym.replay import tables
+from ut3_gym.replay.tabulate import tabulate
 from ut3_gym.tasks import get_task, parse_task, tasks
 
 # -- packed storage ----------------------------------------------------------------------------
@@ -61,7 +62,7 @@ def test_columns_the_protocols_read_are_exact() -> None:
 
 
 def test_repack_round_trip_and_every_shipped_table_is_packed(tmp_path: Path) -> None:
-    tables.tabulate("Foggy", [2], length=3, out_dir=tmp_path, workers=1, progress=False)
+    tabulate("Foggy", [2], length=3, out_dir=tmp_path, workers=1, progress=False)
     path = tmp_path / "Foggy" / "2-3.npy"
     exact = np.asarray(tables.load_table(path).data)
     packed = tables.repack(path, "packed", tmp_path / "p")
@@ -122,12 +123,13 @@ def test_default_env_raises_naming_the_build_command_when_train_tables_are_missi
 def test_tabulate_command_builds_the_train_split_into_the_cache(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from ut3_gym import cli
+    from ut3_gym.cli import app as cli
+    from ut3_gym.replay import tabulate as tabulation
 
     monkeypatch.setenv("UT3_GYM_CACHE", str(tmp_path))
     calls = []
     monkeypatch.setattr(
-        tables, "tabulate", lambda task, seeds, **kw: calls.append((task, seeds, kw)) or []
+        tabulation, "tabulate", lambda task, seeds, **kw: calls.append((task, seeds, kw)) or []
     )
     assert cli.main(["tabulate", "--split", "train"]) == 0
     assert {c[0] for c in calls} == {"Night", "Foggy", "Rainy", "Clear", "Mixed"}
@@ -282,7 +284,7 @@ def test_fresh_board_runs_beside_the_public_one(
 
 
 def test_bench_tabulate_counts_the_work() -> None:
-    from ut3_gym.bench import bench_tabulate
+    from ut3_gym.cli.bench import bench_tabulate
 
     r = bench_tabulate("Foggy", length=3)
     assert r["passes"] == tables.n_rows(3, 5) == sum(r["batches"])

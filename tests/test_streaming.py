@@ -12,14 +12,15 @@ import numpy as np
 import pytest
 
 import ut3_gym
-from ut3_gym import tables
-from ut3_gym.policies import make_policy
-from ut3_gym.profile import load_profile
-from ut3_gym.registration import rt_env_id
-from ut3_gym.rollout import rollout
-from ut3_gym.streaming.clock import LAG_MAX, Clock, plan_job
-from ut3_gym.streaming.env import RT_OBS_NAMES, UT3StreamRTEnv
-from ut3_gym.streaming.oracle import solve_streaming
+from ut3_gym.agents.registry import make_policy
+from ut3_gym.agents.rollout import rollout
+from ut3_gym.envs.registration import rt_env_id
+from ut3_gym.envs.streaming import RT_OBS_NAMES, UT3StreamRTEnv
+from ut3_gym.replay import tables
+from ut3_gym.replay.streaming_oracle import solve_streaming
+from ut3_gym.replay.tabulate import tabulate
+from ut3_gym.ttt.clock import LAG_MAX, Clock, plan_job
+from ut3_gym.ttt.cost import load_profile
 
 LENGTH = 8
 SEED = 5000  # a fresh stream: no split of any task uses it
@@ -29,7 +30,7 @@ TASK = "Night"
 @pytest.fixture(scope="module")
 def table_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("rt_tables")
-    tables.tabulate(TASK, [SEED], length=LENGTH, out_dir=out, workers=1, progress=False)
+    tabulate(TASK, [SEED], length=LENGTH, out_dir=out, workers=1, progress=False)
     return out
 
 

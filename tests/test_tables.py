@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import ut3_gym
-from ut3_gym import oracle, tables
 from ut3_gym.metrics import METRIC_NAMES
+from ut3_gym.replay import oracle, tables
+from ut3_gym.replay.tabulate import tabulate
 
 LENGTH = 6
 SEED = 2
@@ -21,7 +22,7 @@ SEED = 2
 @pytest.fixture(scope="module")
 def table_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("tables")
-    tables.tabulate("Foggy", [SEED], length=LENGTH, out_dir=out, workers=1, progress=False)
+    tabulate("Foggy", [SEED], length=LENGTH, out_dir=out, workers=1, progress=False)
     return out
 
 
@@ -60,7 +61,7 @@ def test_auto_uses_the_table(table_dir: Path) -> None:
 def test_tabulate_resumes(table_dir: Path) -> None:
     path = table_dir / "Foggy" / f"{SEED}-{LENGTH}.npy"
     mtime = path.stat().st_mtime_ns
-    tables.tabulate("Foggy", [SEED], length=LENGTH, out_dir=table_dir, workers=1, progress=False)
+    tabulate("Foggy", [SEED], length=LENGTH, out_dir=table_dir, workers=1, progress=False)
     assert path.stat().st_mtime_ns == mtime
 
 
@@ -124,7 +125,7 @@ def test_row_packing_is_a_bijection() -> None:
 @pytest.mark.slow
 def test_ray_engine_equals_local(table_dir: Path, tmp_path: Path) -> None:
     pytest.importorskip("ray")  # the optional extra: pip install "ut3-gym[ray]"
-    tables.tabulate("Foggy", [SEED], length=LENGTH, out_dir=tmp_path, engine="ray", progress=False)
+    tabulate("Foggy", [SEED], length=LENGTH, out_dir=tmp_path, engine="ray", progress=False)
     a = tables.load_table(tmp_path / "Foggy" / f"{SEED}-{LENGTH}.npy").data
     b = tables.load_table(table_dir / "Foggy" / f"{SEED}-{LENGTH}.npy").data
     np.testing.assert_array_equal(a, b)

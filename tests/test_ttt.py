@@ -10,7 +10,7 @@ import torch
 
 from ut3_gym import make_stream
 from ut3_gym.model.checkpoint import load_checkpoint
-from ut3_gym.ttt import TTTConfig, TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import TTTConfig, TTTEngine, frame_from_stream
 
 
 @pytest.fixture(scope="module")
@@ -123,7 +123,7 @@ def test_precomputed_photometric_terms_leave_the_weights_bitwise_equal(source, s
 
 
 def test_ttt_benchmark_reports_every_figure() -> None:
-    from ut3_gym.bench import bench_ttt
+    from ut3_gym.cli.bench import bench_ttt
 
     ms = bench_ttt(repeats=1, threads=1)
     expected = {"inference", "mae", "photo", "photo+mae"}
@@ -136,8 +136,9 @@ def test_a_toy_objective_registered_from_a_test_module_adapts(source, stream) ->
     no change to the engine, and a profile calibrated before it still loads."""
     import json
 
-    from ut3_gym.objectives import OBJECTIVES, Objective, register_objective
-    from ut3_gym.profile import PROFILES_DIR, DeviceProfile, load_profile
+    from ut3_gym._internal.paths import PROFILES_DIR
+    from ut3_gym.ttt.cost import DeviceProfile, load_profile
+    from ut3_gym.ttt.objectives import OBJECTIVES, Objective, register_objective
 
     register_objective(Objective("uss-head", ("uss",), ("ss_head",), needs_pair=False))
     try:
@@ -169,7 +170,8 @@ def test_a_profile_lacking_an_objective_loads_and_refuses_only_that_one(tmp_path
 
     import gymnasium as gym
 
-    from ut3_gym.profile import PROFILES_DIR, load_profile
+    from ut3_gym._internal.paths import PROFILES_DIR
+    from ut3_gym.ttt.cost import load_profile
 
     d = json.loads((PROFILES_DIR / "reference-cpu2.json").read_text())
     del d["ms_step"]["photo"]

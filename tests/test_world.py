@@ -291,7 +291,7 @@ def test_a_user_shift_whose_code_changes_gets_new_cache_keys(tmp_path: Path) -> 
 
 @pytest.mark.parametrize("task", ["Clear", "Night", "Mixed"])
 def test_lazy_stream_draws_the_rendered_conditions(task: str) -> None:
-    from ut3_gym.world.stream import LazyStream
+    from ut3_gym.world.lazy import LazyStream
 
     lazy = LazyStream(get_task(task), 5, 12)
     assert lazy._full is None  # nothing rendered yet

@@ -20,13 +20,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ut3_gym._internal.paths import REPOSITORY, SHIPPED_TABLES, cache_dir
 from ut3_gym._version import __version__
-from ut3_gym.io import REPOSITORY
 from ut3_gym.model.checkpoint import SOURCE_CHECKPOINT, SourceModel, source_model
-from ut3_gym.profile import load_profile
-from ut3_gym.tables import SHIPPED_TABLES, TableKey, search_dirs
+from ut3_gym.replay.tables import TableKey, search_dirs
 from ut3_gym.tasks import get_task, tasks
-from ut3_gym.world.stream import cache_dir
+from ut3_gym.ttt.cost import load_profile
 
 STAMP_FORMAT = 1
 """Version of the stamp's layout (bumped when a field changes meaning or goes)."""
@@ -148,7 +147,7 @@ def tables_digest(played: Iterable[PlayedTable | tuple[TableKey, str]]) -> str:
 
 
 def table_folders() -> list[tuple[str, Path]]:
-    """The table folders in search order (:func:`~ut3_gym.tables.search_dirs`), each named:
+    """The table folders in search order (:func:`~ut3_gym.replay.tables.search_dirs`), each named:
     ``shipped``, ``cache`` or ``UT3_GYM_TABLES``."""
     names = {SHIPPED_TABLES: "shipped", cache_dir() / "tables": "cache"}
     return [(names.get(d, "UT3_GYM_TABLES"), d) for d in search_dirs()]
@@ -173,7 +172,7 @@ def read_manifest(path: Path) -> tuple[TableKey, str] | None:
 
 def locate_table(key: TableKey) -> PlayedTable | None:
     """The table an env would replay for ``key``: the first manifest in the search folders
-    decides (as :func:`~ut3_gym.tables.find_table` does), and counts only when it holds
+    decides (as :func:`~ut3_gym.replay.tables.find_table` does), and counts only when it holds
     ``key``. Reads manifests only; the cells' checksum is checked when a table is loaded."""
     for name, folder in table_folders():
         path = (folder / key.filename()).with_suffix(".json")
@@ -193,7 +192,7 @@ def played_tables(
     """The tables an env of the test split (``length`` [frames]; None: each task's) replays on
     ``streams`` (stream seeds per task): scratch-init tasks only, streams without a table left
     out (they ran live)."""
-    from ut3_gym.env import UT3StreamEnv
+    from ut3_gym.envs.lam import UT3StreamEnv
 
     found = []
     for task, seeds in streams.items():

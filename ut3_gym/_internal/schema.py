@@ -206,7 +206,7 @@ class FileManifest(BaseModel):
 
 
 class TableKeyFields(BaseModel):
-    """The schema of a table manifest's ``key`` (:class:`ut3_gym.tables.TableKey`)."""
+    """The schema of a table manifest's ``key`` (:class:`ut3_gym.replay.tables.TableKey`)."""
 
     model_config = STRICT
 

@@ -11,6 +11,7 @@ in parts, one module each:
 - :mod:`~ut3_gym.leaderboard.board`: :func:`run_leaderboard`, all of it into one folder.
 """
 
+from ut3_gym._internal.paths import SHIPPED_TRACES
 from ut3_gym.leaderboard.board import BOARD_DIR, OUTPUTS, TRACE_CACHE, run_leaderboard
 from ut3_gym.leaderboard.entries import (
     REFERENCES,
@@ -21,14 +22,7 @@ from ut3_gym.leaderboard.entries import (
     load_entry,
     with_references,
 )
-from ut3_gym.leaderboard.evaluation import (
-    SHIPPED_TRACES,
-    Job,
-    evaluate,
-    prune_traces,
-    read_cached_trace,
-    run_job,
-)
+from ut3_gym.leaderboard.evaluation import Job, evaluate, run_job
 from ut3_gym.leaderboard.plots import entry_color, plot_pareto, plot_timeline
 from ut3_gym.leaderboard.report import board_markdown, write_board
 from ut3_gym.leaderboard.statistics import (
@@ -39,6 +33,7 @@ from ut3_gym.leaderboard.statistics import (
     stratified_bootstrap_ci,
     summarize,
 )
+from ut3_gym.leaderboard.trace_cache import prune_traces, read_cached_trace
 
 __all__ = [
     "BOARD_DIR",

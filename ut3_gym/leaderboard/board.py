@@ -15,18 +15,20 @@ from typing import Any
 
 import pandas as pd
 
+from ut3_gym._internal.paths import SHIPPED_TRACES
 from ut3_gym.leaderboard.entries import Entry, load_entries, with_references
-from ut3_gym.leaderboard.evaluation import SHIPPED_TRACES, Streams, evaluate, prune_traces
+from ut3_gym.leaderboard.evaluation import Streams, evaluate
 from ut3_gym.leaderboard.plots import plot_pareto, plot_timeline
 from ut3_gym.leaderboard.report import comparisons, hypervolumes, write_board
 from ut3_gym.leaderboard.statistics import aggregate
-from ut3_gym.leaderboard.streaming import (
+from ut3_gym.leaderboard.streaming_board import (
     SPEEDS,
     plot_streaming_timeline,
     rank_table,
     streaming_markdown,
     streaming_table,
 )
+from ut3_gym.leaderboard.trace_cache import prune_traces
 from ut3_gym.provenance import STAMP_FILE, STAMP_FORMAT, played_tables, stamp
 
 BOARD_DIR = SHIPPED_TRACES.parent
@@ -85,8 +87,8 @@ def run_leaderboard(
 
     Live traces are cached in ``cache_dir`` (default: ``out_dir/traces``) and only there; the
     shipped cache is read where it exists. A full board (default entries, every task) prunes
-    the traces its cache no longer uses (:func:`~ut3_gym.leaderboard.evaluation.prune_traces`).
-    The streaming board (:mod:`~ut3_gym.leaderboard.streaming`) runs at ``speeds`` (none: no
+    the traces its cache no longer uses (:func:`~ut3_gym.leaderboard.trace_cache.prune_traces`).
+    The streaming board (:mod:`~ut3_gym.leaderboard.streaming_board`) runs at ``speeds`` (none: no
     streaming board). ``streams`` (seeds per task) and ``length`` [frames] replace the test
     split (the fresh-seed board, :mod:`~ut3_gym.leaderboard.fresh`). The board's provenance
     (:func:`board_provenance`; ``about``: more of it, such as the fresh board's draw) goes into

@@ -11,15 +11,16 @@ from __future__ import annotations
 import contextlib
 import sys
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
-from pydantic import BaseModel, Field
+from pydantic import AfterValidator, BaseModel, Field
 
+from ut3_gym._internal.files import read_toml
 from ut3_gym._internal.schema import STRICT, SchemaError, bounded, validate
-from ut3_gym.io import read_toml
-from ut3_gym.policies import build_policy, policy_class, validate_params
+from ut3_gym.agents.registry import build_policy, policy_class, validate_params
+from ut3_gym.envs.protocols import board_protocol, board_protocols
 from ut3_gym.tasks import POLICIES_DIR
 
 REFERENCES = ("never", "oracle")
@@ -41,7 +42,7 @@ class Entry:
     """An upper bound (the oracle), shown but not ranked."""
     path: str = ""
     """The entry's TOML file."""
-    protocols: tuple[str, ...] = ("lambda", "streaming")
+    protocols: tuple[str, ...] = field(default_factory=lambda: tuple(_board_names()))
     """The boards the entry plays (a scheduler trained on one protocol's observation plays
     that one)."""
 
@@ -97,8 +98,8 @@ def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
     return params
 
 
-PROTOCOL_NAMES = ("lambda", "streaming")
-"""The boards an entry may play."""
+def _board_names() -> list[str]:
+    return [p.name for p in board_protocols()]
 
 
 class EntryFile(BaseModel):
@@ -120,8 +121,8 @@ class EntryFile(BaseModel):
     trusted: bool = False
     """``true``: the entry's model files may be unpickled — code the board runs."""
     protocols: Annotated[
-        list[Literal["lambda", "streaming"]], Field(min_length=1, max_length=2)
-    ] = ["lambda", "streaming"]
+        list[Annotated[str, AfterValidator(board_protocol)]], Field(min_length=1, max_length=16)
+    ] = Field(default_factory=lambda: [p.name for p in board_protocols()])
 
 
 def load_entry(path: str | Path) -> Entry:

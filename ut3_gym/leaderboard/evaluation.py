@@ -8,21 +8,14 @@ streaming oracle's decisions (an exact dynamic program per stream and speed) are
 same way, as one-column traces (``action``), and replayed through the env.
 
 In one process the episodes of an :func:`evaluate` share their envs and built-in policies
-(:class:`_Shared`), and a table episode is kept by column (:func:`~ut3_gym.rollout.play`)
+(:class:`_Shared`), and a table episode is kept by column (:func:`~ut3_gym.agents.rollout.play`)
 until its DataFrame is read (:class:`Traces`): built per episode, they cost more than the
 episode's 100 table steps.
 """
 
 from __future__ import annotations
 
-import functools
-import hashlib
-import importlib
-import inspect
 import json
-import os
-import re
-import warnings
 from collections.abc import Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
@@ -34,14 +27,20 @@ import gymnasium as gym
 import pandas as pd
 from tqdm import tqdm
 
-from ut3_gym.io import REPOSITORY, atomic_write, ray_module, sha256_file
-from ut3_gym.leaderboard.entries import Entry, check_references, entry_policy, importable_from
-from ut3_gym.leaderboard.statistics import normalized_scores, summarize, summarize_streaming
-from ut3_gym.registration import env_id, rt_env_id
-from ut3_gym.rollout import Columns, play, rollout, trace_frame
+from ut3_gym._internal.files import ray_module
+from ut3_gym._internal.paths import SHIPPED_TRACES
+from ut3_gym.agents.rollout import Columns, play, rollout, trace_frame
+from ut3_gym.envs.protocols import PROTOCOLS
+from ut3_gym.leaderboard.entries import Entry, check_references, entry_policy
+from ut3_gym.leaderboard.statistics import normalized_scores
+from ut3_gym.leaderboard.trace_cache import (
+    _cached,
+    _streaming_oracle,
+    _trace_key,
+    write_cached_trace,
+)
 from ut3_gym.tasks import get_task, tasks
 
-SHIPPED_TRACES = REPOSITORY / "leaderboard" / "traces"
 """The trace cache shipped with a repository checkout (absent in an installed wheel): read,
 never written, by boards that write elsewhere."""
 
@@ -70,9 +69,6 @@ class Job:
     """[frames] Stream length (None: the test split's, 100)."""
 
 
-PROTOCOLS = ("lambda", "streaming")
-
-
 def streamable(policy: Any) -> bool:
     """Whether a policy can play the streaming board (tables only: not warm init)."""
     return (getattr(policy, "env_kwargs", {}) or {}).get("ttt_init", "scratch") != "warm"
@@ -81,12 +77,13 @@ def streamable(policy: Any) -> bool:
 def _env_for(
     policy: Any, task: str, protocol: str = "lambda", speed: float = 1.0, length: int | None = None
 ) -> gym.Env:
-    kwargs = dict(getattr(policy, "env_kwargs", {}) or {})
+    p = PROTOCOLS.lookup(protocol)
+    kwargs = {**p.board_kwargs, **(getattr(policy, "env_kwargs", {}) or {})}
     if length is not None:
         kwargs["length"] = length
-    if protocol == "streaming":
-        return gym.make(rt_env_id(task), split="test", backend="table", speed=speed, **kwargs)
-    return gym.make(env_id(task), split="test", **kwargs)
+    if p.speeds:
+        kwargs["speed"] = speed
+    return gym.make(p.env_id(task), split="test", **kwargs)
 
 
 class _Shared:
@@ -96,7 +93,8 @@ class _Shared:
 
     An env is handed back only after an episode that replayed a table: ``reset`` rebuilds
     all of an episode's state there (a live env, which holds a network, is closed). A
-    built-in policy's ``reset`` rebuilds all of its per-episode state (:mod:`ut3_gym.policies`;
+    built-in policy's ``reset`` rebuilds all of its per-episode state
+    (:mod:`ut3_gym.agents.baselines`;
     an SB3 entry's model is loaded once, not once per stream); a ``module:Class`` policy is
     the user's code and is built for every episode, as before.
     """
@@ -107,7 +105,7 @@ class _Shared:
         self.tables: dict[tuple, bool] = {}
 
     def policy(self, name: str, params: dict[str, Any], folder: str = "") -> Any:
-        from ut3_gym.policies import POLICIES
+        from ut3_gym.agents.registry import POLICIES
 
         if name not in POLICIES:
             return entry_policy(name, params, folder)
@@ -190,100 +188,6 @@ def _uses_table(env: gym.Env, policy: Any, job: Job) -> bool:
     return found
 
 
-def _policy_code(name: str, folder: str = "") -> str:
-    """Hash of the policy class's source: a changed policy invalidates its cached traces."""
-    from ut3_gym.policies import POLICIES
-
-    cls = POLICIES.get(name)
-    if cls is None:
-        module, _, attr = name.partition(":")
-        with importable_from(folder):
-            cls = getattr(importlib.import_module(module), attr)
-    try:
-        src = inspect.getsource(cls)
-    except (OSError, TypeError):
-        src = name
-    return hashlib.sha256(src.encode()).hexdigest()[:12]
-
-
-def _trace_key(job: Job, env: gym.Env) -> str:
-    u: Any = env.unwrapped
-    key: dict[str, Any] = {}
-    model = job.params.get("path")
-    if isinstance(model, str) and Path(model).is_file():
-        key["model_sha256"] = sha256_file(Path(model))  # a retrained model invalidates its traces
-    blob = json.dumps(
-        {
-            **key,
-            "policy": job.policy,
-            "policy_code": _policy_code(job.policy, job.folder),
-            "params": job.params,
-            "task": u.spec_task.stream_digest(),
-            "ks": list(u.ks),
-            "stream_seed": job.stream_seed,
-            "seed": job.seed,
-            "length": u.length,
-            "init": u.init,
-            "checkpoint": u.source.sha256,
-            "ttt": u.ttt_config.digest(),
-            "profile": u.profile.to_json(),
-        },
-        sort_keys=True,
-    )
-    return hashlib.sha256(blob.encode()).hexdigest()[:20]
-
-
-def read_cached_trace(path: Path, touch: bool = True) -> pd.DataFrame | None:
-    """The cached trace at ``path`` (a ``.csv`` beside its ``.json`` manifest), or ``None`` when
-    it is absent. A present trace whose manifest is unreadable or whose SHA-256 does not match
-    is named in a ``UserWarning`` and ``None`` is returned (the caller rebuilds it). ``touch``
-    marks a good trace as in use (see :func:`prune_traces`)."""
-    manifest_path = path.with_suffix(".json")
-    if not path.is_file() and not manifest_path.is_file():
-        return None
-    problem = None
-    if not path.is_file():
-        problem = "its trace is missing"
-    elif not manifest_path.is_file():
-        problem = "its manifest is missing"
-    else:
-        try:
-            manifest = json.loads(manifest_path.read_text())
-            if not isinstance(manifest, dict) or "sha256" not in manifest:
-                problem = "its manifest has no 'sha256'"
-            elif manifest["sha256"] != sha256_file(path):
-                problem = "its SHA-256 does not match the manifest"
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            problem = f"its manifest is not JSON ({err})"
-    if problem is not None:
-        warnings.warn(f"corrupt cached trace {path}: {problem}; rebuilding it", stacklevel=2)
-        return None
-    if touch:
-        for used in (path, manifest_path):
-            os.utime(used)
-    return pd.read_csv(path)
-
-
-def _portable(folder: str | Path) -> str:
-    """``folder`` relative to the repository when inside it (a shipped manifest names no
-    machine's path), else as given."""
-    try:
-        return str(Path(folder).resolve().relative_to(REPOSITORY))
-    except ValueError:
-        return str(folder)
-
-
-def write_cached_trace(path: Path, trace: pd.DataFrame, job: Job) -> None:
-    """Write ``trace`` and its manifest (the job and the trace's SHA-256) atomically."""
-    atomic_write(path, lambda f: f.write(trace.to_csv(index=False).encode()))
-    job_fields = {k: v for k, v in job.__dict__.items() if not (k == "folder" and not v)}
-    if job_fields.get("folder"):
-        job_fields["folder"] = _portable(job_fields["folder"])
-    manifest = {"job": job_fields, "sha256": sha256_file(path)}
-    text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
-    atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()))
-
-
 def run_job(
     job: Job, cache_dir: str | Path | None = None, read_only: tuple[str | Path, ...] = ()
 ) -> pd.DataFrame:
@@ -299,16 +203,17 @@ def _play_job(
     job: Job, cache_dir: str | Path | None = None, read_only: tuple[str | Path, ...] = ()
 ) -> pd.DataFrame | Columns:
     """:func:`run_job`'s episode; one that replays a table by column
-    (:func:`~ut3_gym.rollout.play`: a DataFrame only if one is read)."""
+    (:func:`~ut3_gym.agents.rollout.play`: a DataFrame only if one is read)."""
     policy = _policy_of(job.policy, job.params, job.folder)
     env = _take_env(policy, job)
     # Episodes play the bare env: Gymnasium's checker and order wrappers change no value, and
     # their calls cost more than a table step.
     u: Any = env.unwrapped
     try:
-        if job.protocol == "streaming":  # from tables only: no trace to cache
+        if PROTOCOLS[job.protocol].tables_only:  # no live trace to cache
             player = policy
-            if job.policy == "oracle" and (cache_dir is not None or read_only):
+            cached = PROTOCOLS[job.protocol].cached_oracle
+            if job.policy == "oracle" and cached and (cache_dir is not None or read_only):
                 player = _streaming_oracle(env, job, cache_dir, read_only)
             return play(u, player, job.stream_seed, seed=job.seed)
         if _uses_table(env, policy, job):
@@ -329,79 +234,6 @@ def _play_job(
         _give_back(env, policy, job)
 
 
-def _cached(
-    name: str, cache_dir: str | Path | None, read_only: tuple[str | Path, ...]
-) -> tuple[Path | None, pd.DataFrame | None]:
-    """(where ``name`` goes in ``cache_dir``, the cached trace of that name in ``cache_dir`` or
-    else in a ``read_only`` cache, or None)."""
-    path = Path(cache_dir) / name if cache_dir is not None else None
-    found = read_cached_trace(path) if path is not None else None
-    for other in read_only:
-        if found is None and Path(other).resolve() != Path(cache_dir or "").resolve():
-            found = read_cached_trace(Path(other) / name, touch=False)
-    return path, found
-
-
-class _Schedule:
-    """A fixed schedule played as a policy: the streaming oracle's decisions as cached."""
-
-    def __init__(self, actions: list[int]) -> None:
-        self.actions = actions
-
-    def reset(self, env: gym.Env, seed: int | None = None) -> None:
-        self._t = 0
-
-    def act(self, obs: Any, info: dict[str, Any]) -> int:
-        t, self._t = self._t, self._t + 1
-        return self.actions[t]
-
-
-@functools.cache
-def _solver_code() -> str:
-    """Hash of the code the streaming oracle's decisions depend on: its dynamic program, the
-    clock, the tables' row layout and the env's call of the solver."""
-    from ut3_gym import tables
-    from ut3_gym.policies import Oracle
-    from ut3_gym.streaming import clock, oracle
-    from ut3_gym.streaming.env import UT3StreamRTEnv
-
-    parts = (oracle, clock, tables.row_of, tables.held_rows, Oracle, UT3StreamRTEnv.optimal_actions)
-    src = "".join(inspect.getsource(part) for part in parts)
-    return hashlib.sha256(src.encode()).hexdigest()[:12]
-
-
-def _streaming_oracle(
-    env: gym.Env, job: Job, cache_dir: str | Path | None, read_only: tuple[str | Path, ...]
-) -> _Schedule:
-    """The streaming oracle's decisions on the job's stream: cached like a live trace, keyed
-    by the solver's code, the table (its key and SHA-256), the clock and λ (one dynamic
-    program is a second or two; the 104 of a board, most of the streaming board's time). A
-    cached schedule is the ``action`` column of a trace-named CSV."""
-    env.reset(seed=job.seed, options={"stream_seed": job.stream_seed})  # its table and clock
-    u: Any = env.unwrapped
-    table = u.table()
-    manifest = json.loads(table.path.with_suffix(".json").read_text())
-    blob = json.dumps(
-        {
-            "policy": "oracle",
-            "solver": _solver_code(),
-            "table": table.key.to_dict(),
-            "table_sha256": manifest["sha256"],
-            "clock": repr(u.clock),
-            "lam": u.lam,
-        },
-        sort_keys=True,
-    )
-    name = f"{job.task}-{job.stream_seed}-{hashlib.sha256(blob.encode()).hexdigest()[:20]}.csv"
-    path, found = _cached(name, cache_dir, read_only)
-    if found is not None:
-        return _Schedule([int(a) for a in found["action"]])
-    actions = [int(a) for a in u.optimal_actions()]
-    if path is not None:
-        write_cached_trace(path, pd.DataFrame({"action": actions}), job)
-    return _Schedule(actions)
-
-
 Streams = dict[str, list[int]]
 """Stream seeds per task (a board on other streams than the test split's)."""
 
@@ -417,15 +249,14 @@ def jobs_for(
     """Every episode of ``entries`` on the test streams of ``task_names`` (or on ``streams``,
     of ``length`` frames; on the streaming board: the settings that can play from tables, see
     :func:`streamable`)."""
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"unknown protocol {protocol!r}; valid: {PROTOCOLS}")
+    p = PROTOCOLS.lookup(protocol)
     seeds = {t: (streams or {}).get(t, list(get_task(t).seeds.test)) for t in task_names}
     return [
         Job(e.name, e.policy, i, e.settings[i], t, s, seed, e.folder, protocol, speed, length)
         for e in entries
         if protocol in e.protocols
         for i in range(len(e.settings))
-        if protocol == "lambda" or streamable(_policy_of(e.policy, e.settings[i], e.folder))
+        if not p.tables_only or streamable(_policy_of(e.policy, e.settings[i], e.folder))
         for t in task_names
         for s in seeds[t]
         for seed in e.seeds
@@ -483,7 +314,8 @@ def evaluate(
     if read_only is None:
         read_only = (str(SHIPPED_TRACES),) if SHIPPED_TRACES.is_dir() else ()
     traces = Traces()
-    desc = "leaderboard" if protocol == "lambda" else f"streaming ×{speed:g}"
+    p = PROTOCOLS.lookup(protocol)
+    desc = f"{p.name} ×{speed:g}" if p.speeds else "leaderboard"
     with _sharing():
         jobs = jobs_for(entries, task_names, protocol, speed, streams, length)
         bar = tqdm(total=len(jobs), desc=desc, unit="episode", disable=not progress)
@@ -512,7 +344,7 @@ def evaluate(
                 bar.update()
         bar.close()
     rows = []
-    summary = summarize if protocol == "lambda" else summarize_streaming
+    summary = p.summarize()
     for (name, i, task, stream, seed), tr in traces.columns():
         rows.append(
             {
@@ -554,36 +386,3 @@ class Traces(Mapping[TraceKey, pd.DataFrame]):
 
     def __len__(self) -> int:
         return len(self._traces)
-
-
-TRACE_NAME = re.compile(r"[A-Za-z0-9_.]+-\d+-[0-9a-f]{20}")
-"""The stem of a cached trace the board writes: ``<task>-<stream seed>-<trace key>``."""
-
-
-def is_board_trace(path: Path) -> bool:
-    """Whether ``path`` (a ``.csv`` or its ``.json``) is one half of a trace the board wrote: a
-    :data:`TRACE_NAME` stem whose manifest is a JSON object with ``job`` and ``sha256``."""
-    if path.suffix not in (".csv", ".json") or not TRACE_NAME.fullmatch(path.stem):
-        return False
-    try:
-        manifest = json.loads(path.with_suffix(".json").read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return False
-    return isinstance(manifest, dict) and {"job", "sha256"} <= set(manifest)
-
-
-def prune_traces(cache: Path, before: float) -> list[Path]:
-    """Delete cached traces not used since ``before`` (a ``time.time()``): after a full board
-    every trace still valid was read or written, so the rest belong to changed entries,
-    checkpoints, profiles or tasks. Only the board's own traces are candidates
-    (:func:`is_board_trace`: name pattern and manifest); any other file in ``cache`` is left
-    alone, whatever its age. Returns the deleted files."""
-    old = [
-        p for p in sorted(cache.glob("*.csv")) if is_board_trace(p) and p.stat().st_mtime < before
-    ]
-    gone = []
-    for path in old:
-        for half in (path, path.with_suffix(".json")):
-            half.unlink(missing_ok=True)
-            gone.append(half)
-    return gone

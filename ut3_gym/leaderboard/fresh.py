@@ -70,10 +70,10 @@ def run_fresh(
         (the fresh board's aggregated table, the side-by-side overall table, timings [s]:
         ``tabulate``, ``board``, and Kendall's ``tau`` of the two rankings).
     """
+    from ut3_gym._internal.paths import cache_dir
     from ut3_gym.leaderboard.board import run_leaderboard
     from ut3_gym.leaderboard.entries import load_entries, with_references
-    from ut3_gym.tables import tabulate
-    from ut3_gym.world.stream import cache_dir
+    from ut3_gym.replay.tabulate import tabulate
 
     streams = fresh_streams(n, draw, task_names)
     t0 = time.perf_counter()

@@ -59,7 +59,7 @@ def _fraction(values: Any) -> float:
 
 def summarize(trace: pd.DataFrame | Mapping[str, Any]) -> dict[str, float]:
     """One episode's row: mean metrics, mean cost [ms per frame], TTT fraction, return.
-    ``trace``: a DataFrame or its columns (:func:`~ut3_gym.rollout.play`)."""
+    ``trace``: a DataFrame or its columns (:func:`~ut3_gym.agents.rollout.play`)."""
     return {
         "abs_rel": _mean(trace["abs_rel"]),
         "rmse": _mean(trace["rmse"]),

@@ -5,24 +5,26 @@ from ut3_gym.model.losses import (
     PhotoLoss,
     ScaledDepth,
     apply_mask,
-    backproject,
     disp_to_depth,
     entropy_map,
     gaussian_nll,
     log_l1_loss,
     patch_normalize,
+    random_patch_mask,
+    silog_loss,
+    uss_loss,
+)
+from ut3_gym.model.network import DepthOutput, Reconstruction, UT3Net, count_parameters
+from ut3_gym.model.photometric import (
+    backproject,
     photometric_error,
     photometric_loss,
     pixel_grid,
     project,
-    random_patch_mask,
-    silog_loss,
     smoothness_loss,
     ssim,
-    uss_loss,
     warp,
 )
-from ut3_gym.model.network import DepthOutput, Reconstruction, UT3Net, count_parameters
 
 __all__ = [
     "DepthOutput",

@@ -17,14 +17,14 @@ from typing import Any
 
 import torch
 
+from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.paths import ASSETS
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
-from ut3_gym.io import atomic_write, sha256_file
 from ut3_gym.model.calibration import Calibration
 from ut3_gym.model.config import ModelConfig
 from ut3_gym.model.network import UT3Net
 from ut3_gym.model.protocol import DepthModel, ModelSettings, check_model
 
-ASSETS = Path(__file__).resolve().parent / "assets"
 SOURCE_CHECKPOINT = ASSETS / "source.pt"
 REBUILD = "ut3-gym pretrain"
 """The command that rebuilds the shipped checkpoint."""
@@ -160,7 +160,8 @@ def source_from_model(
 
     Returns:
         A :class:`SourceModel` for ``gym.make(..., source=...)``,
-        :class:`~ut3_gym.ttt.TTTEngine` and :func:`~ut3_gym.tables.compute_table`; tables are
+        :class:`~ut3_gym.ttt.engine.TTTEngine` and :func:`~ut3_gym.replay.tables.compute_table`;
+        tables are
         keyed to its weights digest.
     """
     check_model(model, height, width)

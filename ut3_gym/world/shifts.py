@@ -2,11 +2,10 @@
 its intensity s ∈ [0, 1] and a generator, and the registry of shifts (:data:`SHIFTS`).
 
 Images are float32 [H, W, 3] in [0, 1]; ``ray`` is the distance along each pixel's ray [m]
-(``inf`` for sky). At s = 0 every shift returns the clear image unchanged.
-
-Physical models (``docs/DESIGN.md``, *Physical models of the shifts*): Koschmieder's law as in
-Foggy Cityscapes for fog; RoboDepth's low-light corruption (gain, γ = 2, Poisson–Gaussian noise)
-for night; rain streaks, veil and wet road as in rain-rendering work on SHIFT/KITTI.
+(``inf`` for sky). At s = 0 every shift returns the clear image unchanged. Physical models
+(``docs/DESIGN.md``, *Physical models of the shifts*): Koschmieder's law as in Foggy
+Cityscapes for fog; RoboDepth's low-light corruption (gain, γ = 2, Poisson–Gaussian noise) for
+night; rain streaks, veil and wet road as in rain-rendering work on SHIFT/KITTI.
 
 Every shift is registered with one signature, ``apply(rgb, frame, s, rng) -> rgb``, where
 ``frame`` (:class:`ShiftFrame`) reaches the render and everything else a shift may need (scene,
@@ -25,7 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ut3_gym.registry import Registry
+from ut3_gym._internal.registry import Registry
 from ut3_gym.world.render import Render
 from ut3_gym.world.scene import ROAD, SIDEWALK, Scene
 
@@ -307,11 +306,10 @@ def register_shift(shift: Shift) -> Shift:
 
 
 def shift_fingerprint(name: str) -> str | None:
-    """A hash of the source of a shift registered from outside this package (its whole module
-    file, since the function may call helpers there), or ``None`` for the package's own shifts
-    (their code is in :data:`ut3_gym.world.stream.WORLD_VERSION` and the tables' cell
-    version). It enters the task's stream digest, and so the stream, table and trace keys: a
-    user's shift whose code changed never reuses what its old code cached."""
+    """A hash of the module file of a shift registered from outside this package, or ``None``
+    for the package's own shifts (their code is in :data:`ut3_gym.world.stream.WORLD_VERSION`
+    and the tables' cell version). It enters the task's stream digest, and so the stream, table
+    and trace keys: a user's shift whose code changed never reuses what its old code cached."""
     import hashlib
     import inspect
 
@@ -319,7 +317,7 @@ def shift_fingerprint(name: str) -> str | None:
         return None
     fn = SHIFTS[name].apply
     module = getattr(fn, "__module__", "") or ""
-    if module == "ut3_gym" or module.startswith("ut3_gym."):
+    if module == "ut3_gym" or module.startswith("ut3_gym."):  # the package's own shifts
         return None
     try:
         source = Path(inspect.getsourcefile(fn) or "").read_bytes()

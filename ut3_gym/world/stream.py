@@ -10,16 +10,16 @@ writes and a checksum; a damaged cache file is regenerated, never used.
 from __future__ import annotations
 
 import hashlib
-import os
 import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
-from functools import cache, lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
 
-from ut3_gym.io import atomic_write
+from ut3_gym._internal.files import atomic_write
+from ut3_gym._internal.paths import cache_dir
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.world import schedules, shifts
 from ut3_gym.world.render import MAX_DEPTH, Renderer
@@ -138,70 +138,6 @@ def _draw_conditions(
     return intensity, [name if s > 0 else "clear" for s in intensity]
 
 
-@lru_cache(maxsize=4096)
-def _conditions(spec: TaskSpec, seed: int, length: int) -> tuple[np.ndarray, tuple[str, ...]]:
-    """A synthetic stream's read-only intensity [length] float32 and kinds (memoized: an
-    episode's reset must cost microseconds)."""
-    rng = np.random.default_rng([seed, 2, _task_code(spec.name)])
-    intensity, kind = _draw_conditions(spec, rng, length)
-    out = intensity.astype(np.float32)
-    out.setflags(write=False)
-    return out, tuple(kind)
-
-
-class LazyStream:
-    """A synthetic stream whose conditions are drawn at once and whose pixels are rendered (or
-    read from the cache) on first use: what a table replay needs, which looks up every answer
-    and touches pixels only in ``render()``.
-
-    It has :class:`Stream`'s attributes; ``intensity`` and ``kind`` equal the rendered
-    stream's (the schedule's draws come first and are made the same way).
-    """
-
-    def __init__(self, spec: TaskSpec, seed: int, length: int) -> None:
-        if spec.kind == "folder":
-            raise ValueError(f"task {spec.name!r} is recorded; use make_stream")
-        self.task, self.seed = spec.name, int(seed)
-        self._spec, self._length = spec, int(length)
-        self.intensity, self.kind = _conditions(spec, self.seed, self._length)
-        self._full: Stream | None = None
-
-    def __len__(self) -> int:
-        return self._length
-
-    @property
-    def stream_id(self) -> str:
-        """``<task>-<seed>-<length>``, as :attr:`Stream.stream_id`."""
-        return f"{self.task}-{self.seed}-{self._length}"
-
-    @property
-    def full(self) -> Stream:
-        """The rendered stream (cached on disk and in memory like :func:`make_stream`'s)."""
-        if self._full is None:
-            self._full = make_stream(self._spec, self.seed, self._length)
-        return self._full
-
-    @property
-    def rgb(self) -> np.ndarray:
-        return self.full.rgb
-
-    @property
-    def depth(self) -> np.ndarray:
-        return self.full.depth
-
-    @property
-    def valid(self) -> np.ndarray:
-        return self.full.valid
-
-    @property
-    def poses(self) -> np.ndarray:
-        return self.full.poses
-
-    @property
-    def K(self) -> np.ndarray:
-        return self.full.K
-
-
 def render_stream(spec: TaskSpec, seed: int, length: int) -> Stream:
     """Render a stream without the cache (see :func:`make_stream`)."""
     H, W = spec.height, spec.width
@@ -250,15 +186,6 @@ def render_stream(spec: TaskSpec, seed: int, length: int) -> Stream:
         task=spec.name,
         seed=seed,
     )
-
-
-def cache_dir() -> Path:
-    """Root of the on-disk cache: ``$UT3_GYM_CACHE`` or ``~/.cache/ut3_gym``."""
-    env = os.environ.get("UT3_GYM_CACHE")
-    if env:
-        return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "ut3_gym"
 
 
 _ARRAYS = ("rgb", "depth", "valid", "poses", "K", "intensity")

@@ -17,7 +17,7 @@ the stream seed of a recorded task is the sequence's index in sorted order, see
 ``register_format(Format(name, sequences, frame_count, read, write))``, imported below.
 
 Without poses a stream's poses are NaN: the photometric TTT objectives then fall back to
-``mae`` (reported by :class:`~ut3_gym.ttt.Adaptation`). Without attributes ``kind`` is
+``mae`` (reported by :class:`~ut3_gym.ttt.engine.Adaptation`). Without attributes ``kind`` is
 ``unknown`` and ``intensity`` NaN.
 """
 

@@ -20,7 +20,6 @@ from ut3_gym.world.recorded.common import (
     RecordedDataError,
     RecordedSource,
     append_frame,
-    bgr,
     check_size,
     list_dir,
     no_sequences,
@@ -29,8 +28,8 @@ from ut3_gym.world.recorded.common import (
     read_matrix,
     read_text,
     register_format,
-    write_png,
 )
+from ut3_gym.world.recorded.geometry import bgr, write_png
 
 
 def _seq_dir(root: Path, sequence: str) -> Path:

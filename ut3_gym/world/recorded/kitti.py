@@ -30,19 +30,15 @@ from ut3_gym.world.recorded.common import (
     RecordedDataError,
     RecordedSource,
     append_frame,
-    bgr,
     check_frame_numbers,
-    euler_of,
-    euler_xyz,
     list_dir,
     no_sequences,
     read_bytes,
     read_depth_png16,
     register_format,
-    rigid,
-    write_png,
 )
 from ut3_gym.world.recorded.fitting import scale_intrinsics
+from ut3_gym.world.recorded.geometry import bgr, euler_of, euler_xyz, rigid, write_png
 
 KITTI_DEPTH_SCALE = 1.0 / 256.0
 """[m per unit] KITTI's uint16 depth quantum."""

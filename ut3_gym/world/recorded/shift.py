@@ -31,16 +31,14 @@ from ut3_gym.world.recorded.common import (
     RecordedDataError,
     RecordedSource,
     append_frame,
-    bgr,
     check_frame_numbers,
     check_size,
     decode,
-    euler_of,
-    euler_xyz,
     list_dir,
     no_sequences,
     register_format,
 )
+from ut3_gym.world.recorded.geometry import bgr, euler_of, euler_xyz
 from ut3_gym.world.shifts import recorded_condition
 
 SHIFT_DEPTH_SCALE = 1000.0 / 2**24

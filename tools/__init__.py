@@ -1,0 +1,1 @@
+"""Tools that edit this repository (not installed with the package)."""

@@ -1,0 +1,108 @@
+"""Small shared plumbing: atomic file writes, TOML reading, Ray start-up and the repository root."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+
+def atomic_write(path: Path, write: Callable[[IO[bytes]], Any], suffix: str = ".tmp") -> None:
+    """Write ``path`` via a temporary file in the same folder and an atomic rename, so a crash
+    never leaves a half-written file under the final name."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=suffix)
+    try:
+        # mkstemp creates 0600; the final file gets the user's umask, as open() would give it,
+        # so a cache shared by a group stays readable to the group.
+        os.chmod(tmp, 0o666 & ~current_umask())
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def current_umask() -> int:
+    """The process's umask (read from ``/proc`` where it can be, so no thread ever sees a
+    changed one; else set and restored)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def die_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """Make this (worker) process exit when ``parent_pid`` is no longer its parent: a pool
+    initializer, so workers do not outlive a killed parent (SIGKILL runs no clean-up).
+
+    A daemon thread polls the parent pid every ``poll_s`` seconds; on Linux the kernel is also
+    asked to send SIGKILL when the parent exits (``PR_SET_PDEATHSIG``)."""
+    import sys
+    import threading
+    import time
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file as a dict; a malformed one is a ``ValueError`` naming the file and, through
+    tomllib's message, the line and column."""
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path}: not valid TOML: {err}") from err
+
+
+def sha256_file(path: Path) -> str:
+    """Hex sha256 of a file's bytes, read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def ray_module() -> Any:
+    """Ray, initialized: an existing cluster via ``RAY_ADDRESS``, else a local instance bound to
+    loopback only. Raises ``ValueError`` naming the extra when Ray is not installed."""
+    try:
+        import ray
+    except ImportError as err:
+        raise ValueError('engine "ray" needs Ray: pip install "ut3-gym[ray]"') from err
+    if not ray.is_initialized():
+        if os.environ.get("RAY_ADDRESS"):
+            ray.init()
+        else:
+            ray.init(include_dashboard=False, _node_ip_address="127.0.0.1")
+    return ray

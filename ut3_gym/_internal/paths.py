@@ -1,0 +1,41 @@
+"""Where things live: the package's own files, a checkout's folders and the user's cache.
+Every other module takes its roots from here.
+
+An installed wheel has no checkout: :data:`REPOSITORY` then names the folder that encloses the
+package, and the checkout-only paths (``leaderboard/``, ``.git``) do not exist there.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1]
+"""The ``ut3_gym`` package folder."""
+REPOSITORY = PACKAGE.parent
+"""A checkout's root (``envs/``, ``policies/``, ``leaderboard/`` beside the package)."""
+SHIPPED_TABLES = PACKAGE / "data" / "tables"
+"""The replay tables that ship with the package (the test split and the train split)."""
+PROFILES_DIR = PACKAGE / "profiles"
+"""The shipped device cost profiles (``<name>.json``)."""
+ASSETS = PACKAGE / "model" / "assets"
+"""The shipped source checkpoint and its manifest."""
+SHIPPED_TRACES = REPOSITORY / "leaderboard" / "traces"
+"""A checkout's board trace cache (live traces, the streaming oracle's decisions)."""
+
+
+def data_dir(name: str) -> Path:
+    """The folder holding the shipped ``name`` files (``envs`` or ``policies``): the wheel's
+    ``ut3_gym/_data/<name>``, else the checkout's ``<name>/``."""
+    packaged = PACKAGE / "_data" / name
+    return packaged if packaged.is_dir() else REPOSITORY / name
+
+
+def cache_dir() -> Path:
+    """Root of the on-disk cache: ``$UT3_GYM_CACHE``, else ``$XDG_CACHE_HOME/ut3_gym``, else
+    ``~/.cache/ut3_gym``."""
+    env = os.environ.get("UT3_GYM_CACHE")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "ut3_gym"

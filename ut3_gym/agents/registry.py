@@ -1,0 +1,76 @@
+"""The policy registry: every scheduler by name (:data:`POLICIES`), or a plugin's
+``"module:Class"``, built with strictly checked settings (:func:`make_policy`)."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from typing import Any
+
+from ut3_gym._internal.schema import SchemaError, check_call
+from ut3_gym.agents.base import (
+    BasePolicy,
+)
+from ut3_gym.agents.baselines import (
+    Always,
+    Never,
+    Oracle,
+    Quantile,
+    Random,
+    Shallow,
+    Uniform,
+)
+from ut3_gym.agents.sb3.policy import SB3
+
+POLICIES: dict[str, type[BasePolicy]] = {
+    cls.name: cls for cls in (Never, Always, Shallow, Random, Uniform, Quantile, Oracle, SB3)
+}
+
+
+def policy_class(name: str) -> Any:
+    """The class of a policy name (see :data:`POLICIES`) or ``"module:Class"`` (the module is
+    imported: it runs as your code). Raises ``ValueError`` naming the valid names."""
+    if ":" in name:
+        module, _, attr = name.partition(":")
+        if not module or not attr:
+            raise SchemaError(f"policy {name!r} must read 'module:Class'")
+        cls = getattr(importlib.import_module(module), attr, None)
+        # Only a policy class: a data file must not name any callable (`shutil:rmtree`,
+        # `os:system`) and have the board call it with the file's parameters.
+        if not (inspect.isclass(cls) and callable(getattr(cls, "act", None))):
+            raise SchemaError(
+                f"policy {name!r}: {module}.{attr} is not a policy class (a class with an "
+                "act(obs, info) method)"
+            )
+        return cls
+    if name in POLICIES:
+        return POLICIES[name]
+    raise SchemaError(f"unknown policy {name!r}; valid: {sorted(POLICIES)} or 'module:Class'")
+
+
+def validate_params(cls: Any, params: Any, source: str = "") -> None:
+    """Check a policy's settings against its constructor's signature and type hints, strictly
+    (:func:`ut3_gym._internal.schema.check_call`: ``"false"`` is no boolean, ``2.9`` no
+    integer)."""
+    check_call(cls, params, source or f"policy {getattr(cls, '__name__', cls)}")
+
+
+def make_policy(name: str, /, **params: Any) -> Any:
+    """Build a policy by name (see :data:`POLICIES`) or ``"module:Class"`` (a plugin class: the
+    module is imported and runs as your code), after :func:`validate_params`.
+
+    >>> make_policy("quantile", q=0.9, k=8)
+    Quantile(q=0.9, k=8, reset_below=None, revert_above=None, refresh=None)
+    """
+    return build_policy(name, params, f"policy {name!r}")
+
+
+def build_policy(name: str, params: dict[str, Any], source: str) -> Any:
+    """:func:`make_policy` with ``source`` naming the setting in errors (an entry's file and
+    setting index)."""
+    cls = policy_class(name)
+    validate_params(cls, params, source)
+    try:
+        return cls(**params)
+    except TypeError as err:
+        raise SchemaError(f"{source}: bad parameters {params}: {err}") from err

@@ -1,0 +1,295 @@
+"""Loading Stable-Baselines3 models without running code from the file.
+
+An SB3 ``.zip`` holds the weights (``*.pth``, checked here with ``torch.load(weights_only=True)``
+before SB3 reads them) and a JSON ``data`` file whose non-JSON values are ``:serialized:``
+cloudpickle blobs: unpickling them runs whatever the file's author put there. :func:`load_sb3`
+never unpickles them: every serialized entry is replaced through SB3's ``custom_objects`` by an
+object built here from the entry's readable fields (spaces from their shape and bounds, the
+policy class from its name, schedules by constants — they only matter for training), dropped
+(buffers of the last rollout), or — ``policy_kwargs`` and the like — read by an unpickler that
+admits only plain data and the *names* of torch layer and optimizer classes and SB3's network
+parts (nothing can be imported, called or built; ``policy_kwargs`` is then checked against a
+bounded schema, :class:`PolicyKwargs`). A zip with a serialized entry this cannot
+rebuild is refused unless the caller trusts it (``trusted=True``: the leaderboard entry says
+``trusted = true``), in which case SB3 loads it as usual — that is code the caller runs.
+
+A ``VecNormalize`` statistics file is a pickle too: :mod:`ut3_gym.agents.sb3.stats` reads it
+without calling anything it names.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import pickle
+import re
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ut3_gym._internal.files import sha256_file
+from ut3_gym._internal.schema import FileManifest, SchemaError, validate
+from ut3_gym.agents.sb3.refs import UnsafeModelError, _class_refs, _policy_kwargs
+
+_DROPPED = frozenset(
+    {
+        "_last_obs",
+        "_last_episode_starts",
+        "_last_original_obs",
+        "ep_info_buffer",
+        "ep_success_buffer",
+        "rollout_buffer_class",
+        "replay_buffer_class",
+        "action_noise",
+        "_episode_storage",
+    }
+)
+"""Serialized entries that only training uses: replaced by ``None`` (SB3 rebuilds defaults)."""
+
+_SCHEDULES = frozenset(
+    {"lr_schedule", "clip_range", "clip_range_vf", "exploration_schedule", "learning_rate"}
+)
+"""Serialized entries that are schedules: replaced by a constant (inference never calls them
+except ``lr_schedule(1)`` when the optimizer is built)."""
+
+_NUMBER = r"[-+]?(?:\d+\.?\d*(?:[eE][-+]?\d+)?|inf|nan)"
+
+
+def algorithms() -> dict[str, type]:
+    """Every SB3 algorithm class by lower-case name (``a2c``, ``dqn``, ``ppo``, ``sac`` …),
+    looked up in ``stable_baselines3`` (and ``sb3_contrib`` where installed)."""
+    import importlib
+
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    out: dict[str, type] = {}
+    for module_name in ("stable_baselines3", "sb3_contrib"):
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError:
+            continue
+        for attr in dir(module):
+            obj = getattr(module, attr)
+            if (
+                isinstance(obj, type)
+                and issubclass(obj, BaseAlgorithm)
+                and obj is not BaseAlgorithm
+            ):
+                out.setdefault(attr.lower(), obj)
+    out.pop("basealgorithm", None)
+    return out
+
+
+def algorithm(name: str) -> type:
+    """The SB3 algorithm class named ``name`` (case-insensitive).
+
+    Raises:
+        ValueError: naming the valid algorithms.
+    """
+    algos = algorithms()
+    cls = algos.get(str(name).lower())
+    if cls is None:
+        raise ValueError(f"unknown SB3 algorithm {name!r}; valid: {sorted(algos)}")
+    return cls
+
+
+def check_manifest(path: Path) -> None:
+    """Verify ``path`` against the sha256 of its manifest ``<stem>.json`` where one exists
+    (``ut3-gym train-scheduler`` writes it).
+
+    Raises:
+        UnsafeModelError: naming the file, both digests and the rebuild command.
+    """
+    mpath = path.with_suffix(".json")
+    if not mpath.is_file():
+        return
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise UnsafeModelError(f"manifest {mpath} of model {path} is unreadable ({err})") from err
+    try:
+        m = validate(FileManifest, manifest, f"manifest {mpath} of model {path}")
+    except SchemaError as err:
+        raise UnsafeModelError(str(err)) from None
+    expected = m.sha256
+    digest = sha256_file(path)
+    if digest != expected:
+        rebuild = m.rebuild or "ut3-gym train-scheduler"
+        raise UnsafeModelError(
+            f"model {path} does not match its manifest {mpath.name}: sha256 {digest[:12]}… ≠ "
+            f"{str(expected)[:12]}… (corrupted or replaced); rebuild it with `{rebuild}`"
+        )
+
+
+def _space(key: str, fields: dict[str, Any]) -> Any:
+    """A Box or Discrete space from the readable fields SB3 stores next to its pickle."""
+    from gymnasium import spaces
+
+    kind = str(fields.get(":type:", ""))
+    if kind.endswith("discrete.Discrete'>"):
+        text = str(fields.get("n"))  # SB3 stores the readable fields as their str()
+        n = int(text) if re.fullmatch(r"\d{1,6}", text) else -1
+        if not 1 <= n <= 1024:
+            raise UnsafeModelError(f"{key}: n = {text!r}; valid: an integer in 1 … 1024")
+        return spaces.Discrete(n, start=int(fields.get("start", 0)))
+    if kind.endswith("box.Box'>"):
+        shape = tuple(int(v) for v in re.findall(r"\d+", str(fields["_shape"])))
+        if not shape or int(np.prod(shape)) > 4096:
+            raise UnsafeModelError(f"{key}: shape {shape}; valid: at most 4096 values")
+        dtype = np.dtype(str(fields["dtype"]))
+
+        def values(text: str) -> np.ndarray:
+            found = re.findall(_NUMBER, str(text))
+            arr = np.array([float(v) for v in found], dtype=dtype)
+            if arr.size != int(np.prod(shape)):
+                raise UnsafeModelError(f"{key}: cannot read its bounds without unpickling")
+            return arr.reshape(shape)
+
+        return spaces.Box(values(fields["low"]), values(fields["high"]), dtype=dtype)
+    raise UnsafeModelError(f"{key}: a {kind or 'space'} is rebuilt only by unpickling")
+
+
+def _schedule(fields: dict[str, Any]) -> Any:
+    """A constant schedule of the value a ``ConstantSchedule`` / ``FloatSchedule`` reads."""
+    from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule
+
+    text = " ".join(str(v) for k, v in fields.items() if k != ":serialized:")
+    found = re.search(r"val=(" + _NUMBER + ")", text) or re.search(r"start=(" + _NUMBER + ")", text)
+    return FloatSchedule(ConstantSchedule(float(found.group(1)) if found else 0.0))
+
+
+def _policy_class(cls: type, fields: dict[str, Any]) -> type:
+    """The policy class among ``cls.policy_aliases`` whose name and module the entry records."""
+    name = re.search(r"<function (\w+)\.__init__", str(fields.get("__init__", "")))
+    module = fields.get("__module__")
+    for candidate in getattr(cls, "policy_aliases", {}).values():
+        if name and candidate.__name__ == name.group(1) and candidate.__module__ == module:
+            return candidate
+    aliases = sorted(getattr(cls, "policy_aliases", {}))
+    raise UnsafeModelError(
+        f"policy_class: {name.group(1) if name else 'a custom class'} from {module} is not one "
+        f"of {cls.__name__}'s policies {aliases}; it is rebuilt only by unpickling"
+    )
+
+
+_SIZES = {"n_steps": 10**6, "n_envs": 256, "batch_size": 10**6, "buffer_size": 10**7,
+          "n_epochs": 1000, "learning_starts": 10**8, "gradient_steps": 10**4}  # fmt: skip
+"""Plain integers of an SB3 zip's data that size what loading allocates (rollout and replay
+buffers), with their bounds."""
+_ROLLOUT_MAX = 10**7
+"""[transitions] n_steps × n_envs: the rollout buffer PPO and A2C allocate on load."""
+
+
+def _check_plain(path: Path, data: dict[str, Any]) -> None:
+    """Bound the plain (non-serialized) fields of a zip's data that SB3 uses as they are."""
+    for key, hi in _SIZES.items():
+        v = data.get(key)
+        if v is not None and not (type(v) is int and 0 <= v <= hi):
+            raise UnsafeModelError(f"model {path}: {key} = {v!r}; valid: an integer in 0 … {hi}")
+    rollout = int(data.get("n_steps") or 0) * int(data.get("n_envs") or 1)
+    if rollout > _ROLLOUT_MAX:
+        raise UnsafeModelError(
+            f"model {path}: n_steps × n_envs = {rollout} transitions; at most {_ROLLOUT_MAX}"
+        )
+
+
+def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str]]:
+    """``custom_objects`` that replace every serialized entry of ``path``'s data, and the names
+    of the entries that cannot be replaced (empty: the zip loads without unpickling)."""
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(archive.read("data").decode())
+    _check_plain(path, data)
+    custom: dict[str, Any] = {}
+    refused: list[str] = []
+    if isinstance(data.get("policy_kwargs"), dict) and ":serialized:" not in data["policy_kwargs"]:
+        try:
+            custom["policy_kwargs"] = _policy_kwargs(data["policy_kwargs"])  # plain JSON
+        except UnsafeModelError as err:
+            raise UnsafeModelError(f"model {path}: {err}") from None
+    for key, item in data.items():
+        if not (isinstance(item, dict) and ":serialized:" in item):
+            continue
+        try:
+            if key in _DROPPED:
+                custom[key] = None
+            elif key == "train_freq":  # off-policy training only; SB3 wants an int here
+                custom[key] = 1
+            elif key in _SCHEDULES:
+                custom[key] = _schedule(item)
+            elif key in ("observation_space", "action_space"):
+                custom[key] = _space(key, item)
+            elif key == "policy_class":
+                custom[key] = _policy_class(cls, item)
+            elif key == "policy_kwargs":
+                custom[key] = _policy_kwargs(item)
+            else:  # e.g. policy_kwargs: data and references to torch / SB3 classes only
+                custom[key] = _class_refs(item)
+        except (UnsafeModelError, KeyError, ValueError, TypeError):
+            refused.append(key)
+    return custom, refused
+
+
+def trained_under_vecnormalize(path: Path) -> str:
+    """Why ``path`` looks trained under ``VecNormalize`` ('' when it does not): SB3 keeps the
+    last unnormalized observation (``_last_original_obs``) only for a normalized env, and
+    ``VecNormalize.save`` files conventionally sit next to the model."""
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(archive.read("data").decode())
+    if data.get("_last_original_obs") is not None:
+        return f"{path.name} records normalized training (_last_original_obs is set)"
+    siblings = sorted(
+        p.name
+        for p in path.parent.glob("*.pkl")
+        if re.search(r"vec_?normali[sz]e", p.name, re.IGNORECASE)
+    )
+    if siblings:
+        return f"{siblings[0]} lies next to it"
+    return ""
+
+
+def _check_tensors(path: Path) -> None:
+    """Every ``*.pth`` of the zip loads with ``torch.load(weights_only=True)`` (whatever the
+    installed SB3 does): tensors and plain containers only."""
+    import torch
+
+    with zipfile.ZipFile(path) as archive:
+        for name in archive.namelist():
+            if name.endswith(".pth"):
+                with archive.open(name) as f:
+                    try:
+                        torch.load(io.BytesIO(f.read()), map_location="cpu", weights_only=True)
+                    except pickle.UnpicklingError as err:
+                        first = str(err).strip().splitlines()[0]
+                        raise UnsafeModelError(
+                            f"model {path}: {name} holds more than tensors ({first}); if you "
+                            "trust the file, set `trusted = true` in its entry"
+                        ) from err
+
+
+def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
+    """Load the SB3 ``algo`` model at ``path`` on the CPU without unpickling its data.
+
+    Raises:
+        UnsafeModelError: the zip fails its manifest, or needs unpickling and is not
+            ``trusted``; the message names the entries.
+        ValueError: an unknown algorithm or a file that is no SB3 zip.
+    """
+    path = Path(path)
+    cls: Any = algorithm(algo)
+    check_manifest(path)
+    if trusted:
+        return cls.load(str(path), device="cpu")
+    try:
+        custom, refused = safe_custom_objects(path, cls)
+        _check_tensors(path)
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path} is not a Stable-Baselines3 zip ({err})") from err
+    if refused:
+        raise UnsafeModelError(
+            f"model {path} needs unpickling to load {sorted(refused)} — code from the file "
+            "would run; if you trust the file, set `trusted = true` in its entry "
+            "(make_policy('sb3', ..., trusted=True))"
+        )
+    return cls.load(str(path), device="cpu", custom_objects=custom)

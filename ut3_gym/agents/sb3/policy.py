@@ -1,0 +1,150 @@
+"""A Stable-Baselines3 model as a scheduler (policy ``sb3``), loaded without running code from
+its file (:mod:`ut3_gym.agents.sb3.load`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ut3_gym._internal.schema import SchemaError
+from ut3_gym.agents.base import (
+    _ADAPTED,
+    BasePolicy,
+    _reset_action,
+    _u,
+)
+
+
+class SB3(BasePolicy):
+    """A trained Stable-Baselines3 model (any SB3 algorithm by name), acting deterministically.
+
+    The zip is loaded without unpickling (:func:`ut3_gym.agents.sb3.load.load_sb3`) and checked
+    against its manifest's sha256 where one lies next to it; ``trusted=True`` allows a zip that
+    needs unpickling (code from the file runs). A model trained under ``VecNormalize`` needs its
+    statistics file (``vecnormalize``, resolved like ``path``); without it the model is refused,
+    since it would act on unnormalized observations. Under the source weights, skip and reset
+    are one outcome: a model with a categorical policy (PPO, A2C …) plays the most probable
+    outcome, their probabilities merged (see :mod:`ut3_gym.agents.sb3.train`).
+    """
+
+    name = "sb3"
+
+    def __init__(
+        self,
+        path: str,
+        algo: str = "ppo",
+        vecnormalize: str | None = None,
+        trusted: bool = False,
+    ) -> None:
+        from ut3_gym.agents.sb3 import load as sb3_load
+        from ut3_gym.agents.sb3 import stats as sb3_stats
+
+        p = _model_path(path)
+        self.path, self.algo = str(path), str(algo)
+        if not isinstance(trusted, bool):  # bool("false") is True: only a real boolean counts
+            raise SchemaError(f"trusted must be true or false, got {trusted!r}")
+        self.vecnormalize, self.trusted = vecnormalize, trusted
+        self._reset: int | None = None  # known once reset() has seen the env
+        sb3_load.algorithm(algo)  # an unknown name fails before the file is read
+        self._model = sb3_load.load_sb3(p, algo, trusted=self.trusted)
+        self._normalize: sb3_stats.ObsNormalizer | None = None
+        if vecnormalize is not None:
+            self._normalize = sb3_stats.load_vecnormalize(
+                _model_path(vecnormalize, what="VecNormalize statistics"),
+                trusted=self.trusted,
+                n_obs=int(np.prod(self._model.observation_space.shape)),
+            )
+        else:
+            why = sb3_load.trained_under_vecnormalize(p)
+            if why:
+                raise ValueError(
+                    f"SB3 model {p} was trained under VecNormalize ({why}); pass its statistics "
+                    "file as vecnormalize=PATH (VecNormalize.save), or the model acts on "
+                    "unnormalized observations"
+                )
+        space = self._model.action_space
+        if not isinstance(space, gym.spaces.Discrete):
+            raise ValueError(
+                f"SB3 model {p} ({algo}) acts in {space}; ut3-gym's actions are Discrete — "
+                "train an algorithm that supports discrete actions (a2c, dqn, ppo)"
+            )
+        self._categorical = hasattr(self._model.policy, "get_distribution")
+
+    def reset(self, env: gym.Env, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        n = env.action_space.n if isinstance(env.action_space, gym.spaces.Discrete) else None
+        if n != self._model.action_space.n:
+            raise ValueError(
+                f"SB3 model {self.path} has {self._model.action_space.n} actions; the env has "
+                f"{env.action_space}"
+            )
+        n_obs = self._model.observation_space.shape[0]
+        env_obs = env.observation_space.shape
+        if env_obs is None or env_obs[0] < n_obs:
+            import json
+            from pathlib import Path
+
+            manifest = Path(self.path).with_suffix(".json")
+            protocol = "another protocol"
+            if manifest.is_file():
+                try:
+                    cfg = json.loads(manifest.read_text()).get("config", {})
+                    protocol = f"the {cfg.get('protocol', '?')} protocol"
+                except (OSError, ValueError, AttributeError):
+                    pass
+            raise ValueError(
+                f"SB3 model {self.path} was trained on {protocol} ({n_obs} observation fields); "
+                f"this env ({type(_u(env)).__name__}) observes {env_obs}: play it on the env it "
+                "was trained on (its entry's protocols)"
+            )
+        self._reset = _reset_action(env)
+        self._model.policy.set_training_mode(False)
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        # A streaming observation extends the λ env's fields: a model trained on the λ env reads
+        # the prefix it knows.
+        n = self._model.observation_space.shape[0]
+        obs = obs[:n] if obs.shape[0] > n else obs
+        x = obs if self._normalize is None else self._normalize(obs)
+        import torch
+
+        policy = self._model.policy  # in eval mode since it was loaded (set once, in reset)
+        with torch.no_grad():
+            obs_t, _ = policy.obs_to_tensor(x)
+            if not self._categorical or obs[_ADAPTED] > 0.5 or self._reset is None:
+                # SB3's predict(x, deterministic=True), without its per-call train(False).
+                return int(policy._predict(obs_t, deterministic=True).reshape(-1)[0])
+            # Deterministic = the most probable *outcome*: under the source weights, skip and
+            # reset are the same action, so their probabilities add up (SB3's argmax would
+            # split them).
+            probs = policy.get_distribution(obs_t).distribution.probs[0].numpy().astype(np.float64)
+        probs[0] += probs[self._reset]
+        probs[self._reset] = 0.0
+        return int(np.argmax(probs))
+
+
+def _model_path(path: str, what: str = "SB3 model") -> Any:
+    """``path`` as given, or under the shipped ``policies/`` folder where it is relative and
+    absent; ``FileNotFoundError`` naming it when neither exists."""
+    from pathlib import Path
+
+    from ut3_gym.tasks import POLICIES_DIR
+
+    p = Path(path)
+    if p.is_file():
+        return p
+    if p.is_absolute():
+        looked = [str(p)]
+    else:
+        if (POLICIES_DIR / path).is_file():
+            return POLICIES_DIR / path
+        # An entry resolves a relative path beside itself first (entries._beside); reaching
+        # here means it lies in neither place.
+        looked = [f"{path} (relative to the entry's folder or the working directory)"]
+        looked.append(str(POLICIES_DIR / path))
+    raise FileNotFoundError(
+        f"{what} {path!r} not found; looked for {' and '.join(looked)}; train one with "
+        "`ut3-gym train-scheduler` or fix the entry's path"
+    )

@@ -1,0 +1,286 @@
+"""The learned scheduler: a Stable-Baselines3 agent trained on the train streams of all tasks
+through the table backend (``ut3-gym train-scheduler``).
+
+Training streams are shorter than test streams (``length``, default 20 frames) so that their
+tables fit the compute budget; they are tabulated on demand into the cache
+(``$UT3_GYM_CACHE/tables``). Validation uses the tasks' val streams, never a test stream.
+
+Any SB3 model plays on the board through the built-in ``sb3`` policy
+(:class:`ut3_gym.agents.sb3.policy.SB3`): ``algo`` names any SB3 algorithm (``a2c``, ``dqn``,
+``ppo`` …;
+looked up in SB3, an unknown name lists the valid ones; a model with a continuous action space
+is refused, ut3-gym's actions are discrete). The zip is loaded without unpickling
+(:mod:`ut3_gym.agents.sb3.load`); a model trained under ``VecNormalize`` needs
+``vecnormalize = "stats.pkl"`` (its ``VecNormalize.save`` file, resolved next to the entry like
+``path``) and is refused without it — detected by the ``_last_original_obs`` SB3 saves for a
+normalized env, or by a ``*vecnormalize*.pkl`` file next to the zip.
+
+How the ``sb3`` policy acts differs from ``model.predict(obs, deterministic=True)`` (what
+``ut3_gym.rollout(env, model)`` plays when given the SB3 model itself): under the source
+weights (observation ``adapted`` = 0) skip and reset are one outcome — both keep the source
+weights and predict the frame alike — so for a model with a categorical policy (PPO, A2C) the
+board adds their probabilities and takes the argmax over outcomes. ``predict`` takes the argmax
+over actions and can pick a TTT action whose probability is below skip + reset combined. Once
+adapted, and for value-based models (DQN), both are SB3's own deterministic action.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import gymnasium as gym
+import numpy as np
+from pydantic import AfterValidator, Field
+
+from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.paths import cache_dir
+from ut3_gym._internal.schema import BOUNDS, check_call
+from ut3_gym.agents.registry import make_policy
+from ut3_gym.agents.rollout import rollout
+from ut3_gym.envs.lam import UT3StreamEnv
+from ut3_gym.envs.protocols import PROTOCOLS, board_protocol
+from ut3_gym.replay.tabulate import tabulate
+from ut3_gym.tasks import POLICIES_DIR, get_task, tasks
+
+
+class TaskMixEnv(gym.Env):
+    """Each episode plays one stream of a task drawn uniformly (table backend).
+
+    Observation and action spaces are those of :class:`~ut3_gym.envs.lam.UT3StreamEnv`; each task
+    keeps its own reward weight λ.
+    """
+
+    metadata = {"render_modes": []}  # noqa: RUF012 (Gymnasium API)
+
+    def __init__(
+        self,
+        seeds: dict[str, list[int]],
+        length: int,
+        tables_dir: str | None,
+        backend: str = "table",
+        protocol: str = "lambda",
+    ) -> None:
+        cls = env_class(protocol)
+        self.envs = {
+            t: cls(task=t, split="train", length=length, backend=backend, tables=tables_dir)  # type: ignore[arg-type]  # the env checks it
+            for t in seeds
+        }
+        self.seeds = seeds
+        first = next(iter(self.envs.values()))
+        self.observation_space = first.observation_space
+        self.action_space = first.action_space
+        self._names = sorted(seeds)
+        self._cur = first
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        task = self._names[int(self.np_random.integers(len(self._names)))]
+        pool = self.seeds[task]
+        stream = int(pool[int(self.np_random.integers(len(pool)))])
+        self._cur = self.envs[task]
+        return self._cur.reset(options={"stream_seed": stream})
+
+    def step(self, action):
+        return self._cur.step(action)
+
+
+@dataclass(frozen=True)
+class SchedulerConfig:
+    """Training run of the learned scheduler."""
+
+    algo: Literal["ppo", "dqn"] = "ppo"
+    """``ppo`` or ``dqn`` (for training here; the ``sb3`` policy plays any SB3 algorithm)."""
+    protocol: Annotated[str, AfterValidator(board_protocol)] = "lambda"
+    """A board protocol (:func:`~ut3_gym.envs.protocols.board_protocols`): ``lambda``
+    (``UT3Stream``, reward −abs_rel − λ·ms) or ``streaming`` (``UT3StreamRT``)."""
+    timesteps: Annotated[int, Field(ge=1, le=int(BOUNDS["timesteps"].hi))] = 1_000_000
+    seed: Annotated[int, Field(ge=0, le=int(BOUNDS["seed"].hi))] = 0
+    train_streams: Annotated[int, Field(ge=1, le=int(BOUNDS["train_streams"].hi))] = 50
+    """Train streams per task: the first seeds of each task's train split, the env's train
+    split (``[train] streams``; 5 were too few: the policy trained on them adapted on 71 % of
+    the Clear test frames; the scheduler shipped before had 10)."""
+    val_streams: Annotated[int, Field(ge=1, le=1000)] = 2
+    """Val streams per task."""
+    length: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))] = 20
+    """[frames] Length of training and validation streams (tables are O(T²); the train
+    split's ``[train] length``)."""
+    n_envs: Annotated[int, Field(ge=1, le=256)] = 4
+    gamma: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.97
+    ent_coef: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.01
+    learning_rate: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 3e-4
+    n_steps: Annotated[int, Field(ge=1, le=1_000_000)] = 2048
+    """PPO: steps per env between updates. With 4 envs, 8 192 steps per update: the TTT-1 that
+    a clear frame does not need costs ~0.003 reward, and smaller rollouts (512 steps, minibatch
+    256) left the policy adapting on 23 % of the Clear val frames (14 % with these)."""
+    batch_size: Annotated[int, Field(ge=1, le=1_000_000)] = 1024
+    """PPO, DQN: minibatch size."""
+    n_epochs: Annotated[int, Field(ge=1, le=1000)] = 10
+    """PPO: passes over each rollout."""
+
+    def __post_init__(self) -> None:
+        # The schema layer: strict types and the ranges above (``--set n_envs=0`` is refused
+        # before any tabulation starts).
+        check_call(type(self), asdict(self), "SchedulerConfig")
+
+
+def rebuild_command(cfg: SchedulerConfig) -> str:
+    """The ``ut3-gym train-scheduler`` command line that trains ``cfg``."""
+    default = SchedulerConfig()
+    cmd = f"ut3-gym train-scheduler --algo {cfg.algo}"
+    for key, value in asdict(cfg).items():
+        if key == "algo" or value == getattr(default, key):
+            continue
+        flag = key in ("timesteps", "seed", "protocol")
+        cmd += f" --{key} {value}" if flag else f" --set {key}={value}"
+    return cmd
+
+
+def env_class(protocol: str) -> type[UT3StreamEnv]:
+    """The env class of a board protocol (its :data:`~ut3_gym.envs.protocols.PROTOCOLS` record)."""
+    return PROTOCOLS[board_protocol(protocol)].env_class()
+
+
+def _score(env: UT3StreamEnv, policy: Any, stream: int) -> tuple[float, float, float]:
+    """(return, never's return, oracle's return) on one stream."""
+    ret = float(rollout(env, policy, stream)["reward"].sum())
+    never = float(rollout(env, make_policy("never"), stream)["reward"].sum())
+    best = float(rollout(env, make_policy("oracle"), stream)["reward"].sum())
+    return ret, never, best
+
+
+def validate(
+    policy: Any,
+    seeds: dict[str, list[int]],
+    length: int,
+    tables_dir: str,
+    protocol: str = "lambda",
+) -> dict[str, float]:
+    """Mean normalized score of ``policy`` per task on the given val streams."""
+    out = {}
+    cls = env_class(protocol)
+    for task, ss in seeds.items():
+        env = cls(task=task, split="val", length=length, backend="table", tables=tables_dir)
+        scores = []
+        for s in ss:
+            r, n, b = _score(env, policy, s)
+            scores.append((r - n) / (b - n) if abs(b - n) > 1e-12 else 0.0)
+        out[task] = float(np.mean(scores))
+    # As on the board: ``overall`` pools the shifted tasks (Clear's oracle headroom is ~0).
+    shifted = [t for t in out if get_task(t).shift != "none"]
+    out["overall"] = float(np.mean([out[t] for t in shifted] or list(out.values())))
+    return out
+
+
+def train_scheduler(
+    cfg: SchedulerConfig, out: str | Path | None = None, progress: bool = True
+) -> dict[str, Any]:
+    """Tabulate (cached) train and val streams, train, validate, save the zip and its entry."""
+    import stable_baselines3 as sb3
+    import torch
+    from stable_baselines3.common.env_util import make_vec_env
+
+    t0 = time.perf_counter()
+    env_class(cfg.protocol)  # refuse an unknown protocol before any work
+    suffix = "" if cfg.protocol == "lambda" else f"_{cfg.protocol}"
+    out = Path(out) if out is not None else POLICIES_DIR / f"sb3_{cfg.algo}{suffix}.zip"
+    tables_dir = str(cache_dir() / "tables")
+    # Synthetic tasks only: a recorded (folder) task has no train split to learn from.
+    names = [t for t, spec in tasks().items() if spec.kind == "synthetic"]
+    train = {t: list(get_task(t).split_seeds("train")[: cfg.train_streams]) for t in names}
+    val = {t: list(get_task(t).seeds.val[: cfg.val_streams]) for t in names}
+    for t in names:
+        tabulate(t, train[t] + val[t], length=cfg.length, out_dir=tables_dir, progress=progress)
+    torch.manual_seed(cfg.seed)
+    venv = make_vec_env(
+        lambda: TaskMixEnv(train, cfg.length, tables_dir, protocol=cfg.protocol),
+        n_envs=cfg.n_envs,
+        seed=cfg.seed,
+    )
+    common: dict[str, Any] = {
+        "gamma": cfg.gamma,
+        "learning_rate": cfg.learning_rate,
+        "seed": cfg.seed,
+        "device": "cpu",
+        "verbose": 0,
+    }
+    model: Any
+    if cfg.algo == "ppo":
+        model = sb3.PPO(
+            "MlpPolicy",
+            venv,
+            ent_coef=cfg.ent_coef,
+            n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            **common,
+        )
+    elif cfg.algo == "dqn":
+        model = sb3.DQN(
+            "MlpPolicy", venv, learning_starts=2000, batch_size=cfg.batch_size, **common
+        )
+    else:
+        raise ValueError(f"unknown algo {cfg.algo!r}; valid: 'ppo', 'dqn'")
+    model.learn(total_timesteps=cfg.timesteps, progress_bar=progress)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # The old manifest names the old zip's sha256: the new zip would be refused by it.
+    out.with_suffix(".json").unlink(missing_ok=True)
+    # SB3 writes the zip in place; a crash mid-write must not leave a half zip under its name.
+    tmp = out.with_name(f".{out.stem}.partial.zip")
+    model.save(str(tmp))
+    os.replace(tmp, out)
+    return record_scheduler(cfg, out, train, val, tables_dir, time.perf_counter() - t0)
+
+
+def record_scheduler(
+    cfg: SchedulerConfig,
+    out: Path,
+    train: dict[str, list[int]],
+    val: dict[str, list[int]],
+    tables_dir: str,
+    train_s: float,
+) -> dict[str, Any]:
+    """Validate the saved scheduler ``out`` and write its manifest and entry (the end of
+    :func:`train_scheduler`; ``train_s`` [s]: the time to tabulate and train)."""
+    t0 = time.perf_counter()
+    learned = make_policy("sb3", path=str(out), algo=cfg.algo)
+    proto = cfg.protocol
+    scores = {
+        "learned": validate(learned, val, cfg.length, tables_dir, proto),
+        "ut3-quantile q=0.9": validate(
+            make_policy("quantile", q=0.9, k=16), val, cfg.length, tables_dir, proto
+        ),
+        "uniform n=5": validate(
+            make_policy("uniform", n=5, k=16), val, cfg.length, tables_dir, proto
+        ),
+    }
+    manifest = {
+        "kind": "ut3-gym learned scheduler",
+        "rebuild": rebuild_command(cfg),
+        "config": asdict(cfg),
+        "train_seeds": train,
+        "val_seeds": val,
+        "validation_normalized_score": scores,
+        "wall_s": round(train_s + time.perf_counter() - t0, 1),
+        "file": out.name,
+        "sha256": sha256_file(out),
+    }
+    text = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
+    atomic_write(out.with_suffix(".json"), lambda f: f.write(text.encode()))
+    entry = out.with_suffix(".toml")
+    name = f"learned-{cfg.algo}" + ("" if cfg.protocol == "lambda" else f"-{cfg.protocol}")
+    entry_text = (
+        f'name = "{name}"\npolicy = "sb3"\n'
+        f'description = "Stable-Baselines3 {cfg.algo.upper()} trained on the train streams of all '
+        f'tasks through the table backend, {cfg.protocol} protocol (`{rebuild_command(cfg)}`)."\n'
+        # A λ-trained scheduler plays both boards (the streaming observation extends the λ
+        # one); a streaming-trained one only the streaming board.
+        + (f'protocols = ["{cfg.protocol}"]\n' if cfg.protocol != "lambda" else "")
+        + f'params = [{{ path = "{out.name}", algo = "{cfg.algo}" }}]\n'
+    )
+    atomic_write(entry, lambda f: f.write(entry_text.encode()))
+    return manifest

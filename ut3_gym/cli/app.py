@@ -1,0 +1,315 @@
+"""The ``ut3-gym`` command: one subcommand per job (render, bench, pretrain, eval-source, …).
+
+Each subcommand parses its arguments into a small dataclass-like namespace and calls into the
+package; the logic lives in the modules, the CLI only wires it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+
+from ut3_gym.cli.args import (
+    _bounded,
+    _finite,
+    _frames,
+    _int_list,
+    _ks,
+    _length,
+    _seed,
+    _speeds,
+    _str_list,
+    _threads,
+    _workers,
+    check_writable,
+)
+from ut3_gym.cli.commands import (
+    Handler,
+    _cmd_bench,
+    _cmd_calibrate,
+    _cmd_eval_source,
+    _cmd_export,
+    _cmd_info,
+    _cmd_leaderboard,
+    _cmd_pretrain,
+    _cmd_render,
+    _cmd_tabulate,
+    _cmd_train_scheduler,
+    _cmd_ttt_curve,
+    _ttt_config,
+    scheduler_config,
+)
+from ut3_gym.envs.protocols import board_protocols
+
+
+def _own_error(err: BaseException) -> bool:
+    """Whether ``err`` is one the CLI reports in one line: the project's error types and
+    ``OSError``s (which name their path)."""
+    from ut3_gym.model.checkpoint import CheckpointError
+    from ut3_gym.replay.tables import TableError
+    from ut3_gym.ttt.engine import DivergedError
+    from ut3_gym.world.recorded import RecordedDataError
+
+    own = ValueError | OSError | CheckpointError | TableError | RecordedDataError | DivergedError
+    return isinstance(err, own)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ut3-gym",
+        description="A Gymnasium benchmark for compute-aware test-time adaptation (UT³).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("render", help="write a contact sheet of one stream (PNG)")
+    p.add_argument("--task", default="Night", help="task name (see envs/)")
+    p.add_argument("--seed", type=_seed, default=0, help="stream seed (any non-negative int)")
+    p.add_argument("--length", type=_length, default=None, help="frames (default: the task's)")
+    p.add_argument(
+        "--frames", type=_bounded("sheet_frames"), default=6, help="frames shown on the sheet"
+    )
+    p.add_argument("--out", default="sheet.png", help="output PNG")
+    p.set_defaults(func=_cmd_render)
+
+    p = sub.add_parser(
+        "export", help="write a rendered stream in a recorded layout (shift, kitti, folder, …)"
+    )
+    p.add_argument("--task", default="Night", help="task name (see envs/)")
+    p.add_argument("--seed", type=_seed, default=0, help="stream seed")
+    p.add_argument("--length", type=_length, default=None, help="frames (default: the task's)")
+    p.add_argument(
+        "--format", required=True, help="a recorded layout of ut3_gym.world.recorded.FORMATS"
+    )
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("bench", help="benchmarks, printed with a ratio to a reference")
+    p.add_argument(
+        "what", choices=["world", "env", "ttt", "streaming", "tabulate"], help="what to benchmark"
+    )
+    p.add_argument("--task", default="Night")
+    p.add_argument("--frames", type=_frames, default=None, help="frames (world: 40, tabulate: 100)")
+    p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("pretrain", help="train the source checkpoint on Clear train streams")
+    p.add_argument("--out", default=None, help="checkpoint path (default: the shipped one)")
+    p.add_argument("--seed", type=_seed, default=None)
+    p.add_argument("--steps", type=_bounded("steps"), default=None, help="optimizer steps")
+    p.add_argument(
+        "--streams", type=_bounded("train_streams"), default=None, help="training streams"
+    )
+    p.add_argument("--stream-length", type=_length, default=None, help="frames per training stream")
+    p.add_argument("--batch", type=_bounded("batch"), default=None)
+    p.add_argument(
+        "--calibrate-only",
+        action="store_true",
+        help="keep the checkpoint's weights, redo only its entropy calibration (tables stay valid)",
+    )
+    p.set_defaults(func=_cmd_pretrain)
+
+    p = sub.add_parser("eval-source", help="the source model per task (the paper's Table 1)")
+    p.add_argument("--seeds", type=_int_list, default=None, help="default: each task's test seeds")
+    p.add_argument("--tasks", type=_str_list, default=["Clear", "Night", "Foggy", "Rainy"])
+    p.add_argument("--length", type=_length, default=None)
+    p.add_argument("--checkpoint", default=None, help="default: the shipped checkpoint")
+    p.add_argument("--out", default=None, help="CSV path")
+    p.set_defaults(func=_cmd_eval_source)
+
+    p = sub.add_parser("ttt-curve", help="TTT on every frame against k (the paper's Figure 4)")
+    p.add_argument("--task", default="Night")
+    p.add_argument("--seeds", type=_int_list, default=None, help="default: the task's test seeds")
+    p.add_argument(
+        "--objectives", type=_str_list, default=None, help="comma-separated (default: all)"
+    )
+    p.add_argument("--ks", type=_ks, default=[0, 1, 2, 4, 8, 16, 32])
+    p.add_argument("--init", choices=["scratch", "warm"], default="scratch")
+    p.add_argument("--length", type=_length, default=None)
+    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--lr", type=_finite, default=None, help="override the TTT learning rate")
+    p.add_argument("--bn-momentum", type=_finite, default=None, help="negative: BatchNorm frozen")
+    p.add_argument("--params", choices=["all", "norm"], default=None)
+    p.add_argument("--every", type=_frames, default=1, help="scratch: every n-th eligible frame")
+    p.add_argument("--out", default="curve.csv", help="CSV path; the PNG goes next to it")
+    p.set_defaults(func=_cmd_ttt_curve)
+
+    p = sub.add_parser("calibrate", help="measure a device profile (ms per pass and step)")
+    p.add_argument("--name", default="local")
+    p.add_argument(
+        "--threads", type=_threads, default=None, help="torch threads (default: torch's)"
+    )
+    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--out", default=None, help="JSON path (default: <name>.json)")
+    p.set_defaults(func=_cmd_calibrate)
+
+    p = sub.add_parser("tabulate", help="exact replay tables of a task's streams")
+    p.add_argument("--task", default=None, help="default: every task with tables")
+    p.add_argument("--split", default="test", choices=["train", "val", "test"])
+    p.add_argument("--seeds", type=_int_list, default=None, help="default: the split's seeds")
+    p.add_argument("--length", type=_length, default=None)
+    p.add_argument("--out", default=None, help="default: the shipped folder (test), else the cache")
+    p.add_argument("--engine", choices=["local", "ray"], default="local")
+    p.add_argument("--workers", type=_workers, default=None)
+    p.add_argument("--checkpoint", default=None)
+    p.add_argument(
+        "--precision",
+        choices=["float32", "packed"],
+        default=None,
+        help="default: packed in the shipped folder, else float32",
+    )
+    p.add_argument("--threads", type=_threads, default=None, help="torch threads per worker")
+    p.set_defaults(func=_cmd_tabulate)
+
+    p = sub.add_parser("leaderboard", help="rank every entry in policies/ on every task")
+    p.add_argument("--tasks", type=_str_list, default=None, help="default: all tasks")
+    p.add_argument("--engine", choices=["local", "ray"], default="local")
+    p.add_argument("--workers", type=_workers, default=1)
+    p.add_argument(
+        "--out",
+        default=None,
+        help="folder the board is written to (default: the --policies folder, else the current "
+        "directory)",
+    )
+    p.add_argument(
+        "--policies",
+        default=None,
+        help="folder of entry TOML files (default: the shipped policies/; never and oracle are "
+        "added from there when missing)",
+    )
+    p.add_argument("--traces", default=None, help="live-trace cache folder (default: OUT/traces)")
+    p.add_argument(
+        "--fresh",
+        type=_bounded("fresh"),
+        default=None,
+        metavar="N",
+        help="also rank on N unseen streams per task (tabulated into the cache), beside the board",
+    )
+    p.add_argument("--draw", type=_seed, default=0, metavar="S", help="which fresh streams")
+    p.add_argument(
+        "--fresh-length", type=_length, default=None, help="[frames] of the fresh streams"
+    )
+    p.add_argument(
+        "--speeds",
+        type=_speeds,
+        default=(1.0, 4.0),
+        help="device speed-ups of the streaming board (default 1,4; none: no streaming board)",
+    )
+    p.set_defaults(func=_cmd_leaderboard)
+
+    p = sub.add_parser("train-scheduler", help="train the learned SB3 scheduler")
+    p.add_argument("--algo", choices=["ppo", "dqn"], default="ppo")
+    p.add_argument(
+        "--protocol",
+        choices=[p.name for p in board_protocols()],
+        default="lambda",
+        help="lambda: UT3Stream (−abs_rel − λ·ms); streaming: UT3StreamRT (stale depth, no λ)",
+    )
+    p.add_argument("--timesteps", type=_bounded("timesteps"), default=None)
+    p.add_argument("--seed", type=_seed, default=None)
+    p.add_argument("--out", default=None, help="default: policies/sb3_<algo>.zip (…_streaming.zip)")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a SchedulerConfig field (repeatable), e.g. --set n_epochs=5",
+    )
+    p.set_defaults(func=_cmd_train_scheduler)
+
+    p = sub.add_parser(
+        "info", help="version, checkpoint, profile, tables and cache of this install"
+    )
+    p.add_argument("--json", action="store_true", help="one JSON object instead of text")
+    p.set_defaults(func=_cmd_info)
+
+    return parser
+
+
+FILE_OUTPUTS = ("render", "eval-source", "ttt-curve", "calibrate", "pretrain", "train-scheduler")
+"""Commands whose ``--out`` is a file (the others write a folder)."""
+PROFILE_NAME = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
+"""A device profile's name (``calibrate --name``): it becomes a file name."""
+
+
+def precheck(args: argparse.Namespace) -> None:
+    """Everything a command line can be refused for, checked before any work (one-line
+    ``ValueError`` / ``OSError``): output paths (file or folder, writable), names, checkpoint
+    paths, task names and flag combinations. Ranges are checked by the argument types."""
+    import re
+    from pathlib import Path
+
+    cmd = args.command
+    out = getattr(args, "out", None)
+    if cmd == "calibrate":
+        if not re.fullmatch(PROFILE_NAME, args.name):
+            raise ValueError(
+                f"--name {args.name!r} must be a plain name ({PROFILE_NAME}); "
+                "give a path with --out"
+            )
+        out = out if out is not None else f"{args.name}.json"
+    if out is not None:
+        if not str(out).strip():
+            raise ValueError("--out is empty; give a path")
+        kind = "file" if cmd in FILE_OUTPUTS else "folder"
+        if kind == "file" and Path(out).is_dir():
+            raise IsADirectoryError(f"--out {out} is a folder; {cmd} writes a file: name it")
+        if kind == "folder" and Path(out).exists() and not Path(out).is_dir():
+            raise NotADirectoryError(f"--out {out} is a file; {cmd} writes a folder")
+        suffix = {"pretrain": ".pt", "ttt-curve": ".csv", "train-scheduler": ".zip"}.get(cmd)
+        if suffix and Path(out).suffix != suffix:
+            # pretrain writes <out>.json beside its checkpoint, ttt-curve <out>.png beside its
+            # CSV, train-scheduler .json and .toml beside its zip: another suffix would write
+            # the second file over the first, or over a file of the user's.
+            raise ValueError(f"--out {out}: {cmd} writes a {suffix} file; name it *{suffix}")
+        if cmd == "export" and Path(out).is_dir() and any(Path(out).iterdir()):
+            raise FileExistsError(
+                f"--out {out} is a folder that is not empty; export writes a new one"
+            )
+        check_writable(out)
+    if cmd == "leaderboard":
+        from ut3_gym.leaderboard.board import check_board_folder
+
+        # The folder _cmd_leaderboard writes to; a user's files there are never replaced.
+        check_board_folder(Path(out or args.policies or Path.cwd()))
+        if args.fresh:
+            check_board_folder(Path(out or args.policies or Path.cwd()) / "fresh")
+    if getattr(args, "traces", None):
+        check_writable(args.traces)
+    checkpoint = getattr(args, "checkpoint", None)
+    if checkpoint is not None:
+        if Path(checkpoint).is_dir():
+            raise IsADirectoryError(f"--checkpoint {checkpoint} is a folder, not a checkpoint")
+        if not Path(checkpoint).is_file():
+            raise FileNotFoundError(f"--checkpoint {checkpoint} does not exist")
+    cores = os.cpu_count() or 1
+    if (getattr(args, "workers", None) or 1) > 4 * cores:
+        # Each worker holds the network and its tables (≈ 400 MB): more than a few a core only
+        # exhausts memory.
+        raise ValueError(f"--workers {args.workers}: at most {4 * cores} on this machine")
+    if cmd == "tabulate" and args.task is None and args.seeds is not None:
+        raise ValueError("--seeds needs --task (seeds differ between tasks)")
+    if getattr(args, "task", None) is not None or getattr(args, "tasks", None):
+        from ut3_gym.tasks import get_task
+
+        for name in [getattr(args, "task", None), *(getattr(args, "tasks", None) or [])]:
+            if name is not None:
+                get_task(name)  # an unknown name lists the valid ones
+    if cmd == "train-scheduler":
+        scheduler_config(args)  # --set values through the schema, before any tabulation
+    if cmd == "ttt-curve":
+        _ttt_config(args)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Handler = args.func
+    try:
+        precheck(args)
+        return func(args)
+    except Exception as err:
+        if not _own_error(err):
+            raise
+        message = " ".join(str(err).split()) or type(err).__name__
+        print(f"ut3-gym {args.command}: error: {message}", file=sys.stderr)
+        return 2

@@ -1,0 +1,133 @@
+"""Argument types of the ``ut3-gym`` command: bounded numbers and lists (the bounds table of
+:mod:`ut3_gym._internal.schema`), and output paths checked before any work."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from collections.abc import Callable
+from typing import Any
+
+
+def _bound(name: str) -> Any:
+    from ut3_gym._internal.schema import BOUNDS
+
+    return BOUNDS[name]
+
+
+def _int_list(text: str, bound: str = "seed", max_items: int = 10_000) -> list[int]:
+    """Comma-separated integers within :data:`~ut3_gym._internal.schema.BOUNDS` ``bound``
+    (``1,2,5``); an empty item (``1,,2``) is refused."""
+    parts = [x.strip() for x in text.split(",")]
+    try:
+        if not parts or any(not x for x in parts):
+            raise ValueError
+        values = [int(x) for x in parts]
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers such as 1,2,5, got {text!r}"
+        ) from err
+    b = _bound(bound)
+    bad = [v for v in values if not b.lo <= v <= b.hi]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"{bad[0]} is out of range; valid: {int(b.lo)} … {int(b.hi)} {b.unit}".rstrip()
+        )
+    if len(values) > max_items:
+        raise argparse.ArgumentTypeError(f"at most {max_items} values, got {len(values)}")
+    return values
+
+
+def _ks(text: str) -> list[int]:
+    """TTT step counts: comma-separated integers in 0 … BOUNDS['k'] (0: no adaptation)."""
+    values = _int_list(text, "seed", max_items=64)
+    hi = int(_bound("k").hi)
+    if any(v > hi for v in values):
+        raise argparse.ArgumentTypeError(f"step counts must lie in 0 … {hi}, got {text!r}")
+    return values
+
+
+def _bounded(name: str, minimum: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer in the range of ``BOUNDS[name]`` (or from ``minimum``)."""
+
+    def parse(text: str) -> int:
+        b = _bound(name)
+        lo = int(b.lo if minimum is None else minimum)
+        try:
+            value = int(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from err
+        if not lo <= value <= b.hi:
+            raise argparse.ArgumentTypeError(
+                f"{value} is out of range; valid: {lo} … {int(b.hi)} {b.unit} ({b.why})"
+            )
+        return value
+
+    parse.__name__ = f"integer ({name})"
+    return parse
+
+
+def _finite(text: str) -> float:
+    """An argparse type: a finite number."""
+    try:
+        value = float(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from err
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+_length = _bounded("length", minimum=2)
+_seed = _bounded("seed")
+_threads = _bounded("threads")
+_workers = _bounded("workers")
+_frames = _bounded("length", minimum=1)
+_count = _bounded("episodes")
+
+
+def check_writable(path: str) -> None:
+    """Fail now, not after the work, when ``path`` (a file or folder to be written) cannot be
+    written: its nearest existing ancestor must be a folder in which a file can be created.
+
+    Raises:
+        OSError: naming the path.
+    """
+    import tempfile
+    from pathlib import Path
+
+    p = Path(path).expanduser().absolute()
+    if p.exists() and not p.is_dir() and not os.access(p, os.W_OK):
+        raise PermissionError(f"--out {path}: the file exists and is not writable")
+    probe = p if p.is_dir() else p.parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise NotADirectoryError(f"--out {path}: {probe} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=probe):
+            pass
+    except OSError as err:
+        raise PermissionError(f"--out {path}: cannot write in {probe} ({err.strerror})") from err
+
+
+def _str_list(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def _speeds(text: str) -> tuple[float, ...]:
+    """``1,4`` → (1.0, 4.0); ``none`` → () (no streaming board)."""
+    if text.strip().lower() == "none":
+        return ()
+    try:
+        speeds = tuple(float(x) for x in text.split(","))
+    except ValueError as err:
+        msg = f"speeds are numbers like 1,4 (or none), got {text!r}"
+        raise argparse.ArgumentTypeError(msg) from err
+    b = _bound("speed")
+    if not speeds or any(not (math.isfinite(v) and b.lo <= v <= b.hi) for v in speeds):
+        raise argparse.ArgumentTypeError(
+            f"speeds must lie in {b.lo:g} … {b.hi:g} {b.unit}, got {text!r}"
+        )
+    return speeds

@@ -1,0 +1,99 @@
+"""What every env family shares: the observation layout, the reset options' schema and the
+action check."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Annotated, Any
+
+import numpy as np
+from pydantic import BaseModel, Field
+
+from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError
+
+if TYPE_CHECKING:
+    from ut3_gym.tasks import TaskSpec
+    from ut3_gym.ttt.cost import DeviceProfile
+
+OBS_NAMES = (
+    "entropy_mean_z",
+    "entropy_std_z",
+    "entropy_p90_z",
+    "entropy_quantile",
+    "entropy_delta",
+    "frames_since_keyframe",
+    "current_k",
+    "adapted",
+)
+"""Observation layout (index → name); see :class:`~ut3_gym.envs.lam.UT3StreamEnv`."""
+Z_MAX = 100.0
+"""z-scores are clipped to ±Z_MAX (the space's bounds)."""
+SINCE_CAP = 100
+"""[frames] frames_since_keyframe saturates here (observation 1.0)."""
+COSTS = ("profile", "measured")
+BACKENDS = ("auto", "live", "table")
+
+
+def task_name(task: Any) -> str:
+    """A task's name for messages (a :class:`~ut3_gym.tasks.TaskSpec` or a string), ≤ 40 chars."""
+    return str(getattr(task, "name", task))[:40]
+
+
+class ResetOptions(BaseModel):
+    """The schema of ``reset(options=...)``."""
+
+    model_config = STRICT
+
+    stream_seed: Annotated[int, Field(ge=0, le=int(BOUNDS["seed"].hi))] | None = None
+    """The stream to play (any seed, listed in a split or not); default: drawn from the split."""
+
+
+_OPTIONS = tuple(ResetOptions.model_fields)
+
+
+def action_index(action: Any, n: int) -> int:
+    """``action`` as an int in [0, n), accepting Python and numpy integers (also a 0-d array,
+    as SB3's ``predict`` returns); ``ValueError`` naming the value otherwise (bool, float,
+    NaN, an array of shape (1,) …)."""
+    kind = type(action)
+    if (kind is int or kind is np.int64) and 0 <= action < n:  # the common cases, first
+        return int(action)
+    value = action
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value[()]
+    ok = isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+    if not ok or not 0 <= int(value) < n:
+        shape = f" (an array of shape {action.shape})" if isinstance(action, np.ndarray) else ""
+        raise ValueError(
+            f"action must be an integer in [0, {n - 1}] (one of the action_space), got "
+            f"{action!r}{shape}"
+        )
+    return int(value)
+
+
+def check_settings(
+    spec: TaskSpec, profile: DeviceProfile, objective: str, cost: str, backend: str, init: str
+) -> None:
+    """Refuse settings that cannot go together, each with a one-line reason: a profile without
+    the objective's step cost or measured at another resolution than the task's, a table
+    backend with measured cost or warm init."""
+    if cost == "profile":  # a profile calibrated without the objective: a clear error
+        profile.ms_per_step(objective)
+        shape = (spec.height, spec.width)
+        if tuple(profile.resolution) != shape:
+            raise SchemaError(
+                f"device profile {profile.name!r} was measured at "
+                f"{profile.resolution[0]}×{profile.resolution[1]} px; task "
+                f"{spec.name} runs at {shape[0]}×{shape[1]} px (its costs would "
+                "not apply): measure one with `ut3-gym calibrate` or pass cost='measured'"
+            )
+    if backend == "table" and cost == "measured":
+        raise ValueError(
+            "cost='measured' charges the wall-clock of the network work a step does, and a "
+            "table replays outcomes without doing it (microseconds, nothing to measure); "
+            "use cost='profile' to replay tables (`ut3-gym calibrate` measures a profile "
+            "of your machine) or backend='live'"
+        )
+    if backend == "table" and init == "warm":
+        raise ValueError(
+            "warm init has no table (its weights depend on the whole history); use backend='live'"
+        )

@@ -1,0 +1,148 @@
+"""The protocols: how an episode prices compute, one registry record each (:data:`PROTOCOLS`).
+
+A record says everything the rest of the package needs to know about a protocol: its env id
+family and entry point, the keyword arguments its ids add, whether Gymnasium may check it,
+whether it plays on the leaderboard (and then its summary function and board section) and
+which env method gives its exact oracle. Registration, SB3 training, evaluation, entries, the
+CLI and the docs all read this table; adding a protocol is one module with its env and one
+:func:`register_protocol` call. Functions of higher layers (the board's summary) are named as
+``"package.module:attr"`` and imported when used, as Gymnasium resolves an ``entry_point``, so
+spawned and Ray workers find them too.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from typing import Any
+
+from ut3_gym._internal.registry import Registry
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """One protocol: an env id family and its place on the board."""
+
+    name: str
+    """The protocol's name (an entry's ``protocols``, ``train-scheduler --protocol``)."""
+    id_prefix: str
+    """Its ids are ``<id_prefix>-<Task>-v0``."""
+    entry_point: str
+    """``"module:Class"`` of its env."""
+    description: str
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments its ids add (e.g. ``{"cost": "measured"}``)."""
+    nondeterministic: bool = False
+    """Registered as nondeterministic (Gymnasium's flag)."""
+    env_checker: bool = True
+    """Gymnasium's passive checker wraps it (off for a vector reward)."""
+    board: bool = False
+    """Played on the leaderboard (then ``summary`` and ``section`` are set)."""
+    summary: str = ""
+    """``"module:function"`` summarizing one episode's trace for the board."""
+    section: str = ""
+    """The board's section title for this protocol."""
+    oracle: str = "optimal_actions"
+    """The env method that returns the exact oracle's actions for the current episode."""
+    board_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments of the board's envs (besides ``split="test"``)."""
+    speeds: bool = False
+    """The board plays it at each of several device speeds (``speed=``)."""
+    tables_only: bool = False
+    """It steps from tables only on the board: settings that need the live network (warm
+    init) sit it out, and no live trace is cached."""
+    cached_oracle: bool = False
+    """The board caches its oracle's decisions (an exact program of seconds per stream)."""
+
+    def env_id(self, task: str) -> str:
+        """``<id_prefix>-<task>-v0``."""
+        return f"{self.id_prefix}-{task}-v0"
+
+    def env_class(self) -> type:
+        """The env class (imported on first use)."""
+        return resolve(self.entry_point)
+
+    def summarize(self) -> Any:
+        """The board's summary function (imported on first use)."""
+        if not self.summary:
+            raise ValueError(f"protocol {self.name!r} is not played on the board")
+        return resolve(self.summary)
+
+    def __hash__(self) -> int:
+        return hash(self.name)
+
+
+def resolve(ref: str) -> Any:
+    """The object a ``"package.module:attr"`` reference names."""
+    module, _, attr = ref.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+PROTOCOLS: Registry[Protocol] = Registry("protocol")
+"""Every protocol by name, in registration order."""
+
+
+def register_protocol(protocol: Protocol) -> Protocol:
+    """Add ``protocol`` to :data:`PROTOCOLS` (then ``register_envs`` gives it ids per task)."""
+    return PROTOCOLS.register(protocol)
+
+
+def board_protocols() -> list[Protocol]:
+    """The protocols the leaderboard plays, in registration order."""
+    return [p for p in PROTOCOLS.values() if p.board]
+
+
+def board_protocol(name: str) -> str:
+    """``name`` if the board plays that protocol; else a ``ValueError`` naming the valid ones
+    (a schema validator of entries' ``protocols`` and ``train-scheduler --protocol``)."""
+    valid = [p.name for p in board_protocols()]
+    if name not in valid:
+        raise ValueError(f"{name!r} is not a protocol the board plays; valid: {valid}")
+    return name
+
+
+register_protocol(
+    Protocol(
+        name="lambda",
+        id_prefix="UT3Stream",
+        entry_point="ut3_gym.envs.lam:UT3StreamEnv",
+        description="one step a frame; reward −abs_rel − λ·cost_ms from a device profile",
+        board=True,
+        summary="ut3_gym.leaderboard.statistics:summarize",
+        section="λ protocol",
+    )
+)
+register_protocol(
+    Protocol(
+        name="measured",
+        id_prefix="UT3StreamMeasured",
+        entry_point="ut3_gym.envs.lam:UT3StreamEnv",
+        description="the λ protocol charging the measured wall-clock (runs live)",
+        kwargs={"cost": "measured"},
+        nondeterministic=True,
+    )
+)
+register_protocol(
+    Protocol(
+        name="streaming",
+        id_prefix="UT3StreamRT",
+        entry_point="ut3_gym.envs.streaming:UT3StreamRTEnv",
+        description="latest output: a real clock, frames scored at their deadline, stale depth",
+        board=True,
+        summary="ut3_gym.leaderboard.statistics:summarize_streaming",
+        section="streaming protocol",
+        board_kwargs={"backend": "table"},
+        speeds=True,
+        tables_only=True,
+        cached_oracle=True,
+    )
+)
+register_protocol(
+    Protocol(
+        name="mo",
+        id_prefix="UT3StreamMO",
+        entry_point="ut3_gym.envs.multi_objective:UT3StreamMOEnv",
+        description="the λ protocol with the reward vector [−abs_rel, −cost_ms] (MO-Gymnasium)",
+        env_checker=False,  # Gymnasium's checker expects a scalar reward
+    )
+)

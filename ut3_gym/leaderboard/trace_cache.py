@@ -1,0 +1,244 @@
+"""The board's trace cache: live traces and the streaming oracle's decisions, each a CSV with a
+manifest (its SHA-256 and the job), keyed by everything its content depends on (the policy's
+code, the checkpoint, the task, the table and the solver's code), read from a read-only shipped
+cache too, and pruned only by name pattern and manifest (:func:`prune_traces`)."""
+
+from __future__ import annotations
+
+import ast
+import functools
+import hashlib
+import importlib
+import inspect
+import json
+import os
+import re
+import textwrap
+import warnings
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import gymnasium as gym
+import pandas as pd
+
+from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.paths import REPOSITORY
+from ut3_gym.leaderboard.entries import importable_from
+
+if TYPE_CHECKING:
+    from ut3_gym.leaderboard.evaluation import Job
+
+
+def _policy_code(name: str, folder: str = "") -> str:
+    """Hash of the policy class's source: a changed policy invalidates its cached traces."""
+    from ut3_gym.agents.registry import POLICIES
+
+    cls = POLICIES.get(name)
+    if cls is None:
+        module, _, attr = name.partition(":")
+        with importable_from(folder):
+            cls = getattr(importlib.import_module(module), attr)
+    try:
+        src = inspect.getsource(cls)
+    except (OSError, TypeError):
+        src = name
+    return hashlib.sha256(src.encode()).hexdigest()[:12]
+
+
+def _trace_key(job: Job, env: gym.Env) -> str:
+    u: Any = env.unwrapped
+    key: dict[str, Any] = {}
+    model = job.params.get("path")
+    if isinstance(model, str) and Path(model).is_file():
+        key["model_sha256"] = sha256_file(Path(model))  # a retrained model invalidates its traces
+    blob = json.dumps(
+        {
+            **key,
+            "policy": job.policy,
+            "policy_code": _policy_code(job.policy, job.folder),
+            "params": job.params,
+            "task": u.spec_task.stream_digest(),
+            "ks": list(u.ks),
+            "stream_seed": job.stream_seed,
+            "seed": job.seed,
+            "length": u.length,
+            "init": u.init,
+            "checkpoint": u.source.sha256,
+            "ttt": u.ttt_config.digest(),
+            "profile": u.profile.to_json(),
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def read_cached_trace(path: Path, touch: bool = True) -> pd.DataFrame | None:
+    """The cached trace at ``path`` (a ``.csv`` beside its ``.json`` manifest), or ``None`` when
+    it is absent. A present trace whose manifest is unreadable or whose SHA-256 does not match
+    is named in a ``UserWarning`` and ``None`` is returned (the caller rebuilds it). ``touch``
+    marks a good trace as in use (see :func:`prune_traces`)."""
+    manifest_path = path.with_suffix(".json")
+    if not path.is_file() and not manifest_path.is_file():
+        return None
+    problem = None
+    if not path.is_file():
+        problem = "its trace is missing"
+    elif not manifest_path.is_file():
+        problem = "its manifest is missing"
+    else:
+        try:
+            manifest = json.loads(manifest_path.read_text())
+            if not isinstance(manifest, dict) or "sha256" not in manifest:
+                problem = "its manifest has no 'sha256'"
+            elif manifest["sha256"] != sha256_file(path):
+                problem = "its SHA-256 does not match the manifest"
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            problem = f"its manifest is not JSON ({err})"
+    if problem is not None:
+        warnings.warn(f"corrupt cached trace {path}: {problem}; rebuilding it", stacklevel=2)
+        return None
+    if touch:
+        for used in (path, manifest_path):
+            os.utime(used)
+    return pd.read_csv(path)
+
+
+def _portable(folder: str | Path) -> str:
+    """``folder`` relative to the repository when inside it (a shipped manifest names no
+    machine's path), else as given."""
+    try:
+        return str(Path(folder).resolve().relative_to(REPOSITORY))
+    except ValueError:
+        return str(folder)
+
+
+def write_cached_trace(path: Path, trace: pd.DataFrame, job: Job) -> None:
+    """Write ``trace`` and its manifest (the job and the trace's SHA-256) atomically."""
+    atomic_write(path, lambda f: f.write(trace.to_csv(index=False).encode()))
+    job_fields = {k: v for k, v in job.__dict__.items() if not (k == "folder" and not v)}
+    if job_fields.get("folder"):
+        job_fields["folder"] = _portable(job_fields["folder"])
+    manifest = {"job": job_fields, "sha256": sha256_file(path)}
+    text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
+    atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()))
+
+
+def _cached(
+    name: str, cache_dir: str | Path | None, read_only: tuple[str | Path, ...]
+) -> tuple[Path | None, pd.DataFrame | None]:
+    """(where ``name`` goes in ``cache_dir``, the cached trace of that name in ``cache_dir`` or
+    else in a ``read_only`` cache, or None)."""
+    path = Path(cache_dir) / name if cache_dir is not None else None
+    found = read_cached_trace(path) if path is not None else None
+    for other in read_only:
+        if found is None and Path(other).resolve() != Path(cache_dir or "").resolve():
+            found = read_cached_trace(Path(other) / name, touch=False)
+    return path, found
+
+
+class _Schedule:
+    """A fixed schedule played as a policy: the streaming oracle's decisions as cached."""
+
+    def __init__(self, actions: list[int]) -> None:
+        self.actions = actions
+
+    def reset(self, env: gym.Env, seed: int | None = None) -> None:
+        self._t = 0
+
+    def act(self, obs: Any, info: dict[str, Any]) -> int:
+        t, self._t = self._t, self._t + 1
+        return self.actions[t]
+
+
+@functools.cache
+def _solver_code() -> str:
+    """Hash of the code the streaming oracle's decisions depend on: its dynamic program, the
+    clock, the tables' row layout and the env's call of the solver."""
+    from ut3_gym.agents.baselines import Oracle
+    from ut3_gym.envs.streaming import UT3StreamRTEnv
+    from ut3_gym.replay import streaming_oracle, tables
+    from ut3_gym.ttt import clock
+
+    parts = (
+        streaming_oracle,
+        clock,
+        tables.row_of,
+        tables.held_rows,
+        Oracle,
+        UT3StreamRTEnv.optimal_actions,
+    )
+    src = "".join(_logic(inspect.getsource(part)) for part in parts)
+    return hashlib.sha256(src.encode()).hexdigest()[:12]
+
+
+def _logic(source: str) -> str:
+    """``source`` without its import statements, normalized by :func:`ast.unparse`: what a
+    module does, not where it sits (a move or a reordered import keeps the cache)."""
+    tree = ast.parse(textwrap.dedent(source))
+    tree.body = [n for n in tree.body if not isinstance(n, ast.Import | ast.ImportFrom)]
+    return ast.unparse(tree)
+
+
+def _streaming_oracle(
+    env: gym.Env, job: Job, cache_dir: str | Path | None, read_only: tuple[str | Path, ...]
+) -> _Schedule:
+    """The streaming oracle's decisions on the job's stream: cached like a live trace, keyed
+    by the solver's code, the table (its key and SHA-256), the clock and λ (one dynamic
+    program is a second or two; the 104 of a board, most of the streaming board's time). A
+    cached schedule is the ``action`` column of a trace-named CSV."""
+    env.reset(seed=job.seed, options={"stream_seed": job.stream_seed})  # its table and clock
+    u: Any = env.unwrapped
+    table = u.table()
+    manifest = json.loads(table.path.with_suffix(".json").read_text())
+    blob = json.dumps(
+        {
+            "policy": "oracle",
+            "solver": _solver_code(),
+            "table": table.key.to_dict(),
+            "table_sha256": manifest["sha256"],
+            "clock": repr(u.clock),
+            "lam": u.lam,
+        },
+        sort_keys=True,
+    )
+    name = f"{job.task}-{job.stream_seed}-{hashlib.sha256(blob.encode()).hexdigest()[:20]}.csv"
+    path, found = _cached(name, cache_dir, read_only)
+    if found is not None:
+        return _Schedule([int(a) for a in found["action"]])
+    actions = [int(a) for a in u.optimal_actions()]
+    if path is not None:
+        write_cached_trace(path, pd.DataFrame({"action": actions}), job)
+    return _Schedule(actions)
+
+
+TRACE_NAME = re.compile(r"[A-Za-z0-9_.]+-\d+-[0-9a-f]{20}")
+"""The stem of a cached trace the board writes: ``<task>-<stream seed>-<trace key>``."""
+
+
+def is_board_trace(path: Path) -> bool:
+    """Whether ``path`` (a ``.csv`` or its ``.json``) is one half of a trace the board wrote: a
+    :data:`TRACE_NAME` stem whose manifest is a JSON object with ``job`` and ``sha256``."""
+    if path.suffix not in (".csv", ".json") or not TRACE_NAME.fullmatch(path.stem):
+        return False
+    try:
+        manifest = json.loads(path.with_suffix(".json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(manifest, dict) and {"job", "sha256"} <= set(manifest)
+
+
+def prune_traces(cache: Path, before: float) -> list[Path]:
+    """Delete cached traces not used since ``before`` (a ``time.time()``): after a full board
+    every trace still valid was read or written, so the rest belong to changed entries,
+    checkpoints, profiles or tasks. Only the board's own traces are candidates
+    (:func:`is_board_trace`: name pattern and manifest); any other file in ``cache`` is left
+    alone, whatever its age. Returns the deleted files."""
+    old = [
+        p for p in sorted(cache.glob("*.csv")) if is_board_trace(p) and p.stat().st_mtime < before
+    ]
+    gone = []
+    for path in old:
+        for half in (path, path.with_suffix(".json")):
+            half.unlink(missing_ok=True)
+            gone.append(half)
+    return gone

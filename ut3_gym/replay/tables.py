@@ -1,0 +1,352 @@
+"""Exact replay tables: every outcome a scratch-mode episode can see, tabulated once per stream.
+
+In scratch mode the weights at frame t are the source weights or "TTT-k on an earlier frame j
+from the source weights", so every outcome is a cell ``outcome[state, t]`` with state ∈
+{source} ∪ {(j, k) : j ≤ t}. A table stores, per cell, the seven depth metrics and the three raw
+entropy statistics, then (for the streaming protocol, :mod:`ut3_gym.streaming`) abs_rel and a1
+of that depth map against the ground truth of frames t + 1 … t + L (L = ``LAG_MAX`` = 8; NaN
+past the stream's end): 26 float32 columns, T + |K|·T(T+1)/2 rows, 25 350 for T = 100 and five
+ks. One format serves both protocols; its number is in the manifest's key, so a table of an
+older format is refused with the command that rebuilds it.
+
+Rows are packed: the source's T rows first, then for each j a block of |K|·(T − j) rows,
+(j, i, t) at ``T + |K|·(j·T − j(j−1)/2) + i·(T − j) + (t − j)``.
+
+Files: ``<dir>/<task>/<seed>-<length>.npy`` and a ``.json`` manifest (task spec hash,
+source-weights sha256, TTT config hash, k-set, code version, the array's sha256). A table whose
+manifest mismatches, or whose file is truncated or altered, is refused with a message naming the
+file and the command that rebuilds it.
+
+Storage (the manifest's ``dtype``): ``float32`` keeps every column exact (memory-mapped
+read-only, shared by vector-env workers without copies); ``packed`` (the shipped tables) keeps
+float32 only where an observation or a reward reads (:data:`EXACT_COLUMNS`: abs_rel, the
+entropy statistics, abs_rel at every lag), float16 where only reports read an unbounded metric
+(:data:`HALF_COLUMNS`) and 8-bit codes of 1/254 for the fractions that only reports read
+(:data:`FRACTION_COLUMNS`: a1, a2, a3, a1 at every lag; absolute error ≤ 1/508): 65 bytes a row
+instead of 104. Both load as the same float32 [n_rows, N_COLS] array.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir
+from ut3_gym._internal.schema import SchemaError, TableManifest, validate
+from ut3_gym.metrics import (
+    METRIC_NAMES,
+    STREAM_METRIC_NAMES,
+)
+from ut3_gym.model.checkpoint import SourceModel
+from ut3_gym.model.inference import STAT_NAMES
+from ut3_gym.replay.live import Label
+from ut3_gym.tasks import TaskSpec
+from ut3_gym.ttt.clock import LAG_MAX
+from ut3_gym.ttt.engine import TTTConfig
+
+N_BASE = 10
+"""Per cell: 7 depth metrics, then entropy mean, std, p90 [nats] (what the λ protocol reads)."""
+N_COLS = N_BASE + LAG_MAX * len(STREAM_METRIC_NAMES)
+"""Then abs_rel at lags 1 … LAG_MAX, then a1 at lags 1 … LAG_MAX."""
+TABLE_FORMAT = 2
+"""1: the λ protocol's 10 columns; 2: plus the streaming lags."""
+COLUMN_NAMES: tuple[str, ...] = (
+    *METRIC_NAMES,
+    *STAT_NAMES,
+    *(f"{m}@{lag}" for m in STREAM_METRIC_NAMES for lag in range(1, LAG_MAX + 1)),
+)
+"""The N_COLS columns; ``abs_rel@3`` is abs_rel against the ground truth 3 frames later."""
+EXACT_COLUMNS = tuple(
+    i for i, c in enumerate(COLUMN_NAMES) if c.split("@")[0] in ("abs_rel", *STAT_NAMES)
+)
+"""Columns the observation or a reward of either protocol reads: float32 in every storage."""
+FRACTION_COLUMNS = tuple(
+    i for i, c in enumerate(COLUMN_NAMES) if c.split("@")[0] in ("a1", "a2", "a3")
+)
+"""Fractions in [0, 1] that only reports read: 8-bit codes in packed storage."""
+HALF_COLUMNS = tuple(
+    i for i in range(len(COLUMN_NAMES)) if i not in EXACT_COLUMNS + FRACTION_COLUMNS
+)
+"""The other report-only metrics (sq_rel, rmse, rmse_log): float16 in packed storage."""
+FRACTION_SCALE = 254
+"""Packed fractions are round(254·v); the code 255 is NaN (lags past the stream's end)."""
+PACKED_DTYPE = np.dtype(
+    [
+        ("exact", "<f4", (len(EXACT_COLUMNS),)),
+        ("half", "<f2", (len(HALF_COLUMNS),)),
+        ("frac", "u1", (len(FRACTION_COLUMNS),)),
+    ]
+)
+PRECISIONS = ("float32", "packed")
+"""Storages of a table (``ut3-gym tabulate --precision``)."""
+
+
+def pack(cells: np.ndarray) -> np.ndarray:
+    """float32 cells [n, N_COLS] → packed records [n] (:data:`PACKED_DTYPE`)."""
+    out = np.empty(len(cells), PACKED_DTYPE)
+    out["exact"] = cells[:, EXACT_COLUMNS]
+    out["half"] = cells[:, HALF_COLUMNS]
+    frac = cells[:, FRACTION_COLUMNS]
+    codes = np.rint(np.clip(np.nan_to_num(frac, nan=0.0), 0.0, 1.0) * FRACTION_SCALE)
+    out["frac"] = np.where(np.isnan(frac), 255, codes).astype(np.uint8)
+    return out
+
+
+def unpack(records: np.ndarray) -> np.ndarray:
+    """Packed records [n] → float32 cells [n, N_COLS] (inverse of :func:`pack` up to the
+    storage's rounding)."""
+    cells = np.empty((len(records), N_COLS), np.float32)
+    cells[:, EXACT_COLUMNS] = records["exact"]
+    cells[:, HALF_COLUMNS] = records["half"]
+    codes = records["frac"]
+    frac = codes.astype(np.float32) / FRACTION_SCALE
+    cells[:, FRACTION_COLUMNS] = np.where(codes == 255, np.nan, frac)
+    return cells
+
+
+class TableError(RuntimeError):
+    """A table is missing, stale, truncated or corrupted."""
+
+
+def n_rows(T: int, n_k: int) -> int:
+    return T + n_k * T * (T + 1) // 2
+
+
+def row_of(T: int, n_k: int, j: Any, i: Any, t: Any) -> Any:
+    """Row of cell (state (j, ks[i]), frame t ≥ j); ``j``, ``i``, ``t`` may be int arrays."""
+    return T + n_k * (j * T - j * (j - 1) // 2) + i * (T - j) + (t - j)
+
+
+def held_rows(T: int, n_k: int, t: int) -> np.ndarray:
+    """[1 + t·n_k] rows of frame t under every weight state a scratch episode can hold when it
+    reaches t: index 0 the source, 1 + j·n_k + i the state (j, ks[i]) for j < t (the label
+    indexing both oracles use)."""
+    rows = np.empty(1 + t * n_k, np.int64)
+    rows[0] = t
+    if t:
+        j = np.repeat(np.arange(t), n_k)
+        i = np.tile(np.arange(n_k), t)
+        rows[1:] = row_of(T, n_k, j, i, t)
+    return rows
+
+
+CODE_VERSION = "0.1.0+cells1"
+"""Version of the code that determines cell values, independent of the package's version (a
+release that leaves every cell as it is keeps every table valid). Bump the suffix when TTT,
+inference or the metrics change what a cell holds; ``tests/test_tables.py`` recomputes cells of
+a shipped table and compares, so a silent drift fails CI."""
+
+
+@dataclass(frozen=True)
+class TableKey:
+    """Everything a table's cells depend on."""
+
+    task: str
+    task_digest: str
+    seed: int
+    length: int
+    weights_sha256: str
+    """The source weights (:func:`~ut3_gym.model.checkpoint.weights_digest`), not the file: a new
+    entropy calibration leaves every cell as it is."""
+    ttt_digest: str
+    ks: tuple[int, ...]
+    code_version: str = CODE_VERSION
+    format: int = TABLE_FORMAT
+
+    def to_dict(self) -> dict[str, Any]:
+        d = self.__dict__.copy()
+        d["ks"] = list(self.ks)
+        return d
+
+    def filename(self) -> str:
+        return f"{self.task}/{self.seed}-{self.length}.npy"
+
+    def rebuild_command(self) -> str:
+        return f"ut3-gym tabulate --task {self.task} --seeds {self.seed} --length {self.length}"
+
+
+def table_key(
+    spec: TaskSpec, seed: int, length: int, source: SourceModel, ttt: TTTConfig
+) -> TableKey:
+    return TableKey(
+        task=spec.name,
+        task_digest=spec.stream_digest(),
+        seed=int(seed),
+        length=int(length),
+        weights_sha256=source.weights_sha256,
+        ttt_digest=ttt.digest(),
+        ks=tuple(spec.env.ks),
+    )
+
+
+@dataclass(frozen=True)
+class Table:
+    """A loaded table: read-only float32 cells [n_rows, N_COLS] and its key."""
+
+    key: TableKey
+    data: np.ndarray
+    path: Path
+
+    @property
+    def T(self) -> int:
+        return self.key.length
+
+    def row(self, label: Label, t: int) -> int:
+        if label is None:
+            return t
+        j, k = label
+        return row_of(self.T, len(self.key.ks), j, self.key.ks.index(k), t)
+
+
+_OPENED: dict[tuple[str, int, int], Table] = {}
+
+
+def load_table(path: Path, expected: TableKey | None = None) -> Table:
+    """Open a table read-only (memory-mapped) after checking its manifest and checksum.
+
+    A table is verified once per process and file version (path, size, mtime).
+
+    Raises:
+        TableError: naming the file and the command that rebuilds it.
+    """
+    try:
+        st = path.stat()
+        memo = (str(path), st.st_size, st.st_mtime_ns)
+    except OSError:
+        memo = None
+    if memo is not None and memo in _OPENED:
+        table = _OPENED[memo]
+        if expected is None or table.key == expected:
+            return table
+    table = _load_table(path, expected)
+    if memo is not None:
+        _OPENED[memo] = table
+    return table
+
+
+def _load_table(path: Path, expected: TableKey | None) -> Table:
+    mpath = path.with_suffix(".json")
+    fix = f"; rebuild it with `{expected.rebuild_command()}`" if expected is not None else ""
+    try:
+        manifest = json.loads(mpath.read_text())
+        m = validate(TableManifest, manifest, f"manifest {mpath}")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise TableError(f"table {path} has no readable manifest ({err}){fix}") from err
+    except SchemaError as err:
+        raise TableError(f"{err}{fix}") from None
+    key = TableKey(**{**m.key.model_dump(), "ks": tuple(m.key.ks)})
+    # The rebuild hint names the table this file should hold: the expected key where there is
+    # one (a manifest swapped in from another seed names that seed, not this file's).
+    hint = f"rebuild it with `{(expected or key).rebuild_command()}`"
+    if expected is not None and key != expected:
+        diff = [
+            f"{f} {getattr(key, f)!r} ≠ {getattr(expected, f)!r}"
+            if f in ("task", "seed", "length")
+            else f
+            for f in key.__dict__
+            if getattr(key, f) != getattr(expected, f)
+        ]
+        raise TableError(
+            f"table {path} is stale or not this file's (its manifest differs in "
+            f"{', '.join(diff)}); {hint}"
+        )
+    digest = sha256_file(path) if path.is_file() else "missing"
+    if digest != m.sha256:
+        raise TableError(
+            f"table {path} is truncated or corrupted (sha256 {digest[:12]}… ≠ manifest's "
+            f"{m.sha256[:12]}…); {hint}"
+        )
+    data = np.load(path, mmap_mode="r", allow_pickle=False)
+    if data.dtype == PACKED_DTYPE and data.ndim == 1:
+        data = unpack(data)
+        data.flags.writeable = False
+    if data.shape != (n_rows(key.length, len(key.ks)), N_COLS):
+        raise TableError(f"table {path} has shape {data.shape}; {hint}")
+    check_cells(data, f"table {path}", hint)
+    return Table(key=key, data=data, path=path)
+
+
+def check_cells(data: np.ndarray, where: str, hint: str = "") -> None:
+    """Refuse cells no tabulation writes, whatever the manifest says (a crafted file with a
+    matching sha256): entropy statistics must be finite, every metric finite and ≥ 0 or NaN
+    (no ground truth; lags past the stream's end)."""
+    stats = data[:, len(METRIC_NAMES) : N_BASE]
+    metrics = np.delete(data, np.s_[len(METRIC_NAMES) : N_BASE], axis=1)
+    bad = ""
+    if not np.isfinite(stats).all():
+        bad = "non-finite entropy statistics"
+    elif np.isinf(metrics).any():
+        bad = "infinite metrics"
+    elif (metrics < 0).any():
+        bad = "negative metrics"
+    if bad:
+        raise TableError(f"{where} holds {bad}, which no tabulation writes; {hint}".rstrip("; "))
+
+
+def search_dirs(extra: str | Path | None = None) -> list[Path]:
+    """Where tables are looked for, in order: ``extra``, ``$UT3_GYM_TABLES``, the cache, shipped."""
+    dirs = []
+    if extra:
+        dirs.append(Path(extra))
+    if os.environ.get("UT3_GYM_TABLES"):
+        dirs.append(Path(os.environ["UT3_GYM_TABLES"]))
+    dirs += [cache_dir() / "tables", SHIPPED_TABLES]
+    return dirs
+
+
+def find_table(
+    key: TableKey, tables_dir: str | None = None, required: bool = False
+) -> Table | None:
+    """The table of ``key`` in :func:`search_dirs` (``tables_dir`` first), if one exists;
+    ``required``: a missing one is a :class:`TableError` naming the rebuild command. The first
+    table found decides: one that fails its check is an error, not skipped."""
+    for d in search_dirs(tables_dir):
+        path = d / key.filename()
+        if path.with_suffix(".json").is_file():  # no manifest: an interrupted write, no table
+            # A table that exists but fails its check is an error under every backend (a
+            # silent fall-back to live would run minutes of TTT and hide the damage).
+            return load_table(path, key)
+    if required:
+        raise TableError(
+            f"no table for {key.filename()} in {[str(d) for d in search_dirs(tables_dir)]}"
+            f"; build it with `{key.rebuild_command()}`"
+        )
+    return None
+
+
+def write_table(out_dir: Path, key: TableKey, cells: np.ndarray, extra: dict[str, Any]) -> Path:
+    """Write cells then manifest, each atomically (no manifest ⇒ incomplete ⇒ rebuilt)."""
+    path = out_dir / key.filename()
+    atomic_write(path, lambda f: np.save(f, cells, allow_pickle=False), ".npy.tmp")
+    manifest = {
+        "key": key.to_dict(),
+        "sha256": sha256_file(path),
+        "dtype": "packed" if cells.dtype == PACKED_DTYPE else str(cells.dtype),
+        **extra,
+    }
+    text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
+    atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()), ".json.tmp")
+    return path
+
+
+def repack(path: Path, precision: str = "packed", out_dir: Path | None = None) -> Path:
+    """Rewrite a table's storage (``float32`` ⇄ ``packed``) under the same key, keeping its
+    manifest's other fields; into ``out_dir`` (default: in place). No cell is recomputed."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; valid: {list(PRECISIONS)}")
+    table = load_table(path)
+    manifest = json.loads(path.with_suffix(".json").read_text())
+    cells = np.asarray(table.data, np.float32)
+    stored = pack(cells) if precision == "packed" else cells
+    extra = {k: v for k, v in manifest.items() if k not in ("key", "sha256", "dtype")}
+    extra["rebuild"] = table.key.rebuild_command() + (
+        f" --precision {precision}" if precision != "float32" else ""
+    )
+    _OPENED.clear()
+    return write_table(out_dir or path.parent.parent, table.key, stored, extra)

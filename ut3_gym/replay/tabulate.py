@@ -1,0 +1,262 @@
+"""Tabulation: every outcome a scratch-mode episode can reach on a stream, computed by the
+network once and written as a table (:func:`compute_table`, :func:`tabulate`)."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ut3_gym._internal.files import die_with_parent, ray_module
+from ut3_gym._internal.paths import SHIPPED_TABLES
+from ut3_gym.metrics import (
+    frame_errors,
+    frame_targets,
+    lag_targets,
+    lagged_errors,
+)
+from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
+from ut3_gym.model.inference import frame_masks, infer, to_tensor
+from ut3_gym.replay.tables import (
+    N_COLS,
+    PRECISIONS,
+    TableError,
+    load_table,
+    n_rows,
+    pack,
+    row_of,
+    table_key,
+    write_table,
+)
+from ut3_gym.tasks import TaskSpec, get_task
+from ut3_gym.ttt.clock import LAG_MAX
+from ut3_gym.ttt.engine import TTTConfig, TTTEngine, frame_from_stream
+from ut3_gym.world.stream import make_stream
+
+
+@dataclass
+class Work:
+    """What one tabulation did and where its time went (:func:`compute_table` fills it)."""
+
+    passes: int = 0
+    """Inference passes (one frame under one weight state; a cell each)."""
+    batches: list[int] | None = None
+    """Sizes of the inference batches, in order."""
+    steps: int = 0
+    """TTT steps (one run of max(ks) steps per keyframe)."""
+    keyframes: list[int] | None = None
+    infer_s: float = 0.0
+    """[s] in inference passes."""
+    ttt_s: float = 0.0
+    """[s] in TTT runs."""
+    metrics_s: float = 0.0
+    """[s] scoring depth maps against the ground truth (all lags)."""
+    wall_s: float = 0.0
+
+
+def compute_table(
+    spec: TaskSpec,
+    seed: int,
+    length: int,
+    source: SourceModel,
+    ttt: TTTConfig,
+    batch: int = 50,
+    progress: bool = False,
+    keyframes: list[int] | None = None,
+    work: Work | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every cell of one stream: (cells [n_rows, N_COLS] float32, adapt_ms [T, |K|]).
+
+    For each keyframe j one run of max(k) steps yields every k (exact prefixes); each adapted
+    state is then evaluated on frames j..T−1 in batches (BatchNorm in eval mode, so batching
+    does not change the values). ``keyframes`` restricts the (j, k) blocks computed (the rest
+    stay zero): a cheap spot check of a shipped table. ``work`` is filled with the counts and
+    the time split (``ut3-gym bench tabulate``).
+    """
+    t_start = time.perf_counter()
+    w = work if work is not None else Work()
+    w.batches, w.keyframes = [], list(range(length) if keyframes is None else keyframes)
+    stream = make_stream(spec, seed, length)
+    ks = tuple(spec.env.ks)
+    T, nk = len(stream), len(ks)
+    engine = TTTEngine(source, ttt)
+    x_all = to_tensor(stream.rgb)  # [T, 3, H, W]
+    H, W = x_all.shape[2:]
+    masks_all = frame_masks(engine.model, stream.seed, list(range(T)), -1, H, W)
+    cells = np.zeros((n_rows(T, nk), N_COLS), np.float32)
+    adapt_ms = np.zeros((T, nk), np.float32)
+
+    truth = frame_targets(stream.depth, stream.valid)  # prepared once: ~3x cheaper metrics
+    targets = lag_targets(stream.depth, stream.valid)
+
+    def evaluate(t0: int) -> np.ndarray:
+        out = []
+        for a in range(t0, T, batch):
+            b = min(T, a + batch)
+            c0 = time.perf_counter()
+            inf = infer(engine.model, x_all[a:b], masks_all[a:b])
+            pred = inf.depth.numpy()
+            c1 = time.perf_counter()
+            err = frame_errors(truth, pred, a)
+            lag = lagged_errors(targets, pred, a, LAG_MAX)  # [n, L, 2]
+            w.metrics_s += time.perf_counter() - c1
+            w.infer_s += c1 - c0
+            w.passes += b - a
+            w.batches.append(b - a)  # type: ignore[union-attr]
+            lag_cols = lag.transpose(0, 2, 1).reshape(len(pred), -1)  # abs_rel lags, a1 lags
+            out.append(np.concatenate([err, inf.stats.double().numpy(), lag_cols], axis=1))
+        return np.concatenate(out)
+
+    engine.load(engine.source_state)
+    cells[:T] = evaluate(0)
+    for j in tqdm(
+        w.keyframes,
+        desc=f"{spec.name}-{seed}",
+        unit="keyframe",
+        disable=not progress,
+        leave=False,
+    ):
+        c0 = time.perf_counter()
+        results = engine.adapt_many(frame_from_stream(stream, j), ks)
+        w.ttt_s += time.perf_counter() - c0
+        w.steps += max(ks)
+        for i, k in enumerate(ks):
+            engine.load(results[k].state)
+            r0 = row_of(T, nk, j, i, j)
+            cells[r0 : r0 + T - j] = evaluate(j)
+            adapt_ms[j, i] = results[k].ms
+    w.wall_s = time.perf_counter() - t_start
+    return cells, adapt_ms
+
+
+def _tabulate_one(
+    task: str,
+    seed: int,
+    length: int,
+    out_dir: str,
+    checkpoint: str | None,
+    precision: str,
+    threads: int,
+) -> tuple[int, float, str]:
+    torch.set_num_threads(threads)
+    spec = get_task(task)
+    source = load_checkpoint(checkpoint)
+    ttt = TTTConfig(objective=spec.env.objective)
+    key = table_key(spec, seed, length, source, ttt)
+    t0 = time.perf_counter()
+    work = Work()
+    cells, adapt_ms = compute_table(spec, seed, length, source, ttt, work=work)
+    wall = time.perf_counter() - t0
+    stored = pack(cells) if precision == "packed" else cells.astype(np.float32)
+    write_table(
+        Path(out_dir),
+        key,
+        stored,
+        {
+            "wall_s": round(wall, 1),
+            "threads": threads,
+            "adapt_ms_mean": adapt_ms.mean(axis=0).tolist(),
+            "work": {
+                "passes": work.passes,
+                "ttt_steps": work.steps,
+                "infer_s": round(work.infer_s, 1),
+                "ttt_s": round(work.ttt_s, 1),
+                "scoring_s": round(work.metrics_s, 1),
+            },
+            "rebuild": key.rebuild_command()
+            + (f" --precision {precision}" if precision != "float32" else ""),
+        },
+    )
+    return seed, wall, str(Path(out_dir) / key.filename())
+
+
+def tabulate(
+    task: str,
+    seeds: list[int],
+    length: int | None = None,
+    out_dir: str | Path | None = None,
+    engine: str = "local",
+    workers: int | None = None,
+    checkpoint: str | None = None,
+    precision: str | None = None,
+    progress: bool = True,
+    threads: int | None = None,
+) -> list[Path]:
+    """Tabulate ``seeds`` of ``task``; streams whose valid table exists are skipped (resume).
+
+    Args:
+        engine: ``local`` (process pool) or ``ray`` (``pip install "ut3-gym[ray]"``).
+        workers: parallel streams (default: as many as cores, up to the number of streams);
+            torch threads per worker = ``threads`` or cores // workers.
+        precision: a storage of :data:`PRECISIONS`: ``float32`` (every column exact) or
+            ``packed`` (exact where observations and rewards read, 62 % of the size); default:
+            ``packed`` in the shipped folder (its size budget), else ``float32``.
+    """
+    spec = get_task(task)
+    if spec.env.init != "scratch":
+        raise ValueError(f"task {task} uses warm init, which has no table")
+    out = Path(out_dir) if out_dir is not None else SHIPPED_TABLES
+    if precision is None:
+        precision = "packed" if out.resolve() == SHIPPED_TABLES.resolve() else "float32"
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; valid: {list(PRECISIONS)}")
+    bad_length = isinstance(length, bool) or not isinstance(length, int) or length < 2
+    if length is not None and bad_length:
+        raise ValueError(f"length must be an integer ≥ 2 frames, got {length!r}")
+    length = length or spec.length
+    source = source_model(checkpoint)
+    ttt = TTTConfig(objective=spec.env.objective)
+    todo, done = [], []
+    for seed in seeds:
+        key = table_key(spec, seed, length, source, ttt)
+        path = out / key.filename()
+        try:
+            load_table(path, key)
+            done.append(path)
+        except TableError:
+            todo.append(seed)
+    if not todo:
+        return done
+    cores = os.cpu_count() or 1
+    workers = max(1, min(workers or cores, len(todo)))
+    threads = threads or max(1, cores // workers)
+    args = [(task, s, length, str(out), checkpoint, precision, threads) for s in todo]
+    bar = tqdm(total=len(todo), desc=f"tabulate {task}", unit="stream", disable=not progress)
+    if engine == "ray":
+        ray = ray_module()
+        remote = ray.remote(num_cpus=threads)(_tabulate_one)
+        refs = [remote.remote(*a) for a in args]
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            _, _, p = ray.get(ready[0])
+            done.append(Path(p))
+            bar.update()
+    elif engine == "local":
+        if workers == 1:
+            for a in args:
+                done.append(Path(_tabulate_one(*a)[2]))
+                bar.update()
+        else:
+            ctx = multiprocessing.get_context("spawn")  # forking a torch process can deadlock
+            with ProcessPoolExecutor(
+                max_workers=workers,
+                mp_context=ctx,
+                initializer=die_with_parent,  # workers exit when a killed parent leaves them
+                initargs=(os.getpid(),),
+            ) as pool:
+                futures = [pool.submit(_tabulate_one, *a) for a in args]
+                for fut in as_completed(futures):
+                    done.append(Path(fut.result()[2]))
+                    bar.update()
+    else:
+        raise ValueError(f"unknown engine {engine!r}; valid: 'local', 'ray'")
+    bar.close()
+    return done

@@ -1,0 +1,284 @@
+"""Task files: a TOML file parsed through the schema layer into a :class:`TaskSpec`
+(:func:`parse_task`), and folder tasks over recorded data (:func:`folder_task`)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, Field
+
+from ut3_gym._internal.files import read_toml
+from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, check_call, validate
+from ut3_gym.tasks.spec import (
+    SCHEDULE_FAMILIES,
+    SHIFT_KINDS,
+    TASK_KINDS,
+    EnvSpec,
+    RecordedSpec,
+    ScheduleSpec,
+    SeedSplits,
+    TaskSpec,
+    check_task_name,
+)
+from ut3_gym.ttt.objectives import OBJECTIVES
+
+
+def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
+    """A seed list from a TOML value: a list of ints or a ``"start:stop"`` range string, each
+    seed and the count within :data:`~ut3_gym._internal.schema.BOUNDS` (``seed``,
+    ``seed_range``: a range of millions of seeds would cost every ``import ut3_gym`` seconds)."""
+    top, most = int(BOUNDS["seed"].hi), int(BOUNDS["seed_range"].hi)
+    if isinstance(value, str):
+        match = re.fullmatch(r"\s*(\d+)\s*:\s*(\d+)\s*", value)
+        if match is None:
+            raise SchemaError(f"{where}: seed range must look like '1000:1400', got {value!r}")
+        start, stop = int(match.group(1)), int(match.group(2))
+        if not 0 <= stop - start <= most or stop > top + 1:
+            raise SchemaError(
+                f"{where}: seed range {value!r} holds {stop - start} seeds; valid: at most "
+                f"{most} seeds in 0 … {top}"
+            )
+        return tuple(range(start, stop))
+    if not (isinstance(value, list) and all(type(s) is int for s in value)):
+        raise SchemaError(
+            f"{where}: seeds must be a list of integers or 'start:stop', got {value!r}"[:300]
+        )
+    if len(value) > most or any(not 0 <= s <= top for s in value):
+        raise SchemaError(f"{where}: seeds must be at most {most} integers in 0 … {top}")
+    return tuple(value)
+
+
+def _reject_unknown(table: dict[str, Any], allowed: set[str], where: str) -> None:
+    unknown = set(table) - allowed
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {sorted(unknown)}; valid: {sorted(allowed)}")
+
+
+class _EnvFile(BaseModel):
+    """The schema of a task file's ``[env]`` table."""
+
+    model_config = STRICT
+
+    lam: Annotated[float, Field(ge=0.0, le=BOUNDS["lam"].hi, allow_inf_nan=False)] = 1e-3
+    ks: Annotated[
+        list[Annotated[int, Field(ge=1, le=int(BOUNDS["k"].hi))]],
+        Field(min_length=1, max_length=int(BOUNDS["n_ks"].hi)),
+    ] = [1, 2, 4, 8, 16]
+    objective: str = "photo+mae"
+    init: Literal["scratch", "warm"] = "scratch"
+    profile: Annotated[str, Field(min_length=1, max_length=500)] = "reference-cpu2"
+
+
+def _parse_env(env_raw: Any, where: str) -> EnvSpec:
+    raw = validate(_EnvFile, env_raw, f"{where} [env]")
+    if raw.objective not in OBJECTIVES:
+        raise SchemaError(f"{where} [env]: objective {raw.objective!r}; valid: {tuple(OBJECTIVES)}")
+    if len(set(raw.ks)) != len(raw.ks):
+        raise SchemaError(f"{where} [env]: ks {raw.ks} repeats a step count")
+    return EnvSpec(
+        lam=float(raw.lam), ks=tuple(raw.ks), objective=raw.objective, init=raw.init,
+        profile=raw.profile,
+    )  # fmt: skip
+
+
+def _parse_splits(seeds_raw: dict[str, Any], where: str, required: bool) -> SeedSplits:
+    _reject_unknown(seeds_raw, {"train", "val", "test"}, f"{where} [seeds]")
+    splits = {k: _parse_seeds(seeds_raw.get(k, []), f"{where} seeds.{k}") for k in seeds_raw}
+    for k in ("train", "val", "test"):
+        if required and not splits.get(k):
+            raise ValueError(f"{where}: seeds.{k} is missing or empty")
+        splits.setdefault(k, ())
+    sets = {k: set(v) for k, v in splits.items()}
+    if sets["train"] & sets["val"] or sets["train"] & sets["test"] or sets["val"] & sets["test"]:
+        raise ValueError(f"{where}: train, val and test seeds must be disjoint")
+    return SeedSplits(**splits)
+
+
+def folder_task(
+    path: str | Path,
+    format: str,
+    name: str = "Folder",
+    depth_scale: Annotated[float, Field(gt=0.0, le=1e3, allow_inf_nan=False)] = 1.0 / 256.0,
+    length: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))] | None = None,
+    height: Annotated[int, Field(ge=16, le=1024)] = 64,
+    width: Annotated[int, Field(ge=16, le=1024)] = 224,
+    seeds: SeedSplits | None = None,
+    env: EnvSpec | None = None,
+    description: str = "",
+) -> TaskSpec:
+    """A ``folder`` task over recorded data at ``path`` (see :mod:`ut3_gym.world.recorded`).
+
+    Stream seed i plays the i-th sequence in sorted order; by default every sequence is in the
+    test split. ``length`` [frames] is the episode length, by default the shortest sequence's;
+    a sequence shorter than it is an error here, naming the sequence.
+    """
+    from ut3_gym.world.recorded import RecordedDataError, frame_counts
+
+    given = {k: v for k, v in locals().items() if k not in ("RecordedDataError", "frame_counts")}
+    check_call(folder_task, given, f"folder task {name!r}")  # strict types and bounds
+    folder = RecordedSpec(str(Path(path).expanduser().resolve()), format, float(depth_scale))
+    counts = list(frame_counts(folder).items())
+    if seeds is None:
+        seeds = SeedSplits(train=(), val=(), test=tuple(range(len(counts))))
+    used = sorted({s for split in (seeds.train, seeds.val, seeds.test) for s in split})
+    if used and used[-1] >= len(counts):
+        raise RecordedDataError(
+            f"seed {used[-1]} is out of range: {folder.path} holds {len(counts)} sequences"
+        )
+    name_short, shortest = min((counts[s] for s in used), key=lambda c: c[1])
+    if length is None:
+        length = shortest
+    if shortest < 2:
+        raise RecordedDataError(
+            f"sequence {name_short} under {folder.path} has {shortest} frame(s); an episode "
+            "needs at least 2, so no length helps: add frames to it, or leave its seed out "
+            "with a [seeds] table"
+        )
+    if shortest < length:
+        raise RecordedDataError(
+            f"sequence {name_short} under {folder.path} has {shortest} frames; episodes need "
+            f"{length} (set a shorter length, at least 2, or leave those seeds out)"
+        )
+    spec = TaskSpec(
+        name=name,
+        shift="recorded",
+        seeds=seeds,
+        length=int(length),
+        height=int(height),
+        width=int(width),
+        env=env or EnvSpec(),
+        description=description or f"{format} recordings under {folder.path}",
+        kind="folder",
+        folder=folder,
+    )
+    if spec.length < 2 or spec.height < 16 or spec.width < 16:
+        raise ValueError("length ≥ 2 and a resolution of at least 16×16 are required")
+    return spec
+
+
+def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
+    where = str(path)
+    top = {"name", "kind", "description", "length", "height", "width"}
+    _reject_unknown(raw, top | {"folder", "seeds", "env"}, where)
+    folder_raw = raw.get("folder")
+    if not isinstance(folder_raw, dict) or "path" not in folder_raw or "format" not in folder_raw:
+        raise ValueError(f"{where}: a folder task needs a [folder] table with path and format")
+    _reject_unknown(folder_raw, {"path", "format", "depth_scale"}, f"{where} [folder]")
+    data = Path(str(folder_raw["path"])).expanduser()
+    if not data.is_absolute():
+        data = path.resolve().parent / data
+    seeds = None
+    if "seeds" in raw:
+        seeds = _parse_splits(raw["seeds"], where, required=False)
+        if not seeds.test:
+            raise ValueError(f"{where}: seeds.test is missing or empty")
+    try:
+        return folder_task(
+            data,
+            folder_raw["format"],
+            name=raw.get("name", path.stem),
+            depth_scale=folder_raw.get("depth_scale", 1.0 / 256.0),
+            length=raw.get("length"),
+            height=raw.get("height", 64),
+            width=raw.get("width", 224),
+            seeds=seeds,
+            env=_parse_env(raw.get("env", {}), where),
+            description=raw.get("description", ""),
+        )
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from err
+
+
+_Length = Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))]
+"""[frames] An episode length."""
+_Side = Annotated[int, Field(ge=16, le=1024)]
+"""[px] A rendered stream's height or width (the ray caster holds a frame's rays in memory)."""
+
+
+class _ScheduleFile(BaseModel):
+    model_config = STRICT
+
+    families: Annotated[list[str], Field(min_length=1, max_length=16)] = list(ScheduleSpec.families)
+    level: Annotated[
+        list[Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]],
+        Field(min_length=2, max_length=2),
+    ] = list(ScheduleSpec.level)
+
+
+class _TrainFile(BaseModel):
+    model_config = STRICT
+
+    streams: Annotated[int, Field(ge=1, le=int(BOUNDS["train_streams"].hi))] | None = None
+    length: _Length | None = None
+
+
+class _SyntheticTaskFile(BaseModel):
+    """The schema of a synthetic task file (``envs/*.toml``); seeds and ``[env]`` are parsed by
+    :func:`_parse_splits` and :func:`_parse_env`."""
+
+    model_config = STRICT
+
+    name: str | None = None
+    """Default: the file's stem."""
+    kind: Literal["synthetic"] = "synthetic"
+    shift: str
+    description: Annotated[str, Field(max_length=2000)] = ""
+    length: _Length = 100
+    height: _Side = 64
+    width: _Side = 224
+    mixed_kinds: Annotated[list[str], Field(min_length=1, max_length=16)] = ["fog", "night", "rain"]
+    schedule: _ScheduleFile = _ScheduleFile()
+    seeds: dict[str, Any]
+    env: dict[str, Any] = {}
+    train: _TrainFile = _TrainFile()
+
+
+def parse_task(path: Path) -> TaskSpec:
+    """Parse one task TOML file into a :class:`TaskSpec`, validating every field."""
+    where = str(path)
+    raw = read_toml(path)
+    check_task_name(raw.get("name", path.stem), where)
+    if raw.get("kind", "synthetic") == "folder":
+        return _parse_folder_task(path, raw)
+    if raw.get("kind", "synthetic") not in TASK_KINDS:
+        raise ValueError(f"{where}: kind must be one of {TASK_KINDS}, got {raw.get('kind')!r}")
+    file = validate(_SyntheticTaskFile, raw, where)
+    shift = file.shift
+    from ut3_gym.world.shifts import SHIFTS  # the registry; imported when a file is parsed
+
+    valid = (*SHIFT_KINDS, *SHIFTS)
+    if shift not in valid:
+        raise SchemaError(f"{where}: shift must be one of {valid}, got {shift!r}")
+    families = tuple(file.schedule.families)
+    bad = [f for f in families if f not in SCHEDULE_FAMILIES]
+    if bad:
+        raise SchemaError(f"{where}: schedule families {bad} invalid; valid: {SCHEDULE_FAMILIES}")
+    level = tuple(float(x) for x in file.schedule.level)
+    if not level[0] <= level[1]:
+        raise SchemaError(f"{where}: schedule level must be [lo, hi] with 0 ≤ lo ≤ hi ≤ 1")
+    seeds = _parse_splits(raw["seeds"], where, required=True)
+    env = _parse_env(raw.get("env", {}), where)
+    if file.train.streams is not None and file.train.streams > len(seeds.train):
+        raise SchemaError(
+            f"{where}: train.streams = {file.train.streams} but the train split has "
+            f"{len(seeds.train)} seeds"
+        )
+    mixed = tuple(file.mixed_kinds)
+    if any(k not in SHIFTS for k in mixed):
+        raise SchemaError(f"{where}: mixed_kinds must be among {tuple(SHIFTS)}, got {mixed}")
+    return TaskSpec(
+        name=file.name or path.stem,
+        shift=shift,
+        seeds=seeds,
+        schedule=ScheduleSpec(families=families, level=(level[0], level[1])),
+        mixed_kinds=mixed,
+        length=file.length,
+        height=file.height,
+        width=file.width,
+        env=env,
+        description=file.description,
+        train_streams=file.train.streams,
+        train_length=file.train.length,
+    )

@@ -1,0 +1,192 @@
+"""Task specs: the typed, frozen records a task file becomes (:class:`TaskSpec` and its
+parts), and the stream digest that keys everything rendered from one."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import asdict, dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+SHIFT_KINDS = ("none", "mixed")
+"""Shifts a synthetic task can declare besides a registered one (``ut3_gym.world.shifts.SHIFTS``):
+``none`` renders clear streams, ``mixed`` visits several registered shifts (``mixed_kinds``)."""
+
+TASK_KINDS = ("synthetic", "folder")
+"""``synthetic``: streams rendered by :mod:`ut3_gym.world`; ``folder``: recorded streams read
+from disk (:mod:`ut3_gym.world.recorded`). A folder task's ``shift`` is ``recorded``."""
+
+SCHEDULE_FAMILIES = ("ramp", "plateau", "fluctuate", "onset")
+"""Intensity-curve families a stream can draw from (see :mod:`ut3_gym.world.schedules`)."""
+
+INITS = ("scratch", "warm")
+"""TTT init modes: ``scratch`` starts every TTT from the source weights, ``warm`` continues."""
+
+
+@dataclass(frozen=True)
+class ScheduleSpec:
+    """How a stream's intensity curve s(t) is drawn from its seed."""
+
+    families: tuple[str, ...] = ("ramp", "plateau", "fluctuate", "onset")
+    """Families a stream picks from, uniformly, by its seed."""
+    level: tuple[float, float] = (0.6, 1.0)
+    """[-] Range of the peak intensity s ∈ [0, 1]."""
+
+
+@dataclass(frozen=True)
+class SeedSplits:
+    """Disjoint stream seeds per split. Any non-negative seed is a valid stream, listed or not."""
+
+    train: tuple[int, ...]
+    val: tuple[int, ...]
+    test: tuple[int, ...]
+
+    def get(self, split: str) -> tuple[int, ...]:
+        """Seeds of ``split`` (``train``, ``val`` or ``test``)."""
+        if split not in ("train", "val", "test"):
+            raise ValueError(f"unknown split {split!r}; valid: 'train', 'val', 'test'")
+        return getattr(self, split)
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Environment settings of a task (reward weight, action set, TTT configuration)."""
+
+    lam: float = 1e-3
+    """[1/ms] Reward weight λ: reward = −abs_rel − λ·cost_ms."""
+    ks: tuple[int, ...] = (1, 2, 4, 8, 16)
+    """TTT step counts of actions 1..len(ks)."""
+    objective: str = "photo+mae"
+    """TTT objective, a registered one (:data:`ut3_gym.ttt.objectives.OBJECTIVES`)."""
+    init: str = "scratch"
+    """TTT init mode, one of :data:`INITS`."""
+    profile: str = "reference-cpu2"
+    """Device profile of the cost model (a shipped name or a path to a JSON file)."""
+
+
+@dataclass(frozen=True)
+class RecordedSpec:
+    """Where a ``folder`` task's recorded data lives and how to read it (TOML ``[folder]``)."""
+
+    path: str
+    """Root folder of the data (absolute; a TOML file's relative path is resolved against the
+    file's folder)."""
+    format: str
+    """A registered layout, one of :data:`ut3_gym.world.recorded.FORMATS`."""
+    depth_scale: float = 1.0 / 256.0
+    """[m per unit] of 16-bit depth PNGs in the ``folder`` layout."""
+
+    def __post_init__(self) -> None:
+        from ut3_gym.world.recorded import get_format
+
+        get_format(self.format)  # an unknown format names the registered ones
+        if not self.depth_scale > 0:
+            raise ValueError(f"depth_scale must be positive, got {self.depth_scale!r}")
+
+
+TASK_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}")
+"""What a task name may be (a Gymnasium id part and a file name)."""
+
+
+def check_task_name(name: Any, where: str = "") -> str:
+    """``name`` when it is a valid task name (:data:`TASK_NAME`); else ``ValueError``."""
+    if not isinstance(name, str) or not TASK_NAME.fullmatch(name):
+        prefix = f"{where}: " if where else ""
+        raise ValueError(
+            f"{prefix}task name {name!r} is not an identifier: use letters, digits and _, "
+            f"starting with a letter (pattern {TASK_NAME.pattern})"
+        )
+    return name
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A task: which shift, how its intensity evolves, how long streams are, which seeds."""
+
+    name: str
+    """Task name, e.g. ``Night``; the env id is ``UT3Stream-<name>-v0``."""
+    shift: str
+    """A registered shift's name (``ut3_gym.world.shifts.SHIFTS``) or one of :data:`SHIFT_KINDS`."""
+    seeds: SeedSplits
+    schedule: ScheduleSpec = field(default_factory=ScheduleSpec)
+    mixed_kinds: tuple[str, ...] = ("fog", "night", "rain")
+    """Kinds a ``mixed`` task visits, in an order drawn per stream."""
+    length: int = 100
+    """[frames] Default stream length (10 fps)."""
+    height: int = 64
+    """[px] Frame height."""
+    width: int = 224
+    """[px] Frame width."""
+    env: EnvSpec = field(default_factory=EnvSpec)
+    description: str = ""
+    kind: str = "synthetic"
+    """One of :data:`TASK_KINDS`."""
+    folder: RecordedSpec | None = None
+    """The recorded data of a ``folder`` task."""
+    train_streams: int | None = None
+    """The env's train split: the first ``train_streams`` train seeds (TOML ``[train]
+    streams``; None: all of them). ``ut3-gym tabulate --split train`` tabulates exactly these,
+    so the default env steps on tables; pretraining draws on the whole train range."""
+    train_length: int | None = None
+    """[frames] Episode length of the train split (TOML ``[train] length``; None: ``length``)."""
+
+    def split_seeds(self, split: str) -> tuple[int, ...]:
+        """The seeds an env of ``split`` draws from (the train split's tabulated subset)."""
+        seeds = self.seeds.get(split)
+        if split == "train" and self.train_streams is not None:
+            seeds = seeds[: self.train_streams]
+        return seeds
+
+    def split_length(self, split: str) -> int:
+        """[frames] The default episode length of ``split``."""
+        self.seeds.get(split)  # an unknown split names the valid ones
+        if split == "train" and self.train_length is not None:
+            return self.train_length
+        return self.length
+
+    def __post_init__(self) -> None:
+        # The name becomes a Gymnasium id part and a file-name part (tables, caches): one
+        # identifier, so it can neither leave the cache folder nor make a subfolder.
+        check_task_name(self.name)
+
+    def digest(self) -> str:
+        """A stable hash of the whole spec."""
+        blob = json.dumps(asdict(self), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    def stream_digest(self) -> str:
+        """A hash of what a stream's frames depend on (shift, schedule, resolution), so that
+        editing λ, seeds or the default length keeps cached streams and tables valid."""
+        return _stream_digest(self)
+
+
+@cache
+def _stream_digest(spec: TaskSpec) -> str:
+    d: dict[str, Any] = {
+        "name": spec.name,
+        "shift": spec.shift,
+        "schedule": asdict(spec.schedule),
+        "mixed_kinds": list(spec.mixed_kinds),
+        "height": spec.height,
+        "width": spec.width,
+    }
+    from ut3_gym.world.shifts import shift_fingerprint
+
+    # A user-registered shift's code (absent for the package's shifts: shipped keys unchanged).
+    code = {k: f for k in (spec.shift, *spec.mixed_kinds) if (f := shift_fingerprint(k))}
+    if code:
+        d["shift_code"] = code
+    if spec.folder is not None:
+        # Recorded data: the reader's settings and a fingerprint of the root's entries (name,
+        # size, modification time), so that tables of changed data are refused.
+        root = Path(spec.folder.path)
+        entries = []
+        if root.is_dir():
+            for e in sorted(root.iterdir()):
+                st = e.stat()
+                entries.append([e.name, st.st_size if e.is_file() else -1, st.st_mtime_ns])
+        d.update(kind=spec.kind, folder=asdict(spec.folder), entries=entries)
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]

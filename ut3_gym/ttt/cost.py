@@ -1,0 +1,188 @@
+"""Device profiles: what one inference pass and one TTT step cost on a machine [ms].
+
+The environment's default cost model charges cost_ms = n_inference·ms_inference +
+k·ms_step(objective) from a profile, which makes rewards deterministic (seeded episodes repeat
+exactly, leaderboards are reproducible). The shipped ``reference-cpu2`` profile was measured on
+the reference 2-core CPU by ``ut3-gym calibrate``; run it on your machine and pass
+``profile=PATH`` to see what adaptation costs there.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import torch
+from pydantic import BaseModel, Field
+
+from ut3_gym._internal.paths import PROFILES_DIR
+from ut3_gym._internal.schema import BOUNDS, STRICT, validate
+from ut3_gym.ttt.objectives import OBJECTIVES, get_objective
+
+
+@dataclass(frozen=True)
+class DeviceProfile:
+    """Measured costs of the network's operations on one device."""
+
+    name: str
+    ms_inference: float
+    """[ms] One inference pass: E on [frame; masked frame], T and S (depth and entropy)."""
+    ms_step: dict[str, float]
+    """[ms] One TTT step per objective it was calibrated for (a profile older than an objective
+    lacks it: it still loads, and charging that objective is an error)."""
+    threads: int
+    """torch intra-op threads during the measurement."""
+    resolution: tuple[int, int]
+    """[px] (H, W) measured at."""
+    device: str = ""
+    """Free-form description of the machine."""
+
+    def ms_per_step(self, objective: str) -> float:
+        """[ms] One TTT step of ``objective``; an objective the profile was not calibrated for
+        is an error naming the ones it has."""
+        if objective not in self.ms_step:
+            raise ValueError(
+                f"device profile {self.name!r} has no cost for objective {objective!r} (it lists "
+                f"{sorted(self.ms_step)}); measure one with `ut3-gym calibrate`"
+            )
+        return self.ms_step[objective]
+
+    def cost_ms(self, n_inference: int, k: int, objective: str) -> float:
+        """[ms] Modeled cost of ``n_inference`` passes and ``k`` TTT steps of ``objective``."""
+        return n_inference * self.ms_inference + (k * self.ms_per_step(objective) if k else 0.0)
+
+    def step_cost_ms(self, objective: str, t: int, changed: bool, k: int) -> float:
+        """[ms] Modeled cost of one env step: the frame's inference pass, a second pass when the
+        action changed the weights, and k TTT steps (``mae`` on a stream's first frame, where
+        the photometric objectives fall back)."""
+        if t == 0:
+            objective = get_objective(objective).for_frame(paired=False).name
+        return self.cost_ms(1 + int(changed), k, objective)
+
+    def digest(self) -> str:
+        """sha256 of the profile's content (:meth:`to_json`): what its costs are keyed by."""
+        return hashlib.sha256(self.to_json().encode()).hexdigest()
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        d["resolution"] = list(self.resolution)
+        return json.dumps(d, indent=2, sort_keys=True) + "\n"
+
+
+_Cost = Annotated[float, Field(gt=0.0, le=BOUNDS["ms"].hi, allow_inf_nan=False)]
+"""[ms] A measured cost: finite and > 0."""
+
+
+class ProfileFile(BaseModel):
+    """The schema of a profile JSON file (``ut3-gym calibrate`` writes it)."""
+
+    model_config = STRICT
+
+    name: Annotated[str, Field(max_length=200)] | None = None
+    ms_inference: _Cost
+    ms_step: Annotated[dict[str, _Cost], Field(min_length=1, max_length=64)]
+    threads: Annotated[int, Field(ge=0, le=int(BOUNDS["threads"].hi))] = 0
+    resolution: Annotated[
+        list[Annotated[int, Field(ge=1, le=int(BOUNDS["image_side"].hi))]],
+        Field(min_length=2, max_length=2),
+    ] = [64, 224]
+    device: Annotated[str, Field(max_length=500)] = ""
+    sha256: str | None = None
+
+
+def load_profile(profile: str | Path) -> DeviceProfile:
+    """A shipped profile by name (``reference-cpu2``) or a JSON file written by ``calibrate``.
+
+    Raises:
+        ValueError: naming the shipped profiles when ``profile`` is neither.
+    """
+    path = Path(profile)
+    if not path.suffix:
+        path = PROFILES_DIR / f"{profile}.json"
+    if not path.is_file():
+        shipped = sorted(p.stem for p in PROFILES_DIR.glob("*.json"))
+        raise ValueError(f"unknown device profile {profile!r}; shipped: {shipped}, or a JSON path")
+    try:
+        d = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(
+            f"profile {path} is not valid JSON (truncated?): {err}; rewrite it with "
+            "`ut3-gym calibrate`"
+        ) from err
+    f = validate(ProfileFile, d, f"profile {path}")
+    loaded = DeviceProfile(
+        name=f.name if f.name is not None else path.stem,
+        ms_inference=float(f.ms_inference),
+        ms_step={k: float(v) for k, v in f.ms_step.items()},
+        threads=f.threads,
+        resolution=(f.resolution[0], f.resolution[1]),
+        device=f.device,
+    )
+    recorded = d.get("sha256")
+    if recorded is not None and recorded != loaded.digest():
+        raise ValueError(
+            f"profile {path} does not match its recorded sha256 ({str(recorded)[:12]}… ≠ "
+            f"{loaded.digest()[:12]}…): edited or corrupted"
+        )
+    return loaded
+
+
+def interleaved_ms(engines: dict[str, Any], stream: Any, t: int, repeats: int) -> dict[str, float]:
+    """Medians [ms] of a TTT step of each engine (the mean over 8 steps on frame ``t`` of
+    ``stream``) and of an inference pass (key ``inference``, with the first engine's weights).
+
+    Each repeat times 3 inference passes, then 8 steps of every engine in turn, so that a noisy
+    neighbour on a shared host slows all of them alike.
+    """
+    from ut3_gym.ttt.engine import frame_from_stream
+
+    if repeats < 1:
+        raise ValueError(f"repeats must be ≥ 1, got {repeats}")
+    frame = frame_from_stream(stream, t)
+    for eng in engines.values():  # warm-up: allocator, oneDNN kernels
+        eng.adapt(frame, 2)
+    first = next(iter(engines.values()))
+    runs: dict[str, list[float]] = {"inference": [], **{name: [] for name in engines}}
+    for _ in range(repeats):
+        for _ in range(3):
+            t0 = time.perf_counter()
+            first.infer(stream.rgb[t : t + 1], stream.seed, [t])
+            runs["inference"].append((time.perf_counter() - t0) * 1000.0)
+        for name, eng in engines.items():
+            runs[name].append(eng.adapt(frame, 8).ms / 8)
+    return {name: float(np.median(v)) for name, v in runs.items()}
+
+
+def measure_profile(
+    name: str = "local",
+    threads: int | None = None,
+    repeats: int = 15,
+    checkpoint: str | None = None,
+) -> DeviceProfile:
+    """Time an inference pass and a TTT step per objective with the source checkpoint, on a real
+    ``Night`` frame, interleaved (:func:`interleaved_ms`); medians over ``repeats``."""
+    from ut3_gym.model.checkpoint import load_checkpoint
+    from ut3_gym.ttt.engine import TTTConfig, TTTEngine
+    from ut3_gym.world.stream import make_stream
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    source = load_checkpoint(checkpoint)
+    stream = make_stream("Night", 1, length=3)
+    engines = {o: TTTEngine(source, TTTConfig(objective=o)) for o in OBJECTIVES}
+    ms = interleaved_ms(engines, stream, 2, repeats)
+    H, W = stream.rgb.shape[1:3]
+    return DeviceProfile(
+        name=name,
+        ms_inference=round(ms["inference"], 3),
+        ms_step={o: round(ms[o], 3) for o in OBJECTIVES},
+        threads=torch.get_num_threads(),
+        resolution=(H, W),
+        device=f"{platform.machine()} {platform.processor()} torch {torch.__version__}".strip(),
+    )

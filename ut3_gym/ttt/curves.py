@@ -1,0 +1,201 @@
+"""TTT on every frame against the number of steps k: the paper's Figure 4 (``ut3-gym ttt-curve``).
+
+Scratch: every frame is adapted from the source weights and predicted with its own adapted
+weights; frames are independent, so only the evaluated frames (intensity ≥ 0.5 on shifted tasks,
+all frames on ``Clear``) are adapted, and one run of max(k) steps yields every k (prefixes).
+Warm: the weights carry over from frame to frame, so the whole stream is adapted in order, once
+per k.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from ut3_gym.metrics import METRIC_NAMES, batch_errors
+from ut3_gym.model.checkpoint import SourceModel
+from ut3_gym.model.evaluate import SHIFT_THRESHOLD
+from ut3_gym.tasks import get_task
+from ut3_gym.ttt.engine import TTTConfig, TTTEngine, frame_from_stream
+from ut3_gym.ttt.objectives import OBJECTIVES
+from ut3_gym.world.stream import Stream, make_stream
+
+COLUMNS = (
+    "task", "objective", "init", "k", "abs_rel", "rmse_log", "a1",
+    "entropy_before", "entropy_after", "ms_per_step", "frames",
+)  # fmt: skip
+
+
+def _eval_frames(stream: Stream, every: int = 1) -> list[int]:
+    if stream.task == "Clear" or get_task(stream.task).shift == "none":
+        frames = list(range(len(stream)))
+    else:
+        frames = [int(t) for t in np.nonzero(stream.intensity >= SHIFT_THRESHOLD)[0]]
+    return frames[::every]
+
+
+def _metrics(engine: TTTEngine, stream: Stream, t: int) -> tuple[np.ndarray, float]:
+    inf = engine.infer(stream.rgb[t : t + 1], stream.seed, [t])
+    err = batch_errors(stream.depth[t : t + 1], inf.depth.numpy(), stream.valid[t : t + 1])[0]
+    return err, float(inf.stats[0, 0])
+
+
+def stream_curve(
+    source: SourceModel,
+    stream: Stream,
+    objective: str,
+    ks: list[int],
+    init: str,
+    config: TTTConfig | None = None,
+    every: int = 1,
+) -> list[dict[str, float]]:
+    """Per (k, evaluated frame): metrics, entropy before/after and ms per step.
+
+    ``every`` > 1 evaluates every n-th eligible frame only (scratch: a cheaper estimate).
+    """
+    cfg = config or TTTConfig()
+    engine = TTTEngine(source, TTTConfig(**{**cfg.__dict__, "objective": objective}))
+    frames = _eval_frames(stream, every if init == "scratch" else 1)
+    rows: list[dict[str, float]] = []
+    if init == "scratch":
+        for t in frames:
+            engine.load(engine.source_state)
+            _, ent_before = _metrics(engine, stream, t)
+            results = engine.adapt_many(frame_from_stream(stream, t), ks)
+            for k, res in results.items():
+                engine.load(res.state)
+                err, ent_after = _metrics(engine, stream, t)
+                rows.append(_row(t, k, err, ent_before, ent_after, res.ms / max(k, 1)))
+        return rows
+    if init != "warm":
+        raise ValueError(f"init must be 'scratch' or 'warm', got {init!r}")
+    keep = set(frames)
+    for k in ks:
+        state = engine.source_state
+        for t in range(len(stream)):
+            engine.load(state)
+            if t in keep:
+                _, ent_before = _metrics(engine, stream, t)
+            res = engine.adapt(frame_from_stream(stream, t), k, init=state)
+            state = res.state
+            if t in keep:
+                err, ent_after = _metrics(engine, stream, t)
+                rows.append(_row(t, k, err, ent_before, ent_after, res.ms / max(k, 1)))
+    return rows
+
+
+def _row(t: int, k: int, err: np.ndarray, before: float, after: float, ms: float) -> dict:
+    row = {"frame": t, "k": k, "entropy_before": before, "entropy_after": after, "ms": ms}
+    row.update(dict(zip(METRIC_NAMES, err, strict=True)))
+    return row
+
+
+def ttt_curve(
+    source: SourceModel,
+    task: str,
+    seeds: list[int] | None = None,
+    objectives: list[str] | None = None,
+    ks: list[int] | None = None,
+    init: str = "scratch",
+    length: int | None = None,
+    config: TTTConfig | None = None,
+    progress: bool = True,
+    every: int = 1,
+) -> pd.DataFrame:
+    """One row per (objective, k): mean metrics over evaluated frames of all streams."""
+    objectives = objectives or list(OBJECTIVES)
+    ks = ks if ks is not None else [0, 1, 2, 4, 8, 16, 32]
+    seeds = seeds if seeds is not None else list(get_task(task).seeds.test)
+    out = []
+    jobs = [(o, s) for o in objectives for s in seeds]
+    bar = tqdm(jobs, desc=f"ttt-curve {task}", unit="stream", disable=not progress)
+    for objective, seed in bar:
+        stream = make_stream(task, seed, length)
+        for row in stream_curve(source, stream, objective, ks, init, config, every):
+            out.append({"objective": objective, "seed": seed, **row})
+    per_frame = pd.DataFrame(out)
+    if per_frame.empty:
+        raise ValueError(f"no evaluated frames (intensity ≥ {SHIFT_THRESHOLD}) in {task} {seeds}")
+    agg = per_frame.groupby(["objective", "k"], sort=False).agg(
+        abs_rel=("abs_rel", "mean"),
+        rmse_log=("rmse_log", "mean"),
+        a1=("a1", "mean"),
+        entropy_before=("entropy_before", "mean"),
+        entropy_after=("entropy_after", "mean"),
+        ms_per_step=("ms", "mean"),
+        frames=("frame", "size"),
+    )
+    agg = agg.reset_index()
+    agg.insert(0, "task", task)
+    agg.insert(2, "init", init)
+    agg.loc[agg["k"] == 0, "ms_per_step"] = 0.0
+    return agg[list(COLUMNS)]
+
+
+def curve_figure(table: pd.DataFrame) -> Any:
+    """The figure of :func:`plot_curve`: abs_rel and rmse_log against k, ticks at each k."""
+    import matplotlib
+    import matplotlib.ticker
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.2), dpi=130)
+    for (task, objective, init), g in table.groupby(["task", "objective", "init"], sort=False):
+        g = g.sort_values("k")
+        for ax, col in zip(axes, ("abs_rel", "rmse_log"), strict=True):
+            ax.plot(g["k"], g[col], marker="o", ms=3, label=f"{task} {objective} ({init})")
+    ks = sorted(int(k) for k in table["k"].unique())
+    for ax, col in zip(axes, ("abs_rel", "rmse_log"), strict=True):
+        # symlog keeps k = 0 (the source model) on the axis; ticks at the measured k only
+        ax.set_xscale("symlog", linthresh=1, linscale=0.5)
+        ax.set_xticks(ks, [str(k) for k in ks])
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+        ax.set_xlabel("TTT steps k per frame (0: source model)")
+        ax.set_ylabel(col)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("TTT on every frame", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def plot_curve(table: pd.DataFrame, out: str | Path) -> Path:
+    """abs_rel and rmse_log against k, one curve per objective (PNG)."""
+    import matplotlib.pyplot as plt
+
+    fig = curve_figure(table)
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def replot(csv: str | Path) -> Path:
+    """Redraw the PNG beside a ``ttt-curve`` CSV from the CSV alone (nothing is recomputed)."""
+    path = Path(csv)
+    table = pd.read_csv(path)
+    missing = [c for c in COLUMNS if c not in table.columns]
+    if missing:
+        raise ValueError(f"{path} is not a ttt-curve CSV: it lacks the columns {missing}")
+    return plot_curve(table, path.with_suffix(".png"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m ut3_gym.ttt.curves CSV [CSV …]``: redraw each curve's PNG from its CSV."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m ut3_gym.ttt.curves", description=main.__doc__)
+    ap.add_argument("csv", nargs="+", help="CSV files written by `ut3-gym ttt-curve --out`")
+    for csv in ap.parse_args(argv).csv:
+        print(f"wrote {replot(csv)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,291 @@
+"""The TTT engine: adapt the Y-network to the frame in front of it, deterministically.
+
+Objectives (``mae``, ``photo``, ``photo+mae``) are records of :mod:`ut3_gym.ttt.objectives`: which
+loss terms a step sums, which submodules train, and the fallback on a frame without a
+predecessor (reported by :class:`Adaptation`).
+
+Init modes are the caller's choice of starting weights: ``scratch`` passes the source weights,
+``warm`` the current adapted ones; ``reset`` is loading the source weights.
+
+Determinism: the only randomness is the patch masks, drawn from a generator seeded by (stream
+seed, frame index, step) (:func:`ut3_gym.model.inference.mask_seed`); the optimizer is created
+fresh for each adaptation. The adapted weights are a pure function of (initial weights, frames,
+k): bitwise identical on the CPU with fixed threads. Ground truth never enters: the engine's
+inputs are images, intrinsics and odometry only.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass
+from typing import Annotated, Any, NamedTuple
+
+import numpy as np
+import torch
+from pydantic import Field
+from torch import Tensor, nn
+
+from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call
+from ut3_gym.model.checkpoint import SourceModel
+from ut3_gym.model.inference import Inference, frame_masks, infer, to_tensor
+from ut3_gym.model.losses import apply_mask, patch_normalize, uss_loss
+from ut3_gym.model.photometric import (
+    edge_weights,
+    photometric_loss,
+    prepare_photometric,
+    smoothness_loss,
+)
+from ut3_gym.model.protocol import DepthModel
+from ut3_gym.ttt.objectives import Objective, get_objective
+
+StateDict = dict[str, Tensor]
+
+_Weight = Annotated[float, Field(ge=0.0, le=100.0, allow_inf_nan=False)]
+"""A loss weight: finite, in [0, 100]."""
+
+
+class DivergedError(FloatingPointError):
+    """A prediction or adapted weights that are not finite: adaptation diverged. Never scored
+    (a NaN depth would otherwise read as "no ground truth" and earn the cost-only reward)."""
+
+
+@dataclass(frozen=True)
+class TTTConfig:
+    """Optimizer, loss weights and BatchNorm policy of test-time training.
+
+    The defaults were chosen by measurement on this world (``docs/RESULTS.md``, *TTT*;
+    ``python benchmarks/ttt_sweep.py``).
+    """
+
+    objective: str = "photo+mae"
+    """A registered objective's name (:data:`ut3_gym.ttt.objectives.OBJECTIVES`)."""
+    lr: Annotated[float, Field(gt=0.0, le=BOUNDS["lr"].hi, allow_inf_nan=False)] = 1e-5
+    """Adam learning rate, in (0, 10] (measured: 1e-4 and above hurt Clear by ≥ 28 % at
+    k = 16)."""
+    bn_momentum: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] | None = 0.3
+    """BatchNorm during TTT: train mode with this running-statistics momentum (a statistics
+    refresh towards the frame); ``None`` keeps BatchNorm in eval mode (frozen statistics)."""
+    params: str = "all"
+    """``all`` trains every parameter of the objective's modules; ``norm`` only BatchNorm affine
+    parameters of the encoder plus the heads (Tent-like)."""
+    lambda_photo: _Weight = 1.0
+    """Weight of the photometric term."""
+    lambda_uss: _Weight = 0.5
+    """Weight of L_uSS (as in pretraining)."""
+    smoothness: _Weight = 1e-3
+    """Edge-aware smoothness weight (monodepth2)."""
+
+    def __post_init__(self) -> None:
+        # The schema layer: strict types and the ranges above, one line naming the field.
+        check_call(type(self), asdict(self), "TTTConfig")
+        get_objective(self.objective)  # an unknown name lists the registered ones
+        if self.params not in ("all", "norm"):
+            raise SchemaError(f"TTTConfig: params must be 'all' or 'norm', got {self.params!r}")
+
+    def digest(self) -> str:
+        """A stable hash of the configuration (keys tables)."""
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+
+
+class Frame(NamedTuple):
+    """What TTT may see of frame t: images and odometry, never depth."""
+
+    rgb: np.ndarray
+    """[H, W, 3] uint8 current frame."""
+    prev_rgb: np.ndarray | None
+    """[H, W, 3] uint8 previous frame, or ``None`` on a stream's first frame."""
+    K: np.ndarray
+    """[3, 3] intrinsics [px]."""
+    T_cur_to_prev: np.ndarray | None
+    """[4, 4] maps current-camera points to previous-camera points (inv(P_prev) @ P_cur)."""
+    stream_seed: int
+    frame: int
+
+
+class Adaptation(NamedTuple):
+    """Result of :meth:`TTTEngine.adapt`."""
+
+    state: StateDict
+    """The adapted weights (a fresh copy)."""
+    losses: list[float]
+    """Total loss before each step."""
+    fell_back: bool
+    """``True`` when the objective needs a pair but the frame had no predecessor (its fallback,
+    ``mae`` for the photometric ones, was used)."""
+    ms: float
+    """[ms] wall-clock of the k steps."""
+
+
+def frame_from_stream(stream, t: int) -> Frame:
+    """The TTT input of frame ``t`` of a :class:`~ut3_gym.world.Stream` (no depth); no previous
+    frame on the first frame or where a pose is unknown."""
+    # Recorded streams without odometry have NaN poses: no pair, so photo falls back to mae.
+    paired = t > 0 and bool(np.isfinite(stream.poses[t - 1 : t + 1]).all())
+    if not paired:
+        return Frame(stream.rgb[t], None, stream.K, None, stream.seed, t)
+    rel = np.linalg.inv(stream.poses[t - 1].astype(np.float64)) @ stream.poses[t]
+    return Frame(stream.rgb[t], stream.rgb[t - 1], stream.K, rel.astype(np.float32), stream.seed, t)
+
+
+def _bn_layers(model: Any) -> list[nn.modules.batchnorm._BatchNorm]:
+    return [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+
+
+class TTTEngine:
+    """Holds a working copy of the network and adapts it; never touches the source weights."""
+
+    def __init__(self, source: SourceModel, config: TTTConfig | None = None) -> None:
+        self.source = source
+        self.config = config or TTTConfig()
+        self.model: DepthModel = copy.deepcopy(source.model)
+        self.model.eval()
+        self.source_state: StateDict = {
+            k: v.detach().clone() for k, v in source.model.state_dict().items()
+        }
+        self._bn = _bn_layers(self.model)
+        self.precompute = True
+        """Compute the depth-independent photometric terms once per frame (bitwise the same
+        result as recomputing them every step, which ``False`` does: the reference of
+        ``ut3-gym bench ttt``)."""
+
+    # -- weights -------------------------------------------------------------------------
+    def load(self, state: StateDict) -> None:
+        """Make ``state`` the working weights (copied in)."""
+        self.model.load_state_dict(state)
+
+    def state(self) -> StateDict:
+        """A copy of the working weights."""
+        return {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+
+    # -- inference -----------------------------------------------------------------------
+    def infer(self, rgb: np.ndarray, stream_seed: int, frames: list[int]) -> Inference:
+        """Depth and raw entropy statistics of frames ``rgb`` [B, H, W, 3] under the working
+        weights (observation masks of (stream_seed, frame))."""
+        x = to_tensor(rgb)
+        masks = frame_masks(self.model, stream_seed, frames, -1, x.shape[2], x.shape[3])
+        out = infer(self.model, x, masks)
+        if not (torch.isfinite(out.depth).all() and torch.isfinite(out.stats).all()):
+            raise DivergedError(
+                f"stream {stream_seed}: the prediction of frames {frames} is not finite — the "
+                f"working weights diverged (TTT {self.config}); lower lr or check the weights"
+            )
+        return out
+
+    # -- adaptation ----------------------------------------------------------------------
+    def _trainable(self, objective: Objective) -> list[nn.Parameter]:
+        m = self.model
+        out: list[nn.Parameter] = []
+        for name in objective.trains:
+            module: nn.Module = getattr(m, name)
+            if name == "encoder" and self.config.params == "norm":
+                out += [p for b in _bn_layers(module) for p in (b.weight, b.bias)]
+            else:
+                out += list(module.parameters())
+        return out
+
+    def _set_mode(self, objective: Objective) -> None:
+        m = self.model
+        m.eval()
+        for p in m.parameters():
+            p.requires_grad_(False)
+        for p in self._trainable(objective):
+            p.requires_grad_(True)
+        if self.config.bn_momentum is not None:
+            for bn in self._bn:
+                bn.train()
+                bn.momentum = self.config.bn_momentum
+
+    def _set_bn_momentum(self, momentum: float) -> None:
+        for bn in self._bn:
+            bn.momentum = momentum
+
+    def adapt(self, frame: Frame, k: int, init: StateDict | None = None) -> Adaptation:
+        """Run k TTT steps on ``frame`` starting from ``init`` (default: the source weights).
+
+        The working weights are left at the adapted state, which is also returned.
+        """
+        return self.adapt_many(frame, (k,), init)[k]
+
+    def adapt_many(
+        self, frame: Frame, ks: tuple[int, ...] | list[int], init: StateDict | None = None
+    ) -> dict[int, Adaptation]:
+        """TTT-k for every k in ``ks`` in one run of max(ks) steps, snapshotting after step k.
+
+        Exact: step i uses the same mask and the same fresh optimizer trajectory whatever the
+        final k, so TTT-8 is the 8-step prefix of TTT-16. The working weights end at max(ks).
+        """
+        if not ks or min(ks) < 0 or max(ks) > BOUNDS["k"].hi:
+            raise SchemaError(
+                f"ks must be step counts in 0 … {int(BOUNDS['k'].hi)}, got {list(ks)}"
+            )
+        ks = sorted(set(int(k) for k in ks))
+        k = ks[-1]
+        self.load(init if init is not None else self.source_state)
+        cfg = self.config
+        requested = get_objective(cfg.objective)
+        objective = requested.for_frame(paired=frame.prev_rgb is not None)
+        fell_back = objective is not requested
+        results: dict[int, Adaptation] = {}
+        if ks[0] == 0:
+            results[0] = Adaptation(self.state(), [], fell_back, 0.0)
+        if k == 0:
+            return results
+        t0 = time.perf_counter()
+        self._set_mode(objective)
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        opt = torch.optim.Adam(params, lr=cfg.lr, fused=True)  # ~3 ms/step cheaper on CPU
+        x = to_tensor(frame.rgb)  # [1, 3, H, W]
+        H, W = x.shape[2:]
+        use_photo = objective.uses("photo")
+        use_mae = objective.uses("uss")
+        if use_photo:
+            prev = to_tensor(frame.prev_rgb)  # type: ignore[arg-type]
+            K = torch.from_numpy(np.array(frame.K, np.float32))[None]  # a writable copy
+            T = torch.from_numpy(np.asarray(frame.T_cur_to_prev, np.float32))[None]
+            # Depth-independent terms (target SSIM statistics, the auto-mask's identity error,
+            # rays, edge weights) once per frame, not per step: same loss, ~10 % less time.
+            pair = prepare_photometric(x, prev, K) if self.precompute else None
+            edges = edge_weights(x) if self.precompute else None
+        mc = self.model.config
+        target = patch_normalize(x, mc.norm_patch) if mc.norm_pix else x
+        # Step i has its own mask, seeded by (stream seed, frame, i).
+        seed, t = frame.stream_seed, frame.frame
+        masks = torch.cat([frame_masks(self.model, seed, [t], i, H, W) for i in range(k)])
+        losses = []
+        momentum = cfg.bn_momentum
+        for i in range(k):
+            loss = torch.zeros(())
+            if use_photo:
+                feats = self.model.encode(x)
+                out = self.model.predict_depth(feats)
+                photo = photometric_loss(x, prev, out.depth, K, T, pair=pair).loss
+                loss = loss + cfg.lambda_photo * photo
+                loss = loss + cfg.smoothness * smoothness_loss(out.disp, x, edges)
+            if use_mae:
+                mask = masks[i : i + 1]
+                if use_photo and momentum is not None:
+                    # The clean pass refreshes BatchNorm statistics; the masked copy must not.
+                    self._set_bn_momentum(0.0)
+                rec = self.model.reconstruct(self.model.encode(apply_mask(x, mask)))
+                if use_photo and momentum is not None:
+                    self._set_bn_momentum(momentum)
+                loss = loss + cfg.lambda_uss * uss_loss(rec.mu, rec.sigma, target, mask)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(loss.item())
+            if not np.isfinite(losses[-1]):
+                raise DivergedError(
+                    f"stream {seed} frame {t}: TTT step {i + 1} of {k} has loss {losses[-1]} — "
+                    f"adaptation diverged (TTT {cfg}); lower lr"
+                )
+            if i + 1 in ks:
+                ms = (time.perf_counter() - t0) * 1000.0
+                results[i + 1] = Adaptation(self.state(), list(losses), fell_back, ms)
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.model.eval()
+        return results

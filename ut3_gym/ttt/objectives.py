@@ -1,0 +1,119 @@
+"""TTT objectives as records: which losses, which modules train, what a frame must provide.
+
+One :class:`Objective` per objective, looked up by name (:func:`get_objective`); the TTT engine,
+task specs, device profiles, the CLI, the TTT curves and the benchmarks read these records and
+compare no objective names of their own. Adding an objective is one :func:`register_objective`
+call (and, for a new loss term, its branch in :meth:`ut3_gym.ttt.engine.TTTEngine.adapt_many`);
+profiles calibrated before it still load, and charge it once it is calibrated.
+
+Objectives (UT³ §3 and Table 2):
+
+- ``mae``: L_uSS (eq. 5) on a masked copy of the current frame; E and S trainable, T frozen.
+- ``photo``: monodepth2 self-supervision on (previous → current) with the stream's known
+  ego-motion as the pose; E and T trainable. On a stream's first frame (or without poses) there
+  is no pair: the step falls back to ``mae``.
+- ``photo+mae``: both; E, T and S trainable (the paper's best, the default).
+
+>>> get_objective("photo").fallback, get_objective("photo+mae").losses
+('mae', ('photo', 'uss'))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ut3_gym._internal.registry import Registry
+
+LOSSES = ("photo", "uss")
+"""Loss terms the engine computes: ``photo`` (photometric reprojection + edge-aware smoothness,
+needs the previous frame and the relative pose), ``uss`` (L_uSS on a masked copy)."""
+MODULES = ("encoder", "depth_head", "ss_head")
+"""Submodules of the network (:class:`ut3_gym.model.protocol.DepthModel`) an objective trains."""
+
+
+@dataclass(frozen=True)
+class Objective:
+    """One TTT objective."""
+
+    name: str
+    """Its name in task files, configs and profiles, e.g. ``photo+mae``."""
+    losses: tuple[str, ...]
+    """Loss terms summed each step, among :data:`LOSSES`."""
+    trains: tuple[str, ...]
+    """Submodules whose parameters train, among :data:`MODULES` (in this order)."""
+    needs_pair: bool
+    """It needs the previous frame and the relative pose (``Frame.prev_rgb``)."""
+    fallback: str | None = None
+    """The objective used instead on a frame without a predecessor (``needs_pair`` only)."""
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        bad = [x for x in self.losses if x not in LOSSES] or [
+            m for m in self.trains if m not in MODULES
+        ]
+        if bad or not self.losses or not self.trains:
+            raise ValueError(
+                f"objective {self.name!r}: losses among {LOSSES} and trains among {MODULES} "
+                f"(at least one each), got {self.losses} and {self.trains}"
+            )
+        if self.needs_pair and self.fallback is None:
+            raise ValueError(f"objective {self.name!r} needs a pair: name its fallback")
+
+    def uses(self, loss: str) -> bool:
+        """Whether loss term ``loss`` (one of :data:`LOSSES`) is part of the objective."""
+        return loss in self.losses
+
+    def for_frame(self, paired: bool) -> Objective:
+        """The objective that runs on a frame with (``paired``) or without a predecessor."""
+        if self.needs_pair and not paired:
+            return get_objective(str(self.fallback))
+        return self
+
+
+OBJECTIVES: Registry[Objective] = Registry("objective")
+"""Registered objectives by name, in registration order (the order curves, calibration and
+benchmarks list them in)."""
+
+
+def register_objective(objective: Objective) -> Objective:
+    """Add ``objective`` to :data:`OBJECTIVES` (a different one of the same name is an error)."""
+    return OBJECTIVES.register(objective)
+
+
+def get_objective(name: str) -> Objective:
+    """The registered objective ``name``; an unknown one names the valid ones."""
+    return OBJECTIVES.lookup(name)
+
+
+register_objective(
+    Objective(
+        "photo+mae",
+        ("photo", "uss"),
+        ("encoder", "depth_head", "ss_head"),
+        needs_pair=True,
+        fallback="mae",
+        description="photometric + L_uSS (the default)",
+    )
+)
+register_objective(
+    Objective("mae", ("uss",), ("encoder", "ss_head"), needs_pair=False, description="L_uSS")
+)
+register_objective(
+    Objective(
+        "photo",
+        ("photo",),
+        ("encoder", "depth_head"),
+        needs_pair=True,
+        fallback="mae",
+        description="photometric self-supervision",
+    )
+)
+
+__all__ = [
+    "LOSSES",
+    "MODULES",
+    "OBJECTIVES",
+    "Objective",
+    "get_objective",
+    "register_objective",
+]

@@ -346,22 +346,16 @@ def test_cli_error_is_one_line_without_traceback(tmp_path: Path) -> None:
     assert "x.pt does not exist" in out.stderr
 
 
-# -- 14.8 pool workers exit when their parent dies ---------------------------------------------
+# -- 14.8 the runner's pool workers exit when their parent dies -----------------------------------
 PARENT = """
-import multiprocessing, os, sys, time
-from concurrent.futures import ProcessPoolExecutor
-from ut3_gym._internal.files import die_with_parent
-
-def pid():
-    return os.getpid()
+import os, time
+from ut3_gym._internal.runner import run_jobs
 
 if __name__ == "__main__":
-    ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(2, mp_context=ctx, initializer=die_with_parent,
-                               initargs=(os.getpid(),))
-    pids = {pool.submit(pid).result() for _ in range(4)}
+    jobs = run_jobs(os.getpid, [()] * 4, workers=2)  # the one runner: tabulation, the board
+    pids = {next(jobs)[1] for _ in range(4)}
     print(" ".join(map(str, pids)), flush=True)
-    time.sleep(600)
+    time.sleep(600)  # the pool stays open while the generator waits
 """
 
 

@@ -27,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
+from ut3_gym._internal.plotting import colorize, pyplot
 from ut3_gym.agents.registry import make_policy
 from ut3_gym.agents.rollout import rollout
 from ut3_gym.envs.lam import UT3StreamEnv
@@ -102,10 +103,9 @@ def depth_maps(episode: Episode) -> Iterator[np.ndarray]:
 
 def error_colormap(pred: np.ndarray, depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """|d̂ − d| / d → uint8 RGB (inferno, 0 … :data:`ERROR_MAX`); no ground truth: grey."""
-    import matplotlib
 
     err = np.abs(pred - depth) / np.where(valid, depth, 1.0)
-    rgb = matplotlib.colormaps["inferno"](np.clip(err / ERROR_MAX, 0.0, 1.0))[..., :3]
+    rgb = colorize("error", np.clip(err / ERROR_MAX, 0.0, 1.0))
     return (np.where(valid[..., None], rgb, 0.5) * 255).round().astype(np.uint8)
 
 
@@ -124,10 +124,7 @@ def render_frames(
 
     ``depths`` is consumed lazily (frames after the last picture are never computed).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     s, tr = episode.stream, episode.trace
     T, H, W = s.depth.shape

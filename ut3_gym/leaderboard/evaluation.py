@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator, Mapping
-from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,8 +26,8 @@ import gymnasium as gym
 import pandas as pd
 from tqdm import tqdm
 
-from ut3_gym._internal.files import ray_module
 from ut3_gym._internal.paths import SHIPPED_TRACES
+from ut3_gym._internal.runner import ENGINES, run_jobs
 from ut3_gym.agents.rollout import Columns, play, rollout, trace_frame
 from ut3_gym.envs.protocols import PROTOCOLS
 from ut3_gym.leaderboard.entries import Entry, check_references, entry_policy
@@ -305,8 +304,8 @@ def evaluate(
     Raises ``ValueError`` before any episode runs when a reference entry (never, oracle) or the
     engine is missing."""
     check_references(entries)
-    if engine not in ("local", "ray"):
-        raise ValueError(f"unknown engine {engine!r}; valid: 'local', 'ray'")
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; valid: {', '.join(map(repr, ENGINES))}")
     task_names = task_names or list(tasks())
     task_names = [t for t in task_names if streams is None or t in streams]
     check_ks(entries, task_names)
@@ -319,29 +318,12 @@ def evaluate(
     with _sharing():
         jobs = jobs_for(entries, task_names, protocol, speed, streams, length)
         bar = tqdm(total=len(jobs), desc=desc, unit="episode", disable=not progress)
-        if engine == "ray":
-            ray = ray_module()
-            remote = ray.remote(run_job)
-            results = ray.get([remote.remote(j, cache, read_only) for j in jobs])
-            for j, tr in zip(jobs, results, strict=True):
-                traces.add(j, tr)
-                bar.update()
-        elif workers > 1:
-            import multiprocessing
-
-            ctx = multiprocessing.get_context("spawn")
-            n = len(jobs)
-            with ProcessPoolExecutor(
-                max_workers=workers, mp_context=ctx, initializer=_start_sharing
-            ) as pool:
-                results_it = pool.map(_play_job, jobs, [cache] * n, [read_only] * n)
-                for j, tr in zip(jobs, results_it, strict=True):
-                    traces.add(j, tr)
-                    bar.update()
-        else:
-            for j in jobs:
-                traces.add(j, _play_job(j, cache, read_only))
-                bar.update()
+        # On Ray an episode comes back as a DataFrame (run_job); elsewhere by column.
+        fn = run_job if engine == "ray" else _play_job
+        args = [(j, cache, read_only) for j in jobs]
+        for i, tr in run_jobs(fn, args, engine, workers, initializer=_start_sharing):
+            traces.add(jobs[i], tr)
+            bar.update()
         bar.close()
     rows = []
     summary = p.summarize()

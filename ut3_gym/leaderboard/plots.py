@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ut3_gym._internal.plotting import pyplot
 from ut3_gym.leaderboard.entries import Entry
 from ut3_gym.leaderboard.evaluation import TraceKey
 
@@ -61,12 +62,7 @@ def entry_color(index: int) -> str:
 
 
 def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return pyplot()
 
 
 def robust_top(values: np.ndarray) -> float | None:

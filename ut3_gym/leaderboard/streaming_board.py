@@ -18,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
+from ut3_gym._internal.plotting import pyplot
 from ut3_gym.envs.registration import rt_env_id
 from ut3_gym.leaderboard.entries import Entry, entry_policy
 from ut3_gym.leaderboard.evaluation import Streams, evaluate
@@ -178,10 +179,7 @@ def plot_streaming_timeline(
 ) -> Path:
     """One stream under streaming, a panel per chosen entry: each frame's abs_rel as scored
     and its lag, and which frames were processed (skip, TTT, reset) or dropped."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     by_name = {e.name: e for e in entries}
     chosen = [by_name[n] for n in TIMELINE_ENTRIES if n in by_name]

@@ -22,6 +22,7 @@ import gymnasium as gym
 import pandas as pd
 
 from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import REPOSITORY
 from ut3_gym.leaderboard.entries import importable_from
 
@@ -118,9 +119,7 @@ def write_cached_trace(path: Path, trace: pd.DataFrame, job: Job) -> None:
     job_fields = {k: v for k, v in job.__dict__.items() if not (k == "folder" and not v)}
     if job_fields.get("folder"):
         job_fields["folder"] = _portable(job_fields["folder"])
-    manifest = {"job": job_fields, "sha256": sha256_file(path)}
-    text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
-    atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()))
+    write_manifest(path, {"job": job_fields}, indent=1)
 
 
 def _cached(

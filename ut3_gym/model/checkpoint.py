@@ -18,6 +18,7 @@ from typing import Any
 import torch
 
 from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.manifest import manifest_path, read_manifest, write_manifest
 from ut3_gym._internal.paths import ASSETS
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
 from ut3_gym.model.calibration import Calibration
@@ -34,10 +35,6 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, truncated, corrupted or does not match its manifest."""
 
 
-def manifest_path(path: Path) -> Path:
-    return path.with_suffix(".json")
-
-
 def save_checkpoint(
     path: str | Path,
     model: UT3Net,
@@ -52,10 +49,7 @@ def save_checkpoint(
         "calibration": calibration.to_tensors(),
     }
     atomic_write(path, lambda f: torch.save(payload, f))
-    full = {**manifest, "file": path.name, "sha256": sha256_file(path)}
-    text = json.dumps(full, indent=2, sort_keys=True) + "\n"
-    atomic_write(manifest_path(path), lambda f: f.write(text.encode()))
-    return full
+    return write_manifest(path, {**manifest, "file": path.name})
 
 
 @dataclass(frozen=True)
@@ -108,14 +102,7 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
         raise CheckpointError(f"checkpoint {path} does not exist; {hint}")
     digest = sha256_file(path)
     mpath = manifest_path(path)
-    if not mpath.is_file():
-        raise CheckpointError(
-            f"checkpoint {path} has no manifest {mpath.name} (its sha256 cannot be checked); {hint}"
-        )
-    try:
-        manifest = json.loads(mpath.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise CheckpointError(f"manifest {mpath} is not valid JSON; {hint}") from err
+    manifest = read_manifest(path, CheckpointError, hint)
     try:
         expected = validate(FileManifest, manifest, f"manifest {mpath}").sha256
     except SchemaError as err:

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir
 from ut3_gym._internal.schema import SchemaError, TableManifest, validate
 from ut3_gym.metrics import (
@@ -324,14 +325,8 @@ def write_table(out_dir: Path, key: TableKey, cells: np.ndarray, extra: dict[str
     """Write cells then manifest, each atomically (no manifest ⇒ incomplete ⇒ rebuilt)."""
     path = out_dir / key.filename()
     atomic_write(path, lambda f: np.save(f, cells, allow_pickle=False), ".npy.tmp")
-    manifest = {
-        "key": key.to_dict(),
-        "sha256": sha256_file(path),
-        "dtype": "packed" if cells.dtype == PACKED_DTYPE else str(cells.dtype),
-        **extra,
-    }
-    text = json.dumps(manifest, indent=1, sort_keys=True) + "\n"
-    atomic_write(path.with_suffix(".json"), lambda f: f.write(text.encode()), ".json.tmp")
+    dtype = "packed" if cells.dtype == PACKED_DTYPE else str(cells.dtype)
+    write_manifest(path, {"key": key.to_dict(), "dtype": dtype, **extra}, 1, ".json.tmp")
     return path
 
 

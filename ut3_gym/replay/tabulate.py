@@ -3,10 +3,8 @@ network once and written as a table (:func:`compute_table`, :func:`tabulate`).""
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,8 +12,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ut3_gym._internal.files import die_with_parent, ray_module
 from ut3_gym._internal.paths import SHIPPED_TABLES
+from ut3_gym._internal.runner import run_jobs
 from ut3_gym.metrics import (
     frame_errors,
     frame_targets,
@@ -229,34 +227,11 @@ def tabulate(
     threads = threads or max(1, cores // workers)
     args = [(task, s, length, str(out), checkpoint, precision, threads) for s in todo]
     bar = tqdm(total=len(todo), desc=f"tabulate {task}", unit="stream", disable=not progress)
-    if engine == "ray":
-        ray = ray_module()
-        remote = ray.remote(num_cpus=threads)(_tabulate_one)
-        refs = [remote.remote(*a) for a in args]
-        pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            _, _, p = ray.get(ready[0])
-            done.append(Path(p))
-            bar.update()
-    elif engine == "local":
-        if workers == 1:
-            for a in args:
-                done.append(Path(_tabulate_one(*a)[2]))
-                bar.update()
-        else:
-            ctx = multiprocessing.get_context("spawn")  # forking a torch process can deadlock
-            with ProcessPoolExecutor(
-                max_workers=workers,
-                mp_context=ctx,
-                initializer=die_with_parent,  # workers exit when a killed parent leaves them
-                initargs=(os.getpid(),),
-            ) as pool:
-                futures = [pool.submit(_tabulate_one, *a) for a in args]
-                for fut in as_completed(futures):
-                    done.append(Path(fut.result()[2]))
-                    bar.update()
-    else:
-        raise ValueError(f"unknown engine {engine!r}; valid: 'local', 'ray'")
+    results = run_jobs(
+        _tabulate_one, args, engine, workers, ordered=False, ray_options={"num_cpus": threads}
+    )
+    for _, (_, _, p) in results:  # as each table is written
+        done.append(Path(p))
+        bar.update()
     bar.close()
     return done

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from ut3_gym._internal.plotting import pyplot
 from ut3_gym.metrics import METRIC_NAMES, batch_errors
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.evaluate import SHIFT_THRESHOLD
@@ -138,11 +139,9 @@ def ttt_curve(
 
 def curve_figure(table: pd.DataFrame) -> Any:
     """The figure of :func:`plot_curve`: abs_rel and rmse_log against k, ticks at each k."""
-    import matplotlib
     import matplotlib.ticker
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(8, 3.2), dpi=130)
     for (task, objective, init), g in table.groupby(["task", "objective", "init"], sort=False):

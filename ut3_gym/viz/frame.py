@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ut3_gym._internal.plotting import colorize
 from ut3_gym.world.sheet import depth_colormap
 from ut3_gym.world.stream import Stream
 
@@ -20,10 +21,8 @@ _INTENSITY, _ENTROPY, _KEY = (80, 150, 255), (255, 160, 40), (230, 40, 40)
 
 def sigma_colormap(sigma: np.ndarray) -> np.ndarray:
     """σ [H, W] → uint8 RGB (viridis on log σ over a fixed range, so frames compare)."""
-    import matplotlib
-
     x = np.clip((np.log(np.maximum(sigma, 1e-6)) + 3.0) / 4.0, 0.0, 1.0)
-    return (matplotlib.colormaps["viridis"](x)[..., :3] * 255).round().astype(np.uint8)
+    return (colorize("sigma", x) * 255).round().astype(np.uint8)
 
 
 def _text(img: np.ndarray, text: str, x: int, y: int, color: tuple[int, int, int]) -> None:

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from ut3_gym._internal.plotting import colorize, colormap, pyplot
 from ut3_gym.world.render import MAX_DEPTH
 from ut3_gym.world.stream import Stream
 
@@ -16,11 +17,9 @@ def depth_colormap(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
     Invalid pixels (sky, beyond 80 m) are black.
     """
-    import matplotlib
-
     d = np.clip(np.where(valid, depth, MAX_DEPTH), 2.0, MAX_DEPTH)
     x = np.log(MAX_DEPTH / d) / np.log(MAX_DEPTH / 2.0)
-    rgb = matplotlib.colormaps["magma"](x)[..., :3]
+    rgb = colorize("depth", x)
     rgb = np.where(valid[..., None], rgb, 0.0)
     return (rgb * 255).round().astype(np.uint8)
 
@@ -35,11 +34,10 @@ DEPTH_TICKS = (2, 5, 10, 20, 40, 80)
 
 def depth_colorbar(fig: Any, cax: Any, fontsize: float = 7) -> Any:
     """A colour bar on ``cax`` for :func:`depth_colormap` (log depth 2–80 m, near bright)."""
-    import matplotlib
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import LogNorm
 
-    mappable = ScalarMappable(LogNorm(2.0, MAX_DEPTH), matplotlib.colormaps["magma_r"])
+    mappable = ScalarMappable(LogNorm(2.0, MAX_DEPTH), colormap("depth_bar"))
     bar = fig.colorbar(mappable, cax=cax)
     bar.set_ticks(list(DEPTH_TICKS), labels=[str(t) for t in DEPTH_TICKS])
     bar.ax.minorticks_off()
@@ -59,10 +57,7 @@ def contact_sheet(stream: Stream, out: str | Path, n_frames: int = 6) -> Path:
         out: output path (``.png``).
         n_frames: frames sampled evenly along the stream.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     T, H, W = stream.depth.shape
     idx = np.unique(np.linspace(0, T - 1, n_frames).round().astype(int))

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ut3_gym._internal.files import sha256_file
+from ut3_gym._internal.manifest import manifest_path, read_manifest
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
 from ut3_gym.agents.sb3.refs import UnsafeModelError, _class_refs, _policy_kwargs
 
@@ -102,13 +103,10 @@ def check_manifest(path: Path) -> None:
     Raises:
         UnsafeModelError: naming the file, both digests and the rebuild command.
     """
-    mpath = path.with_suffix(".json")
+    mpath = manifest_path(path)
     if not mpath.is_file():
         return
-    try:
-        manifest = json.loads(mpath.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise UnsafeModelError(f"manifest {mpath} of model {path} is unreadable ({err})") from err
+    manifest = read_manifest(path, UnsafeModelError, "rebuild it with `ut3-gym train-scheduler`")
     try:
         m = validate(FileManifest, manifest, f"manifest {mpath} of model {path}")
     except SchemaError as err:

@@ -26,7 +26,6 @@ adapted, and for value-based models (DQN), both are SB3's own deterministic acti
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -37,7 +36,8 @@ import gymnasium as gym
 import numpy as np
 from pydantic import AfterValidator, Field
 
-from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.files import atomic_write
+from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import cache_dir
 from ut3_gym._internal.schema import BOUNDS, check_call
 from ut3_gym.agents.registry import make_policy
@@ -267,10 +267,8 @@ def record_scheduler(
         "validation_normalized_score": scores,
         "wall_s": round(train_s + time.perf_counter() - t0, 1),
         "file": out.name,
-        "sha256": sha256_file(out),
     }
-    text = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
-    atomic_write(out.with_suffix(".json"), lambda f: f.write(text.encode()))
+    manifest = write_manifest(out, manifest)
     entry = out.with_suffix(".toml")
     name = f"learned-{cfg.algo}" + ("" if cfg.protocol == "lambda" else f"-{cfg.protocol}")
     entry_text = (

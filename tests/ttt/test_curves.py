@@ -11,7 +11,7 @@ import pytest
 
 from ut3_gym.ttt.curves import curve_figure, main, replot
 
-DOCS = Path(__file__).resolve().parent.parent / "docs"
+DOCS = Path(__file__).resolve().parents[2] / "docs"
 
 
 def test_ticks_label_every_measured_k() -> None:

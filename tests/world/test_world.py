@@ -45,10 +45,10 @@ def _one_box_scene(lo: tuple[float, float, float], hi: tuple[float, float, float
 
 def test_deterministic_across_processes() -> None:
     code = (
-        "from tests.test_world import _digest; "
+        "from tests.world.test_world import _digest; "
         "print(_digest('Night', 3, 6)); print(_digest('Rainy', 4, 6))"
     )
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root
     ).stdout.split()
@@ -197,7 +197,7 @@ def test_cache_detects_corruption(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
 
 
 def test_task_spec_is_data(tmp_path: Path) -> None:
-    text = (Path(__file__).resolve().parent.parent / "envs" / "foggy.toml").read_text()
+    text = (Path(__file__).resolve().parents[2] / "envs" / "foggy.toml").read_text()
     path = tmp_path / "dense_fog.toml"
     dense = text.replace('name = "Foggy"', 'name = "DenseFog"').replace("0.6, 1.0", "1.0, 1.0")
     path.write_text(dense.replace('"ramp", "plateau", "fluctuate", "onset"', '"onset"'))
@@ -224,7 +224,7 @@ def test_a_shift_registered_from_a_test_module_renders(tmp_path: Path) -> None:
     """Adding a shift = one registered function + one task file naming it."""
     shifts.register_shift(shifts.Shift("sepia", _sepia))
     try:
-        text = (Path(__file__).resolve().parent.parent / "envs" / "foggy.toml").read_text()
+        text = (Path(__file__).resolve().parents[2] / "envs" / "foggy.toml").read_text()
         path = tmp_path / "sepia.toml"
         path.write_text(text.replace('name = "Foggy"', 'name = "Sepia"').replace("fog", "sepia"))
         spec = parse_task(path)
@@ -272,7 +272,7 @@ def test_a_user_shift_whose_code_changes_gets_new_cache_keys(tmp_path: Path) -> 
     import subprocess
     import sys
 
-    text = (Path(__file__).resolve().parent.parent / "envs" / "foggy.toml").read_text()
+    text = (Path(__file__).resolve().parents[2] / "envs" / "foggy.toml").read_text()
     task = tmp_path / "tint.toml"
     task.write_text(text.replace('name = "Foggy"', 'name = "Tint"').replace('"fog"', '"tint"'))
 

@@ -188,7 +188,7 @@ def test_vector_envs_step(mode: str) -> None:
 
 @pytest.mark.slow
 def test_wheel_in_a_fresh_venv(tmp_path: Path) -> None:
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     subprocess.run(
         [
             sys.executable,

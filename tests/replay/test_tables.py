@@ -4,6 +4,7 @@ an upper bound."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
@@ -20,10 +21,8 @@ SEED = 2
 
 
 @pytest.fixture(scope="module")
-def table_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("tables")
-    tabulate("Foggy", [SEED], length=LENGTH, out_dir=out, workers=1, progress=False)
-    return out
+def table_dir(tabulated: Callable[[str, int, int], Path]) -> Path:
+    return tabulated("Foggy", SEED, LENGTH)
 
 
 def _play(backend: str, table_dir: Path, actions: list[int]) -> list[tuple]:

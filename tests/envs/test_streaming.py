@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
@@ -18,7 +19,6 @@ from ut3_gym.envs.registration import rt_env_id
 from ut3_gym.envs.streaming import RT_OBS_NAMES, UT3StreamRTEnv
 from ut3_gym.replay import tables
 from ut3_gym.replay.streaming_oracle import solve_streaming
-from ut3_gym.replay.tabulate import tabulate
 from ut3_gym.ttt.clock import LAG_MAX, Clock, plan_job
 from ut3_gym.ttt.cost import load_profile
 
@@ -28,10 +28,8 @@ TASK = "Night"
 
 
 @pytest.fixture(scope="module")
-def table_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("rt_tables")
-    tabulate(TASK, [SEED], length=LENGTH, out_dir=out, workers=1, progress=False)
-    return out
+def table_dir(tabulated: Callable[[str, int, int], Path]) -> Path:
+    return tabulated(TASK, SEED, LENGTH)
 
 
 def _env(table_dir: Path, backend: str = "table", **kw) -> UT3StreamRTEnv:

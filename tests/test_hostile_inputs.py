@@ -1,5 +1,5 @@
-"""Reliability: bad values are refused before the work, nothing corrupt is used silently,
-caches heal, files get the user's umask, pool workers die with their parent (issue 14)."""
+"""Hostile and broken inputs: bad values are refused before the work, nothing corrupt is used
+silently, caches heal, files get the user's umask, pool workers die with their parent."""
 
 from __future__ import annotations
 

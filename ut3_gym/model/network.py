@@ -5,78 +5,8 @@ are identical U-Net decoders with skip connections; T ends in a sigmoid disparit
 with monodepth2's scaling, S in a per-pixel Gaussian (μ, σ) over RGB for UT³'s masked
 reconstruction (eq. 5).
 
-Channel counts were chosen by measured CPU latency. Default :class:`ModelConfig`, 788,908
-parameters, on this project's 2-core Xeon (Sapphire Rapids, torch 2.13 CPU,
-``torch.set_num_threads(2)``), B = 1, 64 × 224, median of 200 calls, range over eight quiet runs:
-
-* inference (E+T on the image and E+S on a masked copy, batched as B = 2): 5.7–6.5 ms
-  (E+T alone: 3.2–3.6 ms);
-* TTT step (the same forward in train mode, L_uss + 1e-3 · smoothness, backward through E, T and
-  S, Adam step): 19–23 ms with ``Adam(fused=True)``, 22–27 ms with the default for-loop Adam.
-
-The host is shared, so single runs occasionally come out 20–200 % slower. Measured with::
-
-    import time
-
-    import torch
-
-    from ut3_gym.model import (
-        ModelConfig, UT3Net, apply_mask, patch_normalize, random_patch_mask, smoothness_loss,
-        uss_loss,
-    )
-
-    torch.set_num_threads(2)
-    torch.manual_seed(0)
-    cfg = ModelConfig()
-    net = UT3Net(cfg)
-    g, x = torch.Generator().manual_seed(0), torch.rand(1, 3, 64, 224)
-
-
-    def ttt_step(opt):
-        net.train()
-        mask = random_patch_mask(1, 64, 224, cfg.mask_ratio, cfg.mask_patch, g)
-        feats = net.encode(torch.cat([x, apply_mask(x, mask)]))  # clean and masked as B = 2
-        depth = net.predict_depth([f[:1] for f in feats])
-        rec = net.reconstruct([f[1:] for f in feats])
-        target = patch_normalize(x, cfg.norm_patch)
-        loss = uss_loss(rec.mu, rec.sigma, target, mask) + 1e-3 * smoothness_loss(depth.disp, x)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-
-
-    @torch.inference_mode()
-    def inference():
-        net.eval()
-        mask = random_patch_mask(1, 64, 224, cfg.mask_ratio, cfg.mask_patch, g)
-        feats = net.encode(torch.cat([x, apply_mask(x, mask)]))
-        net.predict_depth([f[:1] for f in feats])
-        net.reconstruct([f[1:] for f in feats])
-
-
-    @torch.inference_mode()
-    def depth_only():
-        net.eval()
-        net(x)
-
-
-    def ms(fn, n=200):
-        for _ in range(20):
-            fn()
-        ts = []
-        for _ in range(n):
-            t = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t)
-        return 1e3 * sorted(ts)[n // 2]  # median
-
-
-    fused = torch.optim.Adam(net.parameters(), lr=1e-4, fused=True)
-    plain = torch.optim.Adam(net.parameters(), lr=1e-4)
-    print(f"inference {ms(inference):.1f} ms, E+T only {ms(depth_only):.1f} ms")
-    print(f"TTT step, fused Adam {ms(lambda: ttt_step(fused)):.1f} ms")
-    print(f"TTT step, default Adam {ms(lambda: ttt_step(plain)):.1f} ms")
-
+Channel counts were chosen by measured CPU latency (``python benchmarks/network_latency.py``
+measures inference and a TTT step; the figures are in docs/RESULTS.md, *Source model*).
 Where the time goes: backward passes of few-channel convolutions at strides 1–2 dominate on CPU,
 so the decoders stop at stride 2 and finish with a sub-pixel convolution, the encoder stem is a
 single conv, and most parameters sit in the cheap deep stages.

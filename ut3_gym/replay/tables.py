@@ -140,8 +140,8 @@ def held_rows(T: int, n_k: int, t: int) -> np.ndarray:
 CODE_VERSION = "0.1.0+cells1"
 """Version of the code that determines cell values, independent of the package's version (a
 release that leaves every cell as it is keeps every table valid). Bump the suffix when TTT,
-inference or the metrics change what a cell holds; ``tests/replay/test_tables.py`` recomputes cells of
-a shipped table and compares, so a silent drift fails CI."""
+inference or the metrics change what a cell holds; ``tests/replay/test_tables.py`` recomputes
+cells of a shipped table and compares, so a silent drift fails CI."""
 
 
 @dataclass(frozen=True)

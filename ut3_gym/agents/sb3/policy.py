@@ -1,5 +1,14 @@
 """A Stable-Baselines3 model as a scheduler (policy ``sb3``), loaded without running code from
-its file (:mod:`ut3_gym.agents.sb3.load`)."""
+its file (:mod:`ut3_gym.agents.sb3.load`).
+
+How the ``sb3`` policy acts differs from ``model.predict(obs, deterministic=True)`` (what
+``ut3_gym.rollout(env, model)`` plays when given the SB3 model itself): under the source
+weights (observation ``adapted`` = 0) skip and reset are one outcome — both keep the source
+weights and predict the frame alike — so for a model with a categorical policy (PPO, A2C) the
+board adds their probabilities and takes the argmax over outcomes. ``predict`` takes the argmax
+over actions and can pick a TTT action whose probability is below skip + reset combined. Once
+adapted, and for value-based models (DQN), both are SB3's own deterministic action.
+"""
 
 from __future__ import annotations
 
@@ -116,9 +125,7 @@ class SB3(BasePolicy):
             if not self._categorical or obs[_ADAPTED] > 0.5 or self._reset is None:
                 # SB3's predict(x, deterministic=True), without its per-call train(False).
                 return int(policy._predict(obs_t, deterministic=True).reshape(-1)[0])
-            # Deterministic = the most probable *outcome*: under the source weights, skip and
-            # reset are the same action, so their probabilities add up (SB3's argmax would
-            # split them).
+            # The most probable outcome (see the module docstring).
             probs = policy.get_distribution(obs_t).distribution.probs[0].numpy().astype(np.float64)
         probs[0] += probs[self._reset]
         probs[self._reset] = 0.0

@@ -15,13 +15,8 @@ is refused, ut3-gym's actions are discrete). The zip is loaded without unpicklin
 ``path``) and is refused without it — detected by the ``_last_original_obs`` SB3 saves for a
 normalized env, or by a ``*vecnormalize*.pkl`` file next to the zip.
 
-How the ``sb3`` policy acts differs from ``model.predict(obs, deterministic=True)`` (what
-``ut3_gym.rollout(env, model)`` plays when given the SB3 model itself): under the source
-weights (observation ``adapted`` = 0) skip and reset are one outcome — both keep the source
-weights and predict the frame alike — so for a model with a categorical policy (PPO, A2C) the
-board adds their probabilities and takes the argmax over outcomes. ``predict`` takes the argmax
-over actions and can pick a TTT action whose probability is below skip + reset combined. Once
-adapted, and for value-based models (DQN), both are SB3's own deterministic action.
+How the ``sb3`` policy acts (skip and reset as one outcome under the source weights) is in
+:mod:`ut3_gym.agents.sb3.policy`.
 """
 
 from __future__ import annotations

@@ -26,6 +26,7 @@ from ut3_gym.envs.common import (
 from ut3_gym.envs.replays import Replays
 from ut3_gym.metrics import METRIC_NAMES
 from ut3_gym.model.checkpoint import SourceModel
+from ut3_gym.model.inference import apply_threads
 from ut3_gym.replay.live import Backend, Label, LiveBackend
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.ttt.cost import DeviceProfile, load_profile
@@ -121,29 +122,34 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
 
     ## Arguments
 
-    ``task`` (a task name), ``split`` (``train``, ``val``, ``test``), ``lam`` [1/ms],
-    ``ttt_init`` (``scratch``, ``warm``), ``objective`` (``photo+mae``, ``mae``, ``photo``),
-    ``length`` [frames], ``cost`` (``profile``, ``measured``), ``profile`` (a name or JSON path),
-    ``backend`` (``auto``, ``live``, ``table``), ``tables`` (an extra table folder),
-    ``checkpoint`` (path), ``source`` (a :class:`~ut3_gym.model.checkpoint.SourceModel`: your own
-    network, see :mod:`ut3_gym.model.protocol`), ``ttt_config`` (a
-    :class:`~ut3_gym.ttt.engine.TTTConfig`), ``render_mode`` (``rgb_array``), ``threads`` (torch CPU
-    threads for the network, set per process at ``reset``/``step``; default ``None`` leaves
-    torch's setting, one per core: pass 1 on a shared or busy host or when several envs share a
-    machine, e.g. vector envs or workers), ``render_ttt`` (default ``False``: on the table
-    backend ``render()`` shows the source weights' prediction, one inference; ``True`` re-runs
-    the current keyframe's TTT live once per keyframe to show the adapted one). Unknown keywords
-    or values raise errors naming the valid.
+    | argument | type | default | meaning |
+    |---|---|---|---|
+    | ``task`` | name or ``TaskSpec`` | ``"Night"`` | the task (``envs/*.toml``) |
+    | ``split`` | ``train``/``val``/``test`` | ``train`` | which seeds ``reset`` draws |
+    | ``lam`` | float [1/ms], 0 … 1 | the task's | price of 1 ms of compute |
+    | ``ttt_init`` | ``scratch``/``warm`` | the task's | TTT from the source or current weights |
+    | ``objective`` | a registered objective | the task's | ``photo+mae``, ``mae``, ``photo`` |
+    | ``length`` | int [frames], ≥ 2 | the split's | episode length |
+    | ``cost`` | ``profile``/``measured`` | ``profile`` | modelled or measured cost |
+    | ``profile`` | name or JSON path | the task's | the device cost profile |
+    | ``backend`` | ``auto``/``live``/``table`` | ``auto`` | replay tables or run the network |
+    | ``tables`` | folder | ``None`` | an extra table folder, searched first |
+    | ``checkpoint`` | path | shipped | the source weights |
+    | ``source`` | ``SourceModel`` | ``None`` | your own network (:mod:`ut3_gym.model.protocol`) |
+    | ``ttt_config`` | ``TTTConfig`` | defaults | TTT settings |
+    | ``render_mode`` | ``rgb_array`` | ``None`` | see *Rendering* |
+    | ``threads`` | int, ≥ 1 | ``None`` | torch CPU threads (1 on a shared host) |
+    | ``render_ttt`` | bool | ``False`` | re-run a keyframe's TTT to render adapted weights |
+
+    Every argument is checked strictly, once, by the schema layer against this signature
+    (:data:`ut3_gym._internal.schema.BOUNDS`), and combinations by
+    :func:`~ut3_gym.envs.common.check_settings`; an unknown keyword or value raises naming the
+    valid ones. Ids (:data:`~ut3_gym.envs.protocols.PROTOCOLS`), for every task:
+    ``UT3Stream``, ``UT3StreamMeasured``, ``UT3StreamRT``, ``UT3StreamMO`` ``-<Task>-v0``.
 
     ## Rendering
 
-    ``render()`` (``render_mode="rgb_array"``) returns uint8 ``[2·(16 + H) + 56, 2·3·W, 3]``
-    (224 × 1344 for 64 × 224 frames): labelled panels *frame*, *predicted depth* (naming the
-    weights shown) and *uncertainty σ*, above a timeline of intensity, frame entropy and
-    keyframes so far. Its cost: on the live backend the maps of the step are kept, so nothing
-    is recomputed (a few ms to draw); on the table backend one source-weights inference per
-    frame (the first call builds the network, ≈ 1 s on a CPU; then ms), or with
-    ``render_ttt=True`` a TTT-k re-run per new keyframe (seconds on a CPU).
+    ``render()`` (``render_mode="rgb_array"``): see :class:`~ut3_gym.viz.env_render.Rendering`.
 
     >>> import gymnasium as gym
     >>> import ut3_gym
@@ -251,12 +257,7 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         """[ms] measured wall-clock of the last step (network work and bookkeeping)."""
 
     def _apply_threads(self) -> None:
-        """``torch.set_num_threads(self.threads)`` when set (torch's setting is per process)."""
-        if self.threads is not None:
-            import torch
-
-            if torch.get_num_threads() != self.threads:
-                torch.set_num_threads(self.threads)
+        apply_threads(self.threads)
 
     # -- Gymnasium API -------------------------------------------------------------------
     def reset(

@@ -92,3 +92,10 @@ def infer(model: DepthModel, x: Tensor, mask: Tensor) -> Inference:
     if was_training:
         model.train()
     return Inference(depth=depth, stats=stats, sigma=rec.sigma.mean(dim=1))
+
+
+def apply_threads(threads: int | None) -> None:
+    """``torch.set_num_threads(threads)`` when set and different (torch's setting is per
+    process: an env with ``threads`` applies it at every ``reset`` and ``step``)."""
+    if threads is not None and torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)

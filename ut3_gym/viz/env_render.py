@@ -8,23 +8,31 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from ut3_gym.model.inference import apply_threads
 from ut3_gym.world.lazy import LazyStream
 
 
 class Rendering:
-    """``render()`` for the env (see the env's *Rendering* section)."""
+    """``render()`` for the env.
+
+    ``render()`` (``render_mode="rgb_array"``) returns uint8 ``[2·(16 + H) + 56, 2·3·W, 3]``
+    (224 × 1344 for 64 × 224 frames): labelled panels *frame*, *predicted depth* (naming the
+    weights shown) and *uncertainty σ*, above a timeline of intensity, frame entropy and
+    keyframes so far. Its cost: on the live backend the maps of the step are kept, so nothing
+    is recomputed (a few ms to draw); on the table backend one source-weights inference per
+    frame (the first call builds the network, ≈ 1 s on a CPU; then ms), or with
+    ``render_ttt=True`` a TTT-k re-run per new keyframe (seconds on a CPU).
+    """
 
     render_mode: str | None
     render_ttt: bool
+    threads: int | None
     _stream: Any
     _backend: Any
     _live: Any
     _label: Any
     _t: int
     _history: list[tuple[float, float, bool]]
-
-    def _apply_threads(self) -> None:  # the env's
-        raise NotImplementedError
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -34,7 +42,7 @@ class Rendering:
             raise RuntimeError("call reset() before render()")
         from ut3_gym.viz.frame import env_frame
 
-        self._apply_threads()
+        apply_threads(self.threads)
         t = max(self._t - 1, 0)
         backend = self._backend
         assert backend is not None

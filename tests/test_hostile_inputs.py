@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import torch
 
+import ut3_gym
 from ut3_gym._internal.files import atomic_write
 from ut3_gym._internal.paths import PROFILES_DIR
 from ut3_gym.cli.app import _own_error, build_parser, main
@@ -838,3 +839,92 @@ def test_recorded_depth_of_no_valid_value_is_refused(tmp_path: Path) -> None:
     spec = folder_task(tmp_path, "folder", name="Scaled", length=3)
     with pytest.raises(RecordedDataError, match="depth_scale"):
         make_stream(spec, 0, 3, use_cache=False)
+
+
+# -- the third probe: totals, not only items ---------------------------------------------------
+def test_settings_files_are_regular_and_small(tmp_path: Path) -> None:
+    """A FIFO entry file blocked the board forever and /dev/zero exhausted memory: every TOML
+    file is read only when it is a regular file of ≤ 1 MiB."""
+    from ut3_gym._internal.files import read_toml
+
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match="is not a regular file"):
+        read_toml(fifo)
+    if Path("/dev/zero").exists():
+        with pytest.raises(ValueError, match="is not a regular file"):
+            read_toml("/dev/zero")
+    big = tmp_path / "big.toml"
+    big.write_bytes(b"#" * (2 << 20))
+    with pytest.raises(ValueError, match="at most 1048576"):
+        read_toml(big)
+    (tmp_path / "bad.toml").write_bytes(b'name = "\xff"\n')
+    with pytest.raises(ValueError, match=r"bad\.toml: not UTF-8"):
+        read_toml(tmp_path / "bad.toml")
+    (tmp_path / "deep.toml").write_text("x = " + "[" * 5000 + "]" * 5000 + "\n")
+    with pytest.raises(ValueError, match=r"deep\.toml"):
+        read_toml(tmp_path / "deep.toml")
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ('name = "never"\npolicy = "always"\nparams = [{ k = 1 }]\n', "must play policy 'never'"),
+        ('name = "o2"\npolicy = "oracle"\n', "bound = true"),
+        ('name = "s"\npolicy = "never"\nseeds = [1, 1]\n', "repeats a seed"),
+        ('name = "q"\npolicy = "quantile"\nparams = [{ reset_below = nan }]\n', "finite"),
+        ('name = "d"\npolicy = "never"\ndescription = "' + "x" * 3000 + '"\n', "description"),
+        ('name = "r"\npolicy = "..mod:Cls"\n', "absolute module"),
+        ('name = "m"\npolicy = "always"\nparams = [' + "{ k = 1 }, " * 1001 + "]\n", "params"),
+    ],
+)
+def test_entries_that_would_corrupt_or_stall_the_board_are_refused(
+    text: str, needle: str, tmp_path: Path
+) -> None:
+    """The probe: a user entry named `never` replaced the board's zero, an unbounded oracle was
+    ranked, repeated seeds weighted one episode thrice, a NaN threshold never fired, 20 000
+    settings queued 160 000 episodes."""
+    from ut3_gym.leaderboard import load_entry
+
+    (tmp_path / "e.toml").write_text(text)
+    with pytest.raises(ValueError, match=needle):
+        load_entry(tmp_path / "e.toml")
+
+
+def test_a_policy_returning_no_integer_is_refused_not_coerced() -> None:
+    """``int(act(...))`` turned "3" into 3, True into 1 and 5.9 into 5."""
+
+    class Bad:
+        def __init__(self, value: Any) -> None:
+            self.value = value
+
+        def act(self, obs: Any, info: Any) -> Any:
+            return self.value
+
+    env = gym.make("UT3Stream-Clear-v0")
+    for value in ("3", True, 5.9, None):
+        with pytest.raises(ValueError, match="action must be an integer"):
+            ut3_gym.rollout(env, Bad(value), stream_seed=100)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        ({"tables": "/nonexistent-folder"}, "not a folder"),
+        ({"objective": ""}, "objective"),
+        ({"profile": ""}, "profile"),
+    ],
+)
+def test_env_settings_that_silently_fell_back_are_refused(kwargs: dict, needle: str) -> None:
+    with pytest.raises((ValueError, OSError), match=needle):
+        gym.make("UT3Stream-Clear-v0", **kwargs)
+
+
+def test_a_bool_is_no_reset_seed_and_folder_is_a_reserved_task_name(tmp_path: Path) -> None:
+    env = gym.make("UT3Stream-Clear-v0")
+    with pytest.raises(ValueError, match="non-negative integer"):
+        env.reset(seed=True)
+    env.reset(seed=np.int64(3))  # numpy integers are integers
+    (tmp_path / "f.toml").write_text('name = "Folder"\nshift = "fog"\n')
+    with pytest.raises(ValueError, match="taken by a built-in id"):
+        ut3_gym.register_task_file(tmp_path / "f.toml")

@@ -368,3 +368,52 @@ def test_oversized_statistics_file_is_refused_unread(normalized: tuple, tmp_path
         f.truncate(2 << 20)
     with pytest.raises(ValueError, match=r"statistics files are ≤ 1048576 bytes"):
         make_policy("sb3", path=str(path), vecnormalize=str(big))
+
+
+def test_statistics_calls_and_expansions_are_bounded(normalized: tuple, tmp_path: Path) -> None:
+    """The third probe: ``ndarray((10**9,))`` called through the allowed name (7.45 GiB), and a
+    few-kB list of shared references that expands to 60⁵ values when converted."""
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    from ut3_gym.agents.sb3.stats import load_vecnormalize
+
+    call = (
+        b"\x80\x04\x8c\x05numpy\x94\x8c\x07ndarray\x94\x93\x94J\x00\xca\x9a;\x85\x94\x85\x94R\x94."
+    )
+    (tmp_path / "a.pkl").write_bytes(call)
+    with pytest.raises(UnsafeModelError, match=r"calls numpy\.ndarray"):
+        load_vecnormalize(tmp_path / "a.pkl")
+    nested: list = [0.0]
+    for _ in range(5):
+        nested = [nested] * 60
+    rms = RunningMeanStd(shape=(8,))
+    rms.mean = nested  # type: ignore[assignment]
+    (tmp_path / "b.pkl").write_bytes(pickle.dumps({"norm_obs": True, "obs_rms": rms}))
+    with pytest.raises(ValueError, match="not arrays"):
+        load_vecnormalize(tmp_path / "b.pkl")
+    (tmp_path / "c.pkl").write_bytes(pickle.dumps([1, 2, 3]))
+    with pytest.raises(ValueError, match="no VecNormalize state"):
+        load_vecnormalize(tmp_path / "c.pkl")
+
+
+def test_zip_fields_are_bounded_in_total(ppo_zip: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Shared references in ``policy_kwargs`` (≈ 4·10⁹ leaves), a ``U300000000`` dtype, a 1.5 GB
+    ``.pth`` member and a 153 GiB rollout buffer all passed per-item bounds."""
+    from ut3_gym.agents.sb3 import load
+    from ut3_gym.agents.sb3.refs import _class_refs
+
+    layers: list = [64]
+    for _ in range(6):
+        layers = [layers] * 40
+    with pytest.raises(UnsafeModelError, match="more than 10000 values"):
+        _class_refs(_blob(pickle.dumps({"net_arch": layers})))
+    box = {":type:": "<class 'gymnasium.spaces.box.Box'>", "_shape": "(8,)", "dtype": "U300000000"}
+    with pytest.raises(UnsafeModelError, match="dtype 'U300000000'"):
+        load._space("observation_space", {**box, "low": "0", "high": "1"})
+    with pytest.raises(UnsafeModelError, match="values in all"):
+        load._check_plain(
+            ppo_zip, {"n_steps": 10**6, "n_envs": 10, "observation_space": {"_shape": "(4096,)"}}
+        )
+    monkeypatch.setitem(load._MEMBER_MAX_BYTES, ".pth", 10)
+    with pytest.raises(UnsafeModelError, match=r"\.pth declares \d+ bytes; at most 10"):
+        load_sb3(ppo_zip, "ppo")

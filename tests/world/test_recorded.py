@@ -631,7 +631,7 @@ def test_oversized_files_are_refused_before_reading(
 ) -> None:
     """A zip member's declared size (and a plain file's) is checked before it is read."""
     write_shift(stream, tmp_path, zipped=True)
-    monkeypatch.setattr(recorded.common, "MAX_FILE_BYTES", 100)
+    monkeypatch.setattr(recorded.files, "MAX_FILE_BYTES", 100)
     with pytest.raises(RecordedDataError, match=r"img\.zip:.* bytes; a recorded file may hold"):
         _read(tmp_path, "shift")
     folder = tmp_path / "f"
@@ -647,14 +647,44 @@ def test_listing_is_bounded_and_skips_special_files(
     (11 s there); the listing is one scandir walk, regular files only, refused past its bound."""
     import os
 
-    from ut3_gym.world.recorded.common import Files
+    from ut3_gym.world.recorded.files import Files
 
     (tmp_path / "a" / ".hidden").mkdir(parents=True)
     for name in ("a/1.jpg", "a/2.jpg", "a/.hidden/3.jpg", "b.txt"):
         (tmp_path / name).write_text("x")
     os.mkfifo(tmp_path / "a" / "pipe.jpg")
     assert Files(tmp_path).names() == ["a/1.jpg", "a/2.jpg", "b.txt"]
-    monkeypatch.setattr(recorded.common, "MAX_LISTED", 2)
+    monkeypatch.setattr(recorded.files, "MAX_LISTED", 2)
     (tmp_path / "c.txt").write_text("x")  # a new folder state: listed again
     with pytest.raises(RecordedDataError, match=r"holds more than 2 files; point the task's"):
         Files(tmp_path)
+
+
+def test_depth_text_and_sequences_are_bounded_before_reading(
+    stream, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The third probe: a 230-byte ``.npy`` declaring 10⁵ × 10⁵ float64 (74.5 GiB), a 2 GB
+    ``poses.txt`` read whole, a K.txt that is a folder, and twelve 8192² frames (2.8 GB)."""
+    write_folder(stream, tmp_path)
+    npy = tmp_path / "depth" / "000001.npy"
+    with npy.open("wb") as f:
+        np.lib.format.write_array_header_1_0(
+            f, {"descr": "<f8", "fortran_order": False, "shape": (100000, 100000)}
+        )
+    with pytest.raises(RecordedDataError, match=r"000001\.npy is 100000×100000 px"):
+        _read(tmp_path, "folder")
+    write_folder(stream, tmp_path)
+    monkeypatch.setattr(recorded.files, "MAX_FILE_BYTES", 100_000)  # > a frame's files
+    (tmp_path / "poses.txt").write_text("1 " * 60_000)
+    with pytest.raises(RecordedDataError, match=r"poses\.txt is \d+ bytes"):
+        _read(tmp_path, "folder")
+    monkeypatch.undo()
+    (tmp_path / "poses.txt").unlink()
+    (tmp_path / "K.txt").unlink(missing_ok=True)
+    (tmp_path / "K.txt").mkdir()
+    with pytest.raises(RecordedDataError, match=r"K\.txt is not a regular file"):
+        _read(tmp_path, "folder")
+    (tmp_path / "K.txt").rmdir()
+    monkeypatch.setattr(recorded.files, "MAX_SEQUENCE_BYTES", 3 * 64 * 224 * 3)
+    with pytest.raises(RecordedDataError, match=r"exceed \d+ bytes of decoded frames"):
+        _read(tmp_path, "folder")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import stat
 import tempfile
 import tomllib
 from collections.abc import Callable
@@ -74,14 +75,41 @@ def die_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
     threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """A TOML file as a dict; a malformed one is a ``ValueError`` naming the file and, through
-    tomllib's message, the line and column."""
+MAX_DATA_FILE = 1 << 20
+"""[bytes] Largest TOML or JSON file the package reads as settings (task, entry, manifest)."""
+
+
+def read_small(path: str | Path, max_bytes: int = MAX_DATA_FILE) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes``, checked before reading (a FIFO
+    would block, ``/dev/zero`` never ends): a ``ValueError`` naming the file otherwise."""
+    p = Path(path)
     try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
+        st = p.stat()
+    except OSError as err:
+        raise FileNotFoundError(f"{p} cannot be read: {err.strerror or err}") from err
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{p} is not a regular file")
+    if st.st_size > max_bytes:
+        raise ValueError(f"{p} is {st.st_size} bytes; at most {max_bytes} are read")
+    with open(p, "rb") as f:
+        data = f.read(max_bytes + 1)
+    if len(data) > max_bytes:
+        raise ValueError(f"{p} holds more than {max_bytes} bytes")
+    return data
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file (a regular file of ≤ 1 MiB, UTF-8) as a dict; a malformed one is a
+    ``ValueError`` naming the file and, through tomllib's message, the line and column."""
+    data = read_small(path)
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text (byte {err.start})") from err
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"{path}: not valid TOML: {err}") from err
+    except RecursionError as err:
+        raise ValueError(f"{path}: nests too deeply to read") from err
 
 
 def sha256_file(path: Path) -> str:

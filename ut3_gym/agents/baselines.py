@@ -3,6 +3,7 @@ uncertainty-quantile rule and the clairvoyant oracle."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -140,6 +141,9 @@ class Quantile(BasePolicy):
     ) -> None:
         if not 0.0 <= q <= 1.0:
             raise ValueError(f"q must lie in [0, 1], got {q}")
+        for field, v in (("reset_below", reset_below), ("revert_above", revert_above)):
+            if v is not None and not math.isfinite(v):
+                raise ValueError(f"{field} must be a finite number or left out, got {v}")
         if refresh is not None and not 1 <= refresh < SINCE_CAP:
             raise ValueError(f"refresh must lie in [1, {SINCE_CAP}) frames, got {refresh}")
         self.q, self.k = float(q), int(k)

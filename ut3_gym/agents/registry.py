@@ -32,8 +32,8 @@ def policy_class(name: str) -> Any:
     imported: it runs as your code). Raises ``ValueError`` naming the valid names."""
     if ":" in name:
         module, _, attr = name.partition(":")
-        if not module or not attr:
-            raise SchemaError(f"policy {name!r} must read 'module:Class'")
+        if not module or not attr or module.startswith("."):
+            raise SchemaError(f"policy {name!r} must read 'module:Class' (an absolute module)")
         cls = getattr(importlib.import_module(module), attr, None)
         # Only a policy class: a data file must not name any callable (`shutil:rmtree`,
         # `os:system`) and have the board call it with the file's parameters.

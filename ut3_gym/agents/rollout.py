@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from ut3_gym.envs.common import OBS_NAMES
+from ut3_gym.envs.common import OBS_NAMES, action_index
 from ut3_gym.metrics import METRIC_NAMES
 
 
@@ -88,6 +88,8 @@ def play(env: gym.Env, policy: Policy | Predictor, stream_seed: int, seed: int =
     columns = trace_columns(obs_names, tuple(getattr(u, "trace_info", ())))
     info_names = tuple(c for c in columns if c != "wall_ms")  # wall_ms: the env's, always
     act = _actor(policy)
+    space = getattr(env, "action_space", None)
+    n_actions = int(space.n) if isinstance(space, gym.spaces.Discrete) else 1 << 30
     obs, info = env.reset(seed=seed, options={"stream_seed": stream_seed})
     if hasattr(policy, "act") and hasattr(policy, "reset"):
         policy.reset(env, seed)
@@ -102,7 +104,7 @@ def play(env: gym.Env, policy: Policy | Predictor, stream_seed: int, seed: int =
     pick = _picker(names)
     done = False
     while not done:
-        action = int(act(obs, info))
+        action = action_index(act(obs, info), n_actions)  # "3", True, 5.9 are no actions
         next_obs, reward, terminated, truncated, info = env.step(action)
         actions.append(action)
         rewards.append(reward)

@@ -256,6 +256,7 @@ def precheck(args: argparse.Namespace) -> None:
         if kind == "folder" and Path(out).exists() and not Path(out).is_dir():
             raise NotADirectoryError(f"--out {out} is a file; {cmd} writes a folder")
         suffix = {"pretrain": ".pt", "ttt-curve": ".csv", "train-scheduler": ".zip"}.get(cmd)
+        suffix = ".png" if cmd == "render" else suffix
         if suffix and Path(out).suffix != suffix:
             # pretrain writes <out>.json beside its checkpoint, ttt-curve <out>.png beside its
             # CSV, train-scheduler .json and .toml beside its zip: another suffix would write
@@ -273,6 +274,11 @@ def precheck(args: argparse.Namespace) -> None:
         check_board_folder(Path(out or args.policies or Path.cwd()))
         if args.fresh:
             check_board_folder(Path(out or args.policies or Path.cwd()) / "fresh")
+    if getattr(args, "engine", None) == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise ValueError('--engine ray needs Ray: pip install "ut3-gym[ray]"')
     if getattr(args, "traces", None):
         check_writable(args.traces)
     checkpoint = getattr(args, "checkpoint", None)

@@ -3,6 +3,7 @@ action check."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
@@ -70,12 +71,30 @@ def action_index(action: Any, n: int) -> int:
     return int(value)
 
 
+def reset_seed(seed: Any) -> int | None:
+    """``reset(seed=…)``: a non-negative integer (numpy's too) or ``None``; ``True`` is no
+    seed."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool | np.bool_) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+    return int(seed)
+
+
 def check_settings(
-    spec: TaskSpec, profile: DeviceProfile, objective: str, cost: str, backend: str, init: str
+    spec: TaskSpec,
+    profile: DeviceProfile,
+    objective: str,
+    cost: str,
+    backend: str,
+    init: str,
+    tables: str | None = None,
 ) -> None:
     """Refuse settings that cannot go together, each with a one-line reason: a profile without
     the objective's step cost or measured at another resolution than the task's, a table
-    backend with measured cost or warm init."""
+    backend with measured cost or warm init, a table folder that is not one."""
+    if tables is not None and not Path(tables).is_dir():
+        raise NotADirectoryError(f"tables={tables!r} is not a folder of replay tables")
     if cost == "profile":  # a profile calibrated without the objective: a clear error
         profile.ms_per_step(objective)
         shape = (spec.height, spec.width)

@@ -21,6 +21,7 @@ from ut3_gym.envs.common import (
     ResetOptions,
     action_index,
     check_settings,
+    reset_seed,
     task_name,
 )
 from ut3_gym.envs.replays import Replays
@@ -182,12 +183,12 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         lam: Annotated[float, Field(ge=0.0, le=BOUNDS["lam"].hi, allow_inf_nan=False)]
         | None = None,
         ttt_init: Literal["scratch", "warm"] | None = None,
-        objective: str | None = None,
+        objective: Annotated[str, Field(min_length=1, max_length=64)] | None = None,
         length: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))] | None = None,
         cost: Literal["profile", "measured"] = "profile",
-        profile: str | None = None,
+        profile: Annotated[str, Field(min_length=1, max_length=4096)] | None = None,
         backend: Literal["auto", "live", "table"] = "auto",
-        tables: str | None = None,
+        tables: Annotated[str, Field(min_length=1, max_length=4096)] | None = None,
         checkpoint: str | None = None,
         ttt_config: TTTConfig | None = None,
         render_mode: Literal["rgb_array"] | None = None,
@@ -223,7 +224,7 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         self.length = length or self.spec_task.split_length(split)
         self.cost = cost
         self.profile: DeviceProfile = load_profile(profile or env.profile)
-        check_settings(self.spec_task, self.profile, objective, cost, backend, self.init)
+        check_settings(self.spec_task, self.profile, objective, cost, backend, self.init, tables)
         self.backend_name = backend
         self.tables_dir = tables
         if source is not None and checkpoint is not None:
@@ -263,7 +264,7 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
+        super().reset(seed=reset_seed(seed))
         self._apply_threads()
         if options is not None and not isinstance(options, Mapping):
             raise TypeError(

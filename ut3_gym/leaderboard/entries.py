@@ -24,7 +24,10 @@ from ut3_gym.envs.protocols import board_protocol, board_protocols
 from ut3_gym.tasks import POLICIES_DIR
 
 REFERENCES = ("never", "oracle")
-"""Entries the normalized score needs (never = 0, oracle = 1); a board always has them."""
+"""Entries the normalized score needs (never = 0, oracle = 1); a board always has them, and an
+entry of that name must play that policy."""
+MAX_SETTINGS = 1000
+"""Most settings (``params`` tables) an entry may sweep."""
 
 
 @dataclass(frozen=True)
@@ -109,13 +112,13 @@ class EntryFile(BaseModel):
 
     name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.+-]+$")]
     policy: Annotated[str, Field(min_length=1, max_length=200)]
-    params: list[dict[str, Any]] | dict[str, Any] = Field(
-        default_factory=lambda: [dict[str, Any]()]
+    params: Annotated[list[dict[str, Any]], Field(max_length=MAX_SETTINGS)] | dict[str, Any] = (
+        Field(default_factory=lambda: [dict[str, Any]()])
     )
     """The settings: each table is the constructor keywords of one policy."""
     seeds: Annotated[list[bounded("seed")], Field(min_length=1, max_length=1000)] = [0]  # type: ignore[valid-type]
     headline: Annotated[int, Field(ge=0)] = 0
-    description: str = ""
+    description: Annotated[str, Field(max_length=2000)] = ""
     bound: bool = False
     """An upper bound (the oracle): shown, not ranked."""
     trusted: bool = False
@@ -123,6 +126,22 @@ class EntryFile(BaseModel):
     protocols: Annotated[
         list[Annotated[str, AfterValidator(board_protocol)]], Field(min_length=1, max_length=16)
     ] = Field(default_factory=lambda: [p.name for p in board_protocols()])
+
+
+def _clairvoyant(policy: str, folder: str) -> bool:
+    """Whether ``policy`` is the oracle (by name or as ``module:Class``)."""
+    from ut3_gym.agents.baselines import Oracle
+
+    if policy == "oracle":
+        return True
+    if ":" not in policy:
+        return False
+    try:
+        with importable_from(folder):
+            cls = policy_class(policy)
+    except Exception:  # an unimportable plugin is reported when its settings are checked
+        return False
+    return isinstance(cls, type) and issubclass(cls, Oracle)
 
 
 def load_entry(path: str | Path) -> Entry:
@@ -155,6 +174,18 @@ def load_entry(path: str | Path) -> Entry:
         path=str(path),
         protocols=tuple(dict.fromkeys(raw.protocols)),
     )
+    if len(set(entry.seeds)) != len(entry.seeds):
+        raise SchemaError(f"{path}: field 'seeds' repeats a seed ({list(entry.seeds)})")
+    if entry.name in REFERENCES and entry.policy != entry.name:
+        raise SchemaError(
+            f"{path}: the name {entry.name!r} is a reference of the normalized score and must "
+            f"play policy {entry.name!r}, not {entry.policy!r}; rename the entry"
+        )
+    if _clairvoyant(entry.policy, entry.folder) and not entry.bound:
+        raise SchemaError(
+            f"{path}: policy 'oracle' is clairvoyant (it reads the table): mark the entry "
+            "`bound = true` (shown, not ranked)"
+        )
     if not entry.headline < len(entry.settings):
         raise SchemaError(
             f"{path}: field 'headline' = {entry.headline} is not a setting index; valid: "

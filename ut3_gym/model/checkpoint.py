@@ -95,10 +95,14 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
             differs from its manifest.
     """
     path = Path(path) if path is not None else SOURCE_CHECKPOINT
-    hint = f"rebuild it with `{REBUILD} --out {path}`"
+    # Suggest a rebuild only onto a checkpoint's own name, never onto some other file.
+    ours = path.suffix == ".pt"
+    hint = f"rebuild it with `{REBUILD} --out {path}`" if ours else "name a checkpoint (*.pt)"
     if path.is_dir():
         raise CheckpointError(f"checkpoint {path} is a folder; name the checkpoint file in it")
-    if not path.is_file():
+    if path.exists() and not path.is_file():
+        raise CheckpointError(f"checkpoint {path} is not a regular file; {hint}")
+    if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist; {hint}")
     digest = sha256_file(path)
     mpath = manifest_path(path)

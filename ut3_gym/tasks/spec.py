@@ -91,13 +91,22 @@ TASK_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}")
 """What a task name may be (a Gymnasium id part and a file name)."""
 
 
+RESERVED_TASK_NAMES = ("Folder",)
+"""Names a task file may not take: ``UT3Stream-Folder-v0`` plays recorded data by path."""
+
+
 def check_task_name(name: Any, where: str = "") -> str:
     """``name`` when it is a valid task name (:data:`TASK_NAME`); else ``ValueError``."""
+    prefix = f"{where}: " if where else ""
     if not isinstance(name, str) or not TASK_NAME.fullmatch(name):
-        prefix = f"{where}: " if where else ""
         raise ValueError(
             f"{prefix}task name {name!r} is not an identifier: use letters, digits and _, "
             f"starting with a letter (pattern {TASK_NAME.pattern})"
+        )
+    if name in RESERVED_TASK_NAMES:
+        raise ValueError(
+            f"{prefix}task name {name!r} is taken by a built-in id (UT3Stream-{name}-v0); "
+            "choose another"
         )
     return name
 

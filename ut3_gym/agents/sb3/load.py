@@ -121,6 +121,10 @@ def check_manifest(path: Path) -> None:
         )
 
 
+_BOX_DTYPES = ("float32", "float64")
+"""Observation dtypes a model's Box may declare (ut3-gym's observations are float32)."""
+
+
 def _space(key: str, fields: dict[str, Any]) -> Any:
     """A Box or Discrete space from the readable fields SB3 stores next to its pickle."""
     from gymnasium import spaces
@@ -131,11 +135,15 @@ def _space(key: str, fields: dict[str, Any]) -> Any:
         n = int(text) if re.fullmatch(r"\d{1,6}", text) else -1
         if not 1 <= n <= 1024:
             raise UnsafeModelError(f"{key}: n = {text!r}; valid: an integer in 1 … 1024")
-        return spaces.Discrete(n, start=int(fields.get("start", 0)))
+        if str(fields.get("start", 0)) != "0":
+            raise UnsafeModelError(f"{key}: start = {fields.get('start')!r}; valid: 0")
+        return spaces.Discrete(n)
     if kind.endswith("box.Box'>"):
         shape = tuple(int(v) for v in re.findall(r"\d+", str(fields["_shape"])))
         if not shape or int(np.prod(shape)) > 4096:
             raise UnsafeModelError(f"{key}: shape {shape}; valid: at most 4096 values")
+        if str(fields.get("dtype")) not in _BOX_DTYPES:
+            raise UnsafeModelError(f"{key}: dtype {fields.get('dtype')!r}; valid: {_BOX_DTYPES}")
         dtype = np.dtype(str(fields["dtype"]))
 
         def values(text: str) -> np.ndarray:
@@ -180,6 +188,41 @@ _ROLLOUT_MAX = 10**7
 """[transitions] n_steps × n_envs: the rollout buffer PPO and A2C allocate on load."""
 
 
+_MEMBER_MAX_BYTES = {"data": 16 << 20, ".pth": 256 << 20}
+"""[bytes] Largest ``data`` member and ``*.pth`` member of an SB3 zip read (declared sizes,
+checked before reading; the shipped models' are a few hundred kB)."""
+_OBS_VALUES_MAX = 5 * 10**7
+"""Observation values (transitions × observation length) a rollout or replay buffer may
+hold when a model loads (200 MB of float32)."""
+
+
+def _member(archive: zipfile.ZipFile, name: str, path: Path) -> bytes:
+    """A zip member's bytes, refused when its declared size is past its bound."""
+    cap = _MEMBER_MAX_BYTES["data" if name == "data" else ".pth"]
+    size = archive.getinfo(name).file_size
+    if size > cap:
+        raise UnsafeModelError(f"model {path}: {name} declares {size} bytes; at most {cap}")
+    return archive.read(name)
+
+
+def _zip_data(path: Path) -> dict[str, Any]:
+    """The zip's ``data`` JSON object."""
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(_member(archive, "data", path).decode())
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: its data is a {type(data).__name__}, not a JSON object")
+    return data
+
+
+def _obs_length(data: dict[str, Any]) -> int:
+    """The observation's length from the readable fields of ``observation_space`` (1 if
+    none)."""
+    space = data.get("observation_space")
+    shape = space.get("_shape", "") if isinstance(space, dict) else ""
+    dims = [int(v) for v in re.findall(r"\d+", str(shape))[:8]]
+    return int(np.prod(dims)) if dims else 1
+
+
 def _check_plain(path: Path, data: dict[str, Any]) -> None:
     """Bound the plain (non-serialized) fields of a zip's data that SB3 uses as they are."""
     for key, hi in _SIZES.items():
@@ -191,13 +234,19 @@ def _check_plain(path: Path, data: dict[str, Any]) -> None:
         raise UnsafeModelError(
             f"model {path}: n_steps × n_envs = {rollout} transitions; at most {_ROLLOUT_MAX}"
         )
+    n_obs = _obs_length(data)
+    for what, n in (("n_steps × n_envs", rollout), ("buffer_size", data.get("buffer_size") or 0)):
+        if int(n) * n_obs > _OBS_VALUES_MAX:
+            raise UnsafeModelError(
+                f"model {path}: {what} = {n} transitions of {n_obs} observation values; at "
+                f"most {_OBS_VALUES_MAX} values in all"
+            )
 
 
 def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str]]:
     """``custom_objects`` that replace every serialized entry of ``path``'s data, and the names
     of the entries that cannot be replaced (empty: the zip loads without unpickling)."""
-    with zipfile.ZipFile(path) as archive:
-        data = json.loads(archive.read("data").decode())
+    data = _zip_data(path)
     _check_plain(path, data)
     custom: dict[str, Any] = {}
     refused: list[str] = []
@@ -233,8 +282,7 @@ def trained_under_vecnormalize(path: Path) -> str:
     """Why ``path`` looks trained under ``VecNormalize`` ('' when it does not): SB3 keeps the
     last unnormalized observation (``_last_original_obs``) only for a normalized env, and
     ``VecNormalize.save`` files conventionally sit next to the model."""
-    with zipfile.ZipFile(path) as archive:
-        data = json.loads(archive.read("data").decode())
+    data = _zip_data(path)
     if data.get("_last_original_obs") is not None:
         return f"{path.name} records normalized training (_last_original_obs is set)"
     siblings = sorted(
@@ -255,15 +303,15 @@ def _check_tensors(path: Path) -> None:
     with zipfile.ZipFile(path) as archive:
         for name in archive.namelist():
             if name.endswith(".pth"):
-                with archive.open(name) as f:
-                    try:
-                        torch.load(io.BytesIO(f.read()), map_location="cpu", weights_only=True)
-                    except pickle.UnpicklingError as err:
-                        first = str(err).strip().splitlines()[0]
-                        raise UnsafeModelError(
-                            f"model {path}: {name} holds more than tensors ({first}); if you "
-                            "trust the file, set `trusted = true` in its entry"
-                        ) from err
+                blob = _member(archive, name, path)
+                try:
+                    torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
+                except pickle.UnpicklingError as err:
+                    first = str(err).strip().splitlines()[0]
+                    raise UnsafeModelError(
+                        f"model {path}: {name} holds more than tensors ({first}); if you "
+                        "trust the file, set `trusted = true` in its entry"
+                    ) from err
 
 
 def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
@@ -284,10 +332,20 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
         _check_tensors(path)
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{path} is not a Stable-Baselines3 zip ({err})") from err
+    except (TypeError, AttributeError, OverflowError, RecursionError, MemoryError) as err:
+        raise ValueError(f"{path} is malformed ({type(err).__name__}: {err})") from err
     if refused:
         raise UnsafeModelError(
             f"model {path} needs unpickling to load {sorted(refused)} — code from the file "
             "would run; if you trust the file, set `trusted = true` in its entry "
             "(make_policy('sb3', ..., trusted=True))"
         )
-    return cls.load(str(path), device="cpu", custom_objects=custom)
+    try:
+        return cls.load(str(path), device="cpu", custom_objects=custom)
+    except (RuntimeError, TypeError, AttributeError, AssertionError, OverflowError) as err:
+        # Weights that do not fit the network its data describes, a malformed field, or an
+        # extractor for another observation kind: SB3's own message, on one line.
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ValueError(
+            f"SB3 model {path} cannot be loaded ({type(err).__name__}: {first})"
+        ) from err

@@ -61,9 +61,19 @@ class _ClassRefUnpickler(pickle.Unpickler):
 _PLAIN = (str, int, float, bool, type(None), bytes)
 
 
-def _resolved(value: Any, depth: int = 0) -> Any:
+_MAX_NODES = 10_000
+"""Most values (containers and leaves) a serialized entry may expand to: a pickle's shared
+references (``L = [L] * 40``, five times) would otherwise copy into billions."""
+
+
+def _resolved(value: Any, depth: int = 0, budget: list[int] | None = None) -> Any:
     """``value`` with every :class:`_ClassRef` replaced by its class; anything that is neither
-    plain data nor a reference is refused."""
+    plain data nor a reference is refused, as is nesting past 16 levels or more than
+    :data:`_MAX_NODES` values in all."""
+    budget = [_MAX_NODES] if budget is None else budget
+    budget[0] -= 1
+    if budget[0] < 0:
+        raise UnsafeModelError(f"it expands to more than {_MAX_NODES} values")
     if depth > 16:
         raise UnsafeModelError("it nests deeper than 16 levels")
     if isinstance(value, _ClassRef):
@@ -71,9 +81,12 @@ def _resolved(value: Any, depth: int = 0) -> Any:
     if isinstance(value, _PLAIN):
         return value
     if isinstance(value, list | tuple):
-        return type(value)(_resolved(v, depth + 1) for v in value)
+        return type(value)(_resolved(v, depth + 1, budget) for v in value)
     if isinstance(value, dict):
-        return {_resolved(k, depth + 1): _resolved(v, depth + 1) for k, v in value.items()}
+        return {
+            _resolved(k, depth + 1, budget): _resolved(v, depth + 1, budget)
+            for k, v in value.items()
+        }
     raise UnsafeModelError(f"it holds a {type(value).__name__}, not plain data")
 
 
@@ -82,8 +95,20 @@ def _class_refs(item: dict[str, Any]) -> Any:
     blob = base64.b64decode(str(item[":serialized:"]).encode())
     try:
         raw = _ClassRefUnpickler(io.BytesIO(blob)).load()
-    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError) as err:
-        raise UnsafeModelError(str(err)) from err
+    except UnsafeModelError:
+        raise
+    except (
+        pickle.UnpicklingError,
+        EOFError,
+        AttributeError,
+        ImportError,
+        IndexError,
+        MemoryError,
+        OverflowError,
+        RecursionError,
+        ValueError,
+    ) as err:
+        raise UnsafeModelError(f"it cannot be read as plain data ({type(err).__name__})") from err
     except TypeError as err:  # a REDUCE/NEWOBJ on a class name: the pickle calls a class
         raise UnsafeModelError(f"it calls a class it names ({err})") from err
     return _resolved(raw)

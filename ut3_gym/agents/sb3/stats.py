@@ -52,9 +52,18 @@ def _safe_dtype(obj: Any, align: Any = False, copy: Any = False) -> np.dtype:
     return dt
 
 
+class _NdarrayName:
+    """``numpy.ndarray`` as a pickle names it: an argument of ``_reconstruct`` only; calling it
+    (``ndarray((10**9,))``) is refused."""
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Any:
+        raise UnsafeModelError("it calls numpy.ndarray directly")
+
+
 def _safe_reconstruct(cls: Any, shape: Any, dtype: Any) -> np.ndarray:
-    n = int(np.prod(shape)) if isinstance(shape, tuple) else -1
-    if cls is not np.ndarray or not 0 <= n <= _STATS_MAX_ELEMENTS:
+    ok = isinstance(shape, tuple) and all(isinstance(d, int) and d >= 0 for d in shape)
+    n = int(np.prod(shape)) if ok and len(shape) <= 8 else -1
+    if cls is not _NdarrayName or not 0 <= n <= _STATS_MAX_ELEMENTS:
         raise UnsafeModelError(f"it builds an array {cls!r} of shape {shape!r}")
     return np.ndarray.__new__(np.ndarray, shape, _safe_dtype(getattr(dtype, "str", dtype)))
 
@@ -75,7 +84,7 @@ _RECORDS = {
 }
 _STAND_INS: dict[tuple[str, str], Any] = {
     **{key: type(key[1], (_Record,), {}) for key in _RECORDS},
-    ("numpy", "ndarray"): np.ndarray,
+    ("numpy", "ndarray"): _NdarrayName,
     ("numpy", "dtype"): _safe_dtype,
     ("numpy.core.multiarray", "_reconstruct"): _safe_reconstruct,
     ("numpy._core.multiarray", "_reconstruct"): _safe_reconstruct,
@@ -168,21 +177,36 @@ def load_vecnormalize(
             f"VecNormalize file {path} is refused: {err}; if you trust the file, set "
             "`trusted = true` in its entry"
         ) from err
-    except (pickle.UnpicklingError, EOFError, AttributeError, ValueError, TypeError) as err:
+    except (
+        pickle.UnpicklingError,
+        EOFError,
+        AttributeError,
+        ValueError,
+        TypeError,
+        MemoryError,
+        OverflowError,
+        RecursionError,
+    ) as err:
         raise ValueError(f"VecNormalize file {path} cannot be read ({err})") from err
-    state = obj if isinstance(obj, dict) else getattr(obj, "__dict__", {})
-    if not isinstance(state, dict) or state.get("norm_obs", False) is not True:
+    state = obj if isinstance(obj, dict) else getattr(obj, "__dict__", None)
+    if not isinstance(state, dict) or "norm_obs" not in state:
+        raise ValueError(f"VecNormalize file {path} holds no VecNormalize state")
+    if not isinstance(state["norm_obs"], bool):
+        raise ValueError(f"VecNormalize file {path}: norm_obs is {state['norm_obs']!r}, no bool")
+    if not state["norm_obs"]:
         return None
     rms = state.get("obs_rms")
     if isinstance(rms, dict):
         raise ValueError(f"VecNormalize file {path} normalizes a dict observation space")
-    try:
-        mean = np.asarray(getattr(rms, "mean", None), np.float64)
-        var = np.asarray(getattr(rms, "var", None), np.float64)
-        epsilon = float(state.get("epsilon", 1e-8))
-        clip_obs = float(state.get("clip_obs", 10.0))
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"VecNormalize file {path} holds malformed statistics ({err})") from err
+    raw_mean, raw_var = getattr(rms, "mean", None), getattr(rms, "var", None)
+    epsilon, clip_obs = state.get("epsilon", 1e-8), state.get("clip_obs", 10.0)
+    # Arrays as VecNormalize.save writes them (bounded by _safe_reconstruct), never lists: a
+    # list of shared references expands without bound when converted.
+    if not (isinstance(raw_mean, np.ndarray) and isinstance(raw_var, np.ndarray)):
+        raise ValueError(f"VecNormalize file {path}: the running mean and variance are not arrays")
+    if not all(isinstance(v, float) and not isinstance(v, bool) for v in (epsilon, clip_obs)):
+        raise ValueError(f"VecNormalize file {path}: epsilon and clip_obs must be floats")
+    mean, var = raw_mean.astype(np.float64), raw_var.astype(np.float64)
     want = (n_obs,) if n_obs is not None else mean.shape
     problems = [
         f"mean has shape {mean.shape}, the model's observations {want}"

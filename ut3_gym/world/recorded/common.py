@@ -4,15 +4,11 @@ and its registry, the one listing rule, and file access (a folder or a zip archi
 from __future__ import annotations
 
 import itertools
-import os
-import struct
-import zipfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-import cv2
 import numpy as np
 
 from ut3_gym._internal.registry import Registry
@@ -116,188 +112,6 @@ def list_dir(folder: Path, suffix: str = "", dirs: bool = False) -> list[Path]:
     return sorted(out)
 
 
-_LISTINGS: dict[tuple[str, int], list[str]] = {}
-"""Recursive listings of folders by (path, modification time)."""
-
-
-MAX_LISTED = 1_000_000
-"""Most files a recorded folder's listing visits before it refuses the folder (a root such as
-``/usr`` instead of a dataset's; listing costs ≈ 6 µs a file)."""
-
-
-def _walk(root: Path) -> list[str]:
-    """Relative POSIX names of the visible files under ``root``, sorted; hidden folders are
-    not entered, symbolic links to folders not followed."""
-    names: list[str] = []
-    todo = [""]
-    while todo:
-        prefix = todo.pop()
-        try:
-            with os.scandir(root / prefix if prefix else root) as it:
-                entries = list(it)
-        except OSError:
-            continue  # an unreadable folder holds no frames
-        for e in entries:
-            if not visible(e.name):
-                continue
-            if e.is_dir(follow_symlinks=False):
-                todo.append(prefix + e.name + "/")
-            elif e.is_file():  # regular files (or links to them): never a FIFO or a device
-                names.append(prefix + e.name)
-        if len(names) > MAX_LISTED:
-            raise RecordedDataError(
-                f"{root} holds more than {MAX_LISTED} files; point the task's path at the "
-                "dataset's own folder"
-            )
-    return sorted(names)
-
-
-class Files:
-    """Visible files under a folder or inside a zip archive, addressed by relative POSIX names."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._zip: zipfile.ZipFile | None = None
-        if path.suffix == ".zip":
-            try:
-                self._zip = zipfile.ZipFile(path)
-            except (OSError, zipfile.BadZipFile) as err:
-                raise RecordedDataError(f"cannot open archive {path}: {err}") from err
-            names: Iterable[str] = (n for n in self._zip.namelist() if not n.endswith("/"))
-            self._names = sorted(n for n in names if visible(n))
-        else:
-            # Listing a large unpacked dataset takes a while: once per folder state.
-            key = (str(path), path.stat().st_mtime_ns)
-            if key not in _LISTINGS:
-                _LISTINGS[key] = _walk(path)
-            self._names = _LISTINGS[key]
-
-    @property
-    def archive(self) -> bool:
-        """Whether the files are inside a zip archive."""
-        return self._zip is not None
-
-    def names(self) -> list[str]:
-        """Relative names of the visible files, sorted."""
-        return self._names
-
-    def where(self, name: str) -> str:
-        """How a message names file ``name``."""
-        return f"{self.path}:{name}" if self._zip is not None else str(self.path / name)
-
-    def read(self, name: str) -> bytes:
-        """The bytes of file ``name`` (at most :data:`MAX_FILE_BYTES`, checked before reading:
-        a zip member's declared size, which reading enforces)."""
-        try:
-            if self._zip is not None:
-                size = self._zip.getinfo(name).file_size
-                if size > MAX_FILE_BYTES:
-                    raise RecordedDataError(_too_big(self.where(name), size))
-                return self._zip.read(name)
-            return read_bytes(self.path / name)
-        except (OSError, KeyError, zipfile.BadZipFile, RuntimeError) as err:
-            raise RecordedDataError(f"cannot read {self.where(name)}: {err}") from err
-
-
-# ---------------------------------------------------------------------------------------------
-# Reading
-# ---------------------------------------------------------------------------------------------
-
-
-def _too_big(where: str, size: int) -> str:
-    return f"{where} is {size} bytes; a recorded file may hold at most {MAX_FILE_BYTES} bytes"
-
-
-def read_bytes(path: Path) -> bytes:
-    """The bytes of ``path`` (at most :data:`MAX_FILE_BYTES`); an unreadable file is a
-    :class:`RecordedDataError`."""
-    try:
-        size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise RecordedDataError(_too_big(str(path), size))
-        return path.read_bytes()
-    except OSError as err:
-        raise RecordedDataError(f"cannot read {path}: {err}") from err
-
-
-_PNG = b"\x89PNG\r\n\x1a\n"
-_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
-"""JPEG start-of-frame markers (the ones that carry the image size)."""
-
-
-def image_size(data: bytes) -> tuple[int, int] | None:
-    """(width, height) [px] from a PNG or JPEG header, without decoding; ``None`` for any other
-    bytes (not an image these formats accept)."""
-    if data[:8] == _PNG and data[12:16] == b"IHDR" and len(data) >= 24:
-        w, h = struct.unpack(">II", data[16:24])
-        return int(w), int(h)
-    if data[:2] != b"\xff\xd8":
-        return None
-    i = 2
-    while i + 9 <= len(data):
-        if data[i] != 0xFF:
-            return None
-        marker = data[i + 1]
-        if marker in _JPEG_SOF:
-            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
-            return int(w), int(h)
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        i += 2 + struct.unpack(">H", data[i + 2 : i + 4])[0]
-    return None
-
-
-def read_text(path: Path) -> str:
-    """The text of ``path``; an unreadable file is a :class:`RecordedDataError`."""
-    try:
-        return path.read_text()
-    except OSError as err:
-        raise RecordedDataError(f"cannot read {path}: {err}") from err
-
-
-def decode(data: bytes, where: str, flags: int) -> np.ndarray:
-    """A PNG or JPEG image decoded by OpenCV (``flags``: ``cv2.IMREAD_*``), after its header's
-    size is checked against [:data:`MIN_SIDE`, :data:`MAX_SIDE`] px: a small file that declares
-    a huge image is refused before any memory is spent on it."""
-    size = image_size(data)
-    if size is None:
-        raise RecordedDataError(f"{where} is not a PNG or JPEG image")
-    w, h = size
-    if not (MIN_SIDE <= h <= MAX_SIDE and MIN_SIDE <= w <= MAX_SIDE):
-        raise RecordedDataError(
-            f"{where} is {w}×{h} px; each side must lie in {MIN_SIDE} … {MAX_SIDE} px"
-        )
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
-    if img is None:
-        raise RecordedDataError(f"{where} is not a readable image")
-    return img
-
-
-def read_rgb(data: bytes, where: str) -> np.ndarray:
-    """[H, W, 3] uint8 RGB from an encoded image."""
-    img = decode(data, where, cv2.IMREAD_COLOR)
-    return np.ascontiguousarray(img[..., ::-1])
-
-
-def check_size(img: np.ndarray, shape: tuple[int, int], where: str) -> None:
-    """``img`` must be ``shape`` (H, W) [px], the sequence's first frame's size."""
-    if img.shape[:2] != shape:
-        raise RecordedDataError(
-            f"{where} is {img.shape[1]}×{img.shape[0]} px; the sequence's first frame is "
-            f"{shape[1]}×{shape[0]} px"
-        )
-
-
-def append_frame(rgb: list[np.ndarray], data: bytes, where: str) -> np.ndarray:
-    """Decode one RGB frame, check it against the sequence's first, append and return it."""
-    img = read_rgb(data, where)
-    if rgb:
-        check_size(img, rgb[0].shape[:2], where)
-    rgb.append(img)
-    return img
-
-
 def check_frame_numbers(numbers: list[int], name_of: Callable[[int], str]) -> None:
     """Frame numbers must advance by one constant step; a gap names the first missing file."""
     if len(numbers) < 2:
@@ -311,30 +125,6 @@ def check_frame_numbers(numbers: list[int], name_of: Callable[[int], str]) -> No
             raise RecordedDataError(
                 f"missing frame {name_of(a + step)} (frames advance by {step} elsewhere)"
             )
-
-
-def read_depth_png16(path: Path, shape: tuple[int, int], scale: float) -> np.ndarray:
-    """[H, W] float64 depth [m] = a 16-bit single-channel PNG's values × ``scale``."""
-    raw = decode(read_bytes(path), str(path), cv2.IMREAD_UNCHANGED)
-    if raw.dtype != np.uint16 or raw.ndim != 2:
-        raise RecordedDataError(f"{path} is not a 16-bit single-channel depth PNG")
-    check_size(raw, shape, str(path))
-    return raw.astype(np.float64) * scale
-
-
-def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
-    """A whitespace-separated matrix of ``shape`` from a text file."""
-    try:
-        values = np.array([float(v) for v in path.read_text().split()], np.float64)
-    except (OSError, ValueError) as err:
-        raise RecordedDataError(f"cannot read {path}: {err}") from err
-    if values.size != shape[0] * shape[1]:
-        raise RecordedDataError(f"{path} holds {values.size} numbers, expected {shape}")
-    return values.reshape(shape)
-
-
-"""[px] The smallest and largest recorded frame side read (smaller ones cannot be cropped to the
-model's aspect; larger ones are no camera this benchmark models)."""
 
 
 def check_sequence(raw: RawSequence, where: str) -> None:

@@ -19,15 +19,17 @@ from ut3_gym.world.recorded.common import (
     RawSequence,
     RecordedDataError,
     RecordedSource,
-    append_frame,
-    check_size,
     list_dir,
     no_sequences,
+    register_format,
+)
+from ut3_gym.world.recorded.files import (
+    append_frame,
     read_bytes,
     read_depth_png16,
     read_matrix,
+    read_npy,
     read_text,
-    register_format,
 )
 from ut3_gym.world.recorded.geometry import bgr, write_png
 
@@ -83,21 +85,15 @@ def read(
         img = append_frame(rgb, read_bytes(p), str(p))
         npy, png = seq / "depth" / f"{p.stem}.npy", seq / "depth" / f"{p.stem}.png"
         d = None
-        if npy.is_file():
-            try:
-                d = np.load(npy, allow_pickle=False).astype(np.float64)
-            except (OSError, ValueError) as err:
-                raise RecordedDataError(f"cannot read {npy}: {err}") from err
-            if d.ndim != 2:
-                raise RecordedDataError(f"{npy} has shape {d.shape}, expected [H, W]")
-            check_size(d, img.shape[:2], str(npy))
-        elif png.is_file():
+        if npy.exists():
+            d = read_npy(npy, img.shape[:2])
+        elif png.exists():
             d = read_depth_png16(png, img.shape[:2], source.depth_scale)
         depth.append(d)
     n = len(rgb)
     poses = np.full((n, 4, 4), np.nan)
     pose_path = seq / "poses.txt"
-    if pose_path.is_file():
+    if pose_path.exists():  # a folder or a FIFO of that name is refused when read
         lines = [ln for ln in read_text(pose_path).splitlines() if ln.strip()]
         if len(lines) < n:
             raise RecordedDataError(f"{pose_path} has {len(lines)} poses for {n} frames")
@@ -114,7 +110,7 @@ def read(
             poses[i][: v.size // 4] = v.reshape(-1, 4)
     K_path = seq / "K.txt"
     h, w = rgb[0].shape[:2]
-    if K_path.is_file():
+    if K_path.exists():
         K = read_matrix(K_path, (3, 3))
     else:
         K = _default_K(height, width) * [[w], [h], [1.0]]

@@ -29,14 +29,12 @@ from ut3_gym.world.recorded.common import (
     RawSequence,
     RecordedDataError,
     RecordedSource,
-    append_frame,
     check_frame_numbers,
     list_dir,
     no_sequences,
-    read_bytes,
-    read_depth_png16,
     register_format,
 )
+from ut3_gym.world.recorded.files import append_frame, read_bytes, read_depth_png16
 from ut3_gym.world.recorded.fitting import scale_intrinsics
 from ut3_gym.world.recorded.geometry import bgr, euler_of, euler_xyz, rigid, write_png
 

@@ -25,19 +25,16 @@ import numpy as np
 
 from ut3_gym.world.recorded.common import (
     UNKNOWN_KIND,
-    Files,
     Format,
     RawSequence,
     RecordedDataError,
     RecordedSource,
-    append_frame,
     check_frame_numbers,
-    check_size,
-    decode,
     list_dir,
     no_sequences,
     register_format,
 )
+from ut3_gym.world.recorded.files import Files, append_frame, check_size, decode
 from ut3_gym.world.recorded.geometry import bgr, euler_of, euler_xyz
 from ut3_gym.world.shifts import recorded_condition
 

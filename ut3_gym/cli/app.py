@@ -256,7 +256,8 @@ def precheck(args: argparse.Namespace) -> None:
         if kind == "folder" and Path(out).exists() and not Path(out).is_dir():
             raise NotADirectoryError(f"--out {out} is a file; {cmd} writes a folder")
         suffix = {"pretrain": ".pt", "ttt-curve": ".csv", "train-scheduler": ".zip"}.get(cmd)
-        suffix = ".png" if cmd == "render" else suffix
+        if cmd == "render" and Path(out).suffix not in ("", ".png"):  # a PNG under another name
+            raise ValueError(f"--out {out}: render writes a PNG; name it *.png")
         if suffix and Path(out).suffix != suffix:
             # pretrain writes <out>.json beside its checkpoint, ttt-curve <out>.png beside its
             # CSV, train-scheduler .json and .toml beside its zip: another suffix would write

@@ -143,7 +143,25 @@ def _tabulate_one(
     precision: str,
     threads: int,
 ) -> tuple[int, float, str]:
+    """Tabulate one stream with ``threads`` torch threads (the caller's setting is restored:
+    one worker runs in the caller's process)."""
+    before = torch.get_num_threads()
     torch.set_num_threads(threads)
+    try:
+        return _tabulate_with(task, seed, length, out_dir, checkpoint, precision, threads)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _tabulate_with(
+    task: str,
+    seed: int,
+    length: int,
+    out_dir: str,
+    checkpoint: str | None,
+    precision: str,
+    threads: int,
+) -> tuple[int, float, str]:
     spec = get_task(task)
     source = load_checkpoint(checkpoint)
     ttt = TTTConfig(objective=spec.env.objective)

@@ -12,6 +12,7 @@ from pydantic import BaseModel, Field
 from ut3_gym._internal.files import read_toml
 from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, check_call, validate
 from ut3_gym.tasks.spec import (
+    RESERVED_TASK_NAMES,
     SCHEDULE_FAMILIES,
     SHIFT_KINDS,
     TASK_KINDS,
@@ -239,7 +240,12 @@ def parse_task(path: Path) -> TaskSpec:
     """Parse one task TOML file into a :class:`TaskSpec`, validating every field."""
     where = str(path)
     raw = read_toml(path)
-    check_task_name(raw.get("name", path.stem), where)
+    name = check_task_name(raw.get("name", path.stem), where)
+    if name in RESERVED_TASK_NAMES:
+        raise ValueError(
+            f"{where}: task name {name!r} is taken by a built-in id (UT3Stream-{name}-v0); "
+            "choose another"
+        )
     if raw.get("kind", "synthetic") == "folder":
         return _parse_folder_task(path, raw)
     if raw.get("kind", "synthetic") not in TASK_KINDS:

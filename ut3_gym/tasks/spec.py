@@ -103,11 +103,6 @@ def check_task_name(name: Any, where: str = "") -> str:
             f"{prefix}task name {name!r} is not an identifier: use letters, digits and _, "
             f"starting with a letter (pattern {TASK_NAME.pattern})"
         )
-    if name in RESERVED_TASK_NAMES:
-        raise ValueError(
-            f"{prefix}task name {name!r} is taken by a built-in id (UT3Stream-{name}-v0); "
-            "choose another"
-        )
     return name
 
 

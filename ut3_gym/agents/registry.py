@@ -7,6 +7,7 @@ import importlib
 import inspect
 from typing import Any
 
+from ut3_gym._internal.registry import Registry
 from ut3_gym._internal.schema import SchemaError, check_call
 from ut3_gym.agents.base import (
     BasePolicy,
@@ -22,9 +23,19 @@ from ut3_gym.agents.baselines import (
 )
 from ut3_gym.agents.sb3.policy import SB3
 
-POLICIES: dict[str, type[BasePolicy]] = {
-    cls.name: cls for cls in (Never, Always, Shallow, Random, Uniform, Quantile, Oracle, SB3)
-}
+POLICIES: Registry[type[BasePolicy]] = Registry("policy")
+"""Every built-in scheduler class by its ``name`` (the project's one registry type)."""
+
+
+def register_policy(cls: type[BasePolicy]) -> type[BasePolicy]:
+    """Add a policy class to :data:`POLICIES` under its ``name`` (usable as a decorator). A
+    policy registered in-process is invisible to spawned workers: name it as
+    ``"module:Class"`` in an entry for those."""
+    return POLICIES.register(cls)
+
+
+for _cls in (Never, Always, Shallow, Random, Uniform, Quantile, Oracle, SB3):
+    register_policy(_cls)
 
 
 def policy_class(name: str) -> Any:

@@ -212,7 +212,8 @@ def load_entries(directory: str | Path | None = None) -> list[Entry]:
     file name."""
     d = Path(directory) if directory is not None else POLICIES_DIR
     if not d.is_dir():
-        raise ValueError(f"policies folder {d} does not exist")
+        what = "is not a folder" if d.exists() else "does not exist"
+        raise ValueError(f"policies folder {d} {what}; give a folder of entry *.toml files")
     if not any(d.glob("*.toml")):
         raise ValueError(f"policies folder {d} holds no entry *.toml files")
     entries = [load_entry(path) for path in sorted(d.glob("*.toml"))]

@@ -342,7 +342,14 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
         )
     try:
         return cls.load(str(path), device="cpu", custom_objects=custom)
-    except (RuntimeError, TypeError, AttributeError, AssertionError, OverflowError) as err:
+    except (
+        RuntimeError,
+        TypeError,
+        AttributeError,
+        AssertionError,
+        OverflowError,
+        ValueError,
+    ) as err:
         # Weights that do not fit the network its data describes, a malformed field, or an
         # extractor for another observation kind: SB3's own message, on one line.
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__

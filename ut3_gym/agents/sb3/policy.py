@@ -142,6 +142,8 @@ def _model_path(path: str, what: str = "SB3 model") -> Any:
     p = Path(path)
     if p.is_file():
         return p
+    if p.exists():
+        raise ValueError(f"{what} {path!r} is not a regular file")
     if p.is_absolute():
         looked = [str(p)]
     else:

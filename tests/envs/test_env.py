@@ -273,3 +273,20 @@ def test_a_protocol_registered_from_a_test_module_gets_an_id_per_task() -> None:
         del PROTOCOLS["toy"]
         for eid in [e for e in gym.registry if e.startswith("UT3StreamToy-")]:
             del gym.registry[eid]
+
+
+def test_the_resolved_configuration_is_one_frozen_record() -> None:
+    """The env's arguments merged with the task's spec, checked once (issue: one config)."""
+    import dataclasses
+
+    from ut3_gym.envs.common import EnvConfig
+
+    env = gym.make("UT3Stream-Night-v0", lam=1e-3, length=5)
+    cfg = env.unwrapped.config
+    assert isinstance(cfg, EnvConfig) and dataclasses.is_dataclass(cfg)
+    assert (cfg.task, cfg.split, cfg.lam, cfg.length) == ("Night", "train", 1e-3, 5)
+    assert cfg.ks == (1, 2, 4, 8, 16) and cfg.profile == env.unwrapped.profile.name
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.lam = 0.0  # type: ignore[misc]
+    with pytest.raises(TypeError, match=r"unknown arguments \['lamda'\]; valid: \['task'"):
+        gym.make("UT3Stream-Night-v0", lamda=1e-3)

@@ -3,6 +3,8 @@ action check."""
 
 from __future__ import annotations
 
+import inspect
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -115,4 +117,65 @@ def check_settings(
     if backend == "table" and init == "warm":
         raise ValueError(
             "warm init has no table (its weights depend on the whole history); use backend='live'"
+        )
+
+
+def refuse_unknown(unknown: dict[str, Any], fn: Any) -> None:
+    """A ``TypeError`` naming ``unknown`` keywords and the valid ones of ``fn``'s signature."""
+    if unknown:
+        valid = [p for p in inspect.signature(fn).parameters if p not in ("self", "unknown")]
+        raise TypeError(f"unknown arguments {sorted(unknown)}; valid: {valid}")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """An env's settings once resolved (its arguments merged with the task's spec) and checked
+    (the schema layer against the env's signature, then :func:`check_settings`): everything an
+    episode depends on besides the stream and the actions (and the source weights)."""
+
+    task: str
+    split: str
+    lam: float
+    """[1/ms] the price of compute."""
+    init: str
+    objective: str
+    length: int
+    """[frames] the episode length."""
+    cost: str
+    profile: str
+    """The device profile's name."""
+    backend: str
+    tables: str | None
+    ks: tuple[int, ...]
+    """TTT step counts of the actions 1 … len(ks)."""
+    threads: int | None
+
+    @classmethod
+    def of(cls, env: Any) -> EnvConfig:
+        """The configuration of a built :class:`~ut3_gym.envs.lam.UT3StreamEnv`."""
+        return cls(
+            task=env.spec_task.name,
+            split=env.split,
+            lam=env.lam,
+            init=env.init,
+            objective=env.objective,
+            length=env.length,
+            cost=env.cost,
+            profile=env.profile.name,
+            backend=env.backend_name,
+            tables=env.tables_dir,
+            ks=tuple(env.ks),
+            threads=env.threads,
+        )
+
+
+def check_source(source: Any) -> None:
+    """``source`` must be ``None`` or a :class:`~ut3_gym.model.checkpoint.SourceModel`; a
+    ``TypeError`` saying how to wrap a network otherwise."""
+    from ut3_gym.model.checkpoint import SourceModel
+
+    if source is not None and not isinstance(source, SourceModel):
+        raise TypeError(
+            "source must be a SourceModel; wrap your network with "
+            "ut3_gym.model.checkpoint.source_from_model"
         )

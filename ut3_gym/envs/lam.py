@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import bisect
-import inspect
 import time
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Annotated, Any, Literal
@@ -18,9 +17,12 @@ from ut3_gym.envs.common import (
     OBS_NAMES,
     SINCE_CAP,
     Z_MAX,
+    EnvConfig,
     ResetOptions,
     action_index,
     check_settings,
+    check_source,
+    refuse_unknown,
     reset_seed,
     task_name,
 )
@@ -197,17 +199,10 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         render_ttt: bool = False,
         **unknown: Any,
     ) -> None:
-        if unknown:
-            params = inspect.signature(UT3StreamEnv.__init__).parameters
-            valid = [p for p in params if p not in ("self", "unknown")]
-            raise TypeError(f"unknown arguments {sorted(unknown)}; valid: {valid}")
+        refuse_unknown(unknown, UT3StreamEnv.__init__)
         # The schema layer checks every argument against the signature above (strict types,
         # the ranges of ut3_gym._internal.schema.BOUNDS): one line naming the field.
-        if source is not None and not isinstance(source, SourceModel):  # the schema, with a hint
-            raise TypeError(
-                "source must be a SourceModel; wrap your network with "
-                "ut3_gym.model.checkpoint.source_from_model"
-            )
+        check_source(source)  # the schema's check, with a hint
         given = {k: v for k, v in locals().items() if k not in ("self", "unknown", "__class__")}
         check_call(UT3StreamEnv.__init__, given, f"{type(self).__name__}({task_name(task)})")
         self.spec_task: TaskSpec = get_task(task)
@@ -256,6 +251,11 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         self._checked: dict[Path, Table] = {}  # tables checked for ground truth, by file
         self.last_wall_ms = 0.0
         """[ms] measured wall-clock of the last step (network work and bookkeeping)."""
+
+    @property
+    def config(self) -> EnvConfig:
+        """The settings, resolved and checked once (:class:`~ut3_gym.envs.common.EnvConfig`)."""
+        return EnvConfig.of(self)
 
     def _apply_threads(self) -> None:
         apply_threads(self.threads)

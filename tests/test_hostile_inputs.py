@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -928,3 +929,86 @@ def test_a_bool_is_no_reset_seed_and_folder_is_a_reserved_task_name(tmp_path: Pa
     (tmp_path / "f.toml").write_text('name = "Folder"\nshift = "fog"\n')
     with pytest.raises(ValueError, match="taken by a built-in id"):
         ut3_gym.register_task_file(tmp_path / "f.toml")
+
+
+# -- the fourth probe ------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("argv", "sibling"),
+    [
+        (["pretrain", "--out", "{d}/m.pt", "--steps", "1"], "m.json"),
+        (["ttt-curve", "--task", "Clear", "--out", "{d}/c.csv"], "c.png"),
+        (["train-scheduler", "--timesteps", "8", "--out", "{d}/s.zip"], "s.toml"),
+    ],
+)
+def test_a_users_file_beside_a_new_output_is_never_replaced(
+    argv: list[str], sibling: str, tmp_path: Path, capsys: Any
+) -> None:
+    """pretrain, ttt-curve and train-scheduler replaced a user's m.json, c.png or s.toml."""
+    (tmp_path / sibling).write_text("USER")
+    rc = main([a.replace("{d}", str(tmp_path)) for a in argv])
+    assert rc == 2 and "is not this command's earlier output" in capsys.readouterr().err
+    assert (tmp_path / sibling).read_text() == "USER"
+
+
+def test_training_settings_that_need_gigabytes_are_refused_before_work(capsys: Any) -> None:
+    rc = main(["train-scheduler", "--set", "n_steps=1000000", "--set", "n_envs=256"])
+    assert rc == 2 and "n_steps × n_envs = 4000000 transitions" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("module", "source", "needle"),
+    [
+        ("unittest.__main__", None, "a __main__ module is a program"),
+        ("badsyn", "def f(:\n", "importing badsyn failed (SyntaxError"),
+        ("badimp", "from os import nothing_here\n", "importing badimp failed (ImportError"),
+        ("exits", "raise SystemExit(2)\n", "importing exits failed (SystemExit"),
+    ],
+)
+def test_a_plugin_that_cannot_import_is_one_entry_error(
+    module: str, source: str | None, needle: str, tmp_path: Path
+) -> None:
+    from ut3_gym.leaderboard import load_entry
+
+    if source is not None:
+        (tmp_path / f"{module}.py").write_text(source)
+    (tmp_path / "e.toml").write_text(f'name = "x"\npolicy = "{module}:P"\n')
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        load_entry(tmp_path / "e.toml")
+
+
+def test_protocol_records_are_checked_when_registered() -> None:
+    import dataclasses
+
+    from ut3_gym.envs.protocols import PROTOCOLS, register_protocol
+
+    lam = PROTOCOLS["lambda"]
+    for change, needle in [
+        ({"name": ""}, "name ''"),
+        ({"name": "x", "id_prefix": "a/b"}, "id_prefix 'a/b'"),
+        ({"name": "x"}, "taken by protocol 'lambda'"),
+        ({"name": "x", "id_prefix": "X", "entry_point": "os system"}, "entry_point"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(needle)):
+            register_protocol(dataclasses.replace(lam, **change))
+    with pytest.raises(ValueError, match="Protocol record"):
+        register_protocol({"name": "x"})  # type: ignore[arg-type]
+    assert "x" not in PROTOCOLS
+
+
+def test_more_fourth_probe_inputs_are_refused(tmp_path: Path, capsys: Any) -> None:
+    from ut3_gym.leaderboard import load_entry
+
+    argv = ["leaderboard", "--tasks", ",", "--speeds", "none", "--out", str(tmp_path / "o")]
+    with pytest.raises(SystemExit):
+        main(argv)  # an empty task list is no "every task"
+    assert "names nothing" in capsys.readouterr().err
+    with pytest.raises(ValueError, match=r"integer in 0 … 2147483647"):
+        gym.make("UT3Stream-Clear-v0").reset(seed=2**64)
+    (tmp_path / "e.toml").write_text(
+        'name = "u"\npolicy = "random"\nparams = [{ p = 0.5, k = 16 }, { p = 0.5, k = 16 }]\n'
+    )
+    with pytest.raises(ValueError, match="repeats a setting"):
+        load_entry(tmp_path / "e.toml")
+    (tmp_path / "t.toml").write_text('name = "Dup"\nshift = "fog"\n[seeds]\nval = [7, 7, 8]\n')
+    with pytest.raises(ValueError, match="repeat a seed"):
+        ut3_gym.register_task_file(tmp_path / "t.toml")

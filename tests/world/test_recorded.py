@@ -632,7 +632,8 @@ def test_oversized_files_are_refused_before_reading(
     """A zip member's declared size (and a plain file's) is checked before it is read."""
     write_shift(stream, tmp_path, zipped=True)
     monkeypatch.setattr(recorded.files, "MAX_FILE_BYTES", 100)
-    with pytest.raises(RecordedDataError, match=r"img\.zip:.* bytes; a recorded file may hold"):
+    too_big = r"(img\.zip:.*|det_2d\.json) is \d+ bytes; a recorded file may hold"
+    with pytest.raises(RecordedDataError, match=too_big):
         _read(tmp_path, "shift")
     folder = tmp_path / "f"
     write_folder(stream, folder)
@@ -688,3 +689,22 @@ def test_depth_text_and_sequences_are_bounded_before_reading(
     monkeypatch.setattr(recorded.files, "MAX_SEQUENCE_BYTES", 3 * 64 * 224 * 3)
     with pytest.raises(RecordedDataError, match=r"exceed \d+ bytes of decoded frames"):
         _read(tmp_path, "folder")
+
+
+@pytest.mark.parametrize(
+    ("labels", "needle"),
+    [
+        ('{"frames": [1, 2]}', r"frames\[0\] is not a frame object"),
+        ('{"frames": [{"name": "x", "attributes": [1]}]}', r"frames\[0\] is not a frame object"),
+        ("[" * 200_000 + "]" * 200_000, "cannot read label file"),
+    ],
+)
+def test_malformed_shift_labels_are_one_error(
+    stream, tmp_path: Path, labels: str, needle: str
+) -> None:
+    """The fourth probe: label files skipped the size cap, and a list for a frame or its
+    attributes was an AttributeError traceback, deep nesting a RecursionError."""
+    write_shift(stream, tmp_path)
+    (tmp_path / "det_2d.json").write_text(labels)
+    with pytest.raises(RecordedDataError, match=needle):
+        _read(tmp_path, "shift")

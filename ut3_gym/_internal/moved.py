@@ -54,6 +54,16 @@ class _Alias(importlib.abc.Loader):
     def exec_module(self, module: ModuleType) -> None:
         pass  # the module at its new path is already executed
 
+    def get_code(self, fullname: str) -> object:
+        """The new module's code (``python -m <old path>`` runs it, warning)."""
+        warnings.warn(f"{fullname} moved to {self.new}", DeprecationWarning, stacklevel=2)
+        spec = importlib.util.find_spec(self.new)
+        loader = getattr(spec, "loader", None)
+        return loader.get_code(self.new) if loader is not None else None  # type: ignore[attr-defined]
+
+    def is_package(self, fullname: str) -> bool:
+        return False
+
 
 class _MovedFinder(importlib.abc.MetaPathFinder):
     def find_spec(

@@ -45,7 +45,16 @@ def policy_class(name: str) -> Any:
         module, _, attr = name.partition(":")
         if not module or not attr or module.startswith("."):
             raise SchemaError(f"policy {name!r} must read 'module:Class' (an absolute module)")
-        cls = getattr(importlib.import_module(module), attr, None)
+        if "__main__" in module.split("."):
+            raise SchemaError(f"policy {name!r}: a __main__ module is a program, not a policy")
+        try:
+            cls = getattr(importlib.import_module(module), attr, None)
+        except ModuleNotFoundError:
+            raise
+        except (Exception, SystemExit) as err:  # the module is the user's code: say what broke
+            raise SchemaError(
+                f"policy {name!r}: importing {module} failed ({type(err).__name__}: {err})"
+            ) from err
         # Only a policy class: a data file must not name any callable (`shutil:rmtree`,
         # `os:system`) and have the board call it with the file's parameters.
         if not (inspect.isclass(cls) and callable(getattr(cls, "act", None))):

@@ -263,6 +263,15 @@ def precheck(args: argparse.Namespace) -> None:
             # CSV, train-scheduler .json and .toml beside its zip: another suffix would write
             # the second file over the first, or over a file of the user's.
             raise ValueError(f"--out {out}: {cmd} writes a {suffix} file; name it *{suffix}")
+        siblings: dict[str, tuple[str, ...]] = {"pretrain": (".json",), "ttt-curve": (".png",)}
+        siblings["train-scheduler"] = (".json", ".toml")
+        for sib in (Path(out).with_suffix(x) for x in siblings.get(cmd, ())):
+            # A rerun replaces the pair it wrote; a file beside a new output is the user's.
+            if sib.exists() and not Path(out).exists():
+                raise FileExistsError(
+                    f"--out {out}: {cmd} also writes {sib}, which exists and is not this "
+                    "command's earlier output; move it or name another --out"
+                )
         if cmd == "export" and Path(out).is_dir() and any(Path(out).iterdir()):
             raise FileExistsError(
                 f"--out {out} is a folder that is not empty; export writes a new one"
@@ -281,6 +290,10 @@ def precheck(args: argparse.Namespace) -> None:
         if importlib.util.find_spec("ray") is None:
             raise ValueError('--engine ray needs Ray: pip install "ut3-gym[ray]"')
     if getattr(args, "traces", None):
+        if Path(args.traces).exists() and not Path(args.traces).is_dir():
+            raise NotADirectoryError(
+                f"--traces {args.traces} is a file; the trace cache is a folder"
+            )
         check_writable(args.traces)
     checkpoint = getattr(args, "checkpoint", None)
     if checkpoint is not None:

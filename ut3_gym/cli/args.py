@@ -113,7 +113,11 @@ def check_writable(path: str) -> None:
 
 
 def _str_list(text: str) -> list[str]:
-    return [x.strip() for x in text.split(",") if x.strip()]
+    """``Night,Foggy`` → ["Night", "Foggy"]; an empty list is refused (it would mean all)."""
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError(f"{text!r} names nothing; give comma-separated names")
+    return items
 
 
 def _speeds(text: str) -> tuple[float, ...]:

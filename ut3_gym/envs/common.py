@@ -78,8 +78,13 @@ def reset_seed(seed: Any) -> int | None:
     seed."""
     if seed is None:
         return None
-    if isinstance(seed, bool | np.bool_) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+    hi = int(BOUNDS["seed"].hi)
+    if (
+        isinstance(seed, bool | np.bool_)
+        or not isinstance(seed, int | np.integer)
+        or not 0 <= seed <= hi
+    ):
+        raise ValueError(f"seed must be an integer in 0 … {hi} or None, got {seed!r}")
     return int(seed)
 
 

@@ -13,6 +13,7 @@ spawned and Ray workers find them too.
 from __future__ import annotations
 
 import importlib
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -59,8 +60,14 @@ class Protocol:
         return f"{self.id_prefix}-{task}-v0"
 
     def env_class(self) -> type:
-        """The env class (imported on first use)."""
-        return resolve(self.entry_point)
+        """The env class (imported on first use); a ``TypeError`` unless it is a Gymnasium
+        env class."""
+        import gymnasium as gym
+
+        cls = resolve(self.entry_point)
+        if not (isinstance(cls, type) and issubclass(cls, gym.Env)):
+            raise TypeError(f"protocol {self.name!r}: {self.entry_point} is no Gymnasium env")
+        return cls
 
     def summarize(self) -> Any:
         """The board's summary function (imported on first use)."""
@@ -82,8 +89,42 @@ PROTOCOLS: Registry[Protocol] = Registry("protocol")
 """Every protocol by name, in registration order."""
 
 
+_NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
+_PREFIX = re.compile(r"[A-Za-z][A-Za-z0-9]{0,39}")
+_REF = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")
+
+
 def register_protocol(protocol: Protocol) -> Protocol:
-    """Add ``protocol`` to :data:`PROTOCOLS` (then ``register_envs`` gives it ids per task)."""
+    """Add ``protocol`` to :data:`PROTOCOLS` (then ``register_envs`` gives it ids per task).
+
+    Raises:
+        ValueError: a record that is no :class:`Protocol`, a name or id prefix outside its
+            pattern, an id prefix another protocol has, a malformed ``module:attr`` reference,
+            or a board protocol without its summary.
+    """
+    if not isinstance(protocol, Protocol):
+        raise ValueError(f"a protocol is a Protocol record, got {type(protocol).__name__}")
+    p = protocol
+    problems = [
+        f"name {p.name!r} must match {_NAME.pattern}"
+        if not (isinstance(p.name, str) and _NAME.fullmatch(p.name))
+        else "",
+        f"id_prefix {p.id_prefix!r} must match {_PREFIX.pattern}"
+        if not (isinstance(p.id_prefix, str) and _PREFIX.fullmatch(p.id_prefix))
+        else "",
+        f"entry_point {p.entry_point!r} must read 'module:Class'"
+        if not (isinstance(p.entry_point, str) and _REF.fullmatch(p.entry_point))
+        else "",
+        f"summary {p.summary!r} must read 'module:function'"
+        if p.board and not (isinstance(p.summary, str) and _REF.fullmatch(p.summary))
+        else "",
+    ]
+    taken = [q.name for q in PROTOCOLS.values() if q.id_prefix == p.id_prefix and q.name != p.name]
+    if taken:
+        problems.append(f"id_prefix {p.id_prefix!r} is taken by protocol {taken[0]!r}")
+    problems = [x for x in problems if x]
+    if problems:
+        raise ValueError(f"protocol {p.name!r} refused: {'; '.join(problems)}")
     return PROTOCOLS.register(protocol)
 
 

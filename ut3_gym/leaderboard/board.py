@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -98,6 +99,14 @@ def run_leaderboard(
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     cache = Path(cache_dir) if cache_dir is not None else out / "traces"
     entries = with_references(load_entries(policies_dir))  # every entry checked before a run
+    played = {"lambda", *(["streaming"] if speeds else [])}
+    for e in entries:
+        if not set(e.protocols) & played:
+            warnings.warn(
+                f"entry {e.name!r} ({e.path}) plays only {list(e.protocols)}, which this board "
+                "does not run (--speeds none): it is left out",
+                stacklevel=2,
+            )
     out.mkdir(parents=True, exist_ok=True)
     read_only = (str(SHIPPED_TRACES),) if SHIPPED_TRACES.is_dir() else ()
     episodes, traces = evaluate(

@@ -9,6 +9,7 @@ parameter resolves next to the entry file, so a competitor folder is self-contai
 from __future__ import annotations
 
 import contextlib
+import json
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -174,6 +175,9 @@ def load_entry(path: str | Path) -> Entry:
         path=str(path),
         protocols=tuple(dict.fromkeys(raw.protocols)),
     )
+    keys = [json.dumps(s, sort_keys=True, default=str) for s in entry.settings]
+    if len(set(keys)) != len(keys):
+        raise SchemaError(f"{path}: field 'params' repeats a setting")
     if len(set(entry.seeds)) != len(entry.seeds):
         raise SchemaError(f"{path}: field 'seeds' repeats a seed ({list(entry.seeds)})")
     if entry.name in REFERENCES and entry.policy != entry.name:

@@ -48,6 +48,8 @@ def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
         )
     if len(value) > most or any(not 0 <= s <= top for s in value):
         raise SchemaError(f"{where}: seeds must be at most {most} integers in 0 … {top}")
+    if len(set(value)) != len(value):
+        raise SchemaError(f"{where}: seeds repeat a seed ({value})"[:300])
     return tuple(value)
 
 

@@ -349,6 +349,7 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
         AssertionError,
         OverflowError,
         ValueError,
+        KeyError,
     ) as err:
         # Weights that do not fit the network its data describes, a malformed field, or an
         # extractor for another observation kind: SB3's own message, on one line.

@@ -34,7 +34,7 @@ from pydantic import AfterValidator, Field
 from ut3_gym._internal.files import atomic_write
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import cache_dir
-from ut3_gym._internal.schema import BOUNDS, check_call
+from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call
 from ut3_gym.agents.registry import make_policy
 from ut3_gym.agents.rollout import rollout
 from ut3_gym.envs.lam import UT3StreamEnv
@@ -121,6 +121,17 @@ class SchedulerConfig:
         # The schema layer: strict types and the ranges above (``--set n_envs=0`` is refused
         # before any tabulation starts).
         check_call(type(self), asdict(self), "SchedulerConfig")
+        rollout = self.n_steps * self.n_envs
+        if rollout > ROLLOUT_MAX:  # the buffer SB3 allocates: bounded before any work
+            raise SchemaError(
+                f"SchedulerConfig: n_steps × n_envs = {rollout} transitions; at most "
+                f"{ROLLOUT_MAX} (lower n_steps or n_envs)"
+            )
+
+
+ROLLOUT_MAX = 1_000_000
+"""[transitions] The largest rollout a training run may hold (n_steps × n_envs; ≈ 40 MB of
+observations): the probe's n_steps = 10⁶ × 256 envs needed 7.6 GiB after minutes of work."""
 
 
 def rebuild_command(cfg: SchedulerConfig) -> str:

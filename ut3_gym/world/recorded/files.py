@@ -256,9 +256,11 @@ def read_depth_png16(path: Path, shape: tuple[int, int], scale: float) -> np.nda
 
 def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
     """A whitespace-separated matrix of ``shape`` from a text file."""
-    text = read_text(path)
+    tokens = read_text(path).split()
+    if len(tokens) != shape[0] * shape[1]:
+        raise RecordedDataError(f"{path} holds {len(tokens)} numbers, expected {shape}")
     try:
-        values = np.array([float(v) for v in text.split()[: shape[0] * shape[1] + 1]], np.float64)
+        values = np.array([float(v) for v in tokens], np.float64)
     except ValueError as err:
         raise RecordedDataError(f"cannot read {path}: {err}") from err
     if values.size != shape[0] * shape[1]:

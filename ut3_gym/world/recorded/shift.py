@@ -34,7 +34,7 @@ from ut3_gym.world.recorded.common import (
     no_sequences,
     register_format,
 )
-from ut3_gym.world.recorded.files import Files, append_frame, check_size, decode
+from ut3_gym.world.recorded.files import Files, append_frame, check_size, decode, read_text
 from ut3_gym.world.recorded.geometry import bgr, euler_of, euler_xyz
 from ut3_gym.world.shifts import recorded_condition
 
@@ -74,6 +74,16 @@ def shift_condition(attributes: dict[str, str] | None) -> tuple[str, float]:
     return recorded_condition(weather, tod) or ("clear", 0.0)
 
 
+def _numbers(value: object, n: int) -> list[float]:
+    """``value`` as ``n`` finite numbers; ``ValueError`` otherwise."""
+    if not isinstance(value, list | tuple) or len(value) != n:
+        raise ValueError(f"{value!r} is not a list of {n} numbers")
+    out = [float(v) for v in value if isinstance(v, int | float) and not isinstance(v, bool)]
+    if len(out) != n or not all(np.isfinite(out)):
+        raise ValueError(f"{value!r} is not {n} finite numbers")
+    return out
+
+
 def shift_pose(location: list[float], rotation_deg: list[float]) -> np.ndarray:
     """SHIFT extrinsics → [4, 4] camera-to-world in OpenCV camera axes and a right-handed world.
 
@@ -97,14 +107,19 @@ def _labels(root: Path) -> dict[tuple[str, str], dict]:
         key = (str(path), path.stat().st_mtime_ns)
         if key not in _LABELS:  # SHIFT's label files reach hundreds of MB: parse each once
             try:
-                data = json.loads(path.read_text())
-            except (OSError, json.JSONDecodeError) as err:
+                data = json.loads(read_text(path))  # a regular file under the size cap
+            except (json.JSONDecodeError, RecursionError) as err:
                 raise RecordedDataError(f"cannot read label file {path}: {err}") from err
             frames = data.get("frames") if isinstance(data, dict) else None
             out = None
             if isinstance(frames, list):
                 out = {}
-                for f in frames:
+                for i, f in enumerate(frames):
+                    if not isinstance(f, dict) or not isinstance(f.get("attributes", {}), dict):
+                        raise RecordedDataError(
+                            f"label file {path}: frames[{i}] is not a frame object with an "
+                            "attributes object"
+                        )
                     m = re.match(r"(\d{8})", str(f.get("name", "")))
                     if m and "videoName" in f:
                         out[(str(f["videoName"]), m.group(1))] = f
@@ -222,22 +237,29 @@ def read(
             d = (r + 256.0 * g + 65536.0 * b.astype(np.float64)) * SHIFT_DEPTH_SCALE
         depth.append(d)
         label = labels.get((sequence, n), {})
-        kind, s = shift_condition(label.get("attributes"))
+        try:
+            kind, s = shift_condition(label.get("attributes"))
+            ext = label.get("extrinsics")
+            if isinstance(ext, dict) and "location" in ext and "rotation" in ext:
+                poses.append(shift_pose(_numbers(ext["location"], 3), _numbers(ext["rotation"], 3)))
+            else:
+                poses.append(np.full((4, 4), np.nan))
+            if K is None:
+                intr = label.get("intrinsics")
+                if isinstance(intr, dict) and "focal" in intr and "center" in intr:
+                    (fx, fy), (cx, cy) = _numbers(intr["focal"], 2), _numbers(intr["center"], 2)
+                    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], np.float64)
+                else:
+                    h, w = img.shape[:2]
+                    K = SHIFT_K * np.array([[w / SHIFT_SIZE[1]], [h / SHIFT_SIZE[0]], [1.0]])
+        except (TypeError, ValueError, AttributeError) as err:
+            raise RecordedDataError(
+                f"the label of {sequence} frame {n} is malformed ({err}); fix its "
+                "attributes, extrinsics (location, rotation: 3 finite numbers each) or "
+                "intrinsics (focal, center: 2 numbers each)"
+            ) from err
         kinds.append(kind)
         intensity.append(s)
-        ext = label.get("extrinsics")
-        if ext and "location" in ext and "rotation" in ext:
-            poses.append(shift_pose(ext["location"], ext["rotation"]))
-        else:
-            poses.append(np.full((4, 4), np.nan))
-        if K is None:
-            intr = label.get("intrinsics")
-            if intr and "focal" in intr and "center" in intr:
-                (fx, fy), (cx, cy) = intr["focal"], intr["center"]
-                K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], np.float64)
-            else:
-                h, w = img.shape[:2]
-                K = SHIFT_K * np.array([[w / SHIFT_SIZE[1]], [h / SHIFT_SIZE[0]], [1.0]])
     assert K is not None
     return RawSequence(
         rgb, depth, K, np.stack(poses), kinds, np.array(intensity, np.float32), sparse=False

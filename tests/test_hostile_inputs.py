@@ -923,7 +923,7 @@ def test_env_settings_that_silently_fell_back_are_refused(kwargs: dict, needle: 
 
 def test_a_bool_is_no_reset_seed_and_folder_is_a_reserved_task_name(tmp_path: Path) -> None:
     env = gym.make("UT3Stream-Clear-v0")
-    with pytest.raises(ValueError, match="non-negative integer"):
+    with pytest.raises(ValueError, match=r"seed must be an integer in 0 …"):
         env.reset(seed=True)
     env.reset(seed=np.int64(3))  # numpy integers are integers
     (tmp_path / "f.toml").write_text('name = "Folder"\nshift = "fog"\n')

@@ -1012,3 +1012,14 @@ def test_more_fourth_probe_inputs_are_refused(tmp_path: Path, capsys: Any) -> No
     (tmp_path / "t.toml").write_text('name = "Dup"\nshift = "fog"\n[seeds]\nval = [7, 7, 8]\n')
     with pytest.raises(ValueError, match="repeat a seed"):
         ut3_gym.register_task_file(tmp_path / "t.toml")
+
+
+def test_a_task_files_profile_is_checked_when_the_file_is_read(tmp_path: Path) -> None:
+    """A task file naming `profile = "/etc/passwd"` was accepted and refused only at make."""
+    shipped = (ROOT / "envs" / "foggy.toml").read_text().replace('"Foggy"', '"Prof"')
+    assert 'profile = "reference-cpu2"' in shipped
+    for ref in ("/etc/passwd", "nope", str(tmp_path / "missing.json")):
+        text = shipped.replace('profile = "reference-cpu2"', f'profile = "{ref}"')
+        (tmp_path / "p.toml").write_text(text)
+        with pytest.raises(ValueError, match="neither a shipped profile"):
+            ut3_gym.register_task_file(tmp_path / "p.toml")

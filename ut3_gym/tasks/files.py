@@ -10,6 +10,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, Field
 
 from ut3_gym._internal.files import read_toml
+from ut3_gym._internal.paths import PROFILES_DIR
 from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, check_call, validate
 from ut3_gym.tasks.spec import (
     RESERVED_TASK_NAMES,
@@ -80,6 +81,15 @@ def _parse_env(env_raw: Any, where: str) -> EnvSpec:
         raise SchemaError(f"{where} [env]: objective {raw.objective!r}; valid: {tuple(OBJECTIVES)}")
     if len(set(raw.ks)) != len(raw.ks):
         raise SchemaError(f"{where} [env]: ks {raw.ks} repeats a step count")
+    # The profile resolves as load_profile resolves it: a shipped name, or a *.json file.
+    ref = Path(raw.profile)
+    found = (ref if ref.suffix else PROFILES_DIR / f"{raw.profile}.json").is_file()
+    if ref.suffix not in ("", ".json") or not found:
+        shipped = sorted(p.stem for p in PROFILES_DIR.glob("*.json"))
+        raise SchemaError(
+            f"{where} [env]: profile {raw.profile!r} is neither a shipped profile {shipped} "
+            "nor a *.json file written by `ut3-gym calibrate`"
+        )
     return EnvSpec(
         lam=float(raw.lam), ks=tuple(raw.ks), objective=raw.objective, init=raw.init,
         profile=raw.profile,

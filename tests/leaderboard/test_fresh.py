@@ -11,18 +11,7 @@ import pytest
 import ut3_gym
 from ut3_gym.leaderboard import load_entries
 from ut3_gym.leaderboard.fresh import FRESH_SEEDS, fresh_streams, run_fresh
-from ut3_gym.replay import tables
 from ut3_gym.tasks import get_task, tasks
-
-# -- packed storage ----------------------------------------------------------------------------
-
-
-def _cells(n: int = 400, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    cells = rng.uniform(0.0, 60.0, (n, tables.N_COLS)).astype(np.float32)
-    cells[:, tables.FRACTION_COLUMNS] = rng.uniform(0, 1, (n, len(tables.FRACTION_COLUMNS)))
-    cells[-5:, tables.N_BASE :] = np.nan  # lags past the stream's end
-    return cells
 
 
 def test_fresh_streams_are_unseen_seeded_and_distinct() -> None:
@@ -64,6 +53,3 @@ def test_fresh_board_runs_beside_the_public_one(
     assert side.loc["always", "public_rank"] == 1 and np.isnan(side.loc["oracle", "fresh_rank"])
     assert set(fresh[fresh.task == "overall"]["episodes"]) == {1}
     assert times["tabulate"] > 0 and times["board"] > 0
-
-
-# -- the tabulation bench ----------------------------------------------------------------------

@@ -18,17 +18,6 @@ from ut3_gym.leaderboard.statistics import (
     sweep_hypervolume,
     verdict,
 )
-from ut3_gym.replay import tables
-
-# -- packed storage ----------------------------------------------------------------------------
-
-
-def _cells(n: int = 400, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    cells = rng.uniform(0.0, 60.0, (n, tables.N_COLS)).astype(np.float32)
-    cells[:, tables.FRACTION_COLUMNS] = rng.uniform(0, 1, (n, len(tables.FRACTION_COLUMNS)))
-    cells[-5:, tables.N_BASE :] = np.nan  # lags past the stream's end
-    return cells
 
 
 def test_iqm_is_rliables_trimmed_mean() -> None:
@@ -121,6 +110,3 @@ def test_sweep_hypervolume_has_an_interval() -> None:
                              "ms_per_frame": ms})  # fmt: skip
     hv, lo, hi, n = sweep_hypervolume(pd.DataFrame(rows), "e", n_boot=300)
     assert n == 2 and lo <= hv <= hi and 0.0 < hv < 1.0
-
-
-# -- fresh seeds -------------------------------------------------------------------------------

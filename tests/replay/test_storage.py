@@ -126,7 +126,7 @@ def test_tabulate_command_builds_the_train_split_into_the_cache(
     assert calls[0][2]["out_dir"] == str(tables.SHIPPED_TABLES) and len(calls[0][1]) == 12
 
 
-# -- statistics --------------------------------------------------------------------------------
+# -- the tabulation bench ----------------------------------------------------------------------
 
 
 def test_bench_tabulate_counts_the_work() -> None:

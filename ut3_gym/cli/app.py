@@ -41,7 +41,7 @@ from ut3_gym.cli.commands import (
     _ttt_config,
     scheduler_config,
 )
-from ut3_gym.envs.protocols import board_protocols
+from ut3_gym.envs.protocols import board_protocol_names
 
 
 def _own_error(err: BaseException) -> bool:
@@ -201,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--algo", choices=["ppo", "dqn"], default="ppo")
     p.add_argument(
         "--protocol",
-        choices=[p.name for p in board_protocols()],
+        choices=board_protocol_names(),
         default="lambda",
         help="lambda: UT3Stream (−abs_rel − λ·ms); streaming: UT3StreamRT (stale depth, no λ)",
     )

@@ -133,10 +133,15 @@ def board_protocols() -> list[Protocol]:
     return [p for p in PROTOCOLS.values() if p.board]
 
 
+def board_protocol_names() -> list[str]:
+    """The names of :func:`board_protocols`."""
+    return [p.name for p in board_protocols()]
+
+
 def board_protocol(name: str) -> str:
     """``name`` if the board plays that protocol; else a ``ValueError`` naming the valid ones
     (a schema validator of entries' ``protocols`` and ``train-scheduler --protocol``)."""
-    valid = [p.name for p in board_protocols()]
+    valid = board_protocol_names()
     if name not in valid:
         raise ValueError(f"{name!r} is not a protocol the board plays; valid: {valid}")
     return name

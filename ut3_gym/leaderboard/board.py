@@ -17,6 +17,7 @@ from typing import Any
 import pandas as pd
 
 from ut3_gym._internal.paths import SHIPPED_TRACES
+from ut3_gym.envs.protocols import board_protocols
 from ut3_gym.leaderboard.entries import Entry, load_entries, with_references
 from ut3_gym.leaderboard.evaluation import Streams, evaluate
 from ut3_gym.leaderboard.plots import plot_pareto, plot_timeline
@@ -99,7 +100,7 @@ def run_leaderboard(
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     cache = Path(cache_dir) if cache_dir is not None else out / "traces"
     entries = with_references(load_entries(policies_dir))  # every entry checked before a run
-    played = {"lambda", *(["streaming"] if speeds else [])}
+    played = {p.name for p in board_protocols() if speeds or not p.speeds}
     for e in entries:
         if not set(e.protocols) & played:
             warnings.warn(

@@ -21,7 +21,7 @@ from pydantic import AfterValidator, BaseModel, Field
 from ut3_gym._internal.files import read_toml
 from ut3_gym._internal.schema import STRICT, SchemaError, bounded, validate
 from ut3_gym.agents.registry import build_policy, policy_class, validate_params
-from ut3_gym.envs.protocols import board_protocol, board_protocols
+from ut3_gym.envs.protocols import board_protocol, board_protocol_names
 from ut3_gym.tasks import POLICIES_DIR
 
 REFERENCES = ("never", "oracle")
@@ -46,7 +46,7 @@ class Entry:
     """An upper bound (the oracle), shown but not ranked."""
     path: str = ""
     """The entry's TOML file."""
-    protocols: tuple[str, ...] = field(default_factory=lambda: tuple(_board_names()))
+    protocols: tuple[str, ...] = field(default_factory=lambda: tuple(board_protocol_names()))
     """The boards the entry plays (a scheduler trained on one protocol's observation plays
     that one)."""
 
@@ -102,10 +102,6 @@ def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
     return params
 
 
-def _board_names() -> list[str]:
-    return [p.name for p in board_protocols()]
-
-
 class EntryFile(BaseModel):
     """The schema of an entry ``*.toml`` file (strict: ``"false"`` is not a boolean)."""
 
@@ -126,7 +122,7 @@ class EntryFile(BaseModel):
     """``true``: the entry's model files may be unpickled — code the board runs."""
     protocols: Annotated[
         list[Annotated[str, AfterValidator(board_protocol)]], Field(min_length=1, max_length=16)
-    ] = Field(default_factory=lambda: [p.name for p in board_protocols()])
+    ] = Field(default_factory=board_protocol_names)
 
 
 def _clairvoyant(policy: str, folder: str) -> bool:

@@ -7,6 +7,8 @@ the observation is a pure function of (weights, frame, stream seed, frame index)
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from typing import NamedTuple
 
 import numpy as np
@@ -99,3 +101,14 @@ def apply_threads(threads: int | None) -> None:
     process: an env with ``threads`` applies it at every ``reset`` and ``step``)."""
     if threads is not None and torch.get_num_threads() != threads:
         torch.set_num_threads(threads)
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """Run the block with ``threads`` torch threads, then restore the caller's setting."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

@@ -9,7 +9,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from ut3_gym._internal.paths import SHIPPED_TABLES
@@ -21,7 +20,7 @@ from ut3_gym.metrics import (
     lagged_errors,
 )
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
-from ut3_gym.model.inference import frame_masks, infer, to_tensor
+from ut3_gym.model.inference import frame_masks, infer, to_tensor, torch_threads
 from ut3_gym.replay.tables import (
     N_COLS,
     PRECISIONS,
@@ -145,52 +144,36 @@ def _tabulate_one(
 ) -> tuple[int, float, str]:
     """Tabulate one stream with ``threads`` torch threads (the caller's setting is restored:
     one worker runs in the caller's process)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        return _tabulate_with(task, seed, length, out_dir, checkpoint, precision, threads)
-    finally:
-        torch.set_num_threads(before)
-
-
-def _tabulate_with(
-    task: str,
-    seed: int,
-    length: int,
-    out_dir: str,
-    checkpoint: str | None,
-    precision: str,
-    threads: int,
-) -> tuple[int, float, str]:
-    spec = get_task(task)
-    source = load_checkpoint(checkpoint)
-    ttt = TTTConfig(objective=spec.env.objective)
-    key = table_key(spec, seed, length, source, ttt)
-    t0 = time.perf_counter()
-    work = Work()
-    cells, adapt_ms = compute_table(spec, seed, length, source, ttt, work=work)
-    wall = time.perf_counter() - t0
-    stored = pack(cells) if precision == "packed" else cells.astype(np.float32)
-    write_table(
-        Path(out_dir),
-        key,
-        stored,
-        {
-            "wall_s": round(wall, 1),
-            "threads": threads,
-            "adapt_ms_mean": adapt_ms.mean(axis=0).tolist(),
-            "work": {
-                "passes": work.passes,
-                "ttt_steps": work.steps,
-                "infer_s": round(work.infer_s, 1),
-                "ttt_s": round(work.ttt_s, 1),
-                "scoring_s": round(work.metrics_s, 1),
+    with torch_threads(threads):
+        spec = get_task(task)
+        source = load_checkpoint(checkpoint)
+        ttt = TTTConfig(objective=spec.env.objective)
+        key = table_key(spec, seed, length, source, ttt)
+        t0 = time.perf_counter()
+        work = Work()
+        cells, adapt_ms = compute_table(spec, seed, length, source, ttt, work=work)
+        wall = time.perf_counter() - t0
+        stored = pack(cells) if precision == "packed" else cells.astype(np.float32)
+        write_table(
+            Path(out_dir),
+            key,
+            stored,
+            {
+                "wall_s": round(wall, 1),
+                "threads": threads,
+                "adapt_ms_mean": adapt_ms.mean(axis=0).tolist(),
+                "work": {
+                    "passes": work.passes,
+                    "ttt_steps": work.steps,
+                    "infer_s": round(work.infer_s, 1),
+                    "ttt_s": round(work.ttt_s, 1),
+                    "scoring_s": round(work.metrics_s, 1),
+                },
+                "rebuild": key.rebuild_command()
+                + (f" --precision {precision}" if precision != "float32" else ""),
             },
-            "rebuild": key.rebuild_command()
-            + (f" --precision {precision}" if precision != "float32" else ""),
-        },
-    )
-    return seed, wall, str(Path(out_dir) / key.filename())
+        )
+        return seed, wall, str(Path(out_dir) / key.filename())
 
 
 def tabulate(

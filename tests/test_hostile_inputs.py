@@ -1023,3 +1023,40 @@ def test_a_task_files_profile_is_checked_when_the_file_is_read(tmp_path: Path) -
         (tmp_path / "p.toml").write_text(text)
         with pytest.raises(ValueError, match="neither a shipped profile"):
             ut3_gym.register_task_file(tmp_path / "p.toml")
+
+
+# Fifth round: what the fourth probe left open.
+
+
+@pytest.mark.parametrize("env_id", ["UT3Stream-Night-v0", "UT3StreamRT-Night-v0"])
+def test_numpy_integers_are_integers_for_constructor_keywords(env_id: str) -> None:
+    env = gym.make(env_id, length=np.int64(3), threads=np.int32(1))
+    assert type(env.unwrapped.length) is int and type(env.unwrapped.threads) is int
+    with pytest.raises(ValueError, match="length"):
+        gym.make(env_id, length=np.bool_(True))  # a bool is no length, numpy's or Python's
+
+
+@pytest.mark.parametrize("env_id", ["UT3Stream-Night-v0", "UT3StreamRT-Night-v0"])
+def test_a_step_after_the_episode_ended_is_gymnasiums_reset_needed(env_id: str) -> None:
+    env = gym.make(env_id, length=2, disable_env_checker=True).unwrapped
+    with pytest.raises(gym.error.ResetNeeded, match="before step"):
+        env.step(0)
+    env.reset(seed=0)
+    env.step(0)
+    env.step(0)
+    with pytest.raises(gym.error.ResetNeeded, match="its 2 frames were played"):
+        env.step(0)
+    with pytest.raises(RuntimeError):  # still a RuntimeError, as before
+        env.step(0)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [({"betas": [0.9, "a"]}, "optimizer_kwargs.betas"), ({"eps": math.nan}, "optimizer_kwargs.eps")],
+)
+def test_sb3_optimizer_kwargs_errors_name_the_field(kwargs: dict, field: str) -> None:
+    from ut3_gym.agents.sb3.refs import UnsafeModelError, _policy_kwargs
+
+    with pytest.raises(UnsafeModelError, match=re.escape(f"field '{field}': Value error, must")):
+        _policy_kwargs({"optimizer_kwargs": kwargs})
+    assert _policy_kwargs({"optimizer_kwargs": {"betas": (0.9, 0.99), "eps": 1e-5}})

@@ -708,3 +708,16 @@ def test_malformed_shift_labels_are_one_error(
     (tmp_path / "det_2d.json").write_text(labels)
     with pytest.raises(RecordedDataError, match=needle):
         _read(tmp_path, "shift")
+
+
+def test_folder_frames_named_by_integers_play_in_number_order(tmp_path: Path) -> None:
+    """Unpadded and negative frame numbers play in number order; other stems by name."""
+    from ut3_gym.world.recorded import folder
+
+    rgb = tmp_path / "numbers" / "rgb"
+    rgb.mkdir(parents=True)
+    for stem in ("10", "9", "-1", "0", "-2"):
+        (rgb / f"{stem}.png").write_bytes(b"")
+    assert [p.stem for p in folder._frames(rgb.parent)] == ["-2", "-1", "0", "9", "10"]
+    (rgb / "a.png").write_bytes(b"")  # one stem not a number: every frame by name
+    assert [p.stem for p in folder._frames(rgb.parent)] == ["-1", "-2", "0", "10", "9", "a"]

@@ -27,6 +27,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal, TypeVar
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
 STRICT = ConfigDict(strict=True, extra="forbid", frozen=True, arbitrary_types_allowed=True)
@@ -177,14 +178,21 @@ def call_schema(fn: Callable[..., Any]) -> type[BaseModel]:
     return model
 
 
+def _plain(value: Any) -> Any:
+    """A numpy scalar as the Python number it holds (``np.int64(5)`` is the integer 5, as for
+    seeds and actions); anything else unchanged."""
+    return value.item() if isinstance(value, np.generic) and value.dtype.kind in "biuf" else value
+
+
 def check_call(fn: Callable[..., Any], params: Any, source: str) -> None:
     """Raise :class:`SchemaError` unless ``fn(**params)`` would receive what its signature
-    says (:func:`call_schema`; no coercion). Nothing is called."""
+    says (:func:`call_schema`; no coercion, but numpy scalars count as the Python numbers
+    they hold). Nothing is called."""
     if not isinstance(params, Mapping):
         raise SchemaError(f"{_prefix(source)}expected a table of parameters, got {_short(params)}")
     model = call_schema(fn)
     try:
-        model.model_validate(dict(params))
+        model.model_validate({k: _plain(v) for k, v in params.items()})
     except ValidationError as err:
         msg = format_error(err, source)
         if any(

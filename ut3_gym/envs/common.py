@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
+import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, Field
 
@@ -171,6 +172,23 @@ class EnvConfig:
             tables=env.tables_dir,
             ks=tuple(env.ks),
             threads=env.threads,
+        )
+
+
+class ResetNeeded(gym.error.ResetNeeded, RuntimeError):
+    """``step()`` before the first ``reset()`` or after the episode's last frame (Gymnasium's
+    :class:`~gymnasium.error.ResetNeeded`, and a ``RuntimeError`` as before)."""
+
+
+def check_can_step(env: Any) -> None:
+    """Raise :class:`ResetNeeded` unless ``env`` (a λ or streaming env) has an episode running
+    with frames left: ``reset()`` gave it a stream and a backend, and ``_t`` < ``_T``."""
+    if getattr(env, "_stream", None) is None or getattr(env, "_backend", None) is None:
+        raise ResetNeeded("call reset() before step()")
+    if env._t >= env._T:
+        raise ResetNeeded(
+            f"the episode has ended: its {env._T} frames were played (terminated or truncated "
+            "was True on the last step); call reset() to start the next one"
         )
 
 

@@ -20,6 +20,7 @@ from ut3_gym.envs.common import (
     EnvConfig,
     ResetOptions,
     action_index,
+    check_can_step,
     check_settings,
     check_source,
     refuse_unknown,
@@ -216,7 +217,7 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         base = ttt_config or TTTConfig()
         self.ttt_config = TTTConfig(**{**base.__dict__, "objective": objective})
         self.objective = objective
-        self.length = length or self.spec_task.split_length(split)
+        self.length = int(length or self.spec_task.split_length(split))
         self.cost = cost
         self.profile: DeviceProfile = load_profile(profile or env.profile)
         check_settings(self.spec_task, self.profile, objective, cost, backend, self.init, tables)
@@ -227,7 +228,7 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         self.checkpoint = checkpoint
         self.render_mode = render_mode
         self.render_ttt = render_ttt
-        self.threads = threads
+        self.threads = None if threads is None else int(threads)
         self.ks = tuple(env.ks)
         self.action_meanings = ("skip", *(f"ttt-{k}" for k in self.ks), "reset")
         self.action_space = spaces.Discrete(len(self.action_meanings))
@@ -334,11 +335,8 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         )
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        if self._stream is None or self._backend is None:
-            raise RuntimeError("call reset() before step()")
+        check_can_step(self)
         T = self._T
-        if self._t >= T:
-            raise RuntimeError("the episode has ended; call reset()")
         a = action_index(action, self._n_actions)
         self._apply_threads()
         t0 = time.perf_counter()

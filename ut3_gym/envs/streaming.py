@@ -9,7 +9,7 @@ from gymnasium import spaces
 from pydantic import Field
 
 from ut3_gym._internal.schema import BOUNDS, check_call
-from ut3_gym.envs.common import OBS_NAMES, SINCE_CAP, action_index
+from ut3_gym.envs.common import OBS_NAMES, SINCE_CAP, action_index, check_can_step
 from ut3_gym.envs.lam import UT3StreamEnv
 from ut3_gym.ttt.clock import DEFAULT_FPS, LAG_MAX, Clock, Job, plan_job
 
@@ -164,10 +164,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
         return np.concatenate([obs, np.array([lag, dropped], np.float32)])
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        if self._stream is None or self._backend is None:
-            raise RuntimeError("call reset() before step()")
-        if self._t >= self._T:
-            raise RuntimeError("the episode has ended; call reset()")
+        check_can_step(self)
         a = action_index(action, self._n_actions)
         self._apply_threads()
         backend, f, start, held = self._backend, self._f, self._start, self._label

@@ -6,11 +6,20 @@ from __future__ import annotations
 
 import base64
 import io
+import math
 import pickle
 from dataclasses import dataclass
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainValidator,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+)
 
 from ut3_gym._internal.schema import format_error
 
@@ -116,7 +125,30 @@ def _class_refs(item: dict[str, Any]) -> Any:
 
 _WIDTH = Annotated[int, Field(ge=1, le=2048, strict=True)]
 _LAYERS = Annotated[list[_WIDTH], Field(max_length=8)]
-_KWARG = int | float | bool | str | None | tuple[float, ...] | list[float]
+
+
+def _optimizer_value(value: Any) -> Any:
+    """One ``optimizer_kwargs`` value: a finite number, a bool, a short string, ``None`` or a
+    list of up to 16 finite numbers (``betas``); anything else is refused by name."""
+
+    def number(x: Any) -> bool:
+        return isinstance(x, int | float) and (isinstance(x, bool) or math.isfinite(x))
+
+    if value is None or number(value) or (isinstance(value, str) and len(value) <= 200):
+        return value
+    if (
+        isinstance(value, list | tuple)
+        and len(value) <= 16
+        and all(number(x) and not isinstance(x, bool) for x in value)
+    ):
+        return value
+    raise ValueError(
+        "must be a finite number, a bool, a string (≤ 200 characters), None or a list of up "
+        "to 16 finite numbers"
+    )
+
+
+_KWARG = Annotated[Any, PlainValidator(_optimizer_value)]
 
 
 class PolicyKwargs(BaseModel):

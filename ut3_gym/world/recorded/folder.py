@@ -1,6 +1,7 @@
 """A plain folder of your own: reader and fixture writer.
 
-``<seq>/rgb/*.png`` (sorted by name), ``<seq>/depth/<stem>.npy`` (float [m]) or ``<stem>.png``
+``<seq>/rgb/*.png`` (in number order when every stem is an integer, such as ``-1``, ``2``, ``10``;
+else sorted by name), ``<seq>/depth/<stem>.npy`` (float [m]) or ``<stem>.png``
 (16-bit, times the stated ``depth_scale`` [m per unit]), optional ``<seq>/poses.txt`` (one
 camera-to-world pose per frame: 12 numbers of a 3 × 4 matrix, or 16 of a 4 × 4, row-major) and
 ``<seq>/K.txt`` (3 × 3 [px]; default: the benchmark's normalized intrinsics). ``path`` may
@@ -39,8 +40,18 @@ def _seq_dir(root: Path, sequence: str) -> Path:
 
 
 def _frames(seq: Path) -> list[Path]:
-    """A sequence's frames: the visible ``rgb/*.png`` files, sorted by name."""
-    return list_dir(seq / "rgb", ".png")
+    """A sequence's frames: the visible ``rgb/*.png`` files, in number order when every stem
+    is an integer (``9.png`` before ``10.png``, ``-1.png`` before ``0.png``), else by name."""
+    found = list_dir(seq / "rgb", ".png")
+    if found and all(_integer(p.stem) for p in found):
+        return sorted(found, key=lambda p: (int(p.stem), p.name))
+    return found
+
+
+def _integer(stem: str) -> bool:
+    """Whether ``stem`` is a decimal integer with an optional sign."""
+    digits = stem[1:] if stem[:1] in "+-" else stem
+    return digits.isascii() and digits.isdigit()
 
 
 def sequences(root: Path) -> list[str]:

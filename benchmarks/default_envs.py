@@ -64,7 +64,8 @@ def main() -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument(
-        "--tasks", default=",".join(t for t, s in tasks().items() if s.kind == "synthetic")
+        "--tasks",
+        default=",".join(t for t, s in tasks(held_out=False).items() if s.kind == "synthetic"),
     )
     args = ap.parse_args()
     head = ["first make+reset", "reset", "steps/s", "÷ CartPole", "distinct/60"]

@@ -31,7 +31,7 @@ def main() -> None:
     ap.add_argument("--length", type=int, default=100)
     args = ap.parse_args()
     rows = []
-    for name in tasks():
+    for name in tasks(held_out=False):  # λ is chosen on seen tasks; held-out ones keep it
         spec = get_task(name)
         profile = load_profile(spec.env.profile)
         paths = sorted(Path(args.tables, name).glob(f"*-{args.length}.npy"))

@@ -133,7 +133,15 @@ def test_the_version_has_one_source() -> None:
 
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("_version", "_internal"),
-    ("metrics", "world.scene", "world.render", "world.shifts", "world.recorded", "ttt.objectives"),
+    (
+        "metrics",
+        "world.scene",
+        "world.render",
+        "world.shifts",
+        "world.weather",
+        "world.recorded",
+        "ttt.objectives",
+    ),
     ("tasks",),
     ("world",),  # streams of tasks: world.stream, world.sheet, the package
     ("model",),

@@ -76,7 +76,8 @@ def test_learned_scheduler_matches_its_manifest() -> None:
     data = (POLICIES_DIR / manifest["file"]).read_bytes()
     assert hashlib.sha256(data).hexdigest() == manifest["sha256"]
     assert manifest["config"]["algo"] == "ppo"
-    test_seeds = {s for t in tasks() for s in get_task(t).seeds.test}
-    seen = {s for seeds in manifest["train_seeds"].values() for s in seeds}
-    seen |= {s for seeds in manifest["val_seeds"].values() for s in seeds}
-    assert not seen & test_seeds  # it never saw a test stream
+    for split in ("train_seeds", "val_seeds"):
+        for task, seeds in manifest[split].items():
+            assert get_task(task).held_out is None, f"it saw the held-out task {task}"
+            assert not set(seeds) & set(get_task(task).seeds.test), f"it saw a {task} test stream"
+    assert set(manifest["train_seeds"]) == set(tasks(held_out=False))  # every seen task

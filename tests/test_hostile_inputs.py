@@ -1052,7 +1052,10 @@ def test_a_step_after_the_episode_ended_is_gymnasiums_reset_needed(env_id: str) 
 
 @pytest.mark.parametrize(
     ("kwargs", "field"),
-    [({"betas": [0.9, "a"]}, "optimizer_kwargs.betas"), ({"eps": math.nan}, "optimizer_kwargs.eps")],
+    [
+        ({"betas": [0.9, "a"]}, "optimizer_kwargs.betas"),
+        ({"eps": math.nan}, "optimizer_kwargs.eps"),
+    ],
 )
 def test_sb3_optimizer_kwargs_errors_name_the_field(kwargs: dict, field: str) -> None:
     from ut3_gym.agents.sb3.refs import UnsafeModelError, _policy_kwargs

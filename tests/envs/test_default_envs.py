@@ -29,7 +29,7 @@ SYNTHETIC = [
         if t in PENDING
         else (),
     )
-    for t, s in tasks().items()
+    for t, s in tasks(held_out=False).items()
     if s.kind == "synthetic"
 ]
 

@@ -66,7 +66,7 @@ def test_repack_round_trip_and_every_shipped_table_is_packed(tmp_path: Path) -> 
 
 
 def test_train_split_is_the_tabulated_subset() -> None:
-    for name, spec in tasks().items():
+    for name, spec in tasks(held_out=False).items():
         if spec.kind != "synthetic":
             continue
         assert len(spec.split_seeds("train")) == 50, name

@@ -20,6 +20,7 @@ from ut3_gym.tasks.files import (
     parse_task,
 )
 from ut3_gym.tasks.spec import (
+    HELD_OUT,
     INITS,
     SCHEDULE_FAMILIES,
     SHIFT_KINDS,
@@ -35,6 +36,7 @@ from ut3_gym.tasks.spec import (
 
 __all__ = [
     "ENVS_DIR",
+    "HELD_OUT",
     "INITS",
     "MAX_TASK_FILE",
     "POLICIES_DIR",

@@ -76,8 +76,21 @@ def _extra_dirs() -> list[str]:
     return [d for d in value.split(os.pathsep) if d]
 
 
-def tasks() -> dict[str, TaskSpec]:
-    """All task specs by name: shipped, from ``$UT3_GYM_ENVS`` folders, and added in-process."""
+def tasks(held_out: bool | None = None) -> dict[str, TaskSpec]:
+    """Task specs by name: shipped, from ``$UT3_GYM_ENVS`` folders, and added in-process.
+
+    Args:
+        held_out: ``None``: every task; ``False``: the seen tasks only (what schedulers train
+            on and the board's main sections rank); ``True``: the held-out ones only
+            (:attr:`TaskSpec.held_out`, test-only).
+    """
+    every = _all_tasks()
+    if held_out is None:
+        return every
+    return {n: s for n, s in every.items() if (s.held_out is not None) == held_out}
+
+
+def _all_tasks() -> dict[str, TaskSpec]:
     out = dict(_load_tasks(str(ENVS_DIR)))
     # A user's folder never breaks `import ut3_gym` or `ut3-gym --help`: what cannot be used is
     # skipped with one warning naming the folder or file and the reason.

@@ -246,6 +246,8 @@ class _SyntheticTaskFile(BaseModel):
     seeds: dict[str, Any]
     env: dict[str, Any] = {}
     train: _TrainFile = _TrainFile()
+    held_out: Literal["near", "far"] | None = None
+    """A test-only task (:attr:`TaskSpec.held_out`): its ``[seeds]`` have no train split."""
 
 
 def parse_task(path: Path) -> TaskSpec:
@@ -264,6 +266,7 @@ def parse_task(path: Path) -> TaskSpec:
         raise ValueError(f"{where}: kind must be one of {TASK_KINDS}, got {raw.get('kind')!r}")
     file = validate(_SyntheticTaskFile, raw, where)
     shift = file.shift
+    from ut3_gym.world import weather  # noqa: F401  registers the shifts beyond the first three
     from ut3_gym.world.shifts import SHIFTS  # the registry; imported when a file is parsed
 
     valid = (*SHIFT_KINDS, *SHIFTS)
@@ -276,7 +279,14 @@ def parse_task(path: Path) -> TaskSpec:
     level = tuple(float(x) for x in file.schedule.level)
     if not level[0] <= level[1]:
         raise SchemaError(f"{where}: schedule level must be [lo, hi] with 0 ≤ lo ≤ hi ≤ 1")
-    seeds = _parse_splits(raw["seeds"], where, required=True)
+    seeds = _parse_splits(raw["seeds"], where, required=file.held_out is None)
+    if file.held_out is not None and (seeds.train or "train" in raw):
+        raise SchemaError(
+            f"{where}: a held-out task (held_out = {file.held_out!r}) has no train split and no "
+            "[train] table; remove seeds.train (valid seeds: val, test)"
+        )
+    if file.held_out is not None and not seeds.test:
+        raise SchemaError(f"{where}: seeds.test is missing or empty")
     env = _parse_env(raw.get("env", {}), where)
     if file.train.streams is not None and file.train.streams > len(seeds.train):
         raise SchemaError(
@@ -299,4 +309,5 @@ def parse_task(path: Path) -> TaskSpec:
         description=file.description,
         train_streams=file.train.streams,
         train_length=file.train.length,
+        held_out=file.held_out,
     )

@@ -18,6 +18,9 @@ SHIFT_KINDS = ("none", "mixed")
 TASK_KINDS = ("synthetic", "folder")
 """``synthetic``: streams rendered by :mod:`ut3_gym.world`; ``folder``: recorded streams read
 from disk (:mod:`ut3_gym.world.recorded`). A folder task's ``shift`` is ``recorded``."""
+HELD_OUT = ("near", "far")
+"""A held-out task's kind of generalization: ``near`` (a seen mechanism with new parameters)
+or ``far`` (a mechanism no seen task shows)."""
 
 SCHEDULE_FAMILIES = ("ramp", "plateau", "fluctuate", "onset")
 """Intensity-curve families a stream can draw from (see :mod:`ut3_gym.world.schedules`)."""
@@ -136,9 +139,14 @@ class TaskSpec:
     so the default env steps on tables; pretraining draws on the whole train range."""
     train_length: int | None = None
     """[frames] Episode length of the train split (TOML ``[train] length``; None: ``length``)."""
+    held_out: str | None = None
+    """``near`` or ``far`` (:data:`HELD_OUT`) for a shift no entry trains or calibrates on: the
+    task is test-only (no train split) and the board scores it apart, in its generalization
+    section; ``None`` for the seen tasks."""
 
     def split_seeds(self, split: str) -> tuple[int, ...]:
         """The seeds an env of ``split`` draws from (the train split's tabulated subset)."""
+        self._check_split(split)
         seeds = self.seeds.get(split)
         if split == "train" and self.train_streams is not None:
             seeds = seeds[: self.train_streams]
@@ -146,10 +154,20 @@ class TaskSpec:
 
     def split_length(self, split: str) -> int:
         """[frames] The default episode length of ``split``."""
+        self._check_split(split)
         self.seeds.get(split)  # an unknown split names the valid ones
         if split == "train" and self.train_length is not None:
             return self.train_length
         return self.length
+
+    def _check_split(self, split: str) -> None:
+        """A held-out task has no train split: asking for one names the splits it has."""
+        if split == "train" and self.held_out is not None:
+            raise ValueError(
+                f"task {self.name} is held out ({self.held_out} generalization): it has no "
+                "train split, so that no scheduler trains on it; valid splits: 'val', 'test' "
+                f"(e.g. gym.make('UT3Stream-{self.name}-v0', split='test'))"
+            )
 
     def __post_init__(self) -> None:
         # The name becomes a Gymnasium id part and a file-name part (tables, caches): one

@@ -21,13 +21,14 @@ import numpy as np
 from ut3_gym._internal.files import atomic_write
 from ut3_gym._internal.paths import cache_dir
 from ut3_gym.tasks import TaskSpec, get_task
-from ut3_gym.world import schedules, shifts
+from ut3_gym.world import schedules, shifts, weather
 from ut3_gym.world.render import MAX_DEPTH, Renderer
 from ut3_gym.world.scene import CAMERA_HEIGHT, LANE_CENTER, make_scene
 
 FPS = 10
 """[Hz] Frame rate of every stream."""
 KINDS = ("clear", *shifts.SHIFTS)
+assert weather.MODULES  # imported above: its shifts (dust, snow, glare) are in KINDS
 """Per-frame kind names: ``clear`` and the shifts registered when the world is imported."""
 
 
@@ -68,15 +69,15 @@ class Stream:
 
 
 _RENDERING_MODULES = ("render.py", "scene.py", "schedules.py", "shifts.py", "stream.py")
-"""The world's source files that determine a rendered stream's pixels."""
+"""The world's source files that determine a rendered stream's pixels (with ``weather/``)."""
 
 
 def _code_version() -> str:
     """Hash of the rendering source: a change to the renderer invalidates cached streams."""
     here = Path(__file__).resolve().parent
     h = hashlib.sha256()
-    for name in _RENDERING_MODULES:
-        h.update((here / name).read_bytes())
+    for path in [*(here / n for n in _RENDERING_MODULES), *sorted(here.glob("weather/*.py"))]:
+        h.update(path.read_bytes())
     return h.hexdigest()[:12]
 
 

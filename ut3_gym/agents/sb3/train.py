@@ -196,7 +196,7 @@ def train_scheduler(
     out = Path(out) if out is not None else POLICIES_DIR / f"sb3_{cfg.algo}{suffix}.zip"
     tables_dir = str(cache_dir() / "tables")
     # Synthetic tasks only: a recorded (folder) task has no train split to learn from.
-    names = [t for t, spec in tasks().items() if spec.kind == "synthetic"]
+    names = [t for t, spec in tasks(held_out=False).items() if spec.kind == "synthetic"]
     train = {t: list(get_task(t).split_seeds("train")[: cfg.train_streams]) for t in names}
     val = {t: list(get_task(t).seeds.val[: cfg.val_streams]) for t in names}
     for t in names:

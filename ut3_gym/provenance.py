@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import REPOSITORY, SHIPPED_TABLES, cache_dir
 from ut3_gym._version import __version__
 from ut3_gym.model.checkpoint import SOURCE_CHECKPOINT, SourceModel, source_model
@@ -126,8 +127,8 @@ def _shipped_json(paths: list[Path]) -> list[dict[str, Any] | None]:
                 blob = committed.get(r)
                 data = json.loads(blob) if blob is not None else None
             else:
-                data = json.loads(path.read_text()) if path.is_file() else None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+                data = read_json(path) if path.is_file() else None
+        except (OSError, ValueError, RecursionError):
             data = None
         out.append(data if isinstance(data, dict) else None)
     return out
@@ -165,8 +166,8 @@ def _key_sha(manifest: Any) -> tuple[TableKey, str] | None:
 def read_manifest(path: Path) -> tuple[TableKey, str] | None:
     """(key, cells' sha256) of a table manifest file, or None when it cannot be read."""
     try:
-        return _key_sha(json.loads(path.read_text()))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return _key_sha(read_json(path))
+    except (OSError, ValueError):
         return None
 
 

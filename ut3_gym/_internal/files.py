@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import stat
 import tempfile
@@ -108,6 +109,21 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path}: not UTF-8 text (byte {err.start})") from err
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"{path}: not valid TOML: {err}") from err
+    except RecursionError as err:
+        raise ValueError(f"{path}: nests too deeply to read") from err
+
+
+def read_json(path: str | Path) -> Any:
+    """A JSON file (a regular file of ≤ 1 MiB, UTF-8: a manifest or a device profile) as
+    Python data; a ``ValueError`` naming the file when it is too large, not UTF-8, not valid
+    JSON or nested too deeply to read (``FileNotFoundError`` when it is missing)."""
+    data = read_small(path)
+    try:
+        return json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text (byte {err.start})") from err
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON (truncated?): {err}") from err
     except RecursionError as err:
         raise ValueError(f"{path}: nests too deeply to read") from err
 

@@ -7,10 +7,11 @@ write ⇒ rebuilt), and read back with one error naming the file and the rebuild
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
-from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.files import atomic_write, read_json, sha256_file
 
 
 def manifest_path(path: Path) -> Path:
@@ -35,13 +36,23 @@ def read_manifest(path: Path, error: type[Exception], hint: str = "") -> dict[st
     mpath = manifest_path(path)
     tail = f"; {hint}" if hint else ""
     try:
-        data = json.loads(mpath.read_text())
+        data = read_json(mpath)
     except FileNotFoundError as err:
         raise error(
             f"{path} has no manifest {mpath.name} (its sha256 cannot be checked){tail}"
         ) from err
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise error(f"manifest {mpath} is unreadable or not valid JSON ({err}){tail}") from err
+    except (OSError, ValueError) as err:
+        raise error(f"manifest {mpath} is unreadable ({err}){tail}") from err
     if not isinstance(data, dict):
         raise error(f"manifest {mpath} is not a JSON object{tail}")
     return data
+
+
+_REBUILD = re.compile(r"ut3-gym [A-Za-z0-9_./=,:+ -]{1,400}")
+"""What a manifest's ``rebuild`` text may be to be shown: one ``ut3-gym`` command line."""
+
+
+def rebuild_hint(text: object, default: str) -> str:
+    """A manifest's ``rebuild`` command when it is one plain ``ut3-gym …`` line, else
+    ``default``: an error message never asks a user to run what a file says (``curl … | sh``)."""
+    return text if isinstance(text, str) and _REBUILD.fullmatch(text) else default

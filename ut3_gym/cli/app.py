@@ -128,7 +128,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--length", type=_length, default=None)
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--lr", type=_finite, default=None, help="override the TTT learning rate")
-    p.add_argument("--bn-momentum", type=_finite, default=None, help="negative: BatchNorm frozen")
+    p.add_argument(
+        "--bn-momentum",
+        type=_finite,
+        default=None,
+        help="negative: BatchNorm frozen (write it with '=': --bn-momentum=-1e-3)",
+    )
     p.add_argument("--params", choices=["all", "norm"], default=None)
     p.add_argument("--every", type=_frames, default=1, help="scratch: every n-th eligible frame")
     p.add_argument("--out", default="curve.csv", help="CSV path; the PNG goes next to it")
@@ -306,6 +311,8 @@ def precheck(args: argparse.Namespace) -> None:
         # Each worker holds the network and its tables (≈ 400 MB): more than a few a core only
         # exhausts memory.
         raise ValueError(f"--workers {args.workers}: at most {4 * cores} on this machine")
+    if cmd == "leaderboard" and args.fresh_length is not None and args.fresh is None:
+        raise ValueError("--fresh-length sets the length of --fresh N streams; pass --fresh N")
     if cmd == "tabulate" and args.task is None and args.seeds is not None:
         raise ValueError("--seeds needs --task (seeds differ between tasks)")
     if getattr(args, "task", None) is not None or getattr(args, "tasks", None):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 from collections.abc import Callable
 from typing import Any
 
@@ -16,6 +17,24 @@ def _bound(name: str) -> Any:
     return BOUNDS[name]
 
 
+_INTEGER = re.compile(r"[+-]?[0-9]+")
+"""A decimal integer in ASCII digits (``int()`` also takes ``1_000`` and ``٣``)."""
+
+
+def _integer(text: str) -> int:
+    """``text`` as an integer, ASCII digits only; ``ValueError`` otherwise."""
+    if not _INTEGER.fullmatch(text.strip()):
+        raise ValueError(text)
+    return int(text)
+
+
+def _no_repeats(values: list[Any] | tuple[Any, ...], text: str) -> None:
+    """A list argument names each value once (``1,1`` would count seed 1 twice)."""
+    seen = [v for i, v in enumerate(values) if v in values[:i]]
+    if seen:
+        raise argparse.ArgumentTypeError(f"{text!r} repeats {seen[0]!r}; name each value once")
+
+
 def _int_list(text: str, bound: str = "seed", max_items: int = 10_000) -> list[int]:
     """Comma-separated integers within :data:`~ut3_gym._internal.schema.BOUNDS` ``bound``
     (``1,2,5``); an empty item (``1,,2``) is refused."""
@@ -23,7 +42,7 @@ def _int_list(text: str, bound: str = "seed", max_items: int = 10_000) -> list[i
     try:
         if not parts or any(not x for x in parts):
             raise ValueError
-        values = [int(x) for x in parts]
+        values = [_integer(x) for x in parts]
     except ValueError as err:
         raise argparse.ArgumentTypeError(
             f"expected comma-separated integers such as 1,2,5, got {text!r}"
@@ -36,6 +55,7 @@ def _int_list(text: str, bound: str = "seed", max_items: int = 10_000) -> list[i
         )
     if len(values) > max_items:
         raise argparse.ArgumentTypeError(f"at most {max_items} values, got {len(values)}")
+    _no_repeats(values, text)
     return values
 
 
@@ -55,7 +75,7 @@ def _bounded(name: str, minimum: int | None = None) -> Callable[[str], int]:
         b = _bound(name)
         lo = int(b.lo if minimum is None else minimum)
         try:
-            value = int(text)
+            value = _integer(text)
         except ValueError as err:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from err
         if not lo <= value <= b.hi:
@@ -117,6 +137,7 @@ def _str_list(text: str) -> list[str]:
     items = [x.strip() for x in text.split(",") if x.strip()]
     if not items:
         raise argparse.ArgumentTypeError(f"{text!r} names nothing; give comma-separated names")
+    _no_repeats(items, text)
     return items
 
 
@@ -134,4 +155,5 @@ def _speeds(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(
             f"speeds must lie in {b.lo:g} … {b.hi:g} {b.unit}, got {text!r}"
         )
+    _no_repeats(speeds, text)
     return speeds

@@ -6,7 +6,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
+import shutil
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 Handler = Callable[[argparse.Namespace], int]
@@ -28,7 +31,19 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     writer = get_format(args.format).write  # an unknown format names the registered ones
     stream = make_stream(args.task, args.seed, args.length)
-    path = writer(stream, args.out)
+    # Written into a sibling first and renamed when whole: an interrupted export leaves no
+    # folder that would read back as a shorter dataset.
+    out = Path(args.out).absolute()
+    stage = out.parent / f".{out.name}.partial-{os.getpid()}"
+    shutil.rmtree(stage, ignore_errors=True)
+    try:
+        written = Path(writer(stream, stage)).absolute()
+        if out.is_dir():
+            out.rmdir()  # the precheck let only an empty folder through
+        stage.rename(out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    path = out / written.relative_to(stage) if written.is_relative_to(stage) else out
     print(
         f"wrote {stream.stream_id} in the {args.format} layout to {path}; read it back with "
         f"gym.make('UT3Stream-Folder-v0', path='{args.out}', format='{args.format}', "

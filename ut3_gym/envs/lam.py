@@ -192,7 +192,7 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         profile: Annotated[str, Field(min_length=1, max_length=4096)] | None = None,
         backend: Literal["auto", "live", "table"] = "auto",
         tables: Annotated[str, Field(min_length=1, max_length=4096)] | None = None,
-        checkpoint: str | None = None,
+        checkpoint: Annotated[str, Field(min_length=1, max_length=4096)] | None = None,
         ttt_config: TTTConfig | None = None,
         render_mode: Literal["rgb_array"] | None = None,
         source: SourceModel | None = None,

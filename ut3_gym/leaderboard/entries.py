@@ -81,8 +81,10 @@ def entry_policy(
 ) -> Any:
     """The policy of one setting: ``make_policy(policy, **params)`` with a ``module:Class``
     imported relative to ``folder`` (the entry file's folder); ``source`` names the setting in
-    errors."""
-    with importable_from(folder):
+    errors. Only a ``module:Class`` plugin sees ``folder`` on ``sys.path``: a built-in policy
+    imports nothing from it (a ``stable_baselines3/`` folder beside an ``sb3`` entry is
+    never imported)."""
+    with importable_from(folder if ":" in policy else None):
         return build_policy(policy, params, source or f"policy {policy!r}")
 
 
@@ -90,7 +92,7 @@ def check_policy_params(
     policy: str, params: dict[str, Any], source: str, folder: str | Path | None = None
 ) -> None:
     """Check one setting against the policy's constructor signature without building it."""
-    with importable_from(folder):
+    with importable_from(folder if ":" in policy else None):
         validate_params(policy_class(policy), params, source)
 
 

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import pandas as pd
 
-from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.files import atomic_write, read_json, sha256_file
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import REPOSITORY
 from ut3_gym.leaderboard.entries import importable_from
@@ -88,13 +88,13 @@ def read_cached_trace(path: Path, touch: bool = True) -> pd.DataFrame | None:
         problem = "its manifest is missing"
     else:
         try:
-            manifest = json.loads(manifest_path.read_text())
+            manifest = read_json(manifest_path)
             if not isinstance(manifest, dict) or "sha256" not in manifest:
                 problem = "its manifest has no 'sha256'"
             elif manifest["sha256"] != sha256_file(path):
                 problem = "its SHA-256 does not match the manifest"
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            problem = f"its manifest is not JSON ({err})"
+        except (OSError, ValueError) as err:
+            problem = f"its manifest cannot be read ({err})"
     if problem is not None:
         warnings.warn(f"corrupt cached trace {path}: {problem}; rebuilding it", stacklevel=2)
         return None
@@ -188,7 +188,7 @@ def _streaming_oracle(
     env.reset(seed=job.seed, options={"stream_seed": job.stream_seed})  # its table and clock
     u: Any = env.unwrapped
     table = u.table()
-    manifest = json.loads(table.path.with_suffix(".json").read_text())
+    manifest = read_json(table.path.with_suffix(".json"))
     blob = json.dumps(
         {
             "policy": "oracle",
@@ -220,8 +220,8 @@ def is_board_trace(path: Path) -> bool:
     if path.suffix not in (".csv", ".json") or not TRACE_NAME.fullmatch(path.stem):
         return False
     try:
-        manifest = json.loads(path.with_suffix(".json").read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        manifest = read_json(path.with_suffix(".json"))
+    except (OSError, ValueError):
         return False
     return isinstance(manifest, dict) and {"job", "sha256"} <= set(manifest)
 

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ut3_gym._internal.files import read_json
 from ut3_gym._version import __version__
 from ut3_gym.metrics import batch_errors
 from ut3_gym.model.calibration import Calibration, stream_calibration
@@ -158,7 +159,7 @@ def recalibrate(
     path = Path(path)
     source = load_checkpoint(path)
     assert isinstance(source.model, UT3Net)  # load_checkpoint builds the reference network
-    manifest = json.loads(manifest_path(path).read_text())
+    manifest = read_json(manifest_path(path))
     calibration = source_calibration(source.model, cfg, progress)
     manifest["calibration"] = _calibration_manifest(calibration)
     manifest.setdefault("data", {})["calibration_seeds"] = calibration_seeds(cfg)

@@ -28,7 +28,6 @@ instead of 104. Both load as the same float32 [n_rows, N_COLS] array.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.files import atomic_write, read_json, sha256_file
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir
 from ut3_gym._internal.schema import SchemaError, TableManifest, validate
@@ -235,12 +234,12 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
     mpath = path.with_suffix(".json")
     fix = f"; rebuild it with `{expected.rebuild_command()}`" if expected is not None else ""
     try:
-        manifest = json.loads(mpath.read_text())
+        manifest = read_json(mpath)
         m = validate(TableManifest, manifest, f"manifest {mpath}")
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise TableError(f"table {path} has no readable manifest ({err}){fix}") from err
     except SchemaError as err:
         raise TableError(f"{err}{fix}") from None
+    except (OSError, ValueError) as err:
+        raise TableError(f"table {path} has no readable manifest ({err}){fix}") from err
     key = TableKey(**{**m.key.model_dump(), "ks": tuple(m.key.ks)})
     # The rebuild hint names the table this file should hold: the expected key where there is
     # one (a manifest swapped in from another seed names that seed, not this file's).
@@ -336,7 +335,7 @@ def repack(path: Path, precision: str = "packed", out_dir: Path | None = None) -
     if precision not in PRECISIONS:
         raise ValueError(f"unknown precision {precision!r}; valid: {list(PRECISIONS)}")
     table = load_table(path)
-    manifest = json.loads(path.with_suffix(".json").read_text())
+    manifest = read_json(path.with_suffix(".json"))
     cells = np.asarray(table.data, np.float32)
     stored = pack(cells) if precision == "packed" else cells
     extra = {k: v for k, v in manifest.items() if k not in ("key", "sha256", "dtype")}

@@ -75,7 +75,9 @@ class _EnvFile(BaseModel):
     profile: Annotated[str, Field(min_length=1, max_length=500)] = "reference-cpu2"
 
 
-def _parse_env(env_raw: Any, where: str) -> EnvSpec:
+def _parse_env(env_raw: Any, where: str, folder: Path | None = None) -> EnvSpec:
+    """The ``[env]`` table; a relative ``profile`` path resolves against ``folder`` (the task
+    file's, as ``[folder] path`` does), never the working directory."""
     raw = validate(_EnvFile, env_raw, f"{where} [env]")
     if raw.objective not in OBJECTIVES:
         raise SchemaError(f"{where} [env]: objective {raw.objective!r}; valid: {tuple(OBJECTIVES)}")
@@ -83,6 +85,8 @@ def _parse_env(env_raw: Any, where: str) -> EnvSpec:
         raise SchemaError(f"{where} [env]: ks {raw.ks} repeats a step count")
     # The profile resolves as load_profile resolves it: a shipped name, or a *.json file.
     ref = Path(raw.profile)
+    if ref.suffix and not ref.is_absolute() and folder is not None:
+        ref = (folder / ref).resolve()
     found = (ref if ref.suffix else PROFILES_DIR / f"{raw.profile}.json").is_file()
     if ref.suffix not in ("", ".json") or not found:
         shipped = sorted(p.stem for p in PROFILES_DIR.glob("*.json"))
@@ -92,7 +96,7 @@ def _parse_env(env_raw: Any, where: str) -> EnvSpec:
         )
     return EnvSpec(
         lam=float(raw.lam), ks=tuple(raw.ks), objective=raw.objective, init=raw.init,
-        profile=raw.profile,
+        profile=str(ref) if ref.suffix else raw.profile,
     )  # fmt: skip
 
 
@@ -197,7 +201,7 @@ def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
             height=raw.get("height", 64),
             width=raw.get("width", 224),
             seeds=seeds,
-            env=_parse_env(raw.get("env", {}), where),
+            env=_parse_env(raw.get("env", {}), where, path.parent),
             description=raw.get("description", ""),
         )
     except ValueError as err:
@@ -287,7 +291,7 @@ def parse_task(path: Path) -> TaskSpec:
         )
     if file.held_out is not None and not seeds.test:
         raise SchemaError(f"{where}: seeds.test is missing or empty")
-    env = _parse_env(raw.get("env", {}), where)
+    env = _parse_env(raw.get("env", {}), where, path.parent)
     if file.train.streams is not None and file.train.streams > len(seeds.train):
         raise SchemaError(
             f"{where}: train.streams = {file.train.streams} but the train split has "

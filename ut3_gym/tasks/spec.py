@@ -98,12 +98,18 @@ RESERVED_TASK_NAMES = ("Folder",)
 """Names a task file may not take: ``UT3Stream-Folder-v0`` plays recorded data by path."""
 
 
+def _clip(value: Any, most: int = 80) -> str:
+    """``repr(value)``, cut to ``most`` characters (a 5000-character name is not echoed)."""
+    text = repr(value)
+    return text if len(text) <= most else f"{text[: most - 1]}…"
+
+
 def check_task_name(name: Any, where: str = "") -> str:
     """``name`` when it is a valid task name (:data:`TASK_NAME`); else ``ValueError``."""
     prefix = f"{where}: " if where else ""
     if not isinstance(name, str) or not TASK_NAME.fullmatch(name):
         raise ValueError(
-            f"{prefix}task name {name!r} is not an identifier: use letters, digits and _, "
+            f"{prefix}task name {_clip(name)} is not an identifier: use letters, digits and _, "
             f"starting with a letter (pattern {TASK_NAME.pattern})"
         )
     return name

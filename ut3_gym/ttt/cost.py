@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, Field
 
+from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import PROFILES_DIR
 from ut3_gym._internal.schema import BOUNDS, STRICT, validate
 from ut3_gym.ttt.objectives import OBJECTIVES, get_objective
@@ -109,11 +110,10 @@ def load_profile(profile: str | Path) -> DeviceProfile:
         shipped = sorted(p.stem for p in PROFILES_DIR.glob("*.json"))
         raise ValueError(f"unknown device profile {profile!r}; shipped: {shipped}, or a JSON path")
     try:
-        d = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        d = read_json(path)
+    except (OSError, ValueError) as err:
         raise ValueError(
-            f"profile {path} is not valid JSON (truncated?): {err}; rewrite it with "
-            "`ut3-gym calibrate`"
+            f"profile {path} cannot be read ({err}); rewrite it with `ut3-gym calibrate`"
         ) from err
     f = validate(ProfileFile, d, f"profile {path}")
     loaded = DeviceProfile(

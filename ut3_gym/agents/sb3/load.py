@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from ut3_gym._internal.files import sha256_file
-from ut3_gym._internal.manifest import manifest_path, read_manifest
+from ut3_gym._internal.manifest import manifest_path, read_manifest, rebuild_hint
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
 from ut3_gym.agents.sb3.refs import UnsafeModelError, _class_refs, _policy_kwargs
 
@@ -114,7 +114,7 @@ def check_manifest(path: Path) -> None:
     expected = m.sha256
     digest = sha256_file(path)
     if digest != expected:
-        rebuild = m.rebuild or "ut3-gym train-scheduler"
+        rebuild = rebuild_hint(m.rebuild, "ut3-gym train-scheduler")
         raise UnsafeModelError(
             f"model {path} does not match its manifest {mpath.name}: sha256 {digest[:12]}… ≠ "
             f"{str(expected)[:12]}… (corrupted or replaced); rebuild it with `{rebuild}`"
@@ -208,7 +208,10 @@ def _member(archive: zipfile.ZipFile, name: str, path: Path) -> bytes:
 def _zip_data(path: Path) -> dict[str, Any]:
     """The zip's ``data`` JSON object."""
     with zipfile.ZipFile(path) as archive:
-        data = json.loads(_member(archive, "data", path).decode())
+        try:
+            data = json.loads(_member(archive, "data", path).decode())
+        except RecursionError as err:
+            raise ValueError(f"{path}: its data nests too deeply to read") from err
     if not isinstance(data, dict):
         raise ValueError(f"{path}: its data is a {type(data).__name__}, not a JSON object")
     return data

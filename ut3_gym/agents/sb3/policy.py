@@ -92,14 +92,15 @@ class SB3(BasePolicy):
         n_obs = self._model.observation_space.shape[0]
         env_obs = env.observation_space.shape
         if env_obs is None or env_obs[0] < n_obs:
-            import json
             from pathlib import Path
 
             manifest = Path(self.path).with_suffix(".json")
             protocol = "another protocol"
             if manifest.is_file():
                 try:
-                    cfg = json.loads(manifest.read_text()).get("config", {})
+                    from ut3_gym._internal.files import read_json
+
+                    cfg = read_json(manifest).get("config", {})
                     protocol = f"the {cfg.get('protocol', '?')} protocol"
                 except (OSError, ValueError, AttributeError):
                     pass

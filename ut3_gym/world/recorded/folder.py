@@ -96,6 +96,8 @@ def read(
         img = append_frame(rgb, read_bytes(p), str(p))
         npy, png = seq / "depth" / f"{p.stem}.npy", seq / "depth" / f"{p.stem}.png"
         d = None
+        if npy.exists() and png.exists():
+            raise RecordedDataError(f"{npy} and {png.name} both exist; keep one depth per frame")
         if npy.exists():
             d = read_npy(npy, img.shape[:2])
         elif png.exists():

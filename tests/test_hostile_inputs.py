@@ -168,7 +168,7 @@ def test_truncated_profile_names_its_file_and_digest_checks(tmp_path: Path) -> N
     text = (PROFILES_DIR / "reference-cpu2.json").read_text()
     path = tmp_path / "cut.json"
     path.write_text(text[: len(text) // 2])
-    with pytest.raises(ValueError, match=r"cut\.json is not valid JSON.*calibrate"):
+    with pytest.raises(ValueError, match=r"cut\.json: not valid JSON.*calibrate"):
         load_profile(str(path))
     profile = load_profile("reference-cpu2")
     good = tmp_path / "good.json"

@@ -37,7 +37,9 @@ class Cycle:
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_gymnasium_and_sb3_checks(env_id: str) -> None:
-    env = gym.make(env_id, length=4, backend="live")
+    task = env_id.split("-")[1]
+    split = "test" if ut3_gym.get_task(task).held_out else "train"  # held out: test only
+    env = gym.make(env_id, length=4, backend="live", split=split)
     gym_check_env(env.unwrapped, skip_render_check=True)
     sb3_check_env(env.unwrapped, warn=True)
     env.close()

@@ -341,7 +341,7 @@ def test_corrupt_trace_manifest_is_named_and_rebuilt(tmp_path: Path, cheap_live:
     first = (out / "results.csv").read_bytes()
     manifest = sorted((out / "traces").glob("*.json"))[0]
     manifest.write_text('{"sha256": "trunc')
-    with pytest.warns(UserWarning, match=rf"corrupt cached trace .*{manifest.stem}.*not JSON"):
+    with pytest.warns(UserWarning, match=rf"corrupt cached trace .*{manifest.stem}.*not valid JSON"):
         run_leaderboard(
             out_dir=out,
             policies_dir=folder,

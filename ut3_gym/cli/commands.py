@@ -231,7 +231,12 @@ def _cmd_tabulate(args: argparse.Namespace) -> int:
     if args.task is not None:
         names = [args.task]
     else:  # every task a table exists for: synthetic streams, scratch init
-        names = [t for t, s in tasks().items() if s.kind == "synthetic" and s.env.init == "scratch"]
+        held_out = None if args.split == "test" else False  # no train split to tabulate
+        names = [
+            t
+            for t, s in tasks(held_out=held_out).items()
+            if s.kind == "synthetic" and s.env.init == "scratch"
+        ]
     # Test tables ship with the package (packed, the size budget); train and val tables go to
     # the cache, every column float32.
     out = args.out or str(tables.SHIPPED_TABLES if args.split == "test" else cache_dir() / "tables")

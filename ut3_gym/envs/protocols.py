@@ -54,6 +54,12 @@ class Protocol:
     init) sit it out, and no live trace is cached."""
     cached_oracle: bool = False
     """The board caches its oracle's decisions (an exact program of seconds per stream)."""
+    columns: tuple[tuple[str, int], ...] = ()
+    """The board section's columns after rank, entry and setting: (summary column, digits);
+    the section's statistics are computed for these (``score``, ``score_iqm`` and ``regret``
+    come from the return)."""
+    about: str = ""
+    """The board section's opening paragraph: what the clock prices and how."""
 
     def env_id(self, task: str) -> str:
         """``<id_prefix>-<task>-v0``."""
@@ -190,5 +196,94 @@ register_protocol(
         entry_point="ut3_gym.envs.multi_objective:UT3StreamMOEnv",
         description="the λ protocol with the reward vector [−abs_rel, −cost_ms] (MO-Gymnasium)",
         env_checker=False,  # Gymnasium's checker expects a scalar reward
+    )
+)
+_CLOCK_COLUMNS = (("score", 3), ("score_iqm", 3), ("regret", 4))
+"""Every clock section's first columns: the normalized score, its IQM, the regret per frame."""
+
+register_protocol(
+    Protocol(
+        name="async",
+        id_prefix="UT3StreamAsync",
+        entry_point="ut3_gym.envs.asynchronous:UT3StreamAsyncEnv",
+        description="latest model: inference on every frame with the newest published weights "
+        "while an adapter runs TTT beside it",
+        board=True,
+        summary="ut3_gym.leaderboard.statistics:summarize",
+        section="asynchronous adaptation",
+        board_kwargs={"backend": "table"},
+        tables_only=True,
+        cached_oracle=True,
+        columns=(*_CLOCK_COLUMNS, ("abs_rel", 3), ("a1", 3), ("ttt_fraction", 2)),
+        about="`UT3StreamAsync-<Task>-v0`: every frame is inferred at once with the newest "
+        "published weights while one adapter (90 % of the device; inference has priority) "
+        "runs TTT beside it and publishes the adapted weights when done; a TTT request while "
+        "it is busy is a skip. Compute costs how long old weights stay in use. Reward: "
+        "−abs_rel per frame.",
+    )
+)
+register_protocol(
+    Protocol(
+        name="miss",
+        id_prefix="UT3StreamMiss",
+        entry_point="ut3_gym.envs.miss:UT3StreamMissEnv",
+        description="deadline misses: the streaming clock, a frame served only by an output "
+        "of its own published by its deadline",
+        board=True,
+        summary="ut3_gym.envs.miss:summarize_miss",
+        section="deadline misses",
+        board_kwargs={"backend": "table"},
+        tables_only=True,
+        cached_oracle=True,
+        columns=(
+            *_CLOCK_COLUMNS,
+            ("system_a1", 3),
+            ("served_a1", 3),
+            ("served_abs_rel", 3),
+            ("availability", 3),
+            ("ttt_fraction", 2),
+        ),
+        about="`UT3StreamMiss-<Task>-v0`: the streaming clock (×1), where a frame counts only "
+        "if an output of that frame is published by its deadline; a stale depth map of an "
+        "earlier frame is a miss. System a1 scores a miss as 0 (the reward); served a1 and "
+        "abs_rel are over the served frames; availability is the served fraction.",
+    )
+)
+register_protocol(
+    Protocol(
+        name="budget",
+        id_prefix="UT3StreamBudget",
+        entry_point="ut3_gym.envs.budget:UT3StreamBudgetEnv",
+        description="a compute budget: adaptation overhead paid from a fixed budget per "
+        "episode (20 % of frames at TTT-16), then masked",
+        board=True,
+        summary="ut3_gym.leaderboard.statistics:summarize",
+        section="budget 20 %",
+        board_kwargs={"backend": "table"},
+        tables_only=True,
+        cached_oracle=True,
+        columns=(*_CLOCK_COLUMNS, ("abs_rel", 3), ("a1", 3), ("ttt_fraction", 2)),
+        about="`UT3StreamBudget-<Task>-v0`: one step a frame as the λ protocol, without a λ: "
+        "adaptation's overhead is paid from a budget of device time per episode, the cost of "
+        "TTT-16 on 20 % of the frames (chosen a priori); an action it cannot pay is a skip. "
+        "Reward: −abs_rel per frame.",
+    )
+)
+register_protocol(
+    Protocol(
+        name="budget_low",
+        id_prefix="UT3StreamBudgetLow",
+        entry_point="ut3_gym.envs.budget:UT3StreamBudgetEnv",
+        description="the budget protocol with the cost of TTT-16 on 5 % of frames",
+        kwargs={"budget_frames": 0.05},
+        board=True,
+        summary="ut3_gym.leaderboard.statistics:summarize",
+        section="budget 5 %",
+        board_kwargs={"backend": "table"},
+        tables_only=True,
+        cached_oracle=True,
+        columns=(*_CLOCK_COLUMNS, ("abs_rel", 3), ("a1", 3), ("ttt_fraction", 2)),
+        about="`UT3StreamBudgetLow-<Task>-v0`: the budget protocol with a budget of TTT-16 on "
+        "5 % of the frames (chosen a priori).",
     )
 )

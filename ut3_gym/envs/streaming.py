@@ -33,10 +33,10 @@ class UT3StreamRTEnv(UT3StreamEnv):
     are no longer newest are never processed (dropped). One step is one decision, on the newest
     frame the device has taken.
 
-    ## Semantics (exact, on a 0.1 ms grid)
+    ## Semantics (exact, on the clock's 1 ms grid)
 
     - Frame i arrives at i·Δ; its deadline is (i + 1)·Δ. Costs are the device profile's
-      divided by ``speed`` (a device ``speed`` times faster), each rounded to 0.1 ms.
+      divided by ``speed`` (a device ``speed`` times faster), each rounded to whole 1 ms ticks.
     - When the device is free it takes the newest arrived frame it has not processed, f (it
       idles until the next arrival if there is none), and runs the inference pass under the
       current weights. Its depth of f is published as soon as the pass ends (an anytime output)
@@ -69,7 +69,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
     decision's first output and the next decision's first output (or the stream's end): exactly
     the frames scored with this job's outputs. ``lam`` [1/ms] is an optional price of device
     time, 0 by default (no λ). ``info`` holds ``scored`` (those frames), ``lags`` (i − f for
-    each), ``scored_abs_rel`` (each one's abs_rel; NaN without ground truth), ``dropped``
+    each), ``scored_abs_rel`` and ``scored_a1`` (each one's; NaN without ground truth), ``dropped``
     (frames skipped over before the next decision), ``cost_ms`` (the job's
     device time), ``abs_rel`` / ``a1`` (means over the scored frames, NaN if none) and the sums
     ``abs_rel_sum``, ``a1_sum``, ``lag_sum``, ``n_scored`` for exact episode means.
@@ -186,6 +186,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
         scored: list[int] = []
         lags: list[int] = []
         errors: list[float] = []
+        a1s: list[float] = []
         abs_rel_sum = a1_sum = 0.0  # frames without ground truth (NaN) add nothing
         for seg, label in ((job.before, held), (job.after, new)):
             if seg.last < seg.first:
@@ -196,6 +197,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
                 scored.append(i)
                 lags.append(i - f)
                 errors.append(e)
+                a1s.append(a1)
                 abs_rel_sum += e if e == e else 0.0
                 a1_sum += a1 if a1 == a1 else 0.0
         backend.take_wall_ms()
@@ -216,6 +218,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
             "scored": scored,
             "lags": lags,
             "scored_abs_rel": errors,
+            "scored_a1": a1s,
             "n_scored": n,
             "abs_rel_sum": abs_rel_sum,
             "a1_sum": a1_sum,

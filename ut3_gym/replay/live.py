@@ -56,7 +56,11 @@ class Backend(Protocol):
         """:meth:`outcome` as 10 Python floats: the 7 metrics, then the 3 statistics."""
         ...
 
-    def adapt(self, label: Label, t: int, k: int) -> Label: ...
+    def adapt(self, label: Label, t: int, k: int, keep: Label = None) -> Label:
+        """The label of TTT-k on frame t (from ``label`` in warm mode, the source in scratch
+        mode); ``keep``: weights that must stay at hand beside the new ones (the published
+        weights of the asynchronous clock, while the adapter works)."""
+        ...
 
     def maps(self, label: Label, t: int) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -129,7 +133,7 @@ class LiveBackend:
         """Whether the weights ``label`` are at hand (the source's, or the latest adaptation)."""
         return label in self._states
 
-    def adapt(self, label: Label, t: int, k: int) -> Label:
+    def adapt(self, label: Label, t: int, k: int, keep: Label = None) -> Label:
         s = self._stream
         assert s is not None, "begin() first"
         t0 = time.perf_counter()
@@ -140,7 +144,8 @@ class LiveBackend:
         else:
             self._n += 1
             new = ("warm", self._n)
-        self._states = {None: self._states[None], new: res.state}
+        kept = {keep: self._states[keep]} if keep is not None and keep in self._states else {}
+        self._states = {None: self._states[None], **kept, new: res.state}
         self._loaded = new
         # Outcomes of dropped states cannot be asked for again (a label is never reused).
         self._cache = {key: v for key, v in self._cache.items() if key[0] in self._states}

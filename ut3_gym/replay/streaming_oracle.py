@@ -10,7 +10,7 @@ the frames. Backward over f:
 
 vectorized over the weight labels W of frame f (source, and (j, k) for j < f), with W' = W for
 skip, (f, k) for TTT-k and the source for reset (at the source reset is skip, and ties go to
-skip). Time is exact on the clock's 0.1 ms grid, so the oracle's return is exactly what the env
+skip). Time is exact on the clock's 1 ms grid, so the oracle's return is exactly what the env
 gives for its actions (up to float32 sums). It is the streaming board's upper bound.
 """
 
@@ -20,8 +20,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ut3_gym.metrics import METRIC_NAMES
 from ut3_gym.replay.tables import N_BASE, Table, held_rows, row_of
 from ut3_gym.ttt.clock import LAG_MAX, Clock, Job, Segment, plan_job
+
+A1_COLUMN = METRIC_NAMES.index("a1")
+"""The table column of a1 at lag 0."""
 
 
 class StreamingOracleResult(NamedTuple):
@@ -43,13 +47,19 @@ def _seg_sum(csum: np.ndarray, f: int, seg: Segment) -> np.ndarray:
     return csum[..., hi + 1] - csum[..., lo]
 
 
-def solve_streaming(table: Table, clock: Clock, lam: float = 0.0) -> StreamingOracleResult:
+def solve_streaming(
+    table: Table, clock: Clock, lam: float = 0.0, miss: bool = False
+) -> StreamingOracleResult:
     """Optimal decisions and return of the table's stream on ``clock``.
 
     Args:
         table: the stream's table (format 2: lagged abs_rel columns).
         clock: the episode's clock (fps, speed, profile costs).
         lam: [1/ms] optional price of device time (the env's ``lam``; 0 by default).
+        miss: deadline-miss scoring (:mod:`ut3_gym.envs.miss`): a job earns the a1 of its own
+            frame f under the output that serves f by its deadline (the first output when f
+            is in its ``before`` segment, the adapted one in ``after``), 0 when f is missed;
+            every other frame of its window is a miss (0).
     """
     T, ks = table.T, table.key.ks
     nk = len(ks)
@@ -78,8 +88,11 @@ def solve_streaming(table: Table, clock: Clock, lam: float = 0.0) -> StreamingOr
 
     values: dict[tuple[int, int], np.ndarray] = {}
     choices: dict[tuple[int, int], np.ndarray] = {}
+    a1 = np.nan_to_num(np.asarray(table.data[:, A1_COLUMN], dtype=np.float64), nan=0.0)
     for f in sorted(by_frame, reverse=True):
         held = csum[held_rows(T, nk, f)]  # [n_lab, L + 2]
+        if miss:
+            held_a1 = a1[held_rows(T, nk, f)]  # [n_lab]: lag 0
         n_lab = len(held)
         ttt_rows = row_of(T, nk, f, np.arange(nk), f)
         for s in by_frame[f]:
@@ -89,13 +102,19 @@ def solve_streaming(table: Table, clock: Clock, lam: float = 0.0) -> StreamingOr
             for a, job in enumerate(js):
                 cont = values.get(job.next) if job.next is not None else None
                 cost = lam * (job.end - s) * clock.tick_ms if lam else 0.0
-                pre = -_seg_sum(held, f, job.before) - cost
+                if miss:
+                    pre = held_a1 if job.before.first <= f <= job.before.last else np.zeros(n_lab)
+                else:
+                    pre = -_seg_sum(held, f, job.before) - cost
                 if a == 0:
                     val = pre + (0.0 if cont is None else cont[:n_lab])
                 else:
                     final = ttt_rows[a - 1] if a <= nk else f
                     new_index = 1 + f * nk + (a - 1) if a <= nk else 0
-                    post = -float(_seg_sum(csum[final], f, job.after))
+                    if miss:
+                        post = float(a1[final]) if job.after.first <= f <= job.after.last else 0.0
+                    else:
+                        post = -float(_seg_sum(csum[final], f, job.after))
                     val = pre + post + (0.0 if cont is None else cont[new_index])
                     if a == nk + 1:
                         val = np.asarray(val, dtype=np.float64).copy()

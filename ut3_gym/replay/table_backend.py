@@ -71,7 +71,7 @@ class TableBackend:
         t … t + LAG_MAX (NaN past the stream's end)."""
         return self._data[self._row(label, t)][_LAG_COLUMNS]  # float32: the table's values
 
-    def adapt(self, label: Label, t: int, k: int) -> Label:
+    def adapt(self, label: Label, t: int, k: int, keep: Label = None) -> Label:
         return (t, k)
 
     def maps(self, label: Label, t: int) -> tuple[np.ndarray, np.ndarray]:

@@ -83,10 +83,14 @@ class Clock:
         n_frames: int,
         fps: float = DEFAULT_FPS,
         speed: float = 1.0,
+        check_lag: bool = True,
     ) -> Clock:
         """The clock of a ``speed``-times faster device than ``profile`` at ``fps`` [Hz].
 
         Actions are indexed as in the env: 0 skip, 1..|K| TTT-ks[a−1], |K|+1 reset.
+        ``check_lag``: refuse settings whose outputs could be scored past the tables' lags
+        (:meth:`check_lag`; a clock that scores every frame at lag 0 checks only that a pass
+        fits a frame interval).
         """
         if not (math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be finite and > 0, got {fps!r}")
@@ -106,7 +110,7 @@ class Clock:
             inference=tuple(inference),
             extra=tuple(extra),
         )
-        clock.check_lag()
+        clock.check_lag(LAG_MAX if check_lag else 1 << 30)
         return clock
 
     @property

@@ -200,6 +200,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=(1.0, 4.0),
         help="device speed-ups of the streaming board (default 1,4; none: no streaming board)",
     )
+    p.add_argument(
+        "--no-clocks",
+        dest="clocks",
+        action="store_false",
+        help="leave out the other clocks' sections (asynchronous, deadline misses, budgets), "
+        "the rank table across protocols and the generalization section",
+    )
     p.set_defaults(func=_cmd_leaderboard)
 
     p = sub.add_parser("train-scheduler", help="train the learned SB3 scheduler")

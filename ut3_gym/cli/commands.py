@@ -277,6 +277,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         workers=args.workers,
         cache_dir=args.traces,
         speeds=args.speeds,
+        clocks=args.clocks,
     )
     wall_s = time.perf_counter() - t0
     overall = table[table["task"] == "overall"].sort_values("score", ascending=False)

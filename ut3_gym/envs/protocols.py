@@ -54,6 +54,9 @@ class Protocol:
     init) sit it out, and no live trace is cached."""
     cached_oracle: bool = False
     """The board caches its oracle's decisions (an exact program of seconds per stream)."""
+    headline_only: bool = False
+    """The board plays each entry's headline setting only (its sections show no other; the
+    main job's time budget)."""
     columns: tuple[tuple[str, int], ...] = ()
     """The board section's columns after rank, entry and setting: (summary column, digits);
     the section's statistics are computed for these (``score``, ``score_iqm`` and ``regret``
@@ -214,6 +217,7 @@ register_protocol(
         board_kwargs={"backend": "table"},
         tables_only=True,
         cached_oracle=True,
+        headline_only=True,
         columns=(*_CLOCK_COLUMNS, ("abs_rel", 3), ("a1", 3), ("ttt_fraction", 2)),
         about="`UT3StreamAsync-<Task>-v0`: every frame is inferred at once with the newest "
         "published weights while one adapter (90 % of the device; inference has priority) "
@@ -235,6 +239,7 @@ register_protocol(
         board_kwargs={"backend": "table"},
         tables_only=True,
         cached_oracle=True,
+        headline_only=True,
         columns=(
             *_CLOCK_COLUMNS,
             ("system_a1", 3),
@@ -262,6 +267,7 @@ register_protocol(
         board_kwargs={"backend": "table"},
         tables_only=True,
         cached_oracle=True,
+        headline_only=True,
         columns=(*_CLOCK_COLUMNS, ("abs_rel", 3), ("a1", 3), ("ttt_fraction", 2)),
         about="`UT3StreamBudget-<Task>-v0`: one step a frame as the λ protocol, without a λ: "
         "adaptation's overhead is paid from a budget of device time per episode, the cost of "
@@ -282,6 +288,7 @@ register_protocol(
         board_kwargs={"backend": "table"},
         tables_only=True,
         cached_oracle=True,
+        headline_only=True,
         columns=(*_CLOCK_COLUMNS, ("abs_rel", 3), ("a1", 3), ("ttt_fraction", 2)),
         about="`UT3StreamBudgetLow-<Task>-v0`: the budget protocol with a budget of TTT-16 on "
         "5 % of the frames (chosen a priori).",

@@ -17,9 +17,22 @@ from typing import Any
 import pandas as pd
 
 from ut3_gym._internal.paths import SHIPPED_TRACES
-from ut3_gym.envs.protocols import board_protocols
+from ut3_gym.envs.protocols import PROTOCOLS, board_protocols
+from ut3_gym.leaderboard.clock_board import (
+    OWN_SECTIONS,
+    clock_markdown,
+    clock_tables,
+    cross_markdown,
+    cross_ranks,
+)
 from ut3_gym.leaderboard.entries import Entry, load_entries, with_references
 from ut3_gym.leaderboard.evaluation import Streams, evaluate
+from ut3_gym.leaderboard.generalization import (
+    generalization_markdown,
+    generalization_table,
+    held_out_verdicts,
+    task_group,
+)
 from ut3_gym.leaderboard.plots import plot_pareto, plot_timeline
 from ut3_gym.leaderboard.report import comparisons, hypervolumes, write_board
 from ut3_gym.leaderboard.statistics import aggregate
@@ -41,7 +54,8 @@ TRACE_CACHE = SHIPPED_TRACES
 OUTPUTS = (
     "LEADERBOARD.md", "results.csv", "episodes.csv", "pareto.png", "timeline.png",
     "streaming.csv", "streaming_episodes.csv", "ranks.csv", "streaming_timeline.png",
-    "comparisons.csv", "hypervolume.csv", STAMP_FILE,
+    "comparisons.csv", "hypervolume.csv", "clocks.csv", "clocks_episodes.csv",
+    "ranks_all.csv", "kendall_tau.csv", "generalization.csv", STAMP_FILE,
 )  # fmt: skip
 """The files a board writes into its folder."""
 
@@ -82,6 +96,7 @@ def run_leaderboard(
     streams: Streams | None = None,
     length: int | None = None,
     about: Mapping[str, Any] | None = None,
+    clocks: bool = True,
 ) -> pd.DataFrame:
     """Evaluate every entry of ``policies_dir`` (default: the shipped ``policies/``) and write
     :data:`OUTPUTS` into ``out_dir`` (default: the current directory). The reference entries
@@ -94,13 +109,19 @@ def run_leaderboard(
     streaming board). ``streams`` (seeds per task) and ``length`` [frames] replace the test
     split (the fresh-seed board, :mod:`~ut3_gym.leaderboard.fresh`). The board's provenance
     (:func:`board_provenance`; ``about``: more of it, such as the fresh board's draw) goes into
-    ``provenance.json`` and the header of ``LEADERBOARD.md``. Returns the aggregated table
-    (what ``results.csv`` holds)."""
+    ``provenance.json`` and the header of ``LEADERBOARD.md``. ``clocks``: the sections of the
+    other clocks (:mod:`~ut3_gym.leaderboard.clock_board`), the rank table across every
+    protocol and the generalization section (:mod:`~ut3_gym.leaderboard.generalization`).
+    Returns the aggregated table (what ``results.csv`` holds)."""
     start = time.time() - 1.0  # file-system timestamps may be coarser than time.time()
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     cache = Path(cache_dir) if cache_dir is not None else out / "traces"
     entries = with_references(load_entries(policies_dir))  # every entry checked before a run
-    played = {p.name for p in board_protocols() if speeds or not p.speeds}
+    played = {
+        p.name
+        for p in board_protocols()
+        if (speeds or not p.speeds) and (clocks or p.name in OWN_SECTIONS)
+    }
     for e in entries:
         if not set(e.protocols) & played:
             warnings.warn(
@@ -133,7 +154,8 @@ def run_leaderboard(
         seed = streams[task][0]
     if task in set(episodes["task"]):
         plot_timeline(traces, entries, task, seed, out / "timeline.png")
-    streaming = ""
+    streaming, st_episodes = "", pd.DataFrame()
+    ranked = {"λ": table}
     if speeds:
         st, st_episodes = streaming_table(
             entries, task_names, engine, workers, progress, speeds, streams, length, cache,
@@ -145,8 +167,14 @@ def run_leaderboard(
         ranks, taus = rank_table(entries, table, st)
         ranks.to_csv(out / "ranks.csv", float_format="%.6g", index_label="entry")
         streaming = streaming_markdown(entries, st, ranks, taus)
+        ranked.update({f"latest output ×{v:g}": st[st["speed"] == v] for v in speeds})
         if task in set(st_episodes["task"]) and length is None:
             plot_streaming_timeline(entries, task, seed, speeds[0], out / "streaming_timeline.png")
+    if clocks:
+        streaming += _clock_sections(
+            out, entries, task_names, engine, workers, progress, streams, length, cache,
+            read_only, ranked, episodes, st_episodes,
+        )  # fmt: skip
     comp, hv = comparisons(entries, table, episodes), hypervolumes(entries, episodes)
     comp.to_csv(out / "comparisons.csv", index=False, float_format="%.6g")
     hv.to_csv(out / "hypervolume.csv", index=False, float_format="%.6g")
@@ -190,3 +218,49 @@ def _insert_params(table: pd.DataFrame, entries: list[Entry], at: int = 2) -> No
             for n, s in zip(table["entry"], table["setting"], strict=True)
         ],
     )
+
+
+def _clock_sections(
+    out: Path,
+    entries: list[Entry],
+    task_names: list[str] | None,
+    engine: str,
+    workers: int,
+    progress: bool,
+    streams: Streams | None,
+    length: int | None,
+    cache: Path,
+    read_only: tuple[str, ...],
+    ranked: dict[str, pd.DataFrame],
+    episodes: pd.DataFrame,
+    st_episodes: pd.DataFrame,
+) -> str:
+    """Every other clock's section, the rank table across protocols and the generalization
+    section, as Markdown; their CSVs written into ``out``."""
+    clocks = clock_tables(
+        entries, task_names, engine, workers, progress, streams, length, cache, read_only
+    )
+    tables = [t for t, _ in clocks.values()]
+    clock_episodes = [e for _, e in clocks.values()]
+    if tables:
+        pd.concat(tables).to_csv(out / "clocks.csv", index=False, float_format="%.6g")
+        pd.concat(clock_episodes).to_csv(
+            out / "clocks_episodes.csv", index=False, float_format="%.6g"
+        )
+    text = "".join(clock_markdown(entries, PROTOCOLS[n], t, e) for n, (t, e) in clocks.items())
+    ranked = {**ranked, **{PROTOCOLS[n].section: t for n, (t, _) in clocks.items()}}
+    ranks, tau, flips = cross_ranks(entries, ranked)
+    ranks.to_csv(out / "ranks_all.csv", float_format="%.6g", index_label="entry")
+    tau.to_csv(out / "kendall_tau.csv", float_format="%.4f")
+    text += "\n" + cross_markdown(ranks, tau, flips)
+    played = [episodes.assign(protocol="λ")]
+    if not st_episodes.empty:
+        for v, g in st_episodes.groupby("speed", sort=True):
+            played.append(g.drop(columns="speed").assign(protocol=f"latest output ×{v:g}"))
+    played += [e.assign(protocol=PROTOCOLS[n].section) for n, (_, e) in clocks.items()]
+    every = pd.concat(played, ignore_index=True)
+    if any("held-out" in task_group(t) for t in every["task"].unique()):
+        gen = generalization_table(entries, every)
+        gen.to_csv(out / "generalization.csv", index=False, float_format="%.6g")
+        text += "\n" + generalization_markdown(entries, gen, held_out_verdicts(entries, every))
+    return text

@@ -255,6 +255,7 @@ def jobs_for(
         for e in entries
         if protocol in e.protocols
         for i in range(len(e.settings))
+        if not p.headline_only or i == e.headline
         if not p.tables_only or streamable(_policy_of(e.policy, e.settings[i], e.folder))
         for t in task_names
         for s in seeds[t]

@@ -198,9 +198,11 @@ def _ci(
 
 
 def _pooled_tasks(episodes: pd.DataFrame) -> list[str]:
-    """The tasks ``overall`` pools: the shifted ones, or every task when none is shifted."""
+    """The tasks ``overall`` pools: the seen shifted ones (held-out tasks are scored apart,
+    on the board's generalization section), or every task when none is."""
     present = list(episodes["task"].unique())
-    return [t for t in present if get_task(t).shift != "none"] or present
+    seen = [t for t in present if get_task(t).held_out is None]
+    return [t for t in seen if get_task(t).shift != "none"] or seen or present
 
 
 VERDICTS = ("better", "worse", "not separable")

@@ -150,22 +150,25 @@ class _Schedule:
 
 
 @functools.cache
-def _solver_code() -> str:
-    """Hash of the code the streaming oracle's decisions depend on: its dynamic program, the
-    clock, the tables' row layout and the env's call of the solver."""
+def _solver_code(protocol: str = "streaming") -> str:
+    """Hash of the code a board oracle's decisions depend on: its dynamic program, the
+    clock, the tables' row layout and the env's call of the solver (for a clock of its own
+    module, the whole module, whose env and solver sit together)."""
+    import sys
+
     from ut3_gym.agents.baselines import Oracle
+    from ut3_gym.envs.protocols import PROTOCOLS
     from ut3_gym.envs.streaming import UT3StreamRTEnv
     from ut3_gym.replay import streaming_oracle, tables
     from ut3_gym.ttt import clock
 
-    parts = (
-        streaming_oracle,
-        clock,
-        tables.row_of,
-        tables.held_rows,
-        Oracle,
-        UT3StreamRTEnv.optimal_actions,
-    )
+    own: tuple[Any, ...] = (UT3StreamRTEnv.optimal_actions,)
+    if protocol != "streaming":
+        cls = PROTOCOLS[protocol].env_class()
+        own = tuple(
+            sys.modules[c.__module__] for c in cls.__mro__ if c.__module__ == cls.__module__
+        )
+    parts = (streaming_oracle, clock, tables.row_of, tables.held_rows, Oracle, *own)
     src = "".join(_logic(inspect.getsource(part)) for part in parts)
     return hashlib.sha256(src.encode()).hexdigest()[:12]
 
@@ -181,25 +184,26 @@ def _logic(source: str) -> str:
 def _streaming_oracle(
     env: gym.Env, job: Job, cache_dir: str | Path | None, read_only: tuple[str | Path, ...]
 ) -> _Schedule:
-    """The streaming oracle's decisions on the job's stream: cached like a live trace, keyed
-    by the solver's code, the table (its key and SHA-256), the clock and λ (one dynamic
+    """A board oracle's decisions on the job's stream (the streaming clock's, or another
+    clock's): cached like a live trace, keyed by the solver's code, the table (its key and
+    SHA-256), the clock and λ or the clock's ``oracle_inputs`` (one dynamic
     program is a second or two; the 104 of a board, most of the streaming board's time). A
     cached schedule is the ``action`` column of a trace-named CSV."""
     env.reset(seed=job.seed, options={"stream_seed": job.stream_seed})  # its table and clock
     u: Any = env.unwrapped
     table = u.table()
     manifest = read_json(table.path.with_suffix(".json"))
-    blob = json.dumps(
-        {
-            "policy": "oracle",
-            "solver": _solver_code(),
-            "table": table.key.to_dict(),
-            "table_sha256": manifest["sha256"],
-            "clock": repr(u.clock),
-            "lam": u.lam,
-        },
-        sort_keys=True,
-    )
+    fields: dict[str, Any] = {
+        "policy": "oracle",
+        "solver": _solver_code(job.protocol),
+        "table": table.key.to_dict(),
+        "table_sha256": manifest["sha256"],
+    }
+    if job.protocol == "streaming":
+        fields.update(clock=repr(u.clock), lam=u.lam)
+    else:  # the clock's own inputs (its clock, share, budget, …)
+        fields.update(protocol=job.protocol, inputs=u.oracle_inputs)
+    blob = json.dumps(fields, sort_keys=True)
     name = f"{job.task}-{job.stream_seed}-{hashlib.sha256(blob.encode()).hexdigest()[:20]}.csv"
     path, found = _cached(name, cache_dir, read_only)
     if found is not None:

@@ -109,3 +109,22 @@ def test_streaming_training_writes_a_streaming_only_entry(
     argv = shlex.split(rebuild_command(cfg))[1:]
     assert "--protocol streaming" in rebuild_command(cfg)
     assert scheduler_config(build_parser().parse_args(argv)) == cfg
+
+
+@pytest.mark.parametrize("protocol", ["async", "miss", "budget", "budget_low"])
+def test_every_clock_trains_a_scheduler(
+    protocol: str, runs: tuple[Path, Path, dict], tmp_path: Path
+) -> None:
+    from dataclasses import replace
+
+    from ut3_gym.envs.protocols import PROTOCOLS
+    from ut3_gym.leaderboard import load_entry
+
+    cfg = replace(TINY, protocol=protocol)  # the λ run's short tables serve every clock
+    manifest = train_scheduler(cfg, out=tmp_path / f"{protocol}.zip", progress=False)
+    assert all(np.isfinite(v) for v in manifest["validation_normalized_score"]["learned"].values())
+    assert load_entry(tmp_path / f"{protocol}.toml").protocols == (protocol,)
+    env = PROTOCOLS[protocol].env_class()(task="Night", split="train", length=4)
+    obs, info = env.reset(seed=0)
+    policy = make_policy("sb3", path=str(tmp_path / f"{protocol}.zip"))
+    assert policy.act(obs, info) in range(7)

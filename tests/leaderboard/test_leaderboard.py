@@ -108,6 +108,15 @@ def test_board_is_written(entries: list, tmp_path: Path, monkeypatch: pytest.Mon
     assert {"lag", "dropped_fraction", "score_lo"} <= set(streaming.columns)
     ranks = pd.read_csv(tmp_path / "ranks.csv", index_col="entry")
     assert list(ranks.columns) == ["λ protocol", "streaming ×1", "streaming ×4"]
+    clocks = pd.read_csv(tmp_path / "clocks.csv")
+    assert set(clocks["protocol"]) == {"async", "miss", "budget", "budget_low"}
+    every = pd.read_csv(tmp_path / "ranks_all.csv", index_col="entry")
+    assert list(every.columns)[:3] == ["λ", "latest output ×1", "latest output ×4"]
+    tau = pd.read_csv(tmp_path / "kendall_tau.csv", index_col=0)
+    assert tau.shape == (7, 7) and (tau.to_numpy().diagonal() == 1).all()
+    for title in ("# Asynchronous adaptation", "# Deadline misses", "# Budget 20 %",
+                  "# Budget 5 %", "# Ranks across every protocol"):  # fmt: skip
+        assert title in board, title
     assert "# Streaming protocol" in board and "Kendall's τ" in board
 
 
@@ -341,7 +350,9 @@ def test_corrupt_trace_manifest_is_named_and_rebuilt(tmp_path: Path, cheap_live:
     first = (out / "results.csv").read_bytes()
     manifest = sorted((out / "traces").glob("*.json"))[0]
     manifest.write_text('{"sha256": "trunc')
-    with pytest.warns(UserWarning, match=rf"corrupt cached trace .*{manifest.stem}.*not valid JSON"):
+    with pytest.warns(
+        UserWarning, match=rf"corrupt cached trace .*{manifest.stem}.*not valid JSON"
+    ):
         run_leaderboard(
             out_dir=out,
             policies_dir=folder,
@@ -415,3 +426,29 @@ def test_a_board_never_replaces_a_users_files(tmp_path: Path) -> None:
         check_board_folder(mine)
     (mine / STAMP_FILE).write_text(json.dumps({"format": STAMP_FORMAT}))
     check_board_folder(mine)  # a board's folder: its files are the board's to replace
+
+
+def test_the_generalization_section_scores_held_out_tasks_apart(
+    entries: list, tmp_path: Path
+) -> None:
+    policies = tmp_path / "policies"
+    policies.mkdir()
+    for e in entries:
+        if e.name in ("never", "oracle", "ut3-quantile", "uniform", "shallow"):
+            (policies / Path(e.path).name).write_text(Path(e.path).read_text())
+    run_leaderboard(
+        out_dir=tmp_path, policies_dir=policies, task_names=["Foggy", "Glare"], progress=False,
+        speeds=(1.0,), streams={"Foggy": [1, 2], "Glare": [2, 3]},
+    )  # fmt: skip
+    gen = pd.read_csv(tmp_path / "generalization.csv")
+    assert set(gen["protocol"]) >= {"λ", "latest output ×1", "asynchronous adaptation"}
+    row = gen[(gen["protocol"] == "λ") & (gen["entry"] == "uniform")].iloc[0]
+    assert row["gap"] == pytest.approx(row["seen"] - row["held-out"], abs=1e-5)  # CSV: 6 digits
+    assert row["held-out far"] == pytest.approx(row["held-out"])  # Glare is the only one
+    results = pd.read_csv(tmp_path / "results.csv")
+    overall = results[(results["task"] == "overall") & (results["entry"] == "uniform")]
+    foggy = results[(results["task"] == "Foggy") & (results["entry"] == "uniform")]
+    assert overall["score"].tolist() == foggy["score"].tolist()  # held out: not in overall
+    board = (tmp_path / "LEADERBOARD.md").read_text()
+    assert "# Generalization to held-out shifts" in board
+    assert "**ut3-quantile** vs **uniform**" in board  # the a-priori question, on held-out

@@ -60,9 +60,10 @@ class TaskMixEnv(gym.Env):
         backend: str = "table",
         protocol: str = "lambda",
     ) -> None:
-        cls = env_class(protocol)
         self.envs = {
-            t: cls(task=t, split="train", length=length, backend=backend, tables=tables_dir)  # type: ignore[arg-type]  # the env checks it
+            t: protocol_env(
+                protocol, task=t, split="train", length=length, backend=backend, tables=tables_dir
+            )
             for t in seeds
         }
         self.seeds = seeds
@@ -151,6 +152,11 @@ def env_class(protocol: str) -> type[UT3StreamEnv]:
     return PROTOCOLS[board_protocol(protocol)].env_class()
 
 
+def protocol_env(protocol: str, **kwargs: Any) -> UT3StreamEnv:
+    """An env of a board protocol with the keywords its ids add (a budget's fraction, …)."""
+    return env_class(protocol)(**{**PROTOCOLS[protocol].kwargs, **kwargs})
+
+
 def _score(env: UT3StreamEnv, policy: Any, stream: int) -> tuple[float, float, float]:
     """(return, never's return, oracle's return) on one stream."""
     ret = float(rollout(env, policy, stream)["reward"].sum())
@@ -168,16 +174,17 @@ def validate(
 ) -> dict[str, float]:
     """Mean normalized score of ``policy`` per task on the given val streams."""
     out = {}
-    cls = env_class(protocol)
     for task, ss in seeds.items():
-        env = cls(task=task, split="val", length=length, backend="table", tables=tables_dir)
+        env = protocol_env(
+            protocol, task=task, split="val", length=length, backend="table", tables=tables_dir
+        )
         scores = []
         for s in ss:
             r, n, b = _score(env, policy, s)
             scores.append((r - n) / (b - n) if abs(b - n) > 1e-12 else 0.0)
         out[task] = float(np.mean(scores))
     # As on the board: ``overall`` pools the shifted tasks (Clear's oracle headroom is ~0).
-    shifted = [t for t in out if get_task(t).shift != "none"]
+    shifted = [t for t in out if get_task(t).shift != "none" and get_task(t).held_out is None]
     out["overall"] = float(np.mean([out[t] for t in shifted] or list(out.values())))
     return out
 

@@ -128,3 +128,22 @@ def test_every_clock_trains_a_scheduler(
     obs, info = env.reset(seed=0)
     policy = make_policy("sb3", path=str(tmp_path / f"{protocol}.zip"))
     assert policy.act(obs, info) in range(7)
+
+
+def test_a_scheduler_observing_per_stream_trains_and_plays_as_it_trained(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from ut3_gym.agents.sb3.observe import StreamRelative
+    from ut3_gym.leaderboard import load_entry
+
+    cfg = replace(TINY, observe="stream")
+    manifest = train_scheduler(cfg, out=tmp_path / "s.zip", progress=False)
+    assert manifest["config"]["observe"] == "stream"
+    entry = load_entry(tmp_path / "s.toml")
+    assert entry.name == "learned-ppo-stream-obs" and entry.settings[0]["observe"] == "stream"
+    t = StreamRelative()
+    a = t(np.array([1.0, 2.0, 3.0, 0.5, 9.0, 0, 0, 0], np.float32))
+    b = t(np.array([3.0, 2.0, 1.0, 0.5, 9.0, 0, 0, 0], np.float32))
+    assert a[:4].tolist() == [0, 0, 0, 0] and b[:4].tolist() == [1, 0, -1, 0] and b[4] == 9
+    t.reset()
+    assert t(b)[:4].tolist() == [0, 0, 0, 0]

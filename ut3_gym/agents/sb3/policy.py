@@ -12,7 +12,7 @@ adapted, and for value-based models (DQN), both are SB3's own deterministic acti
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -24,6 +24,7 @@ from ut3_gym.agents.base import (
     _reset_action,
     _u,
 )
+from ut3_gym.agents.sb3.observe import observer
 
 
 class SB3(BasePolicy):
@@ -35,7 +36,8 @@ class SB3(BasePolicy):
     statistics file (``vecnormalize``, resolved like ``path``); without it the model is refused,
     since it would act on unnormalized observations. Under the source weights, skip and reset
     are one outcome: a model with a categorical policy (PPO, A2C …) plays the most probable
-    outcome, their probabilities merged (see :mod:`ut3_gym.agents.sb3.train`).
+    outcome, their probabilities merged (see :mod:`ut3_gym.agents.sb3.train`). ``observe``:
+    the observation transform it was trained with (:mod:`ut3_gym.agents.sb3.observe`).
     """
 
     name = "sb3"
@@ -46,6 +48,7 @@ class SB3(BasePolicy):
         algo: str = "ppo",
         vecnormalize: str | None = None,
         trusted: bool = False,
+        observe: Literal["raw", "stream"] = "raw",
     ) -> None:
         from ut3_gym.agents.sb3 import load as sb3_load
         from ut3_gym.agents.sb3 import stats as sb3_stats
@@ -55,6 +58,8 @@ class SB3(BasePolicy):
         if not isinstance(trusted, bool):  # bool("false") is True: only a real boolean counts
             raise SchemaError(f"trusted must be true or false, got {trusted!r}")
         self.vecnormalize, self.trusted = vecnormalize, trusted
+        self.observe = observe
+        self._observe = observer(observe)  # what it was trained to see (agents.sb3.observe)
         self._reset: int | None = None  # known once reset() has seen the env
         sb3_load.algorithm(algo)  # an unknown name fails before the file is read
         self._model = sb3_load.load_sb3(p, algo, trusted=self.trusted)
@@ -110,13 +115,14 @@ class SB3(BasePolicy):
                 "was trained on (its entry's protocols)"
             )
         self._reset = _reset_action(env)
+        self._observe.reset()
         self._model.policy.set_training_mode(False)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
         # A streaming observation extends the λ env's fields: a model trained on the λ env reads
         # the prefix it knows.
         n = self._model.observation_space.shape[0]
-        obs = obs[:n] if obs.shape[0] > n else obs
+        obs = self._observe(obs[:n] if obs.shape[0] > n else obs)
         x = obs if self._normalize is None else self._normalize(obs)
         import torch
 

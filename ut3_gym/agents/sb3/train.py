@@ -37,6 +37,7 @@ from ut3_gym._internal.paths import cache_dir
 from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call
 from ut3_gym.agents.registry import make_policy
 from ut3_gym.agents.rollout import rollout
+from ut3_gym.agents.sb3.observe import observer
 from ut3_gym.envs.lam import UT3StreamEnv
 from ut3_gym.envs.protocols import PROTOCOLS, board_protocol
 from ut3_gym.replay.tabulate import tabulate
@@ -59,7 +60,9 @@ class TaskMixEnv(gym.Env):
         tables_dir: str | None,
         backend: str = "table",
         protocol: str = "lambda",
+        observe: str = "raw",
     ) -> None:
+        self.observe = observer(observe)  # what the learner sees (agents.sb3.observe)
         self.envs = {
             t: protocol_env(
                 protocol, task=t, split="train", length=length, backend=backend, tables=tables_dir
@@ -79,10 +82,13 @@ class TaskMixEnv(gym.Env):
         pool = self.seeds[task]
         stream = int(pool[int(self.np_random.integers(len(pool)))])
         self._cur = self.envs[task]
-        return self._cur.reset(options={"stream_seed": stream})
+        obs, info = self._cur.reset(options={"stream_seed": stream})
+        self.observe.reset()
+        return self.observe(obs), info
 
     def step(self, action):
-        return self._cur.step(action)
+        obs, reward, terminated, truncated, info = self._cur.step(action)
+        return self.observe(obs), reward, terminated, truncated, info
 
 
 @dataclass(frozen=True)
@@ -117,6 +123,10 @@ class SchedulerConfig:
     """PPO, DQN: minibatch size."""
     n_epochs: Annotated[int, Field(ge=1, le=1000)] = 10
     """PPO: passes over each rollout."""
+    observe: Literal["raw", "stream"] = "raw"
+    """What the scheduler observes (:mod:`ut3_gym.agents.sb3.observe`): the env's observation,
+    or its entropy fields relative to their running mean over the stream (built for shifts
+    it never saw)."""
 
     def __post_init__(self) -> None:
         # The schema layer: strict types and the ranges above (``--set n_envs=0`` is refused
@@ -200,6 +210,7 @@ def train_scheduler(
     t0 = time.perf_counter()
     env_class(cfg.protocol)  # refuse an unknown protocol before any work
     suffix = "" if cfg.protocol == "lambda" else f"_{cfg.protocol}"
+    suffix += "" if cfg.observe == "raw" else f"_{cfg.observe}_obs"
     out = Path(out) if out is not None else POLICIES_DIR / f"sb3_{cfg.algo}{suffix}.zip"
     tables_dir = str(cache_dir() / "tables")
     # Synthetic tasks only: a recorded (folder) task has no train split to learn from.
@@ -210,7 +221,9 @@ def train_scheduler(
         tabulate(t, train[t] + val[t], length=cfg.length, out_dir=tables_dir, progress=progress)
     torch.manual_seed(cfg.seed)
     venv = make_vec_env(
-        lambda: TaskMixEnv(train, cfg.length, tables_dir, protocol=cfg.protocol),
+        lambda: TaskMixEnv(
+            train, cfg.length, tables_dir, protocol=cfg.protocol, observe=cfg.observe
+        ),
         n_envs=cfg.n_envs,
         seed=cfg.seed,
     )
@@ -260,7 +273,8 @@ def record_scheduler(
     """Validate the saved scheduler ``out`` and write its manifest and entry (the end of
     :func:`train_scheduler`; ``train_s`` [s]: the time to tabulate and train)."""
     t0 = time.perf_counter()
-    learned = make_policy("sb3", path=str(out), algo=cfg.algo)
+    observe = {} if cfg.observe == "raw" else {"observe": cfg.observe}
+    learned = make_policy("sb3", path=str(out), algo=cfg.algo, **observe)
     proto = cfg.protocol
     scores = {
         "learned": validate(learned, val, cfg.length, tables_dir, proto),
@@ -284,6 +298,7 @@ def record_scheduler(
     manifest = write_manifest(out, manifest)
     entry = out.with_suffix(".toml")
     name = f"learned-{cfg.algo}" + ("" if cfg.protocol == "lambda" else f"-{cfg.protocol}")
+    name += "" if cfg.observe == "raw" else f"-{cfg.observe}-obs"
     entry_text = (
         f'name = "{name}"\npolicy = "sb3"\n'
         f'description = "Stable-Baselines3 {cfg.algo.upper()} trained on the train streams of all '
@@ -291,7 +306,9 @@ def record_scheduler(
         # A λ-trained scheduler plays both boards (the streaming observation extends the λ
         # one); a streaming-trained one only the streaming board.
         + (f'protocols = ["{cfg.protocol}"]\n' if cfg.protocol != "lambda" else "")
-        + f'params = [{{ path = "{out.name}", algo = "{cfg.algo}" }}]\n'
+        + f'params = [{{ path = "{out.name}", algo = "{cfg.algo}"'
+        + (f', observe = "{cfg.observe}"' if cfg.observe != "raw" else "")
+        + " }]\n"
     )
     atomic_write(entry, lambda f: f.write(entry_text.encode()))
     return manifest

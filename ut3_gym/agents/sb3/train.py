@@ -157,6 +157,19 @@ def rebuild_command(cfg: SchedulerConfig) -> str:
     return cmd
 
 
+def _shipped(task: str, seeds: list[int], length: int) -> set[int]:
+    """The ``seeds`` of ``task`` whose tables the package ships (their exact columns, which
+    training reads, are float32 in every storage)."""
+    from ut3_gym.model.checkpoint import load_checkpoint
+    from ut3_gym.replay.tables import SHIPPED_TABLES, table_key
+    from ut3_gym.ttt.engine import TTTConfig
+
+    spec, source = get_task(task), load_checkpoint()
+    ttt = TTTConfig(objective=spec.env.objective)
+    keys = {s: table_key(spec, s, length, source, ttt) for s in seeds}
+    return {s for s, key in keys.items() if (SHIPPED_TABLES / key.filename()).is_file()}
+
+
 def env_class(protocol: str) -> type[UT3StreamEnv]:
     """The env class of a board protocol (its :data:`~ut3_gym.envs.protocols.PROTOCOLS` record)."""
     return PROTOCOLS[board_protocol(protocol)].env_class()
@@ -217,8 +230,10 @@ def train_scheduler(
     names = [t for t, spec in tasks(held_out=False).items() if spec.kind == "synthetic"]
     train = {t: list(get_task(t).split_seeds("train")[: cfg.train_streams]) for t in names}
     val = {t: list(get_task(t).seeds.val[: cfg.val_streams]) for t in names}
-    for t in names:
-        tabulate(t, train[t] + val[t], length=cfg.length, out_dir=tables_dir, progress=progress)
+    for t in names:  # the shipped train tables serve as they are; the rest into the cache
+        shipped = _shipped(t, train[t] + val[t], cfg.length)
+        missing = [s for s in train[t] + val[t] if s not in shipped]
+        tabulate(t, missing, length=cfg.length, out_dir=tables_dir, progress=progress)
     torch.manual_seed(cfg.seed)
     venv = make_vec_env(
         lambda: TaskMixEnv(

@@ -207,8 +207,11 @@ def solve_budget(table: Table, units: np.ndarray, budget: int) -> tuple[np.ndarr
     for t in range(T - 1, -1, -1):
         L = 1 + nk * t
         err = abs_rel[held_rows(T, nk, t)]
-        best = V[:L] - err[:, None]  # skip
-        choice = np.zeros((L, B + 1), np.int8)
+        skip = V[:L] - err[:, None]  # [L, B + 1]
+        # A change (TTT-k, reset) does not depend on the held weights: one row per action.
+        change = np.full(B + 1, -np.inf)  # the best change away from the source
+        arg = np.zeros(B + 1, np.int8)
+        change0, arg0 = change.copy(), arg.copy()  # at the source (reset is skip there)
         for a in range(1, nk + 2):
             c = int(units[t, a])
             if c > B:
@@ -219,12 +222,15 @@ def solve_budget(table: Table, units: np.ndarray, budget: int) -> tuple[np.ndarr
                 row, nxt = t, 0  # reset: the source's row of frame t
             value = np.full(B + 1, -np.inf)
             value[c:] = -abs_rel[row] + V[nxt, : B + 1 - c]
-            rows = slice(1, None) if a == nk + 1 else slice(None)  # reset at the source: skip
-            better = value[None, :] > best[rows]
-            best[rows] = np.where(better, value[None, :], best[rows])
-            choice[rows] = np.where(better, a, choice[rows])
-        V = best
-        choices[t] = choice
+            better = value > change
+            change, arg = np.where(better, value, change), np.where(better, a, arg)
+            if a <= nk:
+                change0, arg0 = change.copy(), arg.copy()
+        other = np.vstack([change0, np.broadcast_to(change, (L - 1, B + 1))])
+        which = np.vstack([arg0, np.broadcast_to(arg, (L - 1, B + 1))])
+        better = other > skip  # ties: skip
+        V = np.where(better, other, skip)
+        choices[t] = np.where(better, which, 0).astype(np.int8)
     actions = np.zeros(T, np.int64)
     w, b = 0, B
     for t in range(T):

@@ -1,8 +1,9 @@
 """The TTT engine: adapt the Y-network to the frame in front of it, deterministically.
 
 Objectives (``mae``, ``photo``, ``photo+mae``) are records of :mod:`ut3_gym.ttt.objectives`: which
-loss terms a step sums, which submodules train, and the fallback on a frame without a
-predecessor (reported by :class:`Adaptation`).
+loss terms a step sums (each a record of ``LOSS_TERMS``, computed by :mod:`ut3_gym.ttt.terms`),
+which submodules train, and the fallback on a frame without a predecessor (reported by
+:class:`Adaptation`).
 
 Init modes are the caller's choice of starting weights: ``scratch`` passes the source weights,
 ``warm`` the current adapted ones; ``reset`` is loading the source weights.
@@ -31,15 +32,8 @@ from torch import Tensor, nn
 from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.inference import Inference, frame_masks, infer, to_tensor
-from ut3_gym.model.losses import apply_mask, patch_normalize, uss_loss
-from ut3_gym.model.photometric import (
-    edge_weights,
-    photometric_loss,
-    prepare_photometric,
-    smoothness_loss,
-)
 from ut3_gym.model.protocol import DepthModel
-from ut3_gym.ttt.objectives import Objective, get_objective
+from ut3_gym.ttt.objectives import LOSS_TERMS, Objective, get_objective
 
 StateDict = dict[str, Tensor]
 
@@ -238,41 +232,14 @@ class TTTEngine:
         params = [p for p in self.model.parameters() if p.requires_grad]
         opt = torch.optim.Adam(params, lr=cfg.lr, fused=True)  # ~3 ms/step cheaper on CPU
         x = to_tensor(frame.rgb)  # [1, 3, H, W]
-        H, W = x.shape[2:]
-        use_photo = objective.uses("photo")
-        use_mae = objective.uses("uss")
-        if use_photo:
-            prev = to_tensor(frame.prev_rgb)  # type: ignore[arg-type]
-            K = torch.from_numpy(np.array(frame.K, np.float32))[None]  # a writable copy
-            T = torch.from_numpy(np.asarray(frame.T_cur_to_prev, np.float32))[None]
-            # Depth-independent terms (target SSIM statistics, the auto-mask's identity error,
-            # rays, edge weights) once per frame, not per step: same loss, ~10 % less time.
-            pair = prepare_photometric(x, prev, K) if self.precompute else None
-            edges = edge_weights(x) if self.precompute else None
-        mc = self.model.config
-        target = patch_normalize(x, mc.norm_patch) if mc.norm_pix else x
-        # Step i has its own mask, seeded by (stream seed, frame, i).
+        terms = [LOSS_TERMS[name].resolve() for name in objective.losses]
+        states = [term.prepare(self, frame, x, k) for term in terms]
         seed, t = frame.stream_seed, frame.frame
-        masks = torch.cat([frame_masks(self.model, seed, [t], i, H, W) for i in range(k)])
         losses = []
-        momentum = cfg.bn_momentum
         for i in range(k):
             loss = torch.zeros(())
-            if use_photo:
-                feats = self.model.encode(x)
-                out = self.model.predict_depth(feats)
-                photo = photometric_loss(x, prev, out.depth, K, T, pair=pair).loss
-                loss = loss + cfg.lambda_photo * photo
-                loss = loss + cfg.smoothness * smoothness_loss(out.disp, x, edges)
-            if use_mae:
-                mask = masks[i : i + 1]
-                if use_photo and momentum is not None:
-                    # The clean pass refreshes BatchNorm statistics; the masked copy must not.
-                    self._set_bn_momentum(0.0)
-                rec = self.model.reconstruct(self.model.encode(apply_mask(x, mask)))
-                if use_photo and momentum is not None:
-                    self._set_bn_momentum(momentum)
-                loss = loss + cfg.lambda_uss * uss_loss(rec.mu, rec.sigma, target, mask)
+            for term, state in zip(terms, states, strict=True):
+                loss = term.add(loss, self, x, state, i, objective)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

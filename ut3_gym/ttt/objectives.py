@@ -3,8 +3,9 @@
 One :class:`Objective` per objective, looked up by name (:func:`get_objective`); the TTT engine,
 task specs, device profiles, the CLI, the TTT curves and the benchmarks read these records and
 compare no objective names of their own. Adding an objective is one :func:`register_objective`
-call (and, for a new loss term, its branch in :meth:`ut3_gym.ttt.engine.TTTEngine.adapt_many`);
-profiles calibrated before it still load, and charge it once it is calibrated.
+call; a new loss term is one object with ``prepare`` and ``add`` (as :mod:`ut3_gym.ttt.terms`)
+and one :func:`register_loss_term` call. Profiles calibrated before it still load, and charge it
+once it is calibrated.
 
 Objectives (UT³ §3 and Table 2):
 
@@ -20,13 +21,54 @@ Objectives (UT³ §3 and Table 2):
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
+from typing import Any
 
 from ut3_gym._internal.registry import Registry
 
-LOSSES = ("photo", "uss")
-"""Loss terms the engine computes: ``photo`` (photometric reprojection + edge-aware smoothness,
-needs the previous frame and the relative pose), ``uss`` (L_uSS on a masked copy)."""
+
+@dataclass(frozen=True)
+class LossTerm:
+    """One TTT loss term: a name objectives list and the object that computes it."""
+
+    name: str
+    """Its name in an objective's ``losses``, e.g. ``uss``."""
+    implementation: str
+    """``"package.module:attr"`` of an object with ``prepare`` and ``add``
+    (:mod:`ut3_gym.ttt.terms`), imported when a step first needs it."""
+    needs_pair: bool = False
+    """It needs the previous frame and the relative pose."""
+    description: str = ""
+
+    def resolve(self) -> Any:
+        """The term's implementation object."""
+        module, _, attr = self.implementation.partition(":")
+        return getattr(importlib.import_module(module), attr)
+
+
+LOSS_TERMS: Registry[LossTerm] = Registry("loss term")
+"""Registered loss terms by name."""
+
+
+def register_loss_term(term: LossTerm) -> LossTerm:
+    """Add ``term`` to :data:`LOSS_TERMS` (then objectives may list it)."""
+    return LOSS_TERMS.register(term)
+
+
+register_loss_term(
+    LossTerm(
+        "photo",
+        "ut3_gym.ttt.terms:PHOTO",
+        needs_pair=True,
+        description="photometric reprojection + edge-aware smoothness",
+    )
+)
+register_loss_term(
+    LossTerm("uss", "ut3_gym.ttt.terms:USS", description="L_uSS on a masked copy (eq. 5)")
+)
+LOSSES = tuple(LOSS_TERMS)
+"""The shipped loss terms' names (:data:`LOSS_TERMS` holds those registered since)."""
 MODULES = ("encoder", "depth_head", "ss_head")
 """Submodules of the network (:class:`ut3_gym.model.protocol.DepthModel`) an objective trains."""
 
@@ -38,7 +80,7 @@ class Objective:
     name: str
     """Its name in task files, configs and profiles, e.g. ``photo+mae``."""
     losses: tuple[str, ...]
-    """Loss terms summed each step, among :data:`LOSSES`."""
+    """Loss terms summed each step, in this order, among :data:`LOSS_TERMS`."""
     trains: tuple[str, ...]
     """Submodules whose parameters train, among :data:`MODULES` (in this order)."""
     needs_pair: bool
@@ -48,19 +90,19 @@ class Objective:
     description: str = ""
 
     def __post_init__(self) -> None:
-        bad = [x for x in self.losses if x not in LOSSES] or [
+        bad = [x for x in self.losses if x not in LOSS_TERMS] or [
             m for m in self.trains if m not in MODULES
         ]
         if bad or not self.losses or not self.trains:
             raise ValueError(
-                f"objective {self.name!r}: losses among {LOSSES} and trains among {MODULES} "
-                f"(at least one each), got {self.losses} and {self.trains}"
+                f"objective {self.name!r}: losses among {tuple(LOSS_TERMS)} and trains among "
+                f"{MODULES} (at least one each), got {self.losses} and {self.trains}"
             )
         if self.needs_pair and self.fallback is None:
             raise ValueError(f"objective {self.name!r} needs a pair: name its fallback")
 
     def uses(self, loss: str) -> bool:
-        """Whether loss term ``loss`` (one of :data:`LOSSES`) is part of the objective."""
+        """Whether loss term ``loss`` (one of :data:`LOSS_TERMS`) is part of the objective."""
         return loss in self.losses
 
     def for_frame(self, paired: bool) -> Objective:
@@ -111,9 +153,12 @@ register_objective(
 
 __all__ = [
     "LOSSES",
+    "LOSS_TERMS",
     "MODULES",
     "OBJECTIVES",
+    "LossTerm",
     "Objective",
     "get_objective",
+    "register_loss_term",
     "register_objective",
 ]

@@ -39,8 +39,8 @@ def test_every_task_ships_its_test_tables() -> None:
             load_table(SHIPPED_TABLES / key.filename(), expected=key)  # raises if stale
     total = sum(p.stat().st_size for p in SHIPPED_TABLES.glob("*/*.npy"))
     # The budget of every shipped table (packed: 1.65 MB a 100-frame test stream, 70 kB a
-    # 20-frame train stream).
-    assert total <= 110 * 10**6
+    # 20-frame train stream), held-out tasks' test tables included.
+    assert total <= 160 * 10**6
 
 
 def test_a_shipped_table_regenerates() -> None:

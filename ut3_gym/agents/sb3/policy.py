@@ -12,6 +12,8 @@ adapted, and for value-based models (DQN), both are SB3's own deterministic acti
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -62,7 +64,7 @@ class SB3(BasePolicy):
         self._observe = observer(observe)  # what it was trained to see (agents.sb3.observe)
         self._reset: int | None = None  # known once reset() has seen the env
         sb3_load.algorithm(algo)  # an unknown name fails before the file is read
-        self._model = sb3_load.load_sb3(p, algo, trusted=self.trusted)
+        self._model = _loaded(str(Path(p).resolve()), algo, self.trusted, _stamp(p))
         self._normalize: sb3_stats.ObsNormalizer | None = None
         if vecnormalize is not None:
             self._normalize = sb3_stats.load_vecnormalize(
@@ -85,6 +87,7 @@ class SB3(BasePolicy):
                 "train an algorithm that supports discrete actions (a2c, dqn, ppo)"
             )
         self._categorical = hasattr(self._model.policy, "get_distribution")
+        self._logits = numpy_logits(self._model.policy)  # None: act through torch
 
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
         super().reset(env, seed)
@@ -97,8 +100,6 @@ class SB3(BasePolicy):
         n_obs = self._model.observation_space.shape[0]
         env_obs = env.observation_space.shape
         if env_obs is None or env_obs[0] < n_obs:
-            from pathlib import Path
-
             manifest = Path(self.path).with_suffix(".json")
             protocol = "another protocol"
             if manifest.is_file():
@@ -124,6 +125,15 @@ class SB3(BasePolicy):
         n = self._model.observation_space.shape[0]
         obs = self._observe(obs[:n] if obs.shape[0] > n else obs)
         x = obs if self._normalize is None else self._normalize(obs)
+        if self._logits is not None:  # the same network in numpy: microseconds, not a ms
+            logits = self._logits(np.asarray(x, np.float32))
+            if obs[_ADAPTED] > 0.5 or self._reset is None:
+                return int(np.argmax(logits))
+            e = np.exp(logits.astype(np.float64) - float(logits.max()))
+            probs = e / e.sum()
+            probs[0] += probs[self._reset]
+            probs[self._reset] = 0.0
+            return int(np.argmax(probs))
         import torch
 
         policy = self._model.policy  # in eval mode since it was loaded (set once, in reset)
@@ -139,11 +149,70 @@ class SB3(BasePolicy):
         return int(np.argmax(probs))
 
 
+def _stamp(path: Any) -> tuple[int, ...]:
+    """(size, mtime [ns]) of a model file and of its manifest: a changed file is loaded (and
+    checked) again."""
+    out: tuple[int, ...] = ()
+    for f in (Path(path), Path(path).with_suffix(".json")):
+        st = f.stat() if f.exists() else None
+        out += (st.st_size, st.st_mtime_ns) if st is not None else (-1, -1)
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _loaded(path: str, algo: str, trusted: bool, stamp: tuple[int, ...]) -> Any:
+    """The checked, loaded model of ``path`` (:func:`~ut3_gym.agents.sb3.load.load_sb3`),
+    once per process and file version: a board builds the same entry once per protocol, and
+    acting never changes a model."""
+    from ut3_gym.agents.sb3 import load as sb3_load
+
+    return sb3_load.load_sb3(path, algo, trusted=trusted)
+
+
+def numpy_logits(policy: Any) -> Any:
+    """The action logits of an SB3 ``ActorCriticPolicy`` with a categorical head, a flatten
+    extractor and an MLP of Linear/Tanh/ReLU layers, as a float32 numpy function of one
+    observation [n] → [n_actions]; ``None`` for any other policy (it acts through torch)."""
+    from stable_baselines3.common.distributions import CategoricalDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+    from torch import nn
+
+    if not (
+        type(policy) is ActorCriticPolicy
+        and isinstance(policy.action_dist, CategoricalDistribution)
+        and type(policy.pi_features_extractor) is FlattenExtractor
+    ):
+        return None
+    layers: list[tuple[str, Any, Any]] = []
+    for m in [*policy.mlp_extractor.policy_net, policy.action_net]:
+        if type(m) is nn.Linear:
+            w = m.weight.detach().numpy().astype(np.float32).T.copy()
+            b = m.bias.detach().numpy().astype(np.float32).copy()
+            layers.append(("linear", w, b))
+        elif type(m) in (nn.Tanh, nn.ReLU):
+            layers.append((type(m).__name__, None, None))
+        else:
+            return None
+
+    def logits(x: np.ndarray) -> np.ndarray:
+        h = x.reshape(-1)
+        for kind, w, b in layers:
+            h = (
+                h @ w + b
+                if kind == "linear"
+                else np.tanh(h)
+                if kind == "Tanh"
+                else np.maximum(h, 0)
+            )
+        return h
+
+    return logits
+
+
 def _model_path(path: str, what: str = "SB3 model") -> Any:
     """``path`` as given, or under the shipped ``policies/`` folder where it is relative and
     absent; ``FileNotFoundError`` naming it when neither exists."""
-    from pathlib import Path
-
     from ut3_gym.tasks import POLICIES_DIR
 
     p = Path(path)

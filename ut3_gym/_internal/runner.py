@@ -84,3 +84,22 @@ def run_jobs(
             where = {fut: i for i, fut in enumerate(futures)}
             for fut in as_completed(futures):
                 yield where[fut], fut.result()
+
+
+class Beside:
+    """One job running in a spawned worker beside this process (its worker dies with it):
+    :meth:`result` waits for it and shuts the worker down."""
+
+    def __init__(self, fn: Callable[..., Any], *args: Any) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._pool = ProcessPoolExecutor(
+            max_workers=1, mp_context=ctx, initializer=_start_worker, initargs=(os.getpid(), None)
+        )
+        self._future = self._pool.submit(fn, *args)
+
+    def result(self) -> Any:
+        """``fn(*args)``; its exception re-raised here."""
+        try:
+            return self._future.result()
+        finally:
+            self._pool.shutdown(wait=True, cancel_futures=True)

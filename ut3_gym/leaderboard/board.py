@@ -8,6 +8,7 @@ never into the installed package. Only ``leaderboard/run.py`` points at the repo
 from __future__ import annotations
 
 import json
+import os
 import time
 import warnings
 from collections.abc import Mapping
@@ -17,6 +18,7 @@ from typing import Any
 import pandas as pd
 
 from ut3_gym._internal.paths import SHIPPED_TRACES
+from ut3_gym._internal.runner import Beside
 from ut3_gym.envs.protocols import PROTOCOLS, board_protocols
 from ut3_gym.leaderboard.clock_board import (
     OWN_SECTIONS,
@@ -131,6 +133,12 @@ def run_leaderboard(
             )
     out.mkdir(parents=True, exist_ok=True)
     read_only = (str(SHIPPED_TRACES),) if SHIPPED_TRACES.is_dir() else ()
+    # The other clocks play beside the λ and streaming boards on a second core (they need
+    # none of their results; the main job's time budget).
+    beside = None
+    if clocks and engine == "local" and workers <= 1 and (os.cpu_count() or 1) > 1:
+        args = (entries, task_names, engine, 1, False, streams, length, cache, read_only)
+        beside = Beside(clock_tables, *args)
     episodes, traces = evaluate(
         entries,
         task_names,
@@ -171,10 +179,13 @@ def run_leaderboard(
         if task in set(st_episodes["task"]) and length is None:
             plot_streaming_timeline(entries, task, seed, speeds[0], out / "streaming_timeline.png")
     if clocks:
-        streaming += _clock_sections(
-            out, entries, task_names, engine, workers, progress, streams, length, cache,
-            read_only, ranked, episodes, st_episodes,
-        )  # fmt: skip
+        if beside is not None:
+            played = beside.result()
+        else:
+            played = clock_tables(
+                entries, task_names, engine, workers, progress, streams, length, cache, read_only
+            )
+        streaming += _clock_sections(out, entries, played, ranked, episodes, st_episodes)
     comp, hv = comparisons(entries, table, episodes), hypervolumes(entries, episodes)
     comp.to_csv(out / "comparisons.csv", index=False, float_format="%.6g")
     hv.to_csv(out / "hypervolume.csv", index=False, float_format="%.6g")
@@ -223,23 +234,13 @@ def _insert_params(table: pd.DataFrame, entries: list[Entry], at: int = 2) -> No
 def _clock_sections(
     out: Path,
     entries: list[Entry],
-    task_names: list[str] | None,
-    engine: str,
-    workers: int,
-    progress: bool,
-    streams: Streams | None,
-    length: int | None,
-    cache: Path,
-    read_only: tuple[str, ...],
+    clocks: dict[str, tuple[pd.DataFrame, pd.DataFrame]],
     ranked: dict[str, pd.DataFrame],
     episodes: pd.DataFrame,
     st_episodes: pd.DataFrame,
 ) -> str:
-    """Every other clock's section, the rank table across protocols and the generalization
-    section, as Markdown; their CSVs written into ``out``."""
-    clocks = clock_tables(
-        entries, task_names, engine, workers, progress, streams, length, cache, read_only
-    )
+    """Every other clock's section (``clocks``: :func:`clock_tables`), the rank table across
+    protocols and the generalization section, as Markdown; their CSVs written into ``out``."""
     tables = [t for t, _ in clocks.values()]
     clock_episodes = [e for _, e in clocks.values()]
     if tables:

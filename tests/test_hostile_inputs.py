@@ -372,9 +372,24 @@ def _alive(pid: int) -> bool:
         return True
 
 
-def test_workers_exit_when_their_parent_is_killed(tmp_path: Path) -> None:
+BESIDE = """
+import os, time
+from ut3_gym._internal.runner import Beside
+
+def pid_then_sleep():
+    print(os.getpid(), flush=True)
+    time.sleep(600)
+
+if __name__ == "__main__":
+    Beside(pid_then_sleep)  # the board's clocks run so, beside the λ and streaming boards
+    time.sleep(600)
+"""
+
+
+@pytest.mark.parametrize("runner", ["run_jobs", "Beside"])
+def test_workers_exit_when_their_parent_is_killed(runner: str, tmp_path: Path) -> None:
     script = tmp_path / "parent.py"
-    script.write_text(PARENT)
+    script.write_text(PARENT if runner == "run_jobs" else BESIDE)
     proc = subprocess.Popen(
         [sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=_env_with_pythonpath()
     )

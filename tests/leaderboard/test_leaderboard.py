@@ -236,7 +236,7 @@ def test_references_come_from_the_shipped_entries(tmp_path: Path) -> None:
     (tmp_path / "mine.toml").write_text(_shipped("quantile.toml").replace("ut3-quantile", "mine"))
     run_leaderboard(
         out_dir=tmp_path, policies_dir=tmp_path, task_names=["Clear"], progress=False, speeds=(),
-        streams={"Clear": [1, 2]},
+        streams={"Clear": [1, 2]}, clocks=False,
     )  # fmt: skip
     results = pd.read_csv(tmp_path / "results.csv")
     assert {"never", "oracle", "mine"} == set(results["entry"])
@@ -326,7 +326,7 @@ def test_traces_go_only_to_the_chosen_cache(tmp_path: Path, cheap_live: list[int
     out = tmp_path / "board"
     run_leaderboard(
         out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"], speeds=(),
-        streams={"Clear": [1, 2]},
+        streams={"Clear": [1, 2]}, clocks=False,
     )  # fmt: skip
     assert len(cheap_live) == 2  # the two Clear test streams, live
     assert len(list((out / "traces").glob("*.csv"))) == 2
@@ -334,7 +334,7 @@ def test_traces_go_only_to_the_chosen_cache(tmp_path: Path, cheap_live: list[int
     assert sorted(p.name for p in SHIPPED_TRACES.glob("*")) == before
     run_leaderboard(
         out_dir=out, policies_dir=_warm_folder(tmp_path), task_names=["Clear"], speeds=(),
-        streams={"Clear": [1, 2]},
+        streams={"Clear": [1, 2]}, clocks=False,
     )  # fmt: skip
     assert len(cheap_live) == 2, "the second board reads the cache"
 
@@ -345,7 +345,12 @@ def test_corrupt_trace_manifest_is_named_and_rebuilt(tmp_path: Path, cheap_live:
     out = tmp_path / "board"
     folder = _warm_folder(tmp_path)
     run_leaderboard(
-        out_dir=out, policies_dir=folder, task_names=["Clear"], speeds=(), streams={"Clear": [1, 2]}
+        out_dir=out,
+        policies_dir=folder,
+        task_names=["Clear"],
+        speeds=(),
+        clocks=False,
+        streams={"Clear": [1, 2]},
     )
     first = (out / "results.csv").read_bytes()
     manifest = sorted((out / "traces").glob("*.json"))[0]

@@ -137,7 +137,7 @@ def _board(out: Path, policies: Path) -> tuple[dict[str, Any], str]:
 
     run_leaderboard(
         out_dir=out, policies_dir=policies, task_names=["Clear"], progress=False, speeds=(),
-        streams={"Clear": [1, 2]},
+        streams={"Clear": [1, 2]}, clocks=False,
     )  # fmt: skip
     return json.loads((out / "provenance.json").read_text()), (out / "LEADERBOARD.md").read_text()
 
@@ -181,7 +181,7 @@ def test_the_fresh_board_names_its_draw(tmp_path: Path, monkeypatch: pytest.Monk
     policies = _references(tmp_path / "policies")
     public = run_leaderboard(
         out_dir=tmp_path / "public", policies_dir=policies, task_names=["Clear"],
-        progress=False, speeds=(), streams={"Clear": [1, 2]},
+        progress=False, speeds=(), clocks=False, streams={"Clear": [1, 2]},
     )  # fmt: skip
     fresh.run_fresh(2, 7, tmp_path / "fresh", public, policies, ["Clear"], progress=False)
     stamp = json.loads((tmp_path / "fresh" / "provenance.json").read_text())

@@ -1,4 +1,4 @@
-"""The learned scheduler: a Stable-Baselines3 agent trained on the train streams of all tasks
+"""The learned scheduler: a Stable-Baselines3 agent trained on the train streams of all seen tasks
 through the table backend (``ut3-gym train-scheduler``).
 
 Training streams are shorter than test streams (``length``, default 20 frames) so that their

@@ -124,7 +124,7 @@ class UT3StreamAsyncEnv(UT3StreamEnv):
             raise TypeError("the asynchronous clock has no λ: its reward is −abs_rel per frame")
         mine = {"task": task, "fps": fps, "speed": speed, "share": share, "cost": cost}
         check_call(UT3StreamAsyncEnv.__init__, mine, f"{type(self).__name__}({task})")
-        super().__init__(task, lam=0.0, cost=cost, **kwargs)
+        super().__init__(task, lam=0.0, cost="profile", **kwargs)
         self.fps, self.speed, self.share = float(fps), float(speed), float(share)
         self.metadata = {**self.metadata, "render_fps": self.fps}
         self.clock = self._make_clock(self.length)  # refuses a pass longer than a frame
@@ -164,6 +164,7 @@ class UT3StreamAsyncEnv(UT3StreamEnv):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         check_can_step(self)
+        assert self._backend is not None and self._stream is not None  # checked above
         a = action_index(action, self._n_actions)
         self._apply_threads()
         backend, i, held = self._backend, self._t, self._label

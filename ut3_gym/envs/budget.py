@@ -106,7 +106,7 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
             raise TypeError("the budget clock has no λ: its reward is −abs_rel per frame")
         mine = {"task": task, "budget_ms": budget_ms, "budget_frames": budget_frames}
         check_call(UT3StreamBudgetEnv.__init__, mine, f"{type(self).__name__}({task})")
-        super().__init__(task, lam=0.0, cost=cost, **kwargs)
+        super().__init__(task, lam=0.0, cost="profile", **kwargs)
         self.budget_ms, self.budget_frames = budget_ms, float(budget_frames)
         base = self.observation_space
         assert isinstance(base, spaces.Box)

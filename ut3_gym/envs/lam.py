@@ -336,6 +336,7 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         check_can_step(self)
+        assert self._backend is not None and self._stream is not None  # checked above
         T = self._T
         a = action_index(action, self._n_actions)
         self._apply_threads()

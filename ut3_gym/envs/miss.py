@@ -63,7 +63,12 @@ class UT3StreamMissEnv(UT3StreamRTEnv):
     - v0: initial release.
     """
 
-    trace_info = (*UT3StreamRTEnv.trace_info, "n_served", "served_a1", "served_abs_rel")
+    trace_info: tuple[str, ...] = (
+        *UT3StreamRTEnv.trace_info,
+        "n_served",
+        "served_a1",
+        "served_abs_rel",
+    )
 
     def __init__(self, task: Any = "Night", **kwargs: Any) -> None:
         if "lam" in kwargs:

@@ -102,7 +102,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
     """
 
     obs_names = RT_OBS_NAMES
-    trace_info = (
+    trace_info: tuple[str, ...] = (
         "n_scored", "abs_rel_sum", "a1_sum", "lag_sum", "dropped", "published_ms", "end_ms",
     )  # fmt: skip
 
@@ -165,6 +165,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         check_can_step(self)
+        assert self._backend is not None and self._stream is not None  # checked above
         a = action_index(action, self._n_actions)
         self._apply_threads()
         backend, f, start, held = self._backend, self._f, self._start, self._label

@@ -180,12 +180,12 @@ def run_leaderboard(
             plot_streaming_timeline(entries, task, seed, speeds[0], out / "streaming_timeline.png")
     if clocks:
         if beside is not None:
-            played = beside.result()
+            clock_results = beside.result()
         else:
-            played = clock_tables(
+            clock_results = clock_tables(
                 entries, task_names, engine, workers, progress, streams, length, cache, read_only
             )
-        streaming += _clock_sections(out, entries, played, ranked, episodes, st_episodes)
+        streaming += _clock_sections(out, entries, clock_results, ranked, episodes, st_episodes)
     comp, hv = comparisons(entries, table, episodes), hypervolumes(entries, episodes)
     comp.to_csv(out / "comparisons.csv", index=False, float_format="%.6g")
     hv.to_csv(out / "hypervolume.csv", index=False, float_format="%.6g")

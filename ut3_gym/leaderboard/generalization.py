@@ -96,7 +96,9 @@ def held_out_verdicts(entries: list[Entry], episodes: pd.DataFrame) -> list[dict
         learned = [e.name for e in ranked if e.policy == "sb3"]
         heuristics = [e.name for e in ranked if e.policy != "sb3"]
         quantiles = [e.name for e in ranked if e.policy == "quantile"]
-        pairs = [(n, _seen_best(eps, heuristics, by_name, seen)) for n in learned]
+        pairs: list[tuple[str | None, str | None]] = [
+            (n, _seen_best(eps, heuristics, by_name, seen)) for n in learned
+        ]
         if "uniform" in present:
             pairs.append((_seen_best(eps, quantiles, by_name, seen), "uniform"))
         for a, b in pairs:

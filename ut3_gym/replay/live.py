@@ -144,7 +144,9 @@ class LiveBackend:
         else:
             self._n += 1
             new = ("warm", self._n)
-        kept = {keep: self._states[keep]} if keep is not None and keep in self._states else {}
+        kept: dict[Label, StateDict] = (
+            {keep: self._states[keep]} if keep is not None and keep in self._states else {}
+        )
         self._states = {None: self._states[None], **kept, new: res.state}
         self._loaded = new
         # Outcomes of dropped states cannot be asked for again (a label is never reused).

@@ -317,7 +317,7 @@ def record_scheduler(
     entry_text = (
         f'name = "{name}"\npolicy = "sb3"\n'
         f'description = "Stable-Baselines3 {cfg.algo.upper()} trained on the train streams of all '
-        f'seen tasks (none held out) through the table backend, {cfg.protocol} protocol '
+        f"seen tasks (none held out) through the table backend, {cfg.protocol} protocol "
         f'(`{rebuild_command(cfg)}`)."\n'
         # A λ-trained scheduler plays both boards (the streaming observation extends the λ
         # one); a streaming-trained one only the streaming board.

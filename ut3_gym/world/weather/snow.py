@@ -78,7 +78,7 @@ def snow(
         radius = fx * diameter / (2.0 * d)
         blur = np.maximum(0.0, 1.0 / d - 1.0 / FOCUS) * 2.5 * (H / 64.0)  # [px] defocus
         sharp = np.zeros((H, W), np.float32)
-        soft = np.zeros((H, W), np.float32)
+        soft: np.ndarray = np.zeros((H, W), np.float32)
         for i in np.flatnonzero(front):
             centre = (round(u[i]), round(v[i]))
             if blur[i] < 1.0:

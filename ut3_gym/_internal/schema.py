@@ -77,6 +77,7 @@ BOUNDS: dict[str, Bound] = {
     "batch": Bound(1, 4096, "samples", "a pretraining batch"),
     "fresh": Bound(1, 1000, "streams", "fresh streams a task on the fresh-seed board"),
     "budget_ms": Bound(0.0, 1e9, "ms", "device time an episode may spend"),
+    "share": Bound(0.05, 1.0, "", "the adapter's fraction of the device (its oracle's grid)"),
     "ms": Bound(0.0, 1e7, "ms", "a cost in the device profile"),
 }
 """Every size an input may name, in one table (docs/RELIABILITY.md lists it)."""

@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces
 from pydantic import Field
 
-from ut3_gym._internal.schema import check_call
+from ut3_gym._internal.schema import BOUNDS, check_call
 from ut3_gym.envs.common import OBS_NAMES, action_index, check_can_step
 from ut3_gym.envs.lam import UT3StreamEnv
 from ut3_gym.envs.streaming import Fps, Speed
@@ -30,8 +30,9 @@ DEFAULT_SHARE = 0.9
 """[-] The adapter's speed as a fraction of the device's. At the reference profile a pass
 takes 10 ms of each 100 ms frame period (10 fps), and inference has priority: an adapter that
 time-slices the one device gets the other 90 % (``share=1.0``: a device of its own)."""
-Share = Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)]
-"""[-] The adapter's share of a device, in (0, 1]."""
+Share = Annotated[float, Field(ge=BOUNDS["share"].lo, le=BOUNDS["share"].hi, allow_inf_nan=False)]
+"""[-] The adapter's share of a device, in [0.05, 1] (a smaller share stretches the oracle's
+time axis past memory)."""
 
 
 class UT3StreamAsyncEnv(UT3StreamEnv):

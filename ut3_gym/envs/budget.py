@@ -14,7 +14,7 @@ from gymnasium import spaces
 from pydantic import Field
 
 from ut3_gym._internal.schema import BOUNDS, check_call
-from ut3_gym.envs.common import OBS_NAMES, action_index, check_can_step
+from ut3_gym.envs.common import OBS_NAMES, ResetNeeded, action_index, check_can_step
 from ut3_gym.envs.lam import UT3StreamEnv
 from ut3_gym.replay.tables import Table, held_rows, row_of
 
@@ -70,8 +70,9 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
     ## Arguments
 
     Those of :class:`~ut3_gym.envs.lam.UT3StreamEnv` (no ``lam``; ``cost`` must be ``profile``),
-    plus ``budget_ms`` [ms] per episode, or ``budget_frames``: the overhead of TTT-16 on that
-    fraction of the episode's frames (default :data:`DEFAULT_BUDGET_FRAMES`).
+    plus ``budget_ms`` [ms] per episode (counted in whole :data:`BUDGET_TICK_MS` units, rounded
+    down), or ``budget_frames``: the overhead of TTT-16 on that fraction of the episode's frames
+    (default :data:`DEFAULT_BUDGET_FRAMES`); not both.
 
     >>> import gymnasium as gym
     >>> import ut3_gym
@@ -93,7 +94,7 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
         task: Any = "Night",
         *,
         budget_ms: BudgetMs | None = None,
-        budget_frames: Fraction = DEFAULT_BUDGET_FRAMES,
+        budget_frames: Fraction | None = None,
         cost: str = "profile",
         **kwargs: Any,
     ) -> None:
@@ -106,8 +107,14 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
             raise TypeError("the budget clock has no λ: its reward is −abs_rel per frame")
         mine = {"task": task, "budget_ms": budget_ms, "budget_frames": budget_frames}
         check_call(UT3StreamBudgetEnv.__init__, mine, f"{type(self).__name__}({task})")
+        if budget_ms is not None and budget_frames is not None:
+            raise ValueError(
+                f"pass budget_ms or budget_frames, not both (got {budget_ms!r} and "
+                f"{budget_frames!r})"
+            )
         super().__init__(task, lam=0.0, cost="profile", **kwargs)
-        self.budget_ms, self.budget_frames = budget_ms, float(budget_frames)
+        self.budget_ms = budget_ms
+        self.budget_frames = DEFAULT_BUDGET_FRAMES if budget_frames is None else budget_frames
         base = self.observation_space
         assert isinstance(base, spaces.Box)
         lo = np.concatenate([base.low, np.zeros(1, np.float32)])
@@ -121,8 +128,8 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
 
     def budget_units(self, n_frames: int) -> int:
         """The episode's budget in units."""
-        if self.budget_ms is not None:
-            return round(self.budget_ms / BUDGET_TICK_MS)
+        if self.budget_ms is not None:  # whole units, rounded down (5 ms buys nothing)
+            return int(self.budget_ms // BUDGET_TICK_MS)
         return round(self.budget_frames * n_frames * self.units(1, len(self.ks), False))
 
     def reset(
@@ -136,6 +143,8 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
 
     def action_masks(self) -> np.ndarray:
         """[n_actions] int8: 1 where the budget can pay the action at the next frame."""
+        if getattr(self, "_left", None) is None:
+            raise ResetNeeded("call reset() before action_masks()")
         t = min(self._t, self._T - 1)
         source = self._label is None
         costs = [self.units(t, a, source) for a in range(self._n_actions)]

@@ -260,7 +260,8 @@ def _clock_sections(
             played.append(g.drop(columns="speed").assign(protocol=f"latest output ×{v:g}"))
     played += [e.assign(protocol=PROTOCOLS[n].section) for n, (_, e) in clocks.items()]
     every = pd.concat(played, ignore_index=True)
-    if any("held-out" in task_group(t) for t in every["task"].unique()):
+    groups = {g for t in every["task"].unique() for g in task_group(t)}
+    if {"seen", "held-out"} <= groups:  # the section compares the two
         gen = generalization_table(entries, every)
         gen.to_csv(out / "generalization.csv", index=False, float_format="%.6g")
         text += "\n" + generalization_markdown(entries, gen, held_out_verdicts(entries, every))

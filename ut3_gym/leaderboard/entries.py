@@ -63,12 +63,14 @@ class Entry:
 
 @contextlib.contextmanager
 def importable_from(folder: str | Path | None) -> Iterator[None]:
-    """Put ``folder`` first on ``sys.path`` for the duration (no-op for ``None`` or ``""``)."""
+    """Put ``folder`` last on ``sys.path`` for the duration (no-op for ``None`` or ``""``): a
+    plugin module in it is found, but nothing in it shadows an installed package (a
+    ``stable_baselines3/`` folder beside an entry is never imported)."""
     if not folder:
         yield
         return
     entry = str(folder)
-    sys.path.insert(0, entry)
+    sys.path.append(entry)
     try:
         yield
     finally:

@@ -85,6 +85,11 @@ def _parse_env(env_raw: Any, where: str, folder: Path | None = None) -> EnvSpec:
         raise SchemaError(f"{where} [env]: ks {raw.ks} repeats a step count")
     # The profile resolves as load_profile resolves it: a shipped name, or a *.json file.
     ref = Path(raw.profile)
+    if not ref.suffix and ref.name != raw.profile:  # a path without .json: no shipped name
+        raise SchemaError(
+            f"{where} [env]: profile {raw.profile!r} is a path without .json; a shipped "
+            "profile is a bare name, a profile file a *.json path"
+        )
     if ref.suffix and not ref.is_absolute() and folder is not None:
         ref = (folder / ref).resolve()
     found = (ref if ref.suffix else PROFILES_DIR / f"{raw.profile}.json").is_file()

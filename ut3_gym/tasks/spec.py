@@ -172,7 +172,7 @@ class TaskSpec:
             raise ValueError(
                 f"task {self.name} is held out ({self.held_out} generalization): it has no "
                 "train split, so that no scheduler trains on it; valid splits: 'val', 'test' "
-                f"(e.g. gym.make('UT3Stream-{self.name}-v0', split='test'))"
+                "(pass split='test')"
             )
 
     def __post_init__(self) -> None:

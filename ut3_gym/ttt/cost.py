@@ -105,6 +105,11 @@ def load_profile(profile: str | Path) -> DeviceProfile:
     """
     path = Path(profile)
     if not path.suffix:
+        if path.name != str(profile):  # a path without .json is no shipped name
+            raise ValueError(
+                f"profile {str(profile)!r} is a path without .json; a shipped profile is a "
+                "bare name, a profile file a *.json path"
+            )
         path = PROFILES_DIR / f"{profile}.json"
     if not path.is_file():
         shipped = sorted(p.stem for p in PROFILES_DIR.glob("*.json"))

@@ -62,6 +62,12 @@ class SB3(BasePolicy):
         self.vecnormalize, self.trusted = vecnormalize, trusted
         self.observe = observe
         self._observe = observer(observe)  # what it was trained to see (agents.sb3.observe)
+        trained = _trained_observe(p)
+        if trained is not None and trained != observe:
+            raise ValueError(
+                f"SB3 model {p} was trained observing {trained!r} (its manifest's config); "
+                f"its entry says observe={observe!r}: set observe = {trained!r}"
+            )
         self._reset: int | None = None  # known once reset() has seen the env
         sb3_load.algorithm(algo)  # an unknown name fails before the file is read
         self._model = _loaded(str(Path(p).resolve()), algo, self.trusted, _stamp(p))
@@ -147,6 +153,19 @@ class SB3(BasePolicy):
         probs[0] += probs[self._reset]
         probs[self._reset] = 0.0
         return int(np.argmax(probs))
+
+
+def _trained_observe(path: Any) -> str | None:
+    """The ``observe`` a trained scheduler's manifest records (``raw`` for one written before
+    the setting existed), or ``None`` without a readable manifest (a model of your own)."""
+    from ut3_gym._internal.files import read_json
+
+    manifest = Path(path).with_suffix(".json")
+    try:
+        config = read_json(manifest).get("config") if manifest.is_file() else None
+    except (OSError, ValueError, AttributeError):
+        return None
+    return str(config.get("observe", "raw")) if isinstance(config, dict) else None
 
 
 def _stamp(path: Any) -> tuple[int, ...]:

@@ -1036,7 +1036,7 @@ def test_a_task_files_profile_is_checked_when_the_file_is_read(tmp_path: Path) -
     for ref in ("/etc/passwd", "nope", str(tmp_path / "missing.json")):
         text = shipped.replace('profile = "reference-cpu2"', f'profile = "{ref}"')
         (tmp_path / "p.toml").write_text(text)
-        with pytest.raises(ValueError, match="neither a shipped profile"):
+        with pytest.raises(ValueError, match=r"neither a shipped profile|a path without"):
             ut3_gym.register_task_file(tmp_path / "p.toml")
 
 

@@ -24,7 +24,12 @@ ROOT = Path(__file__).resolve().parent.parent
 DEEP = "[" * 50_000 + "]" * 50_000
 
 
-def test_an_entry_folder_never_shadows_a_package_of_a_built_in_policy(tmp_path: Path) -> None:
+@pytest.mark.parametrize("policy", ["sb3", "ut3_gym.agents.sb3.policy:SB3"])
+def test_an_entry_folder_never_shadows_a_package_of_a_built_in_policy(
+    policy: str, tmp_path: Path
+) -> None:
+    """By name (the fifth probe) or as ``module:Class`` (the sixth): nothing in the entry's
+    folder shadows an installed package."""
     shadow = tmp_path / "stable_baselines3"
     shadow.mkdir()
     marker = tmp_path / "ran"
@@ -32,7 +37,7 @@ def test_an_entry_folder_never_shadows_a_package_of_a_built_in_policy(tmp_path: 
     zip_path = str(POLICIES_DIR / "sb3_ppo.zip")
     code = (
         "from ut3_gym.leaderboard.entries import entry_policy\n"
-        f"entry_policy('sb3', {{'path': {zip_path!r}}}, {str(tmp_path)!r})\n"
+        f"entry_policy({policy!r}, {{'path': {zip_path!r}}}, {str(tmp_path)!r})\n"
     )
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)

@@ -1,11 +1,8 @@
 """What the sixth independent probe found, each now a rule (docs/RELIABILITY.md, *Rules added
-after the sixth probe*)."""
+after the sixth probe*; the entry-folder rule is tested with the fifth probe's)."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -14,23 +11,6 @@ import pytest
 from ut3_gym.tasks import ENVS_DIR, POLICIES_DIR, parse_task
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def test_a_module_class_entry_never_imports_a_package_from_its_folder(tmp_path: Path) -> None:
-    shadow = tmp_path / "stable_baselines3"
-    shadow.mkdir()
-    marker = tmp_path / "ran"
-    (shadow / "__init__.py").write_text(f"open({str(marker)!r}, 'w').write('x')\n")
-    zip_path = str(POLICIES_DIR / "sb3_ppo.zip")
-    code = (
-        "from ut3_gym.leaderboard.entries import entry_policy\n"
-        f"entry_policy('ut3_gym.agents.sb3.policy:SB3', {{'path': {zip_path!r}}}, "
-        f"{str(tmp_path)!r})\n"
-    )
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert not marker.exists()
 
 
 def test_a_board_of_held_out_tasks_only_renders(tmp_path: Path) -> None:

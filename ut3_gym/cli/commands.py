@@ -178,8 +178,6 @@ def _ttt_config(args: argparse.Namespace):
 
 
 def _cmd_ttt_curve(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from ut3_gym.model.checkpoint import load_checkpoint
     from ut3_gym.ttt.curves import plot_curve, ttt_curve
 
@@ -205,8 +203,6 @@ def _cmd_ttt_curve(args: argparse.Namespace) -> int:
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from ut3_gym.ttt.cost import measure_profile
 
     profile = measure_profile(name=args.name, threads=args.threads, checkpoint=args.checkpoint)
@@ -261,7 +257,6 @@ def _cmd_tabulate(args: argparse.Namespace) -> int:
 
 def _cmd_leaderboard(args: argparse.Namespace) -> int:
     import time
-    from pathlib import Path
 
     from ut3_gym.leaderboard import run_leaderboard
 

@@ -114,6 +114,7 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
             )
         super().__init__(task, lam=0.0, cost="profile", **kwargs)
         self.budget_ms = budget_ms
+        self._units: dict[tuple[bool, int, bool], int] = {}  # see units()
         self.budget_frames = DEFAULT_BUDGET_FRAMES if budget_frames is None else budget_frames
         base = self.observation_space
         assert isinstance(base, spaces.Box)
@@ -123,8 +124,13 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
 
     def units(self, t: int, a: int, held_source: bool) -> int:
         """Budget units action ``a`` costs at frame ``t`` (0 for skip, and for reset at the
-        source weights)."""
-        return overhead_units(self, t, a, held_source)
+        source weights). A profile's costs differ only on a stream's first frame (its objective
+        falls back there), so they are computed once per case, not on every step."""
+        key = (t == 0, a, held_source)
+        units = self._units.get(key)
+        if units is None:
+            units = self._units[key] = overhead_units(self, t, a, held_source)
+        return units
 
     def budget_units(self, n_frames: int) -> int:
         """The episode's budget in units."""

@@ -21,14 +21,13 @@ import numpy as np
 from ut3_gym._internal.files import atomic_write
 from ut3_gym._internal.paths import cache_dir
 from ut3_gym.tasks import TaskSpec, get_task
-from ut3_gym.world import schedules, shifts, weather
+from ut3_gym.world import schedules, shifts, weather  # noqa: F401  weather: its shifts register
 from ut3_gym.world.render import MAX_DEPTH, Renderer
 from ut3_gym.world.scene import CAMERA_HEIGHT, LANE_CENTER, make_scene
 
 FPS = 10
 """[Hz] Frame rate of every stream."""
 KINDS = ("clear", *shifts.SHIFTS)
-assert weather.MODULES  # imported above: its shifts (dust, snow, glare) are in KINDS
 """Per-frame kind names: ``clear`` and the shifts registered when the world is imported."""
 
 

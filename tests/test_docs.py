@@ -86,6 +86,28 @@ def test_relative_links_resolve_inside_the_repository(path: Path) -> None:
             assert anchor in _anchors(dest), f"{_rel(path)}: no heading for #{anchor} in {file}"
 
 
+_NAMED = re.compile(r"`((?:[\w.-]+/)*[\w.-]+\.(?:py|toml|json|md|csv|png|zip|pt))`")
+"""A repository file named in prose (`ut3_gym/envs/lam.py`, `test_env.py`)."""
+_NOT_OURS = {"det_2d.json", "img.zip", "depth.zip", "state.pt", "-1.png", "9.png", "10.png"}
+"""Names in prose that are examples or a dataset's files, not files of this repository."""
+
+
+@pytest.mark.parametrize("path", DOCUMENTS, ids=_rel)
+def test_files_named_in_prose_exist(path: Path) -> None:
+    """A path with a folder must exist from the repository root, the package or beside the
+    document; a bare module or test name must be some file's name: docs follow the code's
+    moves."""
+    names = {p.name for p in ROOT.rglob("*") if ".git" not in p.parts}
+    for ref in _NAMED.findall(_prose(path)):
+        if ref in _NOT_OURS:
+            continue
+        if "/" in ref:
+            found = any((d / ref).exists() for d in (ROOT, ROOT / "ut3_gym", path.parent))
+        else:
+            found = ref in names or (path.parent / ref).exists()
+        assert found, f"{_rel(path)} names `{ref}`, which is no file of the repository"
+
+
 @pytest.mark.parametrize("path", DOCUMENTS, ids=_rel)
 def test_no_machine_paths(path: Path) -> None:
     found = re.findall(r"(?<![\w.])/(?:work|tmp|root)/\S*", path.read_text())
@@ -124,3 +146,30 @@ def test_readme_lists_every_registered_id_and_its_arguments() -> None:
             if name in ("self", "task") or p.kind is p.VAR_KEYWORD:
                 continue
             assert f"`{name}`" in table, f"README's env table lacks the keyword {name!r}"
+
+
+_XREF = re.compile(r":(?:mod|func|class|data|meth|attr|exc):`~?(ut3_gym[\w.]*)`")
+
+
+def test_docstring_cross_references_resolve() -> None:
+    """Every ``:mod:``/``:func:``/… reference to ``ut3_gym.…`` in the package names a module
+    under its own name (not a moved module's alias) and an attribute it has."""
+    import importlib
+
+    bad = []
+    for path in sorted((ROOT / "ut3_gym").rglob("*.py")):
+        for name in sorted(set(_XREF.findall(path.read_text()))):
+            parts, obj, i = name.split("."), None, 0
+            for i in range(len(parts), 0, -1):
+                try:
+                    obj = importlib.import_module(".".join(parts[:i]))
+                except ImportError:
+                    continue
+                break
+            ok = obj is not None and obj.__name__ == ".".join(parts[:i])
+            for attr in parts[i:]:
+                ok = ok and hasattr(obj, attr)
+                obj = getattr(obj, attr, None)
+            if not ok:
+                bad.append(f"{path.relative_to(ROOT)}: {name}")
+    assert not bad, bad

@@ -1,14 +1,17 @@
-"""Small shared plumbing: atomic file writes, TOML reading, Ray start-up and the repository root."""
+"""Small shared plumbing: atomic file writes, staged output sets, bounded JSON and TOML reading,
+Ray start-up and the repository root."""
 
 from __future__ import annotations
 
 import hashlib
 import json
 import os
+import shutil
 import stat
 import tempfile
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
@@ -28,6 +31,33 @@ def atomic_write(path: Path, write: Callable[[IO[bytes]], Any], suffix: str = ".
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+@contextmanager
+def staged_outputs(folder: Path, names: Sequence[str]) -> Iterator[Path]:
+    """Write a set of output files as one unit: the caller writes them into the yielded staging
+    folder (inside ``folder``, so every move is a rename); when the block ends without an error,
+    each of ``names`` the block wrote replaces the file of that name in ``folder`` and each it
+    did not write is removed there (a stale output of an earlier run), ``names[-1]`` last (the
+    file that says the set is complete). On an error ``folder`` is left as it was. The staging
+    folder is removed either way; two runs into one folder move their sets one after the other
+    (a lock file, ``.staging.lock``), so the folder holds one run's set whole."""
+    import fcntl
+
+    folder.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=".staging-", dir=folder))
+    try:
+        yield stage
+        # Two runs finishing at once into one folder: each moves its whole set under the lock.
+        with open(folder / ".staging.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            for name in names:
+                if (stage / name).exists():
+                    os.replace(stage / name, folder / name)
+                elif (folder / name).is_file():
+                    (folder / name).unlink()
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def current_umask() -> int:
@@ -113,17 +143,30 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path}: nests too deeply to read") from err
 
 
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object as a dict; a ``ValueError`` when it names a key twice."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"the key {key!r} appears twice in one object; give it once")
+        out[key] = value
+    return out
+
+
 def read_json(path: str | Path) -> Any:
     """A JSON file (a regular file of ≤ 1 MiB, UTF-8: a manifest or a device profile) as
     Python data; a ``ValueError`` naming the file when it is too large, not UTF-8, not valid
-    JSON or nested too deeply to read (``FileNotFoundError`` when it is missing)."""
+    JSON, nested too deeply to read or names a key twice in one object (JSON would keep the
+    last silently) (``FileNotFoundError`` when it is missing)."""
     data = read_small(path)
     try:
-        return json.loads(data.decode("utf-8"))
+        return json.loads(data.decode("utf-8"), object_pairs_hook=_unique_keys)
     except UnicodeDecodeError as err:
         raise ValueError(f"{path}: not UTF-8 text (byte {err.start})") from err
     except json.JSONDecodeError as err:
         raise ValueError(f"{path}: not valid JSON (truncated?): {err}") from err
+    except ValueError as err:  # a key twice (_unique_keys)
+        raise ValueError(f"{path}: {err}") from err
     except RecursionError as err:
         raise ValueError(f"{path}: nests too deeply to read") from err
 

@@ -41,7 +41,7 @@ from ut3_gym.cli.commands import (
     _ttt_config,
     scheduler_config,
 )
-from ut3_gym.envs.protocols import board_protocol_names
+from ut3_gym.envs.protocols import board_protocol_names, board_protocols
 
 
 def _own_error(err: BaseException) -> bool:
@@ -215,11 +215,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--protocol",
         choices=board_protocol_names(),
         default="lambda",
-        help="lambda: UT3Stream (−abs_rel − λ·ms); streaming: UT3StreamRT (stale depth, no λ)",
+        help="the clock it trains on (its env ids): "
+        + ", ".join(f"{p.name} ({p.id_prefix}-<Task>-v0)" for p in board_protocols()),
     )
     p.add_argument("--timesteps", type=_bounded("timesteps"), default=None)
     p.add_argument("--seed", type=_seed, default=None)
-    p.add_argument("--out", default=None, help="default: policies/sb3_<algo>.zip (…_streaming.zip)")
+    p.add_argument(
+        "--out", default=None, help="default: policies/sb3_<algo>[_<protocol>][_stream_obs].zip"
+    )
     p.add_argument(
         "--set",
         action="append",
@@ -289,6 +292,8 @@ def precheck(args: argparse.Namespace) -> None:
                 f"--out {out} is a folder that is not empty; export writes a new one"
             )
         check_writable(out)
+        if cmd == "export":  # written beside the folder and renamed into place
+            check_writable(str(Path(out).expanduser().resolve().parent))
     if cmd == "leaderboard":
         from ut3_gym.leaderboard.board import check_board_folder
 

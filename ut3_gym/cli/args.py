@@ -21,6 +21,21 @@ _INTEGER = re.compile(r"[+-]?[0-9]+")
 """A decimal integer in ASCII digits (``int()`` also takes ``1_000`` and ``٣``)."""
 
 
+_NUMBER = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?")
+"""A decimal number in ASCII (``float()`` also takes ``1_000``, ``٣``, ``inf`` and ``nan``)."""
+
+
+def number(text: str) -> float:
+    """``text`` as a finite number written in ASCII decimal (``1``, ``-2.5``, ``1e-3``);
+    ``ValueError`` otherwise."""
+    if not _NUMBER.fullmatch(text.strip()):
+        raise ValueError(f"expected a number such as 1, 0.5 or 1e-3, got {text!r}")
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"expected a finite number, got {text!r}")
+    return value
+
+
 def _integer(text: str) -> int:
     """``text`` as an integer, ASCII digits only; ``ValueError`` otherwise."""
     if not _INTEGER.fullmatch(text.strip()):
@@ -91,12 +106,9 @@ def _bounded(name: str, minimum: int | None = None) -> Callable[[str], int]:
 def _finite(text: str) -> float:
     """An argparse type: a finite number."""
     try:
-        value = float(text)
+        return number(text)
     except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from err
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return value
+        raise argparse.ArgumentTypeError(str(err)) from err
 
 
 _length = _bounded("length", minimum=2)
@@ -133,10 +145,15 @@ def check_writable(path: str) -> None:
 
 
 def _str_list(text: str) -> list[str]:
-    """``Night,Foggy`` → ["Night", "Foggy"]; an empty list is refused (it would mean all)."""
-    items = [x.strip() for x in text.split(",") if x.strip()]
-    if not items:
+    """``Night,Foggy`` → ["Night", "Foggy"]; an empty list (it would mean all) or an empty item
+    (``Night,``) is refused."""
+    items = [x.strip() for x in text.split(",")]
+    if not any(items):
         raise argparse.ArgumentTypeError(f"{text!r} names nothing; give comma-separated names")
+    if not all(items):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} has an empty item; give comma-separated names such as Night,Foggy"
+        )
     _no_repeats(items, text)
     return items
 
@@ -146,7 +163,7 @@ def _speeds(text: str) -> tuple[float, ...]:
     if text.strip().lower() == "none":
         return ()
     try:
-        speeds = tuple(float(x) for x in text.split(","))
+        speeds = tuple(number(x) for x in text.split(","))
     except ValueError as err:
         msg = f"speeds are numbers like 1,4 (or none), got {text!r}"
         raise argparse.ArgumentTypeError(msg) from err

@@ -12,6 +12,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ut3_gym.cli.args import number
+
 Handler = Callable[[argparse.Namespace], int]
 
 
@@ -33,7 +35,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     stream = make_stream(args.task, args.seed, args.length)
     # Written into a sibling first and renamed when whole: an interrupted export leaves no
     # folder that would read back as a shorter dataset.
-    out = Path(args.out).absolute()
+    out = Path(args.out).expanduser().resolve()  # through a link: the folder it names
     stage = out.parent / f".{out.name}.partial-{os.getpid()}"
     shutil.rmtree(stage, ignore_errors=True)
     try:
@@ -344,16 +346,24 @@ def scheduler_config(args: argparse.Namespace) -> Any:
         cfg = replace(cfg, timesteps=args.timesteps)
     if args.seed is not None:
         cfg = replace(cfg, seed=args.seed)
+    flags = {"timesteps": args.timesteps, "seed": args.seed}
     keys = {f.name for f in dataclasses.fields(SchedulerConfig)} - {"algo", "protocol"}
+    given: set[str] = set()
     for item in args.set or []:
         key, sep, value = item.partition("=")
         if not sep or key not in keys:
             raise ValueError(f"--set takes KEY=VALUE with KEY one of {sorted(keys)}; got {item!r}")
+        if key in given or flags.get(key) is not None:
+            raise ValueError(f"--set {item}: {key} is given twice; give it once")
+        given.add(key)
         kind = type(getattr(cfg, key))
         try:
-            parsed = kind(value) if kind is not int else float(value)  # 1e6 is an int too
-            if kind is int and parsed != int(parsed):
-                raise ValueError(f"{key} takes an integer")
+            if kind is str:
+                parsed: Any = value
+            else:  # ASCII decimal only; 1e6 is an int too
+                parsed = number(value)
+                if kind is int and parsed != int(parsed):
+                    raise ValueError(f"{key} takes an integer, got {value!r}")
             cfg = replace(cfg, **{key: kind(parsed)})
         except (ValueError, OverflowError) as err:
             raise ValueError(f"--set {item}: {err}") from err

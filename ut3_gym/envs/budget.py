@@ -112,10 +112,10 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
                 f"pass budget_ms or budget_frames, not both (got {budget_ms!r} and "
                 f"{budget_frames!r})"
             )
-        super().__init__(task, lam=0.0, cost="profile", **kwargs)
-        self.budget_ms = budget_ms
-        self._units: dict[tuple[bool, int, bool], int] = {}  # see units()
+        self.budget_ms = budget_ms  # set first: the base's errors name the id these select
         self.budget_frames = DEFAULT_BUDGET_FRAMES if budget_frames is None else budget_frames
+        self._units: dict[tuple[bool, int, bool], int] = {}  # see units()
+        super().__init__(task, lam=0.0, cost="profile", **kwargs)
         base = self.observation_space
         assert isinstance(base, spaces.Box)
         lo = np.concatenate([base.low, np.zeros(1, np.float32)])

@@ -202,3 +202,18 @@ def check_source(source: Any) -> None:
             "source must be a SourceModel; wrap your network with "
             "ut3_gym.model.checkpoint.source_from_model"
         )
+
+
+def split_seeds(env: Any, split: str, given: dict[str, Any]) -> tuple[int, ...]:
+    """The seeds of ``split`` of ``env.spec_task``; a held-out task asked for its train split
+    is a ``ValueError`` naming the call that works (the env's id under its protocol, from its
+    class and keywords ``given``; a subclass's own keywords are attributes set already)."""
+    from ut3_gym.envs.protocols import env_id_of
+
+    try:
+        return tuple(env.spec_task.split_seeds(split))
+    except ValueError as err:
+        if env.spec_task.held_out is None or split != "train":
+            raise
+        eid = env_id_of(type(env), env.spec_task.name, {**vars(env), **given}) or "<its id>"
+        raise ValueError(f"{err}: gym.make({eid!r}, split='test')") from None

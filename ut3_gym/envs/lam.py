@@ -25,6 +25,7 @@ from ut3_gym.envs.common import (
     check_source,
     refuse_unknown,
     reset_seed,
+    split_seeds,
     task_name,
 )
 from ut3_gym.envs.replays import Replays
@@ -209,7 +210,7 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         self.spec_task: TaskSpec = get_task(task)
         env = self.spec_task.env
         self.split = split
-        self.seeds = self.spec_task.split_seeds(split)
+        self.seeds = split_seeds(self, split, given)
         self.lam = float(env.lam if lam is None else lam)
         self.init = ttt_init or env.init
         objective = objective or (ttt_config.objective if ttt_config else env.objective)

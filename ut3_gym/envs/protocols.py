@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -145,6 +146,20 @@ def board_protocols() -> list[Protocol]:
 def board_protocol_names() -> list[str]:
     """The names of :func:`board_protocols`."""
     return [p.name for p in board_protocols()]
+
+
+def env_id_of(cls: type, task: str, given: Mapping[str, Any]) -> str | None:
+    """The id of ``task`` under the protocol an env of class ``cls`` built with keyword
+    arguments ``given`` plays (the record whose entry point is ``cls`` and whose id keywords
+    ``given`` holds, the most specific first); ``None`` for a class no protocol names."""
+    ref = f"{cls.__module__}:{cls.__name__}"
+    matches = [
+        p
+        for p in PROTOCOLS.values()
+        if p.entry_point == ref and all(given.get(k) == v for k, v in p.kwargs.items())
+    ]
+    matches.sort(key=lambda p: -len(p.kwargs))
+    return matches[0].env_id(task) if matches else None
 
 
 def board_protocol(name: str) -> str:

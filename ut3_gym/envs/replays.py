@@ -142,10 +142,14 @@ class Replays:
         """:attr:`replay_table`, required.
 
         Raises:
+            ResetNeeded: before the first ``reset()``.
             TableError: when the episode runs live (no table for its stream).
         """
+        from ut3_gym.envs.common import ResetNeeded
         from ut3_gym.replay.tables import TableError
 
+        if getattr(self, "_backend", None) is None:
+            raise ResetNeeded("call reset() first: the oracle solves the episode reset() begins")
         table = self.replay_table
         if table is None:
             raise TableError(

@@ -17,6 +17,7 @@ from typing import Any
 
 import pandas as pd
 
+from ut3_gym._internal.files import staged_outputs
 from ut3_gym._internal.paths import SHIPPED_TRACES
 from ut3_gym._internal.runner import Beside
 from ut3_gym.envs.protocols import PROTOCOLS, board_protocols
@@ -118,17 +119,20 @@ def run_leaderboard(
     start = time.time() - 1.0  # file-system timestamps may be coarser than time.time()
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     cache = Path(cache_dir) if cache_dir is not None else out / "traces"
+    check_board_folder(out)
     entries = with_references(load_entries(policies_dir))  # every entry checked before a run
     played = {
         p.name
         for p in board_protocols()
         if (speeds or not p.speeds) and (clocks or p.name in OWN_SECTIONS)
     }
+    off = (("--speeds none", not speeds), ("--no-clocks", not clocks))
+    why = ", ".join(flag for flag, left_out in off if left_out)
     for e in entries:
         if not set(e.protocols) & played:
             warnings.warn(
                 f"entry {e.name!r} ({e.path}) plays only {list(e.protocols)}, which this board "
-                "does not run (--speeds none): it is left out",
+                f"does not run ({why}): it is left out",
                 stacklevel=2,
             )
     out.mkdir(parents=True, exist_ok=True)
@@ -136,60 +140,62 @@ def run_leaderboard(
     # The other clocks play beside the λ and streaming boards on a second core (they need
     # none of their results; the main job's time budget).
     beside = None
+    args = (entries, task_names, engine, 1, False, streams, length, cache, read_only)
     if clocks and engine == "local" and workers <= 1 and (os.cpu_count() or 1) > 1:
-        args = (entries, task_names, engine, 1, False, streams, length, cache, read_only)
         beside = Beside(clock_tables, *args)
-    episodes, traces = evaluate(
-        entries,
-        task_names,
-        engine,
-        workers,
-        progress,
-        cache_dir=cache,
-        read_only=read_only,
-        streams=streams,
-        length=length,
-    )
-    provenance = board_provenance(entries, episodes, length, speeds, about)
-    (out / STAMP_FILE).write_text(json.dumps(provenance, indent=1) + "\n")
-    table = aggregate(episodes)
-    _insert_params(table, entries)
-    table.to_csv(out / "results.csv", index=False, float_format="%.6g")
-    episodes.to_csv(out / "episodes.csv", index=False, float_format="%.6g")
-    plot_pareto(entries, table, out / "pareto.png")
-    task, seed = timeline
-    if streams is not None and task in streams:
-        seed = streams[task][0]
-    if task in set(episodes["task"]):
-        plot_timeline(traces, entries, task, seed, out / "timeline.png")
-    streaming, st_episodes = "", pd.DataFrame()
-    ranked = {"λ": table}
-    if speeds:
-        st, st_episodes = streaming_table(
-            entries, task_names, engine, workers, progress, speeds, streams, length, cache,
-            read_only,
-        )  # fmt: skip
-        _insert_params(st, entries, at=3)
-        st.to_csv(out / "streaming.csv", index=False, float_format="%.6g")
-        st_episodes.to_csv(out / "streaming_episodes.csv", index=False, float_format="%.6g")
-        ranks, taus = rank_table(entries, table, st)
-        ranks.to_csv(out / "ranks.csv", float_format="%.6g", index_label="entry")
-        streaming = streaming_markdown(entries, st, ranks, taus)
-        ranked.update({f"latest output ×{v:g}": st[st["speed"] == v] for v in speeds})
-        if task in set(st_episodes["task"]) and length is None:
-            plot_streaming_timeline(entries, task, seed, speeds[0], out / "streaming_timeline.png")
-    if clocks:
-        if beside is not None:
-            clock_results = beside.result()
-        else:
-            clock_results = clock_tables(
-                entries, task_names, engine, workers, progress, streams, length, cache, read_only
+    with staged_outputs(out, OUTPUTS) as dest:  # one unit: a crash leaves the old board
+        episodes, traces = evaluate(
+            entries,
+            task_names,
+            engine,
+            workers,
+            progress,
+            cache_dir=cache,
+            read_only=read_only,
+            streams=streams,
+            length=length,
+        )
+        provenance = board_provenance(entries, episodes, length, speeds, about)
+        (dest / STAMP_FILE).write_text(json.dumps(provenance, indent=1) + "\n")
+        table = aggregate(episodes)
+        _insert_params(table, entries)
+        table.to_csv(dest / "results.csv", index=False, float_format="%.6g")
+        episodes.to_csv(dest / "episodes.csv", index=False, float_format="%.6g")
+        plot_pareto(entries, table, dest / "pareto.png")
+        task, seed = timeline
+        if streams is not None and task in streams:
+            seed = streams[task][0]
+        if task in set(episodes["task"]):
+            plot_timeline(traces, entries, task, seed, dest / "timeline.png")
+        streaming, st_episodes = "", pd.DataFrame()
+        ranked = {"λ": table}
+        if speeds:
+            st, st_episodes = streaming_table(
+                entries, task_names, engine, workers, progress, speeds, streams, length, cache,
+                read_only,
+            )  # fmt: skip
+            _insert_params(st, entries, at=3)
+            st.to_csv(dest / "streaming.csv", index=False, float_format="%.6g")
+            st_episodes.to_csv(dest / "streaming_episodes.csv", index=False, float_format="%.6g")
+            ranks, taus = rank_table(entries, table, st)
+            ranks.to_csv(dest / "ranks.csv", float_format="%.6g", index_label="entry")
+            streaming = streaming_markdown(entries, st, ranks, taus)
+            ranked.update({f"latest output ×{v:g}": st[st["speed"] == v] for v in speeds})
+            if task in set(st_episodes["task"]) and length is None:
+                path = dest / "streaming_timeline.png"
+                plot_streaming_timeline(entries, task, seed, speeds[0], path)
+        if clocks:
+            if beside is not None:
+                clock_results = beside.result()
+            else:
+                clock_results = clock_tables(*args[:3], workers, progress, *args[5:])
+            streaming += _clock_sections(
+                dest, entries, clock_results, ranked, episodes, st_episodes
             )
-        streaming += _clock_sections(out, entries, clock_results, ranked, episodes, st_episodes)
-    comp, hv = comparisons(entries, table, episodes), hypervolumes(entries, episodes)
-    comp.to_csv(out / "comparisons.csv", index=False, float_format="%.6g")
-    hv.to_csv(out / "hypervolume.csv", index=False, float_format="%.6g")
-    write_board(entries, table, out, streaming, (comp, hv), provenance)
+        comp, hv = comparisons(entries, table, episodes), hypervolumes(entries, episodes)
+        comp.to_csv(dest / "comparisons.csv", index=False, float_format="%.6g")
+        hv.to_csv(dest / "hypervolume.csv", index=False, float_format="%.6g")
+        write_board(entries, table, dest, streaming, (comp, hv), provenance)
     if policies_dir is None and task_names is None and streams is None and cache.is_dir():
         prune_traces(cache, before=start)
     return table

@@ -173,13 +173,18 @@ def load_entry(path: str | Path) -> Entry:
         description=raw.description,
         bound=raw.bound,
         path=str(path),
-        protocols=tuple(dict.fromkeys(raw.protocols)),
+        protocols=tuple(raw.protocols),
     )
     keys = [json.dumps(s, sort_keys=True, default=str) for s in entry.settings]
     if len(set(keys)) != len(keys):
         raise SchemaError(f"{path}: field 'params' repeats a setting")
     if len(set(entry.seeds)) != len(entry.seeds):
         raise SchemaError(f"{path}: field 'seeds' repeats a seed ({list(entry.seeds)})")
+    if len(set(entry.protocols)) != len(entry.protocols):
+        raise SchemaError(
+            f"{path}: field 'protocols' repeats a protocol ({list(entry.protocols)}); "
+            "name each once"
+        )
     if entry.name in REFERENCES and entry.policy != entry.name:
         raise SchemaError(
             f"{path}: the name {entry.name!r} is a reference of the normalized score and must "

@@ -151,7 +151,7 @@ def source_from_model(
 
     Returns:
         A :class:`SourceModel` for ``gym.make(..., source=...)``,
-        :class:`~ut3_gym.ttt.engine.TTTEngine` and :func:`~ut3_gym.replay.tables.compute_table`;
+        :class:`~ut3_gym.ttt.engine.TTTEngine` and :func:`~ut3_gym.replay.tabulate.compute_table`;
         tables are
         keyed to its weights digest.
     """

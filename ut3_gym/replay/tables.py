@@ -3,7 +3,7 @@
 In scratch mode the weights at frame t are the source weights or "TTT-k on an earlier frame j
 from the source weights", so every outcome is a cell ``outcome[state, t]`` with state ∈
 {source} ∪ {(j, k) : j ≤ t}. A table stores, per cell, the seven depth metrics and the three raw
-entropy statistics, then (for the streaming protocol, :mod:`ut3_gym.streaming`) abs_rel and a1
+entropy statistics, then (for the streaming protocol, :mod:`ut3_gym.envs.streaming`) abs_rel and a1
 of that depth map against the ground truth of frames t + 1 … t + L (L = ``LAG_MAX`` = 8; NaN
 past the stream's end): 26 float32 columns, T + |K|·T(T+1)/2 rows, 25 350 for T = 100 and five
 ks. One format serves both protocols; its number is in the manifest's key, so a table of an

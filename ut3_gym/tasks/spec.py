@@ -171,8 +171,7 @@ class TaskSpec:
         if split == "train" and self.held_out is not None:
             raise ValueError(
                 f"task {self.name} is held out ({self.held_out} generalization): it has no "
-                "train split, so that no scheduler trains on it; valid splits: 'val', 'test' "
-                "(pass split='test')"
+                "train split, so that no scheduler trains on it; valid splits: 'val', 'test'"
             )
 
     def __post_init__(self) -> None:

@@ -56,6 +56,11 @@ class SB3(BasePolicy):
         from ut3_gym.agents.sb3 import stats as sb3_stats
 
         p = _model_path(path)
+        if p.suffix.lower() == ".json":  # the manifest beside a model, not the model
+            raise ValueError(
+                f"SB3 model {path!r} is a JSON file (a model's manifest?); give the model's .zip "
+                f"(e.g. path = {str(Path(path).with_suffix('.zip'))!r})"
+            )
         self.path, self.algo = str(path), str(algo)
         if not isinstance(trusted, bool):  # bool("false") is True: only a real boolean counts
             raise SchemaError(f"trusted must be true or false, got {trusted!r}")

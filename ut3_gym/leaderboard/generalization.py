@@ -18,8 +18,7 @@ import pandas as pd
 
 from ut3_gym.leaderboard.entries import Entry
 from ut3_gym.leaderboard.statistics import (
-    N_BOOT,
-    _draws,
+    bootstrap_means,
     kendall_tau,
     paired_difference,
     stratified_bootstrap_ci,
@@ -46,12 +45,6 @@ def _headline(entries: list[Entry], episodes: pd.DataFrame) -> pd.DataFrame:
     return episodes[mask]
 
 
-def _boot_means(values: np.ndarray, strata: np.ndarray, seed: int) -> np.ndarray:
-    """[N_BOOT] stratified-bootstrap means (the mean of per-stratum means)."""
-    draws = _draws(strata, N_BOOT, seed)
-    return np.mean([values[rows][idx].mean(axis=1) for rows, idx in draws], axis=0)
-
-
 def generalization_table(entries: list[Entry], episodes: pd.DataFrame) -> pd.DataFrame:
     """One row per (protocol, entry): score [lo, hi] per group and the gap [lo, hi].
     ``episodes``: every protocol's per-episode rows with a ``protocol`` column and ``score``."""
@@ -71,7 +64,8 @@ def generalization_table(entries: list[Entry], episodes: pd.DataFrame) -> pd.Dat
             values, strata = sel["score"].to_numpy(float), sel["task"].to_numpy()
             point, lo, hi = stratified_bootstrap_ci(values, strata)
             row.update({group: point, f"{group}_lo": lo, f"{group}_hi": hi})
-            boots[group] = (point, _boot_means(values, strata, seed=1 + GROUPS.index(group)))
+            _, replicates = bootstrap_means(values, strata, seed=1 + GROUPS.index(group))
+            boots[group] = (point, replicates)
         if "seen" in boots and "held-out" in boots:
             gap = boots["seen"][1] - boots["held-out"][1]
             lo, hi = np.percentile(gap, [2.5, 97.5])

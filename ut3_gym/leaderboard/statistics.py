@@ -181,15 +181,31 @@ def stratified_bootstrap_ci(
     return _ci(np.asarray(values, float), draws, statistic)
 
 
+def bootstrap_means(
+    values: np.ndarray, strata: np.ndarray, n_boot: int = N_BOOT, seed: int = 0
+) -> tuple[float, np.ndarray]:
+    """The mean of per-stratum means of ``values`` [n] and its [n_boot] stratified-bootstrap
+    replicates (what :func:`stratified_bootstrap_ci`'s ``mean`` interval is read from; a
+    difference of two such replicate sets is a difference's bootstrap)."""
+    return _mean_boots(np.asarray(values, float), _draws(np.asarray(strata), n_boot, seed))
+
+
+def _mean_boots(
+    values: np.ndarray, draws: list[tuple[np.ndarray, np.ndarray]]
+) -> tuple[float, np.ndarray]:
+    """:func:`bootstrap_means` on given :func:`_draws`."""
+    point = float(np.mean([values[rows].mean() for rows, _ in draws]))
+    return point, np.mean([values[rows][idx].mean(axis=1) for rows, idx in draws], axis=0)
+
+
 def _ci(
     values: np.ndarray, draws: list[tuple[np.ndarray, np.ndarray]], statistic: str = "mean"
 ) -> tuple[float, float, float]:
     """:func:`stratified_bootstrap_ci` on given :func:`_draws`."""
-    parts = [(values[rows], values[rows][idx]) for rows, idx in draws]
     if statistic == "mean":
-        point = float(np.mean([g.mean() for g, _ in parts]))
-        boots = np.mean([b.mean(axis=1) for _, b in parts], axis=0)
+        point, boots = _mean_boots(values, draws)
     elif statistic == "iqm":
+        parts = [(values[rows], values[rows][idx]) for rows, idx in draws]
         point = float(iqm(np.concatenate([g for g, _ in parts])))
         boots = iqm(np.concatenate([b for _, b in parts], axis=1), axis=1)
     else:

@@ -92,10 +92,33 @@ def env_kwargs() -> st.SearchStrategy[dict[str, Any]]:
     return st.fixed_dictionaries({}, optional=fields)
 
 
-def _finite_episode(env: gym.Env, actions: list[Any]) -> None:
-    """Reset on the shipped test stream and step ``actions``; every observation and reward
-    must be finite (a bad action is a documented error)."""
-    obs, _ = env.reset(options={"stream_seed": TEST_SEED})
+CLOCK_FIELDS: dict[str, st.SearchStrategy[Any]] = {
+    "share": st.one_of(numbers, st.sampled_from([0.05, 0.5, 1.0, 0.04])),
+    "budget_ms": st.one_of(numbers, st.sampled_from([0.0, 25.0, 1e9, 1e10])),
+    "budget_frames": st.one_of(numbers, st.sampled_from([0.0, 0.05, 1.0, 1.5])),
+    "speed": st.one_of(numbers, st.sampled_from([0.01, 1.0, 4.0, 1e3])),
+    "fps": st.one_of(numbers, st.sampled_from([0.1, 10.0, 1e3])),
+    "length": st.one_of(st.sampled_from([100, 2, 10**9, 2.9]), junk),
+    "split": st.sampled_from(["test", "train", "val", "dev"]),
+}
+"""Keyword arguments of the other clocks' envs (each env takes some of them)."""
+
+
+def clock_kwargs(own: tuple[str, ...]) -> st.SearchStrategy[dict[str, Any]]:
+    """Keyword arguments of one clock's env: its own fields, ``length`` and ``split``, and now
+    and then a field it does not take (a documented ``TypeError``)."""
+    fields = {k: CLOCK_FIELDS[k] for k in (*own, "length", "split")}
+    foreign = st.sampled_from(sorted(set(CLOCK_FIELDS) - set(fields)))
+    return st.tuples(
+        st.fixed_dictionaries({}, optional=fields),
+        st.one_of(st.none(), st.tuples(foreign, numbers)),
+    ).map(lambda t: {**t[0], **(dict([t[1]]) if t[1] else {})})
+
+
+def _finite_episode(env: gym.Env, actions: list[Any], seed: int = TEST_SEED) -> None:
+    """Reset on the shipped test stream ``seed`` and step ``actions``; every observation and
+    reward must be finite (a bad action is a documented error)."""
+    obs, _ = env.reset(options={"stream_seed": seed})
     assert np.isfinite(obs).all()
     for a in actions:
         try:
@@ -114,7 +137,9 @@ actions = st.lists(
 )
 
 
-def _env_property(env_id: str) -> Callable[[dict[str, Any], list[Any]], None]:
+def _env_property(
+    env_id: str, seed: int = TEST_SEED
+) -> Callable[[dict[str, Any], list[Any]], None]:
     def check(kwargs: dict[str, Any], acts: list[Any]) -> None:
         # Live network work is not what this fuzzes: the table backend, or a documented error.
         kwargs = {"split": "test", **kwargs, "backend": "table"}
@@ -125,7 +150,7 @@ def _env_property(env_id: str) -> Callable[[dict[str, Any], list[Any]], None]:
         except gym.error.Error:  # Gymnasium's own refusal of a render mode: documented there
             return
         try:
-            _finite_episode(env, acts)
+            _finite_episode(env, acts, seed)
         except DOCUMENTED:
             return  # e.g. no table for that length or split: a TableError naming the command
 
@@ -152,6 +177,32 @@ def test_env_kwargs_and_actions(env_id: str, kwargs: dict[str, Any], acts: list[
 @given(kwargs=env_kwargs(), acts=actions)
 def test_env_kwargs_and_actions_slow(env_id: str, kwargs: dict[str, Any], acts: list[Any]) -> None:
     _env_property(env_id)(kwargs, acts)
+
+
+CLOCK_IDS: dict[str, tuple[tuple[str, ...], int]] = {
+    "UT3StreamAsync-Night-v0": (("share", "fps", "speed"), TEST_SEED),
+    "UT3StreamMiss-Foggy-v0": (("speed", "fps"), TEST_SEED),
+    "UT3StreamBudget-Rainy-v0": (("budget_ms", "budget_frames"), TEST_SEED),
+    "UT3StreamBudgetLow-Glare-v0": (("budget_ms", "budget_frames"), 2),  # held out
+}
+"""Each clock's env, the keywords of its own, and a test stream with a shipped table."""
+
+
+@pytest.mark.parametrize("env_id", CLOCK_IDS)
+@_budget(FAST // 4)
+@given(data=st.data(), acts=actions)
+def test_clock_kwargs_and_actions(env_id: str, data: st.DataObject, acts: list[Any]) -> None:
+    own, seed = CLOCK_IDS[env_id]
+    _env_property(env_id, seed)(data.draw(clock_kwargs(own)), acts)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", CLOCK_IDS)
+@_budget(SLOW // 4)
+@given(data=st.data(), acts=actions)
+def test_clock_kwargs_and_actions_slow(env_id: str, data: st.DataObject, acts: list[Any]) -> None:
+    own, seed = CLOCK_IDS[env_id]
+    _env_property(env_id, seed)(data.draw(clock_kwargs(own)), acts)
 
 
 # A valid seed other than the tabulated one would render a stream (≈ 0.1 s a frame) before the

@@ -18,7 +18,15 @@ from typing import IO, Any
 
 def atomic_write(path: Path, write: Callable[[IO[bytes]], Any], suffix: str = ".tmp") -> None:
     """Write ``path`` via a temporary file in the same folder and an atomic rename, so a crash
-    never leaves a half-written file under the final name."""
+    never leaves a half-written file under the final name. A link at ``path`` is replaced (never
+    written through); a folder, device or FIFO there is an ``OSError`` (the rename would
+    replace a device node)."""
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        mode = None
+    if mode is not None and not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):
+        raise OSError(f"{path} exists and is not a regular file (a folder, device or FIFO)")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=suffix)
     try:
@@ -40,12 +48,14 @@ def staged_outputs(folder: Path, names: Sequence[str]) -> Iterator[Path]:
     each of ``names`` the block wrote replaces the file of that name in ``folder`` and each it
     did not write is removed there (a stale output of an earlier run), ``names[-1]`` last (the
     file that says the set is complete). On an error ``folder`` is left as it was. The staging
-    folder is removed either way; two runs into one folder move their sets one after the other
-    (a lock file, ``.staging.lock``), so the folder holds one run's set whole."""
+    folder is removed either way (and a run killed part-way leaves one that the next run into
+    the folder removes); two runs into one folder move their sets one after the other (a lock
+    file, ``.staging.lock``, which stays), so the folder holds one run's set whole."""
     import fcntl
 
     folder.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=".staging-", dir=folder))
+    _remove_dead_stages(folder)
+    stage = Path(tempfile.mkdtemp(prefix=f".staging-{os.getpid()}-", dir=folder))
     try:
         yield stage
         # Two runs finishing at once into one folder: each moves its whole set under the lock.
@@ -58,6 +68,22 @@ def staged_outputs(folder: Path, names: Sequence[str]) -> Iterator[Path]:
                     (folder / name).unlink()
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+def _remove_dead_stages(folder: Path) -> None:
+    """Remove the staging folders that runs killed part-way left in ``folder`` (named
+    ``.staging-<pid>-…`` by :func:`staged_outputs`; the process ``pid`` is gone). A live run's
+    folder is kept."""
+    for stage in folder.glob(".staging-*-*"):
+        pid = stage.name.split("-")[1]
+        if not (pid.isascii() and pid.isdigit()) or not stage.is_dir() or stage.is_symlink():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(stage, ignore_errors=True)
+        except (OSError, OverflowError):  # alive under another user, or no such pid number
+            continue
 
 
 def current_umask() -> int:

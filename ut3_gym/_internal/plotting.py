@@ -3,9 +3,12 @@ colormaps, one per quantity, so every picture shows a quantity the same way."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ut3_gym._internal.files import atomic_write
 
 COLORMAPS = {
     "depth": "magma",  # near bright on log depth (contact sheets, the env's frame)
@@ -36,3 +39,15 @@ def colormap(quantity: str) -> Any:
 def colorize(quantity: str, x: np.ndarray) -> np.ndarray:
     """``x`` ∈ [0, 1] [H, W] → float RGB [H, W, 3] in [0, 1] under ``quantity``'s colormap."""
     return colormap(quantity)(x)[..., :3]
+
+
+def save_png(fig: Any, path: str | Path, **savefig: Any) -> Path:
+    """Write ``fig`` to ``path`` as a PNG and close it. Written whole or not at all (a
+    temporary file and a rename, :func:`~ut3_gym._internal.files.atomic_write`): a link at
+    ``path`` is replaced by the picture, never written through to the file it names."""
+    out = Path(path)
+    try:
+        atomic_write(out, lambda f: fig.savefig(f, format="png", **savefig), suffix=".png")
+    finally:
+        pyplot().close(fig)
+    return out

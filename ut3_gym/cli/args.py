@@ -130,6 +130,8 @@ def check_writable(path: str) -> None:
     from pathlib import Path
 
     p = Path(path).expanduser().absolute()
+    if p.exists() and not (p.is_file() or p.is_dir()):
+        raise OSError(f"--out {path}: exists and is neither a file nor a folder (a device, FIFO)")
     if p.exists() and not p.is_dir() and not os.access(p, os.W_OK):
         raise PermissionError(f"--out {path}: the file exists and is not writable")
     probe = p if p.is_dir() else p.parent

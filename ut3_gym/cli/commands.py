@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ut3_gym._internal.files import atomic_write
 from ut3_gym.cli.args import number
 
 Handler = Callable[[argparse.Namespace], int]
@@ -162,7 +163,7 @@ def _cmd_eval_source(args: argparse.Namespace) -> int:
     source = load_checkpoint(args.checkpoint)
     table = eval_source(source, tasks=tuple(args.tasks), seeds=args.seeds, length=args.length)
     if args.out:
-        table.to_csv(args.out, index=False)
+        atomic_write(Path(args.out), lambda f: table.to_csv(f, index=False))
         print(f"wrote {args.out}")
     print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
     return 0
@@ -196,8 +197,7 @@ def _cmd_ttt_curve(args: argparse.Namespace) -> int:
         every=args.every,
     )
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out, index=False)
+    atomic_write(out, lambda f: table.to_csv(f, index=False))  # a link is replaced, not followed
     png = plot_curve(table, out.with_suffix(".png"))
     print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
     print(f"wrote {out} and {png}")
@@ -238,6 +238,8 @@ def _cmd_tabulate(args: argparse.Namespace) -> int:
     # Test tables ship with the package (packed, the size budget); train and val tables go to
     # the cache, every column float32.
     out = args.out or str(tables.SHIPPED_TABLES if args.split == "test" else cache_dir() / "tables")
+    for name in names:  # a held-out task has no train split, however the seeds are given
+        get_task(name).split_seeds(args.split)
     for name in names:
         spec = get_task(name)
         seeds = args.seeds if args.seeds is not None else list(spec.split_seeds(args.split))
@@ -337,7 +339,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 def scheduler_config(args: argparse.Namespace) -> Any:
     """The :class:`~ut3_gym.agents.sb3.train.SchedulerConfig` a ``train-scheduler`` command line
     asks for."""
-    from ut3_gym.agents.sb3.train import SchedulerConfig
+    from ut3_gym.agents.sb3.train import SchedulerConfig, training_streams
 
     replace = dataclasses.replace
 
@@ -367,6 +369,7 @@ def scheduler_config(args: argparse.Namespace) -> Any:
             cfg = replace(cfg, **{key: kind(parsed)})
         except (ValueError, OverflowError) as err:
             raise ValueError(f"--set {item}: {err}") from err
+    training_streams(cfg)  # a split smaller than asked for: refused before any work
     return cfg
 
 

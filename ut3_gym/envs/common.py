@@ -13,6 +13,7 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError
+from ut3_gym.ttt.objectives import get_objective
 
 if TYPE_CHECKING:
     from ut3_gym.tasks import TaskSpec
@@ -105,10 +106,13 @@ def check_settings(
         raise NotADirectoryError(f"tables={tables!r} is not a folder of replay tables")
     if cost == "profile":  # a profile calibrated without the objective: a clear error
         profile.ms_per_step(objective)
+        # ... nor without the one a stream's first frame falls back to (no previous frame)
+        profile.ms_per_step(get_objective(objective).for_frame(paired=False).name)
         shape = (spec.height, spec.width)
         if tuple(profile.resolution) != shape:
+            where = f" ({profile.source})" if profile.source else ""
             raise SchemaError(
-                f"device profile {profile.name!r} was measured at "
+                f"device profile {profile.name!r}{where} was measured at "
                 f"{profile.resolution[0]}×{profile.resolution[1]} px; task "
                 f"{spec.name} runs at {shape[0]}×{shape[1]} px (its costs would "
                 "not apply): measure one with `ut3-gym calibrate` or pass cost='measured'"

@@ -17,7 +17,7 @@ from typing import Any
 
 import pandas as pd
 
-from ut3_gym._internal.files import staged_outputs
+from ut3_gym._internal.files import read_json, staged_outputs
 from ut3_gym._internal.paths import SHIPPED_TRACES
 from ut3_gym._internal.runner import Beside
 from ut3_gym.envs.protocols import PROTOCOLS, board_protocols
@@ -75,8 +75,8 @@ def check_board_folder(folder: Path) -> None:
     clash = [n for n in OUTPUTS if (folder / n).exists()]
     if not clash:
         return
-    try:
-        written = json.loads((folder / STAMP_FILE).read_text()).get("format") == STAMP_FORMAT
+    try:  # the bounded reader: a link to /dev/zero, a FIFO or deep nesting is no board's
+        written = read_json(folder / STAMP_FILE).get("format") == STAMP_FORMAT
     except (OSError, ValueError, AttributeError):
         written = False
     if not written:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ut3_gym._internal.plotting import pyplot
+from ut3_gym._internal.plotting import pyplot, save_png
 from ut3_gym.leaderboard.entries import Entry
 from ut3_gym.leaderboard.evaluation import TraceKey
 
@@ -119,9 +119,7 @@ def plot_pareto(entries: list[Entry], table: pd.DataFrame, out: Path) -> Path:
         ax.axis("off")
     legend_ax.legend(handles, labels, loc="center", fontsize=8.5, frameon=False, ncol=1)
     fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_png(fig, out)
 
 
 def plot_timeline(
@@ -180,6 +178,4 @@ def plot_timeline(
         ax.tick_params(labelsize=8)
     fig.suptitle(f"{task} stream {stream_seed}: what each scheduler saw and did", fontsize=10)
     fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_png(fig, out)

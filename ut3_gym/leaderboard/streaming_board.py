@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from ut3_gym._internal.plotting import pyplot
+from ut3_gym._internal.plotting import pyplot, save_png
 from ut3_gym.envs.registration import rt_env_id
 from ut3_gym.leaderboard.entries import Entry, entry_policy
 from ut3_gym.leaderboard.evaluation import Streams, evaluate
@@ -213,6 +213,4 @@ def plot_streaming_timeline(
         "grey | dropped, x reset)"
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_png(fig, path, dpi=100)

@@ -13,7 +13,7 @@ import hashlib
 import json
 import platform
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -43,13 +43,16 @@ class DeviceProfile:
     """[px] (H, W) measured at."""
     device: str = ""
     """Free-form description of the machine."""
+    source: str = field(default="", compare=False)
+    """The file it was read from ('' when built in code); not part of its content."""
 
     def ms_per_step(self, objective: str) -> float:
         """[ms] One TTT step of ``objective``; an objective the profile was not calibrated for
         is an error naming the ones it has."""
         if objective not in self.ms_step:
             raise ValueError(
-                f"device profile {self.name!r} has no cost for objective {objective!r} (it lists "
+                f"device profile {self.name!r}{f' ({self.source})' if self.source else ''} "
+                f"has no cost for objective {objective!r} (it lists "
                 f"{sorted(self.ms_step)}); measure one with `ut3-gym calibrate`"
             )
         return self.ms_step[objective]
@@ -72,6 +75,7 @@ class DeviceProfile:
 
     def to_json(self) -> str:
         d = asdict(self)
+        del d["source"]  # where it was read from is not what it measured
         d["resolution"] = list(self.resolution)
         return json.dumps(d, indent=2, sort_keys=True) + "\n"
 
@@ -128,6 +132,7 @@ def load_profile(profile: str | Path) -> DeviceProfile:
         threads=f.threads,
         resolution=(f.resolution[0], f.resolution[1]),
         device=f.device,
+        source=str(path),
     )
     recorded = d.get("sha256")
     if recorded is not None and recorded != loaded.digest():

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from ut3_gym._internal.plotting import pyplot
+from ut3_gym._internal.plotting import pyplot, save_png
 from ut3_gym.metrics import METRIC_NAMES, batch_errors
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.evaluate import SHIFT_THRESHOLD
@@ -165,14 +165,7 @@ def curve_figure(table: pd.DataFrame) -> Any:
 
 def plot_curve(table: pd.DataFrame, out: str | Path) -> Path:
     """abs_rel and rmse_log against k, one curve per objective (PNG)."""
-    import matplotlib.pyplot as plt
-
-    fig = curve_figure(table)
-    path = Path(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_png(curve_figure(table), out)
 
 
 def replot(csv: str | Path) -> Path:

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ut3_gym._internal.plotting import colorize, colormap, pyplot
+from ut3_gym._internal.plotting import colorize, colormap, pyplot, save_png
 from ut3_gym.world.render import MAX_DEPTH
 from ut3_gym.world.stream import Stream
 
@@ -110,10 +110,5 @@ def contact_sheet(stream: Stream, out: str | Path, n_frames: int = 6) -> Path:
     fig.suptitle(
         f"{stream.task} · seed {stream.seed} · {T} frames", fontsize=fs + 1, y=1 - 0.1 / fig_h
     )
-    path = Path(out)  # written as given, whatever its suffix: the path returned is the file
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        fig.savefig(path, format="png", pil_kwargs={"optimize": True})
-    finally:
-        plt.close(fig)
-    return path
+    # Written as given, whatever its suffix: the path returned is the file.
+    return save_png(fig, out, pil_kwargs={"optimize": True})

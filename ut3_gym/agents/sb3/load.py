@@ -96,6 +96,10 @@ def algorithm(name: str) -> type:
     return cls
 
 
+class WrongAlgorithmError(ValueError):
+    """An SB3 zip saved by another algorithm than the one asked for."""
+
+
 def check_manifest(path: Path) -> None:
     """Verify ``path`` against the sha256 of its manifest ``<stem>.json`` where one exists
     (``ut3-gym train-scheduler`` writes it).
@@ -174,6 +178,19 @@ def _policy_class(cls: type, fields: dict[str, Any]) -> type:
         if name and candidate.__name__ == name.group(1) and candidate.__module__ == module:
             return candidate
     aliases = sorted(getattr(cls, "policy_aliases", {}))
+    owners = sorted(
+        algo
+        for algo, other in algorithms().items()
+        if any(
+            name and c.__name__ == name.group(1) and c.__module__ == module
+            for c in getattr(other, "policy_aliases", {}).values()
+        )
+    )
+    if owners:  # a safe zip of another algorithm: say so, not "needs unpickling"
+        raise WrongAlgorithmError(
+            f"its policy {name.group(1) if name else '?'} is a policy of {owners}, not of "
+            f"{cls.__name__}: set algo to {' or '.join(repr(o) for o in owners)}"
+        )
     raise UnsafeModelError(
         f"policy_class: {name.group(1) if name else 'a custom class'} from {module} is not one "
         f"of {cls.__name__}'s policies {aliases}; it is rebuilt only by unpickling"
@@ -276,6 +293,8 @@ def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str
                 custom[key] = _policy_kwargs(item)
             else:  # e.g. policy_kwargs: data and references to torch / SB3 classes only
                 custom[key] = _class_refs(item)
+        except WrongAlgorithmError as err:
+            raise WrongAlgorithmError(f"model {path}: {err}") from None
         except (UnsafeModelError, KeyError, ValueError, TypeError):
             refused.append(key)
     return custom, refused

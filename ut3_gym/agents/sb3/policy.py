@@ -67,14 +67,20 @@ class SB3(BasePolicy):
         self.vecnormalize, self.trusted = vecnormalize, trusted
         self.observe = observe
         self._observe = observer(observe)  # what it was trained to see (agents.sb3.observe)
-        trained = _trained_observe(p)
+        sb3_load.algorithm(algo)  # an unknown name fails before the file is read
+        config = _trained_config(p)
+        trained = None if config is None else str(config.get("observe", "raw"))
         if trained is not None and trained != observe:
             raise ValueError(
                 f"SB3 model {p} was trained observing {trained!r} (its manifest's config); "
                 f"its entry says observe={observe!r}: set observe = {trained!r}"
             )
+        if config is not None and str(config.get("algo", algo)).lower() != str(algo).lower():
+            raise ValueError(
+                f"SB3 model {p} was trained with {config['algo']!r} (its manifest's config), "
+                f"not algo={algo!r}: set algo = {config['algo']!r}"
+            )
         self._reset: int | None = None  # known once reset() has seen the env
-        sb3_load.algorithm(algo)  # an unknown name fails before the file is read
         self._model = _loaded(str(Path(p).resolve()), algo, self.trusted, _stamp(p))
         self._normalize: sb3_stats.ObsNormalizer | None = None
         if vecnormalize is not None:
@@ -160,9 +166,9 @@ class SB3(BasePolicy):
         return int(np.argmax(probs))
 
 
-def _trained_observe(path: Any) -> str | None:
-    """The ``observe`` a trained scheduler's manifest records (``raw`` for one written before
-    the setting existed), or ``None`` without a readable manifest (a model of your own)."""
+def _trained_config(path: Any) -> dict[str, Any] | None:
+    """The ``config`` a trained scheduler's manifest records, or ``None`` without a readable
+    manifest (a model of your own)."""
     from ut3_gym._internal.files import read_json
 
     manifest = Path(path).with_suffix(".json")
@@ -170,7 +176,7 @@ def _trained_observe(path: Any) -> str | None:
         config = read_json(manifest).get("config") if manifest.is_file() else None
     except (OSError, ValueError, AttributeError):
         return None
-    return str(config.get("observe", "raw")) if isinstance(config, dict) else None
+    return config if isinstance(config, dict) else None
 
 
 def _stamp(path: Any) -> tuple[int, ...]:

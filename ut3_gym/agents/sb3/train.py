@@ -145,6 +145,32 @@ ROLLOUT_MAX = 1_000_000
 observations): the probe's n_steps = 10⁶ × 256 envs needed 7.6 GiB after minutes of work."""
 
 
+def training_streams(cfg: SchedulerConfig) -> tuple[dict[str, list[int]], dict[str, list[int]]]:
+    """The train and val seeds per task a run of ``cfg`` plays: the first ``train_streams``
+    and ``val_streams`` of each synthetic seen task's splits (a recorded task has no train
+    split to learn from; a held-out task none at all).
+
+    Raises:
+        SchemaError: a task's split holds fewer streams than asked (a larger number would be
+            cut silently while the manifest records it).
+    """
+    names = [t for t, spec in tasks(held_out=False).items() if spec.kind == "synthetic"]
+    out: tuple[dict[str, list[int]], dict[str, list[int]]] = ({}, {})
+    for t in names:
+        for split, n, picked in (
+            ("train", cfg.train_streams, out[0]),
+            ("val", cfg.val_streams, out[1]),
+        ):
+            seeds = list(get_task(t).split_seeds(split))
+            if len(seeds) < n:
+                raise SchemaError(
+                    f"SchedulerConfig: {split}_streams={n}, but task {t}'s {split} split holds "
+                    f"{len(seeds)} streams; valid: 1 … {len(seeds)}"
+                )
+            picked[t] = seeds[:n]
+    return out
+
+
 def rebuild_command(cfg: SchedulerConfig) -> str:
     """The ``ut3-gym train-scheduler`` command line that trains ``cfg``."""
     default = SchedulerConfig()
@@ -226,10 +252,8 @@ def train_scheduler(
     suffix += "" if cfg.observe == "raw" else f"_{cfg.observe}_obs"
     out = Path(out) if out is not None else POLICIES_DIR / f"sb3_{cfg.algo}{suffix}.zip"
     tables_dir = str(cache_dir() / "tables")
-    # Synthetic tasks only: a recorded (folder) task has no train split to learn from.
-    names = [t for t, spec in tasks(held_out=False).items() if spec.kind == "synthetic"]
-    train = {t: list(get_task(t).split_seeds("train")[: cfg.train_streams]) for t in names}
-    val = {t: list(get_task(t).seeds.val[: cfg.val_streams]) for t in names}
+    train, val = training_streams(cfg)
+    names = list(train)
     for t in names:  # the shipped train tables serve as they are; the rest into the cache
         shipped = _shipped(t, train[t] + val[t], cfg.length)
         missing = [s for s in train[t] + val[t] if s not in shipped]

@@ -194,3 +194,24 @@ def test_every_module_sits_in_a_layer_and_the_root_is_small() -> None:
 def test_no_module_over_400_lines(path: Path) -> None:
     n = len(path.read_text().splitlines())
     assert n <= 400, f"{path.relative_to(PACKAGE.parent)} has {n} lines"
+
+
+def _subpackage(module: str) -> str:
+    """``ut3_gym.agents.sb3.load`` → ``ut3_gym.agents``: the role package a module sits in."""
+    return ".".join(module.split(".")[:2])
+
+
+def test_private_names_stay_inside_their_package() -> None:
+    """A private name (``_x``) is imported only within its own role package: packages use
+    each other's public API."""
+    crossing = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        here = _module_name(path)
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not (isinstance(node, ast.ImportFrom) and (node.module or "").startswith("ut3_gym")):
+                continue
+            for alias in node.names:
+                private = alias.name.startswith("_") and not alias.name.startswith("__")
+                if private and _subpackage(node.module or "") != _subpackage(here):
+                    crossing.append(f"{here} imports {node.module}.{alias.name}")
+    assert not crossing, crossing

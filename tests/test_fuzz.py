@@ -188,12 +188,16 @@ CLOCK_IDS: dict[str, tuple[tuple[str, ...], int]] = {
 """Each clock's env, the keywords of its own, and a test stream with a shipped table."""
 
 
+def _clock_property(env_id: str, data: st.DataObject, acts: list[Any]) -> None:
+    own, seed = CLOCK_IDS[env_id]
+    _env_property(env_id, seed)(data.draw(clock_kwargs(own)), acts)
+
+
 @pytest.mark.parametrize("env_id", CLOCK_IDS)
 @_budget(FAST // 4)
 @given(data=st.data(), acts=actions)
 def test_clock_kwargs_and_actions(env_id: str, data: st.DataObject, acts: list[Any]) -> None:
-    own, seed = CLOCK_IDS[env_id]
-    _env_property(env_id, seed)(data.draw(clock_kwargs(own)), acts)
+    _clock_property(env_id, data, acts)
 
 
 @pytest.mark.slow
@@ -201,8 +205,7 @@ def test_clock_kwargs_and_actions(env_id: str, data: st.DataObject, acts: list[A
 @_budget(SLOW // 4)
 @given(data=st.data(), acts=actions)
 def test_clock_kwargs_and_actions_slow(env_id: str, data: st.DataObject, acts: list[Any]) -> None:
-    own, seed = CLOCK_IDS[env_id]
-    _env_property(env_id, seed)(data.draw(clock_kwargs(own)), acts)
+    _clock_property(env_id, data, acts)
 
 
 # A valid seed other than the tabulated one would render a stream (≈ 0.1 s a frame) before the

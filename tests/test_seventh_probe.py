@@ -37,12 +37,15 @@ def test_staging_folders_of_killed_boards_are_removed(tmp_path: Path) -> None:
 
     dead = tmp_path / ".staging-999999999-abc"  # past any pid_max: no such process
     alive = tmp_path / f".staging-{os.getpid()}-def"  # a run still writing
-    for d in (dead, alive):
+    mine = tmp_path / ".staging-999999999-photos"  # a user's folder (no marker): kept
+    for d in (dead, alive, mine):
         d.mkdir()
         (d / "results.csv").write_text("partial\n")
+    for d in (dead, alive):
+        (d / ".ut3-gym-staging").write_text("1\n")  # what staged_outputs marks its folders with
     with staged_outputs(tmp_path, ["results.csv"]) as stage:
         (stage / "results.csv").write_text("whole\n")
-    assert not dead.exists() and alive.is_dir()
+    assert not dead.exists() and alive.is_dir() and (mine / "results.csv").is_file()
     assert (tmp_path / "results.csv").read_text() == "whole\n"
 
 

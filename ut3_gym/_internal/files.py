@@ -57,6 +57,7 @@ def staged_outputs(folder: Path, names: Sequence[str]) -> Iterator[Path]:
     _remove_dead_stages(folder)
     stage = Path(tempfile.mkdtemp(prefix=f".staging-{os.getpid()}-", dir=folder))
     try:
+        (stage / _STAGE_MARKER).write_text(f"{os.getpid()}\n")
         yield stage
         # Two runs finishing at once into one folder: each moves its whole set under the lock.
         with open(folder / ".staging.lock", "a") as lock:
@@ -70,13 +71,21 @@ def staged_outputs(folder: Path, names: Sequence[str]) -> Iterator[Path]:
         shutil.rmtree(stage, ignore_errors=True)
 
 
+_STAGE_MARKER = ".ut3-gym-staging"
+"""The file :func:`staged_outputs` writes into each staging folder: only a folder holding it is
+ever removed as a stale stage (a user's ``.staging-…`` folder never is)."""
+
+
 def _remove_dead_stages(folder: Path) -> None:
     """Remove the staging folders that runs killed part-way left in ``folder`` (named
-    ``.staging-<pid>-…`` by :func:`staged_outputs`; the process ``pid`` is gone). A live run's
-    folder is kept."""
+    ``.staging-<pid>-…`` and marked by :func:`staged_outputs`; the process ``pid`` is gone). A
+    live run's folder, and any folder without the marker, is kept."""
     for stage in folder.glob(".staging-*-*"):
         pid = stage.name.split("-")[1]
         if not (pid.isascii() and pid.isdigit()) or not stage.is_dir() or stage.is_symlink():
+            continue
+        marker = stage / _STAGE_MARKER
+        if marker.is_symlink() or not marker.is_file():  # not one staged_outputs made
             continue
         try:
             os.kill(int(pid), 0)

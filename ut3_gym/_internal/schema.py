@@ -79,8 +79,24 @@ BOUNDS: dict[str, Bound] = {
     "budget_ms": Bound(0.0, 1e9, "ms", "device time an episode may spend"),
     "share": Bound(0.05, 1.0, "", "the adapter's fraction of the device (its oracle's grid)"),
     "ms": Bound(0.0, 1e7, "ms", "a cost in the device profile"),
+    "stream_pixels": Bound(
+        1, 2**29, "px", "frames × height × width a stream holds in memory (RGB and depth: 3.8 GB)"
+    ),
 }
 """Every size an input may name, in one table (docs/RELIABILITY.md lists it)."""
+
+
+def check_stream_pixels(frames: int, height: int, width: int, source: str) -> None:
+    """Raise :class:`SchemaError` when ``frames`` frames of ``height`` × ``width`` px are more
+    than :data:`BOUNDS` ``stream_pixels`` (each size may be in range while their product is
+    not: 10 000 frames of 1024 × 1024 px asked for 29 GiB)."""
+    b = BOUNDS["stream_pixels"]
+    n = int(frames) * int(height) * int(width)
+    if n > b.hi:
+        raise SchemaError(
+            f"{_prefix(source)}{frames} frames of {width}×{height} px are {n} px; at most "
+            f"{_num(b.hi)} {b.unit} ({b.why}): a shorter length or smaller frames"
+        )
 
 
 def _num(x: float) -> str:

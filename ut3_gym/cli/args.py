@@ -130,6 +130,12 @@ def check_writable(path: str) -> None:
     from pathlib import Path
 
     p = Path(path).expanduser().absolute()
+    for q in (p, *p.parents):  # a dangling link or a loop: nothing could be written through it
+        if q.is_symlink() and not q.exists():
+            raise OSError(
+                f"--out {path}: {q} is a link to {os.readlink(q)}, which does not exist (a "
+                "dangling link or a loop); give another path"
+            )
     if p.exists() and not (p.is_file() or p.is_dir()):
         raise OSError(f"--out {path}: exists and is neither a file nor a folder (a device, FIFO)")
     if p.exists() and not p.is_dir() and not os.access(p, os.W_OK):

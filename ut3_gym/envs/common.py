@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, Field
 
-from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError
+from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, check_stream_pixels
 from ut3_gym.ttt.objectives import get_objective
 
 if TYPE_CHECKING:
@@ -98,10 +98,14 @@ def check_settings(
     backend: str,
     init: str,
     tables: str | None = None,
+    length: int | None = None,
 ) -> None:
     """Refuse settings that cannot go together, each with a one-line reason: a profile without
     the objective's step cost or measured at another resolution than the task's, a table
-    backend with measured cost or warm init, a table folder that is not one."""
+    backend with measured cost or warm init, a table folder that is not one, an episode of
+    ``length`` [frames] that a live stream could not hold in memory."""
+    if length is not None and spec.kind == "synthetic":
+        check_stream_pixels(length, spec.height, spec.width, f"task {spec.name}, length={length}")
     if tables is not None and not Path(tables).is_dir():
         raise NotADirectoryError(f"tables={tables!r} is not a folder of replay tables")
     if cost == "profile":  # a profile calibrated without the objective: a clear error

@@ -221,14 +221,14 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         self.length = int(length or self.spec_task.split_length(split))
         self.cost = cost
         self.profile: DeviceProfile = load_profile(profile or env.profile)
-        check_settings(self.spec_task, self.profile, objective, cost, backend, self.init, tables)
-        self.backend_name = backend
-        self.tables_dir = tables
+        check_settings(
+            self.spec_task, self.profile, objective, cost, backend, self.init, tables, self.length
+        )
+        self.backend_name, self.tables_dir = backend, tables
         if source is not None and checkpoint is not None:
             raise ValueError("pass a checkpoint path or a source model, not both")
         self.checkpoint = checkpoint
-        self.render_mode = render_mode
-        self.render_ttt = render_ttt
+        self.render_mode, self.render_ttt = render_mode, render_ttt
         self.threads = None if threads is None else int(threads)
         self.ks = tuple(env.ks)
         self.action_meanings = ("skip", *(f"ttt-{k}" for k in self.ks), "reset")

@@ -126,7 +126,7 @@ class Replays:
         if self.spec_task.kind == "synthetic" and np.isnan(table.data[:, 0]).any():
             raise tables.TableError(
                 f"table {table.path} has frames without abs_rel, which a rendered stream "
-                f"never has; rebuild it with `{table.key.rebuild_command()}`"
+                f"never has; rebuild it with `{table.rebuild_command()}`"
             )
         self._checked[table.path] = table
         return table

@@ -46,7 +46,7 @@ from ut3_gym.metrics import (
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.inference import STAT_NAMES
 from ut3_gym.replay.live import Label
-from ut3_gym.tasks import TaskSpec
+from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.ttt.clock import LAG_MAX
 from ut3_gym.ttt.engine import TTTConfig
 
@@ -167,8 +167,22 @@ class TableKey:
     def filename(self) -> str:
         return f"{self.task}/{self.seed}-{self.length}.npy"
 
-    def rebuild_command(self) -> str:
-        return f"ut3-gym tabulate --task {self.task} --seeds {self.seed} --length {self.length}"
+    def rebuild_command(self, folder: Path | None = None) -> str:
+        """The ``ut3-gym tabulate`` line that writes this table: with the split that lists the
+        seed (it decides the default folder) and, where ``folder`` (the tables folder it lives
+        in) is not that default, ``--out folder``."""
+        try:
+            seeds = get_task(self.task).seeds
+            split = next(s for s in ("test", "val", "train") if self.seed in seeds.get(s))
+        except (ValueError, KeyError, StopIteration):  # a task or seed no split lists here
+            split = "test"
+        cmd = f"ut3-gym tabulate --task {self.task}"
+        cmd += f" --split {split}" if split != "test" else ""
+        cmd += f" --seeds {self.seed} --length {self.length}"
+        default = SHIPPED_TABLES if split == "test" else cache_dir() / "tables"
+        if folder is not None and Path(folder).resolve() != default.resolve():
+            cmd += f" --out {folder}"
+        return cmd
 
 
 def table_key(
@@ -196,6 +210,10 @@ class Table:
     @property
     def T(self) -> int:
         return self.key.length
+
+    def rebuild_command(self) -> str:
+        """The line that rewrites this table where it lies (:meth:`TableKey.rebuild_command`)."""
+        return self.key.rebuild_command(self.path.parent.parent)
 
     def row(self, label: Label, t: int) -> int:
         if label is None:
@@ -232,7 +250,8 @@ def load_table(path: Path, expected: TableKey | None = None) -> Table:
 
 def _load_table(path: Path, expected: TableKey | None) -> Table:
     mpath = path.with_suffix(".json")
-    fix = f"; rebuild it with `{expected.rebuild_command()}`" if expected is not None else ""
+    folder = path.parent.parent  # <folder>/<task>/<seed>-<length>.npy
+    fix = f"; rebuild it with `{expected.rebuild_command(folder)}`" if expected else ""
     try:
         manifest = read_json(mpath)
         m = validate(TableManifest, manifest, f"manifest {mpath}")
@@ -243,7 +262,7 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
     key = TableKey(**{**m.key.model_dump(), "ks": tuple(m.key.ks)})
     # The rebuild hint names the table this file should hold: the expected key where there is
     # one (a manifest swapped in from another seed names that seed, not this file's).
-    hint = f"rebuild it with `{(expected or key).rebuild_command()}`"
+    hint = f"rebuild it with `{(expected or key).rebuild_command(folder)}`"
     if expected is not None and key != expected:
         diff = [
             f"{f} {getattr(key, f)!r} ≠ {getattr(expected, f)!r}"
@@ -315,7 +334,7 @@ def find_table(
     if required:
         raise TableError(
             f"no table for {key.filename()} in {[str(d) for d in search_dirs(tables_dir)]}"
-            f"; build it with `{key.rebuild_command()}`"
+            f"; build it with `{key.rebuild_command(Path(tables_dir) if tables_dir else None)}`"
         )
     return None
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import SHIPPED_TABLES
 from ut3_gym._internal.runner import run_jobs
 from ut3_gym.metrics import (
@@ -176,6 +177,44 @@ def _tabulate_one(
         return seed, wall, str(Path(out_dir) / key.filename())
 
 
+def check_replaceable(path: Path) -> None:
+    """Refuse to write a table at ``path`` over files no tabulation wrote: its manifest, where
+    one exists, must be a table manifest (a JSON object with ``key`` and ``sha256``; a stale or
+    corrupt table of ours is rebuilt), and a cells file without a manifest must be a ``.npy``
+    array (an interrupted write).
+
+    Raises:
+        FileExistsError: naming the files and what to do.
+    """
+    mpath = path.with_suffix(".json")
+    ours = True
+    if mpath.exists():
+        try:
+            m = read_json(mpath)
+            ours = isinstance(m, dict) and isinstance(m.get("key"), dict) and "sha256" in m
+        except (OSError, ValueError):
+            ours = False
+    elif path.exists() or path.is_symlink():
+        ours = _is_npy(path)
+    if not ours:
+        raise FileExistsError(
+            f"{path.parent}: {path.name} / {mpath.name} hold files no tabulation wrote; "
+            "a table would replace them: move them away or give another --out"
+        )
+
+
+def _is_npy(path: Path) -> bool:
+    """Whether ``path`` is a regular file starting with numpy's magic (checked first: opening a
+    FIFO would block)."""
+    if not path.is_file():
+        return False
+    try:
+        with path.open("rb") as f:
+            return f.read(6) == b"\x93NUMPY"
+    except OSError:
+        return False
+
+
 def tabulate(
     task: str,
     seeds: list[int],
@@ -223,6 +262,8 @@ def tabulate(
             todo.append(seed)
     if not todo:
         return done
+    for seed in todo:  # a user's files of a table's name are never replaced
+        check_replaceable(out / table_key(spec, seed, length, source, ttt).filename())
     cores = os.cpu_count() or 1
     workers = max(1, min(workers or cores, len(todo)))
     threads = threads or max(1, cores // workers)

@@ -11,6 +11,8 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+from ut3_gym._internal.schema import check_stream_pixels
+
 SHIFT_KINDS = ("none", "mixed")
 """Shifts a synthetic task can declare besides a registered one (``ut3_gym.world.shifts.SHIFTS``):
 ``none`` renders clear streams, ``mixed`` visits several registered shifts (``mixed_kinds``)."""
@@ -178,6 +180,8 @@ class TaskSpec:
         # The name becomes a Gymnasium id part and a file-name part (tables, caches): one
         # identifier, so it can neither leave the cache folder nor make a subfolder.
         check_task_name(self.name)
+        for n in {self.length, self.train_length or self.length}:
+            check_stream_pixels(n, self.height, self.width, f"task {self.name}")
 
     def digest(self) -> str:
         """A stable hash of the whole spec."""

@@ -20,6 +20,7 @@ import numpy as np
 
 from ut3_gym._internal.files import atomic_write
 from ut3_gym._internal.paths import cache_dir
+from ut3_gym._internal.schema import check_stream_pixels
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.world import schedules, shifts, weather  # noqa: F401  weather: its shifts register
 from ut3_gym.world.render import MAX_DEPTH, Renderer
@@ -328,6 +329,7 @@ def make_stream(
     length = int(length)
     if spec.kind == "folder":
         return _recorded(spec, seed, length, use_cache)
+    check_stream_pixels(length, spec.height, spec.width, f"stream {spec.name}-{seed}")
     if not use_cache:
         return render_stream(spec, seed, length)
     path = _cache_path(spec, seed, length)

@@ -2,10 +2,10 @@
 
 ``<seq>/rgb/*.png`` (in number order when every stem is an integer, such as ``-1``, ``2``, ``10``;
 else sorted by name), ``<seq>/depth/<stem>.npy`` (float [m]) or ``<stem>.png``
-(16-bit, times the stated ``depth_scale`` [m per unit]), optional ``<seq>/poses.txt`` (one
-camera-to-world pose per frame: 12 numbers of a 3 × 4 matrix, or 16 of a 4 × 4, row-major) and
-``<seq>/K.txt`` (3 × 3 [px]; default: the benchmark's normalized intrinsics). ``path`` may
-itself be one sequence (it holds ``rgb/``).
+(16-bit, times the stated ``depth_scale`` [m per unit]), optional ``<seq>/poses.txt``
+(exactly one camera-to-world pose per frame of ``rgb/``, in the frames' order: 12 numbers of a
+3 × 4 matrix, or 16 of a 4 × 4, row-major) and ``<seq>/K.txt`` (3 × 3 [px]; default: the
+benchmark's normalized intrinsics). ``path`` may itself be one sequence (it holds ``rgb/``).
 """
 
 from __future__ import annotations
@@ -89,6 +89,7 @@ def read(
     frames = _frames(seq)
     if not frames:
         raise RecordedDataError(f"no frames *.png in {rgb_dir}")
+    recorded = len(frames)  # poses.txt pairs its lines with these, in order
     frames = frames[:length] if length is not None else frames
     rgb: list[np.ndarray] = []
     depth: list[np.ndarray | None] = []
@@ -108,8 +109,11 @@ def read(
     pose_path = seq / "poses.txt"
     if pose_path.exists():  # a folder or a FIFO of that name is refused when read
         lines = [ln for ln in read_text(pose_path).splitlines() if ln.strip()]
-        if len(lines) < n:
-            raise RecordedDataError(f"{pose_path} has {len(lines)} poses for {n} frames")
+        if len(lines) != recorded:  # a missing frame or an extra line would shift every pose
+            raise RecordedDataError(
+                f"{pose_path} has {len(lines)} poses for the {recorded} frames of {rgb_dir}; "
+                "give one line per frame, in the frames' order"
+            )
         for i, line in enumerate(lines[:n]):
             try:
                 v = np.array([float(x) for x in line.split()], np.float64)

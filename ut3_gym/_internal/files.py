@@ -10,10 +10,23 @@ import shutil
 import stat
 import tempfile
 import tomllib
+import zipfile
+import zlib
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
+
+ZIP_READ_ERRORS: tuple[type[BaseException], ...] = (
+    OSError,
+    KeyError,
+    EOFError,
+    RuntimeError,  # an encrypted member
+    NotImplementedError,  # an unknown compression method
+    zipfile.BadZipFile,
+    zlib.error,  # a corrupt deflate stream
+)
+"""What opening a malformed zip archive or reading one of its members raises."""
 
 
 def atomic_write(path: Path, write: Callable[[IO[bytes]], Any], suffix: str = ".tmp") -> None:

@@ -78,7 +78,8 @@ BOUNDS: dict[str, Bound] = {
     "fresh": Bound(1, 1000, "streams", "fresh streams a task on the fresh-seed board"),
     "budget_ms": Bound(0.0, 1e9, "ms", "device time an episode may spend"),
     "share": Bound(0.05, 1.0, "", "the adapter's fraction of the device (its oracle's grid)"),
-    "ms": Bound(0.0, 1e7, "ms", "a cost in the device profile"),
+    "ms": Bound(1e-6, 1e7, "ms", "a measured cost in a device profile (each is > 0)"),
+    "stride": Bound(1, 10_000, "frames", "a sampling stride: every n-th frame of a stream"),
     "stream_pixels": Bound(
         1, 2**29, "px", "frames × height × width a stream holds in memory (RGB and depth: 3.8 GB)"
     ),

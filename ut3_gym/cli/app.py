@@ -135,7 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="negative: BatchNorm frozen (write it with '=': --bn-momentum=-1e-3)",
     )
     p.add_argument("--params", choices=["all", "norm"], default=None)
-    p.add_argument("--every", type=_frames, default=1, help="scratch: every n-th eligible frame")
+    p.add_argument(
+        "--every", type=_bounded("stride"), default=1, help="scratch: every n-th eligible frame"
+    )
     p.add_argument("--out", default="curve.csv", help="CSV path; the PNG goes next to it")
     p.set_defaults(func=_cmd_ttt_curve)
 

@@ -55,6 +55,10 @@ class ResetOptions(BaseModel):
 _OPTIONS = tuple(ResetOptions.model_fields)
 
 
+class ActionError(ValueError):
+    """An action that is none of the action space's (a board names the entry that played it)."""
+
+
 def action_index(action: Any, n: int) -> int:
     """``action`` as an int in [0, n), accepting Python and numpy integers (also a 0-d array,
     as SB3's ``predict`` returns); ``ValueError`` naming the value otherwise (bool, float,
@@ -68,7 +72,7 @@ def action_index(action: Any, n: int) -> int:
     ok = isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
     if not ok or not 0 <= int(value) < n:
         shape = f" (an array of shape {action.shape})" if isinstance(action, np.ndarray) else ""
-        raise ValueError(
+        raise ActionError(
             f"action must be an integer in [0, {n - 1}] (one of the action_space), got "
             f"{action!r}{shape}"
         )

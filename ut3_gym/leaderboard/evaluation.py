@@ -29,6 +29,7 @@ from tqdm import tqdm
 from ut3_gym._internal.paths import SHIPPED_TRACES
 from ut3_gym._internal.runner import ENGINES, run_jobs
 from ut3_gym.agents.rollout import Columns, play, rollout, trace_frame
+from ut3_gym.envs.common import ActionError
 from ut3_gym.envs.protocols import PROTOCOLS
 from ut3_gym.leaderboard.entries import Entry, check_references, entry_policy
 from ut3_gym.leaderboard.statistics import normalized_scores
@@ -229,6 +230,11 @@ def _play_job(
         if path is not None:
             write_cached_trace(path, trace, job)
         return trace
+    except ActionError as err:  # a plugin's act() returned no action: name the entry
+        raise ActionError(
+            f"entry {job.entry!r} (setting {job.setting}) on {job.task} stream "
+            f"{job.stream_seed}: {err}"
+        ) from None
     finally:
         _give_back(env, policy, job)
 

@@ -80,8 +80,8 @@ class DeviceProfile:
         return json.dumps(d, indent=2, sort_keys=True) + "\n"
 
 
-_Cost = Annotated[float, Field(gt=0.0, le=BOUNDS["ms"].hi, allow_inf_nan=False)]
-"""[ms] A measured cost: finite and > 0."""
+_Cost = Annotated[float, Field(ge=BOUNDS["ms"].lo, le=BOUNDS["ms"].hi, allow_inf_nan=False)]
+"""[ms] A measured cost: finite and > 0 (:data:`~ut3_gym._internal.schema.BOUNDS` ``ms``)."""
 
 
 class ProfileFile(BaseModel):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import pickle
 import re
 import zipfile
@@ -29,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from ut3_gym._internal.files import sha256_file
+from ut3_gym._internal.files import ZIP_READ_ERRORS, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, rebuild_hint
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
 from ut3_gym.agents.sb3.refs import UnsafeModelError, _class_refs, _policy_kwargs
@@ -209,8 +210,8 @@ _MEMBER_MAX_BYTES = {"data": 16 << 20, ".pth": 256 << 20}
 """[bytes] Largest ``data`` member and ``*.pth`` member of an SB3 zip read (declared sizes,
 checked before reading; the shipped models' are a few hundred kB)."""
 _OBS_VALUES_MAX = 5 * 10**7
-"""Observation values (transitions × observation length) a rollout or replay buffer may
-hold when a model loads (200 MB of float32)."""
+"""Values (transitions × (2 observations + an action), every dimension counted) a rollout or
+replay buffer may hold when a model loads (200 MB of float32)."""
 
 
 def _member(archive: zipfile.ZipFile, name: str, path: Path) -> bytes:
@@ -234,13 +235,12 @@ def _zip_data(path: Path) -> dict[str, Any]:
     return data
 
 
-def _obs_length(data: dict[str, Any]) -> int:
-    """The observation's length from the readable fields of ``observation_space`` (1 if
-    none)."""
-    space = data.get("observation_space")
+def _space_values(data: dict[str, Any], key: str) -> int:
+    """Values one element of space ``key`` holds, from its readable ``_shape`` (every
+    dimension; 1 for a Discrete space or none)."""
+    space = data.get(key)
     shape = space.get("_shape", "") if isinstance(space, dict) else ""
-    dims = [int(v) for v in re.findall(r"\d+", str(shape))[:8]]
-    return int(np.prod(dims)) if dims else 1
+    return math.prod(int(v) for v in re.findall(r"\d+", str(shape)))
 
 
 def _check_plain(path: Path, data: dict[str, Any]) -> None:
@@ -254,12 +254,13 @@ def _check_plain(path: Path, data: dict[str, Any]) -> None:
         raise UnsafeModelError(
             f"model {path}: n_steps × n_envs = {rollout} transitions; at most {_ROLLOUT_MAX}"
         )
-    n_obs = _obs_length(data)
+    # A transition holds an observation, the next one (a replay buffer) and an action.
+    per = 2 * _space_values(data, "observation_space") + _space_values(data, "action_space")
     for what, n in (("n_steps × n_envs", rollout), ("buffer_size", data.get("buffer_size") or 0)):
-        if int(n) * n_obs > _OBS_VALUES_MAX:
+        if int(n) * per > _OBS_VALUES_MAX:
             raise UnsafeModelError(
-                f"model {path}: {what} = {n} transitions of {n_obs} observation values; at "
-                f"most {_OBS_VALUES_MAX} values in all"
+                f"model {path}: {what} = {n} transitions of {per} observation and action "
+                f"values; at most {_OBS_VALUES_MAX} values in all"
             )
 
 
@@ -352,7 +353,7 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
     try:
         custom, refused = safe_custom_objects(path, cls)
         _check_tensors(path)
-    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as err:
+    except (*ZIP_READ_ERRORS, json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{path} is not a Stable-Baselines3 zip ({err})") from err
     except (TypeError, AttributeError, OverflowError, RecursionError, MemoryError) as err:
         raise ValueError(f"{path} is malformed ({type(err).__name__}: {err})") from err
@@ -372,6 +373,7 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
         OverflowError,
         ValueError,
         KeyError,
+        MemoryError,
     ) as err:
         # Weights that do not fit the network its data describes, a malformed field, or an
         # extractor for another observation kind: SB3's own message, on one line.

@@ -217,9 +217,9 @@ def load_vecnormalize(
         if not (np.isfinite(mean).all() and np.isfinite(var).all())
         else "",
         "its variance is negative" if (var < 0).any() else "",
-        f"epsilon {epsilon!r} is not a small positive number" if not 0 < epsilon < 1 else "",
-        f"clip_obs {clip_obs!r} is not positive and finite"
-        if not 0 < clip_obs < float("inf")
+        f"epsilon {epsilon!r} is not in 1e-20 … 1" if not 1e-20 <= epsilon < 1 else "",
+        f"clip_obs {clip_obs!r} is not in (0, 1e6] (the model sees float32 observations)"
+        if not 0 < clip_obs <= 1e6
         else "",
     ]
     problems = [p for p in problems if p]

@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ut3_gym._internal.files import ZIP_READ_ERRORS
 from ut3_gym.world.recorded.common import (
     MAX_FILE_BYTES,
     MAX_SIDE,
@@ -68,7 +69,7 @@ class Files:
         if path.suffix == ".zip":
             try:
                 self._zip = zipfile.ZipFile(path)
-            except (OSError, zipfile.BadZipFile) as err:
+            except ZIP_READ_ERRORS as err:
                 raise RecordedDataError(f"cannot open archive {path}: {err}") from err
             names: Iterable[str] = (n for n in self._zip.namelist() if not n.endswith("/"))
             self._names = sorted(n for n in names if visible(n))
@@ -102,7 +103,7 @@ class Files:
                     raise RecordedDataError(_too_big(self.where(name), size))
                 return self._zip.read(name)
             return read_bytes(self.path / name)
-        except (OSError, KeyError, zipfile.BadZipFile, RuntimeError) as err:
+        except ZIP_READ_ERRORS as err:
             raise RecordedDataError(f"cannot read {self.where(name)}: {err}") from err
 
 

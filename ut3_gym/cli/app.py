@@ -264,6 +264,18 @@ def precheck(args: argparse.Namespace) -> None:
                 "give a path with --out"
             )
         out = out if out is not None else f"{args.name}.json"
+        if Path(out).is_file():  # a rerun replaces its profile; any other file is the user's
+            from ut3_gym._internal.files import read_json
+
+            try:
+                ours = "ms_step" in read_json(out)
+            except (OSError, ValueError, TypeError):
+                ours = False
+            if not ours:
+                raise FileExistsError(
+                    f"{out} exists and is no device profile; calibrate would replace it: move "
+                    "it or give --out"
+                )
     if out is not None:
         if not str(out).strip():
             raise ValueError("--out is empty; give a path")

@@ -102,6 +102,11 @@ def make_folder_env(
     :class:`~ut3_gym.envs.lam.UT3StreamEnv`."""
     from ut3_gym.envs.lam import UT3StreamEnv
 
+    if name != "Folder" and name in tasks():  # its tables would be looked up as that task's
+        raise ValueError(
+            f"name={name!r} is a registered task; give the recording a name of its own (or "
+            f"gym.make('UT3Stream-{name}-v0') for that task)"
+        )
     spec = folder_task(path, format, name=name, depth_scale=depth_scale, length=length)
     return UT3StreamEnv(task=spec, split=split, length=length, **kwargs)  # type: ignore[arg-type]  # the env checks it
 

@@ -173,9 +173,13 @@ class TableKey:
         in) is not that default, ``--out folder``."""
         try:
             seeds = get_task(self.task).seeds
-            split = next(s for s in ("test", "val", "train") if self.seed in seeds.get(s))
-        except (ValueError, KeyError, StopIteration):  # a task or seed no split lists here
-            split = "test"
+        except (ValueError, KeyError):  # a recording played by path: no task the CLI knows
+            return (
+                f'a task file for the recording (kind = "folder", its own name) in '
+                f"$UT3_GYM_ENVS, then ut3-gym tabulate --task <its name> --seeds {self.seed} "
+                f"--length {self.length}"
+            )
+        split = next((s for s in ("test", "val", "train") if self.seed in seeds.get(s)), "test")
         cmd = f"ut3-gym tabulate --task {self.task}"
         cmd += f" --split {split}" if split != "test" else ""
         cmd += f" --seeds {self.seed} --length {self.length}"

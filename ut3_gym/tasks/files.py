@@ -188,7 +188,12 @@ def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
     if not isinstance(folder_raw, dict) or "path" not in folder_raw or "format" not in folder_raw:
         raise ValueError(f"{where}: a folder task needs a [folder] table with path and format")
     _reject_unknown(folder_raw, {"path", "format", "depth_scale"}, f"{where} [folder]")
-    data = Path(str(folder_raw["path"])).expanduser()
+    if not isinstance(folder_raw["path"], str) or not folder_raw["path"].strip():
+        raise SchemaError(
+            f"{where} [folder]: path must be a non-empty string (a folder), got "
+            f"{folder_raw['path']!r}"
+        )
+    data = Path(folder_raw["path"]).expanduser()
     if not data.is_absolute():
         data = path.resolve().parent / data
     seeds = None

@@ -189,9 +189,11 @@ class TaskSpec:
         return hashlib.sha256(blob).hexdigest()[:16]
 
     def stream_digest(self) -> str:
-        """A hash of what a stream's frames depend on (shift, schedule, resolution), so that
-        editing λ, seeds or the default length keeps cached streams and tables valid."""
-        return _stream_digest(self)
+        """A hash of what a stream's frames depend on (shift, schedule, resolution; for
+        recorded data, every file's name, size and time, read afresh on each call), so that
+        editing λ, seeds or the default length keeps cached streams and tables valid and
+        changed data invalidates them."""
+        return _stream_digest(self) if self.folder is None else _folder_digest(self)
 
 
 @cache
@@ -210,14 +212,18 @@ def _stream_digest(spec: TaskSpec) -> str:
     code = {k: f for k in (spec.shift, *spec.mixed_kinds) if (f := shift_fingerprint(k))}
     if code:
         d["shift_code"] = code
-    if spec.folder is not None:
-        # Recorded data: the reader's settings and a fingerprint of the root's entries (name,
-        # size, modification time), so that tables of changed data are refused.
-        root = Path(spec.folder.path)
-        entries = []
-        if root.is_dir():
-            for e in sorted(root.iterdir()):
-                st = e.stat()
-                entries.append([e.name, st.st_size if e.is_file() else -1, st.st_mtime_ns])
-        d.update(kind=spec.kind, folder=asdict(spec.folder), entries=entries)
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _folder_digest(spec: TaskSpec) -> str:
+    """:func:`_stream_digest` of a recorded task: the reader's settings and a fingerprint of
+    every file under its root (name, size, modification time), so that tables and cached
+    streams of changed data are refused, in this process as in a new one."""
+    from ut3_gym.world.recorded.files import fingerprint
+
+    assert spec.folder is not None
+    root = Path(spec.folder.path)
+    files = fingerprint(root) if root.is_dir() else []
+    d = {"base": _stream_digest(spec), "kind": spec.kind, "folder": asdict(spec.folder)}
+    d["files"] = [list(f) for f in files]
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]

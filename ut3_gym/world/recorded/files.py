@@ -24,13 +24,23 @@ from ut3_gym.world.recorded.common import (
     visible,
 )
 
-_LISTINGS: dict[tuple[str, int], list[str]] = {}
-"""Recursive listings of folders by (path, modification time)."""
-
-
 MAX_LISTED = 1_000_000
 """Most files a recorded folder's listing visits before it refuses the folder (a root such as
 ``/usr`` instead of a dataset's; listing costs ≈ 6 µs a file)."""
+
+
+def fingerprint(root: Path) -> list[tuple[str, int, int]]:
+    """(relative name, size [bytes], modification time [ns]) of every visible file under
+    ``root``, sorted: what a recorded dataset's tables and cached streams are keyed by, so an
+    edit anywhere in the tree (``depth/000001.npy``, ``K.txt``) is seen."""
+    out = []
+    for name in _walk(root):
+        try:
+            st = (root / name).stat()
+        except OSError:
+            continue
+        out.append((name, st.st_size, st.st_mtime_ns))
+    return out
 
 
 def _walk(root: Path) -> list[str]:
@@ -73,12 +83,8 @@ class Files:
                 raise RecordedDataError(f"cannot open archive {path}: {err}") from err
             names: Iterable[str] = (n for n in self._zip.namelist() if not n.endswith("/"))
             self._names = sorted(n for n in names if visible(n))
-        else:
-            # Listing a large unpacked dataset takes a while: once per folder state.
-            key = (str(path), path.stat().st_mtime_ns)
-            if key not in _LISTINGS:
-                _LISTINGS[key] = _walk(path)
-            self._names = _LISTINGS[key]
+        else:  # listed afresh: a file added in a subfolder leaves the root's time as it was
+            self._names = _walk(path)
 
     @property
     def archive(self) -> bool:

@@ -34,7 +34,12 @@ from ut3_gym.world.recorded.common import (
     no_sequences,
     register_format,
 )
-from ut3_gym.world.recorded.files import append_frame, read_bytes, read_depth_png16
+from ut3_gym.world.recorded.files import (
+    append_frame,
+    read_bytes,
+    read_depth_png16,
+    read_text,
+)
 from ut3_gym.world.recorded.fitting import scale_intrinsics
 from ut3_gym.world.recorded.geometry import bgr, euler_of, euler_xyz, rigid, write_png
 
@@ -53,15 +58,12 @@ def _read_calib(path: Path) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise RecordedDataError(f"missing calibration file {path}")
     out = {}
-    try:
-        for line in path.read_text().splitlines():
-            key, _, value = line.partition(":")
-            try:
-                out[key.strip()] = np.array([float(v) for v in value.split()], np.float64)
-            except ValueError:
-                continue
-    except OSError as err:
-        raise RecordedDataError(f"cannot read {path}: {err}") from err
+    for line in read_text(path).splitlines():  # a regular UTF-8 file under the size cap
+        key, _, value = line.partition(":")
+        try:
+            out[key.strip()] = np.array([float(v) for v in value.split()], np.float64)
+        except ValueError:
+            continue
     return out
 
 
@@ -81,7 +83,10 @@ def _cam2_from_imu(date_dir: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, i
     R_rect = np.eye(4)
     R_rect[:3, :3] = _calib_value(cc, "R_rect_00", 9, cc_path).reshape(3, 3)
     T2 = np.eye(4)
-    T2[:3, 3] = np.linalg.solve(P2[:, :3], P2[:, 3])  # camera 2's offset from the rectified 0
+    try:  # camera 2's offset from the rectified 0
+        T2[:3, 3] = np.linalg.solve(P2[:, :3], P2[:, 3])
+    except np.linalg.LinAlgError as err:
+        raise RecordedDataError(f"{cc_path}: P_rect_02's 3 × 3 part is singular") from err
     vc_path, iv_path = date_dir / "calib_velo_to_cam.txt", date_dir / "calib_imu_to_velo.txt"
     vc, iv = _read_calib(vc_path), _read_calib(iv_path)
     T_cam0_velo = rigid(_calib_value(vc, "R", 9, vc_path), _calib_value(vc, "T", 3, vc_path))
@@ -146,7 +151,7 @@ def _ground_truth(drive: Path) -> Path | None:
 
 def _frames(img_dir: Path) -> list[Path]:
     """A drive's frames: the visible ``%010d.png`` files of ``image_02/data``, sorted."""
-    return [p for p in list_dir(img_dir, ".png") if p.stem.isdigit()]
+    return [p for p in list_dir(img_dir, ".png") if p.stem.isascii() and p.stem.isdigit()]
 
 
 def sequences(root: Path) -> list[str]:
@@ -222,11 +227,16 @@ def read(
             if not packet_path.is_file():
                 raise RecordedDataError(f"missing OXTS packet {packet_path}")
             try:
-                packet = np.array([float(v) for v in packet_path.read_text().split()])
-            except (OSError, ValueError) as err:
+                packet = np.array([float(v) for v in read_text(packet_path).split()])
+            except ValueError as err:
                 raise RecordedDataError(f"cannot read OXTS packet {packet_path}: {err}") from err
             if packet.size < 6:
                 raise RecordedDataError(f"OXTS packet {packet_path} has {packet.size} values")
+            if not (np.isfinite(packet[:6]).all() and abs(packet[0]) < 90.0):
+                raise RecordedDataError(
+                    f"OXTS packet {packet_path}: lat, lon, alt, roll, pitch, yaw = "
+                    f"{packet[:6].tolist()}; each must be finite and |lat| < 90°"
+                )
             if scale is None:
                 scale = math.cos(packet[0] * math.pi / 180.0)
             poses.append(_oxts_pose(packet, scale) @ np.linalg.inv(T_cam2_imu))

@@ -88,7 +88,8 @@ def test_relative_links_resolve_inside_the_repository(path: Path) -> None:
 
 _NAMED = re.compile(r"`((?:[\w.-]+/)*[\w.-]+\.(?:py|toml|json|md|csv|png|zip|pt))`")
 """A repository file named in prose (`ut3_gym/envs/lam.py`, `test_env.py`)."""
-_NOT_OURS = {"det_2d.json", "img.zip", "depth.zip", "state.pt"} | {"-1.png", "9.png", "10.png", "²5.png"}
+_NOT_OURS = {"det_2d.json", "img.zip", "depth.zip", "state.pt", "-1.png", "9.png", "10.png"}
+_NOT_OURS |= {"²5.png"}
 """Names in prose that are examples or a dataset's files, not files of this repository."""
 
 

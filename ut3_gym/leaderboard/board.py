@@ -188,7 +188,10 @@ def run_leaderboard(
             if beside is not None:
                 clock_results = beside.result()
             else:
-                clock_results = clock_tables(*args[:3], workers, progress, *args[5:])
+                clock_results = clock_tables(
+                    entries, task_names, engine, workers, progress, streams, length, cache,
+                    read_only,
+                )  # fmt: skip
             streaming += _clock_sections(
                 dest, entries, clock_results, ranked, episodes, st_episodes
             )

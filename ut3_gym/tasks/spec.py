@@ -224,6 +224,6 @@ def _folder_digest(spec: TaskSpec) -> str:
     assert spec.folder is not None
     root = Path(spec.folder.path)
     files = fingerprint(root) if root.is_dir() else []
-    d = {"base": _stream_digest(spec), "kind": spec.kind, "folder": asdict(spec.folder)}
-    d["files"] = [list(f) for f in files]
+    d: dict[str, Any] = {"base": _stream_digest(spec), "kind": spec.kind}
+    d.update(folder=asdict(spec.folder), files=[list(f) for f in files])
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]

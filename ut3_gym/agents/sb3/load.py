@@ -337,6 +337,14 @@ def _check_tensors(path: Path) -> None:
                     ) from err
 
 
+_NOT_A_ZIP: tuple[type[BaseException], ...] = (
+    *ZIP_READ_ERRORS,
+    json.JSONDecodeError,
+    UnicodeDecodeError,
+)
+"""What reading a file that is no (readable) SB3 zip raises."""
+
+
 def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
     """Load the SB3 ``algo`` model at ``path`` on the CPU without unpickling its data.
 
@@ -353,7 +361,7 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
     try:
         custom, refused = safe_custom_objects(path, cls)
         _check_tensors(path)
-    except (*ZIP_READ_ERRORS, json.JSONDecodeError, UnicodeDecodeError) as err:
+    except _NOT_A_ZIP as err:
         raise ValueError(f"{path} is not a Stable-Baselines3 zip ({err})") from err
     except (TypeError, AttributeError, OverflowError, RecursionError, MemoryError) as err:
         raise ValueError(f"{path} is malformed ({type(err).__name__}: {err})") from err

@@ -192,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="also rank on N unseen streams per task (tabulated into the cache), beside the board",
     )
-    p.add_argument("--draw", type=_seed, default=0, metavar="S", help="which fresh streams")
+    p.add_argument("--draw", type=_seed, default=None, metavar="S", help="which fresh streams (0)")
     p.add_argument(
         "--fresh-length", type=_length, default=None, help="[frames] of the fresh streams"
     )
@@ -339,6 +339,10 @@ def precheck(args: argparse.Namespace) -> None:
         raise ValueError(f"--workers {args.workers}: at most {4 * cores} on this machine")
     if cmd == "leaderboard" and args.fresh_length is not None and args.fresh is None:
         raise ValueError("--fresh-length sets the length of --fresh N streams; pass --fresh N")
+    if cmd == "leaderboard" and args.draw is not None and args.fresh is None:
+        raise ValueError("--draw picks which --fresh N streams are drawn; pass --fresh N")
+    if cmd == "leaderboard" and args.draw is None:
+        args.draw = 0
     if cmd == "tabulate" and args.task is None and args.seeds is not None:
         raise ValueError("--seeds needs --task (seeds differ between tasks)")
     if getattr(args, "task", None) is not None or getattr(args, "tasks", None):

@@ -47,6 +47,8 @@ class Info:
     cache_mb: float = 0.0
     """[MB] Size of every file under the cache folder (10⁶ bytes)."""
     torch_threads: int = 0
+    problems: list[str] = field(default_factory=list)
+    """Paths that are set but cannot serve (a cache or table folder that is no folder)."""
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable dict in a fixed key order."""
@@ -60,6 +62,7 @@ class Info:
             "cache_dir": self.cache_dir,
             "cache_mb": self.cache_mb,
             "torch_threads": self.torch_threads,
+            "problems": self.problems,
         }
 
 
@@ -123,6 +126,10 @@ def gather() -> Info:
     info.cache_dir = str(cache_dir())
     info.cache_mb = folder_mb(cache_dir())
     info.torch_threads = torch.get_num_threads()
+    named = [("$UT3_GYM_CACHE", cache_dir()), *((f"{n} tables", p) for n, p in table_folders())]
+    for what, path in named:
+        if os.path.lexists(path) and not Path(path).is_dir():  # a file, FIFO, link loop …
+            info.problems.append(f"{what} {path} is no folder: nothing is read from it")
     return info
 
 
@@ -173,6 +180,7 @@ def info_text(info: Info) -> str:
     lines += [f"  {f}: {p}" for f, p in info.folders.items()]
     lines.append(f"cache: {info.cache_dir} ({info.cache_mb:.1f} MB)")
     lines.append(f"torch threads: {info.torch_threads}")
+    lines += [f"warning: {p}" for p in info.problems]
     return "\n".join(lines) + "\n"
 
 

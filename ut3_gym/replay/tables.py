@@ -184,7 +184,11 @@ class TableKey:
         cmd += f" --split {split}" if split != "test" else ""
         cmd += f" --seeds {self.seed} --length {self.length}"
         default = SHIPPED_TABLES if split == "test" else cache_dir() / "tables"
-        if folder is not None and Path(folder).resolve() != default.resolve():
+        try:
+            elsewhere = folder is not None and Path(folder).resolve() != default.resolve()
+        except (OSError, RuntimeError):  # a link loop: name the folder as given
+            elsewhere = True
+        if elsewhere:
             cmd += f" --out {folder}"
         return cmd
 

@@ -52,7 +52,7 @@ _CARLA_WORLD_FLIP = np.diag([1.0, -1.0, 1.0])
 
 _SHIFT_IMG = re.compile(r"^(?:.*/)?(?P<seq>[^/]+)/(?P<frame>\d{8})_img_front\.jpg$")
 _SHIFT_DEPTH = re.compile(r"^(?:.*/)?(?P<seq>[^/]+)/(?P<frame>\d{8})_depth_front\.png$")
-_LABELS: dict[tuple[str, int], dict[tuple[str, str], dict] | None] = {}
+_LABELS: dict[tuple[str, int, int], dict[tuple[str, str], dict] | None] = {}
 """Parsed Scalabel label files by (path, modification time); ``None``: not a label file."""
 
 
@@ -78,9 +78,13 @@ def _numbers(value: object, n: int) -> list[float]:
     """``value`` as ``n`` finite numbers; ``ValueError`` otherwise."""
     if not isinstance(value, list | tuple) or len(value) != n:
         raise ValueError(f"{value!r} is not a list of {n} numbers")
-    out = [float(v) for v in value if isinstance(v, int | float) and not isinstance(v, bool)]
-    if len(out) != n or not all(np.isfinite(out)):
-        raise ValueError(f"{value!r} is not {n} finite numbers")
+    try:
+        out = [float(v) for v in value if isinstance(v, int | float) and not isinstance(v, bool)]
+    except OverflowError as err:  # an integer of hundreds of digits
+        raise ValueError(f"{str(value)[:80]} holds a number past float range") from err
+    # float32 range: a pose or intrinsics past it would overflow to inf when stored
+    if len(out) != n or not all(np.isfinite(out)) or max(map(abs, out)) > 3e38:
+        raise ValueError(f"{str(value)[:80]} is not {n} finite numbers (within ±3e38)")
     return out
 
 
@@ -104,13 +108,19 @@ def _labels(root: Path) -> dict[tuple[str, str], dict]:
     for path in candidates:
         if not path.is_file():
             continue
-        key = (str(path), path.stat().st_mtime_ns)
+        st = path.stat()  # size too: a copy that keeps the time (cp -p) is still seen
+        key = (str(path), st.st_mtime_ns, st.st_size)
         if key not in _LABELS:  # SHIFT's label files reach hundreds of MB: parse each once
             try:
                 data = json.loads(read_text(path))  # a regular file under the size cap
-            except (json.JSONDecodeError, RecursionError) as err:
+            except (ValueError, RecursionError) as err:  # JSON, or an integer of 4300+ digits
                 raise RecordedDataError(f"cannot read label file {path}: {err}") from err
             frames = data.get("frames") if isinstance(data, dict) else None
+            if isinstance(data, dict) and "frames" in data and not isinstance(frames, list):
+                raise RecordedDataError(
+                    f"label file {path}: frames is a {type(frames).__name__}, not a list of "
+                    "frame objects"
+                )
             out = None
             if isinstance(frames, list):
                 out = {}
@@ -122,7 +132,13 @@ def _labels(root: Path) -> dict[tuple[str, str], dict]:
                         )
                     m = re.match(r"(\d{8})", str(f.get("name", "")))
                     if m and "videoName" in f:
-                        out[(str(f["videoName"]), m.group(1))] = f
+                        frame = (str(f["videoName"]), m.group(1))
+                        if frame in out:
+                            raise RecordedDataError(
+                                f"label file {path}: frames[{i}] labels {frame[0]} frame "
+                                f"{frame[1]} again; give each frame one label"
+                            )
+                        out[frame] = f
             _LABELS[key] = out
         labels = _LABELS[key]
         if labels is not None:
@@ -149,7 +165,13 @@ def _index(files: Files, pattern: re.Pattern[str]) -> dict[str, dict[str, str]]:
     for name in files.names():
         m = pattern.match(name)
         if m:
-            out.setdefault(m.group("seq"), {})[m.group("frame")] = name
+            seq = out.setdefault(m.group("seq"), {})
+            if m.group("frame") in seq:  # the last would win silently
+                raise RecordedDataError(
+                    f"{files.where(seq[m.group('frame')])} and {files.where(name)} are both "
+                    f"frame {m.group('frame')} of {m.group('seq')}; keep one"
+                )
+            seq[m.group("frame")] = name
     return out
 
 

@@ -134,7 +134,7 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
     | ``lam`` | float [1/ms], 0 … 1 | the task's | price of 1 ms of compute |
     | ``ttt_init`` | ``scratch``/``warm`` | the task's | TTT from the source or current weights |
     | ``objective`` | a registered objective | the task's | ``photo+mae``, ``mae``, ``photo`` |
-    | ``length`` | int [frames], ≥ 2 | the split's | episode length |
+    | ``length`` | int [frames], 2 … 10 000 | the split's | episode length (× px ≤ 2²⁹) |
     | ``cost`` | ``profile``/``measured`` | ``profile`` | modelled or measured cost |
     | ``profile`` | name or JSON path | the task's | the device cost profile |
     | ``backend`` | ``auto``/``live``/``table`` | ``auto`` | replay tables or run the network |

@@ -98,7 +98,8 @@ def make_folder_env(
     **kwargs: Any,
 ) -> Any:
     """The env of ``UT3Stream-Folder-v0``: every sequence under ``path`` is a test stream
-    (stream seed i = the i-th sequence in sorted order); other arguments as for
+    (stream seed i = the i-th sequence in sorted order); ``name`` may not be a registered
+    task's (its tables would be looked up as that task's); other arguments as for
     :class:`~ut3_gym.envs.lam.UT3StreamEnv`."""
     from ut3_gym.envs.lam import UT3StreamEnv
 

@@ -259,15 +259,15 @@ def tabulate(
             load_table(path, key)
             done.append(path)
         except TableError:
-            todo.append(seed)
+            todo.append((seed, path))
     if not todo:
         return done
-    for seed in todo:  # a user's files of a table's name are never replaced
-        check_replaceable(out / table_key(spec, seed, length, source, ttt).filename())
+    for _, path in todo:  # a user's files of a table's name are never replaced
+        check_replaceable(path)
     cores = os.cpu_count() or 1
     workers = max(1, min(workers or cores, len(todo)))
     threads = threads or max(1, cores // workers)
-    args = [(task, s, length, str(out), checkpoint, precision, threads) for s in todo]
+    args = [(task, s, length, str(out), checkpoint, precision, threads) for s, _ in todo]
     bar = tqdm(total=len(todo), desc=f"tabulate {task}", unit="stream", disable=not progress)
     results = run_jobs(
         _tabulate_one, args, engine, workers, ordered=False, ray_options={"num_cpus": threads}

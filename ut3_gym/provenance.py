@@ -150,7 +150,7 @@ def tables_digest(played: Iterable[PlayedTable | tuple[TableKey, str]]) -> str:
 def table_folders() -> list[tuple[str, Path]]:
     """The table folders in search order (:func:`~ut3_gym.replay.tables.search_dirs`), each named:
     ``shipped``, ``cache`` or ``UT3_GYM_TABLES``."""
-    names = {SHIPPED_TABLES: "shipped", cache_dir() / "tables": "cache"}
+    names = {SHIPPED_TABLES: "shipped", cache_dir(check=False) / "tables": "cache"}
     return [(names.get(d, "UT3_GYM_TABLES"), d) for d in search_dirs()]
 
 

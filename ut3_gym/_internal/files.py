@@ -89,16 +89,19 @@ _STAGE_MARKER = ".ut3-gym-staging"
 ever removed as a stale stage (a user's ``.staging-…`` folder never is)."""
 
 
-def _remove_dead_stages(folder: Path) -> None:
-    """Remove the staging folders that runs killed part-way left in ``folder`` (named
-    ``.staging-<pid>-…`` and marked by :func:`staged_outputs`; the process ``pid`` is gone). A
-    live run's folder, and any folder without the marker, is kept."""
-    for stage in folder.glob(".staging-*-*"):
-        pid = stage.name.split("-")[1]
+def _remove_dead_stages(folder: Path, pattern: str = ".staging-*-*") -> None:
+    """Remove the staging folders that runs killed part-way left in ``folder``: named by
+    ``pattern`` with the writer's pid after its last ``-`` but one (``.staging-<pid>-…``, from
+    :func:`staged_outputs`) or last (``.<name>.partial-<pid>``, from :func:`staged_folder`),
+    marked by the writer, and that process gone. A live run's folder, and any folder without
+    the marker, is kept."""
+    for stage in folder.glob(pattern):
+        staging = pattern.startswith(".staging-")
+        pid = stage.name.split("-")[1] if staging else stage.name.rsplit("-", 1)[-1]
         if not (pid.isascii() and pid.isdigit()) or not stage.is_dir() or stage.is_symlink():
             continue
         marker = stage / _STAGE_MARKER
-        if marker.is_symlink() or not marker.is_file():  # not one staged_outputs made
+        if marker.is_symlink() or not marker.is_file():  # not one this module made
             continue
         try:
             os.kill(int(pid), 0)
@@ -106,6 +109,34 @@ def _remove_dead_stages(folder: Path) -> None:
             shutil.rmtree(stage, ignore_errors=True)
         except (OSError, OverflowError):  # alive under another user, or no such pid number
             continue
+
+
+@contextmanager
+def staged_folder(out: Path) -> Iterator[Path]:
+    """Write a whole folder ``out`` as one unit: the caller fills the yielded sibling
+    ``.<name>.partial-<pid>`` (marked, so a run killed part-way leaves one that the next run
+    to ``out`` removes); when the block ends without an error it is renamed to ``out``, which
+    must be absent or an empty folder. On an error ``out`` is left as it was and the sibling
+    removed: no half-written folder ever reads back as a shorter dataset."""
+    _remove_dead_stages(out.parent, f".{glob_escape(out.name)}.partial-*")
+    stage = out.parent / f".{out.name}.partial-{os.getpid()}"
+    shutil.rmtree(stage, ignore_errors=True)
+    stage.mkdir(parents=True)
+    marker = stage / _STAGE_MARKER
+    try:
+        marker.write_text(f"{os.getpid()}\n")
+        yield stage
+        marker.unlink()
+        if out.is_dir() and not out.is_symlink():
+            out.rmdir()  # empty (the caller's precheck), else an OSError leaves it as it was
+        stage.rename(out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def glob_escape(name: str) -> str:
+    """``name`` with ``*``, ``?`` and ``[`` taken literally in a :meth:`Path.glob` pattern."""
+    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
 
 
 def current_umask() -> int:

@@ -31,11 +31,25 @@ def data_dir(name: str) -> Path:
     return packaged if packaged.is_dir() else REPOSITORY / name
 
 
-def cache_dir() -> Path:
+def cache_dir(check: bool = True) -> Path:
     """Root of the on-disk cache: ``$UT3_GYM_CACHE``, else ``$XDG_CACHE_HOME/ut3_gym``, else
-    ``~/.cache/ut3_gym``."""
+    ``~/.cache/ut3_gym``.
+
+    With ``check``, a root that exists but is no folder (a file, a FIFO, a dangling link or a
+    link loop) is a ``ValueError`` naming the variable it came from, before anything is read
+    or written under it; a root that does not exist yet is created when first written.
+    """
     env = os.environ.get("UT3_GYM_CACHE")
-    if env:
-        return Path(env)
     xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "ut3_gym"
+    if env:
+        root, source = Path(env), "$UT3_GYM_CACHE"
+    else:
+        root = (Path(xdg) if xdg else Path.home() / ".cache") / "ut3_gym"
+        source = "$XDG_CACHE_HOME/ut3_gym" if xdg else "the default cache ~/.cache/ut3_gym"
+    if check and os.path.lexists(root) and not root.is_dir():
+        what = "a link that leads to no folder" if root.is_symlink() else "not a folder"
+        raise ValueError(
+            f"{source} = {root} is {what}; point UT3_GYM_CACHE at a folder (or a path that "
+            "does not exist yet)"
+        )
+    return root

@@ -6,13 +6,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ut3_gym._internal.files import atomic_write
+from ut3_gym._internal.files import atomic_write, staged_folder
 from ut3_gym.cli.args import number
 
 Handler = Callable[[argparse.Namespace], int]
@@ -34,18 +32,9 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     writer = get_format(args.format).write  # an unknown format names the registered ones
     stream = make_stream(args.task, args.seed, args.length)
-    # Written into a sibling first and renamed when whole: an interrupted export leaves no
-    # folder that would read back as a shorter dataset.
     out = Path(args.out).expanduser().resolve()  # through a link: the folder it names
-    stage = out.parent / f".{out.name}.partial-{os.getpid()}"
-    shutil.rmtree(stage, ignore_errors=True)
-    try:
+    with staged_folder(out) as stage:  # whole or not at all; a killed run's is removed later
         written = Path(writer(stream, stage)).absolute()
-        if out.is_dir():
-            out.rmdir()  # the precheck let only an empty folder through
-        stage.rename(out)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
     path = out / written.relative_to(stage) if written.is_relative_to(stage) else out
     print(
         f"wrote {stream.stream_id} in the {args.format} layout to {path}; read it back with "

@@ -123,10 +123,11 @@ def gather() -> Info:
     for name, folder in table_folders():
         info.folders[name] = str(folder)
         info.tables[name] = count_tables(folder)
-    info.cache_dir = str(cache_dir())
-    info.cache_mb = folder_mb(cache_dir())
+    cache = cache_dir(check=False)  # info reports a bad cache, never fails on it
+    info.cache_dir = str(cache)
+    info.cache_mb = folder_mb(cache)
     info.torch_threads = torch.get_num_threads()
-    named = [("$UT3_GYM_CACHE", cache_dir()), *((f"{n} tables", p) for n, p in table_folders())]
+    named = [("$UT3_GYM_CACHE", cache), *((f"{n} tables", p) for n, p in table_folders())]
     for what, path in named:
         if os.path.lexists(path) and not Path(path).is_dir():  # a file, FIFO, link loop …
             info.problems.append(f"{what} {path} is no folder: nothing is read from it")

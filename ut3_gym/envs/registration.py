@@ -92,7 +92,7 @@ def make_folder_env(
     path: str | Path,
     format: str,
     name: str = "Folder",
-    depth_scale: float = 1.0 / 256.0,
+    depth_scale: float | None = None,
     length: int | None = None,
     split: str = "test",
     **kwargs: Any,

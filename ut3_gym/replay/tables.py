@@ -323,7 +323,8 @@ def search_dirs(extra: str | Path | None = None) -> list[Path]:
         dirs.append(Path(extra))
     if os.environ.get("UT3_GYM_TABLES"):
         dirs.append(Path(os.environ["UT3_GYM_TABLES"]))
-    dirs += [cache_dir() / "tables", SHIPPED_TABLES]
+    # only read here: a cache root that is no folder holds nothing (writers refuse it)
+    dirs += [cache_dir(check=False) / "tables", SHIPPED_TABLES]
     return dirs
 
 

@@ -122,7 +122,7 @@ def folder_task(
     path: str | Path,
     format: str,
     name: str = "Folder",
-    depth_scale: Annotated[float, Field(gt=0.0, le=1e3, allow_inf_nan=False)] = 1.0 / 256.0,
+    depth_scale: Annotated[float, Field(gt=0.0, le=1e3, allow_inf_nan=False)] | None = None,
     length: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))] | None = None,
     height: Annotated[int, Field(ge=16, le=1024)] = 64,
     width: Annotated[int, Field(ge=16, le=1024)] = 224,
@@ -134,13 +134,22 @@ def folder_task(
 
     Stream seed i plays the i-th sequence in sorted order; by default every sequence is in the
     test split. ``length`` [frames] is the episode length, by default the shortest sequence's;
-    a sequence shorter than it is an error here, naming the sequence.
+    a sequence shorter than it is an error here, naming the sequence. ``depth_scale`` [m per
+    unit] (default 1/256) is for layouts that read it (``folder``'s 16-bit PNGs); another
+    layout refuses it rather than ignore it.
     """
-    from ut3_gym.world.recorded import RecordedDataError, frame_counts
+    given = dict(locals())  # the arguments, before any other name is bound here
+    from ut3_gym.world.recorded import FORMATS, RecordedDataError, frame_counts, get_format
 
-    given = {k: v for k, v in locals().items() if k not in ("RecordedDataError", "frame_counts")}
     check_call(folder_task, given, f"folder task {name!r}")  # strict types and bounds
-    folder = RecordedSpec(str(Path(path).expanduser().resolve()), format, float(depth_scale))
+    if depth_scale is not None and not get_format(format).scaled_depth:
+        scaled = [name for name, f in FORMATS.items() if f.scaled_depth]
+        raise SchemaError(
+            f"folder task {name!r}: format {format!r} stores depth in a fixed unit and reads no "
+            f"depth_scale (got {depth_scale!r}); only {', '.join(scaled)} takes one"
+        )
+    scale = 1.0 / 256.0 if depth_scale is None else float(depth_scale)
+    folder = RecordedSpec(str(Path(path).expanduser().resolve()), format, scale)
     counts = list(frame_counts(folder).items())
     if seeds is None:
         seeds = SeedSplits(train=(), val=(), test=tuple(range(len(counts))))
@@ -206,7 +215,7 @@ def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
             data,
             folder_raw["format"],
             name=raw.get("name", path.stem),
-            depth_scale=folder_raw.get("depth_scale", 1.0 / 256.0),
+            depth_scale=folder_raw.get("depth_scale"),
             length=raw.get("length"),
             height=raw.get("height", 64),
             width=raw.get("width", 224),

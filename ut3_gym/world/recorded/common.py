@@ -72,6 +72,9 @@ class Format:
     """(root, sequence, length, source, height, width) → the first ``length`` frames."""
     write: Callable[..., Path]
     """(stream, root, …) → the folder written: a fixture, or a way to try the reader."""
+    scaled_depth: bool = False
+    """Whether the reader multiplies stored depth by the task's ``depth_scale`` [m per unit];
+    a layout with a fixed unit (KITTI 1/256 m, SHIFT's 24-bit code) refuses a given one."""
 
 
 FORMATS: Registry[Format] = Registry("recorded format")

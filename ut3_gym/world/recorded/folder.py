@@ -163,4 +163,6 @@ def write_folder(
     return root
 
 
-FORMAT = register_format(Format("folder", sequences, frame_count, read, write_folder))
+FORMAT = register_format(
+    Format("folder", sequences, frame_count, read, write_folder, scaled_depth=True)
+)

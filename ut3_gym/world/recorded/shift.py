@@ -56,6 +56,10 @@ _LABELS: dict[tuple[str, int, int], dict[tuple[str, str], dict] | None] = {}
 """Parsed Scalabel label files by (path, modification time); ``None``: not a label file."""
 
 
+_CONDITION_ATTRIBUTES = ("weather_fine", "weather_coarse", "timeofday_fine", "timeofday_coarse")
+"""The SHIFT frame attributes :func:`shift_condition` reads; each a string when given."""
+
+
 def shift_condition(attributes: dict[str, str] | None) -> tuple[str, float]:
     """SHIFT frame attributes → (``kind``, ``intensity``).
 
@@ -67,10 +71,15 @@ def shift_condition(attributes: dict[str, str] | None) -> tuple[str, float]:
     """
     if not attributes:
         return UNKNOWN_KIND, float("nan")
-    weather = str(attributes.get("weather_fine") or attributes.get("weather_coarse") or "")
-    weather = weather.lower()
-    tod = str(attributes.get("timeofday_fine") or attributes.get("timeofday_coarse") or "")
-    tod = tod.lower()
+    for name in _CONDITION_ATTRIBUTES:  # a list or number is no label: refused, never str()'d
+        value = attributes.get(name)
+        if value is not None and not isinstance(value, str):
+            raise ValueError(
+                f"attribute {name} is a {type(value).__name__} ({str(value)[:40]}), not a "
+                "string such as 'foggy' or 'night'"
+            )
+    weather = (attributes.get("weather_fine") or attributes.get("weather_coarse") or "").lower()
+    tod = (attributes.get("timeofday_fine") or attributes.get("timeofday_coarse") or "").lower()
     return recorded_condition(weather, tod) or ("clear", 0.0)
 
 

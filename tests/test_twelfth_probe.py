@@ -37,13 +37,13 @@ def test_a_shift_attribute_that_is_no_string_is_refused(
     labels["frames"][1]["attributes"]["weather_coarse"] = value
     path.write_text(json.dumps(labels))
     env = gym.make("UT3Stream-Folder-v0", path=str(data), format="shift", length=4)
-    with pytest.raises(RecordedDataError, match="attribute weather_coarse is a .*not a string"):
+    with pytest.raises(RecordedDataError, match=r"attribute weather_coarse is a .*not a string"):
         env.reset(seed=0)
 
 
 def test_a_depth_scale_its_layout_never_reads_is_refused(shift: Path, tmp_path: Path) -> None:
     """``depth_scale`` on a ``shift`` (or ``kitti``) task was accepted and ignored."""
-    with pytest.raises(SchemaError, match="reads no depth_scale .* only folder takes one"):
+    with pytest.raises(SchemaError, match=r"reads no depth_scale .* only folder takes one"):
         gym.make("UT3Stream-Folder-v0", path=str(shift), format="shift", depth_scale=0.01)
     task = tmp_path / "t.toml"
     task.write_text(
@@ -51,7 +51,7 @@ def test_a_depth_scale_its_layout_never_reads_is_refused(shift: Path, tmp_path: 
     )
     from ut3_gym.tasks.files import parse_task
 
-    with pytest.raises(ValueError, match="t.toml: .*reads no depth_scale"):
+    with pytest.raises(ValueError, match=r"t\.toml: .*reads no depth_scale"):
         parse_task(task)
     task.write_text(f'kind = "folder"\n[folder]\npath = "{shift}"\nformat = "shift"\n')
     assert parse_task(task).folder is not None  # the layout's own unit when none is given

@@ -170,8 +170,11 @@ def check_sequence(raw: RawSequence, where: str) -> None:
         if np.isnan(P).all():
             continue
         R = P[:3, :3]
-        if not np.isfinite(P).all():
-            why = "is not finite (a pose is all numbers, or all NaN when unknown)"
+        if not (np.isfinite(P).all() and (np.abs(P) < 1e30).all()):  # stored as float32
+            why = (
+                "is not finite within float32 range (|value| < 1e30; a pose is all numbers, "
+                "or all NaN when unknown)"
+            )
         elif not np.allclose(P[3], [0, 0, 0, 1], atol=1e-6):
             why = "has a last row other than 0 0 0 1"
         elif not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) <= 0:

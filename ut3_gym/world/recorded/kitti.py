@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from ut3_gym.world.recorded.common import (
+    MAX_SIDE,
+    MIN_SIDE,
     UNKNOWN_KIND,
     Format,
     RawSequence,
@@ -91,8 +93,19 @@ def _cam2_from_imu(date_dir: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, i
     vc, iv = _read_calib(vc_path), _read_calib(iv_path)
     T_cam0_velo = rigid(_calib_value(vc, "R", 9, vc_path), _calib_value(vc, "T", 3, vc_path))
     T_velo_imu = rigid(_calib_value(iv, "R", 9, iv_path), _calib_value(iv, "T", 3, iv_path))
-    s = cc.get("S_rect_02")
-    size = (round(float(s[0])), round(float(s[1]))) if s is not None and s.size == 2 else None
+    size = None
+    if "S_rect_02" in cc:  # the rectified frame size, W H [px]: two whole sides in range
+        s = _calib_value(cc, "S_rect_02", 2, cc_path)
+        if (
+            not all(np.isfinite(s))
+            or (s != np.round(s)).any()
+            or not ((s >= MIN_SIDE) & (s <= MAX_SIDE)).all()
+        ):
+            raise RecordedDataError(
+                f"{cc_path}: S_rect_02 = {s.tolist()}; it must be the rectified frame's width "
+                f"and height, whole numbers of pixels in {MIN_SIDE} … {MAX_SIDE}"
+            )
+        size = (int(s[0]), int(s[1]))
     return T2 @ R_rect @ T_cam0_velo @ T_velo_imu, P2[:, :3].copy(), size
 
 
@@ -231,7 +244,10 @@ def read(
             except ValueError as err:
                 raise RecordedDataError(f"cannot read OXTS packet {packet_path}: {err}") from err
             if packet.size < 6:
-                raise RecordedDataError(f"OXTS packet {packet_path} has {packet.size} values")
+                raise RecordedDataError(
+                    f"OXTS packet {packet_path} holds {packet.size} number(s); it needs at least "
+                    "6 (lat, lon, alt, roll, pitch, yaw; KITTI's packets hold 30)"
+                )
             if not (np.isfinite(packet[:6]).all() and abs(packet[0]) < 90.0):
                 raise RecordedDataError(
                     f"OXTS packet {packet_path}: lat, lon, alt, roll, pitch, yaw = "

@@ -7,7 +7,8 @@ The property: a documented error (``RecordedDataError``, ``ValueError``, ``OSErr
 task or the stream is made, or a stream whose arrays are what :class:`~ut3_gym.world.Stream`
 promises (finite frames, finite ground truth where valid, finite intrinsics, poses finite or
 wholly unknown). Budgets as in ``tests/test_fuzz.py``: :data:`FAST` examples per layout by
-default, ten times more with ``-m slow``.
+default, ten times more with ``-m slow``, which also plays each accepted recording live (TTT
+and a reset on its frames: every reward and observation finite).
 """
 
 from __future__ import annotations
@@ -187,7 +188,26 @@ def _check(stream: Stream) -> None:
     assert len(stream.kind) == t == len(stream.intensity)
 
 
-def _folder_property(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
+def _play(data: Path, layout: str, length: int) -> None:
+    """A live episode on an accepted recording: TTT and a reset on its frames, every reward and
+    observation finite (the path where non-finite intrinsics once segfaulted)."""
+    import gymnasium as gym
+
+    env = gym.make(
+        "UT3Stream-Folder-v0", path=str(data), format=layout, length=length, backend="live"
+    )
+    obs, _ = env.reset(seed=0)
+    assert np.isfinite(obs).all()
+    for action in (1, 6, 0):
+        obs, reward, terminated, truncated, _ = env.step(action)
+        assert np.isfinite(obs).all() and np.isfinite(reward)
+        if terminated or truncated:
+            break
+
+
+def _folder_property(
+    fixtures: dict[str, Path], tmp_path: Path, edits: Any, live: bool = False
+) -> None:
     data = tmp_path / "d"
     shutil.rmtree(data, ignore_errors=True)
     shutil.copytree(fixtures["folder"], data)
@@ -199,6 +219,8 @@ def _folder_property(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> N
     except DOCUMENTED:
         return
     _check(stream)
+    if live:
+        _play(data, "folder", spec.length)
 
 
 @_budget(FAST)
@@ -211,7 +233,7 @@ def test_folder_reader(fixtures: dict[str, Path], tmp_path: Path, edits: Any) ->
 @_budget(SLOW)
 @given(edits=folder_edits())
 def test_folder_reader_slow(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
-    _folder_property(fixtures, tmp_path, edits)
+    _folder_property(fixtures, tmp_path, edits, live=True)
 
 
 # -- the shift layout: labels and archives ---------------------------------------------------
@@ -278,7 +300,9 @@ def _apply_shift(data: Path, edits: list[tuple[str, Any, Any]]) -> None:
                     z.writestr(name, blob)
 
 
-def _shift_property(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
+def _shift_property(
+    fixtures: dict[str, Path], tmp_path: Path, edits: Any, live: bool = False
+) -> None:
     data = tmp_path / "s"
     shutil.rmtree(data, ignore_errors=True)
     shutil.copytree(fixtures["shift"], data)
@@ -289,6 +313,8 @@ def _shift_property(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> No
     except DOCUMENTED:
         return
     _check(stream)
+    if live:
+        _play(data, "shift", spec.length)
 
 
 @_budget(FAST)
@@ -301,7 +327,7 @@ def test_shift_reader(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> 
 @_budget(SLOW)
 @given(edits=shift_edits())
 def test_shift_reader_slow(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
-    _shift_property(fixtures, tmp_path, edits)
+    _shift_property(fixtures, tmp_path, edits, live=True)
 
 
 # -- the kitti layout: calibration, OXTS packets, frames and depth ----------------------------
@@ -345,7 +371,9 @@ def _apply_kitti(data: Path, edits: list[tuple[str, Any, Any]]) -> None:
             frames[min(where, len(frames) - 1)].write_bytes(value)
 
 
-def _kitti_property(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
+def _kitti_property(
+    fixtures: dict[str, Path], tmp_path: Path, edits: Any, live: bool = False
+) -> None:
     data = tmp_path / "k"
     shutil.rmtree(data, ignore_errors=True)
     shutil.copytree(fixtures["kitti"].parents[1], data)  # the root above the date
@@ -356,6 +384,8 @@ def _kitti_property(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> No
     except DOCUMENTED:
         return
     _check(stream)
+    if live:
+        _play(data, "kitti", spec.length)
 
 
 @_budget(FAST)
@@ -372,4 +402,4 @@ def test_kitti_reader(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> 
 @_budget(SLOW)
 @given(edits=kitti_edits())
 def test_kitti_reader_slow(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
-    _kitti_property(fixtures, tmp_path, edits)
+    _kitti_property(fixtures, tmp_path, edits, live=True)

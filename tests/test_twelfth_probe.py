@@ -94,3 +94,260 @@ def test_a_killed_exports_partial_folder_is_removed(tmp_path: Path) -> None:
     assert not list((tmp_path / "data").rglob(".ut3-gym-staging"))  # the result is unmarked
     assert sorted(p.name for p in tmp_path.iterdir()) == [".data.partial-999999998", "data"]
     assert str(os.getpid()) not in " ".join(p.name for p in tmp_path.iterdir())
+
+
+# -- the twelfth probe ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def layouts(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A 4-frame Night recording in each layout, as ``export`` writes it."""
+    root = tmp_path_factory.mktemp("layouts")
+    for fmt in ("folder", "kitti", "shift"):
+        argv = ["export", "--task", "Night", "--length", "4", "--format", fmt]
+        assert main([*argv, "--out", str(root / fmt)]) == 0
+    return {fmt: root / fmt for fmt in ("folder", "kitti", "shift")}
+
+
+def _copy_of(layouts: dict[str, Path], fmt: str, tmp_path: Path) -> Path:
+    data = tmp_path / fmt
+    shutil.copytree(layouts[fmt], data, symlinks=True)
+    return data
+
+
+def _make(data: Path, fmt: str) -> Any:
+    env = gym.make("UT3Stream-Folder-v0", path=str(data), format=fmt, length=3)
+    env.reset(seed=0)
+    return env
+
+
+def _set_calib(data: Path, name: str, key: str, value: str) -> None:
+    path = data / "2011_09_26" / name
+    lines = [ln for ln in path.read_text().splitlines() if not ln.startswith(f"{key}:")]
+    path.write_text("\n".join([*lines, f"{key}: {value}"]) + "\n")
+
+
+@pytest.mark.parametrize(
+    ("name", "key", "value", "needle"),
+    [
+        ("calib_cam_to_cam.txt", "S_rect_02", "0 0", "S_rect_02 = .*whole numbers of pixels"),
+        ("calib_cam_to_cam.txt", "S_rect_02", "inf inf", "S_rect_02 holds .*finite"),
+        ("calib_cam_to_cam.txt", "S_rect_02", "nan nan", "S_rect_02 holds .*finite"),
+        ("calib_cam_to_cam.txt", "R_rect_00", " ".join(["0"] * 9), "R_rect_00 = .*not a rotation"),
+        ("calib_cam_to_cam.txt", "R_rect_00", " ".join(["nan"] * 9), "R_rect_00 holds .*finite"),
+        ("calib_velo_to_cam.txt", "R", " ".join(["0"] * 9), r"velo_to_cam\.txt: R = .*rotation"),
+        ("calib_velo_to_cam.txt", "T", "inf 0 0", r"velo_to_cam\.txt: T holds .*finite"),
+        ("calib_imu_to_velo.txt", "R", " ".join(["1e300"] * 9), "R holds .*finite"),
+    ],
+)
+def test_kitti_calibration_is_checked_key_by_key(
+    layouts: dict[str, Path], tmp_path: Path, name: str, key: str, value: str, needle: str
+) -> None:
+    """Zero or infinite sides were a ZeroDivisionError or OverflowError traceback, a singular
+    rotation a bare "Singular matrix", a NaN rotation every pose silently unknown."""
+    data = _copy_of(layouts, "kitti", tmp_path)
+    _set_calib(data, name, key, value)
+    with pytest.raises(RecordedDataError, match=needle):
+        _make(data, "kitti")
+
+
+def test_a_npy_header_that_stops_mid_tuple_is_named(
+    layouts: dict[str, Path], tmp_path: Path
+) -> None:
+    """numpy's header parser raised tokenize.TokenError, which escaped as a traceback."""
+    data = _copy_of(layouts, "folder", tmp_path)
+    header = b"{'descr': '<f8', 'fortran_order': False, 'shape': (64, 224"
+    header += b" " * ((64 - (12 + len(header) + 1) % 64) % 64) + b"\n"
+    npy = next((data / "depth").glob("*.npy"))
+    npy.write_bytes(b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header)
+    with pytest.raises(RecordedDataError, match=f"cannot read {npy}"):
+        _make(data, "folder")
+
+
+@pytest.mark.parametrize("kind", ["fifo", "zero"])
+def test_an_archive_that_is_no_regular_file_is_refused(
+    layouts: dict[str, Path], tmp_path: Path, kind: str
+) -> None:
+    """A FIFO named img.zip blocked forever; a link to /dev/zero read until memory ran out."""
+    data = _copy_of(layouts, "shift", tmp_path)
+    (data / "img.zip").unlink()
+    if kind == "fifo":
+        os.mkfifo(data / "img.zip")
+    else:
+        (data / "img.zip").symlink_to("/dev/zero")
+    with pytest.raises(RecordedDataError, match=r"img\.zip is not a regular file"):
+        gym.make("UT3Stream-Folder-v0", path=str(data), format="shift", length=3)
+
+
+def test_a_shift_depth_that_is_a_jpeg_is_refused(layouts: dict[str, Path], tmp_path: Path) -> None:
+    """JPEG bytes decoded to a 24-bit code and scored (Abs Rel 90 where the data gives 0.5)."""
+    import zipfile
+
+    import cv2
+    import numpy as np
+
+    data = _copy_of(layouts, "shift", tmp_path)
+    with zipfile.ZipFile(data / "depth.zip") as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    name = sorted(n for n in members if n.endswith("_depth_front.png"))[1]
+    png = cv2.imdecode(np.frombuffer(members[name], np.uint8), cv2.IMREAD_UNCHANGED)
+    members[name] = cv2.imencode(".jpg", png)[1].tobytes()
+    with zipfile.ZipFile(data / "depth.zip", "w") as z:
+        for n, blob in members.items():
+            z.writestr(n, blob)
+    with pytest.raises(RecordedDataError, match="is a JPEG; depth must be a lossless PNG"):
+        _make(data, "shift")
+
+
+@pytest.mark.parametrize("fmt", ["folder", "shift", "kitti"])
+def test_poses_past_float32_range_are_refused(
+    layouts: dict[str, Path], tmp_path: Path, fmt: str
+) -> None:
+    """Poses finite in float64 became ±inf once made relative and stored as float32; the
+    photometric objective then fell back to mae silently."""
+    data = _copy_of(layouts, fmt, tmp_path)
+    if fmt == "folder":
+        poses = data / "poses.txt"
+        lines = poses.read_text().splitlines()
+        lines[0] = "1 0 0 1e300 0 1 0 0 0 0 1 0"
+        poses.write_text("\n".join(lines) + "\n")
+    elif fmt == "shift":
+
+        def edit(labels: dict[str, Any]) -> None:
+            labels["frames"][0]["extrinsics"]["location"] = [-3e38, 0, 0]
+            labels["frames"][1]["extrinsics"]["location"] = [3e38, 0, 0]
+
+        path = data / "det_2d.json"
+        labels = json.loads(path.read_text())
+        edit(labels)
+        path.write_text(json.dumps(labels))
+    else:
+        packet = sorted(data.rglob("oxts/data/*.txt"))[0]
+        values = packet.read_text().split()
+        values[2] = "1e308"  # the altitude
+        packet.write_text(" ".join(values) + "\n")
+    with pytest.raises(RecordedDataError, match="not finite within float32 range"):
+        _make(data, fmt)
+
+
+def test_an_unknown_pose_may_be_twelve_nans(layouts: dict[str, Path], tmp_path: Path) -> None:
+    """Twelve ``nan`` could never be an unknown pose (its last row was set to 0 0 0 1)."""
+    data = _copy_of(layouts, "folder", tmp_path)
+    poses = data / "poses.txt"
+    n = len(poses.read_text().splitlines())
+    poses.write_text("\n".join([" ".join(["nan"] * 12)] * n) + "\n")
+    env = _make(data, "folder")
+    import numpy as np
+
+    assert np.isnan(env.unwrapped._stream.poses).all()
+
+
+@pytest.mark.parametrize("path", ["~nosuchuser12/x", "loop"])
+def test_a_task_path_that_cannot_be_resolved_is_skipped_or_named(tmp_path: Path, path: str) -> None:
+    """``~nosuchuser`` or a link loop in a task file's path broke ``import ut3_gym`` and
+    ``--help`` (a RuntimeError), and ``gym.make`` by path."""
+    from ut3_gym.tasks.catalog import _load_tasks
+
+    (tmp_path / "loop").symlink_to(tmp_path / "loop")
+    where = str(tmp_path / "loop") if path == "loop" else path
+    folder = tmp_path / "envs"
+    folder.mkdir()
+    (folder / "t.toml").write_text(
+        f'name = "T17"\nkind = "folder"\n[folder]\npath = "{where}"\nformat = "folder"\n'
+    )
+    with pytest.warns(UserWarning, match=r"t\.toml skipped"):
+        assert _load_tasks(str(folder), lenient=True) == {}
+    with pytest.raises(ValueError, match=r"names no user|link loop"):
+        gym.make("UT3Stream-Folder-v0", path=where, format="folder")
+
+
+def test_an_out_under_an_unknown_user_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["render", "--task", "Night", "--length", "3", "--out", "~nosuchuser12/x.png"]
+    assert main(argv) == 2
+    assert "~nosuchuser12 names no user's home folder" in capsys.readouterr().err
+
+
+def test_the_sequence_bound_counts_depth_too(
+    layouts: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The 4 GiB bound counted RGB only (3 B/px) while depth was held as float64 (8 B/px):
+    12 frames of 8192² took 5.6 GB before failing. Depth is float32 and counted."""
+    import numpy as np
+
+    from ut3_gym.world import recorded
+
+    data = _copy_of(layouts, "folder", tmp_path)
+    from ut3_gym.tasks.spec import RecordedSpec
+
+    source = RecordedSpec(str(data), "folder")
+    raw = recorded.read_sequence(source, ".", 64, 224, 3)
+    assert all(d is not None and d.dtype == np.float32 for d in raw.depth)
+    monkeypatch.setattr(recorded.files, "MAX_SEQUENCE_BYTES", 2 * 64 * 224 * 3 + 64 * 224 * 4)
+    with pytest.raises(RecordedDataError, match="frames and depth"):  # RGB alone would fit
+        recorded.read_sequence(source, ".", 64, 224, 2)
+
+
+def test_a_device_out_for_a_folder_is_called_a_device(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["export", "--task", "Night", "--length", "3", "--format", "folder"]
+    assert main([*argv, "--out", "/dev/full"]) == 2
+    assert "neither file nor folder (a device, FIFO); export writes a folder" in (
+        capsys.readouterr().err
+    )
+
+
+@pytest.mark.parametrize("seeds", ["[0]", "0", '"0:1"'])
+def test_seeds_that_are_no_table_are_named(
+    layouts: dict[str, Path], tmp_path: Path, seeds: str
+) -> None:
+    from ut3_gym.tasks.files import parse_task
+
+    path = tmp_path / "t1.toml"
+    path.write_text(
+        f'name = "T1"\nkind = "folder"\nseeds = {seeds}\n[folder]\npath = "{layouts["folder"]}"\n'
+        'format = "folder"\n'
+    )
+    with pytest.raises(ValueError, match=r"t1\.toml \[seeds\] must be a table with keys"):
+        parse_task(path)
+
+
+def test_tabulate_reads_every_recorded_stream_before_any_work(
+    layouts: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Stream 0 was tabulated (minutes at real sizes) before stream 1's bad depth was read."""
+    import sys
+
+    from ut3_gym.replay.tabulate import tabulate
+    from ut3_gym.tasks import add_task
+    from ut3_gym.tasks.files import parse_task
+
+    monkeypatch.setattr(sys.modules["ut3_gym.tasks.catalog"], "_USER_TASKS", {})
+    two = tmp_path / "two"
+    for seq in ("a", "b"):
+        shutil.copytree(layouts["folder"], two / seq)
+    next((two / "b" / "depth").glob("*.npy")).write_text("garbage\n")
+    (tmp_path / "two.toml").write_text(
+        f'name = "TwelfthTwo"\nkind = "folder"\nlength = 3\n[folder]\npath = "{two}"\n'
+        'format = "folder"\n'
+    )
+    add_task(parse_task(tmp_path / "two.toml"))
+    out = tmp_path / "tables"
+    with pytest.raises(RecordedDataError, match=r"b/depth/.*\.npy"):
+        tabulate("TwelfthTwo", [0, 1], out_dir=out, progress=False, workers=1)
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_minor_rules_of_the_twelfth_probe(layouts: dict[str, Path], tmp_path: Path) -> None:
+    """A SHIFT frame numbered in Arabic-Indic digits is no frame; a folder task's description
+    has the synthetic tasks' cap."""
+    data = _copy_of(layouts, "shift", tmp_path)
+    import zipfile
+
+    with zipfile.ZipFile(data / "img.zip", "a") as z:
+        first = sorted(z.namelist())[0]
+        z.writestr("0000-seq/" + "٠" * 7 + "٩_img_front.jpg", z.read(first))
+    env = _make(data, "shift")
+    assert len(env.unwrapped._stream) == 3
+    from ut3_gym.tasks.files import folder_task
+
+    with pytest.raises(SchemaError, match="description"):
+        folder_task(layouts["folder"], "folder", description="x" * 2001)

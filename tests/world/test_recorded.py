@@ -281,7 +281,9 @@ def test_episode_length_defaults_to_the_shortest_sequence(stream, tmp_path: Path
     short = rf"\. under .* has {LENGTH} frames; episodes need 9"
     with pytest.raises(RecordedDataError, match=short):
         folder_task(tmp_path, "folder", length=9)  # checked when the task is built
-    with pytest.raises(RecordedDataError, match=rf"has {LENGTH} frames.*length={LENGTH}"):
+    with pytest.raises(
+        RecordedDataError, match=rf"has {LENGTH} frames.*a length of {LENGTH} or less"
+    ):
         make_stream(spec, 0, length=9)
 
 

@@ -53,3 +53,20 @@ def cache_dir(check: bool = True) -> Path:
             "does not exist yet)"
         )
     return root
+
+
+def user_path(value: str | os.PathLike[str], what: str = "path", resolve: bool = False) -> Path:
+    """``value`` with ``~`` expanded (and, with ``resolve``, made absolute through its links):
+    a ``~user`` naming no user, or a link loop, is a ``ValueError`` naming ``what`` and the
+    value (Python raises a bare ``RuntimeError`` for both)."""
+    try:
+        path = Path(value).expanduser()
+    except RuntimeError as err:  # "Could not determine home directory."
+        user = str(value).split("/", 1)[0]
+        raise ValueError(f"{what} {value}: {user} names no user's home folder here") from err
+    if not resolve:
+        return path
+    try:
+        return path.resolve()
+    except (RuntimeError, OSError) as err:  # a link loop (OSError from Python 3.13)
+        raise ValueError(f"{what} {value} leads through a link loop ({err})") from err

@@ -11,6 +11,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from ut3_gym._internal.paths import user_path
 from ut3_gym.cli.args import (
     _bounded,
     _finite,
@@ -283,7 +284,8 @@ def precheck(args: argparse.Namespace) -> None:
         if kind == "file" and Path(out).is_dir():
             raise IsADirectoryError(f"--out {out} is a folder; {cmd} writes a file: name it")
         if kind == "folder" and Path(out).exists() and not Path(out).is_dir():
-            raise NotADirectoryError(f"--out {out} is a file; {cmd} writes a folder")
+            what = "a file" if Path(out).is_file() else "neither file nor folder (a device, FIFO)"
+            raise NotADirectoryError(f"--out {out} is {what}; {cmd} writes a folder")
         suffix = {"pretrain": ".pt", "ttt-curve": ".csv", "train-scheduler": ".zip"}.get(cmd)
         if cmd == "render" and Path(out).suffix not in ("", ".png"):  # a PNG under another name
             raise ValueError(f"--out {out}: render writes a PNG; name it *.png")
@@ -307,7 +309,7 @@ def precheck(args: argparse.Namespace) -> None:
             )
         check_writable(out)
         if cmd == "export":  # written beside the folder and renamed into place
-            check_writable(str(Path(out).expanduser().resolve().parent))
+            check_writable(str(user_path(out, "--out", resolve=True).parent))
     if cmd == "leaderboard":
         from ut3_gym.leaderboard.board import check_board_folder
 

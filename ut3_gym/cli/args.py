@@ -10,6 +10,8 @@ import re
 from collections.abc import Callable
 from typing import Any
 
+from ut3_gym._internal.paths import user_path
+
 
 def _bound(name: str) -> Any:
     from ut3_gym._internal.schema import BOUNDS
@@ -127,9 +129,8 @@ def check_writable(path: str) -> None:
         OSError: naming the path.
     """
     import tempfile
-    from pathlib import Path
 
-    p = Path(path).expanduser().absolute()
+    p = user_path(path, "--out").absolute()
     for q in (p, *p.parents):  # a dangling link or a loop: nothing could be written through it
         if q.is_symlink() and not q.exists():
             raise OSError(

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ut3_gym._internal.files import atomic_write, staged_folder
+from ut3_gym._internal.paths import user_path
 from ut3_gym.cli.args import number
 
 Handler = Callable[[argparse.Namespace], int]
@@ -32,7 +33,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     writer = get_format(args.format).write  # an unknown format names the registered ones
     stream = make_stream(args.task, args.seed, args.length)
-    out = Path(args.out).expanduser().resolve()  # through a link: the folder it names
+    out = user_path(args.out, "--out", resolve=True)  # through a link: the folder it names
     with staged_folder(out) as stage:  # whole or not at all; a killed run's is removed later
         written = Path(writer(stream, stage)).absolute()
     path = out / written.relative_to(stage) if written.is_relative_to(stage) else out

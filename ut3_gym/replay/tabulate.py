@@ -264,6 +264,9 @@ def tabulate(
         return done
     for _, path in todo:  # a user's files of a table's name are never replaced
         check_replaceable(path)
+    if spec.folder is not None:  # recorded data: every stream read (and cached) before any work
+        for seed, _ in todo:
+            make_stream(spec, seed, length)
     cores = os.cpu_count() or 1
     workers = max(1, min(workers or cores, len(todo)))
     threads = threads or max(1, cores // workers)

@@ -37,9 +37,10 @@ def _load_tasks(directory: str, lenient: bool = False) -> dict[str, TaskSpec]:
             if lenient and path.stat().st_size > MAX_TASK_FILE:
                 raise ValueError(f"larger than {MAX_TASK_FILE} bytes")
             spec = parse_task(path)
-        except (ValueError, TypeError, OSError, RecursionError) as err:
+        except Exception as err:
             # A user's folder task whose data is unreachable (an unmounted drive, say) must not
-            # break `import ut3_gym`: it is left out, with a warning naming the file.
+            # break `import ut3_gym`: it is left out, with a warning naming the file. Every
+            # error is one (a link loop is a RuntimeError before Python 3.13).
             if not lenient:
                 raise
             _warn_once(f"task file {path} skipped: {err}")

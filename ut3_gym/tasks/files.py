@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, Field
 
 from ut3_gym._internal.files import read_toml
-from ut3_gym._internal.paths import PROFILES_DIR
+from ut3_gym._internal.paths import PROFILES_DIR, user_path
 from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, check_call, validate
 from ut3_gym.tasks.spec import (
     RESERVED_TASK_NAMES,
@@ -33,7 +33,7 @@ def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
     ``seed_range``: a range of millions of seeds would cost every ``import ut3_gym`` seconds)."""
     top, most = int(BOUNDS["seed"].hi), int(BOUNDS["seed_range"].hi)
     if isinstance(value, str):
-        match = re.fullmatch(r"\s*(\d+)\s*:\s*(\d+)\s*", value)
+        match = re.fullmatch(r"\s*([0-9]+)\s*:\s*([0-9]+)\s*", value)
         if match is None:
             raise SchemaError(f"{where}: seed range must look like '1000:1400', got {value!r}")
         start, stop = int(match.group(1)), int(match.group(2))
@@ -54,7 +54,13 @@ def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
     return tuple(value)
 
 
-def _reject_unknown(table: dict[str, Any], allowed: set[str], where: str) -> None:
+def _reject_unknown(table: Any, allowed: set[str], where: str) -> None:
+    """``table`` must be a TOML table whose keys are among ``allowed``."""
+    if not isinstance(table, dict):
+        raise SchemaError(
+            f"{where} must be a table with keys {sorted(allowed)}, got {str(table)[:40]!r} "
+            f"(a {type(table).__name__})"
+        )
     unknown = set(table) - allowed
     if unknown:
         raise ValueError(f"{where}: unknown keys {sorted(unknown)}; valid: {sorted(allowed)}")
@@ -128,7 +134,7 @@ def folder_task(
     width: Annotated[int, Field(ge=16, le=1024)] = 224,
     seeds: SeedSplits | None = None,
     env: EnvSpec | None = None,
-    description: str = "",
+    description: Annotated[str, Field(max_length=2000)] = "",
 ) -> TaskSpec:
     """A ``folder`` task over recorded data at ``path`` (see :mod:`ut3_gym.world.recorded`).
 
@@ -149,7 +155,8 @@ def folder_task(
             f"depth_scale (got {depth_scale!r}); only {', '.join(scaled)} takes one"
         )
     scale = 1.0 / 256.0 if depth_scale is None else float(depth_scale)
-    folder = RecordedSpec(str(Path(path).expanduser().resolve()), format, scale)
+    root = user_path(path, f"folder task {name!r}: path", resolve=True)
+    folder = RecordedSpec(str(root), format, scale)
     counts = list(frame_counts(folder).items())
     if seeds is None:
         seeds = SeedSplits(train=(), val=(), test=tuple(range(len(counts))))
@@ -202,9 +209,9 @@ def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
             f"{where} [folder]: path must be a non-empty string (a folder), got "
             f"{folder_raw['path']!r}"
         )
-    data = Path(folder_raw["path"]).expanduser()
+    data = user_path(folder_raw["path"], f"{where} [folder] path")
     if not data.is_absolute():
-        data = path.resolve().parent / data
+        data = user_path(path, where, resolve=True).parent / data
     seeds = None
     if "seeds" in raw:
         seeds = _parse_splits(raw["seeds"], where, required=False)

@@ -269,7 +269,7 @@ def read_recorded(spec: TaskSpec, seed: int, length: int) -> Stream:
         raise recorded.RecordedDataError(
             f"sequence {names[seed]} under {spec.folder.path} has {len(raw.rgb)} frames, fewer "
             f"than the episode length {length}"
-            + (f"; pass length={len(raw.rgb)} or less" if len(raw.rgb) >= 2 else "")
+            + (f"; give a length of {len(raw.rgb)} or less" if len(raw.rgb) >= 2 else "")
         )
     rgb, depth, valid, K = recorded.fit(raw, spec.height, spec.width)
     return Stream(

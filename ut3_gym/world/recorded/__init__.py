@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ut3_gym._internal.paths import user_path
 from ut3_gym.world.recorded import folder, kitti, shift
 from ut3_gym.world.recorded.common import (
     FORMATS,
@@ -45,7 +46,7 @@ from ut3_gym.world.recorded.shift import SHIFT_DEPTH_SCALE, shift_condition, wri
 
 
 def _root(source: RecordedSource) -> Path:
-    root = Path(source.path).expanduser()
+    root = user_path(source.path, "recorded data root")
     if not root.exists():
         raise RecordedDataError(f"recorded data root {root} does not exist")
     return root

@@ -45,7 +45,8 @@ class RawSequence:
     rgb: list[np.ndarray]
     """T × [H0, W0, 3] uint8."""
     depth: list[np.ndarray | None]
-    """T × [H0, W0] float [m] (0 where invalid), or ``None`` for a frame without ground truth."""
+    """T × [H0, W0] float32 [m] (0 where invalid), or ``None`` for a frame without ground
+    truth."""
     K: np.ndarray
     """[3, 3] intrinsics [px] at H0 × W0."""
     poses: np.ndarray

@@ -11,6 +11,7 @@ import struct
 import zipfile
 from collections.abc import Iterable
 from pathlib import Path
+from tokenize import TokenError
 
 import cv2
 import numpy as np
@@ -77,6 +78,7 @@ class Files:
         self.path = path
         self._zip: zipfile.ZipFile | None = None
         if path.suffix == ".zip":
+            check_regular(path, bounded=False)  # a FIFO would block, /dev/zero never end
             try:
                 self._zip = zipfile.ZipFile(path)
             except ZIP_READ_ERRORS as err:
@@ -117,15 +119,26 @@ def _too_big(where: str, size: int) -> str:
     return f"{where} is {size} bytes; a recorded file may hold at most {MAX_FILE_BYTES} bytes"
 
 
+def check_regular(path: Path, bounded: bool = True) -> int:
+    """The size [bytes] of ``path``, a regular file (or a link to one), with ``bounded`` of at
+    most :data:`MAX_FILE_BYTES` (an archive is not: its members are); a FIFO, device, folder,
+    missing or unreadable file is a :class:`RecordedDataError` naming it."""
+    try:
+        st = path.stat()
+    except OSError as err:
+        raise RecordedDataError(f"cannot read {path}: {err}") from err
+    if not stat.S_ISREG(st.st_mode):
+        raise RecordedDataError(f"{path} is not a regular file")
+    if bounded and st.st_size > MAX_FILE_BYTES:
+        raise RecordedDataError(_too_big(str(path), st.st_size))
+    return st.st_size
+
+
 def read_bytes(path: Path) -> bytes:
     """The bytes of ``path`` (at most :data:`MAX_FILE_BYTES`); an unreadable file is a
     :class:`RecordedDataError`."""
+    check_regular(path)
     try:
-        st = path.stat()
-        if not stat.S_ISREG(st.st_mode):
-            raise RecordedDataError(f"{path} is not a regular file")
-        if st.st_size > MAX_FILE_BYTES:
-            raise RecordedDataError(_too_big(str(path), st.st_size))
         return path.read_bytes()
     except OSError as err:
         raise RecordedDataError(f"cannot read {path}: {err}") from err
@@ -169,8 +182,8 @@ def read_text(path: Path) -> str:
 
 
 def read_npy(path: Path, shape: tuple[int, int]) -> np.ndarray:
-    """A [H, W] depth array from a ``.npy`` file whose header declares ``shape`` and a numeric
-    dtype, checked before the array is read (a small file may declare 10⁵ × 10⁵)."""
+    """A [H, W] float32 depth array from a ``.npy`` file whose header declares ``shape`` and a
+    numeric dtype, checked before the array is read (a small file may declare 10⁵ × 10⁵)."""
     import io
 
     data = read_bytes(path)
@@ -181,7 +194,8 @@ def read_npy(path: Path, shape: tuple[int, int]) -> np.ndarray:
             declared, _, dtype = np.lib.format.read_array_header_1_0(f)
         else:
             declared, _, dtype = np.lib.format.read_array_header_2_0(f)
-    except (ValueError, OSError, SyntaxError) as err:
+    except (ValueError, OSError, SyntaxError, TokenError, RecursionError) as err:
+        # numpy parses the header's text with tokenize and ast: each refusal is a bad header
         raise RecordedDataError(f"cannot read {path}: {err}") from err
     if len(declared) == 2 and dtype.kind in "fiu" and tuple(declared) != tuple(shape):
         raise RecordedDataError(
@@ -193,18 +207,22 @@ def read_npy(path: Path, shape: tuple[int, int]) -> np.ndarray:
             f"[H, W] = {tuple(shape)} like its frame"
         )
     try:
-        return np.load(io.BytesIO(data), allow_pickle=False).astype(np.float64)
+        with np.errstate(over="ignore"):  # past float32 range: inf, which is invalid depth
+            return np.load(io.BytesIO(data), allow_pickle=False).astype(np.float32)
     except (OSError, ValueError) as err:
         raise RecordedDataError(f"cannot read {path}: {err}") from err
 
 
-def decode(data: bytes, where: str, flags: int) -> np.ndarray:
+def decode(data: bytes, where: str, flags: int, png: bool = False) -> np.ndarray:
     """A PNG or JPEG image decoded by OpenCV (``flags``: ``cv2.IMREAD_*``), after its header's
     size is checked against [:data:`MIN_SIDE`, :data:`MAX_SIDE`] px: a small file that declares
-    a huge image is refused before any memory is spent on it."""
+    a huge image is refused before any memory is spent on it. ``png``: only a PNG (depth: a
+    JPEG's lossy code would decode to wrong metres)."""
     size = image_size(data)
     if size is None:
         raise RecordedDataError(f"{where} is not a PNG or JPEG image")
+    if png and data[:8] != _PNG:
+        raise RecordedDataError(f"{where} is a JPEG; depth must be a lossless PNG")
     w, h = size
     if not (MIN_SIDE <= h <= MAX_SIDE and MIN_SIDE <= w <= MAX_SIDE):
         raise RecordedDataError(
@@ -232,18 +250,23 @@ def check_size(img: np.ndarray, shape: tuple[int, int], where: str) -> None:
 
 
 MAX_SEQUENCE_BYTES = 4 << 30
-"""[bytes] Most decoded RGB a sequence may hold in memory (frames × H × W × 3): 12 frames of
-8192 × 8192 are past it; 100 frames of 1242 × 375 (KITTI) are 140 MB."""
+"""[bytes] Most a sequence may hold in memory as read: frames × H × W × :data:`BYTES_PER_PIXEL`
+(RGB and float32 depth). 9 frames of 8192 × 8192 are past it; 100 frames of 1242 × 375
+(KITTI) are 330 MB, 500 of SHIFT's 1280 × 800 3.6 GB."""
+BYTES_PER_PIXEL = 3 + 4
+"""[bytes] What one pixel of a read sequence holds: uint8 RGB and float32 depth."""
 
 
 def append_frame(rgb: list[np.ndarray], data: bytes, where: str) -> np.ndarray:
     """Decode one RGB frame, check it against the sequence's first and the sequence's memory
-    bound (:data:`MAX_SEQUENCE_BYTES`), append and return it."""
+    bound (:data:`MAX_SEQUENCE_BYTES`, frames and their depth), append and return it."""
     size = image_size(data)
-    if rgb and size is not None and (len(rgb) + 1) * size[0] * size[1] * 3 > MAX_SEQUENCE_BYTES:
+    w, h = size or (0, 0)  # sides out of range: decode names them
+    sides_ok = min(w, h) >= MIN_SIDE and max(w, h) <= MAX_SIDE
+    if sides_ok and (len(rgb) + 1) * w * h * BYTES_PER_PIXEL > MAX_SEQUENCE_BYTES:
         raise RecordedDataError(
-            f"{where}: {len(rgb) + 1} frames of {size[0]}×{size[1]} px exceed "
-            f"{MAX_SEQUENCE_BYTES} bytes of decoded frames; pass a shorter length"
+            f"{where}: {len(rgb) + 1} frames of {w}×{h} px exceed "
+            f"{MAX_SEQUENCE_BYTES} bytes of decoded frames and depth; set a shorter length"
         )
     img = read_rgb(data, where)
     if rgb:
@@ -253,12 +276,12 @@ def append_frame(rgb: list[np.ndarray], data: bytes, where: str) -> np.ndarray:
 
 
 def read_depth_png16(path: Path, shape: tuple[int, int], scale: float) -> np.ndarray:
-    """[H, W] float64 depth [m] = a 16-bit single-channel PNG's values × ``scale``."""
-    raw = decode(read_bytes(path), str(path), cv2.IMREAD_UNCHANGED)
+    """[H, W] float32 depth [m] = a 16-bit single-channel PNG's values × ``scale``."""
+    raw = decode(read_bytes(path), str(path), cv2.IMREAD_UNCHANGED, png=True)
     if raw.dtype != np.uint16 or raw.ndim != 2:
         raise RecordedDataError(f"{path} is not a 16-bit single-channel depth PNG")
     check_size(raw, shape, str(path))
-    return raw.astype(np.float64) * scale
+    return (raw.astype(np.float64) * scale).astype(np.float32)
 
 
 def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:

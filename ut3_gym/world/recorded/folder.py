@@ -4,8 +4,9 @@
 else sorted by name), ``<seq>/depth/<stem>.npy`` (float [m]) or ``<stem>.png``
 (16-bit, times the stated ``depth_scale`` [m per unit]), optional ``<seq>/poses.txt``
 (exactly one camera-to-world pose per frame of ``rgb/``, in the frames' order: 12 numbers of a
-3 × 4 matrix, or 16 of a 4 × 4, row-major) and ``<seq>/K.txt`` (3 × 3 [px]; default: the
-benchmark's normalized intrinsics). ``path`` may itself be one sequence (it holds ``rgb/``).
+3 × 4 matrix, or 16 of a 4 × 4, row-major; all ``nan`` for a frame whose pose is unknown) and
+``<seq>/K.txt`` (3 × 3 [px]; default: the benchmark's normalized intrinsics). ``path`` may
+itself be one sequence (it holds ``rgb/``).
 """
 
 from __future__ import annotations
@@ -123,6 +124,8 @@ def read(
                 raise RecordedDataError(
                     f"{pose_path} line {i + 1} has {v.size} numbers, not 12 (3 × 4) or 16 (4 × 4)"
                 )
+            if np.isnan(v).all():  # an unknown pose: 12 or 16 nan
+                continue
             poses[i] = np.eye(4)
             poses[i][: v.size // 4] = v.reshape(-1, 4)
     K_path = seq / "K.txt"

@@ -70,10 +70,25 @@ def _read_calib(path: Path) -> dict[str, np.ndarray]:
 
 
 def _calib_value(calib: dict[str, np.ndarray], key: str, size: int, path: Path) -> np.ndarray:
+    """``key``'s ``size`` numbers, each finite and within float32 range (|v| < 1e30)."""
     v = calib.get(key)
     if v is None or v.size != size:
         raise RecordedDataError(f"{path} has no {key} with {size} numbers")
+    if not (np.isfinite(v).all() and (np.abs(v) < 1e30).all()):
+        raise RecordedDataError(f"{path}: {key} holds {v.tolist()}; each must be finite (< 1e30)")
     return v
+
+
+def _calib_rotation(calib: dict[str, np.ndarray], key: str, path: Path) -> np.ndarray:
+    """``key`` as a [3, 3] rotation: orthonormal with determinant +1 (to 10⁻³, KITTI's files
+    give 6 to 7 digits); anything else would make every pose singular or skewed."""
+    R = _calib_value(calib, key, 9, path).reshape(3, 3)
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) <= 0:
+        raise RecordedDataError(
+            f"{path}: {key} = {R.ravel().tolist()} is not a rotation (orthonormal rows, "
+            "determinant +1)"
+        )
+    return R
 
 
 def _cam2_from_imu(date_dir: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
@@ -83,7 +98,7 @@ def _cam2_from_imu(date_dir: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, i
     cc = _read_calib(cc_path)
     P2 = _calib_value(cc, "P_rect_02", 12, cc_path).reshape(3, 4)
     R_rect = np.eye(4)
-    R_rect[:3, :3] = _calib_value(cc, "R_rect_00", 9, cc_path).reshape(3, 3)
+    R_rect[:3, :3] = _calib_rotation(cc, "R_rect_00", cc_path)
     T2 = np.eye(4)
     try:  # camera 2's offset from the rectified 0
         T2[:3, 3] = np.linalg.solve(P2[:, :3], P2[:, 3])
@@ -91,8 +106,8 @@ def _cam2_from_imu(date_dir: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, i
         raise RecordedDataError(f"{cc_path}: P_rect_02's 3 × 3 part is singular") from err
     vc_path, iv_path = date_dir / "calib_velo_to_cam.txt", date_dir / "calib_imu_to_velo.txt"
     vc, iv = _read_calib(vc_path), _read_calib(iv_path)
-    T_cam0_velo = rigid(_calib_value(vc, "R", 9, vc_path), _calib_value(vc, "T", 3, vc_path))
-    T_velo_imu = rigid(_calib_value(iv, "R", 9, iv_path), _calib_value(iv, "T", 3, iv_path))
+    T_cam0_velo = rigid(_calib_rotation(vc, "R", vc_path), _calib_value(vc, "T", 3, vc_path))
+    T_velo_imu = rigid(_calib_rotation(iv, "R", iv_path), _calib_value(iv, "T", 3, iv_path))
     size = None
     if "S_rect_02" in cc:  # the rectified frame size, W H [px]: two whole sides in range
         s = _calib_value(cc, "S_rect_02", 2, cc_path)

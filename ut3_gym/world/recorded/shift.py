@@ -50,8 +50,8 @@ CARLA's frames are left-handed, so this is a reflection (det −1)."""
 _CARLA_WORLD_FLIP = np.diag([1.0, -1.0, 1.0])
 """Flips CARLA's left-handed world into a right-handed one (y → −y)."""
 
-_SHIFT_IMG = re.compile(r"^(?:.*/)?(?P<seq>[^/]+)/(?P<frame>\d{8})_img_front\.jpg$")
-_SHIFT_DEPTH = re.compile(r"^(?:.*/)?(?P<seq>[^/]+)/(?P<frame>\d{8})_depth_front\.png$")
+_SHIFT_IMG = re.compile(r"^(?:.*/)?(?P<seq>[^/]+)/(?P<frame>[0-9]{8})_img_front\.jpg$")
+_SHIFT_DEPTH = re.compile(r"^(?:.*/)?(?P<seq>[^/]+)/(?P<frame>[0-9]{8})_depth_front\.png$")
 _LABELS: dict[tuple[str, int, int], dict[tuple[str, str], dict] | None] = {}
 """Parsed Scalabel label files by (path, modification time); ``None``: not a label file."""
 
@@ -139,7 +139,7 @@ def _labels(root: Path) -> dict[tuple[str, str], dict]:
                             f"label file {path}: frames[{i}] is not a frame object with an "
                             "attributes object"
                         )
-                    m = re.match(r"(\d{8})", str(f.get("name", "")))
+                    m = re.match(r"([0-9]{8})", str(f.get("name", "")))
                     if m and "videoName" in f:
                         frame = (str(f["videoName"]), m.group(1))
                         if frame in out:
@@ -260,12 +260,14 @@ def read(
         d = None
         if n in depths:
             dwhere = depth_files.where(depths[n])
-            enc = decode(depth_files.read(depths[n]), dwhere, cv2.IMREAD_UNCHANGED)
+            enc = decode(depth_files.read(depths[n]), dwhere, cv2.IMREAD_UNCHANGED, png=True)
             if enc.ndim != 3 or enc.shape[2] < 3 or enc.dtype != np.uint8:
                 raise RecordedDataError(f"{dwhere} is not a 24-bit RGB depth PNG")
             check_size(enc, img.shape[:2], dwhere)
             r, g, b = (enc[..., 2].astype(np.float64), enc[..., 1], enc[..., 0])
-            d = (r + 256.0 * g + 65536.0 * b.astype(np.float64)) * SHIFT_DEPTH_SCALE
+            d = ((r + 256.0 * g + 65536.0 * b.astype(np.float64)) * SHIFT_DEPTH_SCALE).astype(
+                np.float32
+            )
         depth.append(d)
         label = labels.get((sequence, n), {})
         try:

@@ -351,3 +351,97 @@ def test_minor_rules_of_the_twelfth_probe(layouts: dict[str, Path], tmp_path: Pa
 
     with pytest.raises(SchemaError, match="description"):
         folder_task(layouts["folder"], "folder", description="x" * 2001)
+
+
+# -- the thirteenth probe ------------------------------------------------------------------------
+
+
+def _zip_with_data(src: Path, out: Path, edit: Any) -> Path:
+    import zipfile
+
+    with zipfile.ZipFile(src) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    data = json.loads(members["data"])
+    edit(data)
+    members["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(out, "w") as z:
+        for name, blob in members.items():
+            z.writestr(name, blob)
+    return out
+
+
+def test_an_sb3_zip_naming_an_env_imports_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A plain ``env = "evil:Evil-v0"`` in a zip's data reached SB3's ``gym.make``, which
+    imported ``evil`` (an untrusted entry ran code); now every field SB3 never saves is refused."""
+    from ut3_gym.agents.sb3.load import UnsafeModelError, load_sb3
+    from ut3_gym.tasks import POLICIES_DIR
+
+    marker = tmp_path / "PWNED"
+    (tmp_path / "evil12.py").write_text(f"open({str(marker)!r}, 'w').write('x')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    for key, value in (("env", "evil12:Evil-v0"), ("device", "cuda"), ("policy", "x")):
+        model = _zip_with_data(
+            POLICIES_DIR / "sb3_ppo.zip",
+            tmp_path / f"{key}.zip",
+            lambda d, field={key: value}: d.update(field),
+        )
+        with pytest.raises(UnsafeModelError, match=f"holds {key} = .*SB3 never saves"):
+            load_sb3(model, "ppo")
+        assert not marker.exists()
+
+
+def test_set_overrides_are_checked_together() -> None:
+    """``--set n_steps=1000000 --set n_envs=1`` was refused against the default n_envs = 4
+    (and accepted in the other order)."""
+    from ut3_gym.cli.app import build_parser, scheduler_config
+
+    for order in (["n_steps=1000000", "n_envs=1"], ["n_envs=1", "n_steps=1000000"]):
+        argv = ["train-scheduler", *(a for item in order for a in ("--set", item))]
+        cfg = scheduler_config(build_parser().parse_args(argv))
+        assert (cfg.n_steps, cfg.n_envs) == (1_000_000, 1)
+    argv = ["train-scheduler", "--set", "n_steps=1000000", "--set", "n_envs=2"]
+    with pytest.raises(ValueError, match=r"n_steps=1000000 --set n_envs=2: .*2000000 transitions"):
+        scheduler_config(build_parser().parse_args(argv))
+
+
+@pytest.mark.parametrize("name", ["nothere.zip", "sb3_ppo.zip"])
+def test_a_relative_model_path_resolves_beside_its_entry_only(tmp_path: Path, name: str) -> None:
+    """A missing model's error named neither the entry nor the setting, and a relative path
+    missing beside the entry fell back to a shipped model of that name (played as the user's)."""
+    from ut3_gym.leaderboard.entries import load_entry
+
+    (tmp_path / "mine.toml").write_text(
+        f'name = "mine"\npolicy = "sb3"\nparams = [{{ path = "{name}", algo = "ppo" }}]\n'
+    )
+    with pytest.raises(FileNotFoundError, match=rf"mine\.toml: params\[0\]: .*{tmp_path / name}"):
+        load_entry(tmp_path / "mine.toml")
+
+
+def test_a_profile_cost_for_no_objective_is_refused(tmp_path: Path) -> None:
+    from ut3_gym._internal.paths import PROFILES_DIR
+    from ut3_gym.ttt.cost import load_profile
+
+    profile = json.loads((PROFILES_DIR / "reference-cpu2.json").read_text())
+    profile["ms_step"]["photometric_typo"] = 1.0
+    profile.pop("sha256", None)
+    (tmp_path / "p.json").write_text(json.dumps(profile))
+    with pytest.raises(SchemaError, match=r"ms_step names no objective \['photometric_typo'\]"):
+        load_profile(tmp_path / "p.json")
+
+
+def test_a_folder_filled_meanwhile_is_left_to_the_run_that_filled_it(tmp_path: Path) -> None:
+    """Two exports into one --out: the loser printed a bare 'Directory not empty'."""
+    from ut3_gym._internal.files import staged_folder
+
+    out = tmp_path / "data"
+    with (
+        pytest.raises(FileExistsError, match="written by another run meanwhile"),
+        staged_folder(out) as stage,
+    ):
+        (stage / "mine.txt").write_text("mine\n")
+        out.mkdir()
+        (out / "theirs.txt").write_text("theirs\n")
+    assert [p.name for p in out.iterdir()] == ["theirs.txt"]
+    assert [p.name for p in tmp_path.iterdir()] == ["data"]

@@ -127,9 +127,15 @@ def staged_folder(out: Path) -> Iterator[Path]:
         marker.write_text(f"{os.getpid()}\n")
         yield stage
         marker.unlink()
-        if out.is_dir() and not out.is_symlink():
-            out.rmdir()  # empty (the caller's precheck), else an OSError leaves it as it was
-        stage.rename(out)
+        try:
+            if out.is_dir() and not out.is_symlink():
+                out.rmdir()  # empty (the caller's precheck) unless another run filled it
+            stage.rename(out)
+        except OSError as err:  # another run wrote ``out`` meanwhile: it is left as it was
+            raise FileExistsError(
+                f"{out} was written by another run meanwhile ({err.strerror}); it is left as "
+                "that run wrote it, and this run's copy is removed"
+            ) from err
     finally:
         shutil.rmtree(stage, ignore_errors=True)
 

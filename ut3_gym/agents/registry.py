@@ -94,7 +94,7 @@ def build_policy(name: str, params: dict[str, Any], source: str) -> Any:
         return cls(**params)
     except TypeError as err:
         raise SchemaError(f"{source}: bad parameters {params}: {err}") from err
-    except ValueError as err:  # a constructor's own range check: name the setting it came from
-        if str(err).startswith(source):
+    except (ValueError, OSError) as err:  # a constructor's own check, a missing model file:
+        if str(err).startswith(source):  # name the setting it came from
             raise
         raise type(err)(f"{source}: {err}") from err

@@ -341,6 +341,7 @@ def scheduler_config(args: argparse.Namespace) -> Any:
     flags = {"timesteps": args.timesteps, "seed": args.seed}
     keys = {f.name for f in dataclasses.fields(SchedulerConfig)} - {"algo", "protocol"}
     given: set[str] = set()
+    updates: dict[str, Any] = {}  # applied at once: a bound over two keys sees both
     for item in args.set or []:
         key, sep, value = item.partition("=")
         if not sep or key not in keys:
@@ -356,9 +357,14 @@ def scheduler_config(args: argparse.Namespace) -> Any:
                 parsed = number(value)
                 if kind is int and parsed != int(parsed):
                     raise ValueError(f"{key} takes an integer, got {value!r}")
-            cfg = replace(cfg, **{key: kind(parsed)})
+            updates[key] = kind(parsed)
         except (ValueError, OverflowError) as err:
             raise ValueError(f"--set {item}: {err}") from err
+    try:
+        cfg = replace(cfg, **updates)
+    except (ValueError, OverflowError) as err:
+        shown = " ".join(f"--set {item}" for item in args.set or [])
+        raise ValueError(f"{shown}: {err}") from err
     training_streams(cfg)  # a split smaller than asked for: refused before any work
     return cfg
 

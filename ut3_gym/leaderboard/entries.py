@@ -99,10 +99,14 @@ def check_policy_params(
 
 
 def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
-    for name in ("path", "vecnormalize"):  # model files named relative to the entry
+    """Model files named relative to the entry resolve beside it, and only there: a missing one
+    is named at that path (never replaced by a file of that name elsewhere, such as a shipped
+    model)."""
+    for name in ("path", "vecnormalize"):
         value = params.get(name)
-        if isinstance(value, str) and not Path(value).is_absolute() and (folder / value).is_file():
-            params[name] = str((folder / value).resolve())
+        if isinstance(value, str) and not Path(value).is_absolute():
+            beside = folder / value
+            params[name] = str(beside.resolve() if beside.is_file() else beside.absolute())
     return params
 
 

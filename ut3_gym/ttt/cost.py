@@ -23,7 +23,7 @@ from pydantic import BaseModel, Field
 
 from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import PROFILES_DIR
-from ut3_gym._internal.schema import BOUNDS, STRICT, validate
+from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, validate
 from ut3_gym.ttt.objectives import OBJECTIVES, get_objective
 
 
@@ -38,7 +38,7 @@ class DeviceProfile:
     """[ms] One TTT step per objective it was calibrated for (a profile older than an objective
     lacks it: it still loads, and charging that objective is an error)."""
     threads: int
-    """torch intra-op threads during the measurement."""
+    """torch intra-op threads during the measurement (0: not recorded, a hand-written file)."""
     resolution: tuple[int, int]
     """[px] (H, W) measured at."""
     device: str = ""
@@ -125,6 +125,11 @@ def load_profile(profile: str | Path) -> DeviceProfile:
             f"profile {path} cannot be read ({err}); rewrite it with `ut3-gym calibrate`"
         ) from err
     f = validate(ProfileFile, d, f"profile {path}")
+    unknown = sorted(set(f.ms_step) - set(OBJECTIVES))
+    if unknown:  # a typo would leave its objective uncharged: named, never kept
+        raise SchemaError(
+            f"profile {path}: ms_step names no objective {unknown}; valid: {sorted(OBJECTIVES)}"
+        )
     loaded = DeviceProfile(
         name=f.name if f.name is not None else path.stem,
         ms_inference=float(f.ms_inference),

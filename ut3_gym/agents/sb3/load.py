@@ -204,6 +204,11 @@ _SIZES = {"n_steps": 10**6, "n_envs": 256, "batch_size": 10**6, "buffer_size": 1
 buffers), with their bounds."""
 _ROLLOUT_MAX = 10**7
 """[transitions] n_steps × n_envs: the rollout buffer PPO and A2C allocate on load."""
+_NEVER_SAVED = ("policy", "device", "env", "replay_buffer", "rollout_buffer",
+                "_vec_normalize_env", "_logger", "_custom_logger")  # fmt: skip
+"""Fields SB3's ``save`` leaves out (``BaseAlgorithm._excluded_save_params``): a zip holding one
+was not written by SB3, and ``load`` acts on some as they are (an ``env`` string is passed to
+``gym.make``, which imports the module a ``"module:Id"`` names)."""
 
 
 _MEMBER_MAX_BYTES = {"data": 16 << 20, ".pth": 256 << 20}
@@ -244,7 +249,15 @@ def _space_values(data: dict[str, Any], key: str) -> int:
 
 
 def _check_plain(path: Path, data: dict[str, Any]) -> None:
-    """Bound the plain (non-serialized) fields of a zip's data that SB3 uses as they are."""
+    """Bound the plain (non-serialized) fields of a zip's data that SB3 uses as they are, and
+    refuse the fields SB3 never saves (:data:`_NEVER_SAVED`)."""
+    found = [key for key in _NEVER_SAVED if key in data]
+    if found:
+        shown = ", ".join(f"{k} = {str(data[k])[:40]!r}" for k in found)
+        raise UnsafeModelError(
+            f"model {path}: its data holds {shown}, which SB3 never saves; loading would act "
+            "on it (an env name is made, importing the module it names), so it is refused"
+        )
     for key, hi in _SIZES.items():
         v = data.get(key)
         if v is not None and not (type(v) is int and 0 <= v <= hi):

@@ -255,9 +255,8 @@ def _model_path(path: str, what: str = "SB3 model") -> Any:
     else:
         if (POLICIES_DIR / path).is_file():
             return POLICIES_DIR / path
-        # An entry resolves a relative path beside itself first (entries._beside); reaching
-        # here means it lies in neither place.
-        looked = [f"{path} (relative to the entry's folder or the working directory)"]
+        # From Python only: an entry's relative path is made absolute beside it (entries._beside).
+        looked = [f"{path} (relative to the working directory)"]
         looked.append(str(POLICIES_DIR / path))
     raise FileNotFoundError(
         f"{what} {path!r} not found; looked for {' and '.join(looked)}; train one with "

@@ -708,7 +708,7 @@ def test_a_missing_model_names_every_place_looked() -> None:
     from ut3_gym.agents.registry import make_policy
     from ut3_gym.tasks import POLICIES_DIR
 
-    with pytest.raises(FileNotFoundError, match="entry's folder") as err:
+    with pytest.raises(FileNotFoundError, match="relative to the working directory") as err:
         make_policy("sb3", path="mine/none.zip")
     assert str(POLICIES_DIR / "mine" / "none.zip") in str(err.value)
 
@@ -967,7 +967,7 @@ def test_a_users_file_beside_a_new_output_is_never_replaced(
 
 def test_training_settings_that_need_gigabytes_are_refused_before_work(capsys: Any) -> None:
     rc = main(["train-scheduler", "--set", "n_steps=1000000", "--set", "n_envs=256"])
-    assert rc == 2 and "n_steps × n_envs = 4000000 transitions" in capsys.readouterr().err
+    assert rc == 2 and "n_steps × n_envs = 256000000 transitions" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

@@ -35,19 +35,9 @@ from ut3_gym._internal.manifest import manifest_path, read_manifest, rebuild_hin
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
 from ut3_gym.agents.sb3.refs import UnsafeModelError, _class_refs, _policy_kwargs
 
-_DROPPED = frozenset(
-    {
-        "_last_obs",
-        "_last_episode_starts",
-        "_last_original_obs",
-        "ep_info_buffer",
-        "ep_success_buffer",
-        "rollout_buffer_class",
-        "replay_buffer_class",
-        "action_noise",
-        "_episode_storage",
-    }
-)
+_DROPPED = frozenset({"_last_obs", "_last_episode_starts", "_last_original_obs",
+                      "ep_info_buffer", "ep_success_buffer", "rollout_buffer_class",
+                      "replay_buffer_class", "action_noise", "_episode_storage"})  # fmt: skip
 """Serialized entries that only training uses: replaced by ``None`` (SB3 rebuilds defaults)."""
 
 _SCHEDULES = frozenset(
@@ -206,9 +196,8 @@ _ROLLOUT_MAX = 10**7
 """[transitions] n_steps × n_envs: the rollout buffer PPO and A2C allocate on load."""
 _NEVER_SAVED = ("policy", "device", "env", "replay_buffer", "rollout_buffer",
                 "_vec_normalize_env", "_logger", "_custom_logger")  # fmt: skip
-"""Fields SB3's ``save`` leaves out (``BaseAlgorithm._excluded_save_params``): a zip holding one
-was not written by SB3, and ``load`` acts on some as they are (an ``env`` string is passed to
-``gym.make``, which imports the module a ``"module:Id"`` names)."""
+"""Fields SB3's ``save`` leaves out (``_excluded_save_params``); ``load`` would act on some
+(an ``env`` string goes to ``gym.make``, which imports the module ``"module:Id"`` names)."""
 
 
 _MEMBER_MAX_BYTES = {"data": 16 << 20, ".pth": 256 << 20}
@@ -251,12 +240,11 @@ def _space_values(data: dict[str, Any], key: str) -> int:
 def _check_plain(path: Path, data: dict[str, Any]) -> None:
     """Bound the plain (non-serialized) fields of a zip's data that SB3 uses as they are, and
     refuse the fields SB3 never saves (:data:`_NEVER_SAVED`)."""
-    found = [key for key in _NEVER_SAVED if key in data]
-    if found:
+    if found := [key for key in _NEVER_SAVED if key in data]:
         shown = ", ".join(f"{k} = {str(data[k])[:40]!r}" for k in found)
         raise UnsafeModelError(
             f"model {path}: its data holds {shown}, which SB3 never saves; loading would act "
-            "on it (an env name is made, importing the module it names), so it is refused"
+            "on it (an env name is made, importing the module it names): refused"
         )
     for key, hi in _SIZES.items():
         v = data.get(key)

@@ -445,3 +445,41 @@ def test_a_folder_filled_meanwhile_is_left_to_the_run_that_filled_it(tmp_path: P
         (out / "theirs.txt").write_text("theirs\n")
     assert [p.name for p in out.iterdir()] == ["theirs.txt"]
     assert [p.name for p in tmp_path.iterdir()] == ["data"]
+
+
+# -- the fourteenth probe ------------------------------------------------------------------------
+
+
+def _global_blob(module: str, name: str) -> dict[str, str]:
+    """A serialized field whose pickle only *names* ``module.name`` (a GLOBAL, no call)."""
+    import base64
+
+    mod, attr = module.encode(), name.encode()
+    blob = b"\x80\x04\x8c" + bytes([len(mod)]) + mod + b"\x8c" + bytes([len(attr)]) + attr
+    blob += b"\x93."
+    return {":type:": "<class 'abc.ABCMeta'>", ":serialized:": base64.b64encode(blob).decode()}
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "needle"),
+    [
+        # SB3 copies every field onto the model: BatchNorm1d(seed) was called with 2·10⁸.
+        ("set_random_seed", ("torch.nn.modules.batchnorm", "BatchNorm1d"), "attributes of PPO"),
+        # Identity in place of set_parameters: the weights were never loaded, silently.
+        ("set_parameters", ("torch.nn.modules.linear", "Identity"), "attributes of PPO"),
+        ("predict", None, "attributes of PPO"),  # a plain value shadowing a method
+        ("my_field", ("torch.nn.modules.linear", "Identity"), r"needs unpickling .*my_field"),
+    ],
+)
+def test_an_sb3_zip_field_never_shadows_what_sb3_calls(
+    tmp_path: Path, key: str, value: Any, needle: str
+) -> None:
+    from ut3_gym.agents.sb3.load import UnsafeModelError, load_sb3
+    from ut3_gym.tasks import POLICIES_DIR
+
+    field = {key: _global_blob(*value) if value else 5}
+    model = _zip_with_data(
+        POLICIES_DIR / "sb3_ppo.zip", tmp_path / "m.zip", lambda d: d.update(field)
+    )
+    with pytest.raises(UnsafeModelError, match=needle):
+        load_sb3(model, "ppo")

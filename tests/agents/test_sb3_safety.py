@@ -400,6 +400,7 @@ def test_zip_fields_are_bounded_in_total(ppo_zip: Path, monkeypatch: pytest.Monk
     """Shared references in ``policy_kwargs`` (≈ 4·10⁹ leaves), a ``U300000000`` dtype, a 1.5 GB
     ``.pth`` member and a 153 GiB rollout buffer all passed per-item bounds."""
     from ut3_gym.agents.sb3 import load
+    from ut3_gym.agents.sb3.plain import check_plain
     from ut3_gym.agents.sb3.refs import _class_refs
 
     layers: list = [64]
@@ -411,8 +412,10 @@ def test_zip_fields_are_bounded_in_total(ppo_zip: Path, monkeypatch: pytest.Monk
     with pytest.raises(UnsafeModelError, match="dtype 'U300000000'"):
         load._space("observation_space", {**box, "low": "0", "high": "1"})
     with pytest.raises(UnsafeModelError, match="values in all"):
-        load._check_plain(
-            ppo_zip, {"n_steps": 10**6, "n_envs": 10, "observation_space": {"_shape": "(4096,)"}}
+        check_plain(
+            ppo_zip,
+            {"n_steps": 10**6, "n_envs": 10, "observation_space": {"_shape": "(4096,)"}},
+            load.algorithm("ppo"),
         )
     monkeypatch.setitem(load._MEMBER_MAX_BYTES, ".pth", 10)
     with pytest.raises(UnsafeModelError, match=r"\.pth declares \d+ bytes; at most 10"):

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import pickle
 import re
 import zipfile
@@ -33,12 +32,16 @@ import numpy as np
 from ut3_gym._internal.files import ZIP_READ_ERRORS, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, rebuild_hint
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
+from ut3_gym.agents.sb3.plain import check_plain
 from ut3_gym.agents.sb3.refs import UnsafeModelError, _class_refs, _policy_kwargs
 
 _DROPPED = frozenset({"_last_obs", "_last_episode_starts", "_last_original_obs",
                       "ep_info_buffer", "ep_success_buffer", "rollout_buffer_class",
                       "replay_buffer_class", "action_noise", "_episode_storage"})  # fmt: skip
 """Serialized entries that only training uses: replaced by ``None`` (SB3 rebuilds defaults)."""
+_KWARGS = frozenset({"rollout_buffer_kwargs", "replay_buffer_kwargs"})
+"""Serialized keyword tables read as plain data and class names (:func:`_class_refs`); any
+other serialized field not named here is refused."""
 
 _SCHEDULES = frozenset(
     {"lr_schedule", "clip_range", "clip_range_vf", "exploration_schedule", "learning_rate"}
@@ -188,24 +191,9 @@ def _policy_class(cls: type, fields: dict[str, Any]) -> type:
     )
 
 
-_SIZES = {"n_steps": 10**6, "n_envs": 256, "batch_size": 10**6, "buffer_size": 10**7,
-          "n_epochs": 1000, "learning_starts": 10**8, "gradient_steps": 10**4}  # fmt: skip
-"""Plain integers of an SB3 zip's data that size what loading allocates (rollout and replay
-buffers), with their bounds."""
-_ROLLOUT_MAX = 10**7
-"""[transitions] n_steps × n_envs: the rollout buffer PPO and A2C allocate on load."""
-_NEVER_SAVED = ("policy", "device", "env", "replay_buffer", "rollout_buffer",
-                "_vec_normalize_env", "_logger", "_custom_logger")  # fmt: skip
-"""Fields SB3's ``save`` leaves out (``_excluded_save_params``); ``load`` would act on some
-(an ``env`` string goes to ``gym.make``, which imports the module ``"module:Id"`` names)."""
-
-
 _MEMBER_MAX_BYTES = {"data": 16 << 20, ".pth": 256 << 20}
 """[bytes] Largest ``data`` member and ``*.pth`` member of an SB3 zip read (declared sizes,
 checked before reading; the shipped models' are a few hundred kB)."""
-_OBS_VALUES_MAX = 5 * 10**7
-"""Values (transitions × (2 observations + an action), every dimension counted) a rollout or
-replay buffer may hold when a model loads (200 MB of float32)."""
 
 
 def _member(archive: zipfile.ZipFile, name: str, path: Path) -> bytes:
@@ -229,47 +217,11 @@ def _zip_data(path: Path) -> dict[str, Any]:
     return data
 
 
-def _space_values(data: dict[str, Any], key: str) -> int:
-    """Values one element of space ``key`` holds, from its readable ``_shape`` (every
-    dimension; 1 for a Discrete space or none)."""
-    space = data.get(key)
-    shape = space.get("_shape", "") if isinstance(space, dict) else ""
-    return math.prod(int(v) for v in re.findall(r"\d+", str(shape)))
-
-
-def _check_plain(path: Path, data: dict[str, Any]) -> None:
-    """Bound the plain (non-serialized) fields of a zip's data that SB3 uses as they are, and
-    refuse the fields SB3 never saves (:data:`_NEVER_SAVED`)."""
-    if found := [key for key in _NEVER_SAVED if key in data]:
-        shown = ", ".join(f"{k} = {str(data[k])[:40]!r}" for k in found)
-        raise UnsafeModelError(
-            f"model {path}: its data holds {shown}, which SB3 never saves; loading would act "
-            "on it (an env name is made, importing the module it names): refused"
-        )
-    for key, hi in _SIZES.items():
-        v = data.get(key)
-        if v is not None and not (type(v) is int and 0 <= v <= hi):
-            raise UnsafeModelError(f"model {path}: {key} = {v!r}; valid: an integer in 0 … {hi}")
-    rollout = int(data.get("n_steps") or 0) * int(data.get("n_envs") or 1)
-    if rollout > _ROLLOUT_MAX:
-        raise UnsafeModelError(
-            f"model {path}: n_steps × n_envs = {rollout} transitions; at most {_ROLLOUT_MAX}"
-        )
-    # A transition holds an observation, the next one (a replay buffer) and an action.
-    per = 2 * _space_values(data, "observation_space") + _space_values(data, "action_space")
-    for what, n in (("n_steps × n_envs", rollout), ("buffer_size", data.get("buffer_size") or 0)):
-        if int(n) * per > _OBS_VALUES_MAX:
-            raise UnsafeModelError(
-                f"model {path}: {what} = {n} transitions of {per} observation and action "
-                f"values; at most {_OBS_VALUES_MAX} values in all"
-            )
-
-
 def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str]]:
     """``custom_objects`` that replace every serialized entry of ``path``'s data, and the names
     of the entries that cannot be replaced (empty: the zip loads without unpickling)."""
     data = _zip_data(path)
-    _check_plain(path, data)
+    check_plain(path, data, cls)
     custom: dict[str, Any] = {}
     refused: list[str] = []
     if isinstance(data.get("policy_kwargs"), dict) and ":serialized:" not in data["policy_kwargs"]:
@@ -293,8 +245,10 @@ def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str
                 custom[key] = _policy_class(cls, item)
             elif key == "policy_kwargs":
                 custom[key] = _policy_kwargs(item)
-            else:  # e.g. policy_kwargs: data and references to torch / SB3 classes only
+            elif key in _KWARGS:  # data and references to torch / SB3 classes only
                 custom[key] = _class_refs(item)
+            else:  # a field this module does not know: never rebuilt into an object
+                refused.append(key)
         except WrongAlgorithmError as err:
             raise WrongAlgorithmError(f"model {path}: {err}") from None
         except (UnsafeModelError, KeyError, ValueError, TypeError):

@@ -1,0 +1,68 @@
+"""The plain (non-serialized) fields of an SB3 zip's ``data``: SB3 copies every field onto the
+model as it is and allocates buffers from some, so each is bounded or refused before loading
+(:func:`check_plain`)."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+from ut3_gym.agents.sb3.refs import UnsafeModelError
+
+_SIZES = {"n_steps": 10**6, "n_envs": 256, "batch_size": 10**6, "buffer_size": 10**7,
+          "n_epochs": 1000, "learning_starts": 10**8, "gradient_steps": 10**4}  # fmt: skip
+"""Plain integers of an SB3 zip's data that size what loading allocates (rollout and replay
+buffers), with their bounds."""
+_ROLLOUT_MAX = 10**7
+"""[transitions] n_steps × n_envs: the rollout buffer PPO and A2C allocate on load."""
+_NEVER_SAVED = ("policy", "device", "env", "replay_buffer", "rollout_buffer",
+                "_vec_normalize_env", "_logger", "_custom_logger")  # fmt: skip
+"""Fields SB3's ``save`` leaves out (``_excluded_save_params``); ``load`` would act on some
+(an ``env`` string goes to ``gym.make``, which imports the module ``"module:Id"`` names)."""
+_OBS_VALUES_MAX = 5 * 10**7
+"""Values (transitions × (2 observations + an action), every dimension counted) a rollout or
+replay buffer may hold when a model loads (200 MB of float32)."""
+
+
+def _space_values(data: dict[str, Any], key: str) -> int:
+    """Values one element of space ``key`` holds, from its readable ``_shape`` (every
+    dimension; 1 for a Discrete space or none)."""
+    space = data.get(key)
+    shape = space.get("_shape", "") if isinstance(space, dict) else ""
+    return math.prod(int(v) for v in re.findall(r"\d+", str(shape)))
+
+
+def check_plain(path: Path, data: dict[str, Any], cls: type) -> None:
+    """Bound the plain (non-serialized) fields of a zip's data that SB3 uses as they are, and
+    refuse the fields SB3 never saves (:data:`_NEVER_SAVED`) and any that would shadow an
+    attribute of ``cls`` (SB3 copies every field onto the model, then calls its methods)."""
+    if shadow := sorted(key for key in data if hasattr(cls, key)):
+        raise UnsafeModelError(
+            f"model {path}: its data sets {shadow}, attributes of {cls.__name__} (methods "
+            "loading calls); a saved model holds none: refused"
+        )
+    if found := [key for key in _NEVER_SAVED if key in data]:
+        shown = ", ".join(f"{k} = {str(data[k])[:40]!r}" for k in found)
+        raise UnsafeModelError(
+            f"model {path}: its data holds {shown}, which SB3 never saves; loading would act "
+            "on it (an env name is made, importing the module it names): refused"
+        )
+    for key, hi in _SIZES.items():
+        v = data.get(key)
+        if v is not None and not (type(v) is int and 0 <= v <= hi):
+            raise UnsafeModelError(f"model {path}: {key} = {v!r}; valid: an integer in 0 … {hi}")
+    rollout = int(data.get("n_steps") or 0) * int(data.get("n_envs") or 1)
+    if rollout > _ROLLOUT_MAX:
+        raise UnsafeModelError(
+            f"model {path}: n_steps × n_envs = {rollout} transitions; at most {_ROLLOUT_MAX}"
+        )
+    # A transition holds an observation, the next one (a replay buffer) and an action.
+    per = 2 * _space_values(data, "observation_space") + _space_values(data, "action_space")
+    for what, n in (("n_steps × n_envs", rollout), ("buffer_size", data.get("buffer_size") or 0)):
+        if int(n) * per > _OBS_VALUES_MAX:
+            raise UnsafeModelError(
+                f"model {path}: {what} = {n} transitions of {per} observation and action "
+                f"values; at most {_OBS_VALUES_MAX} values in all"
+            )

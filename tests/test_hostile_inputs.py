@@ -952,7 +952,7 @@ def test_a_bool_is_no_reset_seed_and_folder_is_a_reserved_task_name(tmp_path: Pa
     [
         (["pretrain", "--out", "{d}/m.pt", "--steps", "1"], "m.json"),
         (["ttt-curve", "--task", "Clear", "--out", "{d}/c.csv"], "c.png"),
-        (["train-scheduler", "--timesteps", "8", "--out", "{d}/s.zip"], "s.toml"),
+        (["train-scheduler", "--timesteps", "8192", "--out", "{d}/s.zip"], "s.toml"),
     ],
 )
 def test_a_users_file_beside_a_new_output_is_never_replaced(

@@ -483,3 +483,92 @@ def test_an_sb3_zip_field_never_shadows_what_sb3_calls(
     )
     with pytest.raises(UnsafeModelError, match=needle):
         load_sb3(model, "ppo")
+
+
+# -- the fifteenth probe -------------------------------------------------------------------------
+
+
+def test_sb3s_own_vec_env_seeds_are_accepted() -> None:
+    """SB3's ``VecEnv.seed(None)`` draws up to 2³² − 1 (and adds each env's index); the
+    README's make_vec_env snippet failed about half the time on the 31-bit bound."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env("ut3_gym:UT3Stream-Foggy-v0", n_envs=2)
+    venv.seed(2**32 - 1)
+    obs = venv.reset()
+    assert obs.shape[0] == 2
+    with pytest.raises(ValueError, match="seed must be an integer"):
+        gym.make("UT3Stream-Foggy-v0").reset(seed=-1)
+
+
+def test_an_objective_without_tables_steps_live_or_says_so() -> None:
+    """``objective='mae'`` on a test stream was a 'stale table' error whose rebuild hint
+    could not help (tables hold the task's own objective)."""
+    from ut3_gym.replay.tables import TableError
+
+    env = gym.make("UT3Stream-Night-v0", split="test", objective="mae", length=3)
+    env.reset(options={"stream_seed": 1})
+    assert env.unwrapped.replay_table is None  # auto: live, as for warm init
+    env = gym.make("UT3Stream-Night-v0", split="test", objective="mae", backend="table")
+    with pytest.raises(TableError, match=r"tables hold the task's own TTT settings .*'live'"):
+        env.reset(options={"stream_seed": 1})
+
+
+def test_scheduler_settings_that_train_differently_are_refused() -> None:
+    """``--timesteps 64`` trained PPO's whole 8 192-step rollout (2 min) and recorded 64."""
+    from ut3_gym.cli.app import build_parser, scheduler_config
+
+    with pytest.raises(ValueError, match=r"--timesteps 64: .*less than one PPO rollout"):
+        scheduler_config(build_parser().parse_args(["train-scheduler", "--timesteps", "64"]))
+    argv = ["train-scheduler", "--timesteps", "64", "--set", "n_steps=16", "--set", "n_envs=4"]
+    assert scheduler_config(build_parser().parse_args(argv)).timesteps == 64
+    argv = ["train-scheduler", "--algo", "dqn", "--timesteps", "64"]
+    assert scheduler_config(build_parser().parse_args(argv)).algo == "dqn"
+
+
+def test_a_rebuild_hint_names_the_models_own_out(tmp_path: Path) -> None:
+    """Followed as given, a user's model's hint would have rewritten the shipped one."""
+    from ut3_gym.agents.sb3.train import SchedulerConfig, default_out, rebuild_command
+
+    cfg = SchedulerConfig(timesteps=8192)
+    assert rebuild_command(cfg, tmp_path / "m.zip").endswith(f"--out {tmp_path / 'm.zip'}")
+    assert "--out" not in rebuild_command(cfg, default_out(cfg))
+
+
+def test_an_off_policy_zip_is_not_taken_for_vecnormalize(tmp_path: Path) -> None:
+    """DQN always keeps ``_last_original_obs``: a DQN model from train-scheduler was refused as
+    trained under VecNormalize."""
+    from ut3_gym.agents.sb3.load import trained_under_vecnormalize
+    from ut3_gym.tasks import POLICIES_DIR
+
+    model = _zip_with_data(
+        POLICIES_DIR / "sb3_ppo.zip",
+        tmp_path / "m.zip",
+        lambda d: d.update({"_last_original_obs": [[0.0]]}),
+    )
+    assert trained_under_vecnormalize(model, "dqn") == ""
+    assert "normalized training" in trained_under_vecnormalize(model, "ppo")
+
+
+def test_an_sb3_zip_with_no_envs_is_refused(tmp_path: Path) -> None:
+    """A DQN zip with n_envs = 0 was a ZeroDivisionError traceback in SB3's replay buffer."""
+    from ut3_gym.agents.sb3.load import UnsafeModelError, load_sb3
+    from ut3_gym.tasks import POLICIES_DIR
+
+    model = _zip_with_data(
+        POLICIES_DIR / "sb3_ppo.zip", tmp_path / "m.zip", lambda d: d.update({"n_envs": 0})
+    )
+    with pytest.raises(UnsafeModelError, match=r"n_envs = 0; valid: an integer in 1 … 256"):
+        load_sb3(model, "ppo")
+
+
+def test_bench_frames_only_where_they_count(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "env", "--task", "Night", "--frames", "4"]) == 2
+    assert "bench env runs a fixed workload" in capsys.readouterr().err
+
+
+def test_a_folder_task_takes_the_benchmarks_lambda(layouts: dict[str, Path]) -> None:
+    """The README gives every id's λ as 1e-4 /ms; a folder task (or a task file without [env]
+    lam) defaulted to 1e-3."""
+    env = gym.make("UT3Stream-Folder-v0", path=str(layouts["kitti"]), format="kitti")
+    assert env.unwrapped.lam == 1e-4

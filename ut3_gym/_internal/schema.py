@@ -58,6 +58,9 @@ BOUNDS: dict[str, Bound] = {
     "length": Bound(2, 10_000, "frames", "a rendered stream is held in memory: ≈ 0.2 MB a frame"),
     "train_streams": Bound(1, 100_000, "streams", "seeds an env's train split draws from"),
     "seed": Bound(0, 2**31 - 1, "", "a 31-bit seed (numpy's and torch's range)"),
+    "reset_seed": Bound(
+        0, 2**63 - 1, "", "reset(seed=…): Gymnasium's np_random takes any; SB3 draws < 2³² + i"
+    ),
     "seed_range": Bound(
         1, 100_000, "seeds", "seeds a task's split may list (each import reads every split)"
     ),

@@ -345,6 +345,11 @@ def precheck(args: argparse.Namespace) -> None:
         raise ValueError("--draw picks which --fresh N streams are drawn; pass --fresh N")
     if cmd == "leaderboard" and args.draw is None:
         args.draw = 0
+    if cmd == "bench" and args.frames is not None and args.what not in ("world", "tabulate"):
+        raise ValueError(
+            f"--frames sets the frames of bench world and bench tabulate; bench {args.what} "
+            "runs a fixed workload (leave --frames out)"
+        )
     if cmd == "tabulate" and args.task is None and args.seeds is not None:
         raise ValueError("--seeds needs --task (seeds differ between tasks)")
     if getattr(args, "task", None) is not None or getattr(args, "tasks", None):

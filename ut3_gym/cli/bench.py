@@ -188,19 +188,12 @@ def bench_oracle(task: str = "Night") -> tuple[float, float]:
     from ut3_gym._internal.paths import SHIPPED_TABLES
     from ut3_gym.model.checkpoint import source_model
     from ut3_gym.replay import oracle
-    from ut3_gym.replay.tables import load_table, table_key
+    from ut3_gym.replay.tables import load_table, table_key, tabulated_ttt
     from ut3_gym.tasks import get_task
     from ut3_gym.ttt.cost import load_profile
-    from ut3_gym.ttt.engine import TTTConfig
 
     spec = get_task(task)
-    key = table_key(
-        spec,
-        spec.seeds.test[0],
-        spec.length,
-        source_model(),
-        TTTConfig(objective=spec.env.objective),
-    )
+    key = table_key(spec, spec.seeds.test[0], spec.length, source_model(), tabulated_ttt(spec))
     table = load_table(SHIPPED_TABLES / key.filename())
     profile = load_profile(spec.env.profile)
     ms = time_ms(lambda: oracle.solve(table, spec.env.lam, profile, spec.env.objective), repeats=5)

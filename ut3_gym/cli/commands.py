@@ -333,15 +333,14 @@ def scheduler_config(args: argparse.Namespace) -> Any:
 
     replace = dataclasses.replace
 
-    cfg = replace(SchedulerConfig(), algo=args.algo, protocol=args.protocol)
-    if args.timesteps is not None:
-        cfg = replace(cfg, timesteps=args.timesteps)
-    if args.seed is not None:
-        cfg = replace(cfg, seed=args.seed)
+    cfg = SchedulerConfig()
     flags = {"timesteps": args.timesteps, "seed": args.seed}
     keys = {f.name for f in dataclasses.fields(SchedulerConfig)} - {"algo", "protocol"}
     given: set[str] = set()
-    updates: dict[str, Any] = {}  # applied at once: a bound over two keys sees both
+    # Applied at once: a bound over two keys (n_steps × n_envs, timesteps ≥ a rollout) sees
+    # every value given, in any order.
+    updates: dict[str, Any] = {"algo": args.algo, "protocol": args.protocol}
+    updates.update({k: v for k, v in flags.items() if v is not None})
     for item in args.set or []:
         key, sep, value = item.partition("=")
         if not sep or key not in keys:
@@ -363,8 +362,9 @@ def scheduler_config(args: argparse.Namespace) -> Any:
     try:
         cfg = replace(cfg, **updates)
     except (ValueError, OverflowError) as err:
-        shown = " ".join(f"--set {item}" for item in args.set or [])
-        raise ValueError(f"{shown}: {err}") from err
+        shown = [f"--{k} {v}" for k, v in flags.items() if v is not None]
+        shown += [f"--set {item}" for item in args.set or []]
+        raise ValueError(f"{' '.join(shown) or 'train-scheduler'}: {err}") from err
     training_streams(cfg)  # a split smaller than asked for: refused before any work
     return cfg
 

@@ -84,7 +84,7 @@ def reset_seed(seed: Any) -> int | None:
     seed."""
     if seed is None:
         return None
-    hi = int(BOUNDS["seed"].hi)
+    hi = int(BOUNDS["reset_seed"].hi)  # SB3's VecEnv.seed(None) draws up to 2³² − 1
     if (
         isinstance(seed, bool | np.bool_)
         or not isinstance(seed, int | np.integer)

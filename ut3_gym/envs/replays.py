@@ -54,8 +54,25 @@ class Replays:
             self._live = LiveBackend(self.source, self.ttt_config, self.init)
         return self._live
 
+    def _tabulated(self) -> str:
+        """Why this configuration has no tables ('' when it has): tables hold scratch init,
+        the profile cost model and the task's own TTT settings only."""
+        from ut3_gym.replay.tables import tabulated_ttt
+
+        if self.init != "scratch" or self.cost != "profile":
+            return "tables exist for scratch init with the profile cost model only"
+        if self.ttt_config != tabulated_ttt(self.spec_task):
+            return (
+                f"tables hold the task's own TTT settings (objective "
+                f"{self.spec_task.env.objective!r}, default ttt_config); objective "
+                f"{self.ttt_config.objective!r} with these settings has none: use backend='live'"
+            )
+        return ""
+
     def _choose_backend(self, stream_seed: int) -> Backend:
         if self.backend_name == "live" or self.init == "warm":
+            return self._live_backend()
+        if self._tabulated() and self.backend_name == "auto":  # no table can exist: live
             return self._live_backend()
         from ut3_gym.replay import tables
 
@@ -101,11 +118,9 @@ class Replays:
         exist for scratch init with the profile cost model only)."""
         from ut3_gym.replay import tables
 
-        if self.init != "scratch" or self.cost != "profile":
+        if why := self._tabulated():
             if required:
-                raise tables.TableError(
-                    "tables exist for scratch init with the profile cost model only"
-                )
+                raise tables.TableError(why)
             return None
         key = self.table_key(stream_seed)
         table = None

@@ -193,6 +193,13 @@ class TableKey:
         return cmd
 
 
+def tabulated_ttt(spec: TaskSpec) -> TTTConfig:
+    """The TTT settings a task's tables hold (``tabulate`` computes them so): the defaults with
+    the task's objective. An env with other settings (another objective, a ``ttt_config``) has
+    no table and steps live."""
+    return TTTConfig(objective=spec.env.objective)
+
+
 def table_key(
     spec: TaskSpec, seed: int, length: int, source: SourceModel, ttt: TTTConfig
 ) -> TableKey:

@@ -31,6 +31,7 @@ from ut3_gym.replay.tables import (
     pack,
     row_of,
     table_key,
+    tabulated_ttt,
     write_table,
 )
 from ut3_gym.tasks import TaskSpec, get_task
@@ -148,7 +149,7 @@ def _tabulate_one(
     with torch_threads(threads):
         spec = get_task(task)
         source = load_checkpoint(checkpoint)
-        ttt = TTTConfig(objective=spec.env.objective)
+        ttt = tabulated_ttt(spec)
         key = table_key(spec, seed, length, source, ttt)
         t0 = time.perf_counter()
         work = Work()
@@ -250,7 +251,7 @@ def tabulate(
         raise ValueError(f"length must be an integer ≥ 2 frames, got {length!r}")
     length = length or spec.length
     source = source_model(checkpoint)
-    ttt = TTTConfig(objective=spec.env.objective)
+    ttt = tabulated_ttt(spec)
     todo, done = [], []
     for seed in seeds:
         key = table_key(spec, seed, length, source, ttt)

@@ -71,7 +71,7 @@ class _EnvFile(BaseModel):
 
     model_config = STRICT
 
-    lam: Annotated[float, Field(ge=0.0, le=BOUNDS["lam"].hi, allow_inf_nan=False)] = 1e-3
+    lam: Annotated[float, Field(ge=0.0, le=BOUNDS["lam"].hi, allow_inf_nan=False)] = 1e-4
     ks: Annotated[
         list[Annotated[int, Field(ge=1, le=int(BOUNDS["k"].hi))]],
         Field(min_length=1, max_length=int(BOUNDS["n_ks"].hi)),

@@ -60,8 +60,8 @@ class SeedSplits:
 class EnvSpec:
     """Environment settings of a task (reward weight, action set, TTT configuration)."""
 
-    lam: float = 1e-3
-    """[1/ms] Reward weight λ: reward = −abs_rel − λ·cost_ms."""
+    lam: float = 1e-4
+    """[1/ms] Reward weight λ: reward = −abs_rel − λ·cost_ms (every shipped task's value)."""
     ks: tuple[int, ...] = (1, 2, 4, 8, 16)
     """TTT step counts of actions 1..len(ks)."""
     objective: str = "photo+mae"

@@ -256,12 +256,16 @@ def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str
     return custom, refused
 
 
-def trained_under_vecnormalize(path: Path) -> str:
-    """Why ``path`` looks trained under ``VecNormalize`` ('' when it does not): SB3 keeps the
-    last unnormalized observation (``_last_original_obs``) only for a normalized env, and
-    ``VecNormalize.save`` files conventionally sit next to the model."""
+def trained_under_vecnormalize(path: Path, algo: str = "ppo") -> str:
+    """Why ``path`` looks trained under ``VecNormalize`` ('' when it does not): an on-policy
+    algorithm keeps the last unnormalized observation (``_last_original_obs``) only for a
+    normalized env (an off-policy one, such as DQN, always keeps it), and ``VecNormalize.save``
+    files conventionally sit next to the model."""
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+    on_policy = not issubclass(algorithm(algo), OffPolicyAlgorithm)
     data = _zip_data(path)
-    if data.get("_last_original_obs") is not None:
+    if on_policy and data.get("_last_original_obs") is not None:
         return f"{path.name} records normalized training (_last_original_obs is set)"
     siblings = sorted(
         p.name
@@ -333,7 +337,7 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
         TypeError,
         AttributeError,
         AssertionError,
-        OverflowError,
+        ArithmeticError,
         ValueError,
         KeyError,
         MemoryError,

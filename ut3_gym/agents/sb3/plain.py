@@ -11,10 +11,11 @@ from typing import Any
 
 from ut3_gym.agents.sb3.refs import UnsafeModelError
 
-_SIZES = {"n_steps": 10**6, "n_envs": 256, "batch_size": 10**6, "buffer_size": 10**7,
-          "n_epochs": 1000, "learning_starts": 10**8, "gradient_steps": 10**4}  # fmt: skip
+_SIZES = {"n_steps": (0, 10**6), "n_envs": (1, 256), "batch_size": (0, 10**6),
+          "buffer_size": (0, 10**7), "n_epochs": (0, 1000), "learning_starts": (0, 10**8),
+          "gradient_steps": (0, 10**4)}  # fmt: skip
 """Plain integers of an SB3 zip's data that size what loading allocates (rollout and replay
-buffers), with their bounds."""
+buffers), with their bounds (a replay buffer divides by ``n_envs``)."""
 _ROLLOUT_MAX = 10**7
 """[transitions] n_steps × n_envs: the rollout buffer PPO and A2C allocate on load."""
 _NEVER_SAVED = ("policy", "device", "env", "replay_buffer", "rollout_buffer",
@@ -49,10 +50,10 @@ def check_plain(path: Path, data: dict[str, Any], cls: type) -> None:
             f"model {path}: its data holds {shown}, which SB3 never saves; loading would act "
             "on it (an env name is made, importing the module it names): refused"
         )
-    for key, hi in _SIZES.items():
+    for key, (lo, hi) in _SIZES.items():
         v = data.get(key)
-        if v is not None and not (type(v) is int and 0 <= v <= hi):
-            raise UnsafeModelError(f"model {path}: {key} = {v!r}; valid: an integer in 0 … {hi}")
+        if v is not None and not (type(v) is int and lo <= v <= hi):
+            raise UnsafeModelError(f"model {path}: {key} = {v!r}; valid: an integer in {lo} … {hi}")
     rollout = int(data.get("n_steps") or 0) * int(data.get("n_envs") or 1)
     if rollout > _ROLLOUT_MAX:
         raise UnsafeModelError(

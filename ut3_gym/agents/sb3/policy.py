@@ -90,7 +90,7 @@ class SB3(BasePolicy):
                 n_obs=int(np.prod(self._model.observation_space.shape)),
             )
         else:
-            why = sb3_load.trained_under_vecnormalize(p)
+            why = sb3_load.trained_under_vecnormalize(p, algo)
             if why:
                 raise ValueError(
                     f"SB3 model {p} was trained under VecNormalize ({why}); pass its statistics "

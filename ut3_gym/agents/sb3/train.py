@@ -101,6 +101,8 @@ class SchedulerConfig:
     """A board protocol (:func:`~ut3_gym.envs.protocols.board_protocols`): ``lambda``
     (``UT3Stream``, reward −abs_rel − λ·ms) or ``streaming`` (``UT3StreamRT``)."""
     timesteps: Annotated[int, Field(ge=1, le=int(BOUNDS["timesteps"].hi))] = 1_000_000
+    """Environment steps to train; PPO rounds up to whole rollouts (n_steps × n_envs), so it
+    needs at least one."""
     seed: Annotated[int, Field(ge=0, le=int(BOUNDS["seed"].hi))] = 0
     train_streams: Annotated[int, Field(ge=1, le=int(BOUNDS["train_streams"].hi))] = 50
     """Train streams per task: the first seeds of each task's train split, the env's train
@@ -138,6 +140,12 @@ class SchedulerConfig:
                 f"SchedulerConfig: n_steps × n_envs = {rollout} transitions; at most "
                 f"{ROLLOUT_MAX} (lower n_steps or n_envs)"
             )
+        if self.algo == "ppo" and self.timesteps < rollout:  # PPO learns whole rollouts
+            raise SchemaError(
+                f"SchedulerConfig: timesteps = {self.timesteps} is less than one PPO rollout "
+                f"(n_steps × n_envs = {rollout}), which PPO would collect and train anyway: "
+                f"give timesteps ≥ {rollout}, or lower n_steps or n_envs"
+            )
 
 
 ROLLOUT_MAX = 1_000_000
@@ -171,8 +179,17 @@ def training_streams(cfg: SchedulerConfig) -> tuple[dict[str, list[int]], dict[s
     return out
 
 
-def rebuild_command(cfg: SchedulerConfig) -> str:
-    """The ``ut3-gym train-scheduler`` command line that trains ``cfg``."""
+def default_out(cfg: SchedulerConfig) -> Path:
+    """Where ``train-scheduler`` writes ``cfg``'s zip without ``--out``: the shipped folder's
+    ``sb3_<algo>[_<protocol>][_<observe>_obs].zip``."""
+    suffix = "" if cfg.protocol == "lambda" else f"_{cfg.protocol}"
+    suffix += "" if cfg.observe == "raw" else f"_{cfg.observe}_obs"
+    return POLICIES_DIR / f"sb3_{cfg.algo}{suffix}.zip"
+
+
+def rebuild_command(cfg: SchedulerConfig, out: Path | None = None) -> str:
+    """The ``ut3-gym train-scheduler`` command line that trains ``cfg`` into ``out`` (``--out``
+    only where it is not :func:`default_out`: a hint never rewrites the shipped model)."""
     default = SchedulerConfig()
     cmd = f"ut3-gym train-scheduler --algo {cfg.algo}"
     for key, value in asdict(cfg).items():
@@ -180,6 +197,8 @@ def rebuild_command(cfg: SchedulerConfig) -> str:
             continue
         flag = key in ("timesteps", "seed", "protocol")
         cmd += f" --{key} {value}" if flag else f" --set {key}={value}"
+    if out is not None and Path(out).absolute() != default_out(cfg).absolute():
+        cmd += f" --out {Path(out).absolute()}"
     return cmd
 
 
@@ -187,11 +206,10 @@ def _shipped(task: str, seeds: list[int], length: int) -> set[int]:
     """The ``seeds`` of ``task`` whose tables the package ships (their exact columns, which
     training reads, are float32 in every storage)."""
     from ut3_gym.model.checkpoint import load_checkpoint
-    from ut3_gym.replay.tables import SHIPPED_TABLES, table_key
-    from ut3_gym.ttt.engine import TTTConfig
+    from ut3_gym.replay.tables import SHIPPED_TABLES, table_key, tabulated_ttt
 
     spec, source = get_task(task), load_checkpoint()
-    ttt = TTTConfig(objective=spec.env.objective)
+    ttt = tabulated_ttt(spec)
     keys = {s: table_key(spec, s, length, source, ttt) for s in seeds}
     return {s for s, key in keys.items() if (SHIPPED_TABLES / key.filename()).is_file()}
 
@@ -248,9 +266,7 @@ def train_scheduler(
 
     t0 = time.perf_counter()
     env_class(cfg.protocol)  # refuse an unknown protocol before any work
-    suffix = "" if cfg.protocol == "lambda" else f"_{cfg.protocol}"
-    suffix += "" if cfg.observe == "raw" else f"_{cfg.observe}_obs"
-    out = Path(out) if out is not None else POLICIES_DIR / f"sb3_{cfg.algo}{suffix}.zip"
+    out = Path(out) if out is not None else default_out(cfg)
     tables_dir = str(cache_dir() / "tables")
     train, val = training_streams(cfg)
     names = list(train)
@@ -326,7 +342,7 @@ def record_scheduler(
     }
     manifest = {
         "kind": "ut3-gym learned scheduler",
-        "rebuild": rebuild_command(cfg),
+        "rebuild": rebuild_command(cfg, out),
         "config": asdict(cfg),
         "train_seeds": train,
         "val_seeds": val,
@@ -342,7 +358,7 @@ def record_scheduler(
         f'name = "{name}"\npolicy = "sb3"\n'
         f'description = "Stable-Baselines3 {cfg.algo.upper()} trained on the train streams of all '
         f"seen tasks (none held out) through the table backend, {cfg.protocol} protocol "
-        f'(`{rebuild_command(cfg)}`)."\n'
+        f'(`{rebuild_command(cfg, out)}`)."\n'
         # A λ-trained scheduler plays both boards (the streaming observation extends the λ
         # one); a streaming-trained one only the streaming board.
         + (f'protocols = ["{cfg.protocol}"]\n' if cfg.protocol != "lambda" else "")

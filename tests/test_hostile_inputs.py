@@ -1017,7 +1017,7 @@ def test_more_fourth_probe_inputs_are_refused(tmp_path: Path, capsys: Any) -> No
     with pytest.raises(SystemExit):
         main(argv)  # an empty task list is no "every task"
     assert "names nothing" in capsys.readouterr().err
-    with pytest.raises(ValueError, match=r"integer in 0 … 2147483647"):
+    with pytest.raises(ValueError, match=r"integer in 0 … 9223372036854775807"):
         gym.make("UT3Stream-Clear-v0").reset(seed=2**64)
     (tmp_path / "e.toml").write_text(
         'name = "u"\npolicy = "random"\nparams = [{ p = 0.5, k = 16 }, { p = 0.5, k = 16 }]\n'

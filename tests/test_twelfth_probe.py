@@ -572,3 +572,57 @@ def test_a_folder_task_takes_the_benchmarks_lambda(layouts: dict[str, Path]) -> 
     lam) defaulted to 1e-3."""
     env = gym.make("UT3Stream-Folder-v0", path=str(layouts["kitti"]), format="kitti")
     assert env.unwrapped.lam == 1e-4
+
+
+# -- the sixteenth probe -------------------------------------------------------------------------
+
+
+def test_an_integer_weight_is_the_default_ttt_config() -> None:
+    """``TTTConfig(lambda_photo=1)`` equals the default but hashed apart from it (1 ≠ 1.0 in
+    JSON): the shipped table was called stale, with a rebuild hint that changed nothing."""
+    from ut3_gym.ttt.engine import TTTConfig
+
+    assert TTTConfig(lambda_photo=1, lr=1).digest() == TTTConfig(lr=1.0).digest()
+    env = gym.make("UT3Stream-Night-v0", ttt_config=TTTConfig(lambda_photo=1))
+    env.reset(seed=0)
+    assert env.unwrapped.replay_table is not None
+
+
+def test_another_networks_table_is_named_so_and_never_replayed(tmp_path: Path) -> None:
+    """A checkpoint of other weights met the shipped table and was told it was stale (its
+    hint would rebuild it for the shipped network); ``auto`` now steps live."""
+    import copy
+
+    import torch
+
+    from ut3_gym.model.checkpoint import source_from_model, source_model
+    from ut3_gym.replay.tables import ForeignTableError
+
+    shipped = source_model()
+    model = copy.deepcopy(shipped.model)
+    with torch.no_grad():
+        next(model.parameters()).add_(1e-3)
+    mine = source_from_model(model, shipped.calibration)
+    env = gym.make("UT3Stream-Night-v0", split="test", source=mine, length=3)
+    env.reset(options={"stream_seed": 1})
+    assert env.unwrapped.replay_table is None  # live
+    env = gym.make("UT3Stream-Night-v0", source=mine)  # the train split: covered, but not mine
+    env.reset(seed=0)
+    assert env.unwrapped.replay_table is None
+    env = gym.make("UT3Stream-Night-v0", split="test", source=mine, backend="table")
+    with pytest.raises(ForeignTableError, match=r"holds another network's weights.*--checkpoint"):
+        env.reset(options={"stream_seed": 1})
+
+
+def test_the_fresh_board_honours_no_clocks(tmp_path: Path) -> None:
+    """``--fresh`` played every clock despite ``--no-clocks``, and its fresh.json dropped
+    ``--speeds`` and ``--no-clocks`` from the command it recorded."""
+    argv = ["leaderboard", "--tasks", "Night", "--speeds", "none", "--no-clocks"]
+    argv += ["--fresh", "1", "--fresh-length", "4", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    fresh = tmp_path / "fresh"
+    assert not (fresh / "clocks.csv").exists()
+    assert "Asynchronous" not in (fresh / "LEADERBOARD.md").read_text()
+    command = json.loads((fresh / "fresh.json").read_text())["command"]
+    assert command.endswith("--tasks Night --speeds none --no-clocks")
+    assert "python leaderboard/run.py` (the same" not in (tmp_path / "LEADERBOARD.md").read_text()

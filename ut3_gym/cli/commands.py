@@ -293,13 +293,18 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
             length=args.fresh_length,
             workers=args.workers,
             speeds=args.speeds,
+            clocks=args.clocks,
         )
         from ut3_gym.leaderboard.fresh import fresh_streams
 
+        speeds = ",".join(f"{v:g}" for v in args.speeds) or "none"
         about = {
             "command": f"ut3-gym leaderboard --fresh {args.fresh} --draw {args.draw}"
             + (f" --fresh-length {args.fresh_length}" if args.fresh_length else "")
-            + (f" --tasks {','.join(args.tasks)}" if args.tasks else ""),
+            + (f" --tasks {','.join(args.tasks)}" if args.tasks else "")
+            + f" --speeds {speeds}"
+            + ("" if args.clocks else " --no-clocks")
+            + (f" --policies {args.policies}" if args.policies else ""),
             "n": args.fresh,
             "draw": args.draw,
             "length": args.fresh_length,

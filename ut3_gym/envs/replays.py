@@ -86,6 +86,10 @@ class Replays:
         )
         try:
             table = self.find_table(stream_seed, required=self.backend_name == "table" or covered)
+        except tables.ForeignTableError:  # only another network's or TTT settings' tables
+            if self.backend_name == "table":
+                raise
+            return self._live_backend()
         except tables.TableError as err:
             if not covered or self.backend_name == "table":
                 raise

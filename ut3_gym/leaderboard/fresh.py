@@ -60,11 +60,13 @@ def run_fresh(
     workers: int | None = None,
     speeds: tuple[float, ...] = (),
     progress: bool = True,
+    clocks: bool = True,
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, float]]:
     """Tabulate the fresh streams into the cache (skipped where present), run the board on
     them into ``out_dir`` and set it beside ``public`` (the test board's aggregated table).
     The board's ``provenance.json`` and header name the draw and the cache tables it played.
-    ``workers`` processes tabulate (None: the tabulator's default) and play the board (None: 1).
+    ``workers`` processes tabulate (None: the tabulator's default) and play the board (None: 1);
+    ``clocks``: the clock protocols' sections too (``--no-clocks`` leaves them out).
 
     Returns:
         (the fresh board's aggregated table, the side-by-side overall table, timings [s]:
@@ -96,6 +98,7 @@ def run_fresh(
         workers=workers or 1,
         progress=progress,
         speeds=speeds,
+        clocks=clocks,
         streams=streams,
         length=length,
         about={"fresh": {"n": n, "draw": draw}},

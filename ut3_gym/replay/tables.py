@@ -39,10 +39,7 @@ from ut3_gym._internal.files import atomic_write, read_json, sha256_file
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir
 from ut3_gym._internal.schema import SchemaError, TableManifest, validate
-from ut3_gym.metrics import (
-    METRIC_NAMES,
-    STREAM_METRIC_NAMES,
-)
+from ut3_gym.metrics import METRIC_NAMES, STREAM_METRIC_NAMES
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.inference import STAT_NAMES
 from ut3_gym.replay.live import Label
@@ -76,13 +73,9 @@ HALF_COLUMNS = tuple(
 """The other report-only metrics (sq_rel, rmse, rmse_log): float16 in packed storage."""
 FRACTION_SCALE = 254
 """Packed fractions are round(254·v); the code 255 is NaN (lags past the stream's end)."""
-PACKED_DTYPE = np.dtype(
-    [
-        ("exact", "<f4", (len(EXACT_COLUMNS),)),
-        ("half", "<f2", (len(HALF_COLUMNS),)),
-        ("frac", "u1", (len(FRACTION_COLUMNS),)),
-    ]
-)
+PACKED_DTYPE = np.dtype([("exact", "<f4", (len(EXACT_COLUMNS),)),
+                         ("half", "<f2", (len(HALF_COLUMNS),)),
+                         ("frac", "u1", (len(FRACTION_COLUMNS),))])  # fmt: skip
 PRECISIONS = ("float32", "packed")
 """Storages of a table (``ut3-gym tabulate --precision``)."""
 
@@ -112,6 +105,14 @@ def unpack(records: np.ndarray) -> np.ndarray:
 
 class TableError(RuntimeError):
     """A table is missing, stale, truncated or corrupted."""
+
+
+class ForeignTableError(TableError):
+    """A sound table of the stream under another configuration (weights, TTT settings)."""
+
+
+_CONFIGURATION = {"weights_sha256": "another network's weights", "ttt_digest": "other TTT settings"}
+"""Key fields a user's configuration sets (``checkpoint``/``source``, ``ttt_config``)."""
 
 
 def n_rows(T: int, n_k: int) -> int:
@@ -279,6 +280,16 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
     # one (a manifest swapped in from another seed names that seed, not this file's).
     hint = f"rebuild it with `{(expected or key).rebuild_command(folder)}`"
     if expected is not None and key != expected:
+        differ = {f for f in key.__dict__ if getattr(key, f) != getattr(expected, f)}
+        if differ <= set(_CONFIGURATION):  # not stale: another configuration's table
+            what = " and ".join(_CONFIGURATION[f] for f in sorted(differ))
+            raise ForeignTableError(
+                f"table {path} holds {what} (its manifest differs in {', '.join(sorted(differ))})"
+                f": no table of this configuration there; step live with backend='live', or "
+                f"build one with `ut3-gym tabulate --task {expected.task} --seeds "
+                f"{expected.seed} --length {expected.length} --checkpoint <your checkpoint> "
+                "--out DIR` and pass tables=DIR"
+            )
         diff = [
             f"{f} {getattr(key, f)!r} ≠ {getattr(expected, f)!r}"
             if f in ("task", "seed", "length")
@@ -341,12 +352,18 @@ def find_table(
     """The table of ``key`` in :func:`search_dirs` (``tables_dir`` first), if one exists;
     ``required``: a missing one is a :class:`TableError` naming the rebuild command. The first
     table found decides: one that fails its check is an error, not skipped."""
+    foreign: ForeignTableError | None = None
     for d in search_dirs(tables_dir):
         path = d / key.filename()
         if path.with_suffix(".json").is_file():  # no manifest: an interrupted write, no table
-            # A table that exists but fails its check is an error under every backend (a
-            # silent fall-back to live would run minutes of TTT and hide the damage).
-            return load_table(path, key)
+            # A table that fails its check is an error under every backend (a fall-back to
+            # live would hide the damage); another configuration's is none: search on.
+            try:
+                return load_table(path, key)
+            except ForeignTableError as err:
+                foreign = foreign or err
+    if required and foreign is not None:
+        raise foreign
     if required:
         raise TableError(
             f"no table for {key.filename()} in {[str(d) for d in search_dirs(tables_dir)]}"

@@ -251,6 +251,13 @@ def tabulate(
         raise ValueError(f"length must be an integer ≥ 2 frames, got {length!r}")
     length = length or spec.length
     source = source_model(checkpoint)
+    if out.resolve() == SHIPPED_TABLES.resolve() and (
+        source.weights_sha256 != source_model().weights_sha256
+    ):  # the shipped folder holds the shipped network's tables; another's would replace them
+        raise ValueError(
+            f"--checkpoint {checkpoint} is another network than the shipped one, whose tables "
+            f"{SHIPPED_TABLES} holds; give --out DIR (and tables=DIR to the env)"
+        )
     ttt = tabulated_ttt(spec)
     todo, done = [], []
     for seed in seeds:

@@ -75,6 +75,10 @@ class TTTConfig:
     def __post_init__(self) -> None:
         # The schema layer: strict types and the ranges above, one line naming the field.
         check_call(type(self), asdict(self), "TTTConfig")
+        for name in ("lr", "bn_momentum", "lambda_photo", "lambda_uss", "smoothness"):
+            value = getattr(self, name)  # 1 and 1.0 are one setting: one digest, one table
+            if isinstance(value, int):
+                object.__setattr__(self, name, float(value))
         get_objective(self.objective)  # an unknown name lists the registered ones
         if self.params not in ("all", "norm"):
             raise SchemaError(f"TTTConfig: params must be 'all' or 'norm', got {self.params!r}")

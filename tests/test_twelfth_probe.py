@@ -522,7 +522,7 @@ def test_scheduler_settings_that_train_differently_are_refused() -> None:
         scheduler_config(build_parser().parse_args(["train-scheduler", "--timesteps", "64"]))
     argv = ["train-scheduler", "--timesteps", "64", "--set", "n_steps=16", "--set", "n_envs=4"]
     assert scheduler_config(build_parser().parse_args(argv)).timesteps == 64
-    argv = ["train-scheduler", "--algo", "dqn", "--timesteps", "64"]
+    argv = ["train-scheduler", "--algo", "dqn", "--timesteps", "4096"]
     assert scheduler_config(build_parser().parse_args(argv)).algo == "dqn"
 
 
@@ -626,3 +626,111 @@ def test_the_fresh_board_honours_no_clocks(tmp_path: Path) -> None:
     command = json.loads((fresh / "fresh.json").read_text())["command"]
     assert command.endswith("--tasks Night --speeds none --no-clocks")
     assert "python leaderboard/run.py` (the same" not in (tmp_path / "LEADERBOARD.md").read_text()
+
+
+# -- the seventeenth probe -----------------------------------------------------------------------
+
+
+def test_numpy_ttt_settings_are_plain_floats() -> None:
+    """``TTTConfig(lambda_photo=np.int64(1))`` was accepted, then ``reset()`` died in the
+    digest (``int64 is not JSON serializable``)."""
+    import numpy as np
+
+    from ut3_gym.ttt.engine import TTTConfig
+
+    assert TTTConfig(lambda_photo=np.int64(1)).digest() == TTTConfig().digest()
+    assert isinstance(TTTConfig(lr=np.float32(1e-5)).lr, float)
+    env = gym.make("UT3Stream-Night-v0", ttt_config=TTTConfig(bn_momentum=np.float64(0.3)))
+    env.reset(seed=0)
+    assert env.unwrapped.replay_table is not None
+
+
+@pytest.mark.parametrize(
+    ("line", "needle"),
+    [
+        ("P_rect_02: 200 0 112 0 0 200 32 0 0 0 1 0", "gives P_rect_02 twice"),
+        ("S_rect_02: 0 0x10", "S_rect_02 = '0 0x10' is not 2 numbers"),
+    ],
+)
+def test_a_kitti_key_given_twice_or_unreadable_is_refused(
+    layouts: dict[str, Path], tmp_path: Path, line: str, needle: str
+) -> None:
+    """A second P_rect_02 won silently; an S_rect_02 with a non-number was dropped unread."""
+    data = _copy_of(layouts, "kitti", tmp_path)
+    calib = data / "2011_09_26" / "calib_cam_to_cam.txt"
+    key = line.split(":")[0]
+    lines = calib.read_text().splitlines()
+    if key == "S_rect_02":
+        lines = [ln for ln in lines if not ln.startswith("S_rect_02")]
+    calib.write_text("\n".join([*lines, line]) + "\n")
+    with pytest.raises(RecordedDataError, match=needle):
+        _make(data, "kitti")
+
+
+def test_dqn_settings_it_would_ignore_are_refused() -> None:
+    """``--algo dqn`` recorded PPO-only settings it never used, and 10 timesteps (below DQN's
+    2 000-step warm-up) saved an untrained network as the trained scheduler."""
+    from ut3_gym.cli.app import build_parser, scheduler_config
+
+    for argv, needle in (
+        (["--timesteps", "4096", "--set", "n_epochs=7"], "n_epochs set PPO only"),
+        (["--timesteps", "10"], "DQN learns only after 2000 steps"),
+    ):
+        args = build_parser().parse_args(["train-scheduler", "--algo", "dqn", *argv])
+        with pytest.raises(ValueError, match=needle):
+            scheduler_config(args)
+
+
+def test_paths_with_a_tilde_are_expanded(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``checkpoint='~/source.pt'`` was taken literally ("does not exist; rebuild it with
+    pretrain --out ~/source.pt", onto the user's file); ``--traces`` errors said ``--out``."""
+    from ut3_gym._internal.paths import ASSETS
+    from ut3_gym.model.checkpoint import load_checkpoint
+
+    for name in ("source.pt", "source.json"):
+        shutil.copy(ASSETS / name, tmp_path / name)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert load_checkpoint("~/source.pt").path == tmp_path / "source.pt"
+    (tmp_path / "loop.pt").symlink_to(tmp_path / "loop.pt")
+    from ut3_gym.model.checkpoint import CheckpointError
+
+    with pytest.raises(CheckpointError, match="a link that leads to no file"):
+        load_checkpoint(tmp_path / "loop.pt")
+    argv = ["leaderboard", "--traces", "~nosuchuser12/t", "--tasks", "Night", "--speeds", "none"]
+    assert main(argv) == 2
+    assert "--traces ~nosuchuser12/t: ~nosuchuser12 names no user" in capsys.readouterr().err
+
+
+def test_foreign_ttt_tables_give_no_checkpoint_advice(tmp_path: Path) -> None:
+    from ut3_gym._internal.paths import SHIPPED_TABLES
+    from ut3_gym.replay.tables import ForeignTableError
+
+    (tmp_path / "Night").mkdir()
+    manifest = json.loads((SHIPPED_TABLES / "Night" / "1-100.json").read_text())
+    manifest["key"]["ttt_digest"] = "0" * 16
+    (tmp_path / "Night" / "1-100.json").write_text(json.dumps(manifest))
+    shutil.copy(SHIPPED_TABLES / "Night" / "1-100.npy", tmp_path / "Night" / "1-100.npy")
+    env = gym.make("UT3Stream-Night-v0", split="test", tables=str(tmp_path), backend="table")
+    env.reset(options={"stream_seed": 1})  # the shipped table, found after the foreign one
+    assert env.unwrapped.replay_table.path.parent.parent == SHIPPED_TABLES
+    from ut3_gym.replay.tables import find_table, load_table
+
+    key = env.unwrapped.table_key(1)
+    with pytest.raises(ForeignTableError, match=r"other TTT settings .*own TTT settings only"):
+        load_table(tmp_path / key.filename(), key)  # no --checkpoint advice: same network
+    assert find_table(key, str(tmp_path)) is not None  # the shipped one, searched after
+
+
+@pytest.mark.parametrize(("field", "value"), [("use_sde", "false"), ("env", None)])
+def test_sb3_plain_fields_are_shown_as_they_are(tmp_path: Path, field: str, value: Any) -> None:
+    from ut3_gym.agents.sb3.load import UnsafeModelError, load_sb3
+    from ut3_gym.tasks import POLICIES_DIR
+
+    model = _zip_with_data(
+        POLICIES_DIR / "sb3_ppo.zip", tmp_path / "m.zip", lambda d: d.update({field: value})
+    )
+    needle = "use_sde = 'false'; valid: a JSON boolean" if value else "env = None"
+    with pytest.raises(UnsafeModelError, match=needle):
+        load_sb3(model, "ppo")

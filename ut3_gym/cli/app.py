@@ -257,6 +257,10 @@ def precheck(args: argparse.Namespace) -> None:
     from pathlib import Path
 
     cmd = args.command
+    for flag in ("out", "traces", "checkpoint", "policies"):  # '~' as a shell would expand it
+        value = getattr(args, flag, None)
+        if isinstance(value, str) and value.startswith("~"):
+            setattr(args, flag, str(user_path(value, f"--{flag}")))
     out = getattr(args, "out", None)
     if cmd == "calibrate":
         if not re.fullmatch(PROFILE_NAME, args.name):
@@ -327,7 +331,7 @@ def precheck(args: argparse.Namespace) -> None:
             raise NotADirectoryError(
                 f"--traces {args.traces} is a file; the trace cache is a folder"
             )
-        check_writable(args.traces)
+        check_writable(args.traces, "--traces")
     checkpoint = getattr(args, "checkpoint", None)
     if checkpoint is not None:
         if Path(checkpoint).is_dir():

@@ -121,7 +121,7 @@ _frames = _bounded("length", minimum=1)
 _count = _bounded("episodes")
 
 
-def check_writable(path: str) -> None:
+def check_writable(path: str, flag: str = "--out") -> None:
     """Fail now, not after the work, when ``path`` (a file or folder to be written) cannot be
     written: its nearest existing ancestor must be a folder in which a file can be created.
 
@@ -130,27 +130,27 @@ def check_writable(path: str) -> None:
     """
     import tempfile
 
-    p = user_path(path, "--out").absolute()
+    p = user_path(path, flag).absolute()
     for q in (p, *p.parents):  # a dangling link or a loop: nothing could be written through it
         if q.is_symlink() and not q.exists():
             raise OSError(
-                f"--out {path}: {q} is a link to {os.readlink(q)}, which does not exist (a "
+                f"{flag} {path}: {q} is a link to {os.readlink(q)}, which does not exist (a "
                 "dangling link or a loop); give another path"
             )
     if p.exists() and not (p.is_file() or p.is_dir()):
-        raise OSError(f"--out {path}: exists and is neither a file nor a folder (a device, FIFO)")
+        raise OSError(f"{flag} {path}: exists and is neither a file nor a folder (a device, FIFO)")
     if p.exists() and not p.is_dir() and not os.access(p, os.W_OK):
-        raise PermissionError(f"--out {path}: the file exists and is not writable")
+        raise PermissionError(f"{flag} {path}: the file exists and is not writable")
     probe = p if p.is_dir() else p.parent
     while not probe.exists():
         probe = probe.parent
     if not probe.is_dir():
-        raise NotADirectoryError(f"--out {path}: {probe} is a file, not a folder")
+        raise NotADirectoryError(f"{flag} {path}: {probe} is a file, not a folder")
     try:
         with tempfile.TemporaryFile(dir=probe):
             pass
     except OSError as err:
-        raise PermissionError(f"--out {path}: cannot write in {probe} ({err.strerror})") from err
+        raise PermissionError(f"{flag} {path}: cannot write in {probe} ({err.strerror})") from err
 
 
 def _str_list(text: str) -> list[str]:

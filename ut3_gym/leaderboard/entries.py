@@ -19,6 +19,7 @@ from typing import Annotated, Any
 from pydantic import AfterValidator, BaseModel, Field
 
 from ut3_gym._internal.files import read_toml
+from ut3_gym._internal.paths import user_path
 from ut3_gym._internal.schema import STRICT, SchemaError, bounded, validate
 from ut3_gym.agents.registry import build_policy, policy_class, validate_params
 from ut3_gym.envs.protocols import board_protocol, board_protocol_names
@@ -104,7 +105,9 @@ def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
     model)."""
     for name in ("path", "vecnormalize"):
         value = params.get(name)
-        if isinstance(value, str) and not Path(value).is_absolute():
+        if isinstance(value, str) and value.startswith("~"):  # as a shell would expand it
+            value = params[name] = str(user_path(value, name))
+        if isinstance(value, str) and not user_path(value, name).is_absolute():
             beside = folder / value
             params[name] = str(beside.resolve() if beside.is_file() else beside.absolute())
     return params

@@ -19,7 +19,7 @@ import torch
 
 from ut3_gym._internal.files import atomic_write, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, write_manifest
-from ut3_gym._internal.paths import ASSETS
+from ut3_gym._internal.paths import ASSETS, user_path
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
 from ut3_gym.model.calibration import Calibration
 from ut3_gym.model.config import ModelConfig
@@ -94,7 +94,9 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
             missing, unreadable, has no manifest (or one without ``sha256``), or its sha256
             differs from its manifest.
     """
-    path = Path(path) if path is not None else SOURCE_CHECKPOINT
+    path = user_path(path, "checkpoint") if path is not None else SOURCE_CHECKPOINT
+    if path.is_symlink() and not path.exists():  # a dangling link or a loop: never rebuilt onto
+        raise CheckpointError(f"checkpoint {path} is a link that leads to no file")
     # Suggest a rebuild only onto a checkpoint's own name, never onto some other file.
     ours = path.suffix == ".pt"
     hint = f"rebuild it with `{REBUILD} --out {path}`" if ours else "name a checkpoint (*.pt)"
@@ -184,6 +186,6 @@ def source_model(path: str | Path | None = None) -> SourceModel:
 
     Callers must not modify the returned weights in place; TTT works on copies.
     """
-    p = Path(path) if path is not None else SOURCE_CHECKPOINT
+    p = user_path(path, "checkpoint") if path is not None else SOURCE_CHECKPOINT
     mtime = p.stat().st_mtime if p.is_file() else 0.0
     return _cached(str(p), mtime)

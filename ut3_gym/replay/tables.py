@@ -37,7 +37,7 @@ import numpy as np
 
 from ut3_gym._internal.files import atomic_write, read_json, sha256_file
 from ut3_gym._internal.manifest import write_manifest
-from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir
+from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir, user_path
 from ut3_gym._internal.schema import SchemaError, TableManifest, validate
 from ut3_gym.metrics import METRIC_NAMES, STREAM_METRIC_NAMES
 from ut3_gym.model.checkpoint import SourceModel
@@ -283,12 +283,14 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
         differ = {f for f in key.__dict__ if getattr(key, f) != getattr(expected, f)}
         if differ <= set(_CONFIGURATION):  # not stale: another configuration's table
             what = " and ".join(_CONFIGURATION[f] for f in sorted(differ))
+            build = " (tabulate computes the task's own TTT settings only)"
+            if "weights_sha256" in differ:
+                build = (f"; or build one with `ut3-gym tabulate --task {expected.task} --seeds "
+                         f"{expected.seed} --length {expected.length} --checkpoint <your "
+                         "checkpoint> --out DIR` and pass tables=DIR")  # fmt: skip
             raise ForeignTableError(
                 f"table {path} holds {what} (its manifest differs in {', '.join(sorted(differ))})"
-                f": no table of this configuration there; step live with backend='live', or "
-                f"build one with `ut3-gym tabulate --task {expected.task} --seeds "
-                f"{expected.seed} --length {expected.length} --checkpoint <your checkpoint> "
-                "--out DIR` and pass tables=DIR"
+                f": no table of this configuration there; step live with backend='live'{build}"
             )
         diff = [
             f"{f} {getattr(key, f)!r} ≠ {getattr(expected, f)!r}"
@@ -338,7 +340,7 @@ def search_dirs(extra: str | Path | None = None) -> list[Path]:
     """Where tables are looked for, in order: ``extra``, ``$UT3_GYM_TABLES``, the cache, shipped."""
     dirs = []
     if extra:
-        dirs.append(Path(extra))
+        dirs.append(user_path(extra, "tables"))
     if os.environ.get("UT3_GYM_TABLES"):
         dirs.append(Path(os.environ["UT3_GYM_TABLES"]))
     # only read here: a cache root that is no folder holds nothing (writers refuse it)

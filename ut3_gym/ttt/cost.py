@@ -22,7 +22,7 @@ import torch
 from pydantic import BaseModel, Field
 
 from ut3_gym._internal.files import read_json
-from ut3_gym._internal.paths import PROFILES_DIR
+from ut3_gym._internal.paths import PROFILES_DIR, user_path
 from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, validate
 from ut3_gym.ttt.objectives import OBJECTIVES, get_objective
 
@@ -107,7 +107,7 @@ def load_profile(profile: str | Path) -> DeviceProfile:
     Raises:
         ValueError: naming the shipped profiles when ``profile`` is neither.
     """
-    path = Path(profile)
+    path = user_path(profile, "profile")
     if not path.suffix:
         if path.name != str(profile):  # a path without .json is no shipped name
             raise ValueError(

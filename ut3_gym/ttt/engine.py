@@ -77,7 +77,7 @@ class TTTConfig:
         check_call(type(self), asdict(self), "TTTConfig")
         for name in ("lr", "bn_momentum", "lambda_photo", "lambda_uss", "smoothness"):
             value = getattr(self, name)  # 1 and 1.0 are one setting: one digest, one table
-            if isinstance(value, int):
+            if isinstance(value, int | np.integer | np.floating):  # numpy's too (JSON-able)
                 object.__setattr__(self, name, float(value))
         get_objective(self.objective)  # an unknown name lists the registered ones
         if self.params not in ("all", "norm"):

@@ -16,6 +16,8 @@ _SIZES = {"n_steps": (0, 10**6), "n_envs": (1, 256), "batch_size": (0, 10**6),
           "gradient_steps": (0, 10**4)}  # fmt: skip
 """Plain integers of an SB3 zip's data that size what loading allocates (rollout and replay
 buffers), with their bounds (a replay buffer divides by ``n_envs``)."""
+_BOOLEANS = ("use_sde", "normalize_advantage", "optimize_memory_usage", "use_sde_at_warmup")
+"""Plain booleans of an SB3 zip's data that SB3 branches on as they are."""
 _ROLLOUT_MAX = 10**7
 """[transitions] n_steps × n_envs: the rollout buffer PPO and A2C allocate on load."""
 _NEVER_SAVED = ("policy", "device", "env", "replay_buffer", "rollout_buffer",
@@ -45,11 +47,16 @@ def check_plain(path: Path, data: dict[str, Any], cls: type) -> None:
             "loading calls); a saved model holds none: refused"
         )
     if found := [key for key in _NEVER_SAVED if key in data]:
-        shown = ", ".join(f"{k} = {str(data[k])[:40]!r}" for k in found)
+        shown = ", ".join(f"{k} = {repr(data[k])[:40]}" for k in found)
         raise UnsafeModelError(
             f"model {path}: its data holds {shown}, which SB3 never saves; loading would act "
             "on it (an env name is made, importing the module it names): refused"
         )
+    for key in _BOOLEANS:  # "false" would be taken as true
+        if key in data and type(data[key]) is not bool:
+            raise UnsafeModelError(
+                f"model {path}: {key} = {repr(data[key])[:40]}; valid: a JSON boolean"
+            )
     for key, (lo, hi) in _SIZES.items():
         v = data.get(key)
         if v is not None and not (type(v) is int and lo <= v <= hi):

@@ -243,9 +243,10 @@ def numpy_logits(policy: Any) -> Any:
 def _model_path(path: str, what: str = "SB3 model") -> Any:
     """``path`` as given, or under the shipped ``policies/`` folder where it is relative and
     absent; ``FileNotFoundError`` naming it when neither exists."""
+    from ut3_gym._internal.paths import user_path
     from ut3_gym.tasks import POLICIES_DIR
 
-    p = Path(path)
+    p = user_path(path, what)
     if p.is_file():
         return p
     if p.exists():

@@ -140,6 +140,18 @@ class SchedulerConfig:
                 f"SchedulerConfig: n_steps × n_envs = {rollout} transitions; at most "
                 f"{ROLLOUT_MAX} (lower n_steps or n_envs)"
             )
+        if self.algo == "dqn":  # settings DQN would ignore, and a run too short to learn
+            default = SchedulerConfig.__dataclass_fields__
+            ignored = [f for f in _PPO_ONLY if getattr(self, f) != default[f].default]
+            if ignored:
+                raise SchemaError(
+                    f"SchedulerConfig: {', '.join(ignored)} set PPO only; DQN ignores them"
+                )
+            if self.timesteps <= DQN_LEARNING_STARTS:
+                raise SchemaError(
+                    f"SchedulerConfig: DQN learns only after {DQN_LEARNING_STARTS} steps; "
+                    f"timesteps = {self.timesteps} would save an untrained network"
+                )
         if self.algo == "ppo" and self.timesteps < rollout:  # PPO learns whole rollouts
             raise SchemaError(
                 f"SchedulerConfig: timesteps = {self.timesteps} is less than one PPO rollout "
@@ -148,6 +160,10 @@ class SchedulerConfig:
             )
 
 
+_PPO_ONLY = ("ent_coef", "n_steps", "n_epochs")
+"""Settings only PPO reads (DQN's run refuses them rather than record them unused)."""
+DQN_LEARNING_STARTS = 2000
+"""[steps] DQN's replay warm-up before its first gradient step."""
 ROLLOUT_MAX = 1_000_000
 """[transitions] The largest rollout a training run may hold (n_steps × n_envs; ≈ 40 MB of
 observations): the probe's n_steps = 10⁶ × 256 envs needed 7.6 GiB after minutes of work."""
@@ -302,7 +318,11 @@ def train_scheduler(
         )
     elif cfg.algo == "dqn":
         model = sb3.DQN(
-            "MlpPolicy", venv, learning_starts=2000, batch_size=cfg.batch_size, **common
+            "MlpPolicy",
+            venv,
+            learning_starts=DQN_LEARNING_STARTS,
+            batch_size=cfg.batch_size,
+            **common,
         )
     else:
         raise ValueError(f"unknown algo {cfg.algo!r}; valid: 'ppo', 'dqn'")

@@ -55,23 +55,32 @@ _GT = Path("proj_depth") / "groundtruth" / "image_02"
 """A drive's ground-truth folder, relative to the drive."""
 
 
-def _read_calib(path: Path) -> dict[str, np.ndarray]:
-    """``key: numbers`` lines of a KITTI calibration file (non-numeric lines are skipped)."""
+def _read_calib(path: Path) -> dict[str, np.ndarray | str]:
+    """``key: numbers`` lines of a KITTI calibration file; a line that is not all numbers
+    (``calib_time: 09-Jan-2012 …``) keeps its text, refused only if its key is read; a key
+    given twice is refused (the last had won silently)."""
     if not path.is_file():
         raise RecordedDataError(f"missing calibration file {path}")
-    out = {}
+    out: dict[str, np.ndarray | str] = {}
     for line in read_text(path).splitlines():  # a regular UTF-8 file under the size cap
-        key, _, value = line.partition(":")
-        try:
-            out[key.strip()] = np.array([float(v) for v in value.split()], np.float64)
-        except ValueError:
+        key, sep, value = line.partition(":")
+        key = key.strip()
+        if not sep or not key:
             continue
+        if key in out:
+            raise RecordedDataError(f"{path} gives {key} twice; give each key once")
+        try:
+            out[key] = np.array([float(v) for v in value.split()], np.float64)
+        except ValueError:
+            out[key] = value.strip()
     return out
 
 
-def _calib_value(calib: dict[str, np.ndarray], key: str, size: int, path: Path) -> np.ndarray:
+def _calib_value(calib: dict[str, np.ndarray | str], key: str, size: int, path: Path) -> np.ndarray:
     """``key``'s ``size`` numbers, each finite and within float32 range (|v| < 1e30)."""
     v = calib.get(key)
+    if isinstance(v, str):
+        raise RecordedDataError(f"{path}: {key} = {v[:60]!r} is not {size} numbers")
     if v is None or v.size != size:
         raise RecordedDataError(f"{path} has no {key} with {size} numbers")
     if not (np.isfinite(v).all() and (np.abs(v) < 1e30).all()):
@@ -79,7 +88,7 @@ def _calib_value(calib: dict[str, np.ndarray], key: str, size: int, path: Path) 
     return v
 
 
-def _calib_rotation(calib: dict[str, np.ndarray], key: str, path: Path) -> np.ndarray:
+def _calib_rotation(calib: dict[str, np.ndarray | str], key: str, path: Path) -> np.ndarray:
     """``key`` as a [3, 3] rotation: orthonormal with determinant +1 (to 10⁻³, KITTI's files
     give 6 to 7 digits); anything else would make every pose singular or skewed."""
     R = _calib_value(calib, key, 9, path).reshape(3, 3)

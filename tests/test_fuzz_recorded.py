@@ -56,8 +56,9 @@ def fixtures(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """One valid dataset per layout, written by the layout's own writer from a Night stream."""
     stream = make_stream("Night", 0, LENGTH)
     root = tmp_path_factory.mktemp("recorded")
-    layouts = ("folder", "shift", "kitti")
-    return {name: Path(get_format(name).write(stream, root / name)) for name in layouts}
+    for name in ("folder", "shift", "kitti"):
+        get_format(name).write(stream, root / name)
+    return {name: root / name for name in ("folder", "shift", "kitti")}
 
 
 # -- what an edit may put into a file --------------------------------------------------------
@@ -175,6 +176,11 @@ def _apply_folder(seq: Path, edits: list[tuple[str, int, Any]]) -> None:
             (frame if value == "rgb" else npy).unlink(missing_ok=True)
 
 
+def _apply_folder_root(data: Path, edits: list[tuple[str, int, Any]]) -> None:
+    seqs = [p for p in data.iterdir() if (p / "rgb").is_dir()] or [data]
+    _apply_folder(seqs[0], edits)
+
+
 def _check(stream: Stream) -> None:
     """What a :class:`Stream` promises its consumer."""
     t, h, w = stream.depth.shape
@@ -205,35 +211,38 @@ def _play(data: Path, layout: str, length: int) -> None:
             break
 
 
-def _folder_property(
-    fixtures: dict[str, Path], tmp_path: Path, edits: Any, live: bool = False
+def _property(
+    fixtures: dict[str, Path], tmp_path: Path, layout: str, edits: Any, live: bool = False
 ) -> None:
-    data = tmp_path / "d"
+    """A copy of ``layout``'s fixture, ``edits`` applied, read: a documented error or a
+    stream that keeps :class:`Stream`'s promises (and, ``live``, a finite live episode)."""
+    data = tmp_path / layout
     shutil.rmtree(data, ignore_errors=True)
-    shutil.copytree(fixtures["folder"], data)
-    seqs = [p for p in data.iterdir() if (p / "rgb").is_dir()] or [data]
-    _apply_folder(seqs[0], edits)
+    shutil.copytree(fixtures[layout], data)
+    {"folder": _apply_folder_root, "shift": _apply_shift, "kitti": _apply_kitti}[layout](
+        data, edits
+    )
     try:
-        spec = folder_task(data, "folder", name="Fuzz")
+        spec = folder_task(data, layout, name="Fuzz")
         stream = make_stream(spec, 0, spec.length, use_cache=False)
     except DOCUMENTED:
         return
     _check(stream)
     if live:
-        _play(data, "folder", spec.length)
+        _play(data, layout, spec.length)
 
 
 @_budget(FAST)
 @given(edits=folder_edits())
 def test_folder_reader(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
-    _folder_property(fixtures, tmp_path, edits)
+    _property(fixtures, tmp_path, "folder", edits)
 
 
 @pytest.mark.slow
 @_budget(SLOW)
 @given(edits=folder_edits())
 def test_folder_reader_slow(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
-    _folder_property(fixtures, tmp_path, edits, live=True)
+    _property(fixtures, tmp_path, "folder", edits, live=True)
 
 
 # -- the shift layout: labels and archives ---------------------------------------------------
@@ -300,34 +309,17 @@ def _apply_shift(data: Path, edits: list[tuple[str, Any, Any]]) -> None:
                     z.writestr(name, blob)
 
 
-def _shift_property(
-    fixtures: dict[str, Path], tmp_path: Path, edits: Any, live: bool = False
-) -> None:
-    data = tmp_path / "s"
-    shutil.rmtree(data, ignore_errors=True)
-    shutil.copytree(fixtures["shift"], data)
-    _apply_shift(data, edits)
-    try:
-        spec = folder_task(data, "shift", name="Fuzz")
-        stream = make_stream(spec, 0, spec.length, use_cache=False)
-    except DOCUMENTED:
-        return
-    _check(stream)
-    if live:
-        _play(data, "shift", spec.length)
-
-
 @_budget(FAST)
 @given(edits=shift_edits())
 def test_shift_reader(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
-    _shift_property(fixtures, tmp_path, edits)
+    _property(fixtures, tmp_path, "shift", edits)
 
 
 @pytest.mark.slow
 @_budget(SLOW)
 @given(edits=shift_edits())
 def test_shift_reader_slow(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
-    _shift_property(fixtures, tmp_path, edits, live=True)
+    _property(fixtures, tmp_path, "shift", edits, live=True)
 
 
 # -- the kitti layout: calibration, OXTS packets, frames and depth ----------------------------
@@ -371,23 +363,6 @@ def _apply_kitti(data: Path, edits: list[tuple[str, Any, Any]]) -> None:
             frames[min(where, len(frames) - 1)].write_bytes(value)
 
 
-def _kitti_property(
-    fixtures: dict[str, Path], tmp_path: Path, edits: Any, live: bool = False
-) -> None:
-    data = tmp_path / "k"
-    shutil.rmtree(data, ignore_errors=True)
-    shutil.copytree(fixtures["kitti"].parents[1], data)  # the root above the date
-    _apply_kitti(data, edits)
-    try:
-        spec = folder_task(data, "kitti", name="Fuzz")
-        stream = make_stream(spec, 0, spec.length, use_cache=False)
-    except DOCUMENTED:
-        return
-    _check(stream)
-    if live:
-        _play(data, "kitti", spec.length)
-
-
 @_budget(FAST)
 @given(edits=kitti_edits())
 @example(edits=[("calib", "S_rect_02", "0 0")])  # found by -m slow: a ZeroDivisionError
@@ -395,11 +370,11 @@ def _kitti_property(
 @example(edits=[("calib", "S_rect_02", "224.5 64")])
 @example(edits=[("oxts", 0, "0 0 1e39 0 0 0")])  # found by -m slow: an infinite float32 pose
 def test_kitti_reader(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
-    _kitti_property(fixtures, tmp_path, edits)
+    _property(fixtures, tmp_path, "kitti", edits)
 
 
 @pytest.mark.slow
 @_budget(SLOW)
 @given(edits=kitti_edits())
 def test_kitti_reader_slow(fixtures: dict[str, Path], tmp_path: Path, edits: Any) -> None:
-    _kitti_property(fixtures, tmp_path, edits, live=True)
+    _property(fixtures, tmp_path, "kitti", edits, live=True)

@@ -734,3 +734,115 @@ def test_sb3_plain_fields_are_shown_as_they_are(tmp_path: Path, field: str, valu
     needle = "use_sde = 'false'; valid: a JSON boolean" if value else "env = None"
     with pytest.raises(UnsafeModelError, match=needle):
         load_sb3(model, "ppo")
+
+
+# -- the eighteenth probe ------------------------------------------------------------------------
+
+
+def test_ttt_settings_as_0d_arrays_or_negative_zero_are_the_plain_values() -> None:
+    """A 0-d array was accepted and died in the digest; −0.0 equalled 0.0 but hashed apart."""
+    import numpy as np
+
+    from ut3_gym.ttt.engine import TTTConfig
+
+    assert TTTConfig(lr=np.array(1e-5)).digest() == TTTConfig().digest()
+    assert TTTConfig(bn_momentum=-0.0).digest() == TTTConfig(bn_momentum=0.0).digest()
+    with pytest.raises(SchemaError, match="lr"):
+        TTTConfig(lr=np.array([1e-5]))
+
+
+def test_two_objectives_are_refused_and_a_default_never_overrides_the_task(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``objective='photo'`` with ``TTTConfig(objective='mae')`` dropped ``mae`` silently, and a
+    ``TTTConfig(lr=…)`` switched a ``mae`` task to the default objective."""
+    import sys
+
+    from ut3_gym.tasks import add_task
+    from ut3_gym.tasks.files import parse_task
+    from ut3_gym.ttt.engine import TTTConfig
+
+    with pytest.raises(ValueError, match=r"objective='photo' and ttt_config.objective='mae'"):
+        gym.make("UT3Stream-Night-v0", objective="photo", ttt_config=TTTConfig(objective="mae"))
+    monkeypatch.setattr(sys.modules["ut3_gym.tasks.catalog"], "_USER_TASKS", {})
+    (tmp_path / "m.toml").write_text(
+        'name = "TwelfthMae"\nshift = "night"\nlength = 8\n[seeds]\ntrain = [1, 2]\n'
+        'val = [3]\ntest = [4]\n[env]\nobjective = "mae"\n'
+    )
+    spec = add_task(parse_task(tmp_path / "m.toml"))
+    from ut3_gym.envs.lam import UT3StreamEnv
+
+    env = UT3StreamEnv(task=spec, ttt_config=TTTConfig(lr=2e-5))
+    assert env.ttt_config.objective == "mae"
+
+
+def test_a_clock_envs_unknown_keyword_lists_its_own_keywords() -> None:
+    with pytest.raises(TypeError, match=r"\['sped'\]; valid: \[.*'speed'"):
+        gym.make("UT3StreamRT-Night-v0", split="test", sped=4.0)
+    with pytest.raises(TypeError, match=r"valid: \[.*'share'"):
+        gym.make("UT3StreamAsync-Night-v0", split="test", budget=1)
+
+
+def test_a_users_task_steps_live_rather_than_promise_shipped_tables(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A task registered in-process was told its train tables ship, with a tabulate command
+    that could not see it."""
+    import sys
+
+    import ut3_gym
+
+    monkeypatch.setattr(sys.modules["ut3_gym.tasks.catalog"], "_USER_TASKS", {})
+    for v in ("", "Measured", "RT", "MO", "Async", "Miss", "Budget", "BudgetLow"):
+        monkeypatch.delitem(gym.registry, f"UT3Stream{v}-TwelfthLam-v0", raising=False)
+    (tmp_path / "t.toml").write_text(
+        'name = "TwelfthLam"\nshift = "night"\nlength = 8\n[seeds]\ntrain = [1, 2]\nval = [3]\n'
+        "test = [4]\n[env]\nlam = 0\n"
+    )
+    ut3_gym.register_task_file(tmp_path / "t.toml")
+    env = gym.make("UT3Stream-TwelfthLam-v0", length=3)
+    env.reset(seed=0)
+    assert env.unwrapped.replay_table is None
+    with pytest.raises(ValueError, match=r"t\.toml: task 'TwelfthLam' is already defined"):
+        (tmp_path / "t.toml").write_text((tmp_path / "t.toml").read_text().replace("0\n", "1\n"))
+        ut3_gym.register_task_file(tmp_path / "t.toml")
+
+
+def test_stream_and_table_keys_take_no_coerced_numbers() -> None:
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.replay.tables import table_key
+    from ut3_gym.tasks import get_task
+    from ut3_gym.ttt.engine import TTTConfig
+    from ut3_gym.world import make_stream
+
+    with pytest.raises(ValueError, match=r"length must be an integer in 2 … 10000"):
+        make_stream("Night", 1, 10_001)
+    for seed, length in ((1.9, 3), (True, 3), ("1", 3), (-1, 3), (1, 3.9)):
+        with pytest.raises(ValueError, match=r"table (seed|length) must be an integer"):
+            table_key(get_task("Night"), seed, length, source_model(), TTTConfig())
+
+
+def test_a_depth_scale_no_png_uses_is_refused(layouts: dict[str, Path]) -> None:
+    """A folder of .npy depth played the same under every depth_scale."""
+    env = gym.make(
+        "UT3Stream-Folder-v0", path=str(layouts["folder"]), format="folder", depth_scale=1.0
+    )
+    with pytest.raises(RecordedDataError, match="holds no 16-bit PNG depth it would scale"):
+        env.reset(seed=0)
+
+
+def test_register_task_file_expands_a_tilde(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sys
+
+    import ut3_gym
+
+    monkeypatch.setattr(sys.modules["ut3_gym.tasks.catalog"], "_USER_TASKS", {})
+    for v in ("", "Measured", "RT", "MO", "Async", "Miss", "Budget", "BudgetLow"):
+        monkeypatch.delitem(gym.registry, f"UT3Stream{v}-TwelfthHome-v0", raising=False)
+    (tmp_path / "h.toml").write_text(
+        'name = "TwelfthHome"\nshift = "fog"\n[seeds]\ntrain = [1]\nval = [2]\ntest = [3]\n'
+    )
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert "UT3Stream-TwelfthHome-v0" in ut3_gym.register_task_file("~/h.toml")

@@ -104,7 +104,8 @@ def test_kitti_round_trip_with_sparse_ground_truth(stream, tmp_path: Path) -> No
 def test_folder_round_trip(stream, tmp_path: Path, depth_format: str) -> None:
     scale = 1.0 / 500.0
     write_folder(stream, tmp_path, depth_format=depth_format, depth_scale=scale)
-    out = _read(tmp_path, "folder", depth_scale=scale)
+    # .npy depth is in metres: a depth_scale is given only for the PNGs it scales
+    out = _read(tmp_path, "folder", **({"depth_scale": scale} if depth_format == "png" else {}))
     np.testing.assert_array_equal(out.rgb, stream.rgb)
     np.testing.assert_array_equal(out.valid, stream.valid)
     err = np.abs(out.depth - _gt(stream))[stream.valid].max()

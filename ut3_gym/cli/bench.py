@@ -188,7 +188,8 @@ def bench_oracle(task: str = "Night") -> tuple[float, float]:
     from ut3_gym._internal.paths import SHIPPED_TABLES
     from ut3_gym.model.checkpoint import source_model
     from ut3_gym.replay import oracle
-    from ut3_gym.replay.tables import load_table, table_key, tabulated_ttt
+    from ut3_gym.replay.tables import load_table, table_key
+    from ut3_gym.replay.tabulate import tabulated_ttt
     from ut3_gym.tasks import get_task
     from ut3_gym.ttt.cost import load_profile
 

@@ -138,10 +138,16 @@ def check_settings(
         )
 
 
-def refuse_unknown(unknown: dict[str, Any], fn: Any) -> None:
-    """A ``TypeError`` naming ``unknown`` keywords and the valid ones of ``fn``'s signature."""
+def refuse_unknown(unknown: dict[str, Any], env: Any) -> None:
+    """A ``TypeError`` naming ``unknown`` keywords and the valid ones: every ``__init__``
+    keyword of ``env``'s class and its bases (a clock's ``speed`` as well as the λ env's)."""
     if unknown:
-        valid = [p for p in inspect.signature(fn).parameters if p not in ("self", "unknown")]
+        valid: list[str] = []
+        for cls in type(env).__mro__:
+            if "__init__" in vars(cls) and cls.__module__.startswith("ut3_gym"):
+                params = inspect.signature(vars(cls)["__init__"]).parameters
+                skip = ("self", "unknown", "kwargs")
+                valid += [p for p in params if p not in skip and p not in valid]
         raise TypeError(f"unknown arguments {sorted(unknown)}; valid: {valid}")
 
 
@@ -229,3 +235,27 @@ def split_seeds(env: Any, split: str, given: dict[str, Any]) -> tuple[int, ...]:
             raise
         eid = env_id_of(type(env), env.spec_task.name, {**vars(env), **given}) or "<its id>"
         raise ValueError(f"{err}: gym.make({eid!r}, split='test')") from None
+
+
+def resolve_ttt(objective: str | None, ttt_config: Any, task_objective: str) -> Any:
+    """The env's :class:`~ut3_gym.ttt.engine.TTTConfig`: ``ttt_config`` (default settings when
+    ``None``) with the objective ``objective``, else ``ttt_config``'s own where it is not the
+    default, else the task's. Two different objectives given are refused (one would be
+    dropped), and a ``ttt_config`` left at the default objective never overrides the task's."""
+    from dataclasses import replace
+
+    from ut3_gym.ttt.engine import TTTConfig
+    from ut3_gym.ttt.objectives import get_objective
+
+    if ttt_config is not None and not isinstance(ttt_config, TTTConfig):
+        raise TypeError(f"ttt_config must be a TTTConfig, got {type(ttt_config).__name__}")
+    base = ttt_config or TTTConfig()
+    default = TTTConfig().objective
+    if objective is not None and base.objective not in (default, objective):
+        raise ValueError(
+            f"objective={objective!r} and ttt_config.objective={base.objective!r} differ; "
+            "give the objective once"
+        )
+    chosen = objective or (base.objective if base.objective != default else task_objective)
+    get_objective(chosen)  # an unknown name lists the registered ones
+    return replace(base, objective=chosen)

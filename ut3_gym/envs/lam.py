@@ -25,6 +25,7 @@ from ut3_gym.envs.common import (
     check_source,
     refuse_unknown,
     reset_seed,
+    resolve_ttt,
     split_seeds,
     task_name,
 )
@@ -36,7 +37,6 @@ from ut3_gym.replay.live import Backend, Label, LiveBackend
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.ttt.cost import DeviceProfile, load_profile
 from ut3_gym.ttt.engine import TTTConfig
-from ut3_gym.ttt.objectives import get_objective
 from ut3_gym.viz.env_render import Rendering
 from ut3_gym.world.lazy import LazyStream
 from ut3_gym.world.stream import Stream, make_stream
@@ -201,7 +201,7 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         render_ttt: bool = False,
         **unknown: Any,
     ) -> None:
-        refuse_unknown(unknown, UT3StreamEnv.__init__)
+        refuse_unknown(unknown, self)
         # The schema layer checks every argument against the signature above (strict types,
         # the ranges of ut3_gym._internal.schema.BOUNDS): one line naming the field.
         check_source(source)  # the schema's check, with a hint
@@ -213,10 +213,8 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         self.seeds = split_seeds(self, split, given)
         self.lam = float(env.lam if lam is None else lam)
         self.init = ttt_init or env.init
-        objective = objective or (ttt_config.objective if ttt_config else env.objective)
-        get_objective(objective)  # an unknown name lists the registered ones
-        base = ttt_config or TTTConfig()
-        self.ttt_config = TTTConfig(**{**base.__dict__, "objective": objective})
+        self.ttt_config = resolve_ttt(objective, ttt_config, env.objective)
+        objective = self.ttt_config.objective
         self.objective = objective
         self.length = int(length or self.spec_task.split_length(split))
         self.cost = cost

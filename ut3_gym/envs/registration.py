@@ -83,7 +83,14 @@ def register_task_file(path: str | Path) -> list[str]:
     Worker processes (tabulation, the leaderboard) do not see tasks added this way: put the file
     in a folder named by ``$UT3_GYM_ENVS`` for those.
     """
-    spec = add_task(parse_task(Path(path)))
+    from ut3_gym._internal.paths import user_path
+
+    path = user_path(path, "task file")
+    spec = parse_task(path)
+    try:
+        add_task(spec)
+    except ValueError as err:  # a task of that name already known: say which file it was
+        raise ValueError(f"{path}: {err}") from err
     register_task(spec)
     return task_ids(spec)
 

@@ -57,7 +57,7 @@ class Replays:
     def _tabulated(self) -> str:
         """Why this configuration has no tables ('' when it has): tables hold scratch init,
         the profile cost model and the task's own TTT settings only."""
-        from ut3_gym.replay.tables import tabulated_ttt
+        from ut3_gym.replay.tabulate import tabulated_ttt
 
         if self.init != "scratch" or self.cost != "profile":
             return "tables exist for scratch init with the profile cost model only"
@@ -78,8 +78,11 @@ class Replays:
 
         # A stream the split's tables cover is never stepped live behind the user's back:
         # ``auto`` raises, naming the command that builds them and the live keyword.
-        covered = (
+        from ut3_gym.tasks import is_shipped
+
+        covered = (  # a user's task's train tables do not ship: it steps live
             self.split == "train"
+            and is_shipped(self.spec_task)
             and self.cost == "profile"
             and stream_seed in self.seeds
             and self.length == self.spec_task.split_length("train")

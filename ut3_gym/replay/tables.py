@@ -38,7 +38,7 @@ import numpy as np
 from ut3_gym._internal.files import atomic_write, read_json, sha256_file
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir, user_path
-from ut3_gym._internal.schema import SchemaError, TableManifest, validate
+from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, validate
 from ut3_gym.metrics import METRIC_NAMES, STREAM_METRIC_NAMES
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.inference import STAT_NAMES
@@ -194,16 +194,15 @@ class TableKey:
         return cmd
 
 
-def tabulated_ttt(spec: TaskSpec) -> TTTConfig:
-    """The TTT settings a task's tables hold (``tabulate`` computes them so): the defaults with
-    the task's objective. An env with other settings (another objective, a ``ttt_config``) has
-    no table and steps live."""
-    return TTTConfig(objective=spec.env.objective)
-
-
 def table_key(
     spec: TaskSpec, seed: int, length: int, source: SourceModel, ttt: TTTConfig
 ) -> TableKey:
+    """The key of the table of stream ``seed`` (``length`` frames; integers within their
+    bounds, never coerced: ``2.9`` or ``True`` is refused) under ``source`` and ``ttt``."""
+    for name, v in (("seed", seed), ("length", length)):
+        lo, hi = BOUNDS[name].lo, BOUNDS[name].hi
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or not lo <= v <= hi:
+            raise ValueError(f"table {name} must be an integer in {lo:.0f} … {hi:.0f}, got {v!r}")
     return TableKey(
         task=spec.name,
         task_digest=spec.stream_digest(),

@@ -31,7 +31,6 @@ from ut3_gym.replay.tables import (
     pack,
     row_of,
     table_key,
-    tabulated_ttt,
     write_table,
 )
 from ut3_gym.tasks import TaskSpec, get_task
@@ -58,6 +57,13 @@ class Work:
     metrics_s: float = 0.0
     """[s] scoring depth maps against the ground truth (all lags)."""
     wall_s: float = 0.0
+
+
+def tabulated_ttt(spec: TaskSpec) -> TTTConfig:
+    """The TTT settings a task's tables hold (``tabulate`` computes them so): the defaults with
+    the task's objective. An env with other settings (another objective, a ``ttt_config``) has
+    no table and steps live."""
+    return TTTConfig(objective=spec.env.objective)
 
 
 def compute_table(

@@ -13,6 +13,7 @@ from ut3_gym.tasks.catalog import (
     POLICIES_DIR,
     add_task,
     get_task,
+    is_shipped,
     tasks,
 )
 from ut3_gym.tasks.files import (
@@ -53,6 +54,7 @@ __all__ = [
     "check_task_name",
     "folder_task",
     "get_task",
+    "is_shipped",
     "parse_task",
     "tasks",
 ]

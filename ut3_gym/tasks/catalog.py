@@ -77,6 +77,11 @@ def _extra_dirs() -> list[str]:
     return [d for d in value.split(os.pathsep) if d]
 
 
+def is_shipped(spec: TaskSpec) -> bool:
+    """Whether ``spec`` is a task of the shipped ``envs/`` folder (its train tables ship)."""
+    return _load_tasks(str(ENVS_DIR)).get(spec.name) == spec
+
+
 def tasks(held_out: bool | None = None) -> dict[str, TaskSpec]:
     """Task specs by name: shipped, from ``$UT3_GYM_ENVS`` folders, and added in-process.
 

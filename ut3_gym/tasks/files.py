@@ -154,7 +154,7 @@ def folder_task(
             f"folder task {name!r}: format {format!r} stores depth in a fixed unit and reads no "
             f"depth_scale (got {depth_scale!r}); only {', '.join(scaled)} takes one"
         )
-    scale = 1.0 / 256.0 if depth_scale is None else float(depth_scale)
+    scale = None if depth_scale is None else float(depth_scale)
     root = user_path(path, f"folder task {name!r}: path", resolve=True)
     folder = RecordedSpec(str(root), format, scale)
     counts = list(frame_counts(folder).items())

@@ -81,14 +81,15 @@ class RecordedSpec:
     file's folder)."""
     format: str
     """A registered layout, one of :data:`ut3_gym.world.recorded.FORMATS`."""
-    depth_scale: float = 1.0 / 256.0
-    """[m per unit] of 16-bit depth PNGs in the ``folder`` layout."""
+    depth_scale: float | None = None
+    """[m per unit] of 16-bit depth PNGs in the ``folder`` layout (``None``: 1/256, not given;
+    a given one is refused by a sequence without depth PNGs)."""
 
     def __post_init__(self) -> None:
         from ut3_gym.world.recorded import get_format
 
         get_format(self.format)  # an unknown format names the registered ones
-        if not self.depth_scale > 0:
+        if self.depth_scale is not None and not self.depth_scale > 0:
             raise ValueError(f"depth_scale must be positive, got {self.depth_scale!r}")
 
 

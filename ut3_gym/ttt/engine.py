@@ -74,11 +74,15 @@ class TTTConfig:
 
     def __post_init__(self) -> None:
         # The schema layer: strict types and the ranges above, one line naming the field.
-        check_call(type(self), asdict(self), "TTTConfig")
         for name in ("lr", "bn_momentum", "lambda_photo", "lambda_uss", "smoothness"):
-            value = getattr(self, name)  # 1 and 1.0 are one setting: one digest, one table
-            if isinstance(value, int | np.integer | np.floating):  # numpy's too (JSON-able)
-                object.__setattr__(self, name, float(value))
+            value = getattr(self, name)  # 1, 1.0, np.float64(1), array(1.0): one setting
+            if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
+                value = value.item()
+            if isinstance(value, int | float | np.integer | np.floating) and not isinstance(
+                value, bool | np.bool_
+            ):
+                object.__setattr__(self, name, float(value) + 0.0)  # −0.0 is 0.0
+        check_call(type(self), asdict(self), "TTTConfig")
         get_objective(self.objective)  # an unknown name lists the registered ones
         if self.params not in ("all", "norm"):
             raise SchemaError(f"TTTConfig: params must be 'all' or 'norm', got {self.params!r}")

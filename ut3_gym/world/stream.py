@@ -20,7 +20,7 @@ import numpy as np
 
 from ut3_gym._internal.files import atomic_write
 from ut3_gym._internal.paths import cache_dir
-from ut3_gym._internal.schema import check_stream_pixels
+from ut3_gym._internal.schema import BOUNDS, check_stream_pixels
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.world import schedules, shifts, weather  # noqa: F401  weather: its shifts register
 from ut3_gym.world.render import MAX_DEPTH, Renderer
@@ -307,25 +307,30 @@ def make_stream(
 
     Args:
         task: a task name (see ``envs/``) or a :class:`~ut3_gym.tasks.TaskSpec`.
-        seed: any non-negative integer.
+        seed: an integer in 0 … 2³¹ − 1.
         length: [frames] defaults to the task's length (100).
         use_cache: read and write the on-disk cache.
 
     Raises:
-        ValueError: on an unknown task, a negative or non-integer seed, or a length < 1.
+        ValueError: on an unknown task, or a seed or length outside its bound (``BOUNDS``).
 
     >>> s = make_stream("Clear", 0, length=2)
     >>> s.rgb.shape, s.depth.dtype, s.kind
     ((2, 64, 224, 3), dtype('float32'), ('clear', 'clear'))
     """
     spec = get_task(task)
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    seed_hi, (lo, hi) = int(BOUNDS["seed"].hi), (int(BOUNDS["length"].lo), int(BOUNDS["length"].hi))
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed <= seed_hi:
+        raise ValueError(f"seed must be an integer in 0 … {seed_hi}, got {seed!r}")
     seed = int(seed)
     if length is None:
         length = spec.length
-    if isinstance(length, bool) or not isinstance(length, int | np.integer) or length < 1:
-        raise ValueError(f"length must be a positive integer number of frames, got {length!r}")
+    if (
+        isinstance(length, bool)
+        or not isinstance(length, int | np.integer)
+        or not lo <= length <= hi
+    ):
+        raise ValueError(f"length must be an integer in {lo} … {hi} frames, got {length!r}")
     length = int(length)
     if spec.kind == "folder":
         return _recorded(spec, seed, length, use_cache)

@@ -222,7 +222,8 @@ def _shipped(task: str, seeds: list[int], length: int) -> set[int]:
     """The ``seeds`` of ``task`` whose tables the package ships (their exact columns, which
     training reads, are float32 in every storage)."""
     from ut3_gym.model.checkpoint import load_checkpoint
-    from ut3_gym.replay.tables import SHIPPED_TABLES, table_key, tabulated_ttt
+    from ut3_gym.replay.tables import SHIPPED_TABLES, table_key
+    from ut3_gym.replay.tabulate import tabulated_ttt
 
     spec, source = get_task(task), load_checkpoint()
     ttt = tabulated_ttt(spec)

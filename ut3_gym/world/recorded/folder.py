@@ -94,6 +94,7 @@ def read(
     frames = frames[:length] if length is not None else frames
     rgb: list[np.ndarray] = []
     depth: list[np.ndarray | None] = []
+    pngs = 0  # frames whose depth is a 16-bit PNG (the only depth depth_scale scales)
     for p in frames:
         img = append_frame(rgb, read_bytes(p), str(p))
         npy, png = seq / "depth" / f"{p.stem}.npy", seq / "depth" / f"{p.stem}.png"
@@ -103,8 +104,15 @@ def read(
         if npy.exists():
             d = read_npy(npy, img.shape[:2])
         elif png.exists():
-            d = read_depth_png16(png, img.shape[:2], source.depth_scale)
+            scale = 1.0 / 256.0 if source.depth_scale is None else source.depth_scale
+            d = read_depth_png16(png, img.shape[:2], scale)
+            pngs += 1
         depth.append(d)
+    if source.depth_scale is not None and not pngs:  # .npy depth is in metres: never scaled
+        raise RecordedDataError(
+            f"depth_scale = {source.depth_scale!r} is given, but {seq / 'depth'} holds no "
+            "16-bit PNG depth it would scale (.npy depth is in metres): leave depth_scale out"
+        )
     n = len(rgb)
     poses = np.full((n, 4, 4), np.nan)
     pose_path = seq / "poses.txt"

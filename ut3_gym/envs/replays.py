@@ -7,6 +7,7 @@ settings (declared below) and keeps, per env, the table keys and where each tabl
 
 from __future__ import annotations
 
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -54,9 +55,11 @@ class Replays:
             self._live = LiveBackend(self.source, self.ttt_config, self.init)
         return self._live
 
-    def _tabulated(self) -> str:
+    @cached_property
+    def _no_tables(self) -> str:
         """Why this configuration has no tables ('' when it has): tables hold scratch init,
-        the profile cost model and the task's own TTT settings only."""
+        the profile cost model and the task's own TTT settings only (fixed when the env is
+        built, so worked out once, not at every reset)."""
         from ut3_gym.replay.tabulate import tabulated_ttt
 
         if self.init != "scratch" or self.cost != "profile":
@@ -72,7 +75,7 @@ class Replays:
     def _choose_backend(self, stream_seed: int) -> Backend:
         if self.backend_name == "live" or self.init == "warm":
             return self._live_backend()
-        if self._tabulated() and self.backend_name == "auto":  # no table can exist: live
+        if self._no_tables and self.backend_name == "auto":  # no table can exist: live
             return self._live_backend()
         from ut3_gym.replay import tables
 
@@ -125,7 +128,7 @@ class Replays:
         exist for scratch init with the profile cost model only)."""
         from ut3_gym.replay import tables
 
-        if why := self._tabulated():
+        if why := self._no_tables:
             if required:
                 raise tables.TableError(why)
             return None

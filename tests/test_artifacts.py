@@ -10,15 +10,8 @@ import pytest
 
 from ut3_gym._internal.paths import SHIPPED_TABLES
 from ut3_gym.model.checkpoint import load_checkpoint
-from ut3_gym.replay.tables import (
-    EXACT_COLUMNS,
-    FRACTION_COLUMNS,
-    FRACTION_SCALE,
-    HALF_COLUMNS,
-    load_table,
-    row_of,
-    table_key,
-)
+from ut3_gym.replay.storage import EXACT_COLUMNS, FRACTION_COLUMNS, FRACTION_SCALE, HALF_COLUMNS
+from ut3_gym.replay.tables import load_table, row_of, table_key
 from ut3_gym.replay.tabulate import compute_table
 from ut3_gym.tasks import POLICIES_DIR, get_task, tasks
 from ut3_gym.ttt.engine import TTTConfig

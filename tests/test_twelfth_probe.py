@@ -290,9 +290,7 @@ def test_the_sequence_bound_counts_depth_too(
 def test_a_device_out_for_a_folder_is_called_a_device(capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["export", "--task", "Night", "--length", "3", "--format", "folder"]
     assert main([*argv, "--out", "/dev/full"]) == 2
-    assert "neither file nor folder (a device, FIFO); export writes a folder" in (
-        capsys.readouterr().err
-    )
+    assert "/dev/full is a device; export writes a folder" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("seeds", ["[0]", "0", '"0:1"'])

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import ut3_gym
-from ut3_gym.replay import tables
+from ut3_gym.replay import storage, tables
 from ut3_gym.replay.tabulate import tabulate
 from ut3_gym.tasks import get_task, parse_task, tasks
 
@@ -19,29 +19,29 @@ from ut3_gym.tasks import get_task, parse_task, tasks
 
 def _cells(n: int = 400, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    cells = rng.uniform(0.0, 60.0, (n, tables.N_COLS)).astype(np.float32)
-    cells[:, tables.FRACTION_COLUMNS] = rng.uniform(0, 1, (n, len(tables.FRACTION_COLUMNS)))
-    cells[-5:, tables.N_BASE :] = np.nan  # lags past the stream's end
+    cells = rng.uniform(0.0, 60.0, (n, storage.N_COLS)).astype(np.float32)
+    cells[:, storage.FRACTION_COLUMNS] = rng.uniform(0, 1, (n, len(storage.FRACTION_COLUMNS)))
+    cells[-5:, storage.N_BASE :] = np.nan  # lags past the stream's end
     return cells
 
 
 def test_packed_storage_keeps_read_columns_exact_and_bounds_the_rest() -> None:
     cells = _cells()
-    back = tables.unpack(tables.pack(cells))
+    back = storage.unpack(storage.pack(cells))
     assert back.dtype == np.float32 and back.shape == cells.shape
     assert np.array_equal(np.isnan(back), np.isnan(cells))
-    exact = list(tables.EXACT_COLUMNS)
+    exact = list(storage.EXACT_COLUMNS)
     assert np.array_equal(back[:, exact], cells[:, exact], equal_nan=True)
-    frac = list(tables.FRACTION_COLUMNS)
-    assert np.nanmax(np.abs(back[:, frac] - cells[:, frac])) <= 0.5 / tables.FRACTION_SCALE + 1e-7
-    half = list(tables.HALF_COLUMNS)
+    frac = list(storage.FRACTION_COLUMNS)
+    assert np.nanmax(np.abs(back[:, frac] - cells[:, frac])) <= 0.5 / storage.FRACTION_SCALE + 1e-7
+    half = list(storage.HALF_COLUMNS)
     rel = np.abs(back[:, half] - cells[:, half]) / np.abs(cells[:, half])
     assert np.nanmax(rel) <= 2.0**-11
-    assert tables.PACKED_DTYPE.itemsize == 65  # of 104 float32 bytes a row
+    assert storage.PACKED_DTYPE.itemsize == 65  # of 104 float32 bytes a row
 
 
 def test_columns_the_protocols_read_are_exact() -> None:
-    names = [tables.COLUMN_NAMES[i] for i in tables.EXACT_COLUMNS]
+    names = [storage.COLUMN_NAMES[i] for i in storage.EXACT_COLUMNS]
     assert names[:4] == ["abs_rel", "entropy_mean", "entropy_std", "entropy_p90"]
     assert names[4:] == [f"abs_rel@{lag}" for lag in range(1, 9)]
 
@@ -54,7 +54,7 @@ def test_repack_round_trip_and_every_shipped_table_is_packed(tmp_path: Path) -> 
     manifest = json.loads(packed.with_suffix(".json").read_text())
     assert manifest["dtype"] == "packed" and "--precision packed" in manifest["rebuild"]
     back = tables.load_table(packed).data
-    cols = list(tables.EXACT_COLUMNS)
+    cols = list(storage.EXACT_COLUMNS)
     assert np.array_equal(back[:, cols], exact[:, cols], equal_nan=True)
     for m in tables.SHIPPED_TABLES.glob("*/*.json"):
         assert json.loads(m.read_text())["dtype"] == "packed", m

@@ -8,6 +8,7 @@ package, and the checkout-only paths (``leaderboard/``, ``.git``) do not exist t
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1]
@@ -35,9 +36,10 @@ def cache_dir(check: bool = True) -> Path:
     """Root of the on-disk cache: ``$UT3_GYM_CACHE``, else ``$XDG_CACHE_HOME/ut3_gym``, else
     ``~/.cache/ut3_gym``.
 
-    With ``check``, a root that exists but is no folder (a file, a FIFO, a dangling link or a
-    link loop) is a ``ValueError`` naming the variable it came from, before anything is read
-    or written under it; a root that does not exist yet is created when first written.
+    A leading ``~`` is expanded. With ``check``, a root that exists but is no folder (a file, a
+    FIFO, a dangling link or a link loop) is a ``ValueError`` naming the variable it came from,
+    before anything is read or written under it; a root that does not exist yet is created
+    when first written.
     """
     env = os.environ.get("UT3_GYM_CACHE")
     xdg = os.environ.get("XDG_CACHE_HOME")
@@ -46,6 +48,11 @@ def cache_dir(check: bool = True) -> Path:
     else:
         root = (Path(xdg) if xdg else Path.home() / ".cache") / "ut3_gym"
         source = "$XDG_CACHE_HOME/ut3_gym" if xdg else "the default cache ~/.cache/ut3_gym"
+    try:  # a `~` the shell left as typed (a quoted value) is the home folder, as in every flag
+        root = user_path(root, source)
+    except ValueError:
+        if check:
+            raise
     if check and os.path.lexists(root) and not root.is_dir():
         what = "a link that leads to no folder" if root.is_symlink() else "not a folder"
         raise ValueError(
@@ -70,3 +77,26 @@ def user_path(value: str | os.PathLike[str], what: str = "path", resolve: bool =
         return path.resolve()
     except (RuntimeError, OSError) as err:  # a link loop (OSError from Python 3.13)
         raise ValueError(f"{what} {value} leads through a link loop ({err})") from err
+
+
+def path_kind(path: str | os.PathLike[str]) -> str:
+    """What is at ``path``, for a message: ``"a file"``, ``"a folder"``, ``"missing"``,
+    ``"a link that leads to nothing"`` (dangling, or a loop), ``"a FIFO"``, ``"a device"``,
+    ``"a socket"``; never raises."""
+    try:
+        if not os.path.lexists(path):
+            return "missing"
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return "a link that leads to nothing (dangling, or a loop)"
+    for test, what in (
+        (stat.S_ISREG, "a file"),
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a FIFO"),
+        (stat.S_ISCHR, "a device"),
+        (stat.S_ISBLK, "a device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return what
+    return "neither file nor folder"

@@ -11,7 +11,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from ut3_gym._internal.paths import user_path
+from ut3_gym._internal.paths import path_kind, user_path
 from ut3_gym.cli.args import (
     _bounded,
     _finite,
@@ -288,8 +288,7 @@ def precheck(args: argparse.Namespace) -> None:
         if kind == "file" and Path(out).is_dir():
             raise IsADirectoryError(f"--out {out} is a folder; {cmd} writes a file: name it")
         if kind == "folder" and Path(out).exists() and not Path(out).is_dir():
-            what = "a file" if Path(out).is_file() else "neither file nor folder (a device, FIFO)"
-            raise NotADirectoryError(f"--out {out} is {what}; {cmd} writes a folder")
+            raise NotADirectoryError(f"--out {out} is {path_kind(out)}; {cmd} writes a folder")
         suffix = {"pretrain": ".pt", "ttt-curve": ".csv", "train-scheduler": ".zip"}.get(cmd)
         if cmd == "render" and Path(out).suffix not in ("", ".png"):  # a PNG under another name
             raise ValueError(f"--out {out}: render writes a PNG; name it *.png")
@@ -329,15 +328,18 @@ def precheck(args: argparse.Namespace) -> None:
     if getattr(args, "traces", None):
         if Path(args.traces).exists() and not Path(args.traces).is_dir():
             raise NotADirectoryError(
-                f"--traces {args.traces} is a file; the trace cache is a folder"
+                f"--traces {args.traces} is {path_kind(args.traces)}; the trace cache is a folder"
             )
         check_writable(args.traces, "--traces")
     checkpoint = getattr(args, "checkpoint", None)
     if checkpoint is not None:
-        if Path(checkpoint).is_dir():
+        what = path_kind(checkpoint)
+        if what == "a folder":
             raise IsADirectoryError(f"--checkpoint {checkpoint} is a folder, not a checkpoint")
-        if not Path(checkpoint).is_file():
+        if what == "missing":
             raise FileNotFoundError(f"--checkpoint {checkpoint} does not exist")
+        if what != "a file":
+            raise ValueError(f"--checkpoint {checkpoint} is {what}, not a checkpoint file")
     cores = os.cpu_count() or 1
     if (getattr(args, "workers", None) or 1) > 4 * cores:
         # Each worker holds the network and its tables (≈ 400 MB): more than a few a core only

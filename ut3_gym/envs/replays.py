@@ -97,8 +97,10 @@ class Replays:
                 raise
             return self._live_backend()
         except tables.TableError as err:
-            if not covered or self.backend_name == "table":
-                raise
+            found = err.path.parent.parent.resolve() if err.path is not None else None
+            shipped = found in (None, tables.SHIPPED_TABLES.resolve())
+            if not covered or self.backend_name == "table" or not shipped:
+                raise  # a table found elsewhere: its own hint rebuilds it where it lies
             raise tables.TableError(
                 f"{err}. The train split's tables ship with the package; rebuild a task's "
                 f"with `ut3-gym tabulate --split train --task {self.spec_task.name} --out "

@@ -21,7 +21,8 @@ from typing import NamedTuple
 import numpy as np
 
 from ut3_gym.metrics import METRIC_NAMES
-from ut3_gym.replay.tables import N_BASE, Table, held_rows, row_of
+from ut3_gym.replay.storage import N_BASE
+from ut3_gym.replay.tables import Table, held_rows, row_of
 from ut3_gym.ttt.clock import LAG_MAX, Clock, Job, Segment, plan_job
 
 A1_COLUMN = METRIC_NAMES.index("a1")

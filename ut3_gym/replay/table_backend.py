@@ -12,12 +12,8 @@ from ut3_gym.metrics import (
     STREAM_METRIC_INDEX,
 )
 from ut3_gym.replay.live import Label, LiveBackend, Outcome
-from ut3_gym.replay.tables import (
-    N_BASE,
-    Table,
-    TableError,
-    row_of,
-)
+from ut3_gym.replay.storage import N_BASE
+from ut3_gym.replay.tables import Table, TableError, row_of
 from ut3_gym.ttt.clock import LAG_MAX
 
 _LAG_COLUMNS = np.array(

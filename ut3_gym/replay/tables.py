@@ -17,13 +17,7 @@ source-weights sha256, TTT config hash, k-set, code version, the array's sha256)
 manifest mismatches, or whose file is truncated or altered, is refused with a message naming the
 file and the command that rebuilds it.
 
-Storage (the manifest's ``dtype``): ``float32`` keeps every column exact (memory-mapped
-read-only, shared by vector-env workers without copies); ``packed`` (the shipped tables) keeps
-float32 only where an observation or a reward reads (:data:`EXACT_COLUMNS`: abs_rel, the
-entropy statistics, abs_rel at every lag), float16 where only reports read an unbounded metric
-(:data:`HALF_COLUMNS`) and 8-bit codes of 1/254 for the fractions that only reports read
-(:data:`FRACTION_COLUMNS`: a1, a2, a3, a1 at every lag; absolute error ≤ 1/508): 65 bytes a row
-instead of 104. Both load as the same float32 [n_rows, N_COLS] array.
+Columns and storages (``float32``, ``packed``): :mod:`ut3_gym.replay.storage`.
 """
 
 from __future__ import annotations
@@ -35,80 +29,31 @@ from typing import Any
 
 import numpy as np
 
-from ut3_gym._internal.files import atomic_write, read_json, sha256_file
+from ut3_gym._internal.files import atomic_write, read_json
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir, user_path
 from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, validate
-from ut3_gym.metrics import METRIC_NAMES, STREAM_METRIC_NAMES
 from ut3_gym.model.checkpoint import SourceModel
-from ut3_gym.model.inference import STAT_NAMES
 from ut3_gym.replay.live import Label
+from ut3_gym.replay.storage import PACKED_DTYPE, PRECISIONS, TABLE_FORMAT, pack, read_cells
 from ut3_gym.tasks import TaskSpec, get_task
-from ut3_gym.ttt.clock import LAG_MAX
 from ut3_gym.ttt.engine import TTTConfig
-
-N_BASE = 10
-"""Per cell: 7 depth metrics, then entropy mean, std, p90 [nats] (what the λ protocol reads)."""
-N_COLS = N_BASE + LAG_MAX * len(STREAM_METRIC_NAMES)
-"""Then abs_rel at lags 1 … LAG_MAX, then a1 at lags 1 … LAG_MAX."""
-TABLE_FORMAT = 2
-"""1: the λ protocol's 10 columns; 2: plus the streaming lags."""
-COLUMN_NAMES: tuple[str, ...] = (
-    *METRIC_NAMES,
-    *STAT_NAMES,
-    *(f"{m}@{lag}" for m in STREAM_METRIC_NAMES for lag in range(1, LAG_MAX + 1)),
-)
-"""The N_COLS columns; ``abs_rel@3`` is abs_rel against the ground truth 3 frames later."""
-EXACT_COLUMNS = tuple(
-    i for i, c in enumerate(COLUMN_NAMES) if c.split("@")[0] in ("abs_rel", *STAT_NAMES)
-)
-"""Columns the observation or a reward of either protocol reads: float32 in every storage."""
-FRACTION_COLUMNS = tuple(
-    i for i, c in enumerate(COLUMN_NAMES) if c.split("@")[0] in ("a1", "a2", "a3")
-)
-"""Fractions in [0, 1] that only reports read: 8-bit codes in packed storage."""
-HALF_COLUMNS = tuple(
-    i for i in range(len(COLUMN_NAMES)) if i not in EXACT_COLUMNS + FRACTION_COLUMNS
-)
-"""The other report-only metrics (sq_rel, rmse, rmse_log): float16 in packed storage."""
-FRACTION_SCALE = 254
-"""Packed fractions are round(254·v); the code 255 is NaN (lags past the stream's end)."""
-PACKED_DTYPE = np.dtype([("exact", "<f4", (len(EXACT_COLUMNS),)),
-                         ("half", "<f2", (len(HALF_COLUMNS),)),
-                         ("frac", "u1", (len(FRACTION_COLUMNS),))])  # fmt: skip
-PRECISIONS = ("float32", "packed")
-"""Storages of a table (``ut3-gym tabulate --precision``)."""
-
-
-def pack(cells: np.ndarray) -> np.ndarray:
-    """float32 cells [n, N_COLS] → packed records [n] (:data:`PACKED_DTYPE`)."""
-    out = np.empty(len(cells), PACKED_DTYPE)
-    out["exact"] = cells[:, EXACT_COLUMNS]
-    out["half"] = cells[:, HALF_COLUMNS]
-    frac = cells[:, FRACTION_COLUMNS]
-    codes = np.rint(np.clip(np.nan_to_num(frac, nan=0.0), 0.0, 1.0) * FRACTION_SCALE)
-    out["frac"] = np.where(np.isnan(frac), 255, codes).astype(np.uint8)
-    return out
-
-
-def unpack(records: np.ndarray) -> np.ndarray:
-    """Packed records [n] → float32 cells [n, N_COLS] (inverse of :func:`pack` up to the
-    storage's rounding)."""
-    cells = np.empty((len(records), N_COLS), np.float32)
-    cells[:, EXACT_COLUMNS] = records["exact"]
-    cells[:, HALF_COLUMNS] = records["half"]
-    codes = records["frac"]
-    frac = codes.astype(np.float32) / FRACTION_SCALE
-    cells[:, FRACTION_COLUMNS] = np.where(codes == 255, np.nan, frac)
-    return cells
 
 
 class TableError(RuntimeError):
-    """A table is missing, stale, truncated or corrupted."""
+    """A table is missing, stale, truncated or corrupted; ``path``: the table file that failed
+    its check (None: none was found)."""
+
+    path: Path | None = None
 
 
 class ForeignTableError(TableError):
-    """A sound table of the stream under another configuration (weights, TTT settings)."""
+    """A sound table of the stream under another configuration (weights, TTT settings);
+    ``what`` names that configuration ("another network's weights", …)."""
+
+    def __init__(self, message: str, what: str) -> None:
+        super().__init__(message)
+        self.what = what
 
 
 _CONFIGURATION = {"weights_sha256": "another network's weights", "ttt_digest": "other TTT settings"}
@@ -257,7 +202,11 @@ def load_table(path: Path, expected: TableKey | None = None) -> Table:
         table = _OPENED[memo]
         if expected is None or table.key == expected:
             return table
-    table = _load_table(path, expected)
+    try:
+        table = _load_table(path, expected)
+    except TableError as err:
+        err.path = path
+        raise
     if memo is not None:
         _OPENED[memo] = table
     return table
@@ -289,7 +238,8 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
                          "checkpoint> --out DIR` and pass tables=DIR")  # fmt: skip
             raise ForeignTableError(
                 f"table {path} holds {what} (its manifest differs in {', '.join(sorted(differ))})"
-                f": no table of this configuration there; step live with backend='live'{build}"
+                f": no table of this configuration there; step live with backend='live'{build}",
+                what,
             )
         diff = [
             f"{f} {getattr(key, f)!r} ≠ {getattr(expected, f)!r}"
@@ -302,37 +252,11 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
             f"table {path} is stale or not this file's (its manifest differs in "
             f"{', '.join(diff)}); {hint}"
         )
-    digest = sha256_file(path) if path.is_file() else "missing"
-    if digest != m.sha256:
-        raise TableError(
-            f"table {path} is truncated or corrupted (sha256 {digest[:12]}… ≠ manifest's "
-            f"{m.sha256[:12]}…); {hint}"
-        )
-    data = np.load(path, mmap_mode="r", allow_pickle=False)
-    if data.dtype == PACKED_DTYPE and data.ndim == 1:
-        data = unpack(data)
-        data.flags.writeable = False
-    if data.shape != (n_rows(key.length, len(key.ks)), N_COLS):
-        raise TableError(f"table {path} has shape {data.shape}; {hint}")
-    check_cells(data, f"table {path}", hint)
+    try:
+        data = read_cells(path, m.dtype, n_rows(key.length, len(key.ks)), m.sha256)
+    except ValueError as err:
+        raise TableError(f"table {path} {err}; {hint}") from None
     return Table(key=key, data=data, path=path)
-
-
-def check_cells(data: np.ndarray, where: str, hint: str = "") -> None:
-    """Refuse cells no tabulation writes, whatever the manifest says (a crafted file with a
-    matching sha256): entropy statistics must be finite, every metric finite and ≥ 0 or NaN
-    (no ground truth; lags past the stream's end)."""
-    stats = data[:, len(METRIC_NAMES) : N_BASE]
-    metrics = np.delete(data, np.s_[len(METRIC_NAMES) : N_BASE], axis=1)
-    bad = ""
-    if not np.isfinite(stats).all():
-        bad = "non-finite entropy statistics"
-    elif np.isinf(metrics).any():
-        bad = "infinite metrics"
-    elif (metrics < 0).any():
-        bad = "negative metrics"
-    if bad:
-        raise TableError(f"{where} holds {bad}, which no tabulation writes; {hint}".rstrip("; "))
 
 
 def search_dirs(extra: str | Path | None = None) -> list[Path]:
@@ -341,7 +265,7 @@ def search_dirs(extra: str | Path | None = None) -> list[Path]:
     if extra:
         dirs.append(user_path(extra, "tables"))
     if os.environ.get("UT3_GYM_TABLES"):
-        dirs.append(Path(os.environ["UT3_GYM_TABLES"]))
+        dirs.append(user_path(os.environ["UT3_GYM_TABLES"], "$UT3_GYM_TABLES"))
     # only read here: a cache root that is no folder holds nothing (writers refuse it)
     dirs += [cache_dir(check=False) / "tables", SHIPPED_TABLES]
     return dirs

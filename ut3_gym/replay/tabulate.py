@@ -12,7 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ut3_gym._internal.files import read_json
-from ut3_gym._internal.paths import SHIPPED_TABLES
+from ut3_gym._internal.paths import SHIPPED_TABLES, path_kind
 from ut3_gym._internal.runner import run_jobs
 from ut3_gym.metrics import (
     frame_errors,
@@ -22,13 +22,12 @@ from ut3_gym.metrics import (
 )
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
 from ut3_gym.model.inference import frame_masks, infer, to_tensor, torch_threads
+from ut3_gym.replay.storage import N_COLS, PRECISIONS, pack
 from ut3_gym.replay.tables import (
-    N_COLS,
-    PRECISIONS,
+    ForeignTableError,
     TableError,
     load_table,
     n_rows,
-    pack,
     row_of,
     table_key,
     write_table,
@@ -264,6 +263,12 @@ def tabulate(
             f"--checkpoint {checkpoint} is another network than the shipped one, whose tables "
             f"{SHIPPED_TABLES} holds; give --out DIR (and tables=DIR to the env)"
         )
+    for d in (out, out / task):  # both folders are written into; a file there fails only late
+        if os.path.lexists(d) and not d.is_dir():
+            raise NotADirectoryError(
+                f"{d} is {path_kind(d)}; tabulate writes {task}'s tables into the folder "
+                f"{out / task}: move it or give another --out"
+            )
     ttt = tabulated_ttt(spec)
     todo, done = [], []
     for seed in seeds:
@@ -272,6 +277,12 @@ def tabulate(
         try:
             load_table(path, key)
             done.append(path)
+        except ForeignTableError as err:  # sound, only not this configuration's: kept
+            raise FileExistsError(
+                f"{path} holds the table of {err.what}; a folder holds one configuration's "
+                "tables, and tabulate would replace it: give another --out (and tables= that "
+                "folder to the env)"
+            ) from None
         except TableError:
             todo.append((seed, path))
     if not todo:

@@ -72,9 +72,10 @@ _USER_TASKS: dict[str, TaskSpec] = {}
 
 
 def _extra_dirs() -> list[str]:
-    """Folders named by ``$UT3_GYM_ENVS`` (``os.pathsep``-separated): more task TOML files."""
+    """Folders named by ``$UT3_GYM_ENVS`` (``os.pathsep``-separated, ``~`` expanded; a ``~user``
+    naming no user stays as written and warns as a missing folder): more task TOML files."""
     value = os.environ.get("UT3_GYM_ENVS", "")
-    return [d for d in value.split(os.pathsep) if d]
+    return [os.path.expanduser(d) for d in value.split(os.pathsep) if d]
 
 
 def is_shipped(spec: TaskSpec) -> bool:

@@ -1,0 +1,166 @@
+"""The cells of a replay table: its columns, its two storages, and reading a cells file.
+
+Storage (the manifest's ``dtype``): ``float32`` keeps every column exact (memory-mapped
+read-only, shared by vector-env workers without copies); ``packed`` (the shipped tables) keeps
+float32 only where an observation or a reward reads (:data:`EXACT_COLUMNS`: abs_rel, the
+entropy statistics, abs_rel at every lag), float16 where only reports read an unbounded metric
+(:data:`HALF_COLUMNS`) and 8-bit codes of 1/254 for the fractions that only reports read
+(:data:`FRACTION_COLUMNS`: a1, a2, a3, a1 at every lag; absolute error ≤ 1/508): 65 bytes a row
+instead of 104. Both load as the same float32 [n_rows, N_COLS] array.
+
+A cells file is read only after its kind (a regular file), its ``.npy`` header (the manifest's
+storage and the key's row count) and its size are checked, then its checksum: a file of any other
+dtype, shape or length is refused before it is hashed or mapped, whatever its manifest says.
+"""
+
+from __future__ import annotations
+
+import stat
+from pathlib import Path
+
+import numpy as np
+
+from ut3_gym._internal.files import sha256_file
+from ut3_gym._internal.paths import path_kind
+from ut3_gym.metrics import METRIC_NAMES, STREAM_METRIC_NAMES
+from ut3_gym.model.inference import STAT_NAMES
+from ut3_gym.ttt.clock import LAG_MAX
+
+N_BASE = 10
+"""Per cell: 7 depth metrics, then entropy mean, std, p90 [nats] (what the λ protocol reads)."""
+N_COLS = N_BASE + LAG_MAX * len(STREAM_METRIC_NAMES)
+"""Then abs_rel at lags 1 … LAG_MAX, then a1 at lags 1 … LAG_MAX."""
+TABLE_FORMAT = 2
+"""1: the λ protocol's 10 columns; 2: plus the streaming lags."""
+COLUMN_NAMES: tuple[str, ...] = (
+    *METRIC_NAMES,
+    *STAT_NAMES,
+    *(f"{m}@{lag}" for m in STREAM_METRIC_NAMES for lag in range(1, LAG_MAX + 1)),
+)
+"""The N_COLS columns; ``abs_rel@3`` is abs_rel against the ground truth 3 frames later."""
+EXACT_COLUMNS = tuple(
+    i for i, c in enumerate(COLUMN_NAMES) if c.split("@")[0] in ("abs_rel", *STAT_NAMES)
+)
+"""Columns the observation or a reward of either protocol reads: float32 in every storage."""
+FRACTION_COLUMNS = tuple(
+    i for i, c in enumerate(COLUMN_NAMES) if c.split("@")[0] in ("a1", "a2", "a3")
+)
+"""Fractions in [0, 1] that only reports read: 8-bit codes in packed storage."""
+HALF_COLUMNS = tuple(
+    i for i in range(len(COLUMN_NAMES)) if i not in EXACT_COLUMNS + FRACTION_COLUMNS
+)
+"""The other report-only metrics (sq_rel, rmse, rmse_log): float16 in packed storage."""
+FRACTION_SCALE = 254
+"""Packed fractions are round(254·v); the code 255 is NaN (lags past the stream's end)."""
+PACKED_DTYPE = np.dtype([("exact", "<f4", (len(EXACT_COLUMNS),)),
+                         ("half", "<f2", (len(HALF_COLUMNS),)),
+                         ("frac", "u1", (len(FRACTION_COLUMNS),))])  # fmt: skip
+PRECISIONS = ("float32", "packed")
+"""Storages of a table (``ut3-gym tabulate --precision``)."""
+
+
+def pack(cells: np.ndarray) -> np.ndarray:
+    """float32 cells [n, N_COLS] → packed records [n] (:data:`PACKED_DTYPE`)."""
+    out = np.empty(len(cells), PACKED_DTYPE)
+    out["exact"] = cells[:, EXACT_COLUMNS]
+    out["half"] = cells[:, HALF_COLUMNS]
+    frac = cells[:, FRACTION_COLUMNS]
+    codes = np.rint(np.clip(np.nan_to_num(frac, nan=0.0), 0.0, 1.0) * FRACTION_SCALE)
+    out["frac"] = np.where(np.isnan(frac), 255, codes).astype(np.uint8)
+    return out
+
+
+def unpack(records: np.ndarray) -> np.ndarray:
+    """Packed records [n] → float32 cells [n, N_COLS] (inverse of :func:`pack` up to the
+    storage's rounding)."""
+    cells = np.empty((len(records), N_COLS), np.float32)
+    cells[:, EXACT_COLUMNS] = records["exact"]
+    cells[:, HALF_COLUMNS] = records["half"]
+    codes = records["frac"]
+    frac = codes.astype(np.float32) / FRACTION_SCALE
+    cells[:, FRACTION_COLUMNS] = np.where(codes == 255, np.nan, frac)
+    return cells
+
+
+def stored_layout(storage: str, rows: int) -> tuple[np.dtype, tuple[int, ...]]:
+    """(dtype, shape) of a ``storage`` (:data:`PRECISIONS`) file of ``rows`` rows."""
+    if storage == "packed":
+        return PACKED_DTYPE, (rows,)
+    return np.dtype("<f4"), (rows, N_COLS)
+
+
+def read_cells(path: Path, storage: str, rows: int, sha256: str) -> np.ndarray:
+    """The float32 cells [rows, N_COLS] of the table file ``path`` (read-only; memory-mapped in
+    ``float32`` storage), after its kind, header, size, checksum and values are checked.
+
+    Raises:
+        ValueError: saying what the file is (missing, not a regular file, no ``.npy`` numpy
+            writes, another dtype or shape than ``storage`` holds, truncated, corrupted, or
+            holding values no tabulation writes), without the file's name.
+    """
+    try:
+        st = path.stat()
+    except (OSError, RuntimeError):  # missing, a dangling link or a loop
+        raise ValueError(f"is {path_kind(path)} (its manifest is there)") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"is {path_kind(path)}, not a table file")
+    dtype, shape = stored_layout(storage, rows)
+    try:
+        with path.open("rb") as f:
+            version = np.lib.format.read_magic(f)
+            if version not in ((1, 0), (2, 0)):
+                raise ValueError(f"npy format version {version}")
+            read = (
+                np.lib.format.read_array_header_1_0
+                if version == (1, 0)
+                else (np.lib.format.read_array_header_2_0)
+            )
+            got_shape, fortran, got_dtype = read(f)
+            offset = f.tell()
+    except (OSError, ValueError, EOFError, TypeError) as err:
+        raise ValueError(f"is no .npy array numpy writes ({err})") from None
+    if got_dtype != dtype or tuple(got_shape) != shape or fortran:
+        raise ValueError(
+            f"holds {got_dtype} cells of shape {tuple(got_shape)}"
+            f"{' (Fortran order)' if fortran else ''}; its manifest's {storage} storage of "
+            f"{rows} rows is {'packed records' if storage == 'packed' else dtype} of shape "
+            f"{shape}"
+        )
+    size = offset + int(np.prod(shape)) * dtype.itemsize
+    if st.st_size != size:
+        raise ValueError(
+            f"is truncated or corrupted ({st.st_size} bytes, where its header and manifest "
+            f"make {size})"
+        )
+    digest = sha256_file(path)
+    if digest != sha256:
+        raise ValueError(
+            f"is truncated or corrupted (sha256 {digest[:12]}… ≠ manifest's {sha256[:12]}…)"
+        )
+    data = np.load(path, mmap_mode="r", allow_pickle=False)
+    if storage == "packed":
+        data = unpack(data)
+        data.flags.writeable = False
+    check_cells(data)
+    return data
+
+
+def check_cells(data: np.ndarray) -> None:
+    """Refuse cells no tabulation writes, whatever the manifest says (a crafted file with a
+    matching sha256): entropy statistics must be finite, every metric finite and ≥ 0 or NaN
+    (no ground truth; lags past the stream's end).
+
+    Raises:
+        ValueError: saying what is wrong.
+    """
+    stats = data[:, len(METRIC_NAMES) : N_BASE]
+    metrics = np.delete(data, np.s_[len(METRIC_NAMES) : N_BASE], axis=1)
+    bad = ""
+    if not np.isfinite(stats).all():
+        bad = "non-finite entropy statistics"
+    elif np.isinf(metrics).any():
+        bad = "infinite metrics"
+    elif (metrics < 0).any():
+        bad = "negative metrics"
+    if bad:
+        raise ValueError(f"holds {bad}, which no tabulation writes")

@@ -197,3 +197,231 @@ def test_a_tilde_in_the_environment_is_the_home_folder(
     with pytest.raises(ValueError, match=r"\$UT3_GYM_CACHE.*names no user"):
         cache_dir()
     assert str(cache_dir(check=False)) == "~nosuchuser19/c"  # read-only lookups never raise
+
+
+# -- the nineteenth probe: SB3 models and train-scheduler --------------------------------------
+
+PPO_ZIP = Path(__file__).resolve().parents[1] / "policies" / "sb3_ppo.zip"
+
+
+def _zip(
+    out: Path,
+    data: Callable[[dict[str, Any]], Any] | None = None,
+    members: Callable[[dict[str, bytes]], Any] | None = None,
+    weights: Callable[[dict[str, Any]], Any] | None = None,
+) -> Path:
+    """The shipped PPO zip with its ``data`` JSON, its members or its ``policy.pth`` state
+    dict edited in place; no manifest beside it (a user's own model)."""
+    import io
+    import zipfile
+
+    import torch
+
+    with zipfile.ZipFile(PPO_ZIP) as z:
+        mem = {n: z.read(n) for n in z.namelist()}
+    d = json.loads(mem["data"])
+    if data is not None:
+        data(d)
+    mem["data"] = json.dumps(d).encode()
+    if weights is not None:
+        sd = torch.load(io.BytesIO(mem["policy.pth"]), weights_only=True)
+        weights(sd)
+        buf = io.BytesIO()
+        torch.save(sd, buf)
+        mem["policy.pth"] = buf.getvalue()
+    if members is not None:
+        members(mem)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as o:
+        for name, blob in mem.items():
+            o.writestr(name, blob)
+    return out
+
+
+def _sb3(path: Path, algo: str = "ppo") -> Any:
+    from ut3_gym.agents.registry import make_policy
+
+    return make_policy("sb3", path=str(path), algo=algo)
+
+
+def _deflated(blob: bytes) -> bytes:
+    """A torch.save zip rewritten with its records deflated (torch.save stores them)."""
+    import io
+    import zipfile
+
+    src = zipfile.ZipFile(io.BytesIO(blob))
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as o:
+        for info in src.infolist():
+            o.writestr(info.filename, src.read(info.filename))
+    return out.getvalue()
+
+
+def test_a_compressed_tensor_record_or_an_unknown_member_is_refused_before_loading(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A 132 kB zip whose ``pytorch_variables.pth`` deflated a 4.8 GB record, and a 17.6 MB zip
+    of twenty extra ``*.pth`` members, each took the process past 4 GB before a refusal."""
+    from ut3_gym.agents.sb3 import members
+    from ut3_gym.agents.sb3.refs import MalformedModelError, UnsafeModelError
+
+    def deflate(mem: dict[str, bytes]) -> None:
+        mem["pytorch_variables.pth"] = _deflated(mem["pytorch_variables.pth"])
+
+    with pytest.raises(MalformedModelError, match=r"pytorch_variables\.pth holds compressed"):
+        _sb3(_zip(tmp_path / "a.zip", members=deflate))
+    with pytest.raises(MalformedModelError, match=r"\['extra0\.pth'\] are no members SB3 saves"):
+        _sb3(_zip(tmp_path / "b.zip", members=lambda m: m.update({"extra0.pth": b"x"})))
+    with pytest.raises(MalformedModelError, match=r"policy\.pth is not in torch\.save's zip"):
+        _sb3(_zip(tmp_path / "c.zip", members=lambda m: m.update({"policy.pth": b"\x80\x04N."})))
+    monkeypatch.setattr(members, "PTH_TOTAL_MAX_BYTES", 1000)
+    with pytest.raises(UnsafeModelError, match=r"\*\.pth members declare \d+ bytes; at most 1000"):
+        _sb3(_zip(tmp_path / "d.zip"))
+
+
+def test_a_model_observing_what_no_env_gives_is_refused_when_its_entry_is_read(
+    tmp_path: Path,
+) -> None:
+    """A model of 1 observation field played 16 episodes, then an ``IndexError``; a 2-D one 11,
+    then numpy's matmul error; a 9-field one played the streaming env's 10 fields silently."""
+    import torch
+
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.leaderboard.entries import load_entry
+
+    def box(n: int) -> Callable[[dict[str, Any]], Any]:
+        def edit(d: dict[str, Any]) -> None:
+            d["observation_space"].update(
+                _shape=f"({n},)",
+                low=f"[{' '.join(['-100.'] * n)}]",
+                high=f"[{' '.join(['100.'] * n)}]",
+            )
+
+        return edit
+
+    def fields(n: int) -> Callable[[dict[str, Any]], Any]:
+        def edit(sd: dict[str, Any]) -> None:
+            for k, w in list(sd.items()):
+                if w.ndim == 2 and w.shape[1] == 8:
+                    sd[k] = torch.cat([w, torch.zeros(w.shape[0], 1)], 1) if n == 9 else w[:, :n]
+
+        return edit
+
+    def entry(folder: Path, protocols: list[str]) -> Path:
+        (folder / "e.toml").write_text(
+            'name = "x"\npolicy = "sb3"\ndescription = "x"\n'
+            f"protocols = {json.dumps(protocols)}\n"
+            'params = [{ path = "m.zip", algo = "ppo" }]\n'
+        )
+        return folder / "e.toml"
+
+    one = _zip(tmp_path / "one" / "m.zip", box(1), weights=fields(1))
+    with pytest.raises(
+        SchemaError,
+        match=r"e\.toml: params\[0\]: .*1 observation fields\); protocol 'lambda' observes 8",
+    ):
+        load_entry(entry(one.parent, ["lambda"]))
+    nine = _zip(tmp_path / "nine" / "m.zip", box(9), weights=fields(9))
+    with pytest.raises(SchemaError, match=r"protocol 'streaming' observes 10"):
+        load_entry(entry(nine.parent, ["streaming"]))
+    assert load_entry(entry(nine.parent, ["budget"])).settings  # the budget env's 9 fields
+    env = gym.make("UT3StreamRT-Clear-v0", split="test")
+    with pytest.raises(ValueError, match=r"UT3StreamRTEnv\) observes 10"):
+        _sb3(nine).reset(env)
+    flat = _zip(tmp_path / "flat.zip", lambda d: d["observation_space"].update(_shape="(2, 4)"))
+    with pytest.raises(
+        ValueError, match=r"observes a Box of shape \(2, 4\); .*1-D Boxes of \[8, 9, 10\] fields"
+    ):
+        _sb3(flat)
+
+
+def test_non_finite_weights_are_refused(tmp_path: Path) -> None:
+    """A network of NaN weights played action 0 everywhere and was ranked (score 0.000)."""
+    from ut3_gym.agents.sb3.refs import MalformedModelError
+
+    def nan(sd: dict[str, Any]) -> None:
+        for k in sd:
+            if k.startswith("action_net"):
+                sd[k] = sd[k] * float("nan")
+
+    path = _zip(tmp_path / "m.zip", weights=nan)
+    with pytest.raises(MalformedModelError, match=r"weights \['action_net.*NaN or infinite"):
+        _sb3(path)
+    from ut3_gym.agents.sb3.load import load_sb3
+
+    with pytest.raises(MalformedModelError, match="NaN or infinite"):
+        load_sb3(path, "ppo", trusted=True)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        ({"low": "[nan nan nan 0. -200. 0. 0. 0.]"}, r"bounds low = .*no NaN, low ≤ high"),
+        (
+            {"low": "[9. 9. 9. 9. 9. 9. 9. 9.]", "high": "[0. 0. 0. 0. 0. 0. 0. 0.]"},
+            "bounds .*low ≤ high",
+        ),
+        ({"_shape": "(0,)", "low": "[]", "high": "[]"}, r"shape \(0,\); valid: every side ≥ 1"),
+    ],
+)
+def test_a_malformed_space_is_named_not_called_unpickling(
+    tmp_path: Path, edit: dict[str, str], message: str
+) -> None:
+    """NaN or crossed bounds were "needs unpickling … set `trusted = true`" (advice to trust
+    the file); a shape (0,) was "AssertionError: AssertionError"."""
+    from ut3_gym.agents.sb3.refs import MalformedModelError
+
+    path = _zip(tmp_path / "m.zip", lambda d: d["observation_space"].update(edit))
+    with pytest.raises(MalformedModelError, match=rf"m\.zip: observation_space: {message}") as err:
+        _sb3(path)
+    assert "unpickling" not in str(err.value)
+
+
+def test_a_zip_of_another_algorithm_is_refused_by_its_settings(tmp_path: Path) -> None:
+    """The PPO zip played as ``algo = "a2c"`` (its PPO-only settings unchecked) and would have
+    been ranked as A2C."""
+    from ut3_gym.agents.sb3.refs import WrongAlgorithmError
+
+    path = _zip(tmp_path / "m.zip")
+    with pytest.raises(
+        WrongAlgorithmError, match=r"'n_epochs'.*settings of ppo.*set algo to 'ppo'"
+    ):
+        _sb3(path, "a2c")
+    assert _sb3(path, "ppo") is not None
+
+
+def test_train_scheduler_refuses_what_ppo_asserts_and_writes_names_it_can_read(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``batch_size=1`` and a rollout of 1 were SB3's ``AssertionError`` tracebacks after the
+    tabulation; a ``--out`` with a space or a quote gave a rebuild command that did not parse
+    and an entry the board refused as TOML; a DQN manifest recorded PPO's settings."""
+    import shlex
+    import tomllib
+
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.agents.sb3.config import (
+        SchedulerConfig,
+        rebuild_command,
+        scheduler_entry,
+        used_settings,
+    )
+
+    with pytest.raises(SchemaError, match=r"batch_size ≥ 2 .*got 2 and 1"):
+        SchedulerConfig(timesteps=2, n_steps=2, n_envs=1, batch_size=1)
+    with pytest.raises(SchemaError, match=r"n_steps × n_envs ≥ 2 .*got 1 and"):
+        SchedulerConfig(timesteps=1, n_steps=1, n_envs=1)
+    argv = ["train-scheduler", "--timesteps", "2", "--set", "n_steps=2", "--set", "n_envs=1"]
+    assert main([*argv, "--set", "batch_size=1", "--out", str(tmp_path / "b.zip")]) == 2
+    assert "batch_size ≥ 2" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+    cfg = SchedulerConfig(ent_coef=0.02)
+    out = tmp_path / "sp ace" / 'q"x.zip'
+    words = shlex.split(rebuild_command(cfg, out))
+    assert words[words.index("--out") + 1] == str(out)
+    entry = tomllib.loads(scheduler_entry(cfg, out))
+    assert entry["params"][0]["path"] == out.name
+    assert str(out) in shlex.split(entry["description"].split("`")[1])
+    dqn = used_settings(SchedulerConfig(algo="dqn", timesteps=2001))
+    assert "n_steps" not in dqn and "ent_coef" not in dqn and dqn["batch_size"] == 1024
+    assert used_settings(SchedulerConfig())["n_steps"] == 2048

@@ -526,7 +526,7 @@ def test_scheduler_settings_that_train_differently_are_refused() -> None:
 
 def test_a_rebuild_hint_names_the_models_own_out(tmp_path: Path) -> None:
     """Followed as given, a user's model's hint would have rewritten the shipped one."""
-    from ut3_gym.agents.sb3.train import SchedulerConfig, default_out, rebuild_command
+    from ut3_gym.agents.sb3.config import SchedulerConfig, default_out, rebuild_command
 
     cfg = SchedulerConfig(timesteps=8192)
     assert rebuild_command(cfg, tmp_path / "m.zip").endswith(f"--out {tmp_path / 'm.zip'}")

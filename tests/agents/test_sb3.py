@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from ut3_gym.agents.registry import make_policy
-from ut3_gym.agents.sb3.train import SchedulerConfig, TaskMixEnv, train_scheduler
+from ut3_gym.agents.sb3.config import SchedulerConfig
+from ut3_gym.agents.sb3.train import TaskMixEnv, train_scheduler
 
 TINY = SchedulerConfig(
     timesteps=256, train_streams=1, val_streams=1, length=4, n_envs=2, n_steps=64, batch_size=64
@@ -54,7 +55,7 @@ def test_rebuild_command_parses_back_to_its_config() -> None:
     import shlex
     from dataclasses import replace
 
-    from ut3_gym.agents.sb3.train import rebuild_command
+    from ut3_gym.agents.sb3.config import rebuild_command
     from ut3_gym.cli.app import build_parser, scheduler_config
 
     cfg = replace(SchedulerConfig(), timesteps=12345, seed=3, n_epochs=5, learning_rate=1e-3)
@@ -95,7 +96,7 @@ def test_streaming_training_writes_a_streaming_only_entry(
     import shlex
     from dataclasses import replace
 
-    from ut3_gym.agents.sb3.train import rebuild_command
+    from ut3_gym.agents.sb3.config import rebuild_command
     from ut3_gym.cli.app import build_parser, scheduler_config
     from ut3_gym.leaderboard import load_entry
 

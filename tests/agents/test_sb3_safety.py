@@ -399,7 +399,7 @@ def test_statistics_calls_and_expansions_are_bounded(normalized: tuple, tmp_path
 def test_zip_fields_are_bounded_in_total(ppo_zip: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Shared references in ``policy_kwargs`` (≈ 4·10⁹ leaves), a ``U300000000`` dtype, a 1.5 GB
     ``.pth`` member and a 153 GiB rollout buffer all passed per-item bounds."""
-    from ut3_gym.agents.sb3 import load
+    from ut3_gym.agents.sb3 import load, members
     from ut3_gym.agents.sb3.plain import check_plain
     from ut3_gym.agents.sb3.refs import _class_refs
 
@@ -417,6 +417,6 @@ def test_zip_fields_are_bounded_in_total(ppo_zip: Path, monkeypatch: pytest.Monk
             {"n_steps": 10**6, "n_envs": 10, "observation_space": {"_shape": "(4096,)"}},
             load.algorithm("ppo"),
         )
-    monkeypatch.setitem(load._MEMBER_MAX_BYTES, ".pth", 10)
+    monkeypatch.setitem(members.MEMBER_MAX_BYTES, ".pth", 10)
     with pytest.raises(UnsafeModelError, match=r"\.pth declares \d+ bytes; at most 10"):
         load_sb3(ppo_zip, "ppo")

@@ -332,9 +332,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def scheduler_config(args: argparse.Namespace) -> Any:
-    """The :class:`~ut3_gym.agents.sb3.train.SchedulerConfig` a ``train-scheduler`` command line
+    """The :class:`~ut3_gym.agents.sb3.config.SchedulerConfig` a ``train-scheduler`` command line
     asks for."""
-    from ut3_gym.agents.sb3.train import SchedulerConfig, training_streams
+    from ut3_gym.agents.sb3.config import SchedulerConfig, training_streams
 
     replace = dataclasses.replace
 

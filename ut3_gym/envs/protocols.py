@@ -162,6 +162,11 @@ def env_id_of(cls: type, task: str, given: Mapping[str, Any]) -> str | None:
     return matches[0].env_id(task) if matches else None
 
 
+def observation_fields() -> dict[str, tuple[str, ...]]:
+    """The observation fields (its env class's ``obs_names``) of every protocol, by name."""
+    return {name: tuple(getattr(p.env_class(), "obs_names", ())) for name, p in PROTOCOLS.items()}
+
+
 def board_protocol(name: str) -> str:
     """``name`` if the board plays that protocol; else a ``ValueError`` naming the valid ones
     (a schema validator of entries' ``protocols`` and ``train-scheduler --protocol``)."""

@@ -22,7 +22,7 @@ from ut3_gym._internal.files import read_toml
 from ut3_gym._internal.paths import user_path
 from ut3_gym._internal.schema import STRICT, SchemaError, bounded, validate
 from ut3_gym.agents.registry import build_policy, policy_class, validate_params
-from ut3_gym.envs.protocols import board_protocol, board_protocol_names
+from ut3_gym.envs.protocols import board_protocol, board_protocol_names, observation_fields
 from ut3_gym.tasks import POLICIES_DIR
 
 REFERENCES = ("never", "oracle")
@@ -212,7 +212,14 @@ def load_entry(path: str | Path) -> Entry:
         # is also built, so that a model file that cannot load fails here).
         try:
             if i == 0:
-                entry_policy(entry.policy, setting, entry.folder, f"{path}: params[{i}]")
+                built = entry_policy(entry.policy, setting, entry.folder, f"{path}: params[{i}]")
+                if hasattr(built, "check_observation"):  # a model of fixed inputs
+                    fields = observation_fields()
+                    for name in entry.protocols:
+                        try:
+                            built.check_observation(fields[name], f"protocol {name!r}")
+                        except ValueError as err:
+                            raise SchemaError(f"{path}: params[{i}]: {err}") from None
             else:
                 check_policy_params(entry.policy, setting, f"{path}: params[{i}]", entry.folder)
         except ModuleNotFoundError as err:

@@ -19,9 +19,7 @@ without calling anything it names.
 
 from __future__ import annotations
 
-import io
 import json
-import pickle
 import re
 import zipfile
 from pathlib import Path
@@ -32,8 +30,15 @@ import numpy as np
 from ut3_gym._internal.files import ZIP_READ_ERRORS, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, rebuild_hint
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
-from ut3_gym.agents.sb3.plain import check_plain
-from ut3_gym.agents.sb3.refs import UnsafeModelError, _class_refs, _policy_kwargs
+from ut3_gym.agents.sb3.members import check_members, member
+from ut3_gym.agents.sb3.plain import check_algorithm, check_plain
+from ut3_gym.agents.sb3.refs import (
+    MalformedModelError,
+    UnsafeModelError,
+    WrongAlgorithmError,
+    _class_refs,
+    _policy_kwargs,
+)
 
 _DROPPED = frozenset({"_last_obs", "_last_episode_starts", "_last_original_obs",
                       "ep_info_buffer", "ep_success_buffer", "rollout_buffer_class",
@@ -90,10 +95,6 @@ def algorithm(name: str) -> type:
     return cls
 
 
-class WrongAlgorithmError(ValueError):
-    """An SB3 zip saved by another algorithm than the one asked for."""
-
-
 def check_manifest(path: Path) -> None:
     """Verify ``path`` against the sha256 of its manifest ``<stem>.json`` where one exists
     (``ut3-gym train-scheduler`` writes it).
@@ -132,16 +133,18 @@ def _space(key: str, fields: dict[str, Any]) -> Any:
         text = str(fields.get("n"))  # SB3 stores the readable fields as their str()
         n = int(text) if re.fullmatch(r"\d{1,6}", text) else -1
         if not 1 <= n <= 1024:
-            raise UnsafeModelError(f"{key}: n = {text!r}; valid: an integer in 1 … 1024")
+            raise MalformedModelError(f"{key}: n = {text!r}; valid: an integer in 1 … 1024")
         if str(fields.get("start", 0)) != "0":
-            raise UnsafeModelError(f"{key}: start = {fields.get('start')!r}; valid: 0")
+            raise MalformedModelError(f"{key}: start = {fields.get('start')!r}; valid: 0")
         return spaces.Discrete(n)
     if kind.endswith("box.Box'>"):
         shape = tuple(int(v) for v in re.findall(r"\d+", str(fields["_shape"])))
-        if not shape or int(np.prod(shape)) > 4096:
-            raise UnsafeModelError(f"{key}: shape {shape}; valid: at most 4096 values")
+        if not shape or min(shape) < 1 or int(np.prod(shape)) > 4096:
+            raise MalformedModelError(
+                f"{key}: shape {shape}; valid: every side ≥ 1, at most 4096 values"
+            )
         if str(fields.get("dtype")) not in _BOX_DTYPES:
-            raise UnsafeModelError(f"{key}: dtype {fields.get('dtype')!r}; valid: {_BOX_DTYPES}")
+            raise MalformedModelError(f"{key}: dtype {fields.get('dtype')!r}; valid: {_BOX_DTYPES}")
         dtype = np.dtype(str(fields["dtype"]))
 
         def values(text: str) -> np.ndarray:
@@ -151,7 +154,13 @@ def _space(key: str, fields: dict[str, Any]) -> Any:
                 raise UnsafeModelError(f"{key}: cannot read its bounds without unpickling")
             return arr.reshape(shape)
 
-        return spaces.Box(values(fields["low"]), values(fields["high"]), dtype=dtype)
+        low, high = values(fields["low"]), values(fields["high"])
+        if np.isnan(low).any() or np.isnan(high).any() or (low > high).any():
+            raise MalformedModelError(
+                f"{key}: bounds low = {fields['low']!r}, high = {fields['high']!r}; valid: "
+                "no NaN, low ≤ high"
+            )
+        return spaces.Box(low, high, dtype=dtype)
     raise UnsafeModelError(f"{key}: a {kind or 'space'} is rebuilt only by unpickling")
 
 
@@ -191,25 +200,11 @@ def _policy_class(cls: type, fields: dict[str, Any]) -> type:
     )
 
 
-_MEMBER_MAX_BYTES = {"data": 16 << 20, ".pth": 256 << 20}
-"""[bytes] Largest ``data`` member and ``*.pth`` member of an SB3 zip read (declared sizes,
-checked before reading; the shipped models' are a few hundred kB)."""
-
-
-def _member(archive: zipfile.ZipFile, name: str, path: Path) -> bytes:
-    """A zip member's bytes, refused when its declared size is past its bound."""
-    cap = _MEMBER_MAX_BYTES["data" if name == "data" else ".pth"]
-    size = archive.getinfo(name).file_size
-    if size > cap:
-        raise UnsafeModelError(f"model {path}: {name} declares {size} bytes; at most {cap}")
-    return archive.read(name)
-
-
 def _zip_data(path: Path) -> dict[str, Any]:
     """The zip's ``data`` JSON object."""
     with zipfile.ZipFile(path) as archive:
         try:
-            data = json.loads(_member(archive, "data", path).decode())
+            data = json.loads(member(archive, "data", path).decode())
         except RecursionError as err:
             raise ValueError(f"{path}: its data nests too deeply to read") from err
     if not isinstance(data, dict):
@@ -222,6 +217,7 @@ def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str
     of the entries that cannot be replaced (empty: the zip loads without unpickling)."""
     data = _zip_data(path)
     check_plain(path, data, cls)
+    check_algorithm(path, data, cls, algorithms())
     custom: dict[str, Any] = {}
     refused: list[str] = []
     if isinstance(data.get("policy_kwargs"), dict) and ":serialized:" not in data["policy_kwargs"]:
@@ -249,8 +245,8 @@ def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str
                 custom[key] = _class_refs(item)
             else:  # a field this module does not know: never rebuilt into an object
                 refused.append(key)
-        except WrongAlgorithmError as err:
-            raise WrongAlgorithmError(f"model {path}: {err}") from None
+        except (WrongAlgorithmError, MalformedModelError) as err:
+            raise type(err)(f"model {path}: {err}") from None
         except (UnsafeModelError, KeyError, ValueError, TypeError):
             refused.append(key)
     return custom, refused
@@ -277,25 +273,6 @@ def trained_under_vecnormalize(path: Path, algo: str = "ppo") -> str:
     return ""
 
 
-def _check_tensors(path: Path) -> None:
-    """Every ``*.pth`` of the zip loads with ``torch.load(weights_only=True)`` (whatever the
-    installed SB3 does): tensors and plain containers only."""
-    import torch
-
-    with zipfile.ZipFile(path) as archive:
-        for name in archive.namelist():
-            if name.endswith(".pth"):
-                blob = _member(archive, name, path)
-                try:
-                    torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
-                except pickle.UnpicklingError as err:
-                    first = str(err).strip().splitlines()[0]
-                    raise UnsafeModelError(
-                        f"model {path}: {name} holds more than tensors ({first}); if you "
-                        "trust the file, set `trusted = true` in its entry"
-                    ) from err
-
-
 _NOT_A_ZIP: tuple[type[BaseException], ...] = (
     *ZIP_READ_ERRORS,
     json.JSONDecodeError,
@@ -316,10 +293,10 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
     cls: Any = algorithm(algo)
     check_manifest(path)
     if trusted:
-        return cls.load(str(path), device="cpu")
+        return _finite(cls.load(str(path), device="cpu"), path)
     try:
         custom, refused = safe_custom_objects(path, cls)
-        _check_tensors(path)
+        check_members(path)
     except _NOT_A_ZIP as err:
         raise ValueError(f"{path} is not a Stable-Baselines3 zip ({err})") from err
     except (TypeError, AttributeError, OverflowError, RecursionError, MemoryError) as err:
@@ -331,7 +308,7 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
             "(make_policy('sb3', ..., trusted=True))"
         )
     try:
-        return cls.load(str(path), device="cpu", custom_objects=custom)
+        model = cls.load(str(path), device="cpu", custom_objects=custom)
     except (
         RuntimeError,
         TypeError,
@@ -348,3 +325,22 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
         raise ValueError(
             f"SB3 model {path} cannot be loaded ({type(err).__name__}: {first})"
         ) from err
+    return _finite(model, path)
+
+
+def _finite(model: Any, path: Path) -> Any:
+    """``model``, refused when a weight of its policy is NaN or infinite (such a network
+    acts on NaN logits: it would play one action everywhere and be ranked)."""
+    import torch
+
+    bad = [
+        name
+        for name, t in model.policy.state_dict().items()
+        if t.is_floating_point() and not bool(torch.isfinite(t).all())
+    ]
+    if bad:
+        raise MalformedModelError(
+            f"model {path}: its weights {bad[:3]} hold NaN or infinite values; a trained "
+            "network holds none"
+        )
+    return model

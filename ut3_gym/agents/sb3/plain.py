@@ -4,12 +4,14 @@ model as it is and allocates buffers from some, so each is bounded or refused be
 
 from __future__ import annotations
 
+import functools
+import inspect
 import math
 import re
 from pathlib import Path
 from typing import Any
 
-from ut3_gym.agents.sb3.refs import UnsafeModelError
+from ut3_gym.agents.sb3.refs import UnsafeModelError, WrongAlgorithmError
 
 _SIZES = {"n_steps": (0, 10**6), "n_envs": (1, 256), "batch_size": (0, 10**6),
           "buffer_size": (0, 10**7), "n_epochs": (0, 1000), "learning_starts": (0, 10**8),
@@ -74,3 +76,39 @@ def check_plain(path: Path, data: dict[str, Any], cls: type) -> None:
                 f"model {path}: {what} = {n} transitions of {per} observation and action "
                 f"values; at most {_OBS_VALUES_MAX} values in all"
             )
+
+
+_EVERY_ALGORITHM = frozenset({"action_noise"})
+"""Fields SB3 saves for every algorithm whatever its signature (``None`` where unused)."""
+
+
+@functools.cache
+def _settings(cls: type) -> frozenset[str]:
+    """The constructor parameters of ``cls`` and its SB3 base classes (what its zips save)."""
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    return frozenset(
+        name
+        for c in cls.__mro__
+        if isinstance(c, type) and issubclass(c, BaseAlgorithm)
+        for name in inspect.signature(c.__init__).parameters
+    )
+
+
+def check_algorithm(path: Path, data: dict[str, Any], cls: type, algos: dict[str, type]) -> None:
+    """Refuse a zip whose data holds settings of another algorithm that ``cls`` has not (a PPO
+    zip played as ``a2c`` holds ``n_epochs`` and ``clip_range``: it would be ranked as A2C).
+    A zip lacking settings of its own is not detected (an A2C zip saves none PPO lacks)."""
+    own = _settings(cls) | _EVERY_ALGORITHM
+    owners = {
+        name: found
+        for name, other in sorted(algos.items())
+        if other is not cls and (found := sorted(k for k in data if k in _settings(other) - own))
+    }
+    if owners:
+        best = max(owners, key=lambda n: len(owners[n]))
+        raise WrongAlgorithmError(
+            f"model {path}: its data sets {owners[best]}, settings of {best} that "
+            f"{cls.__name__} has not: it was saved by another algorithm; set algo to "
+            f"{' or '.join(repr(n) for n in owners if owners[n] == owners[best])}"
+        )

@@ -27,6 +27,8 @@ from ut3_gym.agents.base import (
     _u,
 )
 from ut3_gym.agents.sb3.observe import observer
+from ut3_gym.envs.common import OBS_NAMES
+from ut3_gym.envs.protocols import observation_fields
 
 
 class SB3(BasePolicy):
@@ -97,6 +99,13 @@ class SB3(BasePolicy):
                     "file as vecnormalize=PATH (VecNormalize.save), or the model acts on "
                     "unnormalized observations"
                 )
+        obs_space = self._model.observation_space
+        if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
+            raise ValueError(
+                f"SB3 model {p} observes a {type(obs_space).__name__} of shape "
+                f"{getattr(obs_space, 'shape', None)}; ut3-gym's observations are 1-D Boxes "
+                f"of {sorted({len(n) for n in observation_fields().values()})} fields"
+            )
         space = self._model.action_space
         if not isinstance(space, gym.spaces.Discrete):
             raise ValueError(
@@ -114,27 +123,30 @@ class SB3(BasePolicy):
                 f"SB3 model {self.path} has {self._model.action_space.n} actions; the env has "
                 f"{env.action_space}"
             )
-        n_obs = self._model.observation_space.shape[0]
-        env_obs = env.observation_space.shape
-        if env_obs is None or env_obs[0] < n_obs:
-            manifest = Path(self.path).with_suffix(".json")
-            protocol = "another protocol"
-            if manifest.is_file():
-                try:
-                    from ut3_gym._internal.files import read_json
-
-                    cfg = read_json(manifest).get("config", {})
-                    protocol = f"the {cfg.get('protocol', '?')} protocol"
-                except (OSError, ValueError, AttributeError):
-                    pass
-            raise ValueError(
-                f"SB3 model {self.path} was trained on {protocol} ({n_obs} observation fields); "
-                f"this env ({type(_u(env)).__name__}) observes {env_obs}: play it on the env it "
-                "was trained on (its entry's protocols)"
-            )
+        names = getattr(_u(env), "obs_names", None)
+        shape = env.observation_space.shape
+        if names is None or shape is None or len(names) != shape[0]:  # not one of ut3-gym's
+            names = tuple(f"field{i}" for i in range(shape[0] if shape else 0))
+        self.check_observation(tuple(names), f"this env ({type(_u(env)).__name__})")
         self._reset = _reset_action(env)
         self._observe.reset()
         self._model.policy.set_training_mode(False)
+
+    def check_observation(self, names: tuple[str, ...], what: str) -> None:
+        """Refuse an env whose observation fields ``names`` the model cannot read: it reads all
+        of them, or the λ fields (:data:`~ut3_gym.envs.common.OBS_NAMES`) a longer observation
+        starts with. ``what`` names the env (or protocol) in the error."""
+        n_obs = self._model.observation_space.shape[0]
+        if n_obs == len(names) or (n_obs == len(OBS_NAMES) and names[:n_obs] == OBS_NAMES):
+            return
+        config = _trained_config(self.path) or {}
+        protocol = f"the {config['protocol']} protocol" if "protocol" in config else "another env"
+        raise ValueError(
+            f"SB3 model {self.path} was trained on {protocol} ({n_obs} observation fields); "
+            f"{what} observes {len(names)} (a model reads all of an env's fields, or the "
+            f"{len(OBS_NAMES)} λ fields a longer observation starts with): play it on the env "
+            "it was trained on (its entry's protocols)"
+        )
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
         # A streaming observation extends the λ env's fields: a model trained on the λ env reads

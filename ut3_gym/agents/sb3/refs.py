@@ -25,7 +25,18 @@ from ut3_gym._internal.schema import format_error
 
 
 class UnsafeModelError(ValueError):
-    """A model file needs unpickling (code from the file would run), or fails its manifest."""
+    """A model file that is not loaded: it needs unpickling (code from the file would run),
+    fails its manifest, or holds a field outside what SB3 writes (:class:`MalformedModelError`)."""
+
+
+class WrongAlgorithmError(ValueError):
+    """An SB3 zip saved by another algorithm than the one asked for."""
+
+
+class MalformedModelError(UnsafeModelError):
+    """A model file holds a field, member or value SB3 never writes (NaN bounds, a compressed
+    tensor record, a member of an unknown name): refused naming it, never called "needs
+    unpickling"."""
 
 
 @dataclass(frozen=True)

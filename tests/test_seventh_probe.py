@@ -56,7 +56,7 @@ def test_an_sb3_entry_of_another_algorithm_is_named_as_such(tmp_path: Path) -> N
         make_policy("sb3", path="sb3_ppo.zip", algo="a2c")
     own = tmp_path / "own.zip"  # no manifest: the zip's policy class says which algorithm
     shutil.copy(POLICIES_DIR / "sb3_ppo.zip", own)
-    with pytest.raises(ValueError, match=r"policy of \['a2c', 'ppo'\], not of DQN") as err:
+    with pytest.raises(ValueError, match=r"settings of ppo that DQN has not.*algo to 'ppo'") as err:
         make_policy("sb3", path=str(own), algo="dqn")
     assert "unpickling" not in str(err.value) and "trusted" not in str(err.value)
 

@@ -108,7 +108,7 @@ def check_algorithm(path: Path, data: dict[str, Any], cls: type, algos: dict[str
     if owners:
         best = max(owners, key=lambda n: len(owners[n]))
         raise WrongAlgorithmError(
-            f"model {path}: its data sets {owners[best]}, settings of {best} that "
+            f"model {path}: its data sets {owners[best][:5]}, settings of {best} that "
             f"{cls.__name__} has not: it was saved by another algorithm; set algo to "
             f"{' or '.join(repr(n) for n in owners if owners[n] == owners[best])}"
         )

@@ -26,18 +26,22 @@ def _cells() -> np.ndarray:
     return np.asarray(tables.load_table(SHIPPED).data)
 
 
-def _crafted(root: Path, write: Callable[[Path], Any], fix_sha: bool = True) -> Path:
-    """``root``/Night/100-20: the shipped manifest over a cells file ``write`` makes, the
-    manifest's sha256 set to the file's (what a crafted file can always do)."""
+def _crafted(
+    root: Path, write: Callable[[Path], Any], fix_sha: bool = True, dtype: str = "packed"
+) -> Path:
+    """``root``/Night/100-20: the shipped manifest (its storage set to ``dtype``) over a cells
+    file ``write`` makes, the manifest's sha256 set to the file's (what a crafted file can
+    always do)."""
     d = root / "Night"
     d.mkdir(parents=True, exist_ok=True)
     shutil.copy(SHIPPED.with_suffix(".json"), d)
     path = d / SHIPPED.name
     write(path)
+    m = json.loads(path.with_suffix(".json").read_text())
+    m["dtype"] = dtype
     if fix_sha and path.is_file():
-        m = json.loads(path.with_suffix(".json").read_text())
         m["sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
-        path.with_suffix(".json").write_text(json.dumps(m))
+    path.with_suffix(".json").write_text(json.dumps(m))
     tables._OPENED.clear()
     return path
 
@@ -425,3 +429,105 @@ def test_train_scheduler_refuses_what_ppo_asserts_and_writes_names_it_can_read(
     dqn = used_settings(SchedulerConfig(algo="dqn", timesteps=2001))
     assert "n_steps" not in dqn and "ent_coef" not in dqn and dqn["batch_size"] == 1024
     assert used_settings(SchedulerConfig())["n_steps"] == 2048
+
+
+# -- the twentieth probe: tables and SB3 again ---------------------------------------------------
+
+
+def test_a_header_length_past_the_bound_is_refused_before_it_is_read(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A header-length field of 2 GB made numpy read (and decode) 4 GB before its own 10 000-byte
+    check; a padded header past it gave numpy's three-line advice to trust the file."""
+    import struct
+
+    def huge(p: Path) -> None:
+        with p.open("wb") as f:
+            f.write(b"\x93NUMPY\x02\x00" + struct.pack("<I", 2_000_000_000))
+            f.truncate(2_000_000_012)  # sparse
+
+    def never(*a: Any, **k: Any) -> Any:
+        raise AssertionError("the header was read")
+
+    monkeypatch.setattr(np.lib.format, "read_array_header_2_0", never)
+    _crafted(tmp_path / "a", huge, fix_sha=False)
+    with pytest.raises(tables.TableError, match=r"a header of 2000000000 bytes \(at most 10000"):
+        _reset(tmp_path / "a")
+    monkeypatch.undo()
+
+    def padded(p: Path) -> None:
+        header = "{'descr': '<f4', 'fortran_order': False, 'shape': (1070, 26), }"
+        header += " " * (12_000 - len(header)) + "\n"
+        p.write_bytes(b"\x93NUMPY\x02\x00" + struct.pack("<I", len(header)) + header.encode())
+
+    _crafted(tmp_path / "b", padded, dtype="float32")
+    with pytest.raises(tables.TableError, match=r"a header of 12001 bytes") as err:
+        _reset(tmp_path / "b")
+    assert "\n" not in str(err.value) and "allow_pickle" not in str(err.value)
+
+
+_EDITS: dict[str, Callable[[np.ndarray], Any]] = {
+    "a lag inside the stream NaN": lambda c: c.__setitem__((slice(None), slice(10, 18)), np.nan),
+    "a fraction above 1": lambda c: c.__setitem__((slice(None), 4), 1e30),
+    "a metric NaN where the frame has ground truth": lambda c: c.__setitem__((5, 2), np.nan),
+    "a lag past the end scored": lambda c: c.__setitem__((19, 17), 0.5),
+}
+
+
+@pytest.mark.parametrize("name", list(_EDITS))
+def test_cells_scored_where_nothing_is_scored_or_out_of_range_are_refused(
+    tmp_path: Path, name: str
+) -> None:
+    """NaN lags inside the stream were scored as "no ground truth" (return −2.2 → −0.7), and
+    fractions of 1e30 in float32 storage gave a return of 1.2e31."""
+    cells = _cells()
+    _crafted(tmp_path / "ok", lambda p: np.save(p, cells), dtype="float32")
+    _reset(tmp_path / "ok")  # the shipped cells as float32: sound
+    edited = cells.copy()
+    _EDITS[name](edited)
+    _crafted(tmp_path / "bad", lambda p: np.save(p, edited), dtype="float32")
+    with pytest.raises(tables.TableError, match="which no tabulation writes"):
+        _reset(tmp_path / "bad")
+
+
+def test_a_manifest_that_is_no_file_is_named(tmp_path: Path) -> None:
+    """A manifest linked to /dev/zero was taken for "no manifest": the folder was passed over
+    and the shipped table replayed."""
+    path = _crafted(tmp_path, lambda p: shutil.copy(SHIPPED, p))
+    path.with_suffix(".json").unlink()
+    path.with_suffix(".json").symlink_to("/dev/zero")
+    with pytest.raises(tables.TableError, match=r"no readable manifest .*not a regular file"):
+        _reset(tmp_path, "table")
+
+
+def test_rebuild_hints_quote_their_paths(tmp_path: Path) -> None:
+    """A tables folder with a space gave a rebuild command that did not paste."""
+    import shlex
+
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.replay.tabulate import tabulated_ttt
+    from ut3_gym.tasks import get_task
+
+    spec = get_task("Night")
+    key = tables.table_key(spec, 100, 20, source_model(), tabulated_ttt(spec))
+    folder = tmp_path / "my tables" / 'q"x'
+    words = shlex.split(key.rebuild_command(folder))
+    assert words[words.index("--out") + 1] == str(folder)
+
+
+def test_pytorch_variables_of_names_sb3_never_saves_are_refused(tmp_path: Path) -> None:
+    """``pytorch_variables.pth`` holding ``policy.action_net.weight`` reshaped a weight on load
+    (SB3 sets every name onto the model); play failed at the first act with numpy's error."""
+    import io
+
+    import torch
+
+    from ut3_gym.agents.sb3.refs import MalformedModelError
+
+    buf = io.BytesIO()
+    torch.save({"policy.action_net.weight": torch.zeros(3, 64)}, buf)
+    path = _zip(
+        tmp_path / "m.zip", members=lambda m: m.__setitem__("pytorch_variables.pth", buf.getvalue())
+    )
+    with pytest.raises(MalformedModelError, match=r"holds \['policy\.action_net\.weight'\]"):
+        _sb3(path)

@@ -133,7 +133,7 @@ def test_bench_tabulate_counts_the_work() -> None:
     from ut3_gym.cli.bench import bench_tabulate
 
     r = bench_tabulate("Foggy", length=3)
-    assert r["passes"] == tables.n_rows(3, 5) == sum(r["batches"])
+    assert r["passes"] == storage.n_rows(3, 5) == sum(r["batches"])
     assert r["steps"] == 3 * 16 and r["keyframes"] == [0, 1, 2]
     assert r["floor_s"] == pytest.approx(r["floor_passes_s"] + r["floor_steps_s"])
     assert r["wall_s"] >= r["infer_s"] + r["ttt_s"] + r["metrics_s"] > 0

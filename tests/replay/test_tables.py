@@ -13,7 +13,7 @@ import pytest
 
 import ut3_gym
 from ut3_gym.metrics import METRIC_NAMES
-from ut3_gym.replay import oracle, tables
+from ut3_gym.replay import oracle, storage, tables
 from ut3_gym.replay.tabulate import tabulate
 
 LENGTH = 6
@@ -117,7 +117,7 @@ def test_oracle_is_an_upper_bound(table_dir: Path) -> None:
 def test_row_packing_is_a_bijection() -> None:
     T, nk = 7, 3
     rows = [tables.row_of(T, nk, j, i, t) for j in range(T) for i in range(nk) for t in range(j, T)]
-    assert sorted(rows) == list(range(T, tables.n_rows(T, nk)))
+    assert sorted(rows) == list(range(T, storage.n_rows(T, nk)))
     assert ut3_gym  # the package registers the ids the tests make
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shlex
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -304,7 +305,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
             + (f" --tasks {','.join(args.tasks)}" if args.tasks else "")
             + f" --speeds {speeds}"
             + ("" if args.clocks else " --no-clocks")
-            + (f" --policies {args.policies}" if args.policies else ""),
+            + (f" --policies {shlex.quote(str(args.policies))}" if args.policies else ""),
             "n": args.fresh,
             "draw": args.draw,
             "length": args.fresh_length,

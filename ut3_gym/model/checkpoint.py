@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shlex
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -99,7 +100,11 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
         raise CheckpointError(f"checkpoint {path} is a link that leads to no file")
     # Suggest a rebuild only onto a checkpoint's own name, never onto some other file.
     ours = path.suffix == ".pt"
-    hint = f"rebuild it with `{REBUILD} --out {path}`" if ours else "name a checkpoint (*.pt)"
+    hint = (
+        f"rebuild it with `{REBUILD} --out {shlex.quote(str(path))}`"
+        if ours
+        else "name a checkpoint (*.pt)"
+    )
     if path.is_dir():
         raise CheckpointError(f"checkpoint {path} is a folder; name the checkpoint file in it")
     if path.exists() and not path.is_file():

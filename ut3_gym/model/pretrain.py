@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import shlex
 import time
 import warnings
 from dataclasses import asdict, dataclass
@@ -289,7 +290,7 @@ def pretrain(
     first, last = hist[:window], hist[-window:]
     manifest = {
         "kind": "ut3-gym source checkpoint",
-        "rebuild": f"ut3-gym pretrain --out {out.name}"
+        "rebuild": f"ut3-gym pretrain --out {shlex.quote(out.name)}"
         + ("" if cfg == PretrainConfig() else " (non-default config, see pretrain_config)"),
         "package_version": __version__,
         "world_version": WORLD_VERSION,

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import stat
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -82,6 +83,18 @@ def unpack(records: np.ndarray) -> np.ndarray:
     return cells
 
 
+def n_rows(T: int, n_k: int) -> int:
+    """Rows of a table of T frames and n_k ks: the source's T, then n_k·T(T+1)/2."""
+    return T + n_k * T * (T + 1) // 2
+
+
+def frames_of_rows(T: int, n_k: int) -> np.ndarray:
+    """[n_rows] int: the frame t of every row (the source's rows, then per state (j, k) the
+    frames j … T − 1, in the order of :func:`~ut3_gym.replay.tables.row_of`)."""
+    blocks = [np.arange(T)] + [np.arange(j, T) for j in range(T) for _ in range(n_k)]
+    return np.concatenate(blocks)
+
+
 def stored_layout(storage: str, rows: int) -> tuple[np.dtype, tuple[int, ...]]:
     """(dtype, shape) of a ``storage`` (:data:`PRECISIONS`) file of ``rows`` rows."""
     if storage == "packed":
@@ -89,15 +102,45 @@ def stored_layout(storage: str, rows: int) -> tuple[np.dtype, tuple[int, ...]]:
     return np.dtype("<f4"), (rows, N_COLS)
 
 
-def read_cells(path: Path, storage: str, rows: int, sha256: str) -> np.ndarray:
-    """The float32 cells [rows, N_COLS] of the table file ``path`` (read-only; memory-mapped in
-    ``float32`` storage), after its kind, header, size, checksum and values are checked.
+HEADER_MAX_BYTES = 10_000
+"""[bytes] Longest ``.npy`` header read (numpy's own limit; a table's is 128)."""
+
+
+def _header(f: Any, size: int) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """(shape, Fortran order, dtype) of the ``.npy`` file ``f`` of ``size`` bytes; its header
+    length is checked against :data:`HEADER_MAX_BYTES` and the file before it is read."""
+    start = f.read(10)
+    if len(start) < 10 or start[:6] != b"\x93NUMPY":
+        raise ValueError("no .npy magic")
+    version = (start[6], start[7])
+    if version == (1, 0):
+        length, offset = int.from_bytes(start[8:10], "little"), 10
+    elif version == (2, 0):
+        length, offset = int.from_bytes(start[8:10] + f.read(2), "little"), 12
+    else:
+        raise ValueError(f"npy format version {version[0]}.{version[1]}")
+    if length > HEADER_MAX_BYTES or offset + length > size:
+        raise ValueError(f"a header of {length} bytes (at most {HEADER_MAX_BYTES})")
+    f.seek(0)
+    np.lib.format.read_magic(f)
+    read = np.lib.format.read_array_header_1_0
+    if version == (2, 0):
+        read = np.lib.format.read_array_header_2_0
+    shape, fortran, dtype = read(f, max_header_size=HEADER_MAX_BYTES)
+    return tuple(shape), bool(fortran), dtype
+
+
+def read_cells(path: Path, storage: str, T: int, n_k: int, sha256: str) -> np.ndarray:
+    """The float32 cells [n_rows(T, n_k), N_COLS] of the table file ``path`` (read-only;
+    memory-mapped in ``float32`` storage), after its kind, header, size, checksum and values
+    are checked (:func:`check_cells`).
 
     Raises:
         ValueError: saying what the file is (missing, not a regular file, no ``.npy`` numpy
             writes, another dtype or shape than ``storage`` holds, truncated, corrupted, or
-            holding values no tabulation writes), without the file's name.
+            holding values no tabulation writes), on one line, without the file's name.
     """
+    rows = n_rows(T, n_k)
     try:
         st = path.stat()
     except (OSError, RuntimeError):  # missing, a dangling link or a loop
@@ -107,21 +150,14 @@ def read_cells(path: Path, storage: str, rows: int, sha256: str) -> np.ndarray:
     dtype, shape = stored_layout(storage, rows)
     try:
         with path.open("rb") as f:
-            version = np.lib.format.read_magic(f)
-            if version not in ((1, 0), (2, 0)):
-                raise ValueError(f"npy format version {version}")
-            read = (
-                np.lib.format.read_array_header_1_0
-                if version == (1, 0)
-                else (np.lib.format.read_array_header_2_0)
-            )
-            got_shape, fortran, got_dtype = read(f)
+            got_shape, fortran, got_dtype = _header(f, st.st_size)
             offset = f.tell()
-    except (OSError, ValueError, EOFError, TypeError) as err:
-        raise ValueError(f"is no .npy array numpy writes ({err})") from None
-    if got_dtype != dtype or tuple(got_shape) != shape or fortran:
+    except (OSError, ValueError, EOFError, TypeError, SyntaxError, MemoryError) as err:
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ValueError(f"is no .npy array numpy writes ({first})") from None
+    if got_dtype != dtype or got_shape != shape or fortran:
         raise ValueError(
-            f"holds {got_dtype} cells of shape {tuple(got_shape)}"
+            f"holds {got_dtype} cells of shape {got_shape}"
             f"{' (Fortran order)' if fortran else ''}; its manifest's {storage} storage of "
             f"{rows} rows is {'packed records' if storage == 'packed' else dtype} of shape "
             f"{shape}"
@@ -141,14 +177,16 @@ def read_cells(path: Path, storage: str, rows: int, sha256: str) -> np.ndarray:
     if storage == "packed":
         data = unpack(data)
         data.flags.writeable = False
-    check_cells(data)
+    check_cells(data, T, n_k)
     return data
 
 
-def check_cells(data: np.ndarray) -> None:
-    """Refuse cells no tabulation writes, whatever the manifest says (a crafted file with a
-    matching sha256): entropy statistics must be finite, every metric finite and ≥ 0 or NaN
-    (no ground truth; lags past the stream's end).
+def check_cells(data: np.ndarray, T: int, n_k: int) -> None:
+    """Refuse cells [n_rows(T, n_k), N_COLS] no tabulation writes, whatever the manifest says
+    (a crafted file with a matching sha256): entropy statistics finite; metrics finite and ≥ 0,
+    fractions (:data:`FRACTION_COLUMNS`) ≤ 1; and NaN exactly where there is nothing to score:
+    every metric of a frame without ground truth (the source's abs_rel of that frame is NaN),
+    and a lag's metrics where frame t + lag has none or lies past the stream's end.
 
     Raises:
         ValueError: saying what is wrong.
@@ -162,5 +200,21 @@ def check_cells(data: np.ndarray) -> None:
         bad = "infinite metrics"
     elif (metrics < 0).any():
         bad = "negative metrics"
+    elif (data[:, FRACTION_COLUMNS] > 1).any():
+        bad = "fractions (a1, a2, a3) above 1"
+    else:
+        t = frames_of_rows(T, n_k)
+        no_truth = np.append(np.isnan(data[:T, 0]), True)  # index T: past the stream's end
+        expect = no_truth[t]
+        if (np.isnan(data[:, : len(METRIC_NAMES)]) != expect[:, None]).any():
+            bad = "NaN metrics of frames with ground truth, or numbers of frames without"
+        for lag in range(1, LAG_MAX + 1):
+            cols = [N_BASE + i * LAG_MAX + lag - 1 for i in range(len(STREAM_METRIC_NAMES))]
+            target = no_truth[np.minimum(t + lag, T)]
+            if not bad and (np.isnan(data[:, cols]) != target[:, None]).any():
+                bad = (
+                    f"NaN lag-{lag} metrics where frame t + {lag} has ground truth, or numbers "
+                    "where it has none"
+                )
     if bad:
         raise ValueError(f"holds {bad}, which no tabulation writes")

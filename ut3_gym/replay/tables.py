@@ -23,6 +23,7 @@ Columns and storages (``float32``, ``packed``): :mod:`ut3_gym.replay.storage`.
 from __future__ import annotations
 
 import os
+import shlex
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,13 @@ from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir, user_path
 from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, validate
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.replay.live import Label
-from ut3_gym.replay.storage import PACKED_DTYPE, PRECISIONS, TABLE_FORMAT, pack, read_cells
+from ut3_gym.replay.storage import (
+    PACKED_DTYPE,
+    PRECISIONS,
+    TABLE_FORMAT,
+    pack,
+    read_cells,
+)
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.ttt.engine import TTTConfig
 
@@ -58,10 +65,6 @@ class ForeignTableError(TableError):
 
 _CONFIGURATION = {"weights_sha256": "another network's weights", "ttt_digest": "other TTT settings"}
 """Key fields a user's configuration sets (``checkpoint``/``source``, ``ttt_config``)."""
-
-
-def n_rows(T: int, n_k: int) -> int:
-    return T + n_k * T * (T + 1) // 2
 
 
 def row_of(T: int, n_k: int, j: Any, i: Any, t: Any) -> Any:
@@ -135,7 +138,7 @@ class TableKey:
         except (OSError, RuntimeError):  # a link loop: name the folder as given
             elsewhere = True
         if elsewhere:
-            cmd += f" --out {folder}"
+            cmd += f" --out {shlex.quote(str(folder))}"
         return cmd
 
 
@@ -253,7 +256,7 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
             f"{', '.join(diff)}); {hint}"
         )
     try:
-        data = read_cells(path, m.dtype, n_rows(key.length, len(key.ks)), m.sha256)
+        data = read_cells(path, m.dtype, key.length, len(key.ks), m.sha256)
     except ValueError as err:
         raise TableError(f"table {path} {err}; {hint}") from None
     return Table(key=key, data=data, path=path)
@@ -280,7 +283,9 @@ def find_table(
     foreign: ForeignTableError | None = None
     for d in search_dirs(tables_dir):
         path = d / key.filename()
-        if path.with_suffix(".json").is_file():  # no manifest: an interrupted write, no table
+        # No manifest: an interrupted write, no table. One that is there but no regular file
+        # (a folder, a link to a device) is named, not passed over.
+        if os.path.lexists(path.with_suffix(".json")):
             # A table that fails its check is an error under every backend (a fall-back to
             # live would hide the damage); another configuration's is none: search on.
             try:

@@ -22,12 +22,11 @@ from ut3_gym.metrics import (
 )
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
 from ut3_gym.model.inference import frame_masks, infer, to_tensor, torch_threads
-from ut3_gym.replay.storage import N_COLS, PRECISIONS, pack
+from ut3_gym.replay.storage import N_COLS, PRECISIONS, n_rows, pack
 from ut3_gym.replay.tables import (
     ForeignTableError,
     TableError,
     load_table,
-    n_rows,
     row_of,
     table_key,
     write_table,

@@ -26,6 +26,9 @@ PTH_NAMES = frozenset({"policy.pth", "pytorch_variables.pth", "policy.optimizer.
                        "actor.optimizer.pth", "critic.optimizer.pth",
                        "ent_coef_optimizer.pth"})  # fmt: skip
 """The ``*.pth`` members SB3's algorithms save (their ``_get_torch_save_params``)."""
+TORCH_VARIABLES = frozenset({"log_ent_coef", "ent_coef_tensor"})
+"""The tensors an SB3 ``pytorch_variables.pth`` may hold (SAC's entropy coefficient; the
+other algorithms save none): loading sets each, by name, onto the model."""
 
 
 def member(archive: zipfile.ZipFile, name: str, path: Path) -> bytes:
@@ -89,10 +92,18 @@ def check_members(path: Path) -> None:
             blob = member(archive, info.filename, path)
             _check_records(blob, info.filename, path)
             try:
-                torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
+                loaded = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
             except pickle.UnpicklingError as err:
                 first = str(err).strip().splitlines()[0]
                 raise UnsafeModelError(
                     f"model {path}: {info.filename} holds more than tensors ({first}); if you "
                     "trust the file, set `trusted = true` in its entry"
                 ) from err
+            if info.filename == "pytorch_variables.pth":  # SB3 sets each onto the model
+                names = sorted(map(str, loaded)) if isinstance(loaded, dict) else [repr(loaded)]
+                if not (isinstance(loaded, dict) and set(names) <= TORCH_VARIABLES):
+                    raise MalformedModelError(
+                        f"model {path}: pytorch_variables.pth holds {names[:3]}; SB3 saves "
+                        f"only {sorted(TORCH_VARIABLES)} there (none for a2c, dqn or ppo), "
+                        "and loading would set each onto the model"
+                    )

@@ -531,3 +531,83 @@ def test_pytorch_variables_of_names_sb3_never_saves_are_refused(tmp_path: Path) 
     )
     with pytest.raises(MalformedModelError, match=r"holds \['policy\.action_net\.weight'\]"):
         _sb3(path)
+
+
+# -- the twentieth probe: the clock envs and the other commands ----------------------------------
+
+
+def test_a_users_file_beside_an_existing_output_is_never_replaced(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``ttt-curve --out c.csv`` over a user's ``c.csv`` and ``c.png`` replaced both: an existing
+    ``--out`` was taken for the command's own earlier output."""
+    from ut3_gym.cli.precheck import _ours
+    from ut3_gym.ttt.curves import COLUMNS
+
+    (tmp_path / "c.csv").write_text("mine\n")
+    (tmp_path / "c.png").write_text("mine\n")
+    argv = ["ttt-curve", "--seeds", "0", "--length", "2", "--ks", "0"]
+    assert main([*argv, "--out", str(tmp_path / "c.csv")]) == 2
+    assert "also writes" in capsys.readouterr().err
+    assert (tmp_path / "c.csv").read_text() == (tmp_path / "c.png").read_text() == "mine\n"
+    (tmp_path / "c.csv").write_text(",".join(COLUMNS) + "\n")  # a curve and its plot: a rerun
+    assert not _ours("ttt-curve", tmp_path / "c.csv", tmp_path / "c.png")
+    (tmp_path / "c.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 32)
+    assert _ours("ttt-curve", tmp_path / "c.csv", tmp_path / "c.png")
+    (tmp_path / "m.pt").write_bytes(b"x")
+    (tmp_path / "m.json").write_text('{"settings": 1}')
+    assert main(["pretrain", "--steps", "1", "--out", str(tmp_path / "m.pt")]) == 2
+    assert "also writes" in capsys.readouterr().err
+    (tmp_path / "m.json").write_text('{"kind": "ut3-gym source checkpoint"}')
+    assert _ours("pretrain", tmp_path / "m.pt", tmp_path / "m.json")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["pretrain", "--streams", "1000", "--steps", "1"], r"--streams\) = 1000: at most 960"),
+        (["pretrain", "--calibrate-only", "--steps", "5", "--seed", "7"], "--steps, --seed set"),
+        (["ttt-curve", "--init", "warm", "--every", "5"], "leave --every out"),
+        (["bench", "env", "--task", "Dusty"], "a held-out task has no train split"),
+        (["render", "--length", "2", "--frames", "64"], "--frames 64: .* at most 2"),
+    ],
+)
+def test_flags_that_would_be_ignored_or_fail_late_are_refused_first(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    """``pretrain --streams 1000`` rendered for minutes, then failed on a field the user never
+    set; ``--calibrate-only`` ignored training flags; ``--every`` was ignored under ``--init
+    warm``; ``bench env`` of a held-out task ran two benchmarks, then failed; a sheet of 64
+    frames of a 2-frame stream was cut silently."""
+    out = ["--out", str(tmp_path / ("o.png" if argv[0] == "render" else "o.csv"))]
+    out = [] if argv[0] == "bench" else out
+    if argv[0] == "pretrain":
+        out = ["--out", str(tmp_path / "o.pt")]
+    assert main([*argv, *out]) == 2
+    import re
+
+    assert re.search(message, capsys.readouterr().err)
+    assert not list(tmp_path.iterdir())
+
+
+def test_bench_frames_are_bounded_as_a_stream_length() -> None:
+    """``bench world --frames 1`` rendered a warm-up, then failed naming ``length``."""
+    with pytest.raises(SystemExit):
+        main(["bench", "world", "--frames", "1"])
+
+
+def test_the_low_budget_id_says_what_it_sets_and_a_zero_budget_is_empty() -> None:
+    """``UT3StreamBudgetLow`` with ``budget_ms`` blamed a ``budget_frames`` the user never gave;
+    ``budget_frames=None`` played the 20 % budget; a budget of 0 observed ``budget_left`` 1.0
+    at reset, then 0.0."""
+    from ut3_gym._internal.schema import SchemaError
+
+    low = "UT3StreamBudgetLow-Night-v0"
+    with pytest.raises(ValueError, match=r"UT3StreamBudgetLow id sets budget_frames=0\.05"):
+        gym.make(low, split="train", backend="table", budget_ms=100)
+    with pytest.raises(SchemaError, match="budget_frames"):
+        gym.make(low, split="train", backend="table", budget_frames=None)
+    env = gym.make("UT3StreamBudget-Night-v0", split="train", backend="table", budget_ms=0)
+    obs, _ = env.reset(seed=0)
+    assert obs[-1] == 0.0
+    assert env.step(0)[0][-1] == 0.0

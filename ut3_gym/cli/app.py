@@ -7,11 +7,9 @@ package; the logic lives in the modules, the CLI only wires it.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Sequence
 
-from ut3_gym._internal.paths import path_kind, user_path
 from ut3_gym.cli.args import (
     _bounded,
     _finite,
@@ -24,7 +22,6 @@ from ut3_gym.cli.args import (
     _str_list,
     _threads,
     _workers,
-    check_writable,
 )
 from ut3_gym.cli.commands import (
     Handler,
@@ -39,9 +36,8 @@ from ut3_gym.cli.commands import (
     _cmd_tabulate,
     _cmd_train_scheduler,
     _cmd_ttt_curve,
-    _ttt_config,
-    scheduler_config,
 )
+from ut3_gym.cli.precheck import precheck
 from ut3_gym.envs.protocols import board_protocol_names, board_protocols
 
 
@@ -69,7 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0, help="stream seed (any non-negative int)")
     p.add_argument("--length", type=_length, default=None, help="frames (default: the task's)")
     p.add_argument(
-        "--frames", type=_bounded("sheet_frames"), default=6, help="frames shown on the sheet"
+        "--frames",
+        type=_bounded("sheet_frames"),
+        default=None,
+        help="frames shown on the sheet (default: 6, or the stream's length if shorter)",
     )
     p.add_argument("--out", default="sheet.png", help="output PNG")
     p.set_defaults(func=_cmd_render)
@@ -241,133 +240,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_info)
 
     return parser
-
-
-FILE_OUTPUTS = ("render", "eval-source", "ttt-curve", "calibrate", "pretrain", "train-scheduler")
-"""Commands whose ``--out`` is a file (the others write a folder)."""
-PROFILE_NAME = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
-"""A device profile's name (``calibrate --name``): it becomes a file name."""
-
-
-def precheck(args: argparse.Namespace) -> None:
-    """Everything a command line can be refused for, checked before any work (one-line
-    ``ValueError`` / ``OSError``): output paths (file or folder, writable), names, checkpoint
-    paths, task names and flag combinations. Ranges are checked by the argument types."""
-    import re
-    from pathlib import Path
-
-    cmd = args.command
-    for flag in ("out", "traces", "checkpoint", "policies"):  # '~' as a shell would expand it
-        value = getattr(args, flag, None)
-        if isinstance(value, str) and value.startswith("~"):
-            setattr(args, flag, str(user_path(value, f"--{flag}")))
-    out = getattr(args, "out", None)
-    if cmd == "calibrate":
-        if not re.fullmatch(PROFILE_NAME, args.name):
-            raise ValueError(
-                f"--name {args.name!r} must be a plain name ({PROFILE_NAME}); "
-                "give a path with --out"
-            )
-        out = out if out is not None else f"{args.name}.json"
-        if Path(out).is_file():  # a rerun replaces its profile; any other file is the user's
-            from ut3_gym._internal.files import read_json
-
-            try:
-                ours = "ms_step" in read_json(out)
-            except (OSError, ValueError, TypeError):
-                ours = False
-            if not ours:
-                raise FileExistsError(
-                    f"{out} exists and is no device profile; calibrate would replace it: move "
-                    "it or give --out"
-                )
-    if out is not None:
-        if not str(out).strip():
-            raise ValueError("--out is empty; give a path")
-        kind = "file" if cmd in FILE_OUTPUTS else "folder"
-        if kind == "file" and Path(out).is_dir():
-            raise IsADirectoryError(f"--out {out} is a folder; {cmd} writes a file: name it")
-        if kind == "folder" and Path(out).exists() and not Path(out).is_dir():
-            raise NotADirectoryError(f"--out {out} is {path_kind(out)}; {cmd} writes a folder")
-        suffix = {"pretrain": ".pt", "ttt-curve": ".csv", "train-scheduler": ".zip"}.get(cmd)
-        if cmd == "render" and Path(out).suffix not in ("", ".png"):  # a PNG under another name
-            raise ValueError(f"--out {out}: render writes a PNG; name it *.png")
-        if suffix and Path(out).suffix != suffix:
-            # pretrain writes <out>.json beside its checkpoint, ttt-curve <out>.png beside its
-            # CSV, train-scheduler .json and .toml beside its zip: another suffix would write
-            # the second file over the first, or over a file of the user's.
-            raise ValueError(f"--out {out}: {cmd} writes a {suffix} file; name it *{suffix}")
-        siblings: dict[str, tuple[str, ...]] = {"pretrain": (".json",), "ttt-curve": (".png",)}
-        siblings["train-scheduler"] = (".json", ".toml")
-        for sib in (Path(out).with_suffix(x) for x in siblings.get(cmd, ())):
-            # A rerun replaces the pair it wrote; a file beside a new output is the user's.
-            if sib.exists() and not Path(out).exists():
-                raise FileExistsError(
-                    f"--out {out}: {cmd} also writes {sib}, which exists and is not this "
-                    "command's earlier output; move it or name another --out"
-                )
-        if cmd == "export" and Path(out).is_dir() and any(Path(out).iterdir()):
-            raise FileExistsError(
-                f"--out {out} is a folder that is not empty; export writes a new one"
-            )
-        check_writable(out)
-        if cmd == "export":  # written beside the folder and renamed into place
-            check_writable(str(user_path(out, "--out", resolve=True).parent))
-    if cmd == "leaderboard":
-        from ut3_gym.leaderboard.board import check_board_folder
-
-        # The folder _cmd_leaderboard writes to; a user's files there are never replaced.
-        check_board_folder(Path(out or args.policies or Path.cwd()))
-        if args.fresh:
-            check_board_folder(Path(out or args.policies or Path.cwd()) / "fresh")
-    if getattr(args, "engine", None) == "ray":
-        import importlib.util
-
-        if importlib.util.find_spec("ray") is None:
-            raise ValueError('--engine ray needs Ray: pip install "ut3-gym[ray]"')
-    if getattr(args, "traces", None):
-        if Path(args.traces).exists() and not Path(args.traces).is_dir():
-            raise NotADirectoryError(
-                f"--traces {args.traces} is {path_kind(args.traces)}; the trace cache is a folder"
-            )
-        check_writable(args.traces, "--traces")
-    checkpoint = getattr(args, "checkpoint", None)
-    if checkpoint is not None:
-        what = path_kind(checkpoint)
-        if what == "a folder":
-            raise IsADirectoryError(f"--checkpoint {checkpoint} is a folder, not a checkpoint")
-        if what == "missing":
-            raise FileNotFoundError(f"--checkpoint {checkpoint} does not exist")
-        if what != "a file":
-            raise ValueError(f"--checkpoint {checkpoint} is {what}, not a checkpoint file")
-    cores = os.cpu_count() or 1
-    if (getattr(args, "workers", None) or 1) > 4 * cores:
-        # Each worker holds the network and its tables (≈ 400 MB): more than a few a core only
-        # exhausts memory.
-        raise ValueError(f"--workers {args.workers}: at most {4 * cores} on this machine")
-    if cmd == "leaderboard" and args.fresh_length is not None and args.fresh is None:
-        raise ValueError("--fresh-length sets the length of --fresh N streams; pass --fresh N")
-    if cmd == "leaderboard" and args.draw is not None and args.fresh is None:
-        raise ValueError("--draw picks which --fresh N streams are drawn; pass --fresh N")
-    if cmd == "leaderboard" and args.draw is None:
-        args.draw = 0
-    if cmd == "bench" and args.frames is not None and args.what not in ("world", "tabulate"):
-        raise ValueError(
-            f"--frames sets the frames of bench world and bench tabulate; bench {args.what} "
-            "runs a fixed workload (leave --frames out)"
-        )
-    if cmd == "tabulate" and args.task is None and args.seeds is not None:
-        raise ValueError("--seeds needs --task (seeds differ between tasks)")
-    if getattr(args, "task", None) is not None or getattr(args, "tasks", None):
-        from ut3_gym.tasks import get_task
-
-        for name in [getattr(args, "task", None), *(getattr(args, "tasks", None) or [])]:
-            if name is not None:
-                get_task(name)  # an unknown name lists the valid ones
-    if cmd == "train-scheduler":
-        scheduler_config(args)  # --set values through the schema, before any tabulation
-    if cmd == "ttt-curve":
-        _ttt_config(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -117,7 +117,7 @@ _length = _bounded("length", minimum=2)
 _seed = _bounded("seed")
 _threads = _bounded("threads")
 _workers = _bounded("workers")
-_frames = _bounded("length", minimum=1)
+_frames = _bounded("length")  # bench world and bench tabulate render ≥ 2 frames
 _count = _bounded("episodes")
 
 

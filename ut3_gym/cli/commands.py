@@ -23,7 +23,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from ut3_gym.world.sheet import contact_sheet
 
     stream = make_stream(args.task, args.seed, args.length)
-    path = contact_sheet(stream, args.out, n_frames=args.frames)
+    path = contact_sheet(stream, args.out, n_frames=args.frames or 6)  # cut to the length
     print(f"wrote {path} ({stream.task}, seed {stream.seed}, {len(stream)} frames)")
     return 0
 

@@ -72,7 +72,8 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
     Those of :class:`~ut3_gym.envs.lam.UT3StreamEnv` (no ``lam``; ``cost`` must be ``profile``),
     plus ``budget_ms`` [ms] per episode (counted in whole :data:`BUDGET_TICK_MS` units, rounded
     down), or ``budget_frames``: the overhead of TTT-16 on that fraction of the episode's frames
-    (default :data:`DEFAULT_BUDGET_FRAMES`); not both.
+    (default :data:`DEFAULT_BUDGET_FRAMES`; ``UT3StreamBudgetLow`` ids set 0.05); not both: a
+    ``budget_ms`` with another ``budget_frames`` than the default is refused.
 
     >>> import gymnasium as gym
     >>> import ut3_gym
@@ -94,7 +95,7 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
         task: Any = "Night",
         *,
         budget_ms: BudgetMs | None = None,
-        budget_frames: Fraction | None = None,
+        budget_frames: Fraction = DEFAULT_BUDGET_FRAMES,
         cost: str = "profile",
         **kwargs: Any,
     ) -> None:
@@ -107,13 +108,14 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
             raise TypeError("the budget clock has no λ: its reward is −abs_rel per frame")
         mine = {"task": task, "budget_ms": budget_ms, "budget_frames": budget_frames}
         check_call(UT3StreamBudgetEnv.__init__, mine, f"{type(self).__name__}({task})")
-        if budget_ms is not None and budget_frames is not None:
+        if budget_ms is not None and budget_frames != DEFAULT_BUDGET_FRAMES:
             raise ValueError(
-                f"pass budget_ms or budget_frames, not both (got {budget_ms!r} and "
-                f"{budget_frames!r})"
+                f"pass budget_ms or budget_frames, not both (got budget_ms={budget_ms!r} and "
+                f"budget_frames={budget_frames!r}; a UT3StreamBudgetLow id sets budget_frames="
+                "0.05 itself: give budget_ms to a UT3StreamBudget-<Task>-v0 id)"
             )
         self.budget_ms = budget_ms  # set first: the base's errors name the id these select
-        self.budget_frames = DEFAULT_BUDGET_FRAMES if budget_frames is None else budget_frames
+        self.budget_frames = budget_frames
         self._units: dict[tuple[bool, int, bool], int] = {}  # see units()
         super().__init__(task, lam=0.0, cost="profile", **kwargs)
         base = self.observation_space
@@ -145,7 +147,8 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
         self._budget = self.budget_units(self._T)
         self._left = self._budget
         info.update(budget_left=self._left, action_mask=self.action_masks())
-        return np.concatenate([obs, np.array([1.0], np.float32)]), info
+        left = np.array([1.0 if self._budget else 0.0], np.float32)  # as step() reports it
+        return np.concatenate([obs, left]), info
 
     def action_masks(self) -> np.ndarray:
         """[n_actions] int8: 1 where the budget can pay the action at the next frame."""

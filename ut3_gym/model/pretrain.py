@@ -215,6 +215,7 @@ def pretrain(
     Returns:
         The manifest.
     """
+    calibration_seeds(cfg)  # training and calibration streams fit the split: before any work
     torch.set_num_threads(cfg.threads)
     out = Path(out)
     work = Path(work_dir) if work_dir is not None else out.with_suffix(".work")

@@ -53,6 +53,11 @@ def calibration_seeds(cfg: PretrainConfig) -> list[int]:
     """The seeds of the calibration streams: the last ``n_calibration_streams`` train seeds."""
     train = list(get_task(cfg.task).seeds.train)
     n = cfg.n_calibration_streams
+    if cfg.n_streams > len(train) - n:  # the user's setting is n_streams (pretrain --streams)
+        raise ValueError(
+            f"n_streams (--streams) = {cfg.n_streams}: at most {len(train) - n}, {cfg.task}'s "
+            f"{len(train)} train streams less the {n} held out for the entropy calibration"
+        )
     if not 1 <= n <= len(train) - cfg.n_streams:
         raise ValueError(
             f"n_calibration_streams must be in [1, {len(train) - cfg.n_streams}] so that the "

@@ -565,7 +565,10 @@ def test_a_users_file_beside_an_existing_output_is_never_replaced(
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["pretrain", "--streams", "1000", "--steps", "1"], r"--streams\) = 1000: at most 960"),
+        (
+            ["pretrain", "--streams", "1000", "--steps", "1"],
+            r"--streams\) = 1000 with .*n_streams ≤ 960",
+        ),
         (["pretrain", "--calibrate-only", "--steps", "5", "--seed", "7"], "--steps, --seed set"),
         (["ttt-curve", "--init", "warm", "--every", "5"], "leave --every out"),
         (["bench", "env", "--task", "Dusty"], "a held-out task has no train split"),

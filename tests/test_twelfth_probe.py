@@ -393,7 +393,8 @@ def test_an_sb3_zip_naming_an_env_imports_nothing(
 def test_set_overrides_are_checked_together() -> None:
     """``--set n_steps=1000000 --set n_envs=1`` was refused against the default n_envs = 4
     (and accepted in the other order)."""
-    from ut3_gym.cli.app import build_parser, scheduler_config
+    from ut3_gym.cli.app import build_parser
+    from ut3_gym.cli.commands import scheduler_config
 
     for order in (["n_steps=1000000", "n_envs=1"], ["n_envs=1", "n_steps=1000000"]):
         argv = ["train-scheduler", *(a for item in order for a in ("--set", item))]
@@ -514,7 +515,8 @@ def test_an_objective_without_tables_steps_live_or_says_so() -> None:
 
 def test_scheduler_settings_that_train_differently_are_refused() -> None:
     """``--timesteps 64`` trained PPO's whole 8 192-step rollout (2 min) and recorded 64."""
-    from ut3_gym.cli.app import build_parser, scheduler_config
+    from ut3_gym.cli.app import build_parser
+    from ut3_gym.cli.commands import scheduler_config
 
     with pytest.raises(ValueError, match=r"--timesteps 64: .*less than one PPO rollout"):
         scheduler_config(build_parser().parse_args(["train-scheduler", "--timesteps", "64"]))
@@ -668,7 +670,8 @@ def test_a_kitti_key_given_twice_or_unreadable_is_refused(
 def test_dqn_settings_it_would_ignore_are_refused() -> None:
     """``--algo dqn`` recorded PPO-only settings it never used, and 10 timesteps (below DQN's
     2 000-step warm-up) saved an untrained network as the trained scheduler."""
-    from ut3_gym.cli.app import build_parser, scheduler_config
+    from ut3_gym.cli.app import build_parser
+    from ut3_gym.cli.commands import scheduler_config
 
     for argv, needle in (
         (["--timesteps", "4096", "--set", "n_epochs=7"], "n_epochs set PPO only"),

@@ -56,7 +56,8 @@ def test_rebuild_command_parses_back_to_its_config() -> None:
     from dataclasses import replace
 
     from ut3_gym.agents.sb3.config import rebuild_command
-    from ut3_gym.cli.app import build_parser, scheduler_config
+    from ut3_gym.cli.app import build_parser
+    from ut3_gym.cli.commands import scheduler_config
 
     cfg = replace(SchedulerConfig(), timesteps=12345, seed=3, n_epochs=5, learning_rate=1e-3)
     argv = shlex.split(rebuild_command(cfg))[1:]
@@ -97,7 +98,8 @@ def test_streaming_training_writes_a_streaming_only_entry(
     from dataclasses import replace
 
     from ut3_gym.agents.sb3.config import rebuild_command
-    from ut3_gym.cli.app import build_parser, scheduler_config
+    from ut3_gym.cli.app import build_parser
+    from ut3_gym.cli.commands import scheduler_config
     from ut3_gym.leaderboard import load_entry
 
     cfg = replace(TINY, protocol="streaming")  # the λ run's short tables serve both protocols

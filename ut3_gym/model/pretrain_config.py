@@ -53,14 +53,11 @@ def calibration_seeds(cfg: PretrainConfig) -> list[int]:
     """The seeds of the calibration streams: the last ``n_calibration_streams`` train seeds."""
     train = list(get_task(cfg.task).seeds.train)
     n = cfg.n_calibration_streams
-    if cfg.n_streams > len(train) - n:  # the user's setting is n_streams (pretrain --streams)
+    if not (n >= 1 and cfg.n_streams + n <= len(train)):
         raise ValueError(
-            f"n_streams (--streams) = {cfg.n_streams}: at most {len(train) - n}, {cfg.task}'s "
-            f"{len(train)} train streams less the {n} held out for the entropy calibration"
-        )
-    if not 1 <= n <= len(train) - cfg.n_streams:
-        raise ValueError(
-            f"n_calibration_streams must be in [1, {len(train) - cfg.n_streams}] so that the "
-            f"calibration streams stay disjoint from the {cfg.n_streams} training streams, got {n}"
+            f"n_streams (--streams) = {cfg.n_streams} with n_calibration_streams = {n}: the "
+            f"training and calibration streams are disjoint train streams of {cfg.task}, which "
+            f"has {len(train)}; valid: n_streams ≤ {len(train) - max(n, 1)}, "
+            f"n_calibration_streams in 1 … {len(train) - cfg.n_streams}"
         )
     return train[-n:]

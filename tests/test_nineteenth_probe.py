@@ -614,3 +614,143 @@ def test_the_low_budget_id_says_what_it_sets_and_a_zero_budget_is_empty() -> Non
     obs, _ = env.reset(seed=0)
     assert obs[-1] == 0.0
     assert env.step(0)[0][-1] == 0.0
+
+
+# -- the twenty-first probe: profiles, user networks and the Python API ------------------------
+
+
+def _scaled_profile(tmp_path: Path, factor: float, name: str = "scaled") -> Path:
+    from ut3_gym._internal.paths import PROFILES_DIR
+
+    p = json.loads((PROFILES_DIR / "reference-cpu2.json").read_text())
+    p.pop("sha256", None)
+    p["name"] = name
+    p["ms_step"] = {k: v * factor for k, v in p["ms_step"].items()}
+    out = tmp_path / f"{name}.json"
+    out.write_text(json.dumps(p))
+    return out
+
+
+def test_a_profile_of_huge_costs_never_exhausts_an_oracle(tmp_path: Path) -> None:
+    """Costs ×1e4 (within the bounds) asked the budget oracle for 35 GiB, ×1e5 the async
+    oracle for 10 GiB: the budget is refused when the episode starts, and the async oracle's
+    job horizon stops at the episode's end (exact: such a job never publishes)."""
+    profile = str(_scaled_profile(tmp_path, 1e4))
+    env = gym.make("UT3StreamBudget-Night-v0", split="test", backend="table", profile=profile)
+    with pytest.raises(ValueError, match=r"exact oracle needs [\d.]+ GiB \(at most 1\)"):
+        env.reset(options={"stream_seed": 1})
+    profile = str(_scaled_profile(tmp_path, 1e5))
+    env = gym.make("UT3StreamAsync-Night-v0", split="test", backend="table", profile=profile)
+    env.reset(options={"stream_seed": 1})
+    assert not env.unwrapped.optimal_actions().any()  # no job publishes: skip is optimal
+
+
+def test_calibrate_never_replaces_a_file_that_only_mentions_a_profile(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A JSON string holding "ms_step" counted as a profile and was replaced; ``--out myprof``
+    wrote a profile ``profile=`` cannot read; a shipped profile's name could be measured anew."""
+    notes = tmp_path / "notes.json"
+    notes.write_text('"my notes: ms_step values"')
+    assert main(["calibrate", "--out", str(notes)]) == 2
+    assert "is no device profile" in capsys.readouterr().err
+    assert notes.read_text() == '"my notes: ms_step values"'
+    assert main(["calibrate", "--out", str(tmp_path / "myprof")]) == 2
+    assert "name it *.json" in capsys.readouterr().err
+    assert main(["calibrate", "--name", "reference-cpu2", "--out", str(tmp_path / "p.json")]) == 2
+    assert "a shipped profile's name" in capsys.readouterr().err
+    assert not (tmp_path / "myprof").exists() and not (tmp_path / "p.json").exists()
+
+
+def test_a_profile_is_named_for_what_it_is_and_never_takes_a_shipped_name(tmp_path: Path) -> None:
+    """A profile of other costs named ``reference-cpu2`` was recorded under the shipped one's
+    name; a folder given as profile was "unknown"."""
+    from ut3_gym.ttt.cost import load_profile
+
+    clash = _scaled_profile(tmp_path, 2.0, "reference-cpu2")
+    with pytest.raises(ValueError, match=r"names itself 'reference-cpu2', a shipped profile"):
+        load_profile(clash)
+    assert load_profile(_scaled_profile(tmp_path, 1.0, "reference-cpu2")).name == "reference-cpu2"
+    (tmp_path / "dir.json").mkdir()
+    with pytest.raises(ValueError, match=r"dir\.json is a folder, not a profile file"):
+        load_profile(tmp_path / "dir.json")
+    with pytest.raises(ValueError, match=r"none\.json is missing"):
+        load_profile(tmp_path / "none.json")
+
+
+def _tiny() -> Any:
+    import torch
+
+    from tests.model.test_byo_model import TinyNet
+
+    torch.manual_seed(0)
+    return TinyNet()
+
+
+def test_a_user_network_is_checked_for_what_inference_and_ttt_need() -> None:
+    """A float64 network, a tuple from predict_depth, a mask ratio of 0, patch sides that do
+    not divide the image, ``norm_pix = "no"`` and a detached depth all passed ``check_model``
+    and failed later (mid-episode, at calibration) with torch's own errors."""
+    import dataclasses
+
+    from ut3_gym.model.network import DepthOutput
+    from ut3_gym.model.protocol import check_model
+
+    with pytest.raises(TypeError, match=r"holds torch\.float64 on cpu tensors.*float32"):
+        check_model(_tiny().double())
+    for field, value, message in [
+        ("mask_ratio", 0.0, r"mask_ratio = 0\.0; valid: a number in \(0, 1\)"),
+        ("mask_patch", 7, r"mask_patch = 7 does not divide the 64×224 image"),
+        ("norm_patch", 0, r"norm_patch = 0; valid"),
+        ("norm_pix", "no", r"norm_pix = 'no'; valid: true or false"),
+    ]:
+        net = _tiny()
+        net.config = dataclasses.replace(net.config, **{field: value})
+        with pytest.raises(TypeError, match=message):
+            check_model(net)
+
+    class Tuple(type(_tiny())):  # type: ignore[misc]
+        def predict_depth(self, feats: Any) -> Any:
+            out = super().predict_depth(feats)
+            return (out.disp, out.depth)
+
+    with pytest.raises(TypeError, match=r"predict_depth must return a DepthOutput"):
+        check_model(Tuple())
+
+    class Detached(type(_tiny())):  # type: ignore[misc]
+        def predict_depth(self, feats: Any) -> Any:
+            out = super().predict_depth(feats)
+            return DepthOutput(disp=out.disp.detach(), depth=out.depth.detach())
+
+    with pytest.raises(TypeError, match=r"depth does not depend on its parameters"):
+        check_model(Detached())
+
+
+def test_source_from_model_and_make_stream_refuse_odd_arguments() -> None:
+    """``height=0`` and ``height="64"`` were torch errors, a dict calibration an
+    ``AttributeError``; ``make_stream(use_cache="no")`` used the cache."""
+    from ut3_gym.model.checkpoint import source_from_model, source_model
+
+    calibration = source_model().calibration
+    for value in (0, "64", 64.0, True):
+        with pytest.raises(ValueError, match=r"height = .*; valid: an integer in 8 … 4096 px"):
+            source_from_model(_tiny(), calibration, height=value)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match=r"calibration is a dict; valid"):
+        source_from_model(_tiny(), {"mean": 1})  # type: ignore[arg-type]
+    from ut3_gym.world.stream import make_stream
+
+    with pytest.raises(ValueError, match=r"use_cache must be true or false, got 'no'"):
+        make_stream("Night", 0, 3, use_cache="no")  # type: ignore[arg-type]
+
+
+def test_rollout_names_a_predict_that_is_not_sb3s() -> None:
+    """A ``predict`` returning a bare action was ``cannot unpack non-iterable int``."""
+    import ut3_gym
+
+    class P:
+        def predict(self, obs: Any, deterministic: bool = True) -> int:
+            return 3
+
+    env = gym.make("UT3Stream-Night-v0", split="test")
+    with pytest.raises(TypeError, match=r"P\.predict returned int; SB3's predict returns"):
+        ut3_gym.rollout(env, P(), stream_seed=1)

@@ -34,8 +34,13 @@ def _actor(policy: Policy | Predictor) -> Any:
     if hasattr(policy, "predict"):
 
         def act(obs: np.ndarray, info: dict[str, Any]) -> int:
-            action, _ = policy.predict(obs, deterministic=True)
-            return int(np.asarray(action).reshape(-1)[0])
+            out = policy.predict(obs, deterministic=True)
+            if not (isinstance(out, tuple) and len(out) == 2):
+                raise TypeError(
+                    f"{type(policy).__name__}.predict returned {type(out).__name__}; SB3's "
+                    "predict returns (action, state)"
+                )
+            return int(np.asarray(out[0]).reshape(-1)[0])
 
         return act
     raise TypeError(

@@ -61,12 +61,20 @@ def precheck(args: argparse.Namespace) -> None:
                 f"--name {args.name!r} must be a plain name ({PROFILE_NAME}); "
                 "give a path with --out"
             )
+        from ut3_gym._internal.paths import PROFILES_DIR
+
+        if (PROFILES_DIR / f"{args.name}.json").is_file():  # one name, one set of costs
+            raise ValueError(
+                f"--name {args.name} is a shipped profile's name; a measured profile needs its "
+                "own (results name the profile they were charged by)"
+            )
         out = out if out is not None else f"{args.name}.json"
         if Path(out).is_file():  # a rerun replaces its profile; any other file is the user's
             from ut3_gym._internal.files import read_json
 
             try:
-                ours = "ms_step" in read_json(out)
+                found = read_json(out)
+                ours = isinstance(found, dict) and "ms_step" in found
             except (OSError, ValueError, TypeError):
                 ours = False
             if not ours:
@@ -83,6 +91,7 @@ def precheck(args: argparse.Namespace) -> None:
         if kind == "folder" and Path(out).exists() and not Path(out).is_dir():
             raise NotADirectoryError(f"--out {out} is {path_kind(out)}; {cmd} writes a folder")
         suffix = {"pretrain": ".pt", "ttt-curve": ".csv", "train-scheduler": ".zip"}.get(cmd)
+        suffix = ".json" if cmd == "calibrate" else suffix  # profile= reads *.json paths only
         if cmd == "render" and Path(out).suffix not in ("", ".png"):  # a PNG under another name
             raise ValueError(f"--out {out}: render writes a PNG; name it *.png")
         if suffix and Path(out).suffix != suffix:

@@ -279,7 +279,9 @@ def solve_async(table: Table, clock: Clock, share: float) -> tuple[np.ndarray, f
     reset_action = nk + 1
     ready = np.array([[ready_tick(clock, i, a, share) for a in range(1, nk + 1)] for i in range(T)])
     # H: the most frames a job stays unpublished after its launch frame.
-    H = max(1, int(np.max(-(-ready // clock.frame) - np.arange(T)[:, None])))
+    # A job unpublished past the episode's end is one state to the end: H ≤ T is exact, and
+    # bounds the oracle whatever the profile's costs.
+    H = max(1, min(T, int(np.max(-(-ready // clock.frame) - np.arange(T)[:, None]))))
     S = 1 + H * nk  # slot 0: no job; 1 + (d − 1)·nk + kx: launched d frames ago with ks[kx]
     abs_rel = np.nan_to_num(np.asarray(table.data[:, 0], np.float64), nan=0.0)
     V = np.zeros((1 + nk * T, S))  # V_T

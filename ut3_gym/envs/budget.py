@@ -145,6 +145,8 @@ class UT3StreamBudgetEnv(UT3StreamEnv):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = super().reset(seed=seed, options=options)
         self._budget = self.budget_units(self._T)
+        where = f"{type(self).__name__}({self.spec_task.name}, profile {self.profile.name})"
+        check_oracle_size(self.unit_table(), self._budget, len(self.ks), where)
         self._left = self._budget
         info.update(budget_left=self._left, action_mask=self.action_masks())
         left = np.array([1.0 if self._budget else 0.0], np.float32)  # as step() reports it
@@ -204,6 +206,30 @@ def overhead_units(env: UT3StreamEnv, t: int, a: int, held_source: bool) -> int:
     return max(1, round((cost - base) / BUDGET_TICK_MS))
 
 
+ORACLE_MAX_CELLS = 1 << 30
+"""The budget oracle's decisions are int8 cells [states, budget axis] (1 GiB at most)."""
+
+
+def budget_axis(units: np.ndarray, budget: int) -> int:
+    """[units] The budget oracle's axis: the budget, capped where it can no longer bind (more
+    than every frame's dearest action can never be spent); ``units`` [T, n_actions]."""
+    return int(min(budget, units[:, 1:].max(initial=0) * len(units)))
+
+
+def check_oracle_size(units: np.ndarray, budget: int, n_k: int, what: str) -> None:
+    """Refuse a budget whose exact oracle would exceed :data:`ORACLE_MAX_CELLS` (a profile of
+    huge costs counts its budget in millions of :data:`BUDGET_TICK_MS` units)."""
+    T, B = len(units), budget_axis(units, budget)
+    cells = (T + n_k * T * (T - 1) // 2) * (B + 1)
+    if cells > ORACLE_MAX_CELLS:
+        raise ValueError(
+            f"{what}: its budget spans {B} units of {BUDGET_TICK_MS:g} ms over {T} frames, "
+            f"whose exact oracle needs {cells / 2**30:.1f} GiB (at most "
+            f"{ORACLE_MAX_CELLS / 2**30:.0f}); lower budget_ms or budget_frames, or use a "
+            "profile of smaller costs"
+        )
+
+
 def solve_budget(table: Table, units: np.ndarray, budget: int) -> tuple[np.ndarray, float]:
     """The return-maximizing actions [T] and return of the table's stream under a budget of
     ``budget`` units (``units`` [T, n_actions], as :meth:`UT3StreamBudgetEnv.unit_table`), by
@@ -218,7 +244,7 @@ def solve_budget(table: Table, units: np.ndarray, budget: int) -> tuple[np.ndarr
     """
     T, ks = table.T, table.key.ks
     nk = len(ks)
-    B = int(min(budget, units[:, 1:].max(initial=0) * T))  # more can never be spent
+    B = budget_axis(units, budget)
     abs_rel = np.nan_to_num(np.asarray(table.data[:, 0], np.float64), nan=0.0)
     V = np.zeros((1 + nk * T, B + 1))
     choices: list[np.ndarray] = [np.zeros(0)] * T
@@ -265,6 +291,8 @@ __all__ = [
     "BUDGET_TICK_MS",
     "DEFAULT_BUDGET_FRAMES",
     "UT3StreamBudgetEnv",
+    "budget_axis",
+    "check_oracle_size",
     "overhead_units",
     "solve_budget",
 ]

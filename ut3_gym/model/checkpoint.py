@@ -21,7 +21,7 @@ import torch
 from ut3_gym._internal.files import atomic_write, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, write_manifest
 from ut3_gym._internal.paths import ASSETS, user_path
-from ut3_gym._internal.schema import FileManifest, SchemaError, validate
+from ut3_gym._internal.schema import BOUNDS, FileManifest, SchemaError, validate
 from ut3_gym.model.calibration import Calibration
 from ut3_gym.model.config import ModelConfig
 from ut3_gym.model.network import UT3Net
@@ -162,6 +162,18 @@ def source_from_model(
         tables are
         keyed to its weights digest.
     """
+    side = BOUNDS["image_side"]
+    for name, value in (("height", height), ("width", width)):
+        if type(value) is not int or not side.lo <= value <= side.hi:
+            raise ValueError(
+                f"source_from_model: {name} = {value!r}; valid: an integer in {int(side.lo)} … "
+                f"{int(side.hi)} px"
+            )
+    if calibration is not None and not isinstance(calibration, Calibration):
+        raise TypeError(
+            f"source_from_model: calibration is a {type(calibration).__name__}; valid: a "
+            "ut3_gym.model.calibration.Calibration, or None to compute it"
+        )
     check_model(model, height, width)
     model.eval()
     if calibration is None:

@@ -79,9 +79,33 @@ class DepthModel(Protocol):
     def eval(self) -> Any: ...
 
 
+def _check_config(cfg: Any, height: int, width: int) -> None:
+    """The masking settings a network's ``config`` gives inference and TTT: a mask ratio in
+    (0, 1), patch sides that divide the image, a boolean ``norm_pix``."""
+    ratio = cfg.mask_ratio
+    if isinstance(ratio, bool) or not isinstance(ratio, int | float) or not 0 < ratio < 1:
+        raise TypeError(f"config.mask_ratio = {ratio!r}; valid: a number in (0, 1)")
+    for name in ("mask_patch", "norm_patch"):
+        side = getattr(cfg, name)
+        if isinstance(side, bool) or not isinstance(side, int) or side < 1:
+            raise TypeError(f"config.{name} = {side!r}; valid: a whole number of pixels ≥ 1")
+        if height % side or width % side:
+            raise TypeError(
+                f"config.{name} = {side} does not divide the {height}×{width} image; valid: a "
+                "common divisor of its sides"
+            )
+    if not isinstance(cfg.norm_pix, bool):
+        raise TypeError(f"config.norm_pix = {cfg.norm_pix!r}; valid: true or false")
+    if not isinstance(cfg.to_dict(), dict):
+        raise TypeError("config.to_dict() must return a dict (the checkpoint's manifest)")
+
+
 def check_model(model: Any, height: int = 64, width: int = 224) -> None:
     """Raise ``TypeError`` naming what ``model`` lacks of :class:`DepthModel`, or what its
-    outputs get wrong on gray [2, 3, height, width] images split as inference splits them."""
+    outputs get wrong on gray [2, 3, height, width] images split as inference splits them: a
+    float32 network on the CPU, masking settings that fit the image, ``DepthOutput`` and
+    ``Reconstruction`` of the right shapes, finite, differentiable in the network's parameters
+    (TTT trains through them), σ > 0."""
     if not isinstance(model, nn.Module):
         raise TypeError(f"a depth model must be a torch.nn.Module, got {type(model).__name__}")
     missing = [
@@ -102,11 +126,22 @@ def check_model(model: Any, height: int = 64, width: int = 224) -> None:
     for name in ("encoder", "depth_head", "ss_head"):
         if not isinstance(getattr(model, name), nn.Module):
             raise TypeError(f"{type(model).__name__}.{name} must be an nn.Module")
+    tensors = [*model.parameters(), *model.buffers()]
+    odd = sorted(
+        {f"{t.dtype} on {t.device}" for t in tensors if t.is_floating_point()}
+        - {"torch.float32 on cpu"}
+    )
+    if odd:
+        raise TypeError(
+            f"{type(model).__name__} holds {odd[0]} tensors; ut3-gym runs float32 networks on "
+            "the CPU (model.float().cpu())"
+        )
+    _check_config(cfg, height, width)
     m: Any = model
     was_training = m.training
     m.eval()
     try:
-        with torch.no_grad():
+        with torch.enable_grad():  # TTT differentiates both outputs
             x = torch.full((2, 3, height, width), 0.5)
             feats = m.encode(x)  # as inference does: a batch of 2, split batch-first
             if not isinstance(feats, list | tuple) or not all(
@@ -117,6 +152,11 @@ def check_model(model: Any, height: int = 64, width: int = 224) -> None:
             rec = m.reconstruct([f[1:] for f in feats])
     finally:
         m.train(was_training)
+    for what, got, fields in (("predict_depth", out, ("disp", "depth")),
+                              ("reconstruct", rec, ("mu", "sigma"))):  # fmt: skip
+        if not all(isinstance(getattr(got, f, None), torch.Tensor) for f in fields):
+            kind = "DepthOutput(disp, depth)" if what == "predict_depth" else "Reconstruction"
+            raise TypeError(f"{what} must return a {kind} of tensors, got {type(got).__name__}")
     shape = (1, 1, height, width)
     if tuple(out.depth.shape) != shape or tuple(out.disp.shape) != shape:
         raise TypeError(
@@ -125,6 +165,14 @@ def check_model(model: Any, height: int = 64, width: int = 224) -> None:
         )
     if tuple(rec.mu.shape) != (1, 3, height, width) or rec.sigma.shape != rec.mu.shape:
         raise TypeError(f"reconstruct must return mu and sigma of shape (1, 3, {height}, {width})")
+    for name, t in (("depth", out.depth), ("disp", out.disp), ("mu", rec.mu), ("sigma", rec.sigma)):
+        if not bool(torch.isfinite(t).all()):
+            raise TypeError(f"the network's {name} on a gray image is not finite")
+        if any(p.requires_grad for p in model.parameters()) and not t.requires_grad:
+            raise TypeError(
+                f"the network's {name} does not depend on its parameters (detached?); TTT "
+                "trains through it"
+            )
     if not bool((rec.sigma > 0).all()):
         raise TypeError("reconstruct must return sigma > 0")
 

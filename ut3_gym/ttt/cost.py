@@ -22,7 +22,7 @@ import torch
 from pydantic import BaseModel, Field
 
 from ut3_gym._internal.files import read_json
-from ut3_gym._internal.paths import PROFILES_DIR, user_path
+from ut3_gym._internal.paths import PROFILES_DIR, path_kind, user_path
 from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, validate
 from ut3_gym.ttt.objectives import OBJECTIVES, get_objective
 
@@ -117,6 +117,11 @@ def load_profile(profile: str | Path) -> DeviceProfile:
         path = PROFILES_DIR / f"{profile}.json"
     if not path.is_file():
         shipped = sorted(p.stem for p in PROFILES_DIR.glob("*.json"))
+        if path.parent != PROFILES_DIR:  # a path given: say what is there
+            raise ValueError(
+                f"profile {path} is {path_kind(path)}, not a profile file (a *.json that "
+                f"`ut3-gym calibrate` writes); shipped: {shipped}"
+            )
         raise ValueError(f"unknown device profile {profile!r}; shipped: {shipped}, or a JSON path")
     try:
         d = read_json(path)
@@ -139,6 +144,16 @@ def load_profile(profile: str | Path) -> DeviceProfile:
         device=f.device,
         source=str(path),
     )
+    namesake = {p.stem: p for p in PROFILES_DIR.glob("*.json")}.get(loaded.name)
+    if (  # results name the profile they were charged by: one name, one set of costs
+        namesake is not None
+        and path.resolve() != namesake.resolve()
+        and load_profile(namesake).digest() != loaded.digest()
+    ):
+        raise ValueError(
+            f"profile {path} names itself {loaded.name!r}, a shipped profile's name, with "
+            'other costs: give it a name of its own (its "name" field)'
+        )
     recorded = d.get("sha256")
     if recorded is not None and recorded != loaded.digest():
         raise ValueError(

@@ -171,8 +171,9 @@ class TTTEngine:
         out = infer(self.model, x, masks)
         if not (torch.isfinite(out.depth).all() and torch.isfinite(out.stats).all()):
             raise DivergedError(
-                f"stream {stream_seed}: the prediction of frames {frames} is not finite — the "
-                f"working weights diverged (TTT {self.config}); lower lr or check the weights"
+                f"stream {stream_seed}: the prediction of frames {frames} is not finite — "
+                f"the network's weights give non-finite values: TTT diverged (TTT {self.config}; "
+                "lower lr) or, before any TTT, the source network's own weights are not sound"
             )
         return out
 

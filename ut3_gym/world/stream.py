@@ -332,6 +332,9 @@ def make_stream(
     ):
         raise ValueError(f"length must be an integer in {lo} … {hi} frames, got {length!r}")
     length = int(length)
+    if not isinstance(use_cache, bool | np.bool_):  # "no" would be taken as true
+        raise ValueError(f"use_cache must be true or false, got {use_cache!r}")
+    use_cache = bool(use_cache)
     if spec.kind == "folder":
         return _recorded(spec, seed, length, use_cache)
     check_stream_pixels(length, spec.height, spec.width, f"stream {spec.name}-{seed}")

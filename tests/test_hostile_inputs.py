@@ -158,7 +158,7 @@ def test_bad_profiles_are_refused(change: dict, needle: str, tmp_path: Path) -> 
 def test_a_profile_of_another_resolution_is_refused(tmp_path: Path) -> None:
     """Row 11: a profile measured at another resolution was used anyway."""
     path = tmp_path / "wide.json"
-    path.write_text(json.dumps({**SHIPPED_PROFILE, "resolution": [128, 448]}))
+    path.write_text(json.dumps({**SHIPPED_PROFILE, "resolution": [128, 448], "name": "wide"}))
     with pytest.raises(ValueError, match="measured at 128×448 px"):
         gym.make("UT3Stream-Night-v0", profile=str(path))
     gym.make("UT3Stream-Night-v0", profile=str(path), cost="measured")  # no profile cost used

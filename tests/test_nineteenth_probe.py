@@ -754,3 +754,227 @@ def test_rollout_names_a_predict_that_is_not_sb3s() -> None:
     env = gym.make("UT3Stream-Night-v0", split="test")
     with pytest.raises(TypeError, match=r"P\.predict returned int; SB3's predict returns"):
         ut3_gym.rollout(env, P(), stream_seed=1)
+
+
+# -- the twenty-first probe: the board, its entries and a user's tasks -------------------------
+
+TINY = (
+    'name = "Tiny"\nshift = "night"\nlength = 3\n[seeds]\ntrain = [1000, 1001]\nval = [7]\n'
+    "test = [1, 2]\n[env]\nks = [1, 2]\n"
+)
+
+
+@pytest.fixture
+def tiny(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Any:
+    """A user's task of k-set (1, 2) and 3-frame streams, known in this process only."""
+    import sys
+
+    import ut3_gym
+
+    monkeypatch.setattr(sys.modules["ut3_gym.tasks.catalog"], "_USER_TASKS", {})
+    monkeypatch.setenv("UT3_GYM_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "tiny.toml").write_text(TINY)
+    ids = ut3_gym.register_task_file(tmp_path / "tiny.toml")
+    yield "Tiny"
+    for env_id in ids:
+        gym.registry.pop(env_id, None)
+
+
+def _entries(folder: Path, **files: str) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, text in files.items():
+        (folder / name).write_text(text)
+    return folder
+
+
+def test_a_users_task_is_checked_before_any_episode(tiny: str, tmp_path: Path) -> None:
+    """quantile's default k=16 on a task of ks (1, 2) failed after 4 episodes, naming no entry;
+    a task without tables failed after the never entry's episodes without naming the command;
+    its test tables were written into the installed package."""
+    from ut3_gym.leaderboard.board import check_tables
+    from ut3_gym.leaderboard.entries import load_entries
+    from ut3_gym.leaderboard.evaluation import check_ks
+    from ut3_gym.replay.tables import TableError
+    from ut3_gym.tasks import get_task
+
+    folder = _entries(tmp_path / "p", **{"a.toml": 'name = "a"\npolicy = "quantile"\n'})
+    with pytest.raises(ValueError, match=r"entry 'a' .*k=16 is not an action of task 'Tiny'"):
+        check_ks(load_entries(folder), [tiny])
+    with pytest.raises(TableError, match=r"build it with `ut3-gym tabulate --task Tiny --seeds 1"):
+        check_tables([tiny], None, None)
+    key = tables.TableKey(**{**_key_fields(), "task": tiny, "seed": 1, "length": 3})
+    assert "--out" not in key.rebuild_command(tmp_path / "cache" / "tables")  # its default
+    assert get_task(tiny).kind == "synthetic"
+
+
+def _key_fields() -> dict[str, Any]:
+    m = json.loads(SHIPPED.with_suffix(".json").read_text())["key"]
+    return {**m, "ks": tuple(m["ks"])}
+
+
+def test_entries_are_refused_for_what_would_fail_or_mislead_later(tmp_path: Path) -> None:
+    """A reference entry of fewer protocols ended the board with "the board needs the
+    references"; ``{q = 1}`` and ``{q = 1.0}`` (or a default spelled out) were played and ranked
+    twice; ``policy = "nope"`` named no file; a plugin subclassing the oracle was called
+    ``policy 'oracle'``."""
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.leaderboard.entries import load_entry
+
+    cases = {
+        "never.toml": (
+            'name = "never"\npolicy = "never"\nprotocols = ["async"]\n',
+            "every protocol",
+        ),
+        "q.toml": ('name = "q"\npolicy = "quantile"\nparams = [{q = 1}, {q = 1.0}]\n', "repeats"),
+        "d.toml": (
+            'name = "d"\npolicy = "quantile"\nparams = [{q = 0.9}, {q = 0.9, k = 16}]\n',
+            r"params\[1\] repeats params\[0\] once the policy's defaults",
+        ),
+        "n.toml": ('name = "n"\npolicy = "nope"\n', r"n\.toml: unknown policy 'nope'"),
+        "o.toml": ('name = "o"\npolicy = "myoracle:O"\n', r"policy 'myoracle:O' is clairvoyant"),
+    }
+    (tmp_path / "myoracle.py").write_text(
+        "from ut3_gym.agents.baselines import Oracle\nclass O(Oracle):\n    pass\n"
+    )
+    for name, (text, message) in cases.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(SchemaError, match=message):
+            load_entry(tmp_path / name)
+
+
+def test_a_plugin_shadowed_on_the_import_path_is_refused_before_it_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Under ``python -m`` the working directory's ``mypol.py`` was imported and ranked in
+    place of the entry's own."""
+    import sys
+
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.leaderboard.entries import load_entry
+
+    own = tmp_path / "entry"
+    plugin = "class P:\n    def act(self, o, i): return 0\n"
+    _entries(own, **{"a.toml": 'name = "a"\npolicy = "mypol19:P"\n', "mypol19.py": plugin})
+    other = tmp_path / "cwd"
+    marker = tmp_path / "RAN"
+    _entries(other, **{"mypol19.py": f"open({str(marker)!r}, 'w')\n{plugin}"})
+    monkeypatch.syspath_prepend(str(other))
+    with pytest.raises(SchemaError, match=r"module mypol19 beside the entry is shadowed by"):
+        load_entry(own / "a.toml")
+    assert not marker.exists() and "mypol19" not in sys.modules
+
+
+def test_a_plugins_own_exception_is_one_line_naming_the_entry(tmp_path: Path) -> None:
+    """A plugin whose act() raised ended the board with a bare traceback."""
+    from ut3_gym.leaderboard.evaluation import Job, _play_job
+
+    (tmp_path / "boom19.py").write_text(
+        "class P:\n    def act(self, o, i):\n        import no_such_helper_19\n"
+    )
+    job = Job("b", "boom19:P", 0, {}, "Clear", 1, 0, str(tmp_path), "lambda", 1.0, None)
+    with pytest.raises(
+        ValueError,
+        match=r"entry 'b' \(setting 0, policy boom19:P\) on Clear "
+        r"stream 1: the policy raised ModuleNotFoundError",
+    ):
+        _play_job(job)
+
+
+def test_the_board_checks_its_folders_and_names_its_entries(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``fresh/fresh.json`` linked to a user's file was written through; a file at
+    ``OUT/traces`` failed after episodes; a board of Clear alone printed Clear's numbers as an
+    ``overall`` that "excludes Clear" and linked a timeline it never drew; its provenance named
+    no entry file; a streaming-only entry was said to be left out by ``--no-clocks``."""
+    board = ["leaderboard", "--tasks", "Clear", "--speeds", "none", "--no-clocks"]
+    folder = _entries(tmp_path / "p", **{
+        "a.toml": 'name = "a"\npolicy = "quantile"\nparams = [{q = 0.95}]\n',
+        "s.toml": 'name = "s"\npolicy = "uniform"\nprotocols = ["streaming"]\n',
+    })  # fmt: skip
+    victim = tmp_path / "victim"
+    victim.write_text("PRECIOUS")
+    (folder / "fresh").mkdir()
+    (folder / "fresh" / "fresh.json").symlink_to(victim)
+    argv = [*board, "--policies", str(folder), "--fresh", "1", "--fresh-length", "2"]
+    assert main(argv) == 2
+    assert "fresh.json, which no board wrote" in capsys.readouterr().err
+    assert victim.read_text() == "PRECIOUS"
+    (folder / "fresh" / "fresh.json").unlink()
+    (folder / "traces").write_text("mine")
+    assert main([*board, "--policies", str(folder)]) == 2
+    assert "traces is a file; the board keeps its live traces" in capsys.readouterr().err
+    (folder / "traces").unlink()
+    with pytest.warns(UserWarning, match=r"left out") as caught:
+        assert main([*board, "--policies", str(folder)]) == 0
+    assert any("(--speeds none)" in str(w.message) for w in caught)
+    text = (folder / "LEADERBOARD.md").read_text()
+    assert "excludes `Clear`" not in text and "This board plays no shifted task" in text
+    assert "timeline.png" not in text
+    assert "- entries: **1 of 3 are not the shipped ones** (a)" in text
+    stamp = json.loads((folder / "provenance.json").read_text())["board"]
+    assert stamp["not_shipped"] == ["a"] and "s" not in stamp["entries"]
+    assert stamp["entry_files"]["a"]["sha256"]
+
+
+def test_a_recorded_task_has_no_fresh_streams_and_a_file_is_no_recording(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The fresh board drew synthetic seeds for a recorded task and failed after the whole main
+    board; a recording root that is a file said "found no folders"."""
+    import dataclasses
+
+    from ut3_gym.leaderboard import fresh
+    from ut3_gym.tasks import get_task
+    from ut3_gym.tasks.spec import RecordedSpec
+    from ut3_gym.world.recorded import RecordedDataError, sequences
+
+    recorded = dataclasses.replace(get_task("Night"), kind="folder")
+    monkeypatch.setattr(fresh, "get_task", lambda name: recorded)
+    with pytest.raises(ValueError, match=r"task Night is recorded \(folder\): it has no fresh"):
+        fresh.fresh_streams(1, 0, ["Night"])
+    (tmp_path / "h.py").write_text("x")
+    with pytest.raises(RecordedDataError, match=r"h\.py is a file, not a folder"):
+        sequences(RecordedSpec(path=str(tmp_path / "h.py"), format="folder"))
+
+
+def test_a_task_file_names_each_kind_and_family_once(tmp_path: Path) -> None:
+    """``mixed_kinds = ["fog", "fog"]`` weighed fog twice, silently."""
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.tasks.files import parse_task
+
+    text = (Path(__file__).resolve().parents[1] / "envs" / "night.toml").read_text()
+    (tmp_path / "m.toml").write_text(
+        'name = "M"\nmixed_kinds = ["fog", "fog"]\n' + text.replace('name = "Night"\n', "")
+    )
+    with pytest.raises(SchemaError, match=r"mixed_kinds.*repeats an item"):
+        parse_task(tmp_path / "m.toml")
+
+
+def test_the_fresh_board_gets_every_flag_and_records_them(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``run_fresh`` was given neither ``--traces`` nor ``--engine``, and ``fresh.json``'s
+    command left out ``--out``, ``--traces``, ``--workers`` and ``--engine``."""
+    import pandas as pd
+
+    import ut3_gym.leaderboard as lb
+    from ut3_gym.leaderboard import fresh
+
+    cols = ["entry", "params", "score", "abs_rel", "ms_per_frame", "ttt_fraction"]
+    table = pd.DataFrame([["a", "{}", 0.0, 0.1, 1.0, 0.0]], columns=cols).assign(task="overall")
+    seen: dict[str, Any] = {}
+
+    def run_fresh(*args: Any, **kwargs: Any) -> Any:
+        seen.update(kwargs)
+        Path(args[2]).mkdir(parents=True, exist_ok=True)
+        return None, pd.DataFrame({"public_score": [0.0]}), {"tabulate": 0, "board": 0, "tau": 1}
+
+    monkeypatch.setattr(lb, "run_leaderboard", lambda **kwargs: table)
+    monkeypatch.setattr(fresh, "run_fresh", run_fresh)
+    out, traces = tmp_path / "my board", tmp_path / "tr"
+    argv = ["leaderboard", "--tasks", "Night", "--speeds", "none", "--fresh", "1"]
+    assert main([*argv, "--out", str(out), "--traces", str(traces), "--workers", "2"]) == 0
+    assert seen["cache_dir"] == str(traces) and seen["engine"] == "local"
+    command = json.loads((out / "fresh" / "fresh.json").read_text())["command"]
+    assert f"--out '{out}' --traces {traces} --workers 2" in command

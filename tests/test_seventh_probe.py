@@ -83,6 +83,7 @@ def test_outputs_replace_a_link_and_never_write_through_it(tmp_path: Path) -> No
 def test_a_profile_error_names_its_file(tmp_path: Path) -> None:
     data = json.loads((PROFILES_DIR / "reference-cpu2.json").read_text())
     del data["ms_step"]["mae"]
+    data["name"] = "g"  # its own name: a shipped name is for the shipped costs
     path = tmp_path / "g.json"
     path.write_text(json.dumps(data))
     # photo+mae falls back to mae on a stream's first frame: refused at construction

@@ -175,6 +175,7 @@ def test_a_profile_lacking_an_objective_loads_and_refuses_only_that_one(tmp_path
 
     d = json.loads((PROFILES_DIR / "reference-cpu2.json").read_text())
     del d["ms_step"]["photo"]
+    d["name"] = "old"  # its own name: a shipped name is for the shipped costs
     path = tmp_path / "old.json"
     path.write_text(json.dumps(d))
     old = load_profile(path)

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ut3_gym._internal.files import atomic_write, staged_folder
-from ut3_gym._internal.paths import user_path
+from ut3_gym._internal.paths import SHIPPED_TRACES, user_path
 from ut3_gym.cli.args import number
 
 Handler = Callable[[argparse.Namespace], int]
@@ -215,7 +215,7 @@ def _cmd_tabulate(args: argparse.Namespace) -> int:
     from ut3_gym._internal.paths import cache_dir
     from ut3_gym.replay import tables
     from ut3_gym.replay import tabulate as tabulation
-    from ut3_gym.tasks import get_task, tasks
+    from ut3_gym.tasks import get_task, is_shipped, tasks
 
     if args.task is not None:
         names = [args.task]
@@ -226,13 +226,14 @@ def _cmd_tabulate(args: argparse.Namespace) -> int:
             for t, s in tasks(held_out=held_out).items()
             if s.kind == "synthetic" and s.env.init == "scratch"
         ]
-    # Test tables ship with the package (packed, the size budget); train and val tables go to
-    # the cache, every column float32.
-    out = args.out or str(tables.SHIPPED_TABLES if args.split == "test" else cache_dir() / "tables")
+    # Test tables of the shipped tasks ship with the package (packed, the size budget); train
+    # and val tables, and a user's task's, go to the cache, every column float32.
     for name in names:  # a held-out task has no train split, however the seeds are given
         get_task(name).split_seeds(args.split)
     for name in names:
         spec = get_task(name)
+        shipped = args.split == "test" and is_shipped(spec)
+        out = args.out or str(tables.SHIPPED_TABLES if shipped else cache_dir() / "tables")
         seeds = args.seeds if args.seeds is not None else list(spec.split_seeds(args.split))
         paths = tabulation.tabulate(
             name,
@@ -295,6 +296,8 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
             workers=args.workers,
             speeds=args.speeds,
             clocks=args.clocks,
+            engine=args.engine,
+            cache_dir=args.traces,
         )
         from ut3_gym.leaderboard.fresh import fresh_streams
 
@@ -305,7 +308,13 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
             + (f" --tasks {','.join(args.tasks)}" if args.tasks else "")
             + f" --speeds {speeds}"
             + ("" if args.clocks else " --no-clocks")
-            + (f" --policies {shlex.quote(str(args.policies))}" if args.policies else ""),
+            + "".join(
+                f" --{flag} {shlex.quote(str(getattr(args, flag)))}"
+                for flag in ("policies", "out", "traces", "workers", "engine")
+                if getattr(args, flag) not in (None, 1, "local")
+                # leaderboard/run.py's own --out is the shipped board's folder: no path of it
+                and not (flag == "out" and out.resolve() == SHIPPED_TRACES.parent.resolve())
+            ),
             "n": args.fresh,
             "draw": args.draw,
             "length": args.fresh_length,
@@ -314,8 +323,11 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
             "board_s": round(times["board"], 1),
             "kendall_tau": round(times["tau"], 3),
         }
-        (fresh_out / "fresh.json").write_text(json.dumps(about, indent=1) + "\n")
-        side.to_csv(fresh_out / "side_by_side.csv", float_format="%.6g", index_label="entry")
+        # Each replaces its file (a link there is replaced, never written through).
+        text = json.dumps(about, indent=1) + "\n"
+        atomic_write(fresh_out / "fresh.json", lambda f: f.write(text.encode()))
+        csv = side.to_csv(float_format="%.6g", index_label="entry")
+        atomic_write(fresh_out / "side_by_side.csv", lambda f: f.write(csv.encode()))
         print(f"overall score, public test board vs {args.fresh} fresh streams a task (draw "
               f"{args.draw}; {fresh_out}):")  # fmt: skip
         print(side.to_string(float_format=lambda v: f"{v:.3f}"))

@@ -117,12 +117,21 @@ def precheck(args: argparse.Namespace) -> None:
         if cmd == "export":  # written beside the folder and renamed into place
             check_writable(str(user_path(out, "--out", resolve=True).parent))
     if cmd == "leaderboard":
-        from ut3_gym.leaderboard.board import check_board_folder
+        from ut3_gym.leaderboard.board import OUTPUTS, check_board_folder
+        from ut3_gym.leaderboard.fresh import FRESH_OUTPUTS, fresh_streams
 
         # The folder _cmd_leaderboard writes to; a user's files there are never replaced.
-        check_board_folder(Path(out or args.policies or Path.cwd()))
+        board = Path(out or args.policies or Path.cwd())
+        check_board_folder(board)
         if args.fresh:
-            check_board_folder(Path(out or args.policies or Path.cwd()) / "fresh")
+            fresh_streams(args.fresh, args.draw or 0, args.tasks)  # a recorded task has none
+            check_board_folder(board / "fresh", (*OUTPUTS, *FRESH_OUTPUTS))
+        traces = board / "traces"
+        if args.traces is None and os.path.lexists(traces) and not traces.is_dir():
+            raise NotADirectoryError(
+                f"{traces} is {path_kind(traces)}; the board keeps its live traces in that "
+                "folder: move it or give --traces DIR"
+            )
     if getattr(args, "engine", None) == "ray":
         import importlib.util
 

@@ -28,7 +28,13 @@ from ut3_gym.leaderboard.clock_board import (
     cross_markdown,
     cross_ranks,
 )
-from ut3_gym.leaderboard.entries import Entry, load_entries, with_references
+from ut3_gym.leaderboard.entries import (
+    Entry,
+    entry_digest,
+    load_entries,
+    shipped_digests,
+    with_references,
+)
 from ut3_gym.leaderboard.evaluation import Streams, evaluate
 from ut3_gym.leaderboard.generalization import (
     generalization_markdown,
@@ -48,6 +54,7 @@ from ut3_gym.leaderboard.streaming_board import (
 )
 from ut3_gym.leaderboard.trace_cache import prune_traces
 from ut3_gym.provenance import STAMP_FILE, STAMP_FORMAT, played_tables, stamp
+from ut3_gym.tasks import get_task, tasks
 
 BOARD_DIR = SHIPPED_TRACES.parent
 """The shipped board of a repository checkout (``leaderboard/``; what ``leaderboard/run.py``
@@ -63,8 +70,8 @@ OUTPUTS = (
 """The files a board writes into its folder."""
 
 
-def check_board_folder(folder: Path) -> None:
-    """Refuse a board folder that holds files of a board's names which no board wrote (no
+def check_board_folder(folder: Path, names: tuple[str, ...] = OUTPUTS) -> None:
+    """Refuse a board folder that holds files of a board's ``names`` which no board wrote (no
     readable ``provenance.json`` of a board beside them): a board replaces its own files only.
 
     Raises:
@@ -72,7 +79,7 @@ def check_board_folder(folder: Path) -> None:
     """
     if not folder.is_dir():
         return
-    clash = [n for n in OUTPUTS if (folder / n).exists()]
+    clash = [n for n in names if os.path.lexists(folder / n)]
     if not clash:
         return
     try:  # the bounded reader: a link to /dev/zero, a FIFO or deep nesting is no board's
@@ -84,6 +91,26 @@ def check_board_folder(folder: Path) -> None:
             f"{folder} holds {', '.join(clash)}, which no board wrote (there is no board's "
             f"{STAMP_FILE} beside them); a board would replace them: give another --out"
         )
+
+
+def check_tables(
+    task_names: list[str] | None, streams: Mapping[str, list[int]] | None, length: int | None
+) -> None:
+    """Every stream the board plays on a scratch-init task has its table (the oracle, a
+    reference of every score, replays it): refused before any episode, naming the command
+    that builds it (:class:`~ut3_gym.replay.tables.TableError`)."""
+    from ut3_gym.leaderboard.evaluation import _env_for
+
+    names = [t for t in task_names or list(tasks()) if streams is None or t in streams]
+    for t in names:
+        spec = get_task(t)
+        if spec.env.init != "scratch":
+            continue
+        env = _env_for(None, t, "lambda", 1.0, length)
+        u: Any = env.unwrapped
+        for seed in (streams or {}).get(t, list(spec.seeds.test)):
+            u.find_table(seed, required=True)
+        env.close()
 
 
 def run_leaderboard(
@@ -121,20 +148,26 @@ def run_leaderboard(
     cache = Path(cache_dir) if cache_dir is not None else out / "traces"
     check_board_folder(out)
     entries = with_references(load_entries(policies_dir))  # every entry checked before a run
+    check_tables(task_names, streams, length)
     played = {
         p.name
         for p in board_protocols()
         if (speeds or not p.speeds) and (clocks or p.name in OWN_SECTIONS)
     }
-    off = (("--speeds none", not speeds), ("--no-clocks", not clocks))
-    why = ", ".join(flag for flag, left_out in off if left_out)
     for e in entries:
         if not set(e.protocols) & played:
+            why = sorted(  # the flags that leave out this entry's protocols
+                {
+                    "--speeds none" if PROTOCOLS[name].speeds and not speeds else "--no-clocks"
+                    for name in e.protocols
+                }
+            )
             warnings.warn(
                 f"entry {e.name!r} ({e.path}) plays only {list(e.protocols)}, which this board "
-                f"does not run ({why}): it is left out",
+                f"does not run ({', '.join(why)}): it is left out",
                 stacklevel=2,
             )
+    playing = [e for e in entries if set(e.protocols) & played]  # what the provenance names
     out.mkdir(parents=True, exist_ok=True)
     read_only = (str(SHIPPED_TRACES),) if SHIPPED_TRACES.is_dir() else ()
     # The other clocks play beside the λ and streaming boards on a second core (they need
@@ -155,7 +188,7 @@ def run_leaderboard(
             streams=streams,
             length=length,
         )
-        provenance = board_provenance(entries, episodes, length, speeds, about)
+        provenance = board_provenance(playing, episodes, length, speeds, about)
         (dest / STAMP_FILE).write_text(json.dumps(provenance, indent=1) + "\n")
         table = aggregate(episodes)
         _insert_params(table, entries)
@@ -218,8 +251,12 @@ def board_provenance(
         str(t): sorted({int(s) for s in g}) for t, g in episodes.groupby("task")["stream_seed"]
     }
     out = stamp(streams, played_tables(streams, length))
+    shipped = shipped_digests()
+    files = {e.name: entry_digest(e.path) if e.path else None for e in entries}
     out["board"] = {
         "entries": [e.name for e in entries],
+        "entry_files": {e.name: {"path": e.path, "sha256": files[e.name]} for e in entries},
+        "not_shipped": [n for n, d in files.items() if d is None or shipped.get(n) != d],
         "streams": streams,
         "length": length,
         "speeds": list(speeds),

@@ -2,13 +2,15 @@
 
 An entry names a policy (built-in or ``module:Class``), the settings it sweeps (``params``:
 each becomes the constructor keywords of one policy) and its seeds. A ``module:Class`` policy
-is imported with the entry file's folder first on ``sys.path``, and a relative ``path``
-parameter resolves next to the entry file, so a competitor folder is self-contained.
+is imported with the entry file's folder last on ``sys.path`` while it is imported (a module
+of that name found first elsewhere is refused: :func:`check_plugin_origin`), and a relative
+``path`` parameter resolves next to the entry file, so a competitor folder is self-contained.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import sys
 from collections.abc import Iterator
@@ -18,7 +20,7 @@ from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, Field
 
-from ut3_gym._internal.files import read_toml
+from ut3_gym._internal.files import read_small, read_toml, sha256_file
 from ut3_gym._internal.paths import user_path
 from ut3_gym._internal.schema import STRICT, SchemaError, bounded, validate
 from ut3_gym.agents.registry import build_policy, policy_class, validate_params
@@ -79,6 +81,34 @@ def importable_from(folder: str | Path | None) -> Iterator[None]:
             sys.path.remove(entry)
 
 
+def check_plugin_origin(policy: str, folder: str | Path, source: str) -> None:
+    """A ``module:Class`` policy whose module lies beside its entry is imported from there:
+    one that the import path finds first elsewhere (the working directory under ``python -m``,
+    ``$PYTHONPATH``, a module of that name already imported) is refused before it is imported
+    (``importlib.util.find_spec`` of the top-level name runs nothing)."""
+    import importlib.util
+
+    top = policy.partition(":")[0].split(".")[0]
+    here = Path(folder)
+    if not ((here / f"{top}.py").is_file() or (here / top).is_dir()):
+        return  # an installed module: the import path decides, as for any import
+    with importable_from(folder):
+        try:
+            spec = importlib.util.find_spec(top)
+        except (ImportError, ValueError):
+            spec = None
+    origin = (
+        None
+        if spec is None
+        else (spec.origin or next(iter(spec.submodule_search_locations or []), None))
+    )
+    if origin is not None and not Path(origin).resolve().is_relative_to(here.resolve()):
+        raise SchemaError(
+            f"{source}: policy {policy!r}: module {top} beside the entry is shadowed by "
+            f"{origin}, which the import path finds first; rename the module or run elsewhere"
+        )
+
+
 def entry_policy(
     policy: str, params: dict[str, Any], folder: str | Path | None = None, source: str = ""
 ) -> Any:
@@ -136,6 +166,31 @@ class EntryFile(BaseModel):
     ] = Field(default_factory=board_protocol_names)
 
 
+def _entry_class(entry: Entry, path: Path) -> Any:
+    """The class of ``entry``'s policy; an unknown or unimportable one names the entry file."""
+    try:
+        with importable_from(entry.folder if ":" in entry.policy else None):
+            return policy_class(entry.policy)
+    except ModuleNotFoundError as err:
+        raise SchemaError(
+            f"{path}: policy {entry.policy!r}: {err} (a 'module:Class' is imported from "
+            f"the entry's folder {entry.folder} or the installed packages)"
+        ) from err
+    except SchemaError as err:
+        raise SchemaError(f"{path}: {err}") from None
+
+
+def _defaults(cls: Any) -> dict[str, Any]:
+    """The constructor defaults of a policy class (none where its signature is unreadable)."""
+    import inspect
+
+    try:
+        params = inspect.signature(cls).parameters.values()
+    except (TypeError, ValueError):
+        return {}
+    return {p.name: p.default for p in params if p.default is not inspect.Parameter.empty}
+
+
 def _clairvoyant(policy: str, folder: str) -> bool:
     """Whether ``policy`` is the oracle (by name or as ``module:Class``)."""
     from ut3_gym.agents.baselines import Oracle
@@ -182,9 +237,20 @@ def load_entry(path: str | Path) -> Entry:
         path=str(path),
         protocols=tuple(raw.protocols),
     )
+    if ":" in entry.policy:
+        check_plugin_origin(entry.policy, entry.folder, str(path))
+    cls = _entry_class(entry, path)
     keys = [json.dumps(s, sort_keys=True, default=str) for s in entry.settings]
     if len(set(keys)) != len(keys):
         raise SchemaError(f"{path}: field 'params' repeats a setting")
+    defaults = _defaults(cls)  # {q = 0.9} and {q = 0.9, k = 16} are one setting
+    filled = [{**defaults, **setting} for setting in entry.settings]
+    for i, setting in enumerate(filled):
+        if setting in filled[:i]:
+            raise SchemaError(
+                f"{path}: params[{i}] repeats params[{filled.index(setting)}] once the policy's "
+                "defaults are filled in; give each setting once"
+            )
     if len(set(entry.seeds)) != len(entry.seeds):
         raise SchemaError(f"{path}: field 'seeds' repeats a seed ({list(entry.seeds)})")
     if len(set(entry.protocols)) != len(entry.protocols):
@@ -197,9 +263,14 @@ def load_entry(path: str | Path) -> Entry:
             f"{path}: the name {entry.name!r} is a reference of the normalized score and must "
             f"play policy {entry.name!r}, not {entry.policy!r}; rename the entry"
         )
+    if entry.name in REFERENCES and set(entry.protocols) != set(board_protocol_names()):
+        raise SchemaError(
+            f"{path}: {entry.name!r} is a reference of the normalized score on every protocol; "
+            f"it plays them all (leave 'protocols' out), not only {list(entry.protocols)}"
+        )
     if _clairvoyant(entry.policy, entry.folder) and not entry.bound:
         raise SchemaError(
-            f"{path}: policy 'oracle' is clairvoyant (it reads the table): mark the entry "
+            f"{path}: policy {entry.policy!r} is clairvoyant (it reads the table): mark the entry "
             "`bound = true` (shown, not ranked)"
         )
     if not entry.headline < len(entry.settings):
@@ -228,6 +299,33 @@ def load_entry(path: str | Path) -> Entry:
                 f"the entry's folder {entry.folder} or the installed packages)"
             ) from err
     return entry
+
+
+def entry_digest(path: str | Path) -> str:
+    """sha256 of an entry file and of the model files its settings name (``path``,
+    ``vecnormalize``; relative ones beside the entry): what a board's provenance compares with
+    the shipped entry of that name."""
+    path = Path(path)
+    h = hashlib.sha256(read_small(path))
+    params = read_toml(path).get("params", [{}])
+    for setting in [params] if isinstance(params, dict) else params:
+        for key in ("path", "vecnormalize"):
+            value = setting.get(key) if isinstance(setting, dict) else None
+            if isinstance(value, str):
+                f = user_path(value, key)
+                f = f if f.is_absolute() else path.parent / f
+                h.update(sha256_file(f).encode() if f.is_file() else b"missing")
+    return h.hexdigest()
+
+
+def shipped_digests() -> dict[str, str]:
+    """:func:`entry_digest` of every shipped entry, by entry name."""
+    out = {}
+    for f in sorted(POLICIES_DIR.glob("*.toml")):
+        name = read_toml(f).get("name")
+        if isinstance(name, str):
+            out[name] = entry_digest(f)
+    return out
 
 
 def load_entries(directory: str | Path | None = None) -> list[Entry]:

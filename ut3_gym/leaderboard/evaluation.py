@@ -28,10 +28,11 @@ from tqdm import tqdm
 
 from ut3_gym._internal.paths import SHIPPED_TRACES
 from ut3_gym._internal.runner import ENGINES, run_jobs
+from ut3_gym.agents.registry import policy_class
 from ut3_gym.agents.rollout import Columns, play, rollout, trace_frame
 from ut3_gym.envs.common import ActionError
 from ut3_gym.envs.protocols import PROTOCOLS
-from ut3_gym.leaderboard.entries import Entry, check_references, entry_policy
+from ut3_gym.leaderboard.entries import Entry, check_references, entry_policy, importable_from
 from ut3_gym.leaderboard.statistics import normalized_scores
 from ut3_gym.leaderboard.trace_cache import (
     _cached,
@@ -235,6 +236,14 @@ def _play_job(
             f"entry {job.entry!r} (setting {job.setting}) on {job.task} stream "
             f"{job.stream_seed}: {err}"
         ) from None
+    except Exception as err:
+        if ":" not in job.policy or isinstance(err, ValueError | OSError):
+            raise
+        # A plugin's own exception (its code, not a documented error): one line naming it.
+        raise ValueError(
+            f"entry {job.entry!r} (setting {job.setting}, policy {job.policy}) on {job.task} "
+            f"stream {job.stream_seed}: the policy raised {type(err).__name__}: {err}"
+        ) from err
     finally:
         _give_back(env, policy, job)
 
@@ -269,6 +278,18 @@ def jobs_for(
     ]
 
 
+def _default(e: Entry, name: str) -> Any:
+    """The default of the constructor parameter ``name`` of ``e``'s policy (None: none)."""
+    import inspect
+
+    try:
+        with importable_from(e.folder if ":" in e.policy else None):
+            param = inspect.signature(policy_class(e.policy)).parameters.get(name)
+    except (ValueError, TypeError, ImportError):
+        return None
+    return None if param is None or param.default is inspect.Parameter.empty else param.default
+
+
 def check_ks(entries: list[Entry], task_names: list[str]) -> None:
     """Every setting's ``k`` [TTT steps] must be in the k-set of every task it plays: refused
     before any episode, naming the entry file, the setting and the valid k.
@@ -280,7 +301,7 @@ def check_ks(entries: list[Entry], task_names: list[str]) -> None:
         ks = tuple(get_task(name).env.ks)
         for e in entries:
             for i, s in enumerate(e.settings):
-                k = s.get("k")
+                k = s.get("k", _default(e, "k"))  # a policy's own default k counts too
                 if isinstance(k, int) and not isinstance(k, bool) and k not in ks:
                     raise ValueError(
                         f"entry {e.name!r} ({e.path or 'built in'}), setting {i} "

@@ -19,6 +19,8 @@ from ut3_gym.leaderboard.evaluation import Streams
 from ut3_gym.leaderboard.statistics import kendall_tau
 from ut3_gym.tasks import get_task, tasks
 
+FRESH_OUTPUTS = ("fresh.json", "side_by_side.csv")
+"""What ``ut3-gym leaderboard --fresh`` writes beside the fresh board's own files."""
 FRESH_SEEDS = (100_000, 1_000_000)
 """[start, stop) of the fresh-seed range; every split of a shipped task lies below 1 100."""
 
@@ -37,6 +39,11 @@ def fresh_streams(n: int, draw: int, task_names: list[str] | None = None) -> Str
     out: Streams = {}
     for t in task_names or [t for t, s in tasks().items() if s.kind == "synthetic"]:
         spec = get_task(t)
+        if spec.kind != "synthetic":  # its streams are its recorded sequences: none is fresh
+            raise ValueError(
+                f"task {t} is recorded ({spec.kind}): it has no fresh streams; leave it out of "
+                "the fresh board's tasks"
+            )
         used = {*spec.seeds.train, *spec.seeds.val, *spec.seeds.test}
         # One generator per (draw, task): adding a task does not change another's streams.
         rng = np.random.default_rng([draw, *t.encode()])
@@ -61,18 +68,21 @@ def run_fresh(
     speeds: tuple[float, ...] = (),
     progress: bool = True,
     clocks: bool = True,
+    engine: str = "local",
+    cache_dir: str | Path | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, float]]:
     """Tabulate the fresh streams into the cache (skipped where present), run the board on
     them into ``out_dir`` and set it beside ``public`` (the test board's aggregated table).
     The board's ``provenance.json`` and header name the draw and the cache tables it played.
     ``workers`` processes tabulate (None: the tabulator's default) and play the board (None: 1);
-    ``clocks``: the clock protocols' sections too (``--no-clocks`` leaves them out).
+    ``clocks``: the clock protocols' sections too (``--no-clocks`` leaves them out);
+    ``engine`` and ``cache_dir`` (the live-trace cache) as :func:`run_leaderboard`'s.
 
     Returns:
         (the fresh board's aggregated table, the side-by-side overall table, timings [s]:
         ``tabulate``, ``board``, and Kendall's ``tau`` of the two rankings).
     """
-    from ut3_gym._internal.paths import cache_dir
+    from ut3_gym._internal.paths import cache_dir as cache_root
     from ut3_gym.leaderboard.board import run_leaderboard
     from ut3_gym.leaderboard.entries import load_entries, with_references
     from ut3_gym.replay.tabulate import tabulate
@@ -86,7 +96,8 @@ def run_fresh(
                 t,
                 seeds,
                 length=length or spec.length,
-                out_dir=cache_dir() / "tables",
+                out_dir=cache_root() / "tables",
+                engine=engine,
                 workers=workers,
                 progress=progress,
             )
@@ -95,7 +106,9 @@ def run_fresh(
         out_dir=out_dir,
         policies_dir=policies_dir,
         task_names=list(streams),
+        engine=engine,
         workers=workers or 1,
+        cache_dir=cache_dir,
         progress=progress,
         speeds=speeds,
         clocks=clocks,

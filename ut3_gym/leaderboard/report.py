@@ -188,12 +188,22 @@ def provenance_markdown(stamp: Mapping[str, Any]) -> list[str]:
         where = ", ".join(f"{k}: {v}" for k, v in tables["folders"].items())
         k = len(tables["not_shipped"])
         played = f"{n} tables ({where}); **tables differ from the shipped set** ({k} of {n})"
+    board = stamp.get("board", {})
+    entries = []
+    if "not_shipped" in board:  # the entry files and model files, against the shipped ones
+        own, n = board["not_shipped"], len(board["entries"])
+        entries = [
+            "- entries: the shipped ones"
+            if not own
+            else f"- entries: **{len(own)} of {n} are not the shipped ones** ({', '.join(own)})"
+        ]
     return [
         STAMP_BEGIN,
         f"- {made}",
         f"- {ckpt_s}",
         f"- device profile {profiles}",
         f"- tables `{short(tables['sha256'])}`: {played}",
+        *entries,
         STAMP_END,
     ]
 
@@ -205,19 +215,36 @@ def without_stamp(text: str) -> str:
     return re.sub(pattern, "", text, flags=re.S)
 
 
+_OVERALL_SHIFTED = (
+    "Regret: (R_oracle − R) per frame, in reward units. `overall` pools the shifted tasks",
+    "and excludes `Clear`, the control: there the oracle barely beats never, so scores have",
+    "a near-zero denominator; `Clear` is ranked by regret. The setting shown per entry is its",
+)
+_OVERALL_CLEAR = (
+    "Regret: (R_oracle − R) per frame, in reward units. This board plays no shifted task:",
+    "`overall` is the pool of the tasks it plays. The setting shown per entry is its",
+)
+"""The header's sentence on ``overall``: with shifted tasks, and on a board of none."""
+
+
 def board_markdown(
     entries: list[Entry],
     table: pd.DataFrame,
     streaming: str = "",
     paired: tuple[pd.DataFrame, pd.DataFrame] | None = None,
     provenance: Mapping[str, Any] | None = None,
+    timeline: bool = True,
 ) -> str:
     """The board as Markdown (a function of the entries, the aggregated table, the
     comparisons and the provenance stamp only, so a rerun on unchanged inputs and commit
     writes the same bytes); ``paired``: (:func:`comparisons`, :func:`hypervolumes`);
-    ``provenance``: the header of :func:`provenance_markdown` (None: none)."""
+    ``provenance``: the header of :func:`provenance_markdown` (None: none); ``timeline``:
+    whether the board drew ``timeline.png`` (its task was played)."""
     by_name = {e.name: e for e in entries}
     head = headline_rows(entries, table)
+    played = set(table["task"]) - {"overall"}
+    shifted = any(get_task(t).shift != "none" and get_task(t).held_out is None for t in played)
+    overall = _OVERALL_SHIFTED if shifted else _OVERALL_CLEAR
     lines = [
         "# ut3-gym leaderboard",
         "",
@@ -227,17 +254,14 @@ def board_markdown(
         "streams with a 95 % stratified-bootstrap CI. Score: (R − R_never) / (R_oracle − R_never)",
         "on the same stream (never = 0, oracle = 1); the oracle is clairvoyant (an upper bound,",
         "not ranked). IQM: the interquartile mean of the same scores (rliable's definition).",
-        "Regret: (R_oracle − R) per frame, in reward units. `overall` pools the shifted tasks",
-        "and excludes `Clear`, the control: there the oracle barely beats never, so scores have",
-        "a near-zero denominator; `Clear` is ranked by regret. The setting shown per entry is its",
+        *overall,
         "a-priori headline setting;",
         "every setting is in `results.csv` and on the Pareto plot. Reward: −abs_rel − λ·cost_ms",
         "with each task's λ (`envs/*.toml`) and the reference device profile.",
         "",
         "![Pareto fronts](pareto.png)",
         "",
-        "![Timeline](timeline.png)",
-        "",
+        *(["![Timeline](timeline.png)", ""] if timeline else []),
     ]
     for task in [*sorted(set(head["task"]) - {"overall"}), "overall"]:
         g = task_order(head[head["task"] == task], task)
@@ -269,5 +293,6 @@ def write_board(
     """Write ``out_dir/LEADERBOARD.md`` (see :func:`board_markdown`; ``streaming``: the
     streaming board's section); returns its path."""
     path = Path(out_dir) / "LEADERBOARD.md"
-    path.write_text(board_markdown(entries, table, streaming, paired, provenance))
+    timeline = (Path(out_dir) / "timeline.png").is_file()
+    path.write_text(board_markdown(entries, table, streaming, paired, provenance, timeline))
     return path

@@ -43,7 +43,7 @@ from ut3_gym.replay.storage import (
     pack,
     read_cells,
 )
-from ut3_gym.tasks import TaskSpec, get_task
+from ut3_gym.tasks import TaskSpec, get_task, is_shipped
 from ut3_gym.ttt.engine import TTTConfig
 
 
@@ -129,10 +129,11 @@ class TableKey:
                 f"--length {self.length}"
             )
         split = next((s for s in ("test", "val", "train") if self.seed in seeds.get(s)), "test")
+        shipped = split == "test" and is_shipped(get_task(self.task))  # a user's task: the cache
         cmd = f"ut3-gym tabulate --task {self.task}"
         cmd += f" --split {split}" if split != "test" else ""
         cmd += f" --seeds {self.seed} --length {self.length}"
-        default = SHIPPED_TABLES if split == "test" else cache_dir() / "tables"
+        default = SHIPPED_TABLES if shipped else cache_dir() / "tables"
         try:
             elsewhere = folder is not None and Path(folder).resolve() != default.resolve()
         except (OSError, RuntimeError):  # a link loop: name the folder as given

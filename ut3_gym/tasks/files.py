@@ -7,7 +7,7 @@ import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import AfterValidator, BaseModel, Field
 
 from ut3_gym._internal.files import read_toml
 from ut3_gym._internal.paths import PROFILES_DIR, user_path
@@ -240,10 +240,21 @@ _Side = Annotated[int, Field(ge=16, le=1024)]
 """[px] A rendered stream's height or width (the ray caster holds a frame's rays in memory)."""
 
 
+def _once_each(items: list[str]) -> list[str]:
+    """A list of names, each named once (a repeat would weigh its item twice)."""
+    if len(set(items)) != len(items):
+        raise ValueError(f"{items} repeats an item; name each once")
+    return items
+
+
+_Names = Annotated[list[str], Field(min_length=1, max_length=16), AfterValidator(_once_each)]
+"""Shift kinds or schedule families, each once."""
+
+
 class _ScheduleFile(BaseModel):
     model_config = STRICT
 
-    families: Annotated[list[str], Field(min_length=1, max_length=16)] = list(ScheduleSpec.families)
+    families: _Names = list(ScheduleSpec.families)
     level: Annotated[
         list[Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]],
         Field(min_length=2, max_length=2),
@@ -271,7 +282,7 @@ class _SyntheticTaskFile(BaseModel):
     length: _Length = 100
     height: _Side = 64
     width: _Side = 224
-    mixed_kinds: Annotated[list[str], Field(min_length=1, max_length=16)] = ["fog", "night", "rain"]
+    mixed_kinds: _Names = ["fog", "night", "rain"]
     schedule: _ScheduleFile = _ScheduleFile()
     seeds: dict[str, Any]
     env: dict[str, Any] = {}

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ut3_gym._internal.paths import user_path
+from ut3_gym._internal.paths import path_kind, user_path
 from ut3_gym.world.recorded import folder, kitti, shift
 from ut3_gym.world.recorded.common import (
     FORMATS,
@@ -49,6 +49,8 @@ def _root(source: RecordedSource) -> Path:
     root = user_path(source.path, "recorded data root")
     if not root.exists():
         raise RecordedDataError(f"recorded data root {root} does not exist")
+    if not root.is_dir():  # every layout is a folder of sequences
+        raise RecordedDataError(f"recorded data root {root} is {path_kind(root)}, not a folder")
     return root
 
 

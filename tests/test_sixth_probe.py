@@ -93,7 +93,7 @@ def test_a_board_is_written_as_one_unit(tmp_path: Path, monkeypatch: pytest.Monk
     assert after == before, "a crash part-way leaves the earlier board as it was"
     assert not [p for p in out.iterdir() if p.name.startswith(".staging-")]
     monkeypatch.undo()
-    with pytest.warns(UserWarning, match=r"--speeds none, --no-clocks"):
+    with pytest.warns(UserWarning, match=r"plays only \['async'\].*\(--no-clocks\)"):
         board.run_leaderboard(speeds=(), **kw)  # type: ignore[arg-type]
     assert not (out / "streaming.csv").exists(), "no stale output of an earlier board stays"
     assert (out / "LEADERBOARD.md").read_bytes() != before["LEADERBOARD.md"]

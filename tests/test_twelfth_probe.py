@@ -624,7 +624,7 @@ def test_the_fresh_board_honours_no_clocks(tmp_path: Path) -> None:
     assert not (fresh / "clocks.csv").exists()
     assert "Asynchronous" not in (fresh / "LEADERBOARD.md").read_text()
     command = json.loads((fresh / "fresh.json").read_text())["command"]
-    assert command.endswith("--tasks Night --speeds none --no-clocks")
+    assert command.endswith(f"--tasks Night --speeds none --no-clocks --out {tmp_path}")
     assert "python leaderboard/run.py` (the same" not in (tmp_path / "LEADERBOARD.md").read_text()
 
 

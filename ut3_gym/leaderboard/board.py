@@ -255,7 +255,11 @@ def board_provenance(
     files = {e.name: entry_digest(e.path) if e.path else None for e in entries}
     out["board"] = {
         "entries": [e.name for e in entries],
-        "entry_files": {e.name: {"path": e.path, "sha256": files[e.name]} for e in entries},
+        # File names only: a board's provenance holds no path of the machine it ran on.
+        "entry_files": {
+            e.name: {"file": Path(e.path).name if e.path else None, "sha256": files[e.name]}
+            for e in entries
+        },
         "not_shipped": [n for n, d in files.items() if d is None or shipped.get(n) != d],
         "streams": streams,
         "length": length,

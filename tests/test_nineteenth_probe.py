@@ -978,3 +978,20 @@ def test_the_fresh_board_gets_every_flag_and_records_them(
     assert seen["cache_dir"] == str(traces) and seen["engine"] == "local"
     command = json.loads((out / "fresh" / "fresh.json").read_text())["command"]
     assert f"--out '{out}' --traces {traces} --workers 2" in command
+
+
+def test_a_model_plays_only_the_fields_its_manifest_names(tmp_path: Path) -> None:
+    """A model trained on the streaming clock (10 fields: λ's, output lag, frames dropped) was
+    accepted on the asynchronous clock's 10 fields (adapter busy, adapter left), by count."""
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.leaderboard.entries import load_entry
+
+    src = PPO_ZIP.parent / "sb3_ppo_streaming.zip"
+    for f in (src, src.with_suffix(".json")):
+        shutil.copy(f, tmp_path / f.name)
+    entry = 'name = "x"\npolicy = "sb3"\nparams = [{ path = "sb3_ppo_streaming.zip" }]\n'
+    (tmp_path / "x.toml").write_text(entry + 'protocols = ["async"]\n')
+    with pytest.raises(SchemaError, match=r"trained on the streaming protocol .*'async' observes"):
+        load_entry(tmp_path / "x.toml")
+    (tmp_path / "x.toml").write_text(entry + 'protocols = ["streaming", "miss"]\n')
+    assert load_entry(tmp_path / "x.toml").protocols == ("streaming", "miss")

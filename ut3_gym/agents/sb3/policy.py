@@ -70,14 +70,14 @@ class SB3(BasePolicy):
         self.observe = observe
         self._observe = observer(observe)  # what it was trained to see (agents.sb3.observe)
         sb3_load.algorithm(algo)  # an unknown name fails before the file is read
-        config = _trained_config(p)
-        trained = None if config is None else str(config.get("observe", "raw"))
+        config = self._config = _trained_config(p) or {}  # its manifest's (a model of yours: {})
+        trained = str(config.get("observe", "raw")) if config else None
         if trained is not None and trained != observe:
             raise ValueError(
                 f"SB3 model {p} was trained observing {trained!r} (its manifest's config); "
                 f"its entry says observe={observe!r}: set observe = {trained!r}"
             )
-        if config is not None and str(config.get("algo", algo)).lower() != str(algo).lower():
+        if str(config.get("algo", algo)).lower() != str(algo).lower():
             raise ValueError(
                 f"SB3 model {p} was trained with {config['algo']!r} (its manifest's config), "
                 f"not algo={algo!r}: set algo = {config['algo']!r}"
@@ -134,16 +134,19 @@ class SB3(BasePolicy):
 
     def check_observation(self, names: tuple[str, ...], what: str) -> None:
         """Refuse an env whose observation fields ``names`` the model cannot read: it reads all
-        of them, or the λ fields (:data:`~ut3_gym.envs.common.OBS_NAMES`) a longer observation
-        starts with. ``what`` names the env (or protocol) in the error."""
+        of them (the very fields of the protocol its manifest names, where it has one), or the
+        λ fields (:data:`~ut3_gym.envs.common.OBS_NAMES`) a longer observation starts with.
+        ``what`` names the env (or protocol) in the error."""
         n_obs = self._model.observation_space.shape[0]
-        if n_obs == len(names) or (n_obs == len(OBS_NAMES) and names[:n_obs] == OBS_NAMES):
-            return
-        config = _trained_config(self.path) or {}
+        config = self._config
+        trained = observation_fields().get(str(config.get("protocol")))  # its manifest's
+        lam = n_obs == len(OBS_NAMES) and names[:n_obs] == OBS_NAMES
+        if lam or (names == trained if trained is not None else n_obs == len(names)):
+            return  # the same fields (by name where its manifest says which), or the λ prefix
         protocol = f"the {config['protocol']} protocol" if "protocol" in config else "another env"
         raise ValueError(
             f"SB3 model {self.path} was trained on {protocol} ({n_obs} observation fields); "
-            f"{what} observes {len(names)} (a model reads all of an env's fields, or the "
+            f"{what} observes {len(names)} others (a model reads all of an env's fields, or the "
             f"{len(OBS_NAMES)} λ fields a longer observation starts with): play it on the env "
             "it was trained on (its entry's protocols)"
         )

@@ -968,7 +968,8 @@ def test_the_fresh_board_gets_every_flag_and_records_them(
     def run_fresh(*args: Any, **kwargs: Any) -> Any:
         seen.update(kwargs)
         Path(args[2]).mkdir(parents=True, exist_ok=True)
-        return None, pd.DataFrame({"public_score": [0.0]}), {"tabulate": 0, "board": 0, "tau": 1}
+        times = {"tabulate": 0, "board": 0, "tau": float("nan")}  # one ranked entry
+        return None, pd.DataFrame({"public_score": [0.0]}), times
 
     monkeypatch.setattr(lb, "run_leaderboard", lambda **kwargs: table)
     monkeypatch.setattr(fresh, "run_fresh", run_fresh)
@@ -976,8 +977,9 @@ def test_the_fresh_board_gets_every_flag_and_records_them(
     argv = ["leaderboard", "--tasks", "Night", "--speeds", "none", "--fresh", "1"]
     assert main([*argv, "--out", str(out), "--traces", str(traces), "--workers", "2"]) == 0
     assert seen["cache_dir"] == str(traces) and seen["engine"] == "local"
-    command = json.loads((out / "fresh" / "fresh.json").read_text())["command"]
-    assert f"--out '{out}' --traces {traces} --workers 2" in command
+    about = json.loads((out / "fresh" / "fresh.json").read_text())  # NaN is no JSON
+    assert f"--out '{out}' --traces {traces} --workers 2" in about["command"]
+    assert about["kendall_tau"] is None
 
 
 def test_a_model_plays_only_the_fields_its_manifest_names(tmp_path: Path) -> None:
@@ -995,3 +997,94 @@ def test_a_model_plays_only_the_fields_its_manifest_names(tmp_path: Path) -> Non
         load_entry(tmp_path / "x.toml")
     (tmp_path / "x.toml").write_text(entry + 'protocols = ["streaming", "miss"]\n')
     assert load_entry(tmp_path / "x.toml").protocols == ("streaming", "miss")
+
+
+# -- the twenty-second probe: the newest rules, attacked again ---------------------------------
+
+
+def test_the_streaming_oracle_refuses_a_clock_of_too_many_decision_points(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A profile within its bounds made the streaming oracle of one episode take 91 s and
+    3.5 GB: its reachable decision points grow with the profile's costs."""
+    from ut3_gym.replay import streaming_oracle
+
+    monkeypatch.setattr(streaming_oracle, "STATES_MAX", 100)  # the shipped settings reach ≈ 3 000
+    env = gym.make("UT3StreamRT-Night-v0", split="test", backend="table")
+    env.reset(options={"stream_seed": 1})
+    with pytest.raises(ValueError, match=r"reaches more than 100 decision points"):
+        env.unwrapped.optimal_actions()
+
+
+def test_a_bytecode_plugin_is_checked_for_shadows_too(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A sourceless ``plug.pyc`` beside the entry was not looked at: a ``plug.py`` earlier on
+    the import path ran and was ranked in its place."""
+    import py_compile
+
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.leaderboard.entries import load_entry
+
+    own = _entries(tmp_path / "own", **{"a.toml": 'name = "a"\npolicy = "plug19:P"\n'})
+    (own / "plug19.py").write_text("class P:\n    def act(self, o, i): return 0\n")
+    py_compile.compile(str(own / "plug19.py"), str(own / "plug19.pyc"))
+    (own / "plug19.py").unlink()
+    other = _entries(
+        tmp_path / "other", **{"plug19.py": "class P:\n    def act(self, o, i): return 5\n"}
+    )
+    monkeypatch.syspath_prepend(str(other))
+    with pytest.raises(SchemaError, match=r"module plug19 beside the entry is shadowed"):
+        load_entry(own / "a.toml")
+
+
+def test_every_setting_of_an_entry_is_built_when_it_is_read(tmp_path: Path) -> None:
+    """Only ``params[0]`` was built: a missing model in ``params[1]`` failed after 15 episodes,
+    naming no entry; ``never`` marked ``bound`` was shown as a bound."""
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.leaderboard.entries import load_entry
+
+    for f in (PPO_ZIP, PPO_ZIP.with_suffix(".json")):
+        shutil.copy(f, tmp_path / f.name)
+    params = '[{ path = "sb3_ppo.zip" }, { path = "nothere.zip" }]'
+    (tmp_path / "m.toml").write_text(f'name = "m"\npolicy = "sb3"\nparams = {params}\n')
+    with pytest.raises((SchemaError, OSError), match=r"m\.toml: params\[1\]"):
+        load_entry(tmp_path / "m.toml")
+    (tmp_path / "never.toml").write_text('name = "never"\npolicy = "never"\nbound = true\n')
+    with pytest.raises(SchemaError, match=r"'never' is the normalized score's zero"):
+        load_entry(tmp_path / "never.toml")
+
+
+def test_a_network_of_other_output_dtypes_or_settings_that_are_no_json_is_refused() -> None:
+    """float64 outputs passed ``check_model`` and failed mid-episode in the photometric loss; a
+    ``to_dict`` of a set was the JSON encoder's own error."""
+    from ut3_gym.model.network import DepthOutput
+    from ut3_gym.model.protocol import check_model
+
+    class F64(type(_tiny())):  # type: ignore[misc]
+        def predict_depth(self, feats: Any) -> Any:
+            out = super().predict_depth(feats)
+            return DepthOutput(disp=out.disp.double(), depth=out.depth.double())
+
+    with pytest.raises(TypeError, match=r"the network's depth is torch\.float64; valid"):
+        check_model(F64())
+    net = _tiny()
+    object.__setattr__(net.config, "to_dict", lambda: {"x": {1, 2}})
+    with pytest.raises(TypeError, match=r"config\.to_dict\(\) must return JSON data"):
+        check_model(net)
+
+
+@pytest.mark.parametrize("name", ["reference-cpu2 ", "", "nl\n# x", "REFERENCE-CPU2"])
+def test_a_profile_name_is_plain_and_never_a_shipped_one_in_another_spelling(
+    tmp_path: Path, name: str
+) -> None:
+    """A trailing space, an empty name, a newline or another case passed as a name of its own
+    (the first and last print as the shipped profile's)."""
+    from ut3_gym.ttt.cost import load_profile
+
+    path = _scaled_profile(tmp_path, 2.0, "x")
+    p = json.loads(path.read_text())
+    p["name"] = name
+    path.write_text(json.dumps(p))
+    with pytest.raises(ValueError, match=r"name|shipped profile"):
+        load_profile(path)

@@ -6,13 +6,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import shlex
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ut3_gym._internal.files import atomic_write, staged_folder
-from ut3_gym._internal.paths import SHIPPED_TRACES, user_path
+from ut3_gym._internal.paths import user_path
 from ut3_gym.cli.args import number
 
 Handler = Callable[[argparse.Namespace], int]
@@ -299,29 +299,17 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
             engine=args.engine,
             cache_dir=args.traces,
         )
-        from ut3_gym.leaderboard.fresh import fresh_streams
+        from ut3_gym.leaderboard.fresh import fresh_command, fresh_streams
 
-        speeds = ",".join(f"{v:g}" for v in args.speeds) or "none"
         about = {
-            "command": f"ut3-gym leaderboard --fresh {args.fresh} --draw {args.draw}"
-            + (f" --fresh-length {args.fresh_length}" if args.fresh_length else "")
-            + (f" --tasks {','.join(args.tasks)}" if args.tasks else "")
-            + f" --speeds {speeds}"
-            + ("" if args.clocks else " --no-clocks")
-            + "".join(
-                f" --{flag} {shlex.quote(str(getattr(args, flag)))}"
-                for flag in ("policies", "out", "traces", "workers", "engine")
-                if getattr(args, flag) not in (None, 1, "local")
-                # leaderboard/run.py's own --out is the shipped board's folder: no path of it
-                and not (flag == "out" and out.resolve() == SHIPPED_TRACES.parent.resolve())
-            ),
+            "command": fresh_command(args, out),
             "n": args.fresh,
             "draw": args.draw,
             "length": args.fresh_length,
             "streams": fresh_streams(args.fresh, args.draw, args.tasks),
             "tabulate_s": round(times["tabulate"], 1),
             "board_s": round(times["board"], 1),
-            "kendall_tau": round(times["tau"], 3),
+            "kendall_tau": round(times["tau"], 3) if math.isfinite(times["tau"]) else None,
         }
         # Each replaces its file (a link there is replaced, never written through).
         text = json.dumps(about, indent=1) + "\n"
@@ -331,8 +319,13 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         print(f"overall score, public test board vs {args.fresh} fresh streams a task (draw "
               f"{args.draw}; {fresh_out}):")  # fmt: skip
         print(side.to_string(float_format=lambda v: f"{v:.3f}"))
+        tau = (
+            f"{times['tau']:.2f}"
+            if math.isfinite(times["tau"])
+            else "undefined (fewer than two ranked entries, or every one tied)"
+        )
         print(
-            f"Kendall's τ of the two rankings: {times['tau']:.2f}; fresh tables "
+            f"Kendall's τ of the two rankings: {tau}; fresh tables "
             f"{times['tabulate']:.0f} s, fresh board {times['board']:.0f} s"
         )
     return 0

@@ -9,13 +9,11 @@ from pathlib import Path
 from ut3_gym._internal.paths import path_kind, user_path
 from ut3_gym.cli.args import check_writable
 from ut3_gym.cli.commands import _ttt_config, scheduler_config
+from ut3_gym.ttt.cost import PROFILE_NAME
 from ut3_gym.ttt.curves import COLUMNS
 
 FILE_OUTPUTS = ("render", "eval-source", "ttt-curve", "calibrate", "pretrain", "train-scheduler")
 """Commands whose ``--out`` is a file (the others write a folder)."""
-PROFILE_NAME = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
-"""A device profile's name (``calibrate --name``): it becomes a file name."""
-
 
 _KINDS = {"pretrain": "ut3-gym source checkpoint", "train-scheduler": "ut3-gym learned scheduler"}
 """The ``kind`` of the manifest each command writes beside its output."""
@@ -63,7 +61,8 @@ def precheck(args: argparse.Namespace) -> None:
             )
         from ut3_gym._internal.paths import PROFILES_DIR
 
-        if (PROFILES_DIR / f"{args.name}.json").is_file():  # one name, one set of costs
+        shipped = {f.stem.lower() for f in PROFILES_DIR.glob("*.json")}
+        if args.name.lower() in shipped:  # one name, one set of costs
             raise ValueError(
                 f"--name {args.name} is a shipped profile's name; a measured profile needs its "
                 "own (results name the profile they were charged by)"

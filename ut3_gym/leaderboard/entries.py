@@ -23,7 +23,7 @@ from pydantic import AfterValidator, BaseModel, Field
 from ut3_gym._internal.files import read_small, read_toml, sha256_file
 from ut3_gym._internal.paths import user_path
 from ut3_gym._internal.schema import STRICT, SchemaError, bounded, validate
-from ut3_gym.agents.registry import build_policy, policy_class, validate_params
+from ut3_gym.agents.registry import build_policy, policy_class
 from ut3_gym.envs.protocols import board_protocol, board_protocol_names, observation_fields
 from ut3_gym.tasks import POLICIES_DIR
 
@@ -86,11 +86,13 @@ def check_plugin_origin(policy: str, folder: str | Path, source: str) -> None:
     one that the import path finds first elsewhere (the working directory under ``python -m``,
     ``$PYTHONPATH``, a module of that name already imported) is refused before it is imported
     (``importlib.util.find_spec`` of the top-level name runs nothing)."""
+    import importlib.machinery
     import importlib.util
 
     top = policy.partition(":")[0].split(".")[0]
     here = Path(folder)
-    if not ((here / f"{top}.py").is_file() or (here / top).is_dir()):
+    forms = [here / top, *(here / f"{top}{x}" for x in importlib.machinery.all_suffixes())]
+    if not any(f.exists() for f in forms):  # no source, bytecode, extension or package of it
         return  # an installed module: the import path decides, as for any import
     with importable_from(folder):
         try:
@@ -119,14 +121,6 @@ def entry_policy(
     never imported)."""
     with importable_from(folder if ":" in policy else None):
         return build_policy(policy, params, source or f"policy {policy!r}")
-
-
-def check_policy_params(
-    policy: str, params: dict[str, Any], source: str, folder: str | Path | None = None
-) -> None:
-    """Check one setting against the policy's constructor signature without building it."""
-    with importable_from(folder if ":" in policy else None):
-        validate_params(policy_class(policy), params, source)
 
 
 def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
@@ -268,6 +262,11 @@ def load_entry(path: str | Path) -> Entry:
             f"{path}: {entry.name!r} is a reference of the normalized score on every protocol; "
             f"it plays them all (leave 'protocols' out), not only {list(entry.protocols)}"
         )
+    if entry.name == "never" and entry.bound:
+        raise SchemaError(
+            f"{path}: 'never' is the normalized score's zero, ranked like any entry; it is no "
+            "bound (leave out `bound`)"
+        )
     if _clairvoyant(entry.policy, entry.folder) and not entry.bound:
         raise SchemaError(
             f"{path}: policy {entry.policy!r} is clairvoyant (it reads the table): mark the entry "
@@ -278,26 +277,23 @@ def load_entry(path: str | Path) -> Entry:
             f"{path}: field 'headline' = {entry.headline} is not a setting index; valid: "
             f"0 … {len(entry.settings) - 1}"
         )
+    fields = observation_fields()
     for i, setting in enumerate(entry.settings):
-        # Every setting is checked against the policy's signature before any work (the first
-        # is also built, so that a model file that cannot load fails here).
+        # Every setting is built before any work: a model file that cannot load, or one that
+        # observes what the entry's protocols do not give, fails here, naming the setting.
+        where = f"{path}: params[{i}]"
         try:
-            if i == 0:
-                built = entry_policy(entry.policy, setting, entry.folder, f"{path}: params[{i}]")
-                if hasattr(built, "check_observation"):  # a model of fixed inputs
-                    fields = observation_fields()
-                    for name in entry.protocols:
-                        try:
-                            built.check_observation(fields[name], f"protocol {name!r}")
-                        except ValueError as err:
-                            raise SchemaError(f"{path}: params[{i}]: {err}") from None
-            else:
-                check_policy_params(entry.policy, setting, f"{path}: params[{i}]", entry.folder)
+            built = entry_policy(entry.policy, setting, entry.folder, where)
         except ModuleNotFoundError as err:
             raise SchemaError(
                 f"{path}: policy {entry.policy!r}: {err} (a 'module:Class' is imported from "
                 f"the entry's folder {entry.folder} or the installed packages)"
             ) from err
+        for name in entry.protocols if hasattr(built, "check_observation") else ():
+            try:
+                built.check_observation(fields[name], f"protocol {name!r}")
+            except ValueError as err:
+                raise SchemaError(f"{where}: {err}") from None
     return entry
 
 

@@ -9,12 +9,15 @@ checks it, and a user task whose splits reach into it has those seeds skipped).
 
 from __future__ import annotations
 
+import shlex
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from ut3_gym._internal.paths import SHIPPED_TRACES
 from ut3_gym.leaderboard.evaluation import Streams
 from ut3_gym.leaderboard.statistics import kendall_tau
 from ut3_gym.tasks import get_task, tasks
@@ -54,6 +57,26 @@ def fresh_streams(n: int, draw: int, task_names: list[str] | None = None) -> Str
                 seeds.append(s)
         out[t] = sorted(seeds)
     return out
+
+
+def fresh_command(args: Any, out: Path) -> str:
+    """The command line that reruns a fresh board of ``ut3-gym leaderboard``'s parsed ``args``
+    written into ``out``: every flag given (no path of the shipped board's folder, which
+    leaderboard/run.py passes as --out)."""
+    speeds = ",".join(f"{v:g}" for v in args.speeds) or "none"
+    return (
+        f"ut3-gym leaderboard --fresh {args.fresh} --draw {args.draw}"
+        + (f" --fresh-length {args.fresh_length}" if args.fresh_length else "")
+        + (f" --tasks {','.join(args.tasks)}" if args.tasks else "")
+        + f" --speeds {speeds}"
+        + ("" if args.clocks else " --no-clocks")
+        + "".join(
+            f" --{flag} {shlex.quote(str(getattr(args, flag)))}"
+            for flag in ("policies", "out", "traces", "workers", "engine")
+            if getattr(args, flag) not in (None, 1, "local")
+            and not (flag == "out" and out.resolve() == SHIPPED_TRACES.parent.resolve())
+        )
+    )
 
 
 def run_fresh(

@@ -29,6 +29,7 @@ result as ``gym.make(..., source=...)``; :func:`check_model` reports what is mis
 
 from __future__ import annotations
 
+import json
 from typing import Any, Protocol, runtime_checkable
 
 import torch
@@ -96,8 +97,13 @@ def _check_config(cfg: Any, height: int, width: int) -> None:
             )
     if not isinstance(cfg.norm_pix, bool):
         raise TypeError(f"config.norm_pix = {cfg.norm_pix!r}; valid: true or false")
-    if not isinstance(cfg.to_dict(), dict):
+    settings = cfg.to_dict()
+    if not isinstance(settings, dict):
         raise TypeError("config.to_dict() must return a dict (the checkpoint's manifest)")
+    try:
+        json.dumps(settings, allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"config.to_dict() must return JSON data (the manifest): {err}") from None
 
 
 def check_model(model: Any, height: int = 64, width: int = 224) -> None:
@@ -166,6 +172,8 @@ def check_model(model: Any, height: int = 64, width: int = 224) -> None:
     if tuple(rec.mu.shape) != (1, 3, height, width) or rec.sigma.shape != rec.mu.shape:
         raise TypeError(f"reconstruct must return mu and sigma of shape (1, 3, {height}, {width})")
     for name, t in (("depth", out.depth), ("disp", out.disp), ("mu", rec.mu), ("sigma", rec.sigma)):
+        if t.dtype != torch.float32:
+            raise TypeError(f"the network's {name} is {t.dtype}; valid: torch.float32")
         if not bool(torch.isfinite(t).all()):
             raise TypeError(f"the network's {name} on a gray image is not finite")
         if any(p.requires_grad for p in model.parameters()) and not t.requires_grad:

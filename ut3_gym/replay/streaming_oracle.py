@@ -25,6 +25,8 @@ from ut3_gym.replay.storage import N_BASE
 from ut3_gym.replay.tables import Table, held_rows, row_of
 from ut3_gym.ttt.clock import LAG_MAX, Clock, Job, Segment, plan_job
 
+STATES_MAX = 50_000
+"""Decision points (f, s) the oracle holds at most (≈ 400 MB of values and choices)."""
 A1_COLUMN = METRIC_NAMES.index("a1")
 """The table column of a1 at lag 0."""
 
@@ -83,6 +85,13 @@ def solve_streaming(
                 continue
             js = [plan_job(clock, f, s, a) for a in range(n_actions)]
             jobs[(f, s)] = js
+            if len(jobs) > STATES_MAX:  # values and choices: ≤ 8 kB a decision point
+                raise ValueError(
+                    f"the streaming oracle of this clock (frame interval "
+                    f"{clock.frame * clock.tick_ms:g} ms, its profile's costs) reaches more than "
+                    f"{STATES_MAX} decision points (the shipped settings reach ≈ 4 000); lower "
+                    "speed or the profile's costs, or raise fps"
+                )
             by_frame.setdefault(f, set()).add(s)
             nxt_frontier.update(j.next for j in js if j.next is not None)
         frontier = nxt_frontier

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import platform
+import re
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -84,12 +85,18 @@ _Cost = Annotated[float, Field(ge=BOUNDS["ms"].lo, le=BOUNDS["ms"].hi, allow_inf
 """[ms] A measured cost: finite and > 0 (:data:`~ut3_gym._internal.schema.BOUNDS` ``ms``)."""
 
 
+PROFILE_NAME = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
+"""A device profile's name (``calibrate --name``, a profile's ``name``): results name the
+profile they were charged by, so a name is plain and no two differ only in case."""
+
+
 class ProfileFile(BaseModel):
     """The schema of a profile JSON file (``ut3-gym calibrate`` writes it)."""
 
     model_config = STRICT
 
-    name: Annotated[str, Field(max_length=200)] | None = None
+    name: Annotated[str, Field(pattern=rf"^{PROFILE_NAME}$")] | None = None
+    """Default: the file's stem (which must match the pattern too)."""
     ms_inference: _Cost
     ms_step: Annotated[dict[str, _Cost], Field(min_length=1, max_length=64)]
     threads: Annotated[int, Field(ge=0, le=int(BOUNDS["threads"].hi))] = 0
@@ -144,7 +151,12 @@ def load_profile(profile: str | Path) -> DeviceProfile:
         device=f.device,
         source=str(path),
     )
-    namesake = {p.stem: p for p in PROFILES_DIR.glob("*.json")}.get(loaded.name)
+    if not re.fullmatch(PROFILE_NAME, loaded.name):
+        raise SchemaError(
+            f"profile {path}: its name {loaded.name!r} (the file's stem) must match "
+            f'{PROFILE_NAME}; set its "name" field'
+        )
+    namesake = {p.stem.lower(): p for p in PROFILES_DIR.glob("*.json")}.get(loaded.name.lower())
     if (  # results name the profile they were charged by: one name, one set of costs
         namesake is not None
         and path.resolve() != namesake.resolve()

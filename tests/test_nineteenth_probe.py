@@ -1088,3 +1088,65 @@ def test_a_profile_name_is_plain_and_never_a_shipped_one_in_another_spelling(
     path.write_text(json.dumps(p))
     with pytest.raises(ValueError, match=r"name|shipped profile"):
         load_profile(path)
+
+
+def test_an_id_fixes_its_task() -> None:
+    """``gym.make("UT3Stream-Night-v0", task="Foggy")`` played Foggy under Night's id."""
+    for prefix in ("UT3Stream", "UT3StreamMO"):
+        env = gym.make(f"{prefix}-Night-v0", task="Foggy", split="test")
+        with pytest.raises(ValueError, match=rf"{prefix}-Night-v0 fixes task Night; .*Foggy-v0"):
+            env.reset(options={"stream_seed": 1})
+    gym.make("UT3Stream-Night-v0", task="Night", split="test").reset(options={"stream_seed": 1})
+
+
+def test_repack_of_a_bare_name_rewrites_the_table_in_place(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``repack(Path("0-3.npy"))`` run in the table's folder wrote ``./<Task>/0-3.npy``."""
+    path = _crafted(tmp_path, lambda p: np.save(p, _cells()), dtype="float32")
+    monkeypatch.chdir(path.parent)
+    out = tables.repack(Path(path.name))
+    assert out == path and json.loads(path.with_suffix(".json").read_text())["dtype"] == "packed"
+    assert not (path.parent / "Night").exists()
+
+
+def test_info_names_a_table_that_hides_the_shipped_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A corrupt cache table over a shipped one: info said "the shipped set", no problem."""
+    monkeypatch.setenv("UT3_GYM_CACHE", str(tmp_path))
+    d = tmp_path / "tables" / "Night"
+    d.mkdir(parents=True)
+    (d / "1-100.npy").write_text("x")
+    (d / "1-100.json").write_text('{"x": 1}')
+    assert main(["info"]) == 0
+    assert "1-100.json is unreadable or not its stream's (cache folder)" in capsys.readouterr().out
+
+
+def test_the_folder_env_names_its_own_keywords_and_export_its_read_back(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The Folder env's errors listed ``task`` and not ``path``, or were Python's and pydantic's
+    own; ``export`` printed a read-back call without the ``ut3_gym:`` prefix, unquoted."""
+    for kwargs, message in [
+        ({"path": str(tmp_path), "format": "folder", "seed": 3}, r"unknown keyword \['seed'\]"),
+        ({"path": str(tmp_path), "format": "folder", "task": "Night"}, r"keyword \['task'\]"),
+        ({"path": str(tmp_path)}, r"needs path= and format=.*'path', 'format'"),
+        ({"path": 123, "format": "folder"}, r"path must be a folder's path, got 123"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            gym.make("UT3Stream-Folder-v0", **kwargs)
+    out = tmp_path / "it's"
+    assert main(["export", "--length", "2", "--format", "folder", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    call = printed[printed.index("gym.make(") :].strip()
+    env = eval(call, {"gym": gym})  # the printed call, pasted
+    env.reset(options={"stream_seed": 0})
+
+
+def test_an_unknown_argument_is_named_by_its_command(capsys: pytest.CaptureFixture[str]) -> None:
+    """``ut3-gym info --bogus`` printed ``ut3-gym: error:``, not ``ut3-gym info: error:``."""
+    for argv in (["info", "--bogus"], ["info", "extra"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+        assert "ut3-gym info: error: unrecognized arguments" in capsys.readouterr().err

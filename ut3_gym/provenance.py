@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import platform
 import subprocess
 from collections.abc import Iterable, Mapping
@@ -171,17 +172,30 @@ def read_manifest(path: Path) -> tuple[TableKey, str] | None:
         return None
 
 
-def locate_table(key: TableKey) -> PlayedTable | None:
-    """The table an env would replay for ``key``: the first manifest in the search folders
-    decides (as :func:`~ut3_gym.replay.tables.find_table` does), and counts only when it holds
-    ``key``. Reads manifests only; the cells' checksum is checked when a table is loaded."""
+def locate_table(key: TableKey, problems: list[str] | None = None) -> PlayedTable | None:
+    """The table an env would replay for ``key``, searched as
+    :func:`~ut3_gym.replay.tables.find_table` does: another configuration's table is passed
+    over, and the first other manifest decides: it
+    counts only when it holds ``key`` (else the env refuses the stream, which ``problems``
+    records). Reads manifests only; the cells' checksum is checked when a table is loaded."""
     for name, folder in table_folders():
         path = (folder / key.filename()).with_suffix(".json")
-        if path.is_file():
-            read = read_manifest(path)
-            if read is None or read[0] != key:
-                return None
+        if not os.path.lexists(path):
+            continue
+        read = read_manifest(path) if path.is_file() else None
+        if read is not None and read[0] == key:
             return PlayedTable(key=key, sha256=read[1], folder=name)
+        differ = {
+            f for f in key.__dict__ if read is not None and getattr(read[0], f) != getattr(key, f)
+        }
+        if read is not None and differ <= {"weights_sha256", "ttt_digest"}:
+            continue  # another network's or TTT settings' table: the search goes on
+        if problems is not None:
+            problems.append(
+                f"table {path} is unreadable or not its stream's ({name} folder): an env "
+                "refuses that stream; rebuild or remove it"
+            )
+        return None
     return None
 
 
@@ -189,10 +203,11 @@ def played_tables(
     streams: Mapping[str, Iterable[int]],
     length: int | None = None,
     source: SourceModel | None = None,
+    problems: list[str] | None = None,
 ) -> list[PlayedTable]:
     """The tables an env of the test split (``length`` [frames]; None: each task's) replays on
     ``streams`` (stream seeds per task): scratch-init tasks only, streams without a table left
-    out (they ran live)."""
+    out (they ran live); ``problems`` collects the manifests an env would refuse."""
     from ut3_gym.envs.lam import UT3StreamEnv
 
     found = []
@@ -200,7 +215,7 @@ def played_tables(
         env = UT3StreamEnv(task=task, split="test", length=length, source=source)
         if env.init == "scratch":
             for seed in seeds:
-                table = locate_table(env.table_key(int(seed)))
+                table = locate_table(env.table_key(int(seed)), problems)
                 if table is not None:
                     found.append(table)
         env.close()

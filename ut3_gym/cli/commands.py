@@ -40,7 +40,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     path = out / written.relative_to(stage) if written.is_relative_to(stage) else out
     print(
         f"wrote {stream.stream_id} in the {args.format} layout to {path}; read it back with "
-        f"gym.make('UT3Stream-Folder-v0', path='{args.out}', format='{args.format}', "
+        f"gym.make('ut3_gym:UT3Stream-Folder-v0', path={str(out)!r}, format={args.format!r}, "
         f"length={len(stream)})"
     )
     return 0

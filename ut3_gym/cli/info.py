@@ -120,6 +120,11 @@ def gather() -> Info:
     from ut3_gym._internal.paths import cache_dir
 
     info = Info(stamp=stamp())
+    from ut3_gym.provenance import played_tables
+    from ut3_gym.tasks import get_task, tasks
+
+    # A manifest a default board would meet first and refuse (a corrupt cache table).
+    played_tables({t: get_task(t).seeds.test for t in tasks()}, problems=info.problems)
     for name, folder in table_folders():
         info.folders[name] = str(folder)
         info.tables[name] = count_tables(folder)

@@ -259,3 +259,21 @@ def resolve_ttt(objective: str | None, ttt_config: Any, task_objective: str) -> 
     chosen = objective or (base.objective if base.objective != default else task_objective)
     get_objective(chosen)  # an unknown name lists the registered ones
     return replace(base, objective=chosen)
+
+
+def check_id_task(env: Any) -> None:
+    """Refuse an env made from an id of one task with ``task=`` another
+    (``gym.make("UT3Stream-Night-v0", task="Foggy")``: its results would carry the id's task).
+
+    Raises:
+        ValueError: naming the id and the id of the task given.
+    """
+    spec, task = getattr(env, "spec", None), env.spec_task.name
+    eid = getattr(spec, "id", None)
+    if not isinstance(eid, str) or eid == "UT3Stream-Folder-v0" or eid.endswith(f"-{task}-v0"):
+        return
+    fixed = eid.rsplit("-", 2)
+    raise ValueError(
+        f"{eid} fixes task {fixed[-2] if len(fixed) == 3 else '?'}; task={task!r} plays under "
+        f"another id ({eid.replace(f'-{fixed[-2]}-', f'-{task}-')})"
+    )

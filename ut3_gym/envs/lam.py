@@ -21,6 +21,7 @@ from ut3_gym.envs.common import (
     ResetOptions,
     action_index,
     check_can_step,
+    check_id_task,
     check_settings,
     check_source,
     refuse_unknown,
@@ -265,6 +266,7 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=reset_seed(seed))
+        check_id_task(self)  # gym.make(id, task=…) would score another task under the id
         self._apply_threads()
         if options is not None and not isinstance(options, Mapping):
             raise TypeError(

@@ -96,8 +96,8 @@ def register_task_file(path: str | Path) -> list[str]:
 
 
 def make_folder_env(
-    path: str | Path,
-    format: str,
+    path: str | Path | None = None,
+    format: str | None = None,
     name: str = "Folder",
     depth_scale: float | None = None,
     length: int | None = None,
@@ -108,8 +108,24 @@ def make_folder_env(
     (stream seed i = the i-th sequence in sorted order); ``name`` may not be a registered
     task's (its tables would be looked up as that task's); other arguments as for
     :class:`~ut3_gym.envs.lam.UT3StreamEnv`."""
-    from ut3_gym.envs.lam import UT3StreamEnv
+    import inspect
+    import os
 
+    from ut3_gym.envs.lam import UT3StreamEnv
+    from ut3_gym.world.recorded import FORMATS
+
+    own = ["path", "format", "name", "depth_scale", "length", "split"]
+    env = set(inspect.signature(UT3StreamEnv.__init__).parameters) - {"self", "task", "kwargs"}
+    unknown = sorted(set(kwargs) - env)
+    if unknown or path is None or format is None:
+        what = f"unknown keyword {unknown}" if unknown else "needs path= and format="
+        raise ValueError(
+            f"{FOLDER_ID}: {what} (its task is the recording at path); valid: "
+            f"{own + sorted(env - set(own))}"
+            f"; formats: {sorted(FORMATS)}"
+        )
+    if not isinstance(path, str | os.PathLike):
+        raise ValueError(f"{FOLDER_ID}: path must be a folder's path, got {path!r}")
     if name != "Folder" and name in tasks():  # its tables would be looked up as that task's
         raise ValueError(
             f"name={name!r} is a registered task; give the recording a name of its own (or "

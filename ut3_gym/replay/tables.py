@@ -63,7 +63,10 @@ class ForeignTableError(TableError):
         self.what = what
 
 
-_CONFIGURATION = {"weights_sha256": "another network's weights", "ttt_digest": "other TTT settings"}
+CONFIGURATION_FIELDS = {
+    "weights_sha256": "another network's weights",
+    "ttt_digest": "other TTT settings",
+}
 """Key fields a user's configuration sets (``checkpoint``/``source``, ``ttt_config``)."""
 
 
@@ -233,8 +236,8 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
     hint = f"rebuild it with `{(expected or key).rebuild_command(folder)}`"
     if expected is not None and key != expected:
         differ = {f for f in key.__dict__ if getattr(key, f) != getattr(expected, f)}
-        if differ <= set(_CONFIGURATION):  # not stale: another configuration's table
-            what = " and ".join(_CONFIGURATION[f] for f in sorted(differ))
+        if differ <= set(CONFIGURATION_FIELDS):  # not stale: another configuration's table
+            what = " and ".join(CONFIGURATION_FIELDS[f] for f in sorted(differ))
             build = " (tabulate computes the task's own TTT settings only)"
             if "weights_sha256" in differ:
                 build = (f"; or build one with `ut3-gym tabulate --task {expected.task} --seeds "
@@ -317,6 +320,7 @@ def repack(path: Path, precision: str = "packed", out_dir: Path | None = None) -
     manifest's other fields; into ``out_dir`` (default: in place). No cell is recomputed."""
     if precision not in PRECISIONS:
         raise ValueError(f"unknown precision {precision!r}; valid: {list(PRECISIONS)}")
+    path = Path(path).absolute()  # a bare name: its folders are the working directory's
     table = load_table(path)
     manifest = read_json(path.with_suffix(".json"))
     cells = np.asarray(table.data, np.float32)

@@ -365,7 +365,10 @@ def test_non_finite_weights_are_refused(tmp_path: Path) -> None:
             {"low": "[9. 9. 9. 9. 9. 9. 9. 9.]", "high": "[0. 0. 0. 0. 0. 0. 0. 0.]"},
             "bounds .*low ≤ high",
         ),
-        ({"_shape": "(0,)", "low": "[]", "high": "[]"}, r"shape \(0,\); valid: every side ≥ 1"),
+        (
+            {"_shape": "(0,)", "low": "[]", "high": "[]"},
+            r"shape \(0,\); valid: a list of sides ≥ 1",
+        ),
     ],
 )
 def test_a_malformed_space_is_named_not_called_unpickling(
@@ -1150,3 +1153,227 @@ def test_an_unknown_argument_is_named_by_its_command(capsys: pytest.CaptureFixtu
         with pytest.raises(SystemExit):
             main(argv)
         assert "ut3-gym info: error: unrecognized arguments" in capsys.readouterr().err
+
+
+# -- the twenty-third probe: networks that fail on real frames, outputs, sizes -----------------
+
+
+_NAN_ON_REAL_FRAMES = """
+import sys, torch
+torch.set_num_threads(1)
+from tests.model.test_byo_model import TinyNet
+from ut3_gym.model.calibration import calibrate
+from ut3_gym.model.checkpoint import source_from_model
+from ut3_gym.ttt.engine import DivergedError, TTTEngine, frame_from_stream
+from ut3_gym.world.stream import make_stream
+
+class NanReal(TinyNet):  # finite on a constant frame (check_model's), inf on a real one
+    def encode(self, x):
+        return [self.encoder(x - 0.5) / (x.std() < 1e-6).float()]
+
+torch.manual_seed(0)
+clear = make_stream("Clear", 7, length=3)
+try:
+    calibrate(NanReal(), [(clear.rgb, clear.seed)])
+except FloatingPointError as err:
+    print("calibrate:", err)
+net = NanReal()
+source = source_from_model(net, calibrate(TinyNet(), [(clear.rgb, clear.seed)]))
+try:
+    TTTEngine(source).adapt(frame_from_stream(clear, 1), 2)
+except DivergedError as err:
+    print("adapt:", err)
+"""
+
+
+def test_a_network_that_gives_inf_on_real_frames_is_an_error_not_a_segfault() -> None:
+    """A network finite on ``check_model``'s frames and infinite on real ones crashed the
+    process in torch's ``grid_sample`` backward (rc 139, no message); calibration stored NaN
+    means."""
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    run = subprocess.run(
+        [sys.executable, "-c", _NAN_ON_REAL_FRAMES],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "PYTHONPATH": str(root)},
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "calibrate: calibration stream 7: the network's entropy statistics" in run.stdout
+    assert "adapt: stream 7 frame 1: TTT step 1 of 2: the reprojection grid is not finite" in (
+        run.stdout
+    )
+    assert "before any update: the network itself gives non-finite values" in run.stdout
+
+
+def test_tabulation_names_the_source_network_not_ttt_for_its_nan() -> None:
+    """A NaN-weight source network's table failed blaming TTT ("adaptation diverged; lower
+    lr")."""
+    import torch
+
+    from tests.model.test_byo_model import TinyNet
+    from ut3_gym.model.calibration import calibrate
+    from ut3_gym.model.checkpoint import source_from_model
+    from ut3_gym.replay.tabulate import compute_table, tabulated_ttt
+    from ut3_gym.tasks import get_task
+    from ut3_gym.ttt.engine import DivergedError
+    from ut3_gym.world.stream import make_stream
+
+    torch.manual_seed(0)
+    net = TinyNet()
+    clear = make_stream("Clear", 7, length=3)
+    source = source_from_model(net, calibrate(net, [(clear.rgb, clear.seed)]))
+    with torch.no_grad():
+        source.model.depth_head.bias.fill_(float("nan"))
+    spec = get_task("Night")
+    with pytest.raises(DivergedError, match=r"under the source weights \(before any TTT\)"):
+        compute_table(spec, 1, 3, source, tabulated_ttt(spec))
+
+
+def test_an_existing_output_file_that_is_not_the_commands_own_is_never_replaced(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``ttt-curve --out mine.csv`` replaced a user's CSV (only the PNG beside it was
+    protected); ``render``, ``eval-source``, ``pretrain`` and ``train-scheduler`` replaced
+    theirs too."""
+    from ut3_gym.model.evaluate import COLUMNS as EVAL_COLUMNS
+
+    for name in ("mine.csv", "sheet.png", "my.pt", "e.csv", "my.zip"):
+        (tmp_path / name).write_text("mine\n")
+    for argv in (
+        ["ttt-curve", "--out", "mine.csv"],
+        ["render", "--out", "sheet.png"],
+        ["pretrain", "--steps", "1", "--out", "my.pt"],
+        ["eval-source", "--out", "e.csv"],
+        ["train-scheduler", "--out", "my.zip"],
+    ):
+        argv[-1] = str(tmp_path / argv[-1])
+        assert main(argv) == 2
+        assert "exists and is not an earlier output of" in capsys.readouterr().err
+    for name in ("mine.csv", "sheet.png", "my.pt", "e.csv", "my.zip"):
+        assert (tmp_path / name).read_text() == "mine\n"
+    own = tmp_path / "own.png"  # its own picture: a rerun replaces it
+    for _ in range(2):
+        assert main(["render", "--length", "2", "--frames", "2", "--out", str(own)]) == 0
+    (tmp_path / "e.csv").write_text(",".join(EVAL_COLUMNS) + "\n")
+    from ut3_gym.cli.precheck import _own_output
+
+    assert _own_output("eval-source", tmp_path / "e.csv")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["train-scheduler", "--set", "length=1001"],
+        ["bench", "tabulate", "--frames", "1001"],
+    ],
+)
+def test_a_table_longer_than_its_bound_is_refused_before_any_work(
+    argv: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``tabulate --length 10000`` and ``train-scheduler --set length=10000`` started a
+    tabulation of 350 M rows (the stream bound, 10 000 frames, passed)."""
+    assert main(argv) == 2
+    assert "1000" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["tabulate", "--task", "Night", "--length", "1001"])
+    assert "valid: 2 … 1000 frames" in capsys.readouterr().err
+
+
+def test_tabulate_and_compute_table_bound_the_table_length() -> None:
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.replay.tabulate import compute_table, tabulate, tabulated_ttt
+    from ut3_gym.tasks import get_task
+
+    with pytest.raises(SchemaError, match=r"tabulate Night: a table of 1001 frames"):
+        tabulate("Night", [0], length=1001)
+    spec = get_task("Night")
+    with pytest.raises(SchemaError, match=r"Night stream 0: a table of 5000 frames"):
+        compute_table(spec, 0, 5000, source_model(), tabulated_ttt(spec))
+
+
+def _five_actions(tmp_path: Path) -> Path:
+    """A consistent PPO zip of 5 actions (its action head cut to 5 rows): a user's model."""
+
+    def weights(sd: dict[str, Any]) -> None:
+        sd["action_net.weight"] = sd["action_net.weight"][:5].clone()
+        sd["action_net.bias"] = sd["action_net.bias"][:5].clone()
+
+    return _zip(tmp_path / "five.zip", lambda d: d["action_space"].update(n="5"), weights=weights)
+
+
+def test_a_model_of_another_action_count_is_refused_before_any_episode(tmp_path: Path) -> None:
+    """A 5-action model's entry was accepted; the board failed at its first episode."""
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.leaderboard.board import check_actions, run_leaderboard
+    from ut3_gym.leaderboard.entries import load_entries
+
+    _five_actions(tmp_path / "p")
+    (tmp_path / "p" / "five.toml").write_text(
+        'name = "five"\npolicy = "sb3"\nparams = [{ path = "five.zip" }]\n'
+    )
+    entries = load_entries(tmp_path / "p")  # read: every setting builds
+    with pytest.raises(SchemaError, match=r"five\.toml: params\[0\]: .* 5 actions; task Night"):
+        check_actions(entries, ["Night"])
+    with pytest.raises(SchemaError, match=r"5 actions"):
+        run_leaderboard(
+            out_dir=tmp_path / "board", policies_dir=tmp_path / "p", task_names=["Night"],
+            speeds=(), clocks=False, progress=False,
+        )  # fmt: skip
+    assert not (tmp_path / "board" / "results.csv").exists()
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        ({"_shape": "(-8,)"}, r"_shape = '\(-8,\)'; valid: a list of sides like \[8\]"),
+        ({"_shape": [-8]}, r"_shape = '\[-8\]'; valid"),
+        ({"_shape": [8.0]}, r"_shape = '\[8\.0\]'; valid"),
+        (
+            {"low": "[-1e39 -100. -100. 0. -200. 0. 0. 0.]"},
+            r"overflow its dtype float32; valid: finite float32 values or ±inf",
+        ),
+    ],
+)
+def test_a_space_shape_or_bound_that_does_not_read_as_written_is_refused(
+    tmp_path: Path, edit: dict[str, Any], message: str
+) -> None:
+    """``_shape "(-8,)"`` was read as (8,) (the digits only); a bound of −1e39 became −inf in
+    float32."""
+    from ut3_gym.agents.sb3.refs import MalformedModelError
+
+    path = _zip(tmp_path / "m.zip", lambda d: d["observation_space"].update(edit))
+    with pytest.raises(MalformedModelError, match=message):
+        _sb3(path)
+
+
+def test_a_tilde_user_that_names_no_user_is_reported_and_never_read_as_relative(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``UT3_GYM_CACHE='~nouser/c'``: info showed a normal cache, tables were looked for in the
+    relative folder ``~nouser/c/tables``; ``UT3_GYM_ENVS='~nouser/e'`` warned "not a
+    folder"."""
+    from ut3_gym.replay.tables import search_dirs
+    from ut3_gym.tasks import catalog
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("UT3_GYM_CACHE", "~nouser19/c")
+    assert all(not str(d).startswith("~") for d in search_dirs())
+    assert main(["info"]) == 0
+    assert "~nouser19 names no user's home folder here" in capsys.readouterr().out
+    monkeypatch.setenv("UT3_GYM_ENVS", "~nouser19/e")
+    monkeypatch.setattr(catalog, "_WARNED", set(), raising=False)
+    with pytest.warns(UserWarning, match=r"~nouser19 names no user's home folder here; skipped"):
+        catalog._all_tasks()
+
+
+def test_the_clock_refusal_says_its_times_are_rounded_to_ticks() -> None:
+    """ "one inference pass (3.0 ms) does not fit in a frame interval (2.0 ms)" quoted the
+    tick-rounded times as if measured."""
+    with pytest.raises(ValueError, match=r"rounded to whole ticks"):
+        gym.make("UT3StreamRT-Night-v0", speed=0.01, fps=1000.0, backend="table").reset()

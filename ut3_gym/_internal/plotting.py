@@ -41,11 +41,29 @@ def colorize(quantity: str, x: np.ndarray) -> np.ndarray:
     return colormap(quantity)(x)[..., :3]
 
 
+PNG_SOFTWARE = "ut3-gym"
+"""The ``Software`` text chunk of every PNG the project writes: how a rerun tells its own
+earlier picture (which it replaces) from a user's file of the same name (which it refuses)."""
+
+
+def is_own_png(path: str | Path) -> bool:
+    """Whether ``path`` is a PNG that :func:`save_png` wrote (reads its first 4 kB)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError:
+        return False
+    chunk = b"tEXtSoftware\x00" + PNG_SOFTWARE.encode()
+    return head.startswith(b"\x89PNG\r\n\x1a\n") and chunk in head
+
+
 def save_png(fig: Any, path: str | Path, **savefig: Any) -> Path:
     """Write ``fig`` to ``path`` as a PNG and close it. Written whole or not at all (a
     temporary file and a rename, :func:`~ut3_gym._internal.files.atomic_write`): a link at
-    ``path`` is replaced by the picture, never written through to the file it names."""
+    ``path`` is replaced by the picture, never written through to the file it names. The PNG
+    carries :data:`PNG_SOFTWARE` (:func:`is_own_png`)."""
     out = Path(path)
+    savefig["metadata"] = {**savefig.get("metadata", {}), "Software": PNG_SOFTWARE}
     try:
         atomic_write(out, lambda f: fig.savefig(f, format="png", **savefig), suffix=".png")
     finally:

@@ -83,6 +83,9 @@ BOUNDS: dict[str, Bound] = {
     "share": Bound(0.05, 1.0, "", "the adapter's fraction of the device (its oracle's grid)"),
     "ms": Bound(1e-6, 1e7, "ms", "a measured cost in a device profile (each is > 0)"),
     "stride": Bound(1, 10_000, "frames", "a sampling stride: every n-th frame of a stream"),
+    "table_length": Bound(
+        2, 1000, "frames", "a replay table holds T + n_k·T(T+1)/2 rows: 3.5 M at 1000 frames"
+    ),
     "stream_pixels": Bound(
         1, 2**29, "px", "frames × height × width a stream holds in memory (RGB and depth: 3.8 GB)"
     ),
@@ -100,6 +103,17 @@ def check_stream_pixels(frames: int, height: int, width: int, source: str) -> No
         raise SchemaError(
             f"{_prefix(source)}{frames} frames of {width}×{height} px are {n} px; at most "
             f"{_num(b.hi)} {b.unit} ({b.why}): a shorter length or smaller frames"
+        )
+
+
+def check_table_length(length: int, source: str) -> None:
+    """Raise :class:`SchemaError` when a replay table of ``length`` frames is longer than
+    :data:`BOUNDS` ``table_length`` (its rows and its tabulation grow as T²): before any work."""
+    b = BOUNDS["table_length"]
+    if not b.lo <= int(length) <= b.hi:
+        raise SchemaError(
+            f"{_prefix(source)}a table of {length} frames; valid: {int(b.lo)} … {int(b.hi)} "
+            f"{b.unit} ({b.why})"
         )
 
 

@@ -20,6 +20,7 @@ from ut3_gym.cli.args import (
     _seed,
     _speeds,
     _str_list,
+    _table_length,
     _threads,
     _workers,
 )
@@ -46,11 +47,11 @@ def _own_error(err: BaseException) -> bool:
     ``OSError``s (which name their path)."""
     from ut3_gym.model.checkpoint import CheckpointError
     from ut3_gym.replay.tables import TableError
-    from ut3_gym.ttt.engine import DivergedError
     from ut3_gym.world.recorded import RecordedDataError
 
-    own = ValueError | OSError | CheckpointError | TableError | RecordedDataError | DivergedError
-    return isinstance(err, own)
+    # FloatingPointError: a network or an adaptation that gives non-finite values (DivergedError)
+    own = ValueError | OSError | CheckpointError | TableError | RecordedDataError
+    return isinstance(err, own | FloatingPointError)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -154,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default=None, help="default: every task with tables")
     p.add_argument("--split", default="test", choices=["train", "val", "test"])
     p.add_argument("--seeds", type=_int_list, default=None, help="default: the split's seeds")
-    p.add_argument("--length", type=_length, default=None)
+    p.add_argument("--length", type=_table_length, default=None)
     p.add_argument("--out", default=None, help="default: the shipped folder (test), else the cache")
     p.add_argument("--engine", choices=["local", "ray"], default="local")
     p.add_argument("--workers", type=_workers, default=None)
@@ -194,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--draw", type=_seed, default=None, metavar="S", help="which fresh streams (0)")
     p.add_argument(
-        "--fresh-length", type=_length, default=None, help="[frames] of the fresh streams"
+        "--fresh-length", type=_table_length, default=None, help="[frames] of the fresh streams"
     )
     p.add_argument(
         "--speeds",

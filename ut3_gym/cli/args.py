@@ -118,6 +118,7 @@ _seed = _bounded("seed")
 _threads = _bounded("threads")
 _workers = _bounded("workers")
 _frames = _bounded("length")  # bench world and bench tabulate render ≥ 2 frames
+_table_length = _bounded("table_length", minimum=2)  # a table's rows grow as T²
 _count = _bounded("episodes")
 
 

@@ -129,10 +129,14 @@ def gather() -> Info:
         info.folders[name] = str(folder)
         info.tables[name] = count_tables(folder)
     cache = cache_dir(check=False)  # info reports a bad cache, never fails on it
+    try:
+        cache_dir()
+    except ValueError as err:  # a file, a FIFO, a link loop, a `~user` naming no user
+        info.problems.append(f"{err}: nothing is read from it or written to it")
     info.cache_dir = str(cache)
     info.cache_mb = folder_mb(cache)
     info.torch_threads = torch.get_num_threads()
-    named = [("$UT3_GYM_CACHE", cache), *((f"{n} tables", p) for n, p in table_folders())]
+    named = [(f"{n} tables", p) for n, p in table_folders()]
     for what, path in named:
         if os.path.lexists(path) and not Path(path).is_dir():  # a file, FIFO, link loop …
             info.problems.append(f"{what} {path} is no folder: nothing is read from it")

@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 from ut3_gym._internal.paths import path_kind, user_path
+from ut3_gym._internal.schema import check_table_length
 from ut3_gym.cli.args import check_writable
 from ut3_gym.cli.commands import _ttt_config, scheduler_config
 from ut3_gym.ttt.cost import PROFILE_NAME
@@ -38,6 +39,28 @@ def _ours(cmd: str, out: Path, sib: Path) -> bool:
             first = f.readline(4096).decode("utf-8", "replace").strip()
         return first == ",".join(COLUMNS) and head.startswith(b"\x89PNG\r\n\x1a\n")
     except (OSError, ValueError, TypeError):
+        return False
+
+
+def _own_output(cmd: str, out: Path) -> bool:
+    """Whether the existing file ``out`` is what ``cmd`` writes there (a rerun replaces it; any
+    other file is the user's): a checkpoint or a scheduler zip with its manifest beside it, a
+    CSV with the command's header, a PNG the project wrote, a device profile. Never raises."""
+    from ut3_gym._internal.plotting import is_own_png
+
+    if cmd in _KINDS:
+        return _ours(cmd, out, out.with_suffix(".json"))
+    if cmd == "render":
+        return is_own_png(out)
+    if cmd == "calibrate":
+        return True  # checked above, where the profile's own name is known
+    from ut3_gym.model.evaluate import COLUMNS as EVAL_COLUMNS
+
+    header = ",".join(COLUMNS if cmd == "ttt-curve" else EVAL_COLUMNS)
+    try:
+        with out.open("rb") as f:
+            return out.is_file() and f.readline(4096).decode("utf-8", "replace").strip() == header
+    except OSError:
         return False
 
 
@@ -108,6 +131,11 @@ def precheck(args: argparse.Namespace) -> None:
                     f"--out {out}: {cmd} also writes {sib}, which exists and is not this "
                     "command's earlier output; move it or name another --out"
                 )
+        if kind == "file" and os.path.lexists(out) and not _own_output(cmd, Path(out)):
+            raise FileExistsError(
+                f"--out {out} exists and is not an earlier output of {cmd}; {cmd} would "
+                "replace it: move it or name another --out"
+            )
         if cmd == "export" and Path(out).is_dir() and any(Path(out).iterdir()):
             raise FileExistsError(
                 f"--out {out} is a folder that is not empty; export writes a new one"
@@ -167,6 +195,8 @@ def precheck(args: argparse.Namespace) -> None:
             f"--frames sets the frames of bench world and bench tabulate; bench {args.what} "
             "runs a fixed workload (leave --frames out)"
         )
+    if cmd == "bench" and args.what == "tabulate" and args.frames is not None:
+        check_table_length(args.frames, "bench tabulate --frames")
     if cmd == "bench" and args.what == "env":  # it plays train streams, which a held-out task lacks
         from ut3_gym.tasks import get_task
 

@@ -20,6 +20,7 @@ import pandas as pd
 from ut3_gym._internal.files import read_json, staged_outputs
 from ut3_gym._internal.paths import SHIPPED_TRACES
 from ut3_gym._internal.runner import Beside
+from ut3_gym._internal.schema import SchemaError
 from ut3_gym.envs.protocols import PROTOCOLS, board_protocols
 from ut3_gym.leaderboard.clock_board import (
     OWN_SECTIONS,
@@ -31,6 +32,7 @@ from ut3_gym.leaderboard.clock_board import (
 from ut3_gym.leaderboard.entries import (
     Entry,
     entry_digest,
+    entry_policy,
     load_entries,
     shipped_digests,
     with_references,
@@ -113,6 +115,22 @@ def check_tables(
         env.close()
 
 
+def check_actions(entries: list[Entry], task_names: list[str] | None) -> None:
+    """Every setting of an entry whose policy knows its action count (a trained model) acts in
+    every task's action space (skip, one per k, reset): refused before any episode, naming the
+    entry, the setting and the task."""
+    counts = {t: len(get_task(t).env.ks) + 2 for t in task_names or list(tasks())}
+    for e in entries:
+        for i, setting in enumerate(e.settings):
+            where = f"{e.path or e.name}: params[{i}]"
+            built = entry_policy(e.policy, setting, e.folder, where)
+            for t, n in counts.items() if hasattr(built, "check_actions") else ():
+                try:
+                    built.check_actions(n, f"task {t}'s env")
+                except ValueError as err:
+                    raise SchemaError(f"{where}: {err}") from None
+
+
 def run_leaderboard(
     out_dir: str | Path | None = None,
     policies_dir: str | Path | None = None,
@@ -149,6 +167,7 @@ def run_leaderboard(
     check_board_folder(out)
     entries = with_references(load_entries(policies_dir))  # every entry checked before a run
     check_tables(task_names, streams, length)
+    check_actions(entries, task_names)
     played = {
         p.name
         for p in board_protocols()

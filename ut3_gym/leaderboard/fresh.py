@@ -106,11 +106,12 @@ def run_fresh(
         ``tabulate``, ``board``, and Kendall's ``tau`` of the two rankings).
     """
     from ut3_gym._internal.paths import cache_dir as cache_root
-    from ut3_gym.leaderboard.board import run_leaderboard
+    from ut3_gym.leaderboard.board import check_actions, run_leaderboard
     from ut3_gym.leaderboard.entries import load_entries, with_references
     from ut3_gym.replay.tabulate import tabulate
 
     streams = fresh_streams(n, draw, task_names)
+    check_actions(with_references(load_entries(policies_dir)), list(streams))  # before tabulation
     t0 = time.perf_counter()
     for t, seeds in streams.items():
         spec = get_task(t)

@@ -82,7 +82,16 @@ def stream_stats(
 def calibrate(model: DepthModel, streams: list[tuple[np.ndarray, int]]) -> Calibration:
     """Build the calibration from ``(rgb [T, H, W, 3], stream_seed)`` pairs of held-out Clear
     streams."""
-    stats = np.concatenate([stream_stats(model, rgb, seed) for rgb, seed in streams], axis=0)
+    per_stream = [stream_stats(model, rgb, seed) for rgb, seed in streams]
+    for (_, seed), st in zip(streams, per_stream, strict=True):
+        bad = np.flatnonzero(~np.isfinite(st).all(axis=1))
+        if bad.size:
+            raise FloatingPointError(
+                f"calibration stream {seed}: the network's entropy statistics of frames "
+                f"{bad[:5].tolist()} are not finite — its weights or its forward pass give "
+                "non-finite values on real frames"
+            )
+    stats = np.concatenate(per_stream, axis=0)
     std = stats.std(axis=0)
     return Calibration(
         mean=stats.mean(axis=0),

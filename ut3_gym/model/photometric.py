@@ -174,6 +174,11 @@ def warp(
     else:
         points = backproject(depth_tgt, rays=rays)
     grid = project(points, K, T_tgt_to_src, h, w)  # [B, H, W, 2]
+    if not bool(torch.isfinite(grid).all()):  # torch's grid_sample backward crashes on these
+        raise FloatingPointError(
+            "the reprojection grid is not finite: the depth or the pose it warps by holds NaN "
+            "or ±inf"
+        )
     return F.grid_sample(src, grid, mode="bilinear", padding_mode="border", align_corners=True)
 
 

@@ -22,6 +22,7 @@ Columns and storages (``float32``, ``packed``): :mod:`ut3_gym.replay.storage`.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shlex
 from dataclasses import dataclass
@@ -273,9 +274,11 @@ def search_dirs(extra: str | Path | None = None) -> list[Path]:
         dirs.append(user_path(extra, "tables"))
     if os.environ.get("UT3_GYM_TABLES"):
         dirs.append(user_path(os.environ["UT3_GYM_TABLES"], "$UT3_GYM_TABLES"))
-    # only read here: a cache root that is no folder holds nothing (writers refuse it)
-    dirs += [cache_dir(check=False) / "tables", SHIPPED_TABLES]
-    return dirs
+    # Only read here: a cache root that is no folder holds nothing (writers refuse it), nor
+    # one whose `~user` names no user (never read as a relative path).
+    with contextlib.suppress(ValueError):
+        dirs.append(cache_dir() / "tables")
+    return [*dirs, SHIPPED_TABLES]
 
 
 def find_table(

@@ -9,11 +9,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import SHIPPED_TABLES, path_kind
 from ut3_gym._internal.runner import run_jobs
+from ut3_gym._internal.schema import check_table_length
 from ut3_gym.metrics import (
     frame_errors,
     frame_targets,
@@ -33,7 +35,7 @@ from ut3_gym.replay.tables import (
 )
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.ttt.clock import LAG_MAX
-from ut3_gym.ttt.engine import TTTConfig, TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import DivergedError, TTTConfig, TTTEngine, frame_from_stream
 from ut3_gym.world.stream import make_stream
 
 
@@ -83,6 +85,7 @@ def compute_table(
     stay zero): a cheap spot check of a shipped table. ``work`` is filled with the counts and
     the time split (``ut3-gym bench tabulate``).
     """
+    check_table_length(length, f"{spec.name} stream {seed}")
     t_start = time.perf_counter()
     w = work if work is not None else Work()
     w.batches, w.keyframes = [], list(range(length) if keyframes is None else keyframes)
@@ -99,12 +102,17 @@ def compute_table(
     truth = frame_targets(stream.depth, stream.valid)  # prepared once: ~3x cheaper metrics
     targets = lag_targets(stream.depth, stream.valid)
 
-    def evaluate(t0: int) -> np.ndarray:
+    def evaluate(t0: int, weights: str) -> np.ndarray:
         out = []
         for a in range(t0, T, batch):
             b = min(T, a + batch)
             c0 = time.perf_counter()
             inf = infer(engine.model, x_all[a:b], masks_all[a:b])
+            if not (torch.isfinite(inf.depth).all() and torch.isfinite(inf.stats).all()):
+                raise DivergedError(
+                    f"{spec.name} stream {seed}: the prediction of frames {a}…{b - 1} under "
+                    f"{weights} is not finite"
+                )
             pred = inf.depth.numpy()
             c1 = time.perf_counter()
             err = frame_errors(truth, pred, a)
@@ -118,7 +126,7 @@ def compute_table(
         return np.concatenate(out)
 
     engine.load(engine.source_state)
-    cells[:T] = evaluate(0)
+    cells[:T] = evaluate(0, "the source weights (before any TTT): the network itself is not sound")
     for j in tqdm(
         w.keyframes,
         desc=f"{spec.name}-{seed}",
@@ -133,7 +141,9 @@ def compute_table(
         for i, k in enumerate(ks):
             engine.load(results[k].state)
             r0 = row_of(T, nk, j, i, j)
-            cells[r0 : r0 + T - j] = evaluate(j)
+            cells[r0 : r0 + T - j] = evaluate(
+                j, f"TTT-{k} at keyframe {j}: adaptation diverged (TTT {ttt}); lower lr"
+            )
             adapt_ms[j, i] = results[k].ms
     w.wall_s = time.perf_counter() - t_start
     return cells, adapt_ms
@@ -254,6 +264,7 @@ def tabulate(
     if length is not None and bad_length:
         raise ValueError(f"length must be an integer ≥ 2 frames, got {length!r}")
     length = length or spec.length
+    check_table_length(length, f"tabulate {task}")
     source = source_model(checkpoint)
     if out.resolve() == SHIPPED_TABLES.resolve() and (
         source.weights_sha256 != source_model().weights_sha256

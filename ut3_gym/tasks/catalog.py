@@ -102,6 +102,10 @@ def _all_tasks() -> dict[str, TaskSpec]:
     # A user's folder never breaks `import ut3_gym` or `ut3-gym --help`: what cannot be used is
     # skipped with one warning naming the folder or file and the reason.
     for d in _extra_dirs():
+        if d.startswith("~"):  # expanduser leaves a `~user` naming no user as written
+            user = d.split("/", 1)[0]
+            _warn_once(f"UT3_GYM_ENVS names {d}: {user} names no user's home folder here; skipped")
+            continue
         if not Path(d).is_dir():
             _warn_once(f"UT3_GYM_ENVS names {d}, which is not a folder; skipped")
             continue

@@ -135,8 +135,9 @@ class Clock:
         """
         if self.inference[0] >= self.frame:
             raise ValueError(
-                f"one inference pass ({self.inference[0] * self.tick_ms:.1f} ms) does not fit in "
-                f"a frame interval ({self.frame * self.tick_ms:.1f} ms): frame 0 would have no "
+                f"one inference pass ({self.inference[0] * self.tick_ms:g} ms) does not fit in "
+                f"a frame interval ({self.frame * self.tick_ms:g} ms; both on the clock's grid "
+                f"of {self.tick_ms:g} ms ticks, rounded to whole ticks): frame 0 would have no "
                 "depth; raise speed or lower fps"
             )
         need = self.max_lag()

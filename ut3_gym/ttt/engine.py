@@ -46,6 +46,16 @@ class DivergedError(FloatingPointError):
     (a NaN depth would otherwise read as "no ground truth" and earn the cost-only reward)."""
 
 
+def _why(step: int, cfg: TTTConfig) -> str:
+    """Why TTT step ``step`` (0-based) met a non-finite value."""
+    if step == 0:
+        return (
+            "before any update: the network itself gives non-finite values on this frame "
+            "(its starting weights or its forward pass are not sound)"
+        )
+    return f"adaptation diverged (TTT {cfg}); lower lr"
+
+
 @dataclass(frozen=True)
 class TTTConfig:
     """Optimizer, loss weights and BatchNorm policy of test-time training.
@@ -247,17 +257,22 @@ class TTTEngine:
         losses = []
         for i in range(k):
             loss = torch.zeros(())
-            for term, state in zip(terms, states, strict=True):
-                loss = term.add(loss, self, x, state, i, objective)
+            try:
+                for term, state in zip(terms, states, strict=True):
+                    loss = term.add(loss, self, x, state, i, objective)
+            except FloatingPointError as e:
+                raise DivergedError(
+                    f"stream {seed} frame {t}: TTT step {i + 1} of {k}: {e} — {_why(i, cfg)}"
+                ) from None
+            losses.append(loss.item())
+            if not np.isfinite(losses[-1]):  # before backward: torch may crash on it
+                raise DivergedError(
+                    f"stream {seed} frame {t}: TTT step {i + 1} of {k} has loss {losses[-1]} — "
+                    f"{_why(i, cfg)}"
+                )
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            losses.append(loss.item())
-            if not np.isfinite(losses[-1]):
-                raise DivergedError(
-                    f"stream {seed} frame {t}: TTT step {i + 1} of {k} has loss {losses[-1]} — "
-                    f"adaptation diverged (TTT {cfg}); lower lr"
-                )
             if i + 1 in ks:
                 ms = (time.perf_counter() - t0) * 1000.0
                 results[i + 1] = Adaptation(self.state(), list(losses), fell_back, ms)

@@ -35,7 +35,7 @@ class SchedulerConfig:
     the Clear test frames; the scheduler shipped before had 10)."""
     val_streams: Annotated[int, Field(ge=1, le=1000)] = 2
     """Val streams per task."""
-    length: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))] = 20
+    length: Annotated[int, Field(ge=2, le=int(BOUNDS["table_length"].hi))] = 20
     """[frames] Length of training and validation streams (tables are O(T²); the train
     split's ``[train] length``)."""
     n_envs: Annotated[int, Field(ge=1, le=256)] = 4

@@ -31,7 +31,7 @@ from ut3_gym._internal.files import ZIP_READ_ERRORS, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, rebuild_hint
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
 from ut3_gym.agents.sb3.members import check_members, member
-from ut3_gym.agents.sb3.plain import check_algorithm, check_plain
+from ut3_gym.agents.sb3.plain import check_algorithm, check_plain, space_shape
 from ut3_gym.agents.sb3.refs import (
     MalformedModelError,
     UnsafeModelError,
@@ -138,10 +138,11 @@ def _space(key: str, fields: dict[str, Any]) -> Any:
             raise MalformedModelError(f"{key}: start = {fields.get('start')!r}; valid: 0")
         return spaces.Discrete(n)
     if kind.endswith("box.Box'>"):
-        shape = tuple(int(v) for v in re.findall(r"\d+", str(fields["_shape"])))
+        shape = space_shape(fields.get("_shape"))
         if not shape or min(shape) < 1 or int(np.prod(shape)) > 4096:
             raise MalformedModelError(
-                f"{key}: shape {shape}; valid: every side ≥ 1, at most 4096 values"
+                f"{key}: shape {str(fields.get('_shape'))[:40]}; valid: a list of sides ≥ 1 "
+                "like [8], at most 4096 values"
             )
         if str(fields.get("dtype")) not in _BOX_DTYPES:
             raise MalformedModelError(f"{key}: dtype {fields.get('dtype')!r}; valid: {_BOX_DTYPES}")
@@ -149,9 +150,16 @@ def _space(key: str, fields: dict[str, Any]) -> Any:
 
         def values(text: str) -> np.ndarray:
             found = re.findall(_NUMBER, str(text))
-            arr = np.array([float(v) for v in found], dtype=dtype)
-            if arr.size != int(np.prod(shape)):
+            wide = np.array([float(v) for v in found], dtype=np.float64)
+            if wide.size != int(np.prod(shape)):
                 raise UnsafeModelError(f"{key}: cannot read its bounds without unpickling")
+            with np.errstate(over="ignore"):
+                arr = wide.astype(dtype)
+            if (np.isfinite(wide) & ~np.isfinite(arr)).any():
+                raise MalformedModelError(
+                    f"{key}: bounds {str(text)[:60]!r} overflow its dtype {dtype}; valid: "
+                    f"finite {dtype} values or ±inf"
+                )
             return arr.reshape(shape)
 
         low, high = values(fields["low"]), values(fields["high"])

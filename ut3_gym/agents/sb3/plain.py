@@ -11,7 +11,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from ut3_gym.agents.sb3.refs import UnsafeModelError, WrongAlgorithmError
+from ut3_gym.agents.sb3.refs import MalformedModelError, UnsafeModelError, WrongAlgorithmError
 
 _SIZES = {"n_steps": (0, 10**6), "n_envs": (1, 256), "batch_size": (0, 10**6),
           "buffer_size": (0, 10**7), "n_epochs": (0, 1000), "learning_starts": (0, 10**8),
@@ -31,12 +31,34 @@ _OBS_VALUES_MAX = 5 * 10**7
 replay buffer may hold when a model loads (200 MB of float32)."""
 
 
+_SHAPE = re.compile(r"\(\s*(?:\d{1,9}\s*,\s*)*(?:\d{1,9}\s*)?\)")
+"""A space's readable ``_shape`` as a string: a tuple of non-negative integers as Python prints
+it."""
+
+
+def space_shape(value: Any) -> tuple[int, ...] | None:
+    """The shape a space's readable ``_shape`` states (SB3 writes a JSON list, ``[8]``; a tuple's
+    text, ``"(8,)"``, is read too); ``None`` for anything else (``"(-8,)"``, ``[-8]``, ``[8.5]``,
+    ``[true]``)."""
+    if isinstance(value, list):
+        ok = all(type(v) is int and 0 <= v < 10**9 for v in value)
+        return tuple(value) if ok else None
+    if not (isinstance(value, str) and _SHAPE.fullmatch(value.strip())):
+        return None
+    return tuple(int(v) for v in re.findall(r"\d+", value))
+
+
 def _space_values(data: dict[str, Any], key: str) -> int:
     """Values one element of space ``key`` holds, from its readable ``_shape`` (every
     dimension; 1 for a Discrete space or none)."""
     space = data.get(key)
-    shape = space.get("_shape", "") if isinstance(space, dict) else ""
-    return math.prod(int(v) for v in re.findall(r"\d+", str(shape)))
+    text = space.get("_shape", []) if isinstance(space, dict) else []
+    shape = space_shape([] if text is None else text)
+    if shape is None:
+        raise MalformedModelError(
+            f"{key}: _shape = {str(text)[:40]!r}; valid: a list of sides like [8]"
+        )
+    return math.prod(shape)
 
 
 def check_plain(path: Path, data: dict[str, Any], cls: type) -> None:

@@ -117,12 +117,7 @@ class SB3(BasePolicy):
 
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
         super().reset(env, seed)
-        n = env.action_space.n if isinstance(env.action_space, gym.spaces.Discrete) else None
-        if n != self._model.action_space.n:
-            raise ValueError(
-                f"SB3 model {self.path} has {self._model.action_space.n} actions; the env has "
-                f"{env.action_space}"
-            )
+        self.check_actions(env.action_space, "the env")
         names = getattr(_u(env), "obs_names", None)
         shape = env.observation_space.shape
         if names is None or shape is None or len(names) != shape[0]:  # not one of ut3-gym's
@@ -131,6 +126,16 @@ class SB3(BasePolicy):
         self._reset = _reset_action(env)
         self._observe.reset()
         self._model.policy.set_training_mode(False)
+
+    def check_actions(self, space: Any, what: str) -> None:
+        """Refuse an action space ``space`` (a ``Discrete`` or its size) other than the model's;
+        ``what`` names the env (or task) in the error."""
+        n = space.n if isinstance(space, gym.spaces.Discrete) else space
+        if n != self._model.action_space.n:
+            raise ValueError(
+                f"SB3 model {self.path} has {self._model.action_space.n} actions; {what} has "
+                f"{space if isinstance(space, gym.spaces.Space) else f'Discrete({space})'}"
+            )
 
     def check_observation(self, names: tuple[str, ...], what: str) -> None:
         """Refuse an env whose observation fields ``names`` the model cannot read: it reads all

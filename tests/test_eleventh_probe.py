@@ -115,7 +115,7 @@ def test_info_warns_of_a_cache_that_is_no_folder(
     (tmp_path / "file").write_text("x\n")
     monkeypatch.setenv("UT3_GYM_CACHE", str(tmp_path / "file"))
     assert main(["info"]) == 0
-    assert "is no folder" in capsys.readouterr().out
+    assert "is not a folder; point UT3_GYM_CACHE at a folder" in capsys.readouterr().out
 
 
 def test_a_table_hint_survives_a_link_loop(tmp_path: Path) -> None:

@@ -627,7 +627,7 @@ def test_a_full_device_is_reported_not_printed_as_written(capsys: Any) -> None:
     assert rc == 2 and "error:" in captured.err and "wrote" not in captured.out
 
 
-def test_a_sheet_path_without_png_is_the_file_written(tmp_path: Path, capsys: Any) -> None:
+def test_a_sheet_path_without_png_is_refused(tmp_path: Path, capsys: Any) -> None:
     rc = main(
         [
             "render",
@@ -641,8 +641,10 @@ def test_a_sheet_path_without_png_is_the_file_written(tmp_path: Path, capsys: An
             str(tmp_path / "s"),
         ]
     )
-    assert rc == 0 and (tmp_path / "s").read_bytes()[:4] == b"\x89PNG"
-    assert not (tmp_path / "s.png").exists() and str(tmp_path / "s") in capsys.readouterr().out
+    # Every file a command writes is named by its own suffix (the twenty-fourth probe: a sheet
+    # named "s" had been a PNG without one, and eval-source's CSV could be named *.png).
+    assert rc == 2 and "render writes a .png file; name it *.png" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists() and not (tmp_path / "s.png").exists()
 
 
 def test_a_huge_train_range_in_a_task_file_is_refused(tmp_path: Path) -> None:

@@ -555,7 +555,9 @@ def test_a_users_file_beside_an_existing_output_is_never_replaced(
     assert (tmp_path / "c.csv").read_text() == (tmp_path / "c.png").read_text() == "mine\n"
     (tmp_path / "c.csv").write_text(",".join(COLUMNS) + "\n")  # a curve and its plot: a rerun
     assert not _ours("ttt-curve", tmp_path / "c.csv", tmp_path / "c.png")
-    (tmp_path / "c.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 32)
+    from ut3_gym._internal.plotting import pyplot, save_png
+
+    save_png(pyplot().figure(), tmp_path / "c.png")  # a PNG the project wrote
     assert _ours("ttt-curve", tmp_path / "c.csv", tmp_path / "c.png")
     (tmp_path / "m.pt").write_bytes(b"x")
     (tmp_path / "m.json").write_text('{"settings": 1}')
@@ -736,7 +738,7 @@ def test_source_from_model_and_make_stream_refuse_odd_arguments() -> None:
 
     calibration = source_model().calibration
     for value in (0, "64", 64.0, True):
-        with pytest.raises(ValueError, match=r"height = .*; valid: an integer in 8 … 4096 px"):
+        with pytest.raises(ValueError, match=r"height = .*; valid: a multiple of 32 in 32 … 1024"):
             source_from_model(_tiny(), calibration, height=value)  # type: ignore[arg-type]
     with pytest.raises(TypeError, match=r"calibration is a dict; valid"):
         source_from_model(_tiny(), {"mean": 1})  # type: ignore[arg-type]
@@ -1377,3 +1379,242 @@ def test_the_clock_refusal_says_its_times_are_rounded_to_ticks() -> None:
     tick-rounded times as if measured."""
     with pytest.raises(ValueError, match=r"rounded to whole ticks"):
         gym.make("UT3StreamRT-Night-v0", speed=0.01, fps=1000.0, backend="table").reset()
+
+
+# -- the twenty-fourth probe: user networks, calibrations, entries, SB3 fields ------------------
+
+
+def _calibration(**edit: Any) -> Any:
+    from ut3_gym.model.calibration import Calibration
+
+    fields = {
+        "mean": np.array([1.0, 0.5, 2.0]),
+        "std": np.array([0.1, 0.1, 0.1]),
+        "sorted_mean": np.linspace(0.5, 1.5, 40),
+    }
+    return Calibration(**{**fields, **edit})
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        ({"mean": np.array([np.nan, 0.0, 0.0])}, r"Calibration\.mean = .* is not finite"),
+        ({"sorted_mean": np.array([])}, r"sorted_mean has shape \(0,\); valid: a 1-D array"),
+        ({"mean": np.zeros(5)}, r"mean has shape \(5,\); valid: shape \(3,\)"),
+        ({"std": [0.1, 0.1, 0.1]}, r"std is list ; valid: a numpy array of real numbers"),
+        ({"std": np.array([-1.0, 0.1, 0.1])}, r"std = .*; valid: ≥ 0"),
+        ({"sorted_mean": np.array([2.0, 1.0])}, r"sorted_mean is not sorted"),
+    ],
+)
+def test_a_calibration_is_checked_when_it_is_made(edit: dict[str, Any], message: str) -> None:
+    """A NaN mean played NaN observations; an empty ``sorted_mean`` was a ZeroDivisionError in
+    the env's step, wrong shapes an unpacking error, lists an AttributeError."""
+    with pytest.raises((TypeError, ValueError), match=message):
+        _calibration(**edit)
+
+
+def test_a_wrapped_network_is_a_copy_and_is_played_at_its_checked_size() -> None:
+    """Changing the network after wrapping it left tables keyed to weights it no longer had
+    (the table backend replayed the old ones, live the new); a source checked at 32×32 on a
+    64×224 task was torch's mask-shape IndexError."""
+    import torch
+
+    from tests.model.test_byo_model import TinyNet
+    from ut3_gym.model.checkpoint import source_from_model, weights_digest
+
+    torch.manual_seed(0)
+    net = TinyNet()
+    source = source_from_model(net, _calibration())
+    with torch.no_grad():
+        net.depth_head.bias.fill_(-8.0)
+    assert source.model is not net
+    assert weights_digest(source.model) == source.weights_sha256
+    small = source_from_model(TinyNet(), _calibration(), height=32, width=32)
+    with pytest.raises(ValueError, match=r"checked at 32×32 px; task Foggy's frames are 64×224"):
+        gym.make("UT3Stream-Foggy-v0", length=3, backend="live", source=small)
+    assert source_from_model(TinyNet(), _calibration(), height=np.int64(64)).size == (64, 224)
+    with pytest.raises(ValueError, match=r"height = 48; valid: a multiple of 32"):
+        source_from_model(TinyNet(), _calibration(), height=48)
+
+
+def test_check_model_refuses_what_the_first_frame_or_the_digest_would_fail_on() -> None:
+    """A mask ratio of 1e-6 passed and failed on the first frame (torch's empty quantile); a
+    ``to_dict`` of an int key failed in the weights digest; a complex64 parameter passed as
+    float32; a negative depth was scored."""
+    import dataclasses
+
+    import torch
+    from torch import nn
+
+    from tests.model.test_byo_model import TinyNet
+    from ut3_gym.model.network import DepthOutput
+    from ut3_gym.model.protocol import check_model
+
+    net = TinyNet()
+    net.config = dataclasses.replace(net.config, mask_ratio=1e-6)
+    with pytest.raises(TypeError, match=r"masks 0 of the 224 patches .* need ≥ 2 masked pixels"):
+        check_model(net)
+
+    class IntKey(TinyNet):
+        def __init__(self) -> None:
+            super().__init__()
+            base = self.config
+
+            class Cfg:
+                def __getattr__(self, name: str) -> Any:
+                    return getattr(base, name)
+
+                def to_dict(self) -> dict[Any, Any]:
+                    return {**base.to_dict(), 1: 2}
+
+            self.config = Cfg()
+
+    with pytest.raises(TypeError, match=r"to_dict\(\) must return JSON data"):
+        check_model(IntKey())
+    cnet = TinyNet()
+    cnet.extra = nn.Parameter(torch.zeros(2, dtype=torch.complex64))
+    with pytest.raises(TypeError, match=r"holds torch\.complex64 on cpu tensors"):
+        check_model(cnet)
+
+    class Negative(TinyNet):
+        def predict_depth(self, feats: list[Any]) -> DepthOutput:
+            out = super().predict_depth(feats)
+            return DepthOutput(disp=out.disp, depth=-out.depth)
+
+    with pytest.raises(TypeError, match=r"depth on a gray image is not > 0"):
+        check_model(Negative())
+
+
+def test_entry_params_are_plain_json_values(tmp_path: Path) -> None:
+    """A TOML date in ``params`` played every episode, then a JSON TypeError and no board;
+    NaN and inf were written into results.csv's params as no JSON."""
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.leaderboard.entries import load_entry
+
+    for value, shown in (
+        ("1979-05-27T07:32:00Z", "when = datetime"),
+        ("nan", "when = nan"),
+        ("[1, inf]", "when = inf"),
+    ):
+        (tmp_path / "a.toml").write_text(
+            f'name = "a"\npolicy = "random"\nparams = [{{ when = {value} }}]\n'
+        )
+        with pytest.raises(SchemaError, match=rf"a\.toml: params\[0\] holds {shown}"):
+            load_entry(tmp_path / "a.toml")
+
+
+def test_a_task_file_of_frames_the_network_cannot_run_is_refused(tmp_path: Path) -> None:
+    """``height = 24`` was accepted; tabulate then failed naming no file ("not a multiple of the
+    encoder stride 32") and the board's hint named that failing command."""
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.tasks.files import parse_task
+
+    text = (Path(__file__).resolve().parents[1] / "envs" / "foggy.toml").read_text()
+    (tmp_path / "t.toml").write_text(text.replace("height = 64", "height = 24", 1))
+    with pytest.raises(SchemaError, match=r"t\.toml: field 'height': .*multiple of 32"):
+        parse_task(tmp_path / "t.toml")
+
+
+def test_intrinsics_are_refused_for_what_is_wrong_with_them(tmp_path: Path) -> None:
+    """A focal length of 1e12 px was "not an invertible pinhole matrix (its last row must be
+    0 0 1)" of a matrix whose last row was 0 0 1; 1e-6 px was played."""
+    from ut3_gym.world.recorded import RecordedDataError
+
+    out = tmp_path / "ex"
+    assert main(["export", "--length", "2", "--format", "folder", "--out", str(out)]) == 0
+    K = next(out.rglob("K.txt"))
+    for fx, message in (("1e12", r"fx = 1e\+12, fy = 1e\+12 px; valid: 0\.01 … 1000 ×"),
+                        ("1e-6", r"fx = 1e-06, fy = 1e-06 px; valid")):  # fmt: skip
+        K.write_text(f"{fx} 0 112\n0 {fx} 32\n0 0 1\n")
+        env = gym.make("ut3_gym:UT3Stream-Folder-v0", path=str(out), format="folder")
+        with pytest.raises(RecordedDataError, match=message):
+            env.reset(options={"stream_seed": 0})
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d.update(gamma="0.97"), r"gamma = '0\.97'; valid: a JSON number in 0 … 1"),
+        (lambda d: d.update(gamma=float("nan")), r"gamma = nan; valid"),
+        (lambda d: d.update(seed="0"), r"seed = '0'; valid: a JSON integer"),
+        (lambda d: d["action_space"].update(n="007"), r"n = '007'; valid: an integer in 1 … 1024"),
+        (
+            lambda d: d["observation_space"].update(low="[0x1 -100. -100. 0. -200. 0. 0. 0.]"),
+            r"valid: 8 numbers as numpy prints them",
+        ),
+        (
+            lambda d: d["observation_space"].update(low="[-Infinity -1. -1. 0. -2. 0. 0. 0.]"),
+            r"valid: 8 numbers as numpy prints them",
+        ),
+    ],
+)
+def test_the_readable_fields_of_a_zip_are_read_strictly(
+    tmp_path: Path, edit: Callable[[dict[str, Any]], Any], message: str
+) -> None:
+    """``gamma = "0.97"``, NaN, ``seed = "0"`` and ``n = "007"`` were accepted; ``0x1`` or
+    ``-Infinity`` in a bound was "needs unpickling … trusted = true"."""
+    from ut3_gym.agents.sb3.refs import MalformedModelError
+
+    with pytest.raises(MalformedModelError, match=message):
+        _sb3(_zip(tmp_path / "m.zip", edit))
+
+
+def test_a_leading_dot_bound_reads_as_written(tmp_path: Path) -> None:
+    """``[-.5 …`` was read as 5.0 (sign and dot dropped)."""
+    low = "[-.5 -100. -100. 0. -200. 0. 0. 0.]"
+    policy = _sb3(_zip(tmp_path / "m.zip", lambda d: d["observation_space"].update(low=low)))
+    assert float(policy._model.observation_space.low[0]) == -0.5
+
+
+def test_tables_and_write_table_take_a_path_or_its_string(tmp_path: Path) -> None:
+    """``write_table("dir", …)`` was a TypeError; ``tables=Path(d)`` was refused."""
+    from ut3_gym.replay.tabulate import tabulated_ttt
+
+    spec = gym.make("UT3Stream-Night-v0").unwrapped.spec_task
+    table = tables.load_table(SHIPPED)
+    out = tables.write_table(str(tmp_path), table.key, table.data, {})
+    assert out.is_file()
+    env = gym.make("UT3Stream-Night-v0", split="test", backend="table", tables=tmp_path)
+    assert env.unwrapped.tables_dir == str(tmp_path)
+    assert tabulated_ttt(spec) is not None
+
+
+def test_a_users_png_beside_the_commands_own_csv_is_never_replaced(tmp_path: Path) -> None:
+    """``ttt-curve`` replaced a user's matplotlib PNG beside its own CSV (any PNG counted as
+    its own)."""
+    from ut3_gym._internal.plotting import is_own_png, pyplot
+    from ut3_gym.cli.precheck import _ours
+    from ut3_gym.ttt.curves import COLUMNS
+
+    (tmp_path / "c.csv").write_text(",".join(COLUMNS) + "\n")
+    fig = pyplot().figure()
+    fig.savefig(tmp_path / "c.png")
+    assert not is_own_png(tmp_path / "c.png")
+    assert not _ours("ttt-curve", tmp_path / "c.csv", tmp_path / "c.png")
+
+
+def test_an_unknown_nested_field_names_the_fields_of_its_own_table(tmp_path: Path) -> None:
+    """An unknown ``key.evil`` listed the manifest's top-level fields as the valid ones."""
+    for f in (SHIPPED, SHIPPED.with_suffix(".json")):
+        (tmp_path / "Night").mkdir(exist_ok=True)
+        shutil.copy(f, tmp_path / "Night" / f.name)
+    m = tmp_path / "Night" / "100-20.json"
+    manifest = json.loads(m.read_text())
+    manifest["key"]["evil"] = 1
+    m.write_text(json.dumps(manifest))
+    with pytest.raises(tables.TableError, match=r"unknown field 'key\.evil'; valid fields: .*'ks'"):
+        tables.load_table(tmp_path / "Night" / "100-20.npy")
+
+
+def test_every_file_output_is_named_by_its_suffix_and_a_dangling_link_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``eval-source --out ev.png`` wrote a CSV named ev.png; a dangling link at ``--out`` was
+    said to exist."""
+    assert main(["eval-source", "--out", str(tmp_path / "ev.png")]) == 2
+    assert "eval-source writes a .csv file; name it *.csv" in capsys.readouterr().err
+    (tmp_path / "d.png").symlink_to(tmp_path / "nowhere.png")
+    assert main(["render", "--out", str(tmp_path / "d.png")]) == 2
+    assert "d.png is a link that leads to nothing (dangling, or a loop) and is not" in (
+        capsys.readouterr().err
+    )

@@ -74,8 +74,16 @@ def test_outputs_replace_a_link_and_never_write_through_it(tmp_path: Path) -> No
     notes.write_text("my notes\n")
     (tmp_path / "sheet.png").symlink_to(notes)
     args = ["render", "--task", "Clear", "--seed", "1", "--length", "3"]
-    assert main([*args, "--out", str(tmp_path / "sheet.png")]) == 0
+    # A link to a user's file is not the command's own output (the twenty-third probe's rule).
+    assert main([*args, "--out", str(tmp_path / "sheet.png")]) == 2
     assert notes.read_text() == "my notes\n"
+    # A link to its own earlier picture is replaced by the new one, never written through.
+    assert main([*args, "--out", str(tmp_path / "own.png")]) == 0
+    own = (tmp_path / "own.png").read_bytes()
+    (tmp_path / "sheet.png").unlink()
+    (tmp_path / "sheet.png").symlink_to(tmp_path / "own.png")
+    assert main([*args, "--seed", "2", "--out", str(tmp_path / "sheet.png")]) == 0
+    assert (tmp_path / "own.png").read_bytes() == own
     assert not (tmp_path / "sheet.png").is_symlink()
     assert (tmp_path / "sheet.png").read_bytes()[:4] == b"\x89PNG"
 

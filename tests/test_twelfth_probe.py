@@ -76,7 +76,7 @@ def test_a_cache_variable_that_is_no_folder_is_named(
     assert f"$UT3_GYM_CACHE = {cache} is" in err and "streams" not in err
     assert not out.exists()
     assert main(["info"]) == 0  # info reports it, never fails on it
-    assert "is no folder" in capsys.readouterr().out
+    assert "point UT3_GYM_CACHE at a folder" in capsys.readouterr().out
 
 
 def test_a_killed_exports_partial_folder_is_removed(tmp_path: Path) -> None:

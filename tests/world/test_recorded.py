@@ -541,7 +541,7 @@ def test_a_format_registered_from_a_test_module_is_read_and_exported(
         ("0 0 0\n0 0 0\n0 0 0", "focal lengths"),
         ("-50 0 100\n0 50 30\n0 0 1", "focal lengths"),
         ("50 0 5000\n0 50 30\n0 0 1", "principal point"),
-        ("50 0 100\n0 50 30\n1 0 1", "invertible"),
+        ("50 0 100\n0 50 30\n1 0 1", "last row"),
     ],
 )
 def test_bad_intrinsics_are_refused_when_read(stream, tmp_path: Path, K: str, needle: str) -> None:

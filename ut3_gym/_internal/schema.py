@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import os
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -68,7 +69,9 @@ BOUNDS: dict[str, Bound] = {
     "n_ks": Bound(1, 16, "step counts", "the action space's TTT actions"),
     "threads": Bound(1, 256, "threads", "torch CPU threads"),
     "workers": Bound(1, 256, "processes", "parallel workers"),
-    "image_side": Bound(8, 4096, "px", "the network's input; the encoder downsamples by 8"),
+    "frame_side": Bound(
+        32, 1024, "px", "a frame's height or width, a multiple of 32 (the network's stride)"
+    ),
     "lam": Bound(0.0, 1.0, "1/ms", "reward weight λ; 1/ms already prices 1 ms as the worst error"),
     "lr": Bound(0.0, 10.0, "", "a TTT learning rate; larger ones diverge"),
     "speed": Bound(0.01, 1000.0, "×", "the streaming clock's slow-down of the device"),
@@ -129,6 +132,21 @@ class SchemaError(ValueError):
     """An input that fails its schema: one line naming the source, field, value and the rule."""
 
 
+FRAME_STRIDE = 32
+"""[px] Every frame side is a multiple of it: the shipped network's encoder downsamples by 32."""
+
+FrameSide = Annotated[
+    int,
+    Field(
+        ge=int(BOUNDS["frame_side"].lo),
+        le=int(BOUNDS["frame_side"].hi),
+        multiple_of=FRAME_STRIDE,
+        strict=True,
+    ),
+]
+"""[px] A frame's height or width (a task's, a profile's resolution, a network's check size)."""
+
+
 def bounded(name: str, kind: type = int) -> Any:
     """An ``Annotated`` type for a size of :data:`BOUNDS` (strict ``int`` or ``float``)."""
     b = BOUNDS[name]
@@ -166,6 +184,19 @@ def _short(value: Any) -> str:
 M = TypeVar("M", bound=BaseModel)
 
 
+def _fields_at(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
+    """The field names of the model at ``loc`` inside ``model`` (``("key",)``: the ``key``
+    field's model); ``model``'s own where the path leads to no model."""
+    current: Any = model
+    for part in loc:
+        field = current.model_fields.get(part) if isinstance(part, str) else None
+        sub = field.annotation if field is not None else None
+        if not (isinstance(sub, type) and issubclass(sub, BaseModel)):
+            return list(current.model_fields)
+        current = sub
+    return list(current.model_fields)
+
+
 def validate(model: type[M], data: Any, source: str) -> M:
     """``data`` checked against ``model``; a :class:`SchemaError` naming ``source`` if not.
 
@@ -176,8 +207,9 @@ def validate(model: type[M], data: Any, source: str) -> M:
         return model.model_validate(dict(data))
     except ValidationError as err:
         msg = format_error(err, source)
-        if any(e["type"] == "extra_forbidden" for e in err.errors()):
-            msg += f"; valid fields: {sorted(model.model_fields)}"
+        extra = [e for e in err.errors() if e["type"] == "extra_forbidden"]
+        if extra:  # the fields of the table the unknown one is in (a nested model's own)
+            msg += f"; valid fields: {sorted(_fields_at(model, extra[0]['loc'][:-1]))}"
         raise SchemaError(msg) from None
 
 
@@ -215,7 +247,10 @@ def call_schema(fn: Callable[..., Any]) -> type[BaseModel]:
 
 def _plain(value: Any) -> Any:
     """A numpy scalar as the Python number it holds (``np.int64(5)`` is the integer 5, as for
-    seeds and actions); anything else unchanged."""
+    seeds and actions) and a path object as the path it names (``Path("t")`` is ``"t"``);
+    anything else unchanged."""
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
     return value.item() if isinstance(value, np.generic) and value.dtype.kind in "biuf" else value
 
 

@@ -23,8 +23,9 @@ _KINDS = {"pretrain": "ut3-gym source checkpoint", "train-scheduler": "ut3-gym l
 def _ours(cmd: str, out: Path, sib: Path) -> bool:
     """Whether ``out`` and its sibling ``sib`` are what ``cmd`` writes (a rerun replaces them):
     a manifest of the command's kind, the entry train-scheduler writes, a ttt-curve CSV and a
-    PNG beside it. Reads at most a few kB of each; never raises."""
+    PNG the project wrote beside it. Reads at most a few kB of each; never raises."""
     from ut3_gym._internal.files import read_json, read_small
+    from ut3_gym._internal.plotting import is_own_png
 
     try:
         if not (out.is_file() and sib.is_file()):
@@ -37,7 +38,7 @@ def _ours(cmd: str, out: Path, sib: Path) -> bool:
             return head.startswith(b'name = "learned-')
         with out.open("rb") as f:  # ttt-curve: its CSV's header, and a PNG
             first = f.readline(4096).decode("utf-8", "replace").strip()
-        return first == ",".join(COLUMNS) and head.startswith(b"\x89PNG\r\n\x1a\n")
+        return first == ",".join(COLUMNS) and is_own_png(sib)
     except (OSError, ValueError, TypeError):
         return False
 
@@ -114,8 +115,7 @@ def precheck(args: argparse.Namespace) -> None:
             raise NotADirectoryError(f"--out {out} is {path_kind(out)}; {cmd} writes a folder")
         suffix = {"pretrain": ".pt", "ttt-curve": ".csv", "train-scheduler": ".zip"}.get(cmd)
         suffix = ".json" if cmd == "calibrate" else suffix  # profile= reads *.json paths only
-        if cmd == "render" and Path(out).suffix not in ("", ".png"):  # a PNG under another name
-            raise ValueError(f"--out {out}: render writes a PNG; name it *.png")
+        suffix = {"render": ".png", "eval-source": ".csv"}.get(cmd, suffix)  # as they write
         if suffix and Path(out).suffix != suffix:
             # pretrain writes <out>.json beside its checkpoint, ttt-curve <out>.png beside its
             # CSV, train-scheduler .json and .toml beside its zip: another suffix would write
@@ -132,8 +132,9 @@ def precheck(args: argparse.Namespace) -> None:
                     "command's earlier output; move it or name another --out"
                 )
         if kind == "file" and os.path.lexists(out) and not _own_output(cmd, Path(out)):
+            what = "exists" if os.path.exists(out) else f"is {path_kind(out)}"
             raise FileExistsError(
-                f"--out {out} exists and is not an earlier output of {cmd}; {cmd} would "
+                f"--out {out} {what} and is not an earlier output of {cmd}; {cmd} would "
                 "replace it: move it or name another --out"
             )
         if cmd == "export" and Path(out).is_dir() and any(Path(out).iterdir()):

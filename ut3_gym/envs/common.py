@@ -210,15 +210,26 @@ def check_can_step(env: Any) -> None:
         )
 
 
-def check_source(source: Any) -> None:
+def check_source(source: Any, checkpoint: Any = None, task: Any = None) -> None:
     """``source`` must be ``None`` or a :class:`~ut3_gym.model.checkpoint.SourceModel`; a
-    ``TypeError`` saying how to wrap a network otherwise."""
+    ``TypeError`` saying how to wrap a network otherwise. With the env's ``checkpoint`` and task
+    spec ``task``: not both a source and a checkpoint, and a source checked at the task's frame
+    size (``ValueError``)."""
     from ut3_gym.model.checkpoint import SourceModel
 
     if source is not None and not isinstance(source, SourceModel):
         raise TypeError(
             "source must be a SourceModel; wrap your network with "
             "ut3_gym.model.checkpoint.source_from_model"
+        )
+    if source is not None and checkpoint is not None:
+        raise ValueError("pass a checkpoint path or a source model, not both")
+    size = (task.height, task.width) if task is not None else None
+    if source is not None and source.size is not None and size and source.size != size:
+        raise ValueError(
+            f"the source network was checked at {source.size[0]}×{source.size[1]} px; task "
+            f"{task.name}'s frames are {size[0]}×{size[1]}: wrap it with "
+            f"source_from_model(..., height={size[0]}, width={size[1]})"
         )
 
 

@@ -223,10 +223,9 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
         check_settings(
             self.spec_task, self.profile, objective, cost, backend, self.init, tables, self.length
         )
-        self.backend_name, self.tables_dir = backend, tables
-        if source is not None and checkpoint is not None:
-            raise ValueError("pass a checkpoint path or a source model, not both")
-        self.checkpoint = checkpoint
+        self.backend_name, self.tables_dir = backend, None if tables is None else str(tables)
+        check_source(source, checkpoint, self.spec_task)
+        self.checkpoint = None if checkpoint is None else str(checkpoint)
         self.render_mode, self.render_ttt = render_mode, render_ttt
         self.threads = None if threads is None else int(threads)
         self.ks = tuple(env.ks)

@@ -15,6 +15,7 @@ import json
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from math import isfinite
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -201,6 +202,17 @@ def _clairvoyant(policy: str, folder: str) -> bool:
     return isinstance(cls, type) and issubclass(cls, Oracle)
 
 
+def _not_plain(value: Any, where: str = "") -> str:
+    """What in a setting is no plain JSON value (a TOML date, NaN, ±inf), as ``key = value``;
+    ``""`` when all is plain."""
+    if isinstance(value, dict):
+        return next((b for k, v in value.items() if (b := _not_plain(v, k))), "")
+    if isinstance(value, list):
+        return next((b for v in value if (b := _not_plain(v, where))), "")
+    plain = isinstance(value, str | bool | int) or (isinstance(value, float) and isfinite(value))
+    return "" if plain else f"{where} = {value!r} ({type(value).__name__})"
+
+
 def load_entry(path: str | Path) -> Entry:
     """One entry file; raises ``ValueError`` (:class:`SchemaError`) naming the file, the field,
     the value and what is valid."""
@@ -210,6 +222,11 @@ def load_entry(path: str | Path) -> Entry:
     if not params:
         raise SchemaError(f"{path}: field 'params' is empty; give at least one setting ({{}})")
     for i, p in enumerate(params):
+        if bad := _not_plain(p):  # what results.csv's params column records, as JSON
+            raise SchemaError(
+                f"{path}: params[{i}] holds {bad}; valid: strings, booleans, integers, finite "
+                "numbers and arrays or tables of them"
+            )
         if isinstance(p, dict) and "trusted" in p:  # trust is the entry's, said once at the top
             raise SchemaError(
                 f"{path}: params[{i}] sets 'trusted'; an entry trusts its model files only "

@@ -30,6 +30,28 @@ class Calibration:
     sorted_mean: np.ndarray
     """[N] sorted frame mean entropies S_val [nats] (N calibration frames)."""
 
+    def __post_init__(self) -> None:
+        """Refuse what observations and the quantile rule would read wrongly: every field a
+        finite real numpy array, ``mean`` and ``std`` of shape [3] with std ≥ 0, ``sorted_mean``
+        1-D, non-empty and sorted (``TypeError`` / ``ValueError`` naming the field)."""
+        for name, shape in (("mean", (3,)), ("std", (3,)), ("sorted_mean", None)):
+            v = getattr(self, name)
+            if not isinstance(v, np.ndarray) or v.dtype.kind not in "fiu":
+                raise TypeError(
+                    f"Calibration.{name} is {type(v).__name__} "
+                    f"{getattr(v, 'dtype', '')}; valid: a numpy array of real numbers"
+                )
+            ok = v.shape == shape if shape else (v.ndim == 1 and v.size >= 1)
+            if not ok:
+                want = f"shape {shape}" if shape else "a 1-D array of ≥ 1 frame"
+                raise ValueError(f"Calibration.{name} has shape {v.shape}; valid: {want}")
+            if not np.isfinite(v).all():
+                raise ValueError(f"Calibration.{name} = {v[:5]} is not finite")
+        if (self.std < 0).any():
+            raise ValueError(f"Calibration.std = {self.std}; valid: ≥ 0")
+        if (np.diff(self.sorted_mean) < 0).any():
+            raise ValueError("Calibration.sorted_mean is not sorted; valid: np.sort(...) of it")
+
     @property
     def scale(self) -> np.ndarray:
         """[3] z-score denominators: the std, floored at :data:`STD_FLOOR` so that a nearly

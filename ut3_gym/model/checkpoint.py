@@ -8,6 +8,7 @@ in ``ut3_gym/model/assets/`` and is rebuilt by ``ut3-gym pretrain``.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import shlex
@@ -16,12 +17,13 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from ut3_gym._internal.files import atomic_write, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, write_manifest
 from ut3_gym._internal.paths import ASSETS, user_path
-from ut3_gym._internal.schema import BOUNDS, FileManifest, SchemaError, validate
+from ut3_gym._internal.schema import BOUNDS, FRAME_STRIDE, FileManifest, SchemaError, validate
 from ut3_gym.model.calibration import Calibration
 from ut3_gym.model.config import ModelConfig
 from ut3_gym.model.network import UT3Net
@@ -68,6 +70,10 @@ class SourceModel:
     weights_sha256: str
     """sha256 of the architecture and weights alone (:func:`weights_digest`): tables are keyed
     to it, since their cells hold raw entropy statistics that the calibration does not touch."""
+    size: tuple[int, int] | None = None
+    """[px] (height, width) :func:`source_from_model` checked the network at (an env of frames
+    of another size refuses it); ``None`` for a checkpoint's :class:`UT3Net` (any multiple of
+    its stride)."""
 
     @property
     def config(self) -> ModelSettings:
@@ -159,21 +165,25 @@ def source_from_model(
     Returns:
         A :class:`SourceModel` for ``gym.make(..., source=...)``,
         :class:`~ut3_gym.ttt.engine.TTTEngine` and :func:`~ut3_gym.replay.tabulate.compute_table`;
-        tables are
-        keyed to its weights digest.
+        tables are keyed to its weights digest. It holds a copy of ``model`` as it is now: a
+        later change to ``model`` does not reach it (its tables hold these weights' values).
+        Envs of frames of another size than ``height`` × ``width`` refuse it.
     """
-    side = BOUNDS["image_side"]
+    side = BOUNDS["frame_side"]
     for name, value in (("height", height), ("width", width)):
-        if type(value) is not int or not side.lo <= value <= side.hi:
+        whole = isinstance(value, int | np.integer) and not isinstance(value, bool)
+        if not whole or not side.lo <= value <= side.hi or value % FRAME_STRIDE:
             raise ValueError(
-                f"source_from_model: {name} = {value!r}; valid: an integer in {int(side.lo)} … "
-                f"{int(side.hi)} px"
+                f"source_from_model: {name} = {value!r}; valid: a multiple of {FRAME_STRIDE} in "
+                f"{int(side.lo)} … {int(side.hi)} px (a task's frame side)"
             )
+    height, width = int(height), int(width)
     if calibration is not None and not isinstance(calibration, Calibration):
         raise TypeError(
             f"source_from_model: calibration is a {type(calibration).__name__}; valid: a "
             "ut3_gym.model.calibration.Calibration, or None to compute it"
         )
+    model = copy.deepcopy(model)  # the weights its digest and tables are keyed to, kept
     check_model(model, height, width)
     model.eval()
     if calibration is None:
@@ -189,7 +199,12 @@ def source_from_model(
         h.update(name.encode())
         h.update(tensor.numpy().tobytes())
     return SourceModel(
-        model=model, calibration=calibration, sha256=h.hexdigest(), path=None, weights_sha256=digest
+        model=model,
+        calibration=calibration,
+        sha256=h.hexdigest(),
+        path=None,
+        weights_sha256=digest,
+        size=(height, width),
     )
 
 

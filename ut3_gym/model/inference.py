@@ -76,6 +76,12 @@ def entropy_stats(entropy: Tensor, mask: Tensor) -> Tensor:
     )
 
 
+def sound(depth: Tensor) -> bool:
+    """Whether a predicted depth [B, 1, H, W] [m] is finite and positive everywhere (a network
+    that gives NaN, ±inf or depth ≤ 0 is refused, never scored)."""
+    return bool((torch.isfinite(depth) & (depth > 0)).all())
+
+
 @torch.no_grad()
 def infer(model: DepthModel, x: Tensor, mask: Tensor) -> Inference:
     """Depth and entropy statistics of frames ``x`` [B, 3, H, W] in [0, 1] under ``model``.

@@ -95,13 +95,20 @@ def _check_config(cfg: Any, height: int, width: int) -> None:
                 f"config.{name} = {side} does not divide the {height}×{width} image; valid: a "
                 "common divisor of its sides"
             )
+    patches = (height // cfg.mask_patch) * (width // cfg.mask_patch)
+    if round(ratio * patches) * cfg.mask_patch**2 < 2:  # the entropy's std needs 2 pixels
+        raise TypeError(
+            f"config.mask_ratio = {ratio!r} masks {round(ratio * patches)} of the {patches} "
+            f"patches of {cfg.mask_patch} px in a {height}×{width} image; the entropy statistics "
+            f"need ≥ 2 masked pixels: valid: a ratio ≥ {1.5 / patches:.3g}"
+        )
     if not isinstance(cfg.norm_pix, bool):
         raise TypeError(f"config.norm_pix = {cfg.norm_pix!r}; valid: true or false")
     settings = cfg.to_dict()
     if not isinstance(settings, dict):
         raise TypeError("config.to_dict() must return a dict (the checkpoint's manifest)")
     try:
-        json.dumps(settings, allow_nan=False)
+        json.dumps(settings, allow_nan=False, sort_keys=True)  # as the weights digest reads it
     except (TypeError, ValueError) as err:
         raise TypeError(f"config.to_dict() must return JSON data (the manifest): {err}") from None
 
@@ -134,7 +141,7 @@ def check_model(model: Any, height: int = 64, width: int = 224) -> None:
             raise TypeError(f"{type(model).__name__}.{name} must be an nn.Module")
     tensors = [*model.parameters(), *model.buffers()]
     odd = sorted(
-        {f"{t.dtype} on {t.device}" for t in tensors if t.is_floating_point()}
+        {f"{t.dtype} on {t.device}" for t in tensors if t.is_floating_point() or t.is_complex()}
         - {"torch.float32 on cpu"}
     )
     if odd:
@@ -181,8 +188,9 @@ def check_model(model: Any, height: int = 64, width: int = 224) -> None:
                 f"the network's {name} does not depend on its parameters (detached?); TTT "
                 "trains through it"
             )
-    if not bool((rec.sigma > 0).all()):
-        raise TypeError("reconstruct must return sigma > 0")
+    for name, t in (("sigma", rec.sigma), ("disp", out.disp), ("depth", out.depth)):
+        if not bool((t > 0).all()):
+            raise TypeError(f"the network's {name} on a gray image is not > 0 (the protocol's)")
 
 
 __all__ = ["DepthModel", "ModelSettings", "check_model"]

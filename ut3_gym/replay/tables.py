@@ -243,7 +243,8 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
             if "weights_sha256" in differ:
                 build = (f"; or build one with `ut3-gym tabulate --task {expected.task} --seeds "
                          f"{expected.seed} --length {expected.length} --checkpoint <your "
-                         "checkpoint> --out DIR` and pass tables=DIR")  # fmt: skip
+                         "checkpoint> --out DIR` (a network of your own: compute_table and "
+                         "write_table, docs/GUIDE.md) and pass tables=DIR")  # fmt: skip
             raise ForeignTableError(
                 f"table {path} holds {what} (its manifest differs in {', '.join(sorted(differ))})"
                 f": no table of this configuration there; step live with backend='live'{build}",
@@ -309,9 +310,11 @@ def find_table(
     return None
 
 
-def write_table(out_dir: Path, key: TableKey, cells: np.ndarray, extra: dict[str, Any]) -> Path:
+def write_table(
+    out_dir: str | Path, key: TableKey, cells: np.ndarray, extra: dict[str, Any]
+) -> Path:
     """Write cells then manifest, each atomically (no manifest ⇒ incomplete ⇒ rebuilt)."""
-    path = out_dir / key.filename()
+    path = Path(out_dir) / key.filename()
     atomic_write(path, lambda f: np.save(f, cells, allow_pickle=False), ".npy.tmp")
     dtype = "packed" if cells.dtype == PACKED_DTYPE else str(cells.dtype)
     write_manifest(path, {"key": key.to_dict(), "dtype": dtype, **extra}, 1, ".json.tmp")

@@ -23,7 +23,7 @@ from ut3_gym.metrics import (
     lagged_errors,
 )
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
-from ut3_gym.model.inference import frame_masks, infer, to_tensor, torch_threads
+from ut3_gym.model.inference import frame_masks, infer, sound, to_tensor, torch_threads
 from ut3_gym.replay.storage import N_COLS, PRECISIONS, n_rows, pack
 from ut3_gym.replay.tables import (
     ForeignTableError,
@@ -108,10 +108,10 @@ def compute_table(
             b = min(T, a + batch)
             c0 = time.perf_counter()
             inf = infer(engine.model, x_all[a:b], masks_all[a:b])
-            if not (torch.isfinite(inf.depth).all() and torch.isfinite(inf.stats).all()):
+            if not (sound(inf.depth) and torch.isfinite(inf.stats).all()):
                 raise DivergedError(
                     f"{spec.name} stream {seed}: the prediction of frames {a}…{b - 1} under "
-                    f"{weights} is not finite"
+                    f"{weights} is not finite and positive"
                 )
             pred = inf.depth.numpy()
             c1 = time.perf_counter()

@@ -11,7 +11,7 @@ from pydantic import AfterValidator, BaseModel, Field
 
 from ut3_gym._internal.files import read_toml
 from ut3_gym._internal.paths import PROFILES_DIR, user_path
-from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, check_call, validate
+from ut3_gym._internal.schema import BOUNDS, STRICT, FrameSide, SchemaError, check_call, validate
 from ut3_gym.tasks.spec import (
     RESERVED_TASK_NAMES,
     SCHEDULE_FAMILIES,
@@ -130,8 +130,8 @@ def folder_task(
     name: str = "Folder",
     depth_scale: Annotated[float, Field(gt=0.0, le=1e3, allow_inf_nan=False)] | None = None,
     length: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))] | None = None,
-    height: Annotated[int, Field(ge=16, le=1024)] = 64,
-    width: Annotated[int, Field(ge=16, le=1024)] = 224,
+    height: FrameSide = 64,
+    width: FrameSide = 224,
     seeds: SeedSplits | None = None,
     env: EnvSpec | None = None,
     description: Annotated[str, Field(max_length=2000)] = "",
@@ -236,7 +236,7 @@ def _parse_folder_task(path: Path, raw: dict[str, Any]) -> TaskSpec:
 
 _Length = Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))]
 """[frames] An episode length."""
-_Side = Annotated[int, Field(ge=16, le=1024)]
+_Side = FrameSide
 """[px] A rendered stream's height or width (the ray caster holds a frame's rays in memory)."""
 
 

@@ -24,7 +24,7 @@ from pydantic import BaseModel, Field
 
 from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import PROFILES_DIR, path_kind, user_path
-from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, validate
+from ut3_gym._internal.schema import BOUNDS, STRICT, FrameSide, SchemaError, validate
 from ut3_gym.ttt.objectives import OBJECTIVES, get_objective
 
 
@@ -101,7 +101,7 @@ class ProfileFile(BaseModel):
     ms_step: Annotated[dict[str, _Cost], Field(min_length=1, max_length=64)]
     threads: Annotated[int, Field(ge=0, le=int(BOUNDS["threads"].hi))] = 0
     resolution: Annotated[
-        list[Annotated[int, Field(ge=1, le=int(BOUNDS["image_side"].hi))]],
+        list[FrameSide],
         Field(min_length=2, max_length=2),
     ] = [64, 224]
     device: Annotated[str, Field(max_length=500)] = ""

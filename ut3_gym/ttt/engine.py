@@ -31,7 +31,7 @@ from torch import Tensor, nn
 
 from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call
 from ut3_gym.model.checkpoint import SourceModel
-from ut3_gym.model.inference import Inference, frame_masks, infer, to_tensor
+from ut3_gym.model.inference import Inference, frame_masks, infer, sound, to_tensor
 from ut3_gym.model.protocol import DepthModel
 from ut3_gym.ttt.objectives import LOSS_TERMS, Objective, get_objective
 
@@ -179,9 +179,10 @@ class TTTEngine:
         x = to_tensor(rgb)
         masks = frame_masks(self.model, stream_seed, frames, -1, x.shape[2], x.shape[3])
         out = infer(self.model, x, masks)
-        if not (torch.isfinite(out.depth).all() and torch.isfinite(out.stats).all()):
+        if not (sound(out.depth) and torch.isfinite(out.stats).all()):
             raise DivergedError(
-                f"stream {stream_seed}: the prediction of frames {frames} is not finite — "
+                f"stream {stream_seed}: the prediction of frames {frames} is not finite and "
+                "positive — "
                 f"the network's weights give non-finite values: TTT diverged (TTT {self.config}; "
                 "lower lr) or, before any TTT, the source network's own weights are not sound"
             )

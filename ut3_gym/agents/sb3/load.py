@@ -54,7 +54,7 @@ _SCHEDULES = frozenset(
 """Serialized entries that are schedules: replaced by a constant (inference never calls them
 except ``lr_schedule(1)`` when the optimizer is built)."""
 
-_NUMBER = r"[-+]?(?:\d+\.?\d*(?:[eE][-+]?\d+)?|inf|nan)"
+_NUMBER = r"[-+]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|inf|nan)"
 
 
 def algorithms() -> dict[str, type]:
@@ -131,7 +131,7 @@ def _space(key: str, fields: dict[str, Any]) -> Any:
     kind = str(fields.get(":type:", ""))
     if kind.endswith("discrete.Discrete'>"):
         text = str(fields.get("n"))  # SB3 stores the readable fields as their str()
-        n = int(text) if re.fullmatch(r"\d{1,6}", text) else -1
+        n = int(text) if re.fullmatch(r"[1-9]\d{0,5}", text) else -1
         if not 1 <= n <= 1024:
             raise MalformedModelError(f"{key}: n = {text!r}; valid: an integer in 1 … 1024")
         if str(fields.get("start", 0)) != "0":
@@ -151,8 +151,14 @@ def _space(key: str, fields: dict[str, Any]) -> Any:
         def values(text: str) -> np.ndarray:
             found = re.findall(_NUMBER, str(text))
             wide = np.array([float(v) for v in found], dtype=np.float64)
-            if wide.size != int(np.prod(shape)):
+            if "..." in str(text):  # numpy's summary of a large array: only the pickle has all
                 raise UnsafeModelError(f"{key}: cannot read its bounds without unpickling")
+            rest = re.sub(_NUMBER, "", str(text)).strip("[] \n")
+            if wide.size != int(np.prod(shape)) or rest.replace("[", "").replace("]", "").strip():
+                raise MalformedModelError(
+                    f"{key}: bounds {str(text)[:60]!r}; valid: {int(np.prod(shape))} numbers as "
+                    "numpy prints them (digits, '.', 'e', 'inf')"
+                )
             with np.errstate(over="ignore"):
                 arr = wide.astype(dtype)
             if (np.isfinite(wide) & ~np.isfinite(arr)).any():

@@ -20,6 +20,19 @@ _SIZES = {"n_steps": (0, 10**6), "n_envs": (1, 256), "batch_size": (0, 10**6),
 buffers), with their bounds (a replay buffer divides by ``n_envs``)."""
 _BOOLEANS = ("use_sde", "normalize_advantage", "optimize_memory_usage", "use_sde_at_warmup")
 """Plain booleans of an SB3 zip's data that SB3 branches on as they are."""
+_NUMBERS = {"gamma": (0.0, 1.0), "gae_lambda": (0.0, 1.0), "learning_rate": (0.0, 1e3),
+            "ent_coef": (0.0, 1e3), "vf_coef": (0.0, 1e3), "max_grad_norm": (0.0, 1e9),
+            "tau": (0.0, 1.0), "exploration_fraction": (0.0, 1.0),
+            "exploration_initial_eps": (0.0, 1.0), "exploration_final_eps": (0.0, 1.0),
+            "exploration_rate": (0.0, 1.0), "target_kl": (0.0, 1e9),
+            "_current_progress_remaining": (-1e9, 1e9), "start_time": (0.0, 1e20)}  # fmt: skip
+"""Plain numbers of an SB3 zip's data (a JSON number or null; ``learning_rate`` may be a
+serialized schedule, SAC's ``ent_coef`` ``"auto"``), with their ranges: SB3 computes with them
+as they are."""
+_INTEGERS = ("verbose", "num_timesteps", "_total_timesteps", "_num_timesteps_at_start", "seed",
+             "_episode_num", "sde_sample_freq", "_stats_window_size", "_n_updates",
+             "target_update_interval", "_n_calls")  # fmt: skip
+"""Plain integers of an SB3 zip's data (a JSON integer or null)."""
 _ROLLOUT_MAX = 10**7
 """[transitions] n_steps × n_envs: the rollout buffer PPO and A2C allocate on load."""
 _NEVER_SAVED = ("policy", "device", "env", "replay_buffer", "rollout_buffer",
@@ -31,9 +44,10 @@ _OBS_VALUES_MAX = 5 * 10**7
 replay buffer may hold when a model loads (200 MB of float32)."""
 
 
-_SHAPE = re.compile(r"\(\s*(?:\d{1,9}\s*,\s*)*(?:\d{1,9}\s*)?\)")
-"""A space's readable ``_shape`` as a string: a tuple of non-negative integers as Python prints
-it."""
+_INTS = r"\s*(?:\d{1,9}\s*,\s*)*(?:\d{1,9}\s*)?"
+_SHAPE = re.compile(rf"\({_INTS}\)|\[{_INTS}\]")
+"""A space's readable ``_shape`` as a string: a tuple or list of non-negative integers as
+Python prints it."""
 
 
 def space_shape(value: Any) -> tuple[int, ...] | None:
@@ -80,6 +94,22 @@ def check_plain(path: Path, data: dict[str, Any], cls: type) -> None:
         if key in data and type(data[key]) is not bool:
             raise UnsafeModelError(
                 f"model {path}: {key} = {repr(data[key])[:40]}; valid: a JSON boolean"
+            )
+    for key, (lo, hi) in _NUMBERS.items():
+        v = data.get(key)
+        if v is None or (key == "learning_rate" and isinstance(v, dict)):
+            continue
+        if key == "ent_coef" and isinstance(v, str) and re.fullmatch(r"auto(_[0-9.e-]+)?", v):
+            continue  # SAC's learned coefficient (refused later: its actions are no Discrete)
+        if not (type(v) in (int, float) and math.isfinite(v) and lo <= v <= hi):
+            raise MalformedModelError(
+                f"model {path}: {key} = {repr(v)[:40]}; valid: a JSON number in {lo:g} … {hi:g}"
+            )
+    for key in _INTEGERS:
+        v = data.get(key)
+        if v is not None and not (type(v) is int and abs(v) < 2**63):
+            raise MalformedModelError(
+                f"model {path}: {key} = {repr(v)[:40]}; valid: a JSON integer (or null)"
             )
     for key, (lo, hi) in _SIZES.items():
         v = data.get(key)

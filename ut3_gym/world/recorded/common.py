@@ -131,6 +131,10 @@ def check_frame_numbers(numbers: list[int], name_of: Callable[[int], str]) -> No
             )
 
 
+FOCAL = (0.01, 1000.0)
+"""A focal length's range as a multiple of the image's larger side [px]."""
+
+
 def check_sequence(raw: RawSequence, where: str) -> None:
     """Refuse geometry that would reach the network as NaN or crash a solver later: frame sides
     in [:data:`MIN_SIDE`, :data:`MAX_SIDE`] px; intrinsics finite with positive focal lengths,
@@ -147,15 +151,21 @@ def check_sequence(raw: RawSequence, where: str) -> None:
     problem = ""
     if K.shape != (3, 3) or not (np.isfinite(K).all() and (np.abs(K) < 1e30).all()):
         problem = "is not a finite 3 × 3 matrix (float32 range: |value| < 1e30)"
-    elif not (K[0, 0] > 0 and K[1, 1] > 0):
-        problem = f"has focal lengths fx = {K[0, 0]:g}, fy = {K[1, 1]:g}; both must be > 0 px"
+    elif not all(FOCAL[0] * max(w, h) <= f <= FOCAL[1] * max(w, h) for f in (K[0, 0], K[1, 1])):
+        problem = (
+            f"has focal lengths fx = {K[0, 0]:g}, fy = {K[1, 1]:g} px; valid: {FOCAL[0]:g} … "
+            f"{FOCAL[1]:g} × the image's larger side ({max(w, h)} px), fields of view of "
+            "≈ 180° to 0.06°"
+        )
     elif not (0 <= K[0, 2] <= w and 0 <= K[1, 2] <= h):
         problem = (
             f"puts the principal point at ({K[0, 2]:g}, {K[1, 2]:g}) px, outside the {w}×{h} "
             "px image"
         )
-    elif not np.allclose(K[2], [0, 0, 1]) or np.linalg.cond(K) > 1e12:
-        problem = "is not an invertible pinhole matrix (its last row must be 0 0 1)"
+    elif not np.allclose(K[2], [0, 0, 1]):
+        problem = f"has the last row {K[2].tolist()}; valid: 0 0 1 (a pinhole matrix)"
+    elif np.linalg.cond(K) > 1e12:
+        problem = f"is ill-conditioned (condition number {np.linalg.cond(K):.3g} > 1e12)"
     if problem:
         raise RecordedDataError(f"{where}: the intrinsics K {problem}")
     scored = [d for d in raw.depth if d is not None]

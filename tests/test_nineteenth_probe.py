@@ -1338,7 +1338,7 @@ def test_a_model_of_another_action_count_is_refused_before_any_episode(tmp_path:
         ({"_shape": [8.0]}, r"_shape = '\[8\.0\]'; valid"),
         (
             {"low": "[-1e39 -100. -100. 0. -200. 0. 0. 0.]"},
-            r"overflow its dtype float32; valid: finite float32 values or ±inf",
+            r"overflow or underflow its dtype float32",
         ),
     ],
 )
@@ -1618,3 +1618,209 @@ def test_every_file_output_is_named_by_its_suffix_and_a_dangling_link_so(
     assert "d.png is a link that leads to nothing (dangling, or a loop) and is not" in (
         capsys.readouterr().err
     )
+
+
+# -- the twenty-fifth probe: the Python API below the envs ----------------------------------
+
+
+def test_a_plugin_that_exits_is_an_error_naming_its_entry(tmp_path: Path) -> None:
+    """A plugin calling ``sys.exit(0)`` ended the board with rc 0, no message and no board."""
+    from ut3_gym.leaderboard.board import run_leaderboard
+
+    folder = _entries(
+        tmp_path / "p",
+        **{
+            "quit25.py": "import sys\nclass P:\n    def act(self, o, i):\n        sys.exit(0)\n",
+            "q.toml": 'name = "q"\npolicy = "quit25:P"\nprotocols = ["lambda"]\n',
+        },
+    )
+    with pytest.raises(ValueError, match=r"entry 'q' .* the policy raised SystemExit"):
+        run_leaderboard(
+            out_dir=tmp_path / "b", policies_dir=folder, task_names=["Clear"], speeds=(),
+            clocks=False, progress=False,
+        )  # fmt: skip
+
+
+def test_a_calibration_keeps_its_own_read_only_copy() -> None:
+    """A change to the arrays after wrapping reached play under the same sha256; an unsorted
+    uint8 ``sorted_mean`` passed (its diff wrapped)."""
+    mean = np.array([1.0, 0.5, 2.0])
+    cal = _calibration(mean=mean)
+    mean[0] = np.nan
+    assert cal.mean[0] == 1.0 and not cal.mean.flags.writeable
+    with pytest.raises(ValueError, match=r"sorted_mean is not sorted"):
+        _calibration(sorted_mean=np.array([3, 1], np.uint8))
+
+
+def test_the_api_below_the_envs_checks_its_arguments() -> None:
+    """``check_model(m, 0, 0)`` was a ZeroDivisionError and (100000, 100000) a 240 GB
+    allocation; ``TTTEngine(None)`` an AttributeError; ``adapt(f, 1.5)`` a KeyError and
+    ``adapt(f, True)`` one step; ``frame_from_stream(s, -1)`` frame −1; ``compute_table`` of
+    ``length=3.0``, ``batch=0`` or ``keyframes=[99]`` Python's errors, and of a source checked
+    at another size torch's mask IndexError after rendering."""
+    import torch
+
+    from tests.model.test_byo_model import TinyNet
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.model.checkpoint import source_from_model, source_model
+    from ut3_gym.model.protocol import check_model
+    from ut3_gym.replay.tabulate import compute_table, tabulated_ttt
+    from ut3_gym.tasks import get_task
+    from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+    from ut3_gym.world.stream import make_stream
+
+    for size in ((0, 0), (-64, 224), (64.0, 224), (True, 224), (100000, 100000)):
+        with pytest.raises(SchemaError, match=r"check_model: (height|width) = "):
+            check_model(TinyNet(), *size)
+    with pytest.raises(TypeError, match=r"TTTEngine: source is a NoneType; valid: a SourceModel"):
+        TTTEngine(None)  # type: ignore[arg-type]
+    stream = make_stream("Night", 0, 3)
+    engine = TTTEngine(source_model())
+    for k in (1.5, True):
+        with pytest.raises(SchemaError, match=r"ks must be whole step counts"):
+            engine.adapt(frame_from_stream(stream, 1), k)  # type: ignore[arg-type]
+    for t in (-1, 3, 1.0):
+        with pytest.raises(ValueError, match=r"t = .*; valid: a frame index in 0 … 2"):
+            frame_from_stream(stream, t)  # type: ignore[arg-type]
+    spec = get_task("Night")
+    ttt = tabulated_ttt(spec)
+    with pytest.raises(SchemaError, match=r"a table of 3\.0 frames"):
+        compute_table(spec, 0, 3.0, source_model(), ttt)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"batch = 0; valid"):
+        compute_table(spec, 0, 3, source_model(), ttt, batch=0)
+    with pytest.raises(ValueError, match=r"keyframes \[99\]; valid: frames 0 … 2"):
+        compute_table(spec, 0, 3, source_model(), ttt, keyframes=[99])
+    torch.manual_seed(0)
+    small = source_from_model(TinyNet(), _calibration(), height=32, width=64)
+    with pytest.raises(ValueError, match=r"checked at 32×64 px; task Night's frames are 64×224"):
+        compute_table(spec, 0, 3, small, ttt)
+    with pytest.raises(ValueError, match=r"checked at 32×64 px; stream 0's frames are 64×224"):
+        TTTEngine(small).adapt(frame_from_stream(stream, 1), 1)
+
+
+def test_a_network_that_fails_only_in_ttts_mode_is_one_line() -> None:
+    """A ``reconstruct`` that drops a column in train mode passed ``check_model`` (eval mode)
+    and failed in TTT with torch's size-mismatch error."""
+    import torch
+
+    from tests.model.test_byo_model import TinyNet
+    from ut3_gym.model.checkpoint import source_from_model
+    from ut3_gym.model.network import Reconstruction
+    from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+    from ut3_gym.world.stream import make_stream
+
+    class TrainOnly(TinyNet):
+        def reconstruct(self, feats: list[Any]) -> Reconstruction:
+            rec = super().reconstruct(feats)
+            if self.encoder[1].training:
+                return Reconstruction(mu=rec.mu[..., :-1], sigma=rec.sigma[..., :-1])
+            return rec
+
+    torch.manual_seed(0)
+    source = source_from_model(TrainOnly(), _calibration())
+    with pytest.raises(ValueError, match=r"TTT step 1 of 1: the network's forward pass in TTT"):
+        TTTEngine(source).adapt(frame_from_stream(make_stream("Night", 0, 3), 1), 1)
+
+
+def test_write_table_refuses_extra_fields_of_its_own_or_no_json(tmp_path: Path) -> None:
+    """``extra={"dtype": "packed"}`` wrote a manifest contradicting its file; NaN was written
+    as no JSON; an object was a TypeError after the ``.npy`` was written."""
+    table = tables.load_table(SHIPPED)
+    for extra, message in (
+        ({"dtype": "packed"}, r"extra sets \['dtype'\]"),
+        ({"note": float("nan")}, r"extra is no JSON data"),
+        ({"note": object()}, r"extra is no JSON data"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            tables.write_table(tmp_path, table.key, table.data, extra)
+    assert not list(tmp_path.rglob("*.npy"))
+
+
+def test_a_folder_recording_is_read_strictly(tmp_path: Path) -> None:
+    """``0.png`` beside ``000000.png`` played frame 0 twice; skew and a lower entry in ``K.txt``
+    were accepted (and not scaled); ``1_29.9`` read as 129.9."""
+    from ut3_gym.world.recorded import RecordedDataError
+
+    out = tmp_path / "ex"
+    assert main(["export", "--length", "3", "--format", "folder", "--out", str(out)]) == 0
+    K = next(out.rglob("K.txt"))
+    text = K.read_text()
+
+    def play() -> None:
+        env = gym.make("ut3_gym:UT3Stream-Folder-v0", path=str(out), format="folder")
+        env.reset(options={"stream_seed": 0})
+
+    rows = [r.split() for r in text.splitlines()]
+    for (i, j), value, message in (
+        ((0, 1), "1e5", r"skew terms K\[0,1\] = 100000"),
+        ((1, 0), "60", r"skew terms .*K\[1,0\] = 60"),
+        ((0, 0), "1_29.9", r"'1_29\.9' is no decimal number"),
+    ):
+        edited = [list(r) for r in rows]
+        edited[i][j] = value
+        K.write_text("\n".join(" ".join(r) for r in edited) + "\n")
+        with pytest.raises(RecordedDataError, match=message):
+            play()
+    K.write_text(text)
+    rgb = next(out.rglob("rgb"))
+    first = sorted(rgb.iterdir())[0]
+    shutil.copy(first, rgb / "0.png")
+    with pytest.raises(RecordedDataError, match=r"duplicate frame 0"):
+        play()
+
+
+def test_pretrain_and_calibrate_keep_to_their_own_files(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``calibrate --out`` replaced the shipped reference profile; ``pretrain`` removed a
+    user's ``<out>.work/state.pt``, and rendered 160 streams of 1001 frames (≈ 32 GB) before
+    any bound."""
+    from ut3_gym._internal.paths import PROFILES_DIR
+
+    shipped = PROFILES_DIR / "reference-cpu2.json"
+    before = shipped.read_bytes()
+    assert main(["calibrate", "--name", "mine25", "--out", str(shipped)]) == 2
+    assert "is in the shipped profiles folder" in capsys.readouterr().err
+    assert shipped.read_bytes() == before
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "v.work").mkdir()
+    (tmp_path / "v.work" / "state.pt").write_text("my notes\n")
+    assert main(["pretrain", "--steps", "1", "--out", "v.pt"]) == 2
+    assert "is no folder pretrain made" in capsys.readouterr().err
+    assert (tmp_path / "v.work" / "state.pt").read_text() == "my notes\n"
+    assert main(["pretrain", "--steps", "1", "--stream-length", "1001", "--out", "q.pt"]) == 2
+    assert "pretrain's training frames: 160160 frames" in capsys.readouterr().err
+
+
+def test_a_table_env_longer_than_any_table_and_an_unknown_objective_are_refused_first(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``backend="table", length=1001`` named a tabulate command that is itself refused;
+    ``ttt-curve --objectives mae,bogus`` adapted a stream before refusing ``bogus``."""
+    from ut3_gym._internal.schema import SchemaError
+
+    with pytest.raises(SchemaError, match=r"backend='table', length=1001: a table of 1001"):
+        gym.make("UT3Stream-Night-v0", length=1001, backend="table")
+    argv = ["ttt-curve", "--length", "2", "--seeds", "0", "--ks", "0,1"]
+    assert main([*argv, "--objectives", "mae,bogus", "--out", str(tmp_path / "t.csv")]) == 2
+    assert "bogus" in capsys.readouterr().err and not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d.update(seed=-1), r"seed = -1; valid: a JSON integer in 0 … 4294967295"),
+        (
+            lambda d: d["observation_space"].update(low="[1e-50 -1. -1. 0. -2. 0. 0. 0.]"),
+            r"overflow or underflow its dtype float32",
+        ),
+    ],
+)
+def test_a_zip_seed_and_a_bound_that_underflows_are_refused(
+    tmp_path: Path, edit: Callable[[dict[str, Any]], Any], message: str
+) -> None:
+    """``seed = -1`` failed inside SB3; a bound of 1e-50 became 0 in float32."""
+    from ut3_gym.agents.sb3.refs import MalformedModelError
+
+    with pytest.raises(MalformedModelError, match=message):
+        _sb3(_zip(tmp_path / "m.zip", edit))

@@ -113,7 +113,8 @@ def check_table_length(length: int, source: str) -> None:
     """Raise :class:`SchemaError` when a replay table of ``length`` frames is longer than
     :data:`BOUNDS` ``table_length`` (its rows and its tabulation grow as T²): before any work."""
     b = BOUNDS["table_length"]
-    if not b.lo <= int(length) <= b.hi:
+    whole = isinstance(length, int | np.integer) and not isinstance(length, bool)
+    if not whole or not b.lo <= length <= b.hi:
         raise SchemaError(
             f"{_prefix(source)}a table of {length} frames; valid: {int(b.lo)} … {int(b.hi)} "
             f"{b.unit} ({b.why})"
@@ -145,6 +146,21 @@ FrameSide = Annotated[
     ),
 ]
 """[px] A frame's height or width (a task's, a profile's resolution, a network's check size)."""
+
+
+def check_frame_size(height: Any, width: Any, source: str) -> tuple[int, int]:
+    """``(height, width)`` [px] as ints when each is an integer (numpy's too) that is a multiple
+    of :data:`FRAME_STRIDE` in :data:`BOUNDS` ``frame_side``; a :class:`SchemaError` naming
+    ``source`` otherwise."""
+    side = BOUNDS["frame_side"]
+    for name, value in (("height", height), ("width", width)):
+        whole = isinstance(value, int | np.integer) and not isinstance(value, bool)
+        if not whole or not side.lo <= value <= side.hi or value % FRAME_STRIDE:
+            raise SchemaError(
+                f"{_prefix(source)}{name} = {value!r}; valid: a multiple of {FRAME_STRIDE} in "
+                f"{int(side.lo)} … {int(side.hi)} px (a task's frame side)"
+            )
+    return int(height), int(width)
 
 
 def bounded(name: str, kind: type = int) -> Any:

@@ -92,6 +92,11 @@ def precheck(args: argparse.Namespace) -> None:
                 "own (results name the profile they were charged by)"
             )
         out = out if out is not None else f"{args.name}.json"
+        if user_path(out, "--out", resolve=True).parent == PROFILES_DIR.resolve():
+            raise ValueError(
+                f"--out {out} is in the shipped profiles folder; a measured profile goes "
+                "elsewhere (the shipped ones price every default score)"
+            )
         if Path(out).is_file():  # a rerun replaces its profile; any other file is the user's
             from ut3_gym._internal.files import read_json
 
@@ -196,6 +201,11 @@ def precheck(args: argparse.Namespace) -> None:
             f"--frames sets the frames of bench world and bench tabulate; bench {args.what} "
             "runs a fixed workload (leave --frames out)"
         )
+    if cmd == "ttt-curve" and args.objectives:  # checked before the first stream is adapted
+        from ut3_gym.ttt.objectives import get_objective
+
+        for name in args.objectives:
+            get_objective(name)
     if cmd == "bench" and args.what == "tabulate" and args.frames is not None:
         check_table_length(args.frames, "bench tabulate --frames")
     if cmd == "bench" and args.what == "env":  # it plays train streams, which a held-out task lacks
@@ -253,3 +263,12 @@ def _check_pretrain(args: argparse.Namespace) -> None:
         from dataclasses import replace
 
         calibration_seeds(replace(PretrainConfig(), n_streams=args.streams))
+    if not args.calibrate_only:
+        from dataclasses import replace
+
+        from ut3_gym.model.checkpoint import SOURCE_CHECKPOINT
+        from ut3_gym.model.pretrain import check_work
+
+        sizes = {"n_streams": args.streams, "stream_length": args.stream_length}
+        cfg = replace(PretrainConfig(), **{k: v for k, v in sizes.items() if v is not None})
+        check_work(cfg, Path(args.out or SOURCE_CHECKPOINT).with_suffix(".work"))

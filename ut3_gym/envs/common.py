@@ -12,7 +12,13 @@ import gymnasium as gym
 import numpy as np
 from pydantic import BaseModel, Field
 
-from ut3_gym._internal.schema import BOUNDS, STRICT, SchemaError, check_stream_pixels
+from ut3_gym._internal.schema import (
+    BOUNDS,
+    STRICT,
+    SchemaError,
+    check_stream_pixels,
+    check_table_length,
+)
 from ut3_gym.ttt.objectives import get_objective
 
 if TYPE_CHECKING:
@@ -110,6 +116,8 @@ def check_settings(
     ``length`` [frames] that a live stream could not hold in memory."""
     if length is not None and spec.kind == "synthetic":
         check_stream_pixels(length, spec.height, spec.width, f"task {spec.name}, length={length}")
+    if length is not None and backend == "table":  # no table is longer (backend='live' is)
+        check_table_length(length, f"task {spec.name}, backend='table', length={length}")
     if tables is not None and not Path(tables).is_dir():
         raise NotADirectoryError(f"tables={tables!r} is not a folder of replay tables")
     if cost == "profile":  # a profile calibrated without the objective: a clear error
@@ -224,13 +232,8 @@ def check_source(source: Any, checkpoint: Any = None, task: Any = None) -> None:
         )
     if source is not None and checkpoint is not None:
         raise ValueError("pass a checkpoint path or a source model, not both")
-    size = (task.height, task.width) if task is not None else None
-    if source is not None and source.size is not None and size and source.size != size:
-        raise ValueError(
-            f"the source network was checked at {source.size[0]}×{source.size[1]} px; task "
-            f"{task.name}'s frames are {size[0]}×{size[1]}: wrap it with "
-            f"source_from_model(..., height={size[0]}, width={size[1]})"
-        )
+    if source is not None and task is not None:
+        source.check_size(task.height, task.width, f"task {task.name}'s frames")
 
 
 def split_seeds(env: Any, split: str, given: dict[str, Any]) -> tuple[int, ...]:

@@ -236,7 +236,7 @@ def _play_job(
             f"entry {job.entry!r} (setting {job.setting}) on {job.task} stream "
             f"{job.stream_seed}: {err}"
         ) from None
-    except Exception as err:
+    except (Exception, SystemExit, GeneratorExit) as err:  # a plugin's sys.exit() is its error
         if ":" not in job.policy or isinstance(err, ValueError | OSError):
             raise
         # A plugin's own exception (its code, not a documented error): one line naming it.

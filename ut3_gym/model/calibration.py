@@ -33,7 +33,8 @@ class Calibration:
     def __post_init__(self) -> None:
         """Refuse what observations and the quantile rule would read wrongly: every field a
         finite real numpy array, ``mean`` and ``std`` of shape [3] with std ≥ 0, ``sorted_mean``
-        1-D, non-empty and sorted (``TypeError`` / ``ValueError`` naming the field)."""
+        1-D, non-empty and sorted (``TypeError`` / ``ValueError`` naming the field). Each is
+        kept as a read-only float64 copy (the source's digest covers these values)."""
         for name, shape in (("mean", (3,)), ("std", (3,)), ("sorted_mean", None)):
             v = getattr(self, name)
             if not isinstance(v, np.ndarray) or v.dtype.kind not in "fiu":
@@ -47,6 +48,9 @@ class Calibration:
                 raise ValueError(f"Calibration.{name} has shape {v.shape}; valid: {want}")
             if not np.isfinite(v).all():
                 raise ValueError(f"Calibration.{name} = {v[:5]} is not finite")
+            kept = np.array(v, dtype=np.float64)  # a copy: a later change to v cannot reach it
+            kept.flags.writeable = False
+            object.__setattr__(self, name, kept)
         if (self.std < 0).any():
             raise ValueError(f"Calibration.std = {self.std}; valid: ≥ 0")
         if (np.diff(self.sorted_mean) < 0).any():

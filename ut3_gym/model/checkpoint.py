@@ -17,13 +17,12 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from ut3_gym._internal.files import atomic_write, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, write_manifest
 from ut3_gym._internal.paths import ASSETS, user_path
-from ut3_gym._internal.schema import BOUNDS, FRAME_STRIDE, FileManifest, SchemaError, validate
+from ut3_gym._internal.schema import FileManifest, SchemaError, check_frame_size, validate
 from ut3_gym.model.calibration import Calibration
 from ut3_gym.model.config import ModelConfig
 from ut3_gym.model.network import UT3Net
@@ -78,6 +77,16 @@ class SourceModel:
     @property
     def config(self) -> ModelSettings:
         return self.model.config
+
+    def check_size(self, height: int, width: int, what: str) -> None:
+        """Refuse frames of ``height`` × ``width`` px other than the size the network was
+        checked at (:attr:`size`), naming ``what`` plays them and the call that fits."""
+        if self.size is not None and self.size != (height, width):
+            raise ValueError(
+                f"the source network was checked at {self.size[0]}×{self.size[1]} px; {what} "
+                f"are {height}×{width}: wrap it with source_from_model(..., height={height}, "
+                f"width={width})"
+            )
 
 
 def weights_digest(model: DepthModel) -> str:
@@ -169,22 +178,20 @@ def source_from_model(
         later change to ``model`` does not reach it (its tables hold these weights' values).
         Envs of frames of another size than ``height`` × ``width`` refuse it.
     """
-    side = BOUNDS["frame_side"]
-    for name, value in (("height", height), ("width", width)):
-        whole = isinstance(value, int | np.integer) and not isinstance(value, bool)
-        if not whole or not side.lo <= value <= side.hi or value % FRAME_STRIDE:
-            raise ValueError(
-                f"source_from_model: {name} = {value!r}; valid: a multiple of {FRAME_STRIDE} in "
-                f"{int(side.lo)} … {int(side.hi)} px (a task's frame side)"
-            )
-    height, width = int(height), int(width)
+    height, width = check_frame_size(height, width, "source_from_model")
     if calibration is not None and not isinstance(calibration, Calibration):
         raise TypeError(
             f"source_from_model: calibration is a {type(calibration).__name__}; valid: a "
             "ut3_gym.model.calibration.Calibration, or None to compute it"
         )
-    model = copy.deepcopy(model)  # the weights its digest and tables are keyed to, kept
     check_model(model, height, width)
+    try:
+        model = copy.deepcopy(model)  # the weights its digest and tables are keyed to, kept
+    except Exception as err:  # an attribute that cannot be copied (a lock, a file)
+        raise TypeError(
+            f"source_from_model: {type(model).__name__} cannot be copied ({err}); the source "
+            "keeps a copy of the network: keep locks, files and threads out of it"
+        ) from None
     model.eval()
     if calibration is None:
         from ut3_gym.model.calibration import stream_calibration

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import shlex
 import time
 import warnings
@@ -28,6 +29,8 @@ import torch
 from tqdm import tqdm
 
 from ut3_gym._internal.files import read_json
+from ut3_gym._internal.paths import path_kind
+from ut3_gym._internal.schema import check_stream_pixels
 from ut3_gym._version import __version__
 from ut3_gym.metrics import batch_errors
 from ut3_gym.model.calibration import Calibration, stream_calibration
@@ -172,6 +175,30 @@ def recalibrate(
     return save_checkpoint(path, source.model, calibration, manifest)
 
 
+WORK_MARK = ".ut3-gym-pretrain"
+"""The file that marks a work folder as pretrain's own: only there is a state file removed."""
+
+
+def check_work(cfg: PretrainConfig, work: Path) -> None:
+    """Before any work: the training frames fit in memory (:data:`BOUNDS` ``stream_pixels``)
+    and ``work`` is pretrain's own folder or none yet (a user's ``<out>.work/state.pt`` had been
+    removed as an unreadable state)."""
+    spec = get_task(cfg.task)
+    check_stream_pixels(
+        cfg.n_streams * cfg.stream_length, spec.height, spec.width, "pretrain's training frames"
+    )
+    if os.path.lexists(work) and not work.is_dir():
+        raise NotADirectoryError(
+            f"{work} is {path_kind(work)}; pretrain keeps its resumable state in a folder of "
+            "that name: move it or give another --out"
+        )
+    if work.is_dir() and any(work.iterdir()) and not (work / WORK_MARK).is_file():
+        raise FileExistsError(
+            f"{work} holds files and is no folder pretrain made (it has no {WORK_MARK}); "
+            "pretrain keeps its resumable state there: move it or give another --out"
+        )
+
+
 def _resume_state(state_path: Path, cfg: PretrainConfig) -> dict[str, Any] | None:
     """The saved state of an interrupted run of ``cfg``, or ``None`` (no state, another config,
     or a truncated or corrupted file — which is removed, with a warning naming it, so the run
@@ -219,7 +246,9 @@ def pretrain(
     torch.set_num_threads(cfg.threads)
     out = Path(out)
     work = Path(work_dir) if work_dir is not None else out.with_suffix(".work")
+    check_work(cfg, work)
     work.mkdir(parents=True, exist_ok=True)
+    (work / WORK_MARK).touch()
     spec = get_task(cfg.task)
     if spec.shift != "none":
         raise ValueError(
@@ -315,6 +344,7 @@ def pretrain(
     }
     manifest = save_checkpoint(out, model, calibration, manifest)
     state_path.unlink(missing_ok=True)
+    (work / WORK_MARK).unlink(missing_ok=True)
     with contextlib.suppress(OSError):  # keep a work dir that holds other files
         work.rmdir()
     return manifest

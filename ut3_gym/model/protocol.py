@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -84,11 +85,12 @@ def _check_config(cfg: Any, height: int, width: int) -> None:
     """The masking settings a network's ``config`` gives inference and TTT: a mask ratio in
     (0, 1), patch sides that divide the image, a boolean ``norm_pix``."""
     ratio = cfg.mask_ratio
-    if isinstance(ratio, bool) or not isinstance(ratio, int | float) or not 0 < ratio < 1:
+    number = isinstance(ratio, int | float | np.integer | np.floating)
+    if isinstance(ratio, bool) or not number or not 0 < ratio < 1:
         raise TypeError(f"config.mask_ratio = {ratio!r}; valid: a number in (0, 1)")
     for name in ("mask_patch", "norm_patch"):
         side = getattr(cfg, name)
-        if isinstance(side, bool) or not isinstance(side, int) or side < 1:
+        if isinstance(side, bool) or not isinstance(side, int | np.integer) or side < 1:
             raise TypeError(f"config.{name} = {side!r}; valid: a whole number of pixels ≥ 1")
         if height % side or width % side:
             raise TypeError(
@@ -119,6 +121,9 @@ def check_model(model: Any, height: int = 64, width: int = 224) -> None:
     float32 network on the CPU, masking settings that fit the image, ``DepthOutput`` and
     ``Reconstruction`` of the right shapes, finite, differentiable in the network's parameters
     (TTT trains through them), σ > 0."""
+    from ut3_gym._internal.schema import check_frame_size
+
+    height, width = check_frame_size(height, width, "check_model")
     if not isinstance(model, nn.Module):
         raise TypeError(f"a depth model must be a torch.nn.Module, got {type(model).__name__}")
     missing = [

@@ -23,6 +23,7 @@ Columns and storages (``float32``, ``packed``): :mod:`ut3_gym.replay.storage`.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shlex
 from dataclasses import dataclass
@@ -313,7 +314,16 @@ def find_table(
 def write_table(
     out_dir: str | Path, key: TableKey, cells: np.ndarray, extra: dict[str, Any]
 ) -> Path:
-    """Write cells then manifest, each atomically (no manifest ⇒ incomplete ⇒ rebuilt)."""
+    """Write cells then manifest, each atomically (no manifest ⇒ incomplete ⇒ rebuilt).
+    ``extra``: more manifest fields, JSON data, none of the manifest's own (``key``,
+    ``dtype``, ``sha256``, ``format``), checked before anything is written."""
+    own = sorted(set(extra) & {"key", "dtype", "sha256", "format"})
+    if own:
+        raise ValueError(f"write_table: extra sets {own}, which the manifest writes itself")
+    try:
+        json.dumps(extra, allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"write_table: extra is no JSON data ({err})") from None
     path = Path(out_dir) / key.filename()
     atomic_write(path, lambda f: np.save(f, cells, allow_pickle=False), ".npy.tmp")
     dtype = "packed" if cells.dtype == PACKED_DTYPE else str(cells.dtype)

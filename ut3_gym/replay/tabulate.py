@@ -86,6 +86,14 @@ def compute_table(
     the time split (``ut3-gym bench tabulate``).
     """
     check_table_length(length, f"{spec.name} stream {seed}")
+    if not isinstance(source, SourceModel):
+        raise TypeError(f"compute_table: source is a {type(source).__name__}; valid: a SourceModel")
+    source.check_size(spec.height, spec.width, f"task {spec.name}'s frames")
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ValueError(f"compute_table: batch = {batch!r}; valid: an integer ≥ 1 frames")
+    bad = [j for j in keyframes or () if not (isinstance(j, int) and 0 <= j < length)]
+    if bad:
+        raise ValueError(f"compute_table: keyframes {bad[:5]}; valid: frames 0 … {length - 1}")
     t_start = time.perf_counter()
     w = work if work is not None else Work()
     w.batches, w.keyframes = [], list(range(length) if keyframes is None else keyframes)

@@ -134,6 +134,10 @@ class Adaptation(NamedTuple):
 def frame_from_stream(stream, t: int) -> Frame:
     """The TTT input of frame ``t`` of a :class:`~ut3_gym.world.Stream` (no depth); no previous
     frame on the first frame or where a pose is unknown."""
+    n = len(stream)
+    if isinstance(t, bool) or not isinstance(t, int | np.integer) or not 0 <= t < n:
+        raise ValueError(f"frame_from_stream: t = {t!r}; valid: a frame index in 0 … {n - 1}")
+    t = int(t)
     # Recorded streams without odometry have NaN poses: no pair, so photo falls back to mae.
     paired = t > 0 and bool(np.isfinite(stream.poses[t - 1 : t + 1]).all())
     if not paired:
@@ -150,6 +154,13 @@ class TTTEngine:
     """Holds a working copy of the network and adapts it; never touches the source weights."""
 
     def __init__(self, source: SourceModel, config: TTTConfig | None = None) -> None:
+        if not isinstance(source, SourceModel):
+            raise TypeError(
+                f"TTTEngine: source is a {type(source).__name__}; valid: a SourceModel "
+                "(ut3_gym.model.checkpoint.source_model() or source_from_model(your network))"
+            )
+        if config is not None and not isinstance(config, TTTConfig):
+            raise TypeError(f"TTTEngine: config is a {type(config).__name__}; valid: a TTTConfig")
         self.source = source
         self.config = config or TTTConfig()
         self.model: DepthModel = copy.deepcopy(source.model)
@@ -177,6 +188,7 @@ class TTTEngine:
         """Depth and raw entropy statistics of frames ``rgb`` [B, H, W, 3] under the working
         weights (observation masks of (stream_seed, frame))."""
         x = to_tensor(rgb)
+        self.source.check_size(x.shape[2], x.shape[3], f"stream {stream_seed}'s frames")
         masks = frame_masks(self.model, stream_seed, frames, -1, x.shape[2], x.shape[3])
         out = infer(self.model, x, masks)
         if not (sound(out.depth) and torch.isfinite(out.stats).all()):
@@ -231,10 +243,13 @@ class TTTEngine:
         Exact: step i uses the same mask and the same fresh optimizer trajectory whatever the
         final k, so TTT-8 is the 8-step prefix of TTT-16. The working weights end at max(ks).
         """
-        if not ks or min(ks) < 0 or max(ks) > BOUNDS["k"].hi:
+        whole = all(isinstance(k, int | np.integer) and not isinstance(k, bool) for k in ks)
+        if not ks or not whole or min(ks) < 0 or max(ks) > BOUNDS["k"].hi:
             raise SchemaError(
-                f"ks must be step counts in 0 … {int(BOUNDS['k'].hi)}, got {list(ks)}"
+                f"ks must be whole step counts in 0 … {int(BOUNDS['k'].hi)}, got {list(ks)}"
             )
+        h, w = np.shape(frame.rgb)[:2]
+        self.source.check_size(h, w, f"stream {frame.stream_seed}'s frames")
         ks = sorted(set(int(k) for k in ks))
         k = ks[-1]
         self.load(init if init is not None else self.source_state)
@@ -265,6 +280,12 @@ class TTTEngine:
                 raise DivergedError(
                     f"stream {seed} frame {t}: TTT step {i + 1} of {k}: {e} — {_why(i, cfg)}"
                 ) from None
+            except (RuntimeError, IndexError) as e:  # a network that fails in TTT's mode only
+                raise ValueError(
+                    f"stream {seed} frame {t}: TTT step {i + 1} of {k}: the network's forward "
+                    "pass in TTT mode (BatchNorm layers in train mode; check_model checks eval "
+                    f"mode) failed: {' '.join(str(e).split())[:300]}"
+                ) from e
             losses.append(loss.item())
             if not np.isfinite(losses[-1]):  # before backward: torch may crash on it
                 raise DivergedError(

@@ -161,10 +161,11 @@ def _space(key: str, fields: dict[str, Any]) -> Any:
                 )
             with np.errstate(over="ignore"):
                 arr = wide.astype(dtype)
-            if (np.isfinite(wide) & ~np.isfinite(arr)).any():
+            lost = (wide != 0) & (arr == 0)  # 1e-50 in float32: an underflow to 0
+            if (np.isfinite(wide) & ~np.isfinite(arr)).any() or lost.any():
                 raise MalformedModelError(
-                    f"{key}: bounds {str(text)[:60]!r} overflow its dtype {dtype}; valid: "
-                    f"finite {dtype} values or ±inf"
+                    f"{key}: bounds {str(text)[:60]!r} overflow or underflow its dtype {dtype}; "
+                    f"valid: {dtype} values or ±inf"
                 )
             return arr.reshape(shape)
 

@@ -88,7 +88,8 @@ def check_plain(path: Path, data: dict[str, Any], cls: type) -> None:
         shown = ", ".join(f"{k} = {repr(data[k])[:40]}" for k in found)
         raise UnsafeModelError(
             f"model {path}: its data holds {shown}, which SB3 never saves; loading would act "
-            "on it (an env name is made, importing the module it names): refused"
+            "on it (an env name is made, importing the module it names; a device is moved "
+            "to): refused"
         )
     for key in _BOOLEANS:  # "false" would be taken as true
         if key in data and type(data[key]) is not bool:
@@ -107,9 +108,11 @@ def check_plain(path: Path, data: dict[str, Any], cls: type) -> None:
             )
     for key in _INTEGERS:
         v = data.get(key)
-        if v is not None and not (type(v) is int and abs(v) < 2**63):
+        lo, hi = (0, 2**32 - 1) if key == "seed" else (-(2**63), 2**63 - 1)  # numpy's seeds
+        if v is not None and not (type(v) is int and lo <= v <= hi):
             raise MalformedModelError(
-                f"model {path}: {key} = {repr(v)[:40]}; valid: a JSON integer (or null)"
+                f"model {path}: {key} = {repr(v)[:40]}; valid: a JSON integer in {lo} … {hi} "
+                "(or null)"
             )
     for key, (lo, hi) in _SIZES.items():
         v = data.get(key)

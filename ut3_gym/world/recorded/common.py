@@ -162,6 +162,11 @@ def check_sequence(raw: RawSequence, where: str) -> None:
             f"puts the principal point at ({K[0, 2]:g}, {K[1, 2]:g}) px, outside the {w}×{h} "
             "px image"
         )
+    elif K[0, 1] != 0 or K[1, 0] != 0:
+        problem = (
+            f"has skew terms K[0,1] = {K[0, 1]:g}, K[1,0] = {K[1, 0]:g}; valid: 0 (the readers "
+            "scale fx, fy, cx, cy to the task's frames)"
+        )
     elif not np.allclose(K[2], [0, 0, 1]):
         problem = f"has the last row {K[2].tolist()}; valid: 0 0 1 (a pinhole matrix)"
     elif np.linalg.cond(K) > 1e12:

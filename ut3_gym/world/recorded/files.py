@@ -6,6 +6,7 @@ decoding, ``.npy`` depth whose header is checked before loading, text matrices."
 from __future__ import annotations
 
 import os
+import re
 import stat
 import struct
 import zipfile
@@ -284,15 +285,26 @@ def read_depth_png16(path: Path, shape: tuple[int, int], scale: float) -> np.nda
     return (raw.astype(np.float64) * scale).astype(np.float32)
 
 
+_DECIMAL = re.compile(r"[-+]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|inf|nan)", re.IGNORECASE)
+"""A number as a text file writes one (Python's ``float`` also takes ``1_29.9``, ``infinity``)."""
+
+
+def numbers(text: str, where: str) -> np.ndarray:
+    """The whitespace-separated decimal numbers of ``text`` as float64; anything else is a
+    :class:`RecordedDataError` naming ``where`` and the token."""
+    tokens = text.split()
+    bad = next((t for t in tokens if not _DECIMAL.fullmatch(t)), None)
+    if bad is not None:
+        raise RecordedDataError(f"{where}: {bad[:40]!r} is no decimal number")
+    return np.array([float(t) for t in tokens], np.float64)
+
+
 def read_matrix(path: Path, shape: tuple[int, int]) -> np.ndarray:
     """A whitespace-separated matrix of ``shape`` from a text file."""
     tokens = read_text(path).split()
     if len(tokens) != shape[0] * shape[1]:
         raise RecordedDataError(f"{path} holds {len(tokens)} numbers, expected {shape}")
-    try:
-        values = np.array([float(v) for v in tokens], np.float64)
-    except ValueError as err:
-        raise RecordedDataError(f"cannot read {path}: {err}") from err
+    values = numbers(" ".join(tokens), f"cannot read {path}")
     if values.size != shape[0] * shape[1]:
         raise RecordedDataError(f"{path} holds {values.size} numbers, expected {shape}")
     return values.reshape(shape)

@@ -11,6 +11,7 @@ itself be one sequence (it holds ``rgb/``).
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,7 @@ from ut3_gym.world.recorded.common import (
 )
 from ut3_gym.world.recorded.files import (
     append_frame,
+    numbers,
     read_bytes,
     read_depth_png16,
     read_matrix,
@@ -45,7 +47,11 @@ def _frames(seq: Path) -> list[Path]:
     is an integer (``9.png`` before ``10.png``, ``-1.png`` before ``0.png``), else by name."""
     found = list_dir(seq / "rgb", ".png")
     if found and all(_integer(p.stem) for p in found):
-        return sorted(found, key=lambda p: (int(p.stem), p.name))
+        ordered = sorted(found, key=lambda p: (int(p.stem), p.name))
+        for a, b in itertools.pairwise(ordered):
+            if int(a.stem) == int(b.stem):  # 0.png and 000000.png: one frame twice
+                raise RecordedDataError(f"duplicate frame {int(a.stem)}: {a} and {b.name}")
+        return ordered
     return found
 
 
@@ -124,10 +130,7 @@ def read(
                 "give one line per frame, in the frames' order"
             )
         for i, line in enumerate(lines[:n]):
-            try:
-                v = np.array([float(x) for x in line.split()], np.float64)
-            except ValueError as err:
-                raise RecordedDataError(f"{pose_path} line {i + 1}: {err}") from err
+            v = numbers(line, f"{pose_path} line {i + 1}")
             if v.size not in (12, 16):
                 raise RecordedDataError(
                     f"{pose_path} line {i + 1} has {v.size} numbers, not 12 (3 × 4) or 16 (4 × 4)"

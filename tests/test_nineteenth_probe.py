@@ -1824,3 +1824,23 @@ def test_a_zip_seed_and_a_bound_that_underflows_are_refused(
 
     with pytest.raises(MalformedModelError, match=message):
         _sb3(_zip(tmp_path / "m.zip", edit))
+
+
+def test_a_reversed_seed_range_and_foreign_weights_are_named(tmp_path: Path) -> None:
+    """A seed range ``"1100:100"`` "held −1000 seeds"; ``adapt(init=)`` of a state dict with a
+    missing key was torch's multi-line ``load_state_dict`` error."""
+    from ut3_gym._internal.schema import SchemaError
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.tasks.files import parse_task
+    from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+    from ut3_gym.world.stream import make_stream
+
+    text = (Path(__file__).resolve().parents[1] / "envs" / "foggy.toml").read_text()
+    (tmp_path / "r.toml").write_text(text.replace('train = "100:1100"', 'train = "1100:100"'))
+    with pytest.raises(SchemaError, match=r"seed range '1100:100' is empty or reversed"):
+        parse_task(tmp_path / "r.toml")
+    engine = TTTEngine(source_model())
+    state = engine.state()
+    state.pop(next(iter(state)))
+    with pytest.raises(ValueError, match=r"weights are not this network's: missing \['"):
+        engine.adapt(frame_from_stream(make_stream("Night", 0, 2), 1), 1, init=state)

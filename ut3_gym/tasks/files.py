@@ -37,7 +37,12 @@ def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
         if match is None:
             raise SchemaError(f"{where}: seed range must look like '1000:1400', got {value!r}")
         start, stop = int(match.group(1)), int(match.group(2))
-        if not 0 <= stop - start <= most or stop > top + 1:
+        if stop <= start:
+            raise SchemaError(
+                f"{where}: seed range {value!r} is empty or reversed; valid: 'start:stop' with "
+                "start < stop (stop excluded)"
+            )
+        if stop - start > most or stop > top + 1:
             raise SchemaError(
                 f"{where}: seed range {value!r} holds {stop - start} seeds; valid: at most "
                 f"{most} seeds in 0 … {top}"

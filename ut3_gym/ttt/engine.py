@@ -176,7 +176,18 @@ class TTTEngine:
 
     # -- weights -------------------------------------------------------------------------
     def load(self, state: StateDict) -> None:
-        """Make ``state`` the working weights (copied in)."""
+        """Make ``state`` the working weights (copied in): the network's very keys and shapes
+        (a ``ValueError`` naming the first that differ otherwise)."""
+        own = self.source_state
+        if not isinstance(state, dict):
+            raise TypeError(f"weights must be a state dict, got {type(state).__name__}")
+        missing, extra = sorted(set(own) - set(state)), sorted(set(state) - set(own))
+        odd = [k for k in own if k in state and getattr(state[k], "shape", None) != own[k].shape]
+        if missing or extra or odd:
+            raise ValueError(
+                f"weights are not this network's: missing {missing[:3]}, unknown {extra[:3]}, "
+                f"of another shape {odd[:3]} (give a state() of this engine, or None)"
+            )
         self.model.load_state_dict(state)
 
     def state(self) -> StateDict:

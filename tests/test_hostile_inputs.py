@@ -414,12 +414,8 @@ def test_written_files_follow_the_umask(umask: int, mode: int, tmp_path: Path) -
     try:
         path = tmp_path / "sub" / "f.bin"
         atomic_write(path, lambda f: f.write(b"x"))
-        table = tables.write_table(
-            tmp_path,
-            tables.load_table(tables.SHIPPED_TABLES / "Night" / "1-100.npy").key,
-            np.zeros((2, 2), np.float32),
-            {},
-        )
+        shipped = tables.load_table(tables.SHIPPED_TABLES / "Night" / "1-100.npy")
+        table = tables.write_table(tmp_path, shipped.key, np.array(shipped.data), {})
     finally:
         os.umask(old)
     assert path.stat().st_mode & 0o777 == mode

@@ -1844,3 +1844,50 @@ def test_a_reversed_seed_range_and_foreign_weights_are_named(tmp_path: Path) -> 
     state.pop(next(iter(state)))
     with pytest.raises(ValueError, match=r"weights are not this network's: missing \['"):
         engine.adapt(frame_from_stream(make_stream("Night", 0, 2), 1), 1, init=state)
+
+
+# -- the twenty-sixth probe: the Python API below the envs, again ---------------------------
+
+
+def test_a_refused_write_never_replaces_a_sound_table(tmp_path: Path) -> None:
+    """``write_table(d, key, other, [])`` replaced the sound ``.npy`` and then failed on the
+    list; wrong rows, float64 and NaN cells were written for ``load_table`` to refuse."""
+    table = tables.load_table(SHIPPED)
+    cells = np.array(table.data)
+    path = tables.write_table(tmp_path, table.key, cells, {})
+    before = path.read_bytes()
+    bad_nan = cells.copy()
+    bad_nan[0, -1] = 0.0 if np.isnan(bad_nan[0, -1]) else np.nan
+    for args, message in (
+        ((cells + 1, []), r"extra is a list; valid: a dict"),
+        ((cells[:-1], {}), r"cells of shape"),
+        ((cells.astype(np.float64), {}), r"cells of dtype float64"),
+        ((bad_nan, {}), r"NaN|numbers of frames"),
+    ):
+        with pytest.raises((TypeError, ValueError), match=message):
+            tables.write_table(tmp_path, table.key, *args)
+    assert path.read_bytes() == before
+    tables.load_table(path, table.key)
+
+
+def test_float_frames_a_negative_cost_and_an_empty_task_list_are_refused(tmp_path: Path) -> None:
+    """Float RGB in [0, 1] was divided by 255 again (near-black frames, finite statistics);
+    ``cost_ms(1, -5, …)`` was −62.8 ms; ``run_leaderboard(task_names=[])`` ran the full
+    board; a NaN intrinsics matrix was blamed on the network."""
+    from ut3_gym.leaderboard.board import run_leaderboard
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.ttt.cost import load_profile
+    from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+    from ut3_gym.world.stream import make_stream
+
+    stream = make_stream("Night", 0, 2)
+    engine = TTTEngine(source_model())
+    with pytest.raises(ValueError, match=r"frames are ndarray float32 .*valid: uint8"):
+        engine.infer(stream.rgb.astype(np.float32) / 255, 0, [0, 1])
+    with pytest.raises(ValueError, match=r"cost_ms: k = -5; valid: a whole count ≥ 0"):
+        load_profile("reference-cpu2").cost_ms(1, -5, "mae")
+    with pytest.raises(ValueError, match=r"task_names = \[\]; valid: a non-empty list"):
+        run_leaderboard(out_dir=tmp_path, task_names=[], progress=False)
+    frame = frame_from_stream(stream, 1)._replace(K=np.full((3, 3), np.nan, np.float32))
+    with pytest.raises(ValueError, match=r"frame 1: K is not finite"):
+        engine.adapt(frame, 1)

@@ -161,6 +161,11 @@ def run_leaderboard(
     other clocks (:mod:`~ut3_gym.leaderboard.clock_board`), the rank table across every
     protocol and the generalization section (:mod:`~ut3_gym.leaderboard.generalization`).
     Returns the aggregated table (what ``results.csv`` holds)."""
+    if task_names is not None and (isinstance(task_names, str) or not task_names):
+        raise ValueError(
+            f"task_names = {task_names!r}; valid: a non-empty list of task names, or None for "
+            "every task"
+        )
     start = time.time() - 1.0  # file-system timestamps may be coarser than time.time()
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     cache = Path(cache_dir) if cache_dir is not None else out / "traces"

@@ -43,7 +43,15 @@ def frame_masks(
 
 
 def to_tensor(rgb: np.ndarray) -> Tensor:
-    """uint8 frames [B, H, W, 3] (or one [H, W, 3]) → float [B, 3, H, W] in [0, 1]."""
+    """uint8 frames [B, H, W, 3] (or one [H, W, 3]) → float [B, 3, H, W] in [0, 1]; anything
+    else is a ``ValueError`` (float RGB in [0, 1] would be divided by 255 once more)."""
+    if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.ndim not in (3, 4):
+        raise ValueError(
+            f"frames are {type(rgb).__name__} {getattr(rgb, 'dtype', '')} of shape "
+            f"{getattr(rgb, 'shape', None)}; valid: uint8 [B, H, W, 3] or [H, W, 3] (0 … 255)"
+        )
+    if rgb.shape[-1] != 3:
+        raise ValueError(f"frames of shape {rgb.shape}; valid: 3 colour channels last (RGB)")
     if rgb.ndim == 3:
         rgb = rgb[None]
     arr = np.ascontiguousarray(rgb)

@@ -39,11 +39,15 @@ from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, validat
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.replay.live import Label
 from ut3_gym.replay.storage import (
+    N_COLS,
     PACKED_DTYPE,
     PRECISIONS,
     TABLE_FORMAT,
+    check_cells,
+    n_rows,
     pack,
     read_cells,
+    unpack,
 )
 from ut3_gym.tasks import TaskSpec, get_task, is_shipped
 from ut3_gym.ttt.engine import TTTConfig
@@ -316,7 +320,24 @@ def write_table(
 ) -> Path:
     """Write cells then manifest, each atomically (no manifest ⇒ incomplete ⇒ rebuilt).
     ``extra``: more manifest fields, JSON data, none of the manifest's own (``key``,
-    ``dtype``, ``sha256``, ``format``), checked before anything is written."""
+    ``dtype``, ``sha256``, ``format``). The cells are what :func:`load_table` accepts for
+    ``key`` (float32 or packed, its rows, :func:`~ut3_gym.replay.storage.check_cells`); all is
+    checked before anything is written (a sound table there is never replaced by a refused
+    one)."""
+    if not isinstance(key, TableKey):
+        raise TypeError(f"write_table: key is a {type(key).__name__}; valid: a TableKey")
+    if not isinstance(extra, dict):
+        raise TypeError(f"write_table: extra is a {type(extra).__name__}; valid: a dict")
+    shape = (n_rows(key.length, len(key.ks)), N_COLS)
+    if not isinstance(cells, np.ndarray) or cells.dtype not in (np.float32, PACKED_DTYPE):
+        raise ValueError(
+            f"write_table: cells of dtype {getattr(cells, 'dtype', type(cells).__name__)}; "
+            "valid: float32 [rows, columns] or storage.pack(...) records"
+        )
+    unpacked = unpack(cells) if cells.dtype == PACKED_DTYPE else cells
+    if unpacked.shape != shape:
+        raise ValueError(f"write_table: cells of shape {unpacked.shape}; key {key} needs {shape}")
+    check_cells(unpacked, key.length, len(key.ks))
     own = sorted(set(extra) & {"key", "dtype", "sha256", "format"})
     if own:
         raise ValueError(f"write_table: extra sets {own}, which the manifest writes itself")

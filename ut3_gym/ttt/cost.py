@@ -59,7 +59,11 @@ class DeviceProfile:
         return self.ms_step[objective]
 
     def cost_ms(self, n_inference: int, k: int, objective: str) -> float:
-        """[ms] Modeled cost of ``n_inference`` passes and ``k`` TTT steps of ``objective``."""
+        """[ms] Modeled cost of ``n_inference`` passes and ``k`` TTT steps of ``objective``
+        (whole counts ≥ 0)."""
+        for name, n in (("n_inference", n_inference), ("k", k)):
+            if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
+                raise ValueError(f"cost_ms: {name} = {n!r}; valid: a whole count ≥ 0")
         return n_inference * self.ms_inference + (k * self.ms_per_step(objective) if k else 0.0)
 
     def step_cost_ms(self, objective: str, t: int, changed: bool, k: int) -> float:

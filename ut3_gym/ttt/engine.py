@@ -261,6 +261,11 @@ class TTTEngine:
             )
         h, w = np.shape(frame.rgb)[:2]
         self.source.check_size(h, w, f"stream {frame.stream_seed}'s frames")
+        for name in ("K", "T_cur_to_prev"):  # the frame's geometry, not the network's values
+            v = getattr(frame, name)
+            if v is not None and not np.isfinite(np.asarray(v, np.float64)).all():
+                raise ValueError(f"stream {frame.stream_seed} frame {frame.frame}: {name} is "
+                                 "not finite (a recording's intrinsics or pose)")  # fmt: skip
         ks = sorted(set(int(k) for k in ks))
         k = ks[-1]
         self.load(init if init is not None else self.source_state)

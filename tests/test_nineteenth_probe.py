@@ -1891,3 +1891,23 @@ def test_float_frames_a_negative_cost_and_an_empty_task_list_are_refused(tmp_pat
     frame = frame_from_stream(stream, 1)._replace(K=np.full((3, 3), np.nan, np.float32))
     with pytest.raises(ValueError, match=r"frame 1: K is not finite"):
         engine.adapt(frame, 1)
+
+
+def test_an_env_pickles_after_reset_and_says_when_its_tables_do_not_replay(
+    tmp_path: Path,
+) -> None:
+    """``pickle.dumps(env)`` failed after ``reset()`` (a lambda in the table backend); an env
+    given ``tables=`` whose stream had no table there stepped live silently (the GUIDE's own
+    snippet did); a missing checkpoint was accepted at ``gym.make``."""
+    import pickle
+
+    env = gym.make("UT3Stream-Night-v0", split="test", backend="table")
+    env.reset(options={"stream_seed": 1})
+    env.step(1)
+    clone = pickle.loads(pickle.dumps(env))
+    assert clone.unwrapped.length == env.unwrapped.length
+    mine = gym.make("UT3Stream-Night-v0", split="test", tables=str(tmp_path), backend="auto")
+    with pytest.warns(UserWarning, match=r"stream 999 of 100 frames \(test split\) steps live"):
+        mine.reset(options={"stream_seed": 999})  # no table anywhere
+    with pytest.raises(FileNotFoundError, match=r"checkpoint='.*nope\.pt' is missing"):
+        gym.make("UT3Stream-Night-v0", checkpoint=str(tmp_path / "nope.pt"))

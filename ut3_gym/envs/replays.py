@@ -7,6 +7,8 @@ settings (declared below) and keeps, per env, the table keys and where each tabl
 
 from __future__ import annotations
 
+import functools
+import warnings
 from functools import cached_property
 from pathlib import Path
 
@@ -92,9 +94,10 @@ class Replays:
         )
         try:
             table = self.find_table(stream_seed, required=self.backend_name == "table" or covered)
-        except tables.ForeignTableError:  # only another network's or TTT settings' tables
+        except tables.ForeignTableError as err:  # only another configuration's tables
             if self.backend_name == "table":
                 raise
+            self._warn_live(stream_seed, f"its table there is another configuration's ({err})")
             return self._live_backend()
         except tables.TableError as err:
             found = err.path.parent.parent.resolve() if err.path is not None else None
@@ -108,10 +111,27 @@ class Replays:
                 f"backend='live' (seconds a step)"
             ) from err
         if table is None:
+            self._warn_live(stream_seed, "it has no table there")
             return self._live_backend()
         from ut3_gym.replay.table_backend import TableBackend
 
-        return TableBackend(table, lambda: LiveBackend(self.source, self.ttt_config, "scratch"))
+        # A partial, not a lambda: an env stays picklable after reset().
+        return TableBackend(
+            table, functools.partial(LiveBackend, self.source, self.ttt_config, "scratch")
+        )
+
+    def _warn_live(self, stream_seed: int, why: str) -> None:
+        """Warn (once a stream) that a stream of an env given ``tables=`` steps live."""
+        warned: set[int] = self.__dict__.setdefault("_warned_live", set())
+        if self.tables_dir is None or stream_seed in warned:
+            return
+        warned.add(stream_seed)
+        warnings.warn(
+            f"tables={self.tables_dir!r}: {self.spec_task.name} stream {stream_seed} of "
+            f"{self.length} frames ({self.split} split) steps live: {why} — a table of this "
+            f"configuration is {self.table_key(stream_seed).filename()}",
+            stacklevel=4,
+        )
 
     def table_key(self, stream_seed: int) -> TableKey:
         """The key of the replay table of ``stream_seed`` under this env's configuration."""

@@ -1911,3 +1911,31 @@ def test_an_env_pickles_after_reset_and_says_when_its_tables_do_not_replay(
         mine.reset(options={"stream_seed": 999})  # no table anywhere
     with pytest.raises(FileNotFoundError, match=r"checkpoint='.*nope\.pt' is missing"):
         gym.make("UT3Stream-Night-v0", checkpoint=str(tmp_path / "nope.pt"))
+
+
+def test_more_api_arguments_are_checked_where_they_enter(tmp_path: Path) -> None:
+    """``ttt_curve(objectives=[])`` meant every objective and ``every=0`` was a slice error;
+    ``calibrate(net, [])`` numpy's concatenate error and ``stream_stats(batch=0)`` a range
+    error; ``tau(True)`` was q = 1; ``load_table`` of a string path an AttributeError;
+    ``run_leaderboard(workers=0)`` was accepted."""
+    from tests.model.test_byo_model import TinyNet
+    from ut3_gym.leaderboard.board import run_leaderboard
+    from ut3_gym.model.calibration import calibrate, stream_stats
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.ttt.curves import ttt_curve
+    from ut3_gym.world.stream import make_stream
+
+    with pytest.raises(ValueError, match=r"objectives = \[\]; valid: a non-empty list"):
+        ttt_curve(source_model(), "Night", seeds=[0], objectives=[], length=2)
+    with pytest.raises(ValueError, match=r"every = 0; valid: an integer ≥ 1"):
+        ttt_curve(source_model(), "Night", seeds=[0], length=2, every=0)
+    with pytest.raises(ValueError, match=r"calibrate: streams must be a non-empty list"):
+        calibrate(TinyNet(), [])
+    rgb = make_stream("Clear", 7, length=2).rgb
+    with pytest.raises(ValueError, match=r"stream_stats: batch = 0"):
+        stream_stats(TinyNet(), rgb, 7, batch=0)
+    with pytest.raises(ValueError, match=r"q must lie in \[0, 1\]"):
+        _calibration().tau(True)  # type: ignore[arg-type]
+    assert tables.load_table(str(SHIPPED)).key.seed == 100
+    with pytest.raises(ValueError, match=r"workers = 0; valid: an integer ≥ 1"):
+        run_leaderboard(out_dir=tmp_path, workers=0, progress=False)

@@ -161,6 +161,8 @@ def run_leaderboard(
     other clocks (:mod:`~ut3_gym.leaderboard.clock_board`), the rank table across every
     protocol and the generalization section (:mod:`~ut3_gym.leaderboard.generalization`).
     Returns the aggregated table (what ``results.csv`` holds)."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers = {workers!r}; valid: an integer ≥ 1 processes")
     if task_names is not None and (isinstance(task_names, str) or not task_names):
         raise ValueError(
             f"task_names = {task_names!r}; valid: a non-empty list of task names, or None for "

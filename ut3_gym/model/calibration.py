@@ -72,7 +72,8 @@ class Calibration:
 
     def tau(self, q: float) -> float:
         """τ_q = quantile(S_val, q), the UT³ keyframe threshold [nats]."""
-        if not 0.0 <= q <= 1.0:
+        number = isinstance(q, int | float | np.integer | np.floating) and not isinstance(q, bool)
+        if not number or not 0.0 <= q <= 1.0:
             raise ValueError(f"q must lie in [0, 1], got {q}")
         return float(np.quantile(self.sorted_mean, q))
 
@@ -96,6 +97,10 @@ def stream_stats(
     model: DepthModel, rgb: np.ndarray, stream_seed: int, batch: int = 25
 ) -> np.ndarray:
     """Raw entropy statistics [T, 3] of every frame of a stream ``rgb`` [T, H, W, 3]."""
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ValueError(f"stream_stats: batch = {batch!r}; valid: an integer ≥ 1 frames")
+    if not isinstance(rgb, np.ndarray) or rgb.ndim != 4 or not len(rgb):
+        raise ValueError(f"stream_stats: rgb of shape {np.shape(rgb)}; valid: [T ≥ 1, H, W, 3]")
     T, H, W = rgb.shape[:3]
     out = []
     for a in range(0, T, batch):
@@ -108,6 +113,8 @@ def stream_stats(
 def calibrate(model: DepthModel, streams: list[tuple[np.ndarray, int]]) -> Calibration:
     """Build the calibration from ``(rgb [T, H, W, 3], stream_seed)`` pairs of held-out Clear
     streams."""
+    if not isinstance(streams, list | tuple) or not streams:
+        raise ValueError("calibrate: streams must be a non-empty list of (rgb, stream_seed) pairs")
     per_stream = [stream_stats(model, rgb, seed) for rgb, seed in streams]
     for (_, seed), st in zip(streams, per_stream, strict=True):
         bad = np.flatnonzero(~np.isfinite(st).all(axis=1))

@@ -198,7 +198,7 @@ class Table:
 _OPENED: dict[tuple[str, int, int], Table] = {}
 
 
-def load_table(path: Path, expected: TableKey | None = None) -> Table:
+def load_table(path: str | Path, expected: TableKey | None = None) -> Table:
     """Open a table read-only (memory-mapped) after checking its manifest and checksum.
 
     A table is verified once per process and file version (path, size, mtime).
@@ -206,6 +206,7 @@ def load_table(path: Path, expected: TableKey | None = None) -> Table:
     Raises:
         TableError: naming the file and the command that rebuilds it.
     """
+    path = Path(path)
     try:
         st = path.stat()
         memo = (str(path), st.st_size, st.st_mtime_ns)

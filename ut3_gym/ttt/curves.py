@@ -107,7 +107,12 @@ def ttt_curve(
     progress: bool = True,
     every: int = 1,
 ) -> pd.DataFrame:
-    """One row per (objective, k): mean metrics over evaluated frames of all streams."""
+    """One row per (objective, k): mean metrics over evaluated frames of all streams
+    (``objectives``: ``None`` for every one; ``every``: TTT on every n-th frame, n ≥ 1)."""
+    if objectives is not None and (isinstance(objectives, str) or not objectives):
+        raise ValueError(f"objectives = {objectives!r}; valid: a non-empty list, or None for all")
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise ValueError(f"every = {every!r}; valid: an integer ≥ 1 frames")
     objectives = objectives or list(OBJECTIVES)
     ks = ks if ks is not None else [0, 1, 2, 4, 8, 16, 32]
     seeds = seeds if seeds is not None else list(get_task(task).seeds.test)

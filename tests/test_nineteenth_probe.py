@@ -692,13 +692,24 @@ def _tiny() -> Any:
     return TinyNet()
 
 
+def _depth_as(transform: Callable[[Any, Any], tuple[Any, Any]]) -> Any:
+    """A tiny network whose ``predict_depth`` returns ``DepthOutput(*transform(disp, depth))``."""
+    from ut3_gym.model.network import DepthOutput
+
+    class Edited(type(_tiny())):  # type: ignore[misc]
+        def predict_depth(self, feats: Any) -> Any:
+            out = super().predict_depth(feats)
+            return DepthOutput(*transform(out.disp, out.depth))
+
+    return Edited()
+
+
 def test_a_user_network_is_checked_for_what_inference_and_ttt_need() -> None:
     """A float64 network, a tuple from predict_depth, a mask ratio of 0, patch sides that do
     not divide the image, ``norm_pix = "no"`` and a detached depth all passed ``check_model``
     and failed later (mid-episode, at calibration) with torch's own errors."""
     import dataclasses
 
-    from ut3_gym.model.network import DepthOutput
     from ut3_gym.model.protocol import check_model
 
     with pytest.raises(TypeError, match=r"holds torch\.float64 on cpu tensors.*float32"):
@@ -722,13 +733,8 @@ def test_a_user_network_is_checked_for_what_inference_and_ttt_need() -> None:
     with pytest.raises(TypeError, match=r"predict_depth must return a DepthOutput"):
         check_model(Tuple())
 
-    class Detached(type(_tiny())):  # type: ignore[misc]
-        def predict_depth(self, feats: Any) -> Any:
-            out = super().predict_depth(feats)
-            return DepthOutput(disp=out.disp.detach(), depth=out.depth.detach())
-
     with pytest.raises(TypeError, match=r"depth does not depend on its parameters"):
-        check_model(Detached())
+        check_model(_depth_as(lambda disp, depth: (disp.detach(), depth.detach())))
 
 
 def test_source_from_model_and_make_stream_refuse_odd_arguments() -> None:
@@ -1063,16 +1069,10 @@ def test_every_setting_of_an_entry_is_built_when_it_is_read(tmp_path: Path) -> N
 def test_a_network_of_other_output_dtypes_or_settings_that_are_no_json_is_refused() -> None:
     """float64 outputs passed ``check_model`` and failed mid-episode in the photometric loss; a
     ``to_dict`` of a set was the JSON encoder's own error."""
-    from ut3_gym.model.network import DepthOutput
     from ut3_gym.model.protocol import check_model
 
-    class F64(type(_tiny())):  # type: ignore[misc]
-        def predict_depth(self, feats: Any) -> Any:
-            out = super().predict_depth(feats)
-            return DepthOutput(disp=out.disp.double(), depth=out.depth.double())
-
     with pytest.raises(TypeError, match=r"the network's depth is torch\.float64; valid"):
-        check_model(F64())
+        check_model(_depth_as(lambda disp, depth: (disp.double(), depth.double())))
     net = _tiny()
     object.__setattr__(net.config, "to_dict", lambda: {"x": {1, 2}})
     with pytest.raises(TypeError, match=r"config\.to_dict\(\) must return JSON data"):
@@ -1447,7 +1447,6 @@ def test_check_model_refuses_what_the_first_frame_or_the_digest_would_fail_on() 
     from torch import nn
 
     from tests.model.test_byo_model import TinyNet
-    from ut3_gym.model.network import DepthOutput
     from ut3_gym.model.protocol import check_model
 
     net = TinyNet()
@@ -1476,13 +1475,8 @@ def test_check_model_refuses_what_the_first_frame_or_the_digest_would_fail_on() 
     with pytest.raises(TypeError, match=r"holds torch\.complex64 on cpu tensors"):
         check_model(cnet)
 
-    class Negative(TinyNet):
-        def predict_depth(self, feats: list[Any]) -> DepthOutput:
-            out = super().predict_depth(feats)
-            return DepthOutput(disp=out.disp, depth=-out.depth)
-
     with pytest.raises(TypeError, match=r"depth on a gray image is not > 0"):
-        check_model(Negative())
+        check_model(_depth_as(lambda disp, depth: (disp, -depth)))
 
 
 def test_entry_params_are_plain_json_values(tmp_path: Path) -> None:

@@ -233,10 +233,11 @@ def check_source(source: Any, checkpoint: Any = None, task: Any = None) -> None:
         )
     if source is not None and checkpoint is not None:
         raise ValueError("pass a checkpoint path or a source model, not both")
-    if checkpoint is not None and not user_path(checkpoint, "checkpoint").is_file():
+    path = None if checkpoint is None else user_path(checkpoint, "checkpoint")
+    if path is not None and not path.is_file():
         raise FileNotFoundError(  # at make, not at the first reset
-            f"checkpoint={str(checkpoint)!r} is {path_kind(user_path(checkpoint))}; valid: a "
-            "*.pt file `ut3-gym pretrain --out` wrote"
+            f"checkpoint={str(checkpoint)!r} is {path_kind(path)}; valid: a *.pt file "
+            "`ut3-gym pretrain --out` wrote"
         )
     if source is not None and task is not None:
         source.check_size(task.height, task.width, f"task {task.name}'s frames")

@@ -7,6 +7,7 @@ import hashlib
 import json
 import os
 import pickle
+import re
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -744,9 +745,13 @@ def test_source_from_model_and_make_stream_refuse_odd_arguments() -> None:
 
     calibration = source_model().calibration
     for value in (0, "64", 64.0, True):
-        with pytest.raises(ValueError, match=r"height = .*; valid: a multiple of 32 in 32 … 1024"):
+        with pytest.raises(
+            ValueError, match=r"height = .*; valid: (a multiple of 32 in 32 … 1024|int)"
+        ):
             source_from_model(_tiny(), calibration, height=value)  # type: ignore[arg-type]
-    with pytest.raises(TypeError, match=r"calibration is a dict; valid"):
+    with pytest.raises(
+        TypeError, match=r"calibration = \{'mean': 1\}: input should be an instance of Calibration"
+    ):
         source_from_model(_tiny(), {"mean": 1})  # type: ignore[arg-type]
     from ut3_gym.world.stream import make_stream
 
@@ -1206,8 +1211,10 @@ def test_a_network_that_gives_inf_on_real_frames_is_an_error_not_a_segfault() ->
     )
     assert run.returncode == 0, run.stderr[-2000:]
     assert "calibrate: calibration stream 7: the network's entropy statistics" in run.stdout
-    assert "adapt: stream 7 frame 1: TTT step 1 of 2: the reprojection grid is not finite" in (
-        run.stdout
+    assert re.search(
+        r"adapt: stream 7 frame 1: TTT step 1 of 2: the (reprojection grid|depth in TTT mode) "
+        r"is not finite",
+        run.stdout,
     )
     assert "before any update: the network itself gives non-finite values" in run.stdout
 
@@ -1232,7 +1239,7 @@ def test_tabulation_names_the_source_network_not_ttt_for_its_nan() -> None:
     with torch.no_grad():
         source.model.depth_head.bias.fill_(float("nan"))
     spec = get_task("Night")
-    with pytest.raises(DivergedError, match=r"under the source weights \(before any TTT\)"):
+    with pytest.raises(DivergedError, match=r"the source weights \(before any TTT\)"):
         compute_table(spec, 1, 3, source, tabulated_ttt(spec))
 
 
@@ -1671,10 +1678,10 @@ def test_the_api_below_the_envs_checks_its_arguments() -> None:
     stream = make_stream("Night", 0, 3)
     engine = TTTEngine(source_model())
     for k in (1.5, True):
-        with pytest.raises(SchemaError, match=r"ks must be whole step counts"):
+        with pytest.raises(SchemaError, match=r"adapt: k = .*; valid: int"):
             engine.adapt(frame_from_stream(stream, 1), k)  # type: ignore[arg-type]
     for t in (-1, 3, 1.0):
-        with pytest.raises(ValueError, match=r"t = .*; valid: a frame index in 0 … 2"):
+        with pytest.raises(ValueError, match=r"t = .*; valid: (a frame index in 0 … 2|int)"):
             frame_from_stream(stream, t)  # type: ignore[arg-type]
     spec = get_task("Night")
     ttt = tabulated_ttt(spec)
@@ -1804,6 +1811,9 @@ def test_a_table_env_longer_than_any_table_and_an_unknown_objective_are_refused_
     ("edit", "message"),
     [
         (lambda d: d.update(seed=-1), r"seed = -1; valid: a JSON integer in 0 … 4294967295"),
+        (lambda d: d.update(verbose=99), r"verbose = 99; valid: a JSON integer in 0 … 2"),
+        (lambda d: d.update(num_timesteps=-1), r"num_timesteps = -1; valid: a JSON integer in 0"),
+        (lambda d: d.update(clip_range="0.2"), r"clip_range = '0.2'; valid: a serialized schedule"),
         (
             lambda d: d["observation_space"].update(low="[1e-50 -1. -1. 0. -2. 0. 0. 0.]"),
             r"overflow or underflow its dtype float32",
@@ -1853,7 +1863,7 @@ def test_a_refused_write_never_replaces_a_sound_table(tmp_path: Path) -> None:
     bad_nan = cells.copy()
     bad_nan[0, -1] = 0.0 if np.isnan(bad_nan[0, -1]) else np.nan
     for args, message in (
-        ((cells + 1, []), r"extra is a list; valid: a dict"),
+        ((cells + 1, []), r"extra = \[\]: input should be a valid dictionary"),
         ((cells[:-1], {}), r"cells of shape"),
         ((cells.astype(np.float64), {}), r"cells of dtype float64"),
         ((bad_nan, {}), r"NaN|numbers of frames"),
@@ -1883,7 +1893,7 @@ def test_float_frames_a_negative_cost_and_an_empty_task_list_are_refused(tmp_pat
     with pytest.raises(ValueError, match=r"task_names = \[\]; valid: a non-empty list"):
         run_leaderboard(out_dir=tmp_path, task_names=[], progress=False)
     frame = frame_from_stream(stream, 1)._replace(K=np.full((3, 3), np.nan, np.float32))
-    with pytest.raises(ValueError, match=r"frame 1: K is not finite"):
+    with pytest.raises(ValueError, match=r"frame 1: K must be a finite \[3, 3\] array"):
         engine.adapt(frame, 1)
 
 
@@ -1928,7 +1938,7 @@ def test_more_api_arguments_are_checked_where_they_enter(tmp_path: Path) -> None
     rgb = make_stream("Clear", 7, length=2).rgb
     with pytest.raises(ValueError, match=r"stream_stats: batch = 0"):
         stream_stats(TinyNet(), rgb, 7, batch=0)
-    with pytest.raises(ValueError, match=r"q must lie in \[0, 1\]"):
+    with pytest.raises(ValueError, match=r"tau: q = True: input should be a valid number"):
         _calibration().tau(True)  # type: ignore[arg-type]
     assert tables.load_table(str(SHIPPED)).key.seed == 100
     with pytest.raises(ValueError, match=r"workers = 0; valid: an integer ≥ 1"):

@@ -819,7 +819,10 @@ def test_stream_and_table_keys_take_no_coerced_numbers() -> None:
     with pytest.raises(ValueError, match=r"length must be an integer in 2 … 10000"):
         make_stream("Night", 1, 10_001)
     for seed, length in ((1.9, 3), (True, 3), ("1", 3), (-1, 3), (1, 3.9)):
-        with pytest.raises(ValueError, match=r"table (seed|length) must be an integer"):
+        with pytest.raises(
+            ValueError,
+            match=r"table (seed|length) must be an integer|valid: int",
+        ):
             table_key(get_task("Night"), seed, length, source_model(), TTTConfig())
 
 

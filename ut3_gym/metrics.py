@@ -7,10 +7,21 @@ and then) clipped to [``min_depth``, ``max_depth``], exactly as in monodepth2's 
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import NamedTuple
 
 import numpy as np
+
+from ut3_gym._internal.schema import checked
+
+MIN_DEPTH = 1e-3
+"""[m] The default ``min_depth``: ground truth must exceed it; predictions are clipped to it."""
+MAX_DEPTH = 80.0
+"""[m] The default ``max_depth`` (monodepth2's KITTI cap)."""
+ABS_REL_MAX = MAX_DEPTH / MIN_DEPTH
+"""The largest abs_rel the default clipping allows (|gt − pred| / gt with both in
+(``MIN_DEPTH``, ``MAX_DEPTH``]): a stored metric above it was never computed."""
 
 METRIC_NAMES: tuple[str, ...] = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 """Column order of :class:`DepthMetrics` and of :func:`batch_errors`' output."""
@@ -45,13 +56,28 @@ def _eval_mask(
     return mask
 
 
+def _check_inputs(
+    gt: np.ndarray, pred: np.ndarray, valid: np.ndarray | None, lo: float, hi: float, name: str
+) -> None:
+    """Raise ``ValueError`` unless ``pred`` (and ``valid``) have ``gt``'s shape and
+    0 < ``lo`` < ``hi`` < ∞ [m] (numpy would broadcast a mismatch into a wrong number)."""
+    shapes = [gt.shape, pred.shape] + ([np.shape(valid)] if valid is not None else [])
+    if len(set(shapes)) > 1:
+        raise ValueError(f"{name}: gt, pred and valid must have one shape, got {shapes}")
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+        raise ValueError(
+            f"{name}: min_depth = {lo}, max_depth = {hi}; valid: 0 < min_depth < max_depth [m]"
+        )
+
+
+@checked
 def compute_errors(
     gt: np.ndarray,
     pred: np.ndarray,
     valid: np.ndarray | None = None,
     median_scaling: bool = False,
-    min_depth: float = 1e-3,
-    max_depth: float = 80.0,
+    min_depth: float = MIN_DEPTH,
+    max_depth: float = MAX_DEPTH,
 ) -> DepthMetrics:
     """Monodepth2's ``compute_errors`` on one frame, with its evaluation masking and clipping.
 
@@ -69,6 +95,7 @@ def compute_errors(
     """
     gt = np.asarray(gt, dtype=np.float64)
     pred = np.asarray(pred, dtype=np.float64)
+    _check_inputs(gt, pred, valid, min_depth, max_depth, "compute_errors")
     mask = _eval_mask(gt, None if valid is None else np.asarray(valid), min_depth, max_depth)
     if not mask.any():
         return DepthMetrics(*([float("nan")] * len(METRIC_NAMES)))
@@ -88,13 +115,14 @@ def compute_errors(
     return DepthMetrics(*(float(v) for v in (abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3)))
 
 
+@checked
 def batch_errors(
     gt: np.ndarray,
     pred: np.ndarray,
     valid: np.ndarray | None = None,
     median_scaling: bool = False,
-    min_depth: float = 1e-3,
-    max_depth: float = 80.0,
+    min_depth: float = MIN_DEPTH,
+    max_depth: float = MAX_DEPTH,
 ) -> np.ndarray:
     """Vectorised :func:`compute_errors` for a batch of frames (one row per frame).
 
@@ -112,8 +140,9 @@ def batch_errors(
     """
     gt = np.asarray(gt, dtype=np.float64)
     pred = np.asarray(pred, dtype=np.float64)
-    if gt.ndim != 3 or gt.shape != pred.shape:
-        raise ValueError(f"need gt and pred of one shape [N, H, W], got {gt.shape}, {pred.shape}")
+    if gt.ndim != 3:
+        raise ValueError(f"batch_errors: gt must be [N, H, W], got shape {list(gt.shape)}")
+    _check_inputs(gt, pred, valid, min_depth, max_depth, "batch_errors")
     mask = _eval_mask(gt, None if valid is None else np.asarray(valid), min_depth, max_depth)
     if median_scaling:
         with warnings.catch_warnings():
@@ -145,7 +174,10 @@ def _frame_targets(gt64: np.ndarray, mask: np.ndarray) -> FrameTargets:
 
 
 def frame_targets(
-    gt: np.ndarray, valid: np.ndarray | None, min_depth: float = 1e-3, max_depth: float = 80.0
+    gt: np.ndarray,
+    valid: np.ndarray | None,
+    min_depth: float = MIN_DEPTH,
+    max_depth: float = MAX_DEPTH,
 ) -> FrameTargets:
     """Prepare ``gt`` [T, H, W] [m] (and ``valid``) once for :func:`frame_errors` (a tabulator
     scores hundreds of weight states on the same frames)."""
@@ -158,8 +190,8 @@ def frame_errors(
     targets: FrameTargets,
     pred: np.ndarray,
     first: int,
-    min_depth: float = 1e-3,
-    max_depth: float = 80.0,
+    min_depth: float = MIN_DEPTH,
+    max_depth: float = MAX_DEPTH,
 ) -> np.ndarray:
     """The seven metrics of ``pred`` [N, H, W] [m] against frames ``first … first + N − 1`` of
     ``targets``: [N, 7] float64 in :data:`METRIC_NAMES` order (the kernel of
@@ -213,7 +245,7 @@ class LagTargets(NamedTuple):
 
 
 def lag_targets(
-    gt: np.ndarray, valid: np.ndarray, min_depth: float = 1e-3, max_depth: float = 80.0
+    gt: np.ndarray, valid: np.ndarray, min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH
 ) -> LagTargets:
     """Prepare ``gt`` [T, H, W] [m] and ``valid`` [T, H, W] for :func:`lagged_errors` (the
     evaluation mask of :func:`batch_errors`)."""
@@ -232,8 +264,8 @@ def lagged_errors(
     pred: np.ndarray,
     first: int,
     lag_max: int,
-    min_depth: float = 1e-3,
-    max_depth: float = 80.0,
+    min_depth: float = MIN_DEPTH,
+    max_depth: float = MAX_DEPTH,
 ) -> np.ndarray:
     """Errors of predictions against the ground truth of *later* frames (the streaming
     protocol scores a depth map on the frames that arrive before the next one is out).

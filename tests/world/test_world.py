@@ -165,7 +165,10 @@ def test_mixed_visits_several_kinds_smoothly() -> None:
     [
         ({"task": "Nite", "seed": 0}, "valid: ['Clear'"),
         ({"task": "Night", "seed": -1}, "seed must be an integer in 0 …"),
-        ({"task": "Night", "seed": 1.5}, "seed must be an integer in 0 …"),
+        (
+            {"task": "Night", "seed": 1.5},
+            "make_stream: seed = 1.5: input should be",
+        ),
         ({"task": "Night", "seed": 0, "length": 0}, "length must be an integer in 2 … 10000"),
         ({"task": "Night", "seed": 1, "length": 10_001}, "length must be an integer in 2 …"),
     ],

@@ -226,6 +226,10 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path}: not valid TOML: {err}") from err
     except RecursionError as err:
         raise ValueError(f"{path}: nests too deeply to read") from err
+    except ValueError as err:  # Python's own limit on an integer's digits (4300)
+        raise ValueError(
+            f"{path}: an integer too long to read ({str(err).split(';')[0]})"
+        ) from None
 
 
 def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
@@ -238,6 +242,22 @@ def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return out
 
 
+JSON_INT_DIGITS = 30
+"""[digits] The longest integer a JSON file of the project may hold (every count, seed and size
+it names has ≤ 20; Python refuses more than 4300 with advice about its own settings: a TOML
+file's integers stop there, named so)."""
+
+
+def json_int(text: str) -> int:
+    """A JSON integer's text as an int; ``ValueError`` when longer than :data:`JSON_INT_DIGITS`
+    (``json.loads(…, parse_int=json_int)``)."""
+    if len(text.lstrip("-")) > JSON_INT_DIGITS:
+        raise ValueError(
+            f"an integer of {len(text.lstrip('-'))} digits; valid: at most {JSON_INT_DIGITS}"
+        )
+    return int(text)
+
+
 def read_json(path: str | Path) -> Any:
     """A JSON file (a regular file of ≤ 1 MiB, UTF-8: a manifest or a device profile) as
     Python data; a ``ValueError`` naming the file when it is too large, not UTF-8, not valid
@@ -245,12 +265,12 @@ def read_json(path: str | Path) -> Any:
     last silently) (``FileNotFoundError`` when it is missing)."""
     data = read_small(path)
     try:
-        return json.loads(data.decode("utf-8"), object_pairs_hook=_unique_keys)
+        return json.loads(data.decode("utf-8"), object_pairs_hook=_unique_keys, parse_int=json_int)
     except UnicodeDecodeError as err:
         raise ValueError(f"{path}: not UTF-8 text (byte {err.start})") from err
     except json.JSONDecodeError as err:
         raise ValueError(f"{path}: not valid JSON (truncated?): {err}") from err
-    except ValueError as err:  # a key twice (_unique_keys)
+    except ValueError as err:  # a key twice (_unique_keys), an integer too long (json_int)
         raise ValueError(f"{path}: {err}") from err
     except RecursionError as err:
         raise ValueError(f"{path}: nests too deeply to read") from err

@@ -11,7 +11,7 @@ import json
 import os
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +20,7 @@ import pandas as pd
 from ut3_gym._internal.files import read_json, staged_outputs
 from ut3_gym._internal.paths import SHIPPED_TRACES
 from ut3_gym._internal.runner import Beside
-from ut3_gym._internal.schema import SchemaError
+from ut3_gym._internal.schema import SchemaError, checked
 from ut3_gym.envs.protocols import PROTOCOLS, board_protocols
 from ut3_gym.leaderboard.clock_board import (
     OWN_SECTIONS,
@@ -131,16 +131,29 @@ def check_actions(entries: list[Entry], task_names: list[str] | None) -> None:
                     raise SchemaError(f"{where}: {err}") from None
 
 
+def _check_timeline(timeline: tuple[str, int], streams: Streams | None) -> None:
+    """Raise :class:`SchemaError` unless ``timeline`` names a task and a stream it plays (a
+    test seed, or the first of ``streams``' seeds of the task, which replaces it)."""
+    task, seed = timeline
+    spec = get_task(task)  # an unknown name lists the valid ones
+    if streams is None and seed not in spec.seeds.test:
+        raise SchemaError(
+            f"timeline = {timeline!r}: stream {seed} is not in {task}'s test split "
+            f"{list(spec.seeds.test)[:8]}"
+        )
+
+
+@checked
 def run_leaderboard(
     out_dir: str | Path | None = None,
     policies_dir: str | Path | None = None,
-    task_names: list[str] | None = None,
+    task_names: Sequence[str] | None = None,
     engine: str = "local",
     workers: int = 1,
     progress: bool = True,
     timeline: tuple[str, int] = ("Night", 1),
     cache_dir: str | Path | None = None,
-    speeds: tuple[float, ...] = SPEEDS,
+    speeds: Sequence[float] = SPEEDS,
     streams: Streams | None = None,
     length: int | None = None,
     about: Mapping[str, Any] | None = None,
@@ -161,13 +174,16 @@ def run_leaderboard(
     other clocks (:mod:`~ut3_gym.leaderboard.clock_board`), the rank table across every
     protocol and the generalization section (:mod:`~ut3_gym.leaderboard.generalization`).
     Returns the aggregated table (what ``results.csv`` holds)."""
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+    if workers < 1:  # the types were checked by @checked
         raise ValueError(f"workers = {workers!r}; valid: an integer ≥ 1 processes")
-    if task_names is not None and (isinstance(task_names, str) or not task_names):
+    if task_names is not None and not task_names:
         raise ValueError(
             f"task_names = {task_names!r}; valid: a non-empty list of task names, or None for "
             "every task"
         )
+    task_names = None if task_names is None else list(task_names)
+    speeds = tuple(speeds)
+    _check_timeline(timeline, streams)
     start = time.time() - 1.0  # file-system timestamps may be coarser than time.time()
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     cache = Path(cache_dir) if cache_dir is not None else out / "traces"

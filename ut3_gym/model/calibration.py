@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ut3_gym._internal.schema import checked
 from ut3_gym.model.inference import frame_masks, infer, to_tensor
 from ut3_gym.model.protocol import DepthModel
 
@@ -63,17 +64,20 @@ class Calibration:
         into large observation changes."""
         return np.maximum(self.std, STD_FLOOR)
 
+    @checked
     def quantile_of(self, entropy_mean: np.ndarray | float) -> np.ndarray:
         """Empirical CDF of S_val at ``entropy_mean``: the fraction of source frames below it."""
         x = np.asarray(entropy_mean, dtype=np.float64)
+        if not np.isfinite(x).all():
+            raise ValueError(f"quantile_of: entropy_mean must be finite [nats], got {entropy_mean}")
         return (np.searchsorted(self.sorted_mean, x, side="right") / len(self.sorted_mean)).astype(
             np.float32
         )
 
+    @checked
     def tau(self, q: float) -> float:
         """τ_q = quantile(S_val, q), the UT³ keyframe threshold [nats]."""
-        number = isinstance(q, int | float | np.integer | np.floating) and not isinstance(q, bool)
-        if not number or not 0.0 <= q <= 1.0:
+        if not 0.0 <= q <= 1.0:  # a number: @checked
             raise ValueError(f"q must lie in [0, 1], got {q}")
         return float(np.quantile(self.sorted_mean, q))
 
@@ -93,11 +97,12 @@ class Calibration:
         )
 
 
+@checked
 def stream_stats(
     model: DepthModel, rgb: np.ndarray, stream_seed: int, batch: int = 25
 ) -> np.ndarray:
     """Raw entropy statistics [T, 3] of every frame of a stream ``rgb`` [T, H, W, 3]."""
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+    if batch < 1:
         raise ValueError(f"stream_stats: batch = {batch!r}; valid: an integer ≥ 1 frames")
     if not isinstance(rgb, np.ndarray) or rgb.ndim != 4 or not len(rgb):
         raise ValueError(f"stream_stats: rgb of shape {np.shape(rgb)}; valid: [T ≥ 1, H, W, 3]")
@@ -110,10 +115,11 @@ def stream_stats(
     return np.concatenate(out, axis=0)
 
 
+@checked
 def calibrate(model: DepthModel, streams: list[tuple[np.ndarray, int]]) -> Calibration:
     """Build the calibration from ``(rgb [T, H, W, 3], stream_seed)`` pairs of held-out Clear
     streams."""
-    if not isinstance(streams, list | tuple) or not streams:
+    if not streams:
         raise ValueError("calibrate: streams must be a non-empty list of (rgb, stream_seed) pairs")
     per_stream = [stream_stats(model, rgb, seed) for rgb, seed in streams]
     for (_, seed), st in zip(streams, per_stream, strict=True):
@@ -136,6 +142,7 @@ def calibrate(model: DepthModel, streams: list[tuple[np.ndarray, int]]) -> Calib
 __all__ = ["Calibration", "calibrate", "stream_stats"]
 
 
+@checked
 def stream_calibration(
     model: DepthModel, task: str, seeds: list[int], length: int, progress: bool = False
 ) -> Calibration:

@@ -22,7 +22,7 @@ import torch
 from ut3_gym._internal.files import atomic_write, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, write_manifest
 from ut3_gym._internal.paths import ASSETS, user_path
-from ut3_gym._internal.schema import FileManifest, SchemaError, check_frame_size, validate
+from ut3_gym._internal.schema import FileManifest, SchemaError, check_frame_size, checked, validate
 from ut3_gym.model.calibration import Calibration
 from ut3_gym.model.config import ModelConfig
 from ut3_gym.model.network import UT3Net
@@ -37,6 +37,7 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, truncated, corrupted or does not match its manifest."""
 
 
+@checked
 def save_checkpoint(
     path: str | Path,
     model: UT3Net,
@@ -102,6 +103,7 @@ def weights_digest(model: DepthModel) -> str:
     return h.hexdigest()
 
 
+@checked
 def load_checkpoint(path: str | Path | None = None) -> SourceModel:
     """Load a checkpoint (default: the shipped source checkpoint) with ``weights_only=True``.
 
@@ -157,6 +159,7 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
     )
 
 
+@checked
 def source_from_model(
     model: DepthModel,
     calibration: Calibration | None = None,
@@ -179,11 +182,6 @@ def source_from_model(
         Envs of frames of another size than ``height`` × ``width`` refuse it.
     """
     height, width = check_frame_size(height, width, "source_from_model")
-    if calibration is not None and not isinstance(calibration, Calibration):
-        raise TypeError(
-            f"source_from_model: calibration is a {type(calibration).__name__}; valid: a "
-            "ut3_gym.model.calibration.Calibration, or None to compute it"
-        )
     check_model(model, height, width)
     try:
         model = copy.deepcopy(model)  # the weights its digest and tables are keyed to, kept
@@ -220,6 +218,7 @@ def _cached(path: str, digest_hint: float) -> SourceModel:
     return load_checkpoint(path)
 
 
+@checked
 def source_model(path: str | Path | None = None) -> SourceModel:
     """The checkpoint at ``path`` (default: shipped), loaded once per process and shared.
 

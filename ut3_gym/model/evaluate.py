@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from ut3_gym._internal.schema import checked
 from ut3_gym.metrics import METRIC_NAMES, auroc, batch_errors
 from ut3_gym.model.calibration import stream_stats
 from ut3_gym.model.checkpoint import SourceModel
@@ -18,6 +19,7 @@ SHIFT_THRESHOLD = 0.5
 COLUMNS = ("task", *METRIC_NAMES, "entropy_mean", "entropy_auroc", "frames")
 
 
+@checked
 def stream_errors(
     source: SourceModel, rgb: np.ndarray, depth: np.ndarray, valid: np.ndarray, batch: int = 50
 ) -> np.ndarray:
@@ -34,6 +36,7 @@ def stream_errors(
     return np.concatenate(out)
 
 
+@checked
 def eval_source(
     source: SourceModel,
     tasks: tuple[str, ...] = ("Clear", "Night", "Foggy", "Rainy"),

@@ -246,9 +246,7 @@ def pretrain(
     torch.set_num_threads(cfg.threads)
     out = Path(out)
     work = Path(work_dir) if work_dir is not None else out.with_suffix(".work")
-    check_work(cfg, work)
-    work.mkdir(parents=True, exist_ok=True)
-    (work / WORK_MARK).touch()
+    check_work(cfg, work)  # made, and marked, when the first state is saved
     spec = get_task(cfg.task)
     if spec.shift != "none":
         raise ValueError(
@@ -300,6 +298,8 @@ def pretrain(
         if step % 10 == 0:
             bar.set_postfix(depth=f"{l_depth:.3f}", uss=f"{l_uss:.3f}")
         if (step + 1) % cfg.save_every == 0 and step + 1 < cfg.steps:
+            work.mkdir(parents=True, exist_ok=True)  # a run that fails first leaves no folder
+            (work / WORK_MARK).touch()
             tmp = state_path.with_suffix(".tmp")
             torch.save(
                 {

@@ -23,7 +23,7 @@ import numpy as np
 
 from ut3_gym._internal.files import sha256_file
 from ut3_gym._internal.paths import path_kind
-from ut3_gym.metrics import METRIC_NAMES, STREAM_METRIC_NAMES
+from ut3_gym.metrics import ABS_REL_MAX, METRIC_NAMES, STREAM_METRIC_NAMES
 from ut3_gym.model.inference import STAT_NAMES
 from ut3_gym.ttt.clock import LAG_MAX
 
@@ -184,9 +184,10 @@ def read_cells(path: Path, storage: str, T: int, n_k: int, sha256: str) -> np.nd
 def check_cells(data: np.ndarray, T: int, n_k: int) -> None:
     """Refuse cells [n_rows(T, n_k), N_COLS] no tabulation writes, whatever the manifest says
     (a crafted file with a matching sha256): entropy statistics finite; metrics finite and ≥ 0,
-    fractions (:data:`FRACTION_COLUMNS`) ≤ 1; and NaN exactly where there is nothing to score:
-    every metric of a frame without ground truth (the source's abs_rel of that frame is NaN),
-    and a lag's metrics where frame t + lag has none or lies past the stream's end.
+    fractions (:data:`FRACTION_COLUMNS`) ≤ 1, abs_rel ≤ :data:`~ut3_gym.metrics.ABS_REL_MAX`;
+    and NaN exactly where there is nothing to score: every metric of a frame without ground
+    truth (the source's abs_rel of that frame is NaN), and a lag's metrics where frame t + lag
+    has none or lies past the stream's end.
 
     Raises:
         ValueError: saying what is wrong.
@@ -202,6 +203,8 @@ def check_cells(data: np.ndarray, T: int, n_k: int) -> None:
         bad = "negative metrics"
     elif (data[:, FRACTION_COLUMNS] > 1).any():
         bad = "fractions (a1, a2, a3) above 1"
+    elif (data[:, [0, *range(N_BASE, N_BASE + LAG_MAX)]] > ABS_REL_MAX).any():  # each abs_rel
+        bad = f"abs_rel above {ABS_REL_MAX:g} (max_depth / min_depth)"
     else:
         t = frames_of_rows(T, n_k)
         no_truth = np.append(np.isnan(data[:T, 0]), True)  # index T: past the stream's end

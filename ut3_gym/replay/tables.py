@@ -35,7 +35,7 @@ import numpy as np
 from ut3_gym._internal.files import atomic_write, read_json
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir, user_path
-from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, validate
+from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, checked, validate
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.replay.live import Label
 from ut3_gym.replay.storage import (
@@ -152,6 +152,7 @@ class TableKey:
         return cmd
 
 
+@checked
 def table_key(
     spec: TaskSpec, seed: int, length: int, source: SourceModel, ttt: TTTConfig
 ) -> TableKey:
@@ -198,6 +199,7 @@ class Table:
 _OPENED: dict[tuple[str, int, int], Table] = {}
 
 
+@checked
 def load_table(path: str | Path, expected: TableKey | None = None) -> Table:
     """Open a table read-only (memory-mapped) after checking its manifest and checksum.
 
@@ -288,6 +290,7 @@ def search_dirs(extra: str | Path | None = None) -> list[Path]:
     return [*dirs, SHIPPED_TABLES]
 
 
+@checked
 def find_table(
     key: TableKey, tables_dir: str | None = None, required: bool = False
 ) -> Table | None:
@@ -316,6 +319,7 @@ def find_table(
     return None
 
 
+@checked
 def write_table(
     out_dir: str | Path, key: TableKey, cells: np.ndarray, extra: dict[str, Any]
 ) -> Path:
@@ -325,10 +329,6 @@ def write_table(
     ``key`` (float32 or packed, its rows, :func:`~ut3_gym.replay.storage.check_cells`); all is
     checked before anything is written (a sound table there is never replaced by a refused
     one)."""
-    if not isinstance(key, TableKey):
-        raise TypeError(f"write_table: key is a {type(key).__name__}; valid: a TableKey")
-    if not isinstance(extra, dict):
-        raise TypeError(f"write_table: extra is a {type(extra).__name__}; valid: a dict")
     shape = (n_rows(key.length, len(key.ks)), N_COLS)
     if not isinstance(cells, np.ndarray) or cells.dtype not in (np.float32, PACKED_DTYPE):
         raise ValueError(

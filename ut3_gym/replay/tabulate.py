@@ -15,7 +15,7 @@ from tqdm import tqdm
 from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import SHIPPED_TABLES, path_kind
 from ut3_gym._internal.runner import run_jobs
-from ut3_gym._internal.schema import check_table_length
+from ut3_gym._internal.schema import check_table_length, checked
 from ut3_gym.metrics import (
     frame_errors,
     frame_targets,
@@ -66,6 +66,7 @@ def tabulated_ttt(spec: TaskSpec) -> TTTConfig:
     return TTTConfig(objective=spec.env.objective)
 
 
+@checked
 def compute_table(
     spec: TaskSpec,
     seed: int,
@@ -86,12 +87,12 @@ def compute_table(
     the time split (``ut3-gym bench tabulate``).
     """
     check_table_length(length, f"{spec.name} stream {seed}")
-    if not isinstance(source, SourceModel):
-        raise TypeError(f"compute_table: source is a {type(source).__name__}; valid: a SourceModel")
     source.check_size(spec.height, spec.width, f"task {spec.name}'s frames")
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+    batch = int(batch)  # the signature's check (@checked) took numpy integers as well
+    if batch < 1:
         raise ValueError(f"compute_table: batch = {batch!r}; valid: an integer ≥ 1 frames")
-    bad = [j for j in keyframes or () if not (isinstance(j, int) and 0 <= j < length)]
+    keyframes = None if keyframes is None else [int(j) for j in keyframes]
+    bad = [j for j in keyframes or () if not 0 <= j < length]
     if bad:
         raise ValueError(f"compute_table: keyframes {bad[:5]}; valid: frames 0 … {length - 1}")
     t_start = time.perf_counter()
@@ -238,6 +239,7 @@ def _is_npy(path: Path) -> bool:
         return False
 
 
+@checked
 def tabulate(
     task: str,
     seeds: list[int],

@@ -24,7 +24,7 @@ from pydantic import BaseModel, Field
 
 from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import PROFILES_DIR, path_kind, user_path
-from ut3_gym._internal.schema import BOUNDS, STRICT, FrameSide, SchemaError, validate
+from ut3_gym._internal.schema import BOUNDS, STRICT, FrameSide, SchemaError, checked, validate
 from ut3_gym.ttt.objectives import OBJECTIVES, get_objective
 
 
@@ -112,6 +112,7 @@ class ProfileFile(BaseModel):
     sha256: str | None = None
 
 
+@checked
 def load_profile(profile: str | Path) -> DeviceProfile:
     """A shipped profile by name (``reference-cpu2``) or a JSON file written by ``calibrate``.
 
@@ -205,6 +206,7 @@ def interleaved_ms(engines: dict[str, Any], stream: Any, t: int, repeats: int) -
     return {name: float(np.median(v)) for name, v in runs.items()}
 
 
+@checked
 def measure_profile(
     name: str = "local",
     threads: int | None = None,

@@ -17,6 +17,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from ut3_gym._internal.plotting import pyplot, save_png
+from ut3_gym._internal.schema import checked
 from ut3_gym.metrics import METRIC_NAMES, batch_errors
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.evaluate import SHIFT_THRESHOLD
@@ -45,6 +46,7 @@ def _metrics(engine: TTTEngine, stream: Stream, t: int) -> tuple[np.ndarray, flo
     return err, float(inf.stats[0, 0])
 
 
+@checked
 def stream_curve(
     source: SourceModel,
     stream: Stream,
@@ -95,6 +97,7 @@ def _row(t: int, k: int, err: np.ndarray, before: float, after: float, ms: float
     return row
 
 
+@checked
 def ttt_curve(
     source: SourceModel,
     task: str,
@@ -109,9 +112,9 @@ def ttt_curve(
 ) -> pd.DataFrame:
     """One row per (objective, k): mean metrics over evaluated frames of all streams
     (``objectives``: ``None`` for every one; ``every``: TTT on every n-th frame, n ≥ 1)."""
-    if objectives is not None and (isinstance(objectives, str) or not objectives):
+    if objectives is not None and not objectives:
         raise ValueError(f"objectives = {objectives!r}; valid: a non-empty list, or None for all")
-    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+    if every < 1:
         raise ValueError(f"every = {every!r}; valid: an integer ≥ 1 frames")
     objectives = objectives or list(OBJECTIVES)
     ks = ks if ks is not None else [0, 1, 2, 4, 8, 16, 32]
@@ -168,11 +171,13 @@ def curve_figure(table: pd.DataFrame) -> Any:
     return fig
 
 
+@checked
 def plot_curve(table: pd.DataFrame, out: str | Path) -> Path:
     """abs_rel and rmse_log against k, one curve per objective (PNG)."""
     return save_png(curve_figure(table), out)
 
 
+@checked
 def replot(csv: str | Path) -> Path:
     """Redraw the PNG beside a ``ttt-curve`` CSV from the CSV alone (nothing is recomputed)."""
     path = Path(csv)

@@ -29,7 +29,7 @@ import torch
 from pydantic import Field
 from torch import Tensor, nn
 
-from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call
+from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call, checked
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.inference import Inference, frame_masks, infer, sound, to_tensor
 from ut3_gym.model.protocol import DepthModel
@@ -131,6 +131,7 @@ class Adaptation(NamedTuple):
     """[ms] wall-clock of the k steps."""
 
 
+@checked
 def frame_from_stream(stream, t: int) -> Frame:
     """The TTT input of frame ``t`` of a :class:`~ut3_gym.world.Stream` (no depth); no previous
     frame on the first frame or where a pose is unknown."""
@@ -144,6 +145,44 @@ def frame_from_stream(stream, t: int) -> Frame:
         return Frame(stream.rgb[t], None, stream.K, None, stream.seed, t)
     rel = np.linalg.inv(stream.poses[t - 1].astype(np.float64)) @ stream.poses[t]
     return Frame(stream.rgb[t], stream.rgb[t - 1], stream.K, rel.astype(np.float32), stream.seed, t)
+
+
+def check_frame(frame: Frame) -> None:
+    """Raise ``ValueError`` unless ``frame`` is what :meth:`TTTEngine.adapt` can use: uint8
+    RGB [H, W, 3] (the previous frame of the same shape, or ``None``), intrinsics [3, 3] that
+    are finite with positive focal lengths and invertible, and a finite pose [4, 4] exactly
+    when there is a previous frame. The frame's geometry is checked here, so that a bad one is
+    not blamed on the network."""
+    where = f"stream {frame.stream_seed} frame {frame.frame}"
+    rgb = frame.rgb
+    if not (isinstance(rgb, np.ndarray) and rgb.dtype == np.uint8 and rgb.ndim == 3
+            and rgb.shape[2] == 3):  # fmt: skip
+        raise ValueError(f"{where}: rgb must be a uint8 array [H, W, 3], got {_what(rgb)}")
+    prev = frame.prev_rgb
+    if prev is not None and not (
+        isinstance(prev, np.ndarray) and prev.dtype == np.uint8 and prev.shape == rgb.shape
+    ):
+        raise ValueError(f"{where}: prev_rgb must be None or uint8 {rgb.shape}, got {_what(prev)}")
+    K = np.asarray(frame.K, np.float64) if isinstance(frame.K, np.ndarray) else None
+    if K is None or K.shape != (3, 3) or not np.isfinite(K).all():
+        raise ValueError(f"{where}: K must be a finite [3, 3] array of intrinsics [px], got "
+                         f"{_what(frame.K)}")  # fmt: skip
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and abs(np.linalg.det(K)) > 0):
+        raise ValueError(f"{where}: K's focal lengths must be > 0 and K invertible, got "
+                         f"{K.tolist()}")  # fmt: skip
+    T = frame.T_cur_to_prev
+    if (T is None) != (prev is None):
+        raise ValueError(f"{where}: T_cur_to_prev and prev_rgb are given together or not at all")
+    if T is not None and not (
+        isinstance(T, np.ndarray) and T.shape == (4, 4) and np.isfinite(T).all()
+    ):
+        raise ValueError(f"{where}: T_cur_to_prev must be a finite [4, 4] pose, got {_what(T)}")
+
+
+def _what(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        return f"{value.dtype} {list(value.shape)}"
+    return type(value).__name__
 
 
 def _bn_layers(model: Any) -> list[nn.modules.batchnorm._BatchNorm]:
@@ -175,6 +214,7 @@ class TTTEngine:
         ``ut3-gym bench ttt``)."""
 
     # -- weights -------------------------------------------------------------------------
+    @checked
     def load(self, state: StateDict) -> None:
         """Make ``state`` the working weights (copied in): the network's very keys and shapes
         (a ``ValueError`` naming the first that differ otherwise)."""
@@ -188,6 +228,14 @@ class TTTEngine:
                 f"weights are not this network's: missing {missing[:3]}, unknown {extra[:3]}, "
                 f"of another shape {odd[:3]} (give a state() of this engine, or None)"
             )
+        bad = [k for k, v in state.items() if v.is_floating_point() and not v.isfinite().all()]
+        if bad:  # ≈ 2 ms for the shipped network, against ≈ 30 ms a TTT step
+            whose = (
+                "the source weights (before any TTT): the network itself is not sound"
+                if state is self.source_state
+                else "adapted weights that diverged (lower lr) or weights of an unsound network"
+            )
+            raise DivergedError(f"weights {bad[:3]} are not finite: {whose}")
         self.model.load_state_dict(state)
 
     def state(self) -> StateDict:
@@ -195,10 +243,16 @@ class TTTEngine:
         return {k: v.detach().clone() for k, v in self.model.state_dict().items()}
 
     # -- inference -----------------------------------------------------------------------
+    @checked
     def infer(self, rgb: np.ndarray, stream_seed: int, frames: list[int]) -> Inference:
         """Depth and raw entropy statistics of frames ``rgb`` [B, H, W, 3] under the working
         weights (observation masks of (stream_seed, frame))."""
         x = to_tensor(rgb)
+        if len(frames) != x.shape[0]:
+            raise ValueError(
+                f"infer: {x.shape[0]} images but frames {list(frames)[:5]} ({len(frames)} "
+                "indices); valid: one frame index per image"
+            )
         self.source.check_size(x.shape[2], x.shape[3], f"stream {stream_seed}'s frames")
         masks = frame_masks(self.model, stream_seed, frames, -1, x.shape[2], x.shape[3])
         out = infer(self.model, x, masks)
@@ -239,6 +293,7 @@ class TTTEngine:
         for bn in self._bn:
             bn.momentum = momentum
 
+    @checked
     def adapt(self, frame: Frame, k: int, init: StateDict | None = None) -> Adaptation:
         """Run k TTT steps on ``frame`` starting from ``init`` (default: the source weights).
 
@@ -246,6 +301,7 @@ class TTTEngine:
         """
         return self.adapt_many(frame, (k,), init)[k]
 
+    @checked
     def adapt_many(
         self, frame: Frame, ks: tuple[int, ...] | list[int], init: StateDict | None = None
     ) -> dict[int, Adaptation]:
@@ -254,18 +310,13 @@ class TTTEngine:
         Exact: step i uses the same mask and the same fresh optimizer trajectory whatever the
         final k, so TTT-8 is the 8-step prefix of TTT-16. The working weights end at max(ks).
         """
-        whole = all(isinstance(k, int | np.integer) and not isinstance(k, bool) for k in ks)
-        if not ks or not whole or min(ks) < 0 or max(ks) > BOUNDS["k"].hi:
+        if not ks or min(ks) < 0 or max(ks) > BOUNDS["k"].hi:  # whole counts: @checked
             raise SchemaError(
                 f"ks must be whole step counts in 0 … {int(BOUNDS['k'].hi)}, got {list(ks)}"
             )
+        check_frame(frame)
         h, w = np.shape(frame.rgb)[:2]
         self.source.check_size(h, w, f"stream {frame.stream_seed}'s frames")
-        for name in ("K", "T_cur_to_prev"):  # the frame's geometry, not the network's values
-            v = getattr(frame, name)
-            if v is not None and not np.isfinite(np.asarray(v, np.float64)).all():
-                raise ValueError(f"stream {frame.stream_seed} frame {frame.frame}: {name} is "
-                                 "not finite (a recording's intrinsics or pose)")  # fmt: skip
         ks = sorted(set(int(k) for k in ks))
         k = ks[-1]
         self.load(init if init is not None else self.source_state)
@@ -296,12 +347,19 @@ class TTTEngine:
                 raise DivergedError(
                     f"stream {seed} frame {t}: TTT step {i + 1} of {k}: {e} — {_why(i, cfg)}"
                 ) from None
+            except ValueError as e:  # a term's refusal of what the network gave
+                raise ValueError(f"stream {seed} frame {t}: TTT step {i + 1} of {k}: {e}") from None
             except (RuntimeError, IndexError) as e:  # a network that fails in TTT's mode only
                 raise ValueError(
                     f"stream {seed} frame {t}: TTT step {i + 1} of {k}: the network's forward "
                     "pass in TTT mode (BatchNorm layers in train mode; check_model checks eval "
                     f"mode) failed: {' '.join(str(e).split())[:300]}"
                 ) from e
+            if not loss.requires_grad:  # depth detached from the weights in TTT's mode
+                raise ValueError(
+                    f"stream {seed} frame {t}: TTT step {i + 1} of {k}: the loss does not depend "
+                    "on the trained parameters (the network's output is detached in TTT mode)"
+                )
             losses.append(loss.item())
             if not np.isfinite(losses[-1]):  # before backward: torch may crash on it
                 raise DivergedError(

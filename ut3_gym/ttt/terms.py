@@ -54,6 +54,13 @@ class Photometric:
     ) -> Tensor:  # fmt: skip
         cfg, model = engine.config, engine.model
         out = model.predict_depth(model.encode(x))
+        if not bool((out.depth > 0).all()):  # NaN fails too; eval mode is checked by check_model
+            if not bool(out.depth.isfinite().all()):
+                raise FloatingPointError("the depth in TTT mode is not finite")
+            raise ValueError(
+                f"the network's depth in TTT mode (BatchNorm in train mode) is not positive "
+                f"(min {float(out.depth.min()):.3g} m): a depth network's output is > 0"
+            )
         photo = photometric_loss(x, state["prev"], out.depth, state["K"], state["T"],
                                  pair=state["pair"]).loss  # fmt: skip
         loss = loss + cfg.lambda_photo * photo

@@ -20,7 +20,7 @@ import numpy as np
 
 from ut3_gym._internal.files import atomic_write
 from ut3_gym._internal.paths import cache_dir
-from ut3_gym._internal.schema import BOUNDS, check_stream_pixels
+from ut3_gym._internal.schema import BOUNDS, check_stream_pixels, checked
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.world import schedules, shifts, weather  # noqa: F401  weather: its shifts register
 from ut3_gym.world.render import MAX_DEPTH, Renderer
@@ -139,6 +139,7 @@ def _draw_conditions(
     return intensity, [name if s > 0 else "clear" for s in intensity]
 
 
+@checked
 def render_stream(spec: TaskSpec, seed: int, length: int) -> Stream:
     """Render a stream without the cache (see :func:`make_stream`)."""
     H, W = spec.height, spec.width
@@ -300,6 +301,7 @@ def _recorded(spec: TaskSpec, seed: int, length: int, use_cache: bool) -> Stream
     return stream
 
 
+@checked
 def make_stream(
     task: str | TaskSpec, seed: int, length: int | None = None, *, use_cache: bool = True
 ) -> Stream:
@@ -332,9 +334,6 @@ def make_stream(
     ):
         raise ValueError(f"length must be an integer in {lo} … {hi} frames, got {length!r}")
     length = int(length)
-    if not isinstance(use_cache, bool | np.bool_):  # "no" would be taken as true
-        raise ValueError(f"use_cache must be true or false, got {use_cache!r}")
-    use_cache = bool(use_cache)
     if spec.kind == "folder":
         return _recorded(spec, seed, length, use_cache)
     check_stream_pixels(length, spec.height, spec.width, f"stream {spec.name}-{seed}")

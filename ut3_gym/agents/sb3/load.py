@@ -27,11 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from ut3_gym._internal.files import ZIP_READ_ERRORS, sha256_file
+from ut3_gym._internal.files import ZIP_READ_ERRORS, json_int, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, rebuild_hint
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
 from ut3_gym.agents.sb3.members import check_members, member
-from ut3_gym.agents.sb3.plain import check_algorithm, check_plain, space_shape
+from ut3_gym.agents.sb3.plain import SCHEDULES, check_algorithm, check_plain, space_shape
 from ut3_gym.agents.sb3.refs import (
     MalformedModelError,
     UnsafeModelError,
@@ -48,11 +48,6 @@ _KWARGS = frozenset({"rollout_buffer_kwargs", "replay_buffer_kwargs"})
 """Serialized keyword tables read as plain data and class names (:func:`_class_refs`); any
 other serialized field not named here is refused."""
 
-_SCHEDULES = frozenset(
-    {"lr_schedule", "clip_range", "clip_range_vf", "exploration_schedule", "learning_rate"}
-)
-"""Serialized entries that are schedules: replaced by a constant (inference never calls them
-except ``lr_schedule(1)`` when the optimizer is built)."""
 
 _NUMBER = r"[-+]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|inf|nan)"
 
@@ -219,9 +214,11 @@ def _zip_data(path: Path) -> dict[str, Any]:
     """The zip's ``data`` JSON object."""
     with zipfile.ZipFile(path) as archive:
         try:
-            data = json.loads(member(archive, "data", path).decode())
+            data = json.loads(member(archive, "data", path).decode(), parse_int=json_int)
         except RecursionError as err:
             raise ValueError(f"{path}: its data nests too deeply to read") from err
+        except ValueError as err:  # not JSON, or an integer of too many digits (json_int)
+            raise ValueError(f"{path}: its data: {err}") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: its data is a {type(data).__name__}, not a JSON object")
     return data
@@ -248,7 +245,7 @@ def safe_custom_objects(path: Path, cls: type) -> tuple[dict[str, Any], list[str
                 custom[key] = None
             elif key == "train_freq":  # off-policy training only; SB3 wants an int here
                 custom[key] = 1
-            elif key in _SCHEDULES:
+            elif key in SCHEDULES:  # a constant: inference calls only lr_schedule(1)
                 custom[key] = _schedule(item)
             elif key in ("observation_space", "action_space"):
                 custom[key] = _space(key, item)

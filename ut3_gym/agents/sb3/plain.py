@@ -13,7 +13,7 @@ from typing import Any
 
 from ut3_gym.agents.sb3.refs import MalformedModelError, UnsafeModelError, WrongAlgorithmError
 
-_SIZES = {"n_steps": (0, 10**6), "n_envs": (1, 256), "batch_size": (0, 10**6),
+_SIZES = {"n_steps": (0, 10**6), "n_envs": (1, 256), "batch_size": (1, 10**6),
           "buffer_size": (0, 10**7), "n_epochs": (0, 1000), "learning_starts": (0, 10**8),
           "gradient_steps": (0, 10**4)}  # fmt: skip
 """Plain integers of an SB3 zip's data that size what loading allocates (rollout and replay
@@ -29,10 +29,19 @@ _NUMBERS = {"gamma": (0.0, 1.0), "gae_lambda": (0.0, 1.0), "learning_rate": (0.0
 """Plain numbers of an SB3 zip's data (a JSON number or null; ``learning_rate`` may be a
 serialized schedule, SAC's ``ent_coef`` ``"auto"``), with their ranges: SB3 computes with them
 as they are."""
-_INTEGERS = ("verbose", "num_timesteps", "_total_timesteps", "_num_timesteps_at_start", "seed",
-             "_episode_num", "sde_sample_freq", "_stats_window_size", "_n_updates",
-             "target_update_interval", "_n_calls")  # fmt: skip
-"""Plain integers of an SB3 zip's data (a JSON integer or null)."""
+_COUNT = (0, 2**63 - 1)
+_INTEGERS = {"verbose": (0, 2), "num_timesteps": _COUNT, "_total_timesteps": _COUNT,
+             "_num_timesteps_at_start": _COUNT, "seed": (0, 2**32 - 1), "_episode_num": _COUNT,
+             "sde_sample_freq": (-1, 2**63 - 1), "_stats_window_size": (1, 10**6),
+             "_n_updates": _COUNT, "target_update_interval": (1, 2**63 - 1),
+             "_n_calls": _COUNT}  # fmt: skip
+"""Plain integers of an SB3 zip's data (a JSON integer or null), with their ranges (SB3's
+verbosity levels 0 … 2; counts ≥ 0; numpy's seeds)."""
+SCHEDULES = frozenset(
+    {"lr_schedule", "clip_range", "clip_range_vf", "exploration_schedule", "learning_rate"}
+)
+"""Entries that are schedules: a serialized schedule or a plain JSON number (``learning_rate``,
+``clip_range``) in a zip; a constant where the zip is loaded safely."""
 _ROLLOUT_MAX = 10**7
 """[transitions] n_steps × n_envs: the rollout buffer PPO and A2C allocate on load."""
 _NEVER_SAVED = ("policy", "device", "env", "replay_buffer", "rollout_buffer",
@@ -106,9 +115,15 @@ def check_plain(path: Path, data: dict[str, Any], cls: type) -> None:
             raise MalformedModelError(
                 f"model {path}: {key} = {repr(v)[:40]}; valid: a JSON number in {lo:g} … {hi:g}"
             )
-    for key in _INTEGERS:
+    for key in SCHEDULES - set(_NUMBERS):  # a schedule in a zip is serialized or a number
         v = data.get(key)
-        lo, hi = (0, 2**32 - 1) if key == "seed" else (-(2**63), 2**63 - 1)  # numpy's seeds
+        if not (v is None or isinstance(v, dict) or (type(v) in (int, float) and math.isfinite(v))):
+            raise MalformedModelError(
+                f"model {path}: {key} = {repr(v)[:40]}; valid: a serialized schedule or a JSON "
+                "number"
+            )
+    for key, (lo, hi) in _INTEGERS.items():
+        v = data.get(key)
         if v is not None and not (type(v) is int and lo <= v <= hi):
             raise MalformedModelError(
                 f"model {path}: {key} = {repr(v)[:40]}; valid: a JSON integer in {lo} … {hi} "

@@ -1,0 +1,223 @@
+"""The Python API below the envs checks its arguments where they enter: by signature
+(``ut3_gym._internal.schema.checked``) and by what a type cannot say (shapes, finite values,
+orderings). Regression tests of the twenty-sixth probe's open rows and of the argument pass
+that followed it (docs/RELIABILITY.md, *The argument pass of the API below the envs*)."""
+
+from __future__ import annotations
+
+import importlib
+import typing
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from tests.model.test_byo_model import TinyNet
+from ut3_gym._internal.schema import CHECKED, ArgumentError, SchemaError, call_schema, checked
+from ut3_gym.model.calibration import calibrate
+from ut3_gym.model.checkpoint import source_from_model
+from ut3_gym.model.network import DepthOutput
+
+CHECKED_MODULES = (
+    "ut3_gym.leaderboard.board",
+    "ut3_gym.metrics",
+    "ut3_gym.model.calibration",
+    "ut3_gym.model.checkpoint",
+    "ut3_gym.model.evaluate",
+    "ut3_gym.replay.tables",
+    "ut3_gym.replay.tabulate",
+    "ut3_gym.ttt.cost",
+    "ut3_gym.ttt.curves",
+    "ut3_gym.ttt.engine",
+    "ut3_gym.world.stream",
+)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+def test_every_checked_function_has_a_schema_of_resolved_hints() -> None:
+    """An annotation that did not resolve would make its parameter accept anything."""
+    for name in CHECKED_MODULES:
+        importlib.import_module(name)
+    names = {f.__qualname__ for f in CHECKED}
+    for must in ("compute_table", "TTTEngine.adapt_many", "compute_errors", "load_checkpoint",
+                 "run_leaderboard", "Calibration.quantile_of", "write_table"):  # fmt: skip
+        assert must in names
+    for fn in CHECKED:
+        model = call_schema(fn, hinted=True)
+        untyped = [k for k, v in model.model_fields.items() if v.annotation is typing.Any]
+        assert untyped in ([], ["stream"]), (fn.__qualname__, untyped)
+
+
+def test_a_checked_function_names_the_parameter_its_value_and_its_type() -> None:
+    @checked
+    def f(n: int, ks: list[int] | None = None, path: str | None = None) -> int:
+        return n
+
+    assert f(np.int64(3), ks=[np.int64(1), 2]) == 3  # numpy integers are integers
+    with pytest.raises(ArgumentError, match=r"^f: n = True: input should be a valid integer; "
+                       r"valid: int$"):  # fmt: skip
+        f(True)
+    with pytest.raises(ArgumentError, match=r"ks = \[1, 2\.5\]: .* \(item 1\); valid: list\[int\]"):
+        f(1, ks=[1, 2.5])
+    with pytest.raises(ArgumentError, match=r"path = 5: .*; valid: str \| None"):
+        f(1, path=5)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match=r"^f: missing a required argument: 'n'"):
+        f()  # type: ignore[call-arg]
+    with pytest.raises(ValueError) as err:  # a ValueError and a TypeError
+        f("1")  # type: ignore[arg-type]
+    assert isinstance(err.value, TypeError) and isinstance(err.value, SchemaError)
+
+
+def _source(net: Any = None) -> Any:
+    from ut3_gym.world.stream import make_stream
+
+    torch.manual_seed(0)
+    clear = make_stream("Clear", 7, length=3)
+    net = net if net is not None else TinyNet()
+    return source_from_model(net, calibrate(TinyNet(), [(clear.rgb, clear.seed)]))
+
+
+def test_the_engine_checks_its_frame_ks_frames_and_weights() -> None:
+    from ut3_gym.ttt.engine import DivergedError, TTTEngine, frame_from_stream
+    from ut3_gym.world.stream import make_stream
+
+    engine = TTTEngine(_source())
+    stream = make_stream("Night", 0, length=3)
+    frame = frame_from_stream(stream, 1)
+    for ks in (3, np.array([1, 2]), (k for k in (1, 2)), "12"):
+        with pytest.raises(
+            ArgumentError, match=r"adapt_many: ks = .*; valid: tuple\[int, \.\.\.\]"
+        ):
+            engine.adapt_many(frame, ks)  # type: ignore[arg-type]
+    nan_state = {k: v.clone() for k, v in engine.source_state.items()}
+    nan_state[next(k for k, v in nan_state.items() if v.is_floating_point())].fill_(np.nan)
+    with pytest.raises(DivergedError, match=r"weights \[.*\] are not finite: adapted weights"):
+        engine.adapt(frame, 0, init=nan_state)  # k = 0 had returned the NaN weights
+    bad = {
+        "K": (np.zeros((3, 3), np.float32), r"K's focal lengths must be > 0 and K invertible"),
+        "T_cur_to_prev": (np.eye(3, dtype=np.float32), r"T_cur_to_prev must be a finite \[4, 4\]"),
+        "prev_rgb": (stream.rgb[0][:32], r"prev_rgb must be None or uint8 \(64, 224, 3\)"),
+        "rgb": (stream.rgb[1].astype(np.float32), r"rgb must be a uint8 array \[H, W, 3\]"),
+    }
+    for field, (value, message) in bad.items():
+        with pytest.raises(ValueError, match=rf"stream 0 frame 1: {message}"):
+            engine.adapt(frame._replace(**{field: value}), 1)
+    with pytest.raises(ValueError, match=r"given together or not at all"):
+        engine.adapt(frame._replace(T_cur_to_prev=None), 1)
+    with pytest.raises(ValueError, match=r"infer: 2 images but frames \[0\] \(1 indices\)"):
+        engine.infer(stream.rgb[:2], 0, [0])
+
+
+def test_a_network_negative_or_detached_only_in_ttts_mode_is_refused() -> None:
+    """``check_model`` runs the network in eval mode; TTT runs BatchNorm in train mode."""
+    from ut3_gym.ttt.engine import TTTConfig, TTTEngine, frame_from_stream
+    from ut3_gym.world.stream import make_stream
+
+    def bn_training(net: Any) -> bool:
+        return any(m.training for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d))
+
+    class Negative(TinyNet):
+        def predict_depth(self, feats: Any) -> Any:
+            out = super().predict_depth(feats)
+            return DepthOutput(out.disp, -out.depth) if bn_training(self) else out
+
+    class Detached(TinyNet):
+        def predict_depth(self, feats: Any) -> Any:
+            out = super().predict_depth(feats)
+            return DepthOutput(out.disp.detach(), out.depth.detach()) if bn_training(self) else out
+
+    frame = frame_from_stream(make_stream("Night", 0, length=3), 1)
+    with pytest.raises(ValueError, match=r"frame 1: TTT step 1 of 1: the network's depth in TTT "
+                       r"mode .* is not positive"):  # fmt: skip
+        TTTEngine(_source(Negative())).adapt(frame, 1)
+    photo = TTTConfig(objective="photo")
+    with pytest.raises(ValueError, match=r"the loss does not depend on the trained parameters"):
+        TTTEngine(_source(Detached()), photo).adapt(frame, 1)
+
+
+def test_compute_table_takes_numpy_integers_and_refuses_what_its_types_do_not_allow() -> None:
+    from ut3_gym.replay.tabulate import compute_table, tabulated_ttt
+    from ut3_gym.tasks import get_task
+
+    spec, source = get_task("Night"), _source()
+    ttt = tabulated_ttt(spec)
+    for kwargs, message in (
+        ({"keyframes": [True]}, r"keyframes = \[True\]: input should be a valid integer"),
+        ({"batch": 2.0}, r"batch = 2\.0: input should be a valid integer"),
+        ({"spec": "Night"}, r"spec = 'Night': input should be an instance of TaskSpec"),
+    ):
+        args: dict[str, Any] = {"spec": spec, "seed": 1, "length": 3, "source": source, "ttt": ttt}
+        with pytest.raises(ArgumentError, match=rf"^compute_table: {message}"):
+            compute_table(**{**args, **kwargs})
+    cells, _ = compute_table(spec, np.int64(1), 3, source, ttt, batch=np.int64(2),
+                             keyframes=[np.int64(2)])  # fmt: skip
+    assert np.isfinite(cells[:3, 0]).all()
+
+
+def test_metrics_quantiles_and_the_timeline_are_checked() -> None:
+    from ut3_gym.leaderboard import run_leaderboard
+    from ut3_gym.metrics import compute_errors
+
+    gt = np.full((4, 4), 5.0)
+    with pytest.raises(ValueError, match=r"compute_errors: gt, pred and valid must have one shape"):
+        compute_errors(gt, np.full((4, 1), 5.0))  # had broadcast into a number
+    with pytest.raises(ValueError, match=r"valid: 0 < min_depth < max_depth \[m\]"):
+        compute_errors(gt, gt, min_depth=10.0, max_depth=1.0)
+    assert compute_errors(gt, gt * 1.1).abs_rel == pytest.approx(0.1)
+    with pytest.raises(ValueError, match=r"quantile_of: entropy_mean must be finite"):
+        _source().calibration.quantile_of(float("nan"))  # had been 1.0
+    with pytest.raises(ValueError, match=r"unknown task 'Nope'"):
+        run_leaderboard(timeline=("Nope", 1))
+    with pytest.raises(SchemaError, match=r"timeline = \('Night', 5\): stream 5 is not in Night's "
+                       r"test split"):  # fmt: skip
+        run_leaderboard(timeline=("Night", 5))
+    with pytest.raises(ArgumentError, match=r"load_checkpoint: path = 5; valid: str \| Path"):
+        from ut3_gym.model.checkpoint import load_checkpoint
+
+        load_checkpoint(5)  # type: ignore[arg-type]
+
+
+def test_a_table_with_an_abs_rel_no_clipping_allows_is_refused() -> None:
+    """A crafted table (correct sha256) of abs_rel 3e38 on every cell had been replayed."""
+    from ut3_gym.metrics import ABS_REL_MAX
+    from ut3_gym.replay import storage, tables
+
+    table = tables.load_table(tables.SHIPPED_TABLES / "Night" / "100-20.npy")
+    cells = np.array(table.data)
+    storage.check_cells(cells, table.key.length, len(table.key.ks))  # the shipped one holds
+    cells[0, 0] = np.float32(ABS_REL_MAX * 2)
+    with pytest.raises(ValueError, match=r"abs_rel above 80000 \(max_depth / min_depth\)"):
+        storage.check_cells(cells, table.key.length, len(table.key.ks))
+
+
+def test_a_pretraining_that_fails_before_its_first_save_leaves_no_work_folder(
+    tmp_path: Any,
+) -> None:
+    """A failed pretrain had left an empty, marked ``<out>.work/``."""
+    from dataclasses import replace
+
+    from tests.model.test_pretrain import TINY
+    from ut3_gym.model.pretrain import pretrain
+
+    out = tmp_path / "m.pt"
+    with pytest.raises(ValueError, match=r"pretraining uses an unshifted task"):
+        pretrain(replace(TINY, task="Night"), out=out, progress=False)
+    assert not list(tmp_path.iterdir())
+
+
+def test_an_integer_of_thousands_of_digits_is_named_as_such(tmp_path: Any) -> None:
+    """A profile with a 5000-digit integer got Python's ``set_int_max_str_digits`` advice."""
+    from ut3_gym._internal.files import read_json, read_toml
+
+    (tmp_path / "p.json").write_text('{"repeats": ' + "9" * 5000 + "}")
+    with pytest.raises(ValueError, match=r"p\.json: an integer of 5000 digits; valid: at most 30"):
+        read_json(tmp_path / "p.json")
+    (tmp_path / "t.toml").write_text("length = " + "9" * 5000 + "\n")
+    with pytest.raises(ValueError, match=r"t\.toml: an integer too long to read \(Exceeds") as err:
+        read_toml(tmp_path / "t.toml")
+    assert "set_int_max_str_digits" not in str(err.value)

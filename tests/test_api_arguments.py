@@ -14,7 +14,8 @@ import pytest
 import torch
 
 from tests.model.test_byo_model import TinyNet
-from ut3_gym._internal.schema import CHECKED, ArgumentError, SchemaError, call_schema, checked
+from ut3_gym._internal.arguments import CHECKED, ArgumentError, checked
+from ut3_gym._internal.schema import SchemaError, call_schema
 from ut3_gym.model.calibration import calibrate
 from ut3_gym.model.checkpoint import source_from_model
 from ut3_gym.model.network import DepthOutput
@@ -99,14 +100,27 @@ def test_the_engine_checks_its_frame_ks_frames_and_weights() -> None:
     with pytest.raises(DivergedError, match=r"weights \[.*\] are not finite: adapted weights"):
         engine.adapt(frame, 0, init=nan_state)  # k = 0 had returned the NaN weights
     bad = {
-        "K": (np.zeros((3, 3), np.float32), r"K's focal lengths must be > 0 and K invertible"),
-        "T_cur_to_prev": (np.eye(3, dtype=np.float32), r"T_cur_to_prev must be a finite \[4, 4\]"),
+        "K": (np.zeros((3, 3), np.float32), r"the intrinsics K has focal lengths fx = 0, fy = 0"),
+        "T_cur_to_prev": (
+            np.eye(3, dtype=np.float32),
+            r"the pose T_cur_to_prev has shape \[3, 3\]",
+        ),
         "prev_rgb": (stream.rgb[0][:32], r"prev_rgb must be None or uint8 \(64, 224, 3\)"),
         "rgb": (stream.rgb[1].astype(np.float32), r"rgb must be a uint8 array \[H, W, 3\]"),
     }
     for field, (value, message) in bad.items():
         with pytest.raises(ValueError, match=rf"stream 0 frame 1: {message}"):
             engine.adapt(frame._replace(**{field: value}), 1)
+    pose = np.eye(4, dtype=np.float32)
+    pose[0, 0] = 2.0
+    for K, message in (
+        (np.diag([1e12, 1e12, 1.0]).astype(np.float32), r"K has focal lengths fx = 1e\+12"),
+        (frame.K.astype(np.complex64), r"K is of dtype complex64; valid: real numbers"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            engine.adapt(frame._replace(K=K), 1)
+    with pytest.raises(ValueError, match=r"T_cur_to_prev has a rotation that is not orthonormal"):
+        engine.adapt(frame._replace(T_cur_to_prev=pose), 1)
     with pytest.raises(ValueError, match=r"given together or not at all"):
         engine.adapt(frame._replace(T_cur_to_prev=None), 1)
     with pytest.raises(ValueError, match=r"infer: 2 images but frames \[0\] \(1 indices\)"):
@@ -135,9 +149,16 @@ def test_a_network_negative_or_detached_only_in_ttts_mode_is_refused() -> None:
     with pytest.raises(ValueError, match=r"frame 1: TTT step 1 of 1: the network's depth in TTT "
                        r"mode .* is not positive"):  # fmt: skip
         TTTEngine(_source(Negative())).adapt(frame, 1)
-    photo = TTTConfig(objective="photo")
-    with pytest.raises(ValueError, match=r"the loss does not depend on the trained parameters"):
-        TTTEngine(_source(Detached()), photo).adapt(frame, 1)
+    for objective in ("photo", "photo+mae"):  # the other term's gradient had hidden it
+        with pytest.raises(ValueError, match=r"depth in TTT mode is detached from the trained"):
+            TTTEngine(_source(Detached()), TTTConfig(objective=objective)).adapt(frame, 1)
+
+    class Raises(TinyNet):
+        def predict_depth(self, feats: Any) -> Any:
+            return super().predict_depth(feats) if not bn_training(self) else {}["boom"]
+
+    with pytest.raises(ValueError, match=r"TTT mode .* failed: KeyError: 'boom'"):
+        TTTEngine(_source(Raises())).adapt(frame, 1)
 
 
 def test_compute_table_takes_numpy_integers_and_refuses_what_its_types_do_not_allow() -> None:
@@ -221,3 +242,92 @@ def test_an_integer_of_thousands_of_digits_is_named_as_such(tmp_path: Any) -> No
     with pytest.raises(ValueError, match=r"t\.toml: an integer too long to read \(Exceeds") as err:
         read_toml(tmp_path / "t.toml")
     assert "set_int_max_str_digits" not in str(err.value)
+
+
+def test_save_checkpoint_never_replaces_a_users_file(tmp_path: Any) -> None:
+    """``save_checkpoint`` had replaced a user's ``mine.pt`` and ``mine.json``."""
+    from ut3_gym.model.checkpoint import save_checkpoint, source_model
+
+    src = source_model()
+    for name, sibling in (("mine.pt", None), ("theirs.pt", "theirs.json")):
+        target = tmp_path / (sibling or name)
+        target.write_text("mine")
+        with pytest.raises(FileExistsError, match=r"is no checkpoint this project wrote"):
+            save_checkpoint(tmp_path / name, src.model, src.calibration, {})  # type: ignore[arg-type]
+        assert target.read_text() == "mine"
+    with pytest.raises(ValueError, match=r"must end in \.pt"):
+        save_checkpoint(tmp_path / "user.txt", src.model, src.calibration, {})  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"manifest is not plain JSON"):
+        save_checkpoint(tmp_path / "n.pt", src.model, src.calibration, {"x": float("nan")})  # type: ignore[arg-type]
+    path = tmp_path / "own.pt"
+    save_checkpoint(path, src.model, src.calibration, {})  # type: ignore[arg-type]
+    save_checkpoint(path, src.model, src.calibration, {"again": 1})  # its own: replaced
+
+
+def test_sizes_seeds_and_threads_of_the_api_are_bounded(tmp_path: Any) -> None:
+    """``tabulate(threads=10**6)`` segfaulted; ``render_stream`` of 10⁶ frames asked for
+    40 GiB; a negative stream seed was numpy's message; a NaN prediction scored as "no ground
+    truth"; an empty seed list meant every seed; a NaN in ``about`` was written after the
+    board ran."""
+    from ut3_gym.leaderboard import run_leaderboard
+    from ut3_gym.metrics import compute_errors
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.model.evaluate import eval_source
+    from ut3_gym.replay.tabulate import tabulate
+    from ut3_gym.tasks import get_task
+    from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+    from ut3_gym.world.stream import make_stream, render_stream
+
+    for threads in (10**6, 0):
+        with pytest.raises(ValueError, match=r"tabulate: threads = .* is out of range; valid: 1"):
+            tabulate("Clear", [6], length=2, out_dir=tmp_path, threads=threads, progress=False)
+    with pytest.raises(ValueError, match=r"tabulate: workers = 0 is out of range"):
+        tabulate("Clear", [6], length=2, out_dir=tmp_path, workers=0, progress=False)
+    spec = get_task("Clear")
+    for seed, length, message in ((0, 10**6, r"length must be"), (0, 1, r"length must be"),
+                                  (-1, 3, r"seed must be an integer in 0")):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            render_stream(spec, seed, length)
+    stream = make_stream("Clear", 0, length=3)
+    engine = TTTEngine(source_model())
+    with pytest.raises(ValueError, match=r"stream seed -5; valid: an integer in 0"):
+        engine.adapt(frame_from_stream(stream, 1)._replace(stream_seed=-5), 1)
+    with pytest.raises(ValueError, match=r"frame indices \[-1, -2\]"):
+        engine.infer(stream.rgb[:2], 0, [-1, -2])
+    with pytest.raises(ValueError, match=r"infer: .*'s frames: height = 0"):
+        engine.infer(stream.rgb[:1, :0, :0], 0, [0])
+    with pytest.raises(ValueError, match=r"frame: height = 4096"):
+        big = np.zeros((4096, 4096, 3), np.uint8)
+        engine.adapt(frame_from_stream(stream, 0)._replace(rgb=big), 1)
+    gt = np.full((4, 4), 5.0)
+    with pytest.raises(ValueError, match=r"compute_errors: 16 predicted depths .* are NaN"):
+        compute_errors(gt, np.full_like(gt, np.nan))
+    with pytest.raises(ValueError, match=r"valid is float64; valid: a bool mask"):
+        compute_errors(gt, gt, valid=np.full(gt.shape, 0.5))
+    with pytest.raises(ValueError, match=r"eval_source: seeds is empty"):
+        eval_source(source_model(), ("Clear",), seeds=[], length=3, progress=False)
+    with pytest.raises(ValueError, match=r"run_leaderboard: about is not plain JSON"):
+        run_leaderboard(out_dir=tmp_path, about={"x": float("nan")}, progress=False)
+
+
+def test_a_table_of_impossible_entropy_or_fractions_is_refused() -> None:
+    from ut3_gym.replay import storage, tables
+
+    table = tables.load_table(tables.SHIPPED_TABLES / "Night" / "100-20.npy")
+    T, n_k = table.key.length, len(table.key.ks)
+    for column, value, message in (("entropy_std", -5.0, r"a negative entropy_std"),
+                                   ("a1", 1.0, r"a1 > a2 or a2 > a3")):  # fmt: skip
+        cells = np.array(table.data)
+        cells[1, storage.COLUMN_NAMES.index(column)] = value
+        cells[1, storage.COLUMN_NAMES.index("a2")] = 0.5 if column == "a1" else cells[1, 5]
+        with pytest.raises(ValueError, match=message):
+            storage.check_cells(cells, T, n_k)
+
+
+def test_a_ppo_minibatch_larger_than_its_rollout_is_refused() -> None:
+    """``--set batch_size=1000000`` with a 2-step rollout trained on minibatches of 2 and
+    recorded 1000000 in the manifest."""
+    from ut3_gym.agents.sb3.config import SchedulerConfig
+
+    with pytest.raises(SchemaError, match=r"batch_size = 1000000 is larger than one rollout"):
+        SchedulerConfig(n_steps=2, n_envs=1, batch_size=1_000_000, timesteps=2)

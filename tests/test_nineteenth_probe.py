@@ -755,7 +755,7 @@ def test_source_from_model_and_make_stream_refuse_odd_arguments() -> None:
         source_from_model(_tiny(), {"mean": 1})  # type: ignore[arg-type]
     from ut3_gym.world.stream import make_stream
 
-    with pytest.raises(ValueError, match=r"use_cache must be true or false, got 'no'"):
+    with pytest.raises(ValueError, match=r"use_cache = 'no': input should be a valid boolean"):
         make_stream("Night", 0, 3, use_cache="no")  # type: ignore[arg-type]
 
 
@@ -1685,7 +1685,7 @@ def test_the_api_below_the_envs_checks_its_arguments() -> None:
             frame_from_stream(stream, t)  # type: ignore[arg-type]
     spec = get_task("Night")
     ttt = tabulated_ttt(spec)
-    with pytest.raises(SchemaError, match=r"a table of 3\.0 frames"):
+    with pytest.raises(SchemaError, match=r"length = 3\.0: input should be a valid integer"):
         compute_table(spec, 0, 3.0, source_model(), ttt)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"batch = 0; valid"):
         compute_table(spec, 0, 3, source_model(), ttt, batch=0)
@@ -1893,7 +1893,7 @@ def test_float_frames_a_negative_cost_and_an_empty_task_list_are_refused(tmp_pat
     with pytest.raises(ValueError, match=r"task_names = \[\]; valid: a non-empty list"):
         run_leaderboard(out_dir=tmp_path, task_names=[], progress=False)
     frame = frame_from_stream(stream, 1)._replace(K=np.full((3, 3), np.nan, np.float32))
-    with pytest.raises(ValueError, match=r"frame 1: K must be a finite \[3, 3\] array"):
+    with pytest.raises(ValueError, match=r"frame 1: the intrinsics K is not a finite 3 × 3 matrix"):
         engine.adapt(frame, 1)
 
 

@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ut3_gym._internal.schema import checked
+from ut3_gym._internal.arguments import checked
 
 MIN_DEPTH = 1e-3
 """[m] The default ``min_depth``: ground truth must exceed it; predictions are clipped to it."""
@@ -68,6 +68,19 @@ def _check_inputs(
         raise ValueError(
             f"{name}: min_depth = {lo}, max_depth = {hi}; valid: 0 < min_depth < max_depth [m]"
         )
+    if valid is not None and np.asarray(valid).dtype != np.bool_:
+        raise ValueError(f"{name}: valid is {np.asarray(valid).dtype}; valid: a bool mask")
+
+
+def _check_pred(pred: np.ndarray, mask: np.ndarray, name: str) -> None:
+    """Raise ``ValueError`` when ``pred`` is NaN on an evaluated pixel: its metrics would be
+    NaN, which reads as "no ground truth" (any other value is clipped, as in monodepth2)."""
+    n = int(np.isnan(pred[mask]).sum())
+    if n:
+        raise ValueError(
+            f"{name}: {n} predicted depths on evaluated pixels are NaN; a prediction is a "
+            "depth [m] (values outside [min_depth, max_depth] are clipped)"
+        )
 
 
 @checked
@@ -97,6 +110,7 @@ def compute_errors(
     pred = np.asarray(pred, dtype=np.float64)
     _check_inputs(gt, pred, valid, min_depth, max_depth, "compute_errors")
     mask = _eval_mask(gt, None if valid is None else np.asarray(valid), min_depth, max_depth)
+    _check_pred(pred, mask, "compute_errors")
     if not mask.any():
         return DepthMetrics(*([float("nan")] * len(METRIC_NAMES)))
     gt, pred = gt[mask], pred[mask]
@@ -144,6 +158,7 @@ def batch_errors(
         raise ValueError(f"batch_errors: gt must be [N, H, W], got shape {list(gt.shape)}")
     _check_inputs(gt, pred, valid, min_depth, max_depth, "batch_errors")
     mask = _eval_mask(gt, None if valid is None else np.asarray(valid), min_depth, max_depth)
+    _check_pred(pred, mask, "batch_errors")
     if median_scaling:
         with warnings.catch_warnings():
             # Frames without an evaluated pixel give an all-NaN slice; their rows become NaN.

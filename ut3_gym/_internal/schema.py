@@ -20,11 +20,9 @@ ut3_gym._internal.schema.SchemaError: entry.toml: params[0]: field 'k': ... (got
 
 from __future__ import annotations
 
-import functools
 import inspect
 import math
 import os
-import re
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -133,11 +131,6 @@ def _prefix(source: str) -> str:
 
 class SchemaError(ValueError):
     """An input that fails its schema: one line naming the source, field, value and the rule."""
-
-
-class ArgumentError(SchemaError, TypeError):
-    """An argument of a :func:`checked` function that its signature refuses (a ``ValueError``
-    and a ``TypeError``: of the wrong type, or out of its bounds)."""
 
 
 FRAME_STRIDE = 32
@@ -298,82 +291,6 @@ def check_call(fn: Callable[..., Any], params: Any, source: str) -> None:
         ):
             msg += f"; valid parameters: {sorted(model.model_fields)}"
         raise SchemaError(msg) from None
-
-
-def _describe(field: Any) -> str:
-    """A parameter's type as a reader writes it (``int | None``, ``list[int]``, ``TaskSpec``)
-    with its bounds, from a model field."""
-    ann = field.annotation
-    text = ann.__name__ if isinstance(ann, type) and not typing.get_args(ann) else str(ann)
-    text = re.sub(r"<class '([\w.]+)'>", r"\1", text)
-    text = re.sub(r"\b(?:[A-Za-z_]\w*\.)+([A-Za-z_]\w*)", r"\1", text)  # module paths
-    text = text.replace("NoneType", "None")
-    lo = next((m.ge for m in field.metadata if getattr(m, "ge", None) is not None), None)
-    hi = next((m.le for m in field.metadata if getattr(m, "le", None) is not None), None)
-    return text + (f" in {_num(lo)} … {_num(hi)}" if lo is not None and hi is not None else "")
-
-
-def _call_error(
-    err: ValidationError, model: type[BaseModel], given: Mapping[str, Any], name: str
-) -> str:
-    """One line per refused parameter (the first three): its value, what is wrong with it
-    where one type is expected, and its valid type and bounds."""
-    parts: list[str] = []
-    for e in err.errors():
-        top = str(e["loc"][0]) if e["loc"] else "(value)"
-        if any(p.startswith(f"{top} ") for p in parts) or len(parts) == 3:
-            continue
-        field = model.model_fields.get(top)
-        if field is None:
-            parts.append(f"{top} is no parameter; valid: {sorted(model.model_fields)}")
-            continue
-        inner = [x for x in e["loc"][1:] if isinstance(x, int)]
-        union = any(isinstance(x, str) for x in e["loc"][1:])  # a union member's tag
-        what = "" if union else f": {e['msg'][0].lower()}{e['msg'][1:]}"
-        at = f" (item {inner[0]})" if inner and not union else ""
-        parts.append(f"{top} = {_short(given.get(top))}{what}{at}; valid: {_describe(field)}")
-    return f"{name}: " + "; ".join(parts)
-
-
-CHECKED: list[Callable[..., Any]] = []
-"""Every function of the Python API that :func:`checked` guards (the suite resolves each one's
-schema, so that no annotation silently accepts anything)."""
-
-F = TypeVar("F", bound=Callable[..., Any])
-
-
-def checked(fn: F) -> F:
-    """``fn`` with every call's arguments checked against its signature and type hints first
-    (:func:`call_schema`, strict: ``[True]`` is no list of ints, ``5`` no path, ``"Night"`` no
-    :class:`~ut3_gym.tasks.TaskSpec`; numpy scalars, inside lists too, count as the numbers they
-    hold): an :class:`ArgumentError` naming ``fn``, the parameter, the value and what is valid.
-    The arguments are passed on unchanged; what a type cannot say (shapes, finite values,
-    orderings) ``fn`` still checks itself. For the API below the envs, not for hot paths
-    (a check costs ≈ 5 µs plus its arguments)."""
-    sig = inspect.signature(fn)
-    first = next(iter(sig.parameters), "")
-    skip = {first} if first in ("self", "cls") else set()
-    skip |= {p.name for p in sig.parameters.values() if p.kind is p.VAR_POSITIONAL}
-    var_kw = next((p.name for p in sig.parameters.values() if p.kind is p.VAR_KEYWORD), None)
-    name = fn.__qualname__.split("<locals>.")[-1]
-
-    @functools.wraps(fn)
-    def run(*args: Any, **kwargs: Any) -> Any:
-        try:
-            bound = sig.bind(*args, **kwargs)
-        except TypeError as err:
-            raise TypeError(f"{name}: {err}") from None
-        given = {k: v for k, v in bound.arguments.items() if k not in skip and k != var_kw}
-        given.update(bound.arguments.get(var_kw, {}) if var_kw else {})
-        model = call_schema(fn, hinted=True)
-        try:
-            model.model_validate({k: _plain(v, deep=True) for k, v in given.items()})
-        except ValidationError as err:
-            raise ArgumentError(_call_error(err, model, given, name)) from None
-        return fn(*args, **kwargs)
-
-    CHECKED.append(fn)
-    return typing.cast(F, run)
 
 
 class FileManifest(BaseModel):

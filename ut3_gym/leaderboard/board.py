@@ -17,10 +17,11 @@ from typing import Any
 
 import pandas as pd
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import read_json, staged_outputs
 from ut3_gym._internal.paths import SHIPPED_TRACES
 from ut3_gym._internal.runner import Beside
-from ut3_gym._internal.schema import SchemaError, checked
+from ut3_gym._internal.schema import SchemaError
 from ut3_gym.envs.protocols import PROTOCOLS, board_protocols
 from ut3_gym.leaderboard.clock_board import (
     OWN_SECTIONS,
@@ -184,6 +185,10 @@ def run_leaderboard(
     task_names = None if task_names is None else list(task_names)
     speeds = tuple(speeds)
     _check_timeline(timeline, streams)
+    try:  # provenance.json is written after the board: what it records is checked first
+        json.dumps(dict(about or {}), allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"run_leaderboard: about is not plain JSON ({err})") from None
     start = time.time() - 1.0  # file-system timestamps may be coarser than time.time()
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     cache = Path(cache_dir) if cache_dir is not None else out / "traces"

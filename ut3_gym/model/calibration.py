@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ut3_gym._internal.schema import checked
+from ut3_gym._internal.arguments import checked
 from ut3_gym.model.inference import frame_masks, infer, to_tensor
 from ut3_gym.model.protocol import DepthModel
 

@@ -19,10 +19,11 @@ from typing import Any
 
 import torch
 
-from ut3_gym._internal.files import atomic_write, sha256_file
+from ut3_gym._internal.arguments import checked
+from ut3_gym._internal.files import atomic_write, read_json, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, write_manifest
 from ut3_gym._internal.paths import ASSETS, user_path
-from ut3_gym._internal.schema import FileManifest, SchemaError, check_frame_size, checked, validate
+from ut3_gym._internal.schema import FileManifest, SchemaError, check_frame_size, validate
 from ut3_gym.model.calibration import Calibration
 from ut3_gym.model.config import ModelConfig
 from ut3_gym.model.network import UT3Net
@@ -44,8 +45,24 @@ def save_checkpoint(
     calibration: Calibration,
     manifest: dict[str, Any],
 ) -> dict[str, Any]:
-    """Write ``path`` (.pt) and its manifest (.json) atomically; returns the manifest."""
+    """Write ``path`` (.pt) and its manifest (.json) atomically; returns the manifest.
+
+    ``manifest`` is plain JSON (no NaN); an existing ``path`` or ``.json`` is replaced only
+    when it is a checkpoint this function wrote (its manifest names the file and its sha256):
+    a user's file there is a ``FileExistsError``, never overwritten."""
     path = Path(path)
+    if path.suffix != ".pt":
+        raise ValueError(f"save_checkpoint: {path} must end in .pt (its manifest is the .json)")
+    try:
+        json.dumps(manifest, allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"save_checkpoint: manifest is not plain JSON ({err})") from None
+    sib = manifest_path(path)
+    if (path.exists() or sib.exists()) and not _own_checkpoint(path):
+        raise FileExistsError(
+            f"save_checkpoint: {path if path.exists() else sib} exists and is no checkpoint "
+            "this project wrote (no manifest naming it): choose another path"
+        )
     payload = {
         "config": model.config.to_dict(),
         "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
@@ -53,6 +70,25 @@ def save_checkpoint(
     }
     atomic_write(path, lambda f: torch.save(payload, f))
     return write_manifest(path, {**manifest, "file": path.name})
+
+
+CHECKPOINT_KIND = "ut3-gym source checkpoint"
+"""The ``kind`` of a source checkpoint's manifest (``ut3-gym pretrain`` writes it)."""
+
+
+def _own_checkpoint(path: Path) -> bool:
+    """Whether ``path``'s manifest is a checkpoint's (a dict with a sha256 that names ``path``
+    or is of :data:`CHECKPOINT_KIND`), and ``path`` is a file or absent. Never raises."""
+    try:
+        m = read_json(manifest_path(path))
+    except (OSError, ValueError):
+        return False
+    named = (
+        isinstance(m, dict)
+        and "sha256" in m
+        and (m.get("file") == path.name or m.get("kind") == CHECKPOINT_KIND)
+    )
+    return named and (path.is_file() or not path.exists())
 
 
 @dataclass(frozen=True)

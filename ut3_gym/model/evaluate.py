@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from ut3_gym._internal.schema import checked
+from ut3_gym._internal.arguments import checked
 from ut3_gym.metrics import METRIC_NAMES, auroc, batch_errors
 from ut3_gym.model.calibration import stream_stats
 from ut3_gym.model.checkpoint import SourceModel
@@ -56,6 +56,8 @@ def eval_source(
     """
     names = ["Clear", *[t for t in tasks if t != "Clear"]]
     per_task: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    if seeds is not None and not seeds:  # an empty list had meant every test seed
+        raise ValueError("eval_source: seeds is empty; valid: a list of seeds, or None (test)")
     jobs = [(t, s) for t in names for s in (seeds or list(get_task(t).seeds.test))]
     for task, seed in tqdm(jobs, desc="eval-source", unit="stream", disable=not progress):
         stream = make_stream(task, seed, length)

@@ -33,7 +33,15 @@ def mask_seed(stream_seed: int, frame: int, step: int) -> int:
 def frame_masks(
     model: DepthModel, stream_seed: int, frames: list[int], step: int, height: int, width: int
 ) -> Tensor:
-    """Patch masks [B, 1, H, W] for ``frames`` of a stream at ``step`` (1 = masked)."""
+    """Patch masks [B, 1, H, W] for ``frames`` of a stream at ``step`` (1 = masked);
+    ``stream_seed`` and each frame index within their bounds (a ``ValueError`` naming them)."""
+    from ut3_gym._internal.schema import BOUNDS
+
+    seed_hi, t_hi = int(BOUNDS["seed"].hi), int(BOUNDS["length"].hi) - 1
+    if isinstance(stream_seed, bool) or not 0 <= stream_seed <= seed_hi:
+        raise ValueError(f"stream seed {stream_seed!r}; valid: an integer in 0 … {seed_hi}")
+    if not frames or not all(0 <= t <= t_hi for t in frames):
+        raise ValueError(f"frame indices {list(frames)[:5]}; valid: one or more in 0 … {t_hi}")
     cfg = model.config
     out = []
     for t in frames:
@@ -110,10 +118,21 @@ def infer(model: DepthModel, x: Tensor, mask: Tensor) -> Inference:
     return Inference(depth=depth, stats=stats, sigma=rec.sigma.mean(dim=1))
 
 
+def check_threads(threads: int) -> None:
+    """Raise :class:`~ut3_gym._internal.schema.SchemaError` unless ``threads`` is a whole
+    count in :data:`~ut3_gym._internal.schema.BOUNDS` ``threads`` (torch segfaults on 10⁶)."""
+    from ut3_gym._internal.schema import BOUNDS, SchemaError
+
+    if isinstance(threads, bool) or not isinstance(threads, int | np.integer):
+        raise SchemaError(f"threads = {threads!r}; valid: an integer in 1 … 256")
+    BOUNDS["threads"].check(int(threads), "threads")
+
+
 def apply_threads(threads: int | None) -> None:
     """``torch.set_num_threads(threads)`` when set and different (torch's setting is per
     process: an env with ``threads`` applies it at every ``reset`` and ``step``)."""
     if threads is not None and torch.get_num_threads() != threads:
+        check_threads(threads)
         torch.set_num_threads(threads)
 
 
@@ -121,6 +140,7 @@ def apply_threads(threads: int | None) -> None:
 def torch_threads(threads: int) -> Iterator[None]:
     """Run the block with ``threads`` torch threads, then restore the caller's setting."""
     before = torch.get_num_threads()
+    check_threads(threads)
     torch.set_num_threads(threads)
     try:
         yield

@@ -35,6 +35,7 @@ from ut3_gym._version import __version__
 from ut3_gym.metrics import batch_errors
 from ut3_gym.model.calibration import Calibration, stream_calibration
 from ut3_gym.model.checkpoint import (
+    CHECKPOINT_KIND,
     SOURCE_CHECKPOINT,
     load_checkpoint,
     manifest_path,
@@ -319,7 +320,7 @@ def pretrain(
     window = max(1, min(50, len(hist) // 4))
     first, last = hist[:window], hist[-window:]
     manifest = {
-        "kind": "ut3-gym source checkpoint",
+        "kind": CHECKPOINT_KIND,
         "rebuild": f"ut3-gym pretrain --out {shlex.quote(out.name)}"
         + ("" if cfg == PretrainConfig() else " (non-default config, see pretrain_config)"),
         "package_version": __version__,

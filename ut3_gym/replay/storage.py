@@ -184,7 +184,8 @@ def read_cells(path: Path, storage: str, T: int, n_k: int, sha256: str) -> np.nd
 def check_cells(data: np.ndarray, T: int, n_k: int) -> None:
     """Refuse cells [n_rows(T, n_k), N_COLS] no tabulation writes, whatever the manifest says
     (a crafted file with a matching sha256): entropy statistics finite; metrics finite and ≥ 0,
-    fractions (:data:`FRACTION_COLUMNS`) ≤ 1, abs_rel ≤ :data:`~ut3_gym.metrics.ABS_REL_MAX`;
+    fractions (:data:`FRACTION_COLUMNS`) ≤ 1, abs_rel ≤ :data:`~ut3_gym.metrics.ABS_REL_MAX`,
+    entropy_std ≥ 0, a1 ≤ a2 ≤ a3;
     and NaN exactly where there is nothing to score: every metric of a frame without ground
     truth (the source's abs_rel of that frame is NaN), and a lag's metrics where frame t + lag
     has none or lies past the stream's end.
@@ -193,6 +194,7 @@ def check_cells(data: np.ndarray, T: int, n_k: int) -> None:
         ValueError: saying what is wrong.
     """
     stats = data[:, len(METRIC_NAMES) : N_BASE]
+    a = data[:, [METRIC_NAMES.index(m) for m in ("a1", "a2", "a3")]]
     metrics = np.delete(data, np.s_[len(METRIC_NAMES) : N_BASE], axis=1)
     bad = ""
     if not np.isfinite(stats).all():
@@ -205,6 +207,10 @@ def check_cells(data: np.ndarray, T: int, n_k: int) -> None:
         bad = "fractions (a1, a2, a3) above 1"
     elif (data[:, [0, *range(N_BASE, N_BASE + LAG_MAX)]] > ABS_REL_MAX).any():  # each abs_rel
         bad = f"abs_rel above {ABS_REL_MAX:g} (max_depth / min_depth)"
+    elif (stats[:, STAT_NAMES.index("entropy_std")] < 0).any():
+        bad = "a negative entropy_std"
+    elif ((a[:, 0] > a[:, 1]) | (a[:, 1] > a[:, 2])).any():  # NaN rows compare False
+        bad = "a1 > a2 or a2 > a3 (the fractions of nested thresholds)"
     else:
         t = frames_of_rows(T, n_k)
         no_truth = np.append(np.isnan(data[:T, 0]), True)  # index T: past the stream's end

@@ -32,10 +32,11 @@ from typing import Any
 
 import numpy as np
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import atomic_write, read_json
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir, user_path
-from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, checked, validate
+from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, validate
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.replay.live import Label
 from ut3_gym.replay.storage import (

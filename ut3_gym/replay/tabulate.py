@@ -12,10 +12,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import SHIPPED_TABLES, path_kind
 from ut3_gym._internal.runner import run_jobs
-from ut3_gym._internal.schema import check_table_length, checked
+from ut3_gym._internal.schema import BOUNDS, check_table_length
 from ut3_gym.metrics import (
     frame_errors,
     frame_targets,
@@ -270,10 +271,12 @@ def tabulate(
         precision = "packed" if out.resolve() == SHIPPED_TABLES.resolve() else "float32"
     if precision not in PRECISIONS:
         raise ValueError(f"unknown precision {precision!r}; valid: {list(PRECISIONS)}")
-    bad_length = isinstance(length, bool) or not isinstance(length, int) or length < 2
-    if length is not None and bad_length:
-        raise ValueError(f"length must be an integer ≥ 2 frames, got {length!r}")
-    length = length or spec.length
+    for name, value in (("threads", threads), ("workers", workers)):  # types: @checked
+        if value is not None:  # 10⁶ torch threads had segfaulted
+            BOUNDS[name].check(value, name, "tabulate")
+    if not seeds:
+        raise ValueError("tabulate: seeds is empty; valid: a list of stream seeds")
+    length = length if length is not None else spec.length
     check_table_length(length, f"tabulate {task}")
     source = source_model(checkpoint)
     if out.resolve() == SHIPPED_TABLES.resolve() and (

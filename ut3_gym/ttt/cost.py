@@ -22,9 +22,10 @@ import numpy as np
 import torch
 from pydantic import BaseModel, Field
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import PROFILES_DIR, path_kind, user_path
-from ut3_gym._internal.schema import BOUNDS, STRICT, FrameSide, SchemaError, checked, validate
+from ut3_gym._internal.schema import BOUNDS, STRICT, FrameSide, SchemaError, validate
 from ut3_gym.ttt.objectives import OBJECTIVES, get_objective
 
 
@@ -216,11 +217,11 @@ def measure_profile(
     """Time an inference pass and a TTT step per objective with the source checkpoint, on a real
     ``Night`` frame, interleaved (:func:`interleaved_ms`); medians over ``repeats``."""
     from ut3_gym.model.checkpoint import load_checkpoint
+    from ut3_gym.model.inference import apply_threads
     from ut3_gym.ttt.engine import TTTConfig, TTTEngine
     from ut3_gym.world.stream import make_stream
 
-    if threads is not None:
-        torch.set_num_threads(threads)
+    apply_threads(threads)  # bounded: 10⁶ torch threads segfault
     source = load_checkpoint(checkpoint)
     stream = make_stream("Night", 1, length=3)
     engines = {o: TTTEngine(source, TTTConfig(objective=o)) for o in OBJECTIVES}

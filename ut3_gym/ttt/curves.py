@@ -16,8 +16,8 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.plotting import pyplot, save_png
-from ut3_gym._internal.schema import checked
 from ut3_gym.metrics import METRIC_NAMES, batch_errors
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.evaluate import SHIFT_THRESHOLD

@@ -29,11 +29,13 @@ import torch
 from pydantic import Field
 from torch import Tensor, nn
 
-from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call, checked
+from ut3_gym._internal.arguments import checked
+from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call, check_frame_size
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.inference import Inference, frame_masks, infer, sound, to_tensor
 from ut3_gym.model.protocol import DepthModel
 from ut3_gym.ttt.objectives import LOSS_TERMS, Objective, get_objective
+from ut3_gym.world.recorded.common import intrinsics_problem, pose_problem
 
 StateDict = dict[str, Tensor]
 
@@ -158,25 +160,24 @@ def check_frame(frame: Frame) -> None:
     if not (isinstance(rgb, np.ndarray) and rgb.dtype == np.uint8 and rgb.ndim == 3
             and rgb.shape[2] == 3):  # fmt: skip
         raise ValueError(f"{where}: rgb must be a uint8 array [H, W, 3], got {_what(rgb)}")
+    check_frame_size(rgb.shape[0], rgb.shape[1], f"{where}: the frame")
     prev = frame.prev_rgb
     if prev is not None and not (
         isinstance(prev, np.ndarray) and prev.dtype == np.uint8 and prev.shape == rgb.shape
     ):
         raise ValueError(f"{where}: prev_rgb must be None or uint8 {rgb.shape}, got {_what(prev)}")
-    K = np.asarray(frame.K, np.float64) if isinstance(frame.K, np.ndarray) else None
-    if K is None or K.shape != (3, 3) or not np.isfinite(K).all():
-        raise ValueError(f"{where}: K must be a finite [3, 3] array of intrinsics [px], got "
+    if not isinstance(frame.K, np.ndarray):
+        raise ValueError(f"{where}: K must be a [3, 3] array of intrinsics [px], got "
                          f"{_what(frame.K)}")  # fmt: skip
-    if not (K[0, 0] > 0 and K[1, 1] > 0 and abs(np.linalg.det(K)) > 0):
-        raise ValueError(f"{where}: K's focal lengths must be > 0 and K invertible, got "
-                         f"{K.tolist()}")  # fmt: skip
+    if problem := intrinsics_problem(frame.K, rgb.shape[1], rgb.shape[0]):
+        raise ValueError(f"{where}: the intrinsics K {problem}")
     T = frame.T_cur_to_prev
     if (T is None) != (prev is None):
         raise ValueError(f"{where}: T_cur_to_prev and prev_rgb are given together or not at all")
-    if T is not None and not (
-        isinstance(T, np.ndarray) and T.shape == (4, 4) and np.isfinite(T).all()
-    ):
-        raise ValueError(f"{where}: T_cur_to_prev must be a finite [4, 4] pose, got {_what(T)}")
+    if T is not None and not isinstance(T, np.ndarray):
+        raise ValueError(f"{where}: T_cur_to_prev must be a [4, 4] pose array, got {_what(T)}")
+    if T is not None and (problem := pose_problem(T)):
+        raise ValueError(f"{where}: the pose T_cur_to_prev {problem}")
 
 
 def _what(value: Any) -> str:
@@ -248,6 +249,7 @@ class TTTEngine:
         """Depth and raw entropy statistics of frames ``rgb`` [B, H, W, 3] under the working
         weights (observation masks of (stream_seed, frame))."""
         x = to_tensor(rgb)
+        check_frame_size(x.shape[2], x.shape[3], f"infer: stream {stream_seed}'s frames")
         if len(frames) != x.shape[0]:
             raise ValueError(
                 f"infer: {x.shape[0]} images but frames {list(frames)[:5]} ({len(frames)} "
@@ -349,11 +351,11 @@ class TTTEngine:
                 ) from None
             except ValueError as e:  # a term's refusal of what the network gave
                 raise ValueError(f"stream {seed} frame {t}: TTT step {i + 1} of {k}: {e}") from None
-            except (RuntimeError, IndexError) as e:  # a network that fails in TTT's mode only
+            except Exception as e:  # a network that fails in TTT's mode only (any error)
                 raise ValueError(
                     f"stream {seed} frame {t}: TTT step {i + 1} of {k}: the network's forward "
                     "pass in TTT mode (BatchNorm layers in train mode; check_model checks eval "
-                    f"mode) failed: {' '.join(str(e).split())[:300]}"
+                    f"mode) failed: {type(e).__name__}: {' '.join(str(e).split())[:300]}"
                 ) from e
             if not loss.requires_grad:  # depth detached from the weights in TTT's mode
                 raise ValueError(

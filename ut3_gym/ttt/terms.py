@@ -54,6 +54,11 @@ class Photometric:
     ) -> Tensor:  # fmt: skip
         cfg, model = engine.config, engine.model
         out = model.predict_depth(model.encode(x))
+        if not (out.depth.requires_grad and out.disp.requires_grad):
+            raise ValueError(
+                "the network's depth in TTT mode is detached from the trained parameters (the "
+                "photometric term would train nothing)"
+            )
         if not bool((out.depth > 0).all()):  # NaN fails too; eval mode is checked by check_model
             if not bool(out.depth.isfinite().all()):
                 raise FloatingPointError("the depth in TTT mode is not finite")
@@ -90,6 +95,11 @@ class MaskedReconstruction:
         if clean_pass:  # the clean pass refreshes BatchNorm statistics; the masked copy must not
             engine._set_bn_momentum(0.0)
         rec = model.reconstruct(model.encode(apply_mask(x, mask)))
+        if not (rec.mu.requires_grad and rec.sigma.requires_grad):
+            raise ValueError(
+                "the network's reconstruction in TTT mode is detached from the trained "
+                "parameters (the masked-reconstruction term would train nothing)"
+            )
         if clean_pass:
             engine._set_bn_momentum(cfg.bn_momentum)
         return loss + cfg.lambda_uss * uss_loss(rec.mu, rec.sigma, state["target"], mask)

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import atomic_write
 from ut3_gym._internal.paths import cache_dir
-from ut3_gym._internal.schema import BOUNDS, check_stream_pixels, checked
+from ut3_gym._internal.schema import BOUNDS, check_stream_pixels
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.world import schedules, shifts, weather  # noqa: F401  weather: its shifts register
 from ut3_gym.world.render import MAX_DEPTH, Renderer
@@ -140,8 +141,27 @@ def _draw_conditions(
 
 
 @checked
+def _stream_args(
+    spec: TaskSpec, seed: int, length: int | None, pixels: bool = True
+) -> tuple[int, int]:
+    """``(seed, length)`` as ints when in :data:`BOUNDS` (``length`` None: the task's), and
+    (``pixels``) the stream's frames within ``stream_pixels``; ``ValueError`` otherwise."""
+    seed_hi, (lo, hi) = int(BOUNDS["seed"].hi), (int(BOUNDS["length"].lo), int(BOUNDS["length"].hi))
+    if not 0 <= seed <= seed_hi:  # whole numbers: @checked
+        raise ValueError(f"seed must be an integer in 0 … {seed_hi}, got {seed!r}")
+    length = spec.length if length is None else length
+    if not lo <= length <= hi:
+        raise ValueError(f"length must be an integer in {lo} … {hi} frames, got {length!r}")
+    if pixels:
+        check_stream_pixels(length, spec.height, spec.width, f"stream {spec.name}-{seed}")
+    return int(seed), int(length)
+
+
+@checked
 def render_stream(spec: TaskSpec, seed: int, length: int) -> Stream:
-    """Render a stream without the cache (see :func:`make_stream`)."""
+    """Render a stream without the cache (see :func:`make_stream`): ``seed`` and ``length``
+    within their :data:`BOUNDS`, as there."""
+    seed, length = _stream_args(spec, seed, length)
     H, W = spec.height, spec.width
     path_rng = np.random.default_rng([seed, 1])
     xs, zs, yaws = camera_path(path_rng, length)
@@ -321,22 +341,10 @@ def make_stream(
     ((2, 64, 224, 3), dtype('float32'), ('clear', 'clear'))
     """
     spec = get_task(task)
-    seed_hi, (lo, hi) = int(BOUNDS["seed"].hi), (int(BOUNDS["length"].lo), int(BOUNDS["length"].hi))
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed <= seed_hi:
-        raise ValueError(f"seed must be an integer in 0 … {seed_hi}, got {seed!r}")
-    seed = int(seed)
-    if length is None:
-        length = spec.length
-    if (
-        isinstance(length, bool)
-        or not isinstance(length, int | np.integer)
-        or not lo <= length <= hi
-    ):
-        raise ValueError(f"length must be an integer in {lo} … {hi} frames, got {length!r}")
-    length = int(length)
     if spec.kind == "folder":
+        seed, length = _stream_args(spec, seed, length, pixels=False)
         return _recorded(spec, seed, length, use_cache)
-    check_stream_pixels(length, spec.height, spec.width, f"stream {spec.name}-{seed}")
+    seed, length = _stream_args(spec, seed, length)
     if not use_cache:
         return render_stream(spec, seed, length)
     path = _cache_path(spec, seed, length)

@@ -7,7 +7,7 @@ import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -135,19 +135,13 @@ FOCAL = (0.01, 1000.0)
 """A focal length's range as a multiple of the image's larger side [px]."""
 
 
-def check_sequence(raw: RawSequence, where: str) -> None:
-    """Refuse geometry that would reach the network as NaN or crash a solver later: frame sides
-    in [:data:`MIN_SIDE`, :data:`MAX_SIDE`] px; intrinsics finite with positive focal lengths,
-    the principal point inside the image and an invertible matrix; each pose finite (or wholly
-    NaN: unknown) and rigid (orthonormal rotation, last row 0 0 0 1)."""
-    if not raw.rgb:
-        raise RecordedDataError(f"{where}: the sequence has no frames")
-    h, w = raw.rgb[0].shape[:2]
-    if not (MIN_SIDE <= h <= MAX_SIDE and MIN_SIDE <= w <= MAX_SIDE):
-        raise RecordedDataError(
-            f"{where}: frames are {w}×{h} px; each side must lie in {MIN_SIDE} … {MAX_SIDE} px"
-        )
-    K = np.asarray(raw.K, np.float64)
+def intrinsics_problem(K: Any, w: int, h: int) -> str:
+    """What is wrong with intrinsics ``K`` [3, 3] [px] of a ``w`` × ``h`` px image ('' when
+    nothing): finite (float32 range), focal lengths within :data:`FOCAL`, the principal point
+    inside the image, no skew, a pinhole's last row, well-conditioned."""
+    if np.asarray(K).dtype.kind not in "iuf":  # complex, object, bool, text
+        return f"is of dtype {np.asarray(K).dtype}; valid: real numbers"
+    K = np.asarray(K, np.float64)
     problem = ""
     if K.shape != (3, 3) or not (np.isfinite(K).all() and (np.abs(K) < 1e30).all()):
         problem = "is not a finite 3 × 3 matrix (float32 range: |value| < 1e30)"
@@ -171,7 +165,45 @@ def check_sequence(raw: RawSequence, where: str) -> None:
         problem = f"has the last row {K[2].tolist()}; valid: 0 0 1 (a pinhole matrix)"
     elif np.linalg.cond(K) > 1e12:
         problem = f"is ill-conditioned (condition number {np.linalg.cond(K):.3g} > 1e12)"
-    if problem:
+    return problem
+
+
+def pose_problem(P: Any) -> str:
+    """What is wrong with a pose ``P`` [4, 4] ('' when nothing): finite (float32 range), a
+    last row 0 0 0 1 and an orthonormal rotation."""
+    if np.asarray(P).dtype.kind not in "iuf":
+        return f"is of dtype {np.asarray(P).dtype}; valid: real numbers"
+    P = np.asarray(P, np.float64)
+    if P.shape != (4, 4):
+        return f"has shape {list(P.shape)}; valid: [4, 4]"
+    R = P[:3, :3]
+    if not (np.isfinite(P).all() and (np.abs(P) < 1e30).all()):  # stored as float32
+        why = (
+            "is not finite within float32 range (|value| < 1e30; a pose is all numbers, "
+            "or all NaN when unknown)"
+        )
+    elif not np.allclose(P[3], [0, 0, 0, 1], atol=1e-6):
+        why = "has a last row other than 0 0 0 1"
+    elif not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) <= 0:
+        why = "has a rotation that is not orthonormal"
+    else:
+        why = ""
+    return why
+
+
+def check_sequence(raw: RawSequence, where: str) -> None:
+    """Refuse geometry that would reach the network as NaN or crash a solver later: frame sides
+    in [:data:`MIN_SIDE`, :data:`MAX_SIDE`] px; intrinsics finite with positive focal lengths,
+    the principal point inside the image and an invertible matrix; each pose finite (or wholly
+    NaN: unknown) and rigid (orthonormal rotation, last row 0 0 0 1)."""
+    if not raw.rgb:
+        raise RecordedDataError(f"{where}: the sequence has no frames")
+    h, w = raw.rgb[0].shape[:2]
+    if not (MIN_SIDE <= h <= MAX_SIDE and MIN_SIDE <= w <= MAX_SIDE):
+        raise RecordedDataError(
+            f"{where}: frames are {w}×{h} px; each side must lie in {MIN_SIDE} … {MAX_SIDE} px"
+        )
+    if problem := intrinsics_problem(raw.K, w, h):
         raise RecordedDataError(f"{where}: the intrinsics K {problem}")
     scored = [d for d in raw.depth if d is not None]
     if scored and not any(((d > 1e-3) & (d <= 1e3)).any() for d in scored):
@@ -185,19 +217,8 @@ def check_sequence(raw: RawSequence, where: str) -> None:
     for t, P in enumerate(poses):
         if np.isnan(P).all():
             continue
-        R = P[:3, :3]
-        if not (np.isfinite(P).all() and (np.abs(P) < 1e30).all()):  # stored as float32
-            why = (
-                "is not finite within float32 range (|value| < 1e30; a pose is all numbers, "
-                "or all NaN when unknown)"
-            )
-        elif not np.allclose(P[3], [0, 0, 0, 1], atol=1e-6):
-            why = "has a last row other than 0 0 0 1"
-        elif not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) <= 0:
-            why = "has a rotation that is not orthonormal"
-        else:
-            continue
-        raise RecordedDataError(f"{where}: the pose of frame {t} {why}")
+        if why := pose_problem(P):
+            raise RecordedDataError(f"{where}: the pose of frame {t} {why}")
 
 
 def no_sequences(fmt: str, root: Path, found: str, todo: str) -> RecordedDataError:

@@ -145,3 +145,17 @@ def test_bench_reference_runs_on_one_thread(monkeypatch: pytest.MonkeyPatch) -> 
     ((pools, torch_threads),) = seen
     assert pools and set(pools) == {1} and torch_threads == 1
     assert torch.get_num_threads() == before
+
+
+def test_mo_gymnasium_vectorizes_the_mo_env_with_a_reward_vector_per_env() -> None:
+    """Gymnasium's ``make_vec`` keeps a scalar reward per env; MO-Gymnasium's vector env is
+    the one docs/ECOSYSTEM.md names."""
+    pytest.importorskip("mo_gymnasium")
+    from mo_gymnasium.wrappers.vector import MOSyncVectorEnv
+
+    envs = MOSyncVectorEnv([lambda: gym.make("UT3StreamMO-Night-v0", threads=1)] * 2)
+    envs.reset(seed=0)
+    _, rewards, _, _, _ = envs.step(np.array([0, 5]))
+    assert rewards.shape == (2, 2) and np.isfinite(rewards).all()
+    assert rewards[1, 1] < rewards[0, 1]  # TTT-16 costs more milliseconds than a skip
+    envs.close()

@@ -521,6 +521,9 @@ def test_scheduler_settings_that_train_differently_are_refused() -> None:
     with pytest.raises(ValueError, match=r"--timesteps 64: .*less than one PPO rollout"):
         scheduler_config(build_parser().parse_args(["train-scheduler", "--timesteps", "64"]))
     argv = ["train-scheduler", "--timesteps", "64", "--set", "n_steps=16", "--set", "n_envs=4"]
+    with pytest.raises(ValueError, match=r"batch_size = 1024 is larger than one rollout"):
+        scheduler_config(build_parser().parse_args(argv))  # SB3 would train on 64 and say 1024
+    argv += ["--set", "batch_size=64"]
     assert scheduler_config(build_parser().parse_args(argv)).timesteps == 64
     argv = ["train-scheduler", "--algo", "dqn", "--timesteps", "4096"]
     assert scheduler_config(build_parser().parse_args(argv)).algo == "dqn"

@@ -77,16 +77,17 @@ class SchedulerConfig:
                     f"SchedulerConfig: DQN learns only after {DQN_LEARNING_STARTS} steps; "
                     f"timesteps = {self.timesteps} would save an untrained network"
                 )
-        if self.algo == "ppo" and self.batch_size > rollout:  # SB3 would truncate it silently
-            raise SchemaError(
-                f"SchedulerConfig: batch_size = {self.batch_size} is larger than one rollout "
-                f"(n_steps × n_envs = {rollout}); PPO would train on minibatches of {rollout} "
-                "while the manifest recorded the setting"
-            )
         if self.algo == "ppo" and min(rollout, self.batch_size) < 2:  # SB3 asserts both
             raise SchemaError(
                 f"SchedulerConfig: PPO needs n_steps × n_envs ≥ 2 and batch_size ≥ 2 (it "
                 f"normalizes advantages over a minibatch), got {rollout} and {self.batch_size}"
+            )
+        if self.algo == "ppo" and self.batch_size > rollout:  # SB3 would truncate it silently
+            raise SchemaError(
+                f"SchedulerConfig: batch_size = {self.batch_size} is larger than one rollout "
+                f"(n_steps × n_envs = {rollout}); PPO would train on minibatches of {rollout} "
+                "while the manifest recorded the setting: set batch_size ≤ "
+                f"{rollout}"
             )
         if self.algo == "ppo" and self.timesteps < rollout:  # PPO learns whole rollouts
             raise SchemaError(

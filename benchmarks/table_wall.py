@@ -27,7 +27,8 @@ import ut3_gym
 from ut3_gym.model.checkpoint import source_model
 from ut3_gym.replay.tabulate import compute_table
 from ut3_gym.tasks import get_task
-from ut3_gym.ttt.engine import TTTConfig, TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import TTTConfig, TTTEngine
+from ut3_gym.ttt.frames import frame_from_stream
 from ut3_gym.world.stream import make_stream
 
 

@@ -31,6 +31,7 @@ CHECKED_MODULES = (
     "ut3_gym.ttt.cost",
     "ut3_gym.ttt.curves",
     "ut3_gym.ttt.engine",
+    "ut3_gym.ttt.frames",
     "ut3_gym.world.stream",
 )
 
@@ -84,7 +85,8 @@ def _source(net: Any = None) -> Any:
 
 
 def test_the_engine_checks_its_frame_ks_frames_and_weights() -> None:
-    from ut3_gym.ttt.engine import DivergedError, TTTEngine, frame_from_stream
+    from ut3_gym.ttt.engine import DivergedError, TTTEngine
+    from ut3_gym.ttt.frames import frame_from_stream
     from ut3_gym.world.stream import make_stream
 
     engine = TTTEngine(_source())
@@ -129,7 +131,8 @@ def test_the_engine_checks_its_frame_ks_frames_and_weights() -> None:
 
 def test_a_network_negative_or_detached_only_in_ttts_mode_is_refused() -> None:
     """``check_model`` runs the network in eval mode; TTT runs BatchNorm in train mode."""
-    from ut3_gym.ttt.engine import TTTConfig, TTTEngine, frame_from_stream
+    from ut3_gym.ttt.engine import TTTConfig, TTTEngine
+    from ut3_gym.ttt.frames import frame_from_stream
     from ut3_gym.world.stream import make_stream
 
     def bn_training(net: Any) -> bool:
@@ -275,7 +278,8 @@ def test_sizes_seeds_and_threads_of_the_api_are_bounded(tmp_path: Any) -> None:
     from ut3_gym.model.evaluate import eval_source
     from ut3_gym.replay.tabulate import tabulate
     from ut3_gym.tasks import get_task
-    from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+    from ut3_gym.ttt.engine import TTTEngine
+    from ut3_gym.ttt.frames import frame_from_stream
     from ut3_gym.world.stream import make_stream, render_stream
 
     for threads in (10**6, 0):
@@ -331,3 +335,65 @@ def test_a_ppo_minibatch_larger_than_its_rollout_is_refused() -> None:
 
     with pytest.raises(SchemaError, match=r"batch_size = 1000000 is larger than one rollout"):
         SchedulerConfig(n_steps=2, n_envs=1, batch_size=1_000_000, timesteps=2)
+
+
+def test_profiles_rows_configs_and_calibrations_built_in_code_are_checked() -> None:
+    """A profile of −5 ms had been charged as −5; ``Table.row`` returned rows outside the
+    table; a ``TTTConfig`` of zero weights trained on 0; a calibration of 1e308 gave τ = −inf;
+    a float64 state dict loaded into a float32 network."""
+    from ut3_gym.model.calibration import Calibration
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.replay import tables
+    from ut3_gym.ttt.cost import DeviceProfile, load_profile
+    from ut3_gym.ttt.engine import TTTConfig, TTTEngine
+    from ut3_gym.ttt.frames import frame_from_stream
+
+    with pytest.raises(SchemaError, match=r"DeviceProfile 'x': field 'ms_inference'"):
+        DeviceProfile("x", -5.0, {"mae": 1.0}, 1, (64, 224))
+    profile = load_profile("reference-cpu2")
+    for args, message in (((1, 0, "nope"), r"cost_ms: objective 'nope'"),):
+        with pytest.raises(ValueError, match=message):
+            profile.cost_ms(*args)
+    with pytest.raises(ValueError, match=r"changed = 'no'; valid: True or False"):
+        profile.step_cost_ms("mae", 1, "no", 1)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"step_cost_ms: t = -1"):
+        profile.step_cost_ms("mae", -1, False, 1)
+    table = tables.load_table(tables.SHIPPED_TABLES / "Night" / "100-20.npy")
+    assert table.row(None, 3) == 3 and table.row((1, 16), 2) > table.T
+    for label, t in ((None, -1), (None, 99), ((5, 1), 1), ((0, 3), 1), ("x", 1), ((True, 1), 1)):
+        with pytest.raises(ValueError, match=r"Table\.row: "):
+            table.row(label, t)  # type: ignore[arg-type]
+    with pytest.raises(SchemaError, match=r"lambda_uss = 0: objective 'mae' would add nothing"):
+        TTTConfig(objective="mae", lambda_uss=0.0)
+    TTTConfig(objective="mae", lambda_photo=0.0, smoothness=0.0)  # not its term's weights
+    with pytest.raises(SchemaError, match=r"TTTConfig: lr is an integer of 401 digits"):
+        TTTConfig(lr=10**400)
+    with pytest.raises(ValueError, match=r"Calibration\.sorted_mean .* is not finite"):
+        Calibration(np.ones(3), np.ones(3), np.array([1e308, 1e308]))
+    engine = TTTEngine(source_model())
+    doubled = {k: v.double() if v.is_floating_point() else v for k, v in engine.state().items()}
+    with pytest.raises(ValueError, match=r"of another shape or dtype"):
+        engine.load(doubled)
+    with pytest.raises(TypeError, match=r"frame_from_stream: stream is a NoneType"):
+        frame_from_stream(None, 0)
+    frame = frame_from_stream(__import__("ut3_gym").make_stream("Clear", 0, length=3), 1)
+    with pytest.raises(TypeError, match=r"frame is a tuple; valid: a Frame"):
+        engine.adapt(tuple(frame), 1)  # type: ignore[arg-type]
+
+
+def test_find_and_write_table_and_the_board_refuse_a_file_for_a_folder(tmp_path: Any) -> None:
+    from ut3_gym.leaderboard import run_leaderboard
+    from ut3_gym.replay import tables
+
+    table = tables.load_table(tables.SHIPPED_TABLES / "Night" / "100-20.npy")
+    user = tmp_path / "mine.txt"
+    user.write_text("mine")
+    with pytest.raises(NotADirectoryError, match=r"find_table: tables_dir .* is a file"):
+        tables.find_table(table.key, str(user))
+    with pytest.raises(ValueError, match=r"find_table: tables_dir is ''"):
+        tables.find_table(table.key, "")
+    with pytest.raises(NotADirectoryError, match=r"write_table: .*mine\.txt is a file"):
+        tables.write_table(user, table.key, np.array(table.data), {})
+    with pytest.raises(NotADirectoryError, match=r"mine\.txt is a file; a board is written"):
+        run_leaderboard(out_dir=user, progress=False)
+    assert user.read_text() == "mine"

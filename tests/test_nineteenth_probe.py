@@ -1171,7 +1171,8 @@ torch.set_num_threads(1)
 from tests.model.test_byo_model import TinyNet
 from ut3_gym.model.calibration import calibrate
 from ut3_gym.model.checkpoint import source_from_model
-from ut3_gym.ttt.engine import DivergedError, TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import DivergedError, TTTEngine
+from ut3_gym.ttt.frames import frame_from_stream
 from ut3_gym.world.stream import make_stream
 
 class NanReal(TinyNet):  # finite on a constant frame (check_model's), inf on a real one
@@ -1667,7 +1668,8 @@ def test_the_api_below_the_envs_checks_its_arguments() -> None:
     from ut3_gym.model.protocol import check_model
     from ut3_gym.replay.tabulate import compute_table, tabulated_ttt
     from ut3_gym.tasks import get_task
-    from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+    from ut3_gym.ttt.engine import TTTEngine
+    from ut3_gym.ttt.frames import frame_from_stream
     from ut3_gym.world.stream import make_stream
 
     for size in ((0, 0), (-64, 224), (64.0, 224), (True, 224), (100000, 100000)):
@@ -1707,7 +1709,8 @@ def test_a_network_that_fails_only_in_ttts_mode_is_one_line() -> None:
     from tests.model.test_byo_model import TinyNet
     from ut3_gym.model.checkpoint import source_from_model
     from ut3_gym.model.network import Reconstruction
-    from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+    from ut3_gym.ttt.engine import TTTEngine
+    from ut3_gym.ttt.frames import frame_from_stream
     from ut3_gym.world.stream import make_stream
 
     class TrainOnly(TinyNet):
@@ -1836,7 +1839,8 @@ def test_a_reversed_seed_range_and_foreign_weights_are_named(tmp_path: Path) -> 
     from ut3_gym._internal.schema import SchemaError
     from ut3_gym.model.checkpoint import source_model
     from ut3_gym.tasks.files import parse_task
-    from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+    from ut3_gym.ttt.engine import TTTEngine
+    from ut3_gym.ttt.frames import frame_from_stream
     from ut3_gym.world.stream import make_stream
 
     text = (Path(__file__).resolve().parents[1] / "envs" / "foggy.toml").read_text()
@@ -1881,7 +1885,8 @@ def test_float_frames_a_negative_cost_and_an_empty_task_list_are_refused(tmp_pat
     from ut3_gym.leaderboard.board import run_leaderboard
     from ut3_gym.model.checkpoint import source_model
     from ut3_gym.ttt.cost import load_profile
-    from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+    from ut3_gym.ttt.engine import TTTEngine
+    from ut3_gym.ttt.frames import frame_from_stream
     from ut3_gym.world.stream import make_stream
 
     stream = make_stream("Night", 0, 2)

@@ -330,6 +330,9 @@ def auroc(shifted_scores: np.ndarray, clear_scores: np.ndarray) -> float:
     Raises:
         ValueError: If a score is NaN (its ordering would be undefined).
     """
+    for name, scores in (("shifted_scores", shifted_scores), ("clear_scores", clear_scores)):
+        if np.asarray(scores).dtype.kind not in "iuf":
+            raise ValueError(f"auroc: {name} are {np.asarray(scores).dtype}; valid: real numbers")
     shifted = np.asarray(shifted_scores, dtype=np.float64).ravel()
     clear = np.sort(np.asarray(clear_scores, dtype=np.float64).ravel())
     if np.isnan(shifted).any() or np.isnan(clear).any():

@@ -21,7 +21,8 @@ from ut3_gym.model.protocol import DepthModel, check_model
 from ut3_gym.replay.tables import table_key, write_table
 from ut3_gym.replay.tabulate import compute_table
 from ut3_gym.tasks import get_task
-from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import TTTEngine
+from ut3_gym.ttt.frames import frame_from_stream
 from ut3_gym.world.stream import make_stream
 
 LENGTH = 3

@@ -9,7 +9,8 @@ from typing import Any
 import torch
 
 from ut3_gym.model.checkpoint import load_checkpoint
-from ut3_gym.ttt.engine import TTTConfig, TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import TTTConfig, TTTEngine
+from ut3_gym.ttt.frames import frame_from_stream
 from ut3_gym.ttt.objectives import (
     LOSS_TERMS,
     OBJECTIVES,

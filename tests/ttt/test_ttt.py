@@ -10,7 +10,8 @@ import torch
 
 from ut3_gym import make_stream
 from ut3_gym.model.checkpoint import load_checkpoint
-from ut3_gym.ttt.engine import TTTConfig, TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import TTTConfig, TTTEngine
+from ut3_gym.ttt.frames import frame_from_stream
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,8 @@ import pytest
 
 import ut3_gym
 from ut3_gym.tasks import folder_task, get_task
-from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import TTTEngine
+from ut3_gym.ttt.frames import frame_from_stream
 from ut3_gym.world import recorded
 from ut3_gym.world.recorded import (
     KITTI_DEPTH_SCALE,

@@ -146,7 +146,8 @@ def bench_env_live(task: str = "Night", length: int = 20, threads: int = 2) -> t
     import torch
 
     from ut3_gym.envs.registration import env_id
-    from ut3_gym.ttt.engine import TTTEngine, frame_from_stream
+    from ut3_gym.ttt.engine import TTTEngine
+    from ut3_gym.ttt.frames import frame_from_stream
     from ut3_gym.world.stream import make_stream
 
     torch.set_num_threads(threads)
@@ -273,7 +274,8 @@ def bench_tabulate(
     from ut3_gym.model.inference import frame_masks, infer, to_tensor
     from ut3_gym.replay.tabulate import Work, compute_table
     from ut3_gym.tasks import get_task
-    from ut3_gym.ttt.engine import TTTConfig, TTTEngine, frame_from_stream
+    from ut3_gym.ttt.engine import TTTConfig, TTTEngine
+    from ut3_gym.ttt.frames import frame_from_stream
     from ut3_gym.world.stream import make_stream
 
     torch.set_num_threads(threads)

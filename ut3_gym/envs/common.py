@@ -284,14 +284,28 @@ def resolve_ttt(objective: str | None, ttt_config: Any, task_objective: str) -> 
 
 def check_id_task(env: Any) -> None:
     """Refuse an env made from an id of one task with ``task=`` another
-    (``gym.make("UT3Stream-Night-v0", task="Foggy")``: its results would carry the id's task).
+    (``gym.make("UT3Stream-Night-v0", task="Foggy")``: its results would carry the id's task),
+    or with another value of a setting its protocol's id fixes (``budget_frames`` of
+    ``UT3StreamBudgetLow``, ``cost`` of ``UT3StreamMeasured``).
 
     Raises:
         ValueError: naming the id and the id of the task given.
     """
+    from ut3_gym.envs.protocols import PROTOCOLS, env_id_of
+
     spec, task = getattr(env, "spec", None), env.spec_task.name
     eid = getattr(spec, "id", None)
-    if not isinstance(eid, str) or eid == "UT3Stream-Folder-v0" or eid.endswith(f"-{task}-v0"):
+    if not isinstance(eid, str) or eid == "UT3Stream-Folder-v0":
+        return
+    if eid.endswith(f"-{task}-v0"):  # an id also fixes its protocol's settings
+        protocol = next((p for p in PROTOCOLS.values() if p.env_id(task) == eid), None)
+        for key, value in (protocol.kwargs if protocol else {}).items():
+            given = getattr(env, key, value)
+            if given != value:
+                other = env_id_of(type(env), task, {key: given}) or "another id"
+                raise ValueError(
+                    f"{eid} fixes {key}={value!r}; {key}={given!r} plays under {other}"
+                )
         return
     fixed = eid.rsplit("-", 2)
     raise ValueError(

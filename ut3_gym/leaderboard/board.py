@@ -19,7 +19,7 @@ import pandas as pd
 
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import read_json, staged_outputs
-from ut3_gym._internal.paths import SHIPPED_TRACES
+from ut3_gym._internal.paths import SHIPPED_TRACES, path_kind
 from ut3_gym._internal.runner import Beside
 from ut3_gym._internal.schema import SchemaError
 from ut3_gym.envs.protocols import PROTOCOLS, board_protocols
@@ -80,6 +80,10 @@ def check_board_folder(folder: Path, names: tuple[str, ...] = OUTPUTS) -> None:
     Raises:
         FileExistsError: naming the files and what to do.
     """
+    if os.path.lexists(folder) and not folder.is_dir():
+        raise NotADirectoryError(
+            f"{folder} is {path_kind(folder)}; a board is written into a folder"
+        )
     if not folder.is_dir():
         return
     clash = [n for n in names if os.path.lexists(folder / n)]
@@ -212,7 +216,7 @@ def run_leaderboard(
             warnings.warn(
                 f"entry {e.name!r} ({e.path}) plays only {list(e.protocols)}, which this board "
                 f"does not run ({', '.join(why)}): it is left out",
-                stacklevel=2,
+                stacklevel=3,  # the caller of run_leaderboard (through @checked)
             )
     playing = [e for e in entries if set(e.protocols) & played]  # what the provenance names
     out.mkdir(parents=True, exist_ok=True)

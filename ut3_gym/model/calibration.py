@@ -20,6 +20,11 @@ STD_FLOOR = 0.05
 """[nats] Smallest denominator of an entropy z-score."""
 
 
+CALIBRATION_MAX = 1_000_000
+"""[frames] The most calibration frames a :class:`Calibration` holds (the shipped one has
+2 000; each is a float64 the quantile rule searches)."""
+
+
 @dataclass(frozen=True)
 class Calibration:
     """Frame entropy statistics of the source calibration frames."""
@@ -43,12 +48,12 @@ class Calibration:
                     f"Calibration.{name} is {type(v).__name__} "
                     f"{getattr(v, 'dtype', '')}; valid: a numpy array of real numbers"
                 )
-            ok = v.shape == shape if shape else (v.ndim == 1 and v.size >= 1)
+            ok = v.shape == shape if shape else (v.ndim == 1 and 1 <= v.size <= CALIBRATION_MAX)
             if not ok:
-                want = f"shape {shape}" if shape else "a 1-D array of ≥ 1 frame"
+                want = f"shape {shape}" if shape else f"a 1-D array of 1 … {CALIBRATION_MAX} frames"
                 raise ValueError(f"Calibration.{name} has shape {v.shape}; valid: {want}")
-            if not np.isfinite(v).all():
-                raise ValueError(f"Calibration.{name} = {v[:5]} is not finite")
+            if not (np.isfinite(v).all() and (np.abs(v) < 1e30).all()):  # quantiles overflow
+                raise ValueError(f"Calibration.{name} = {v[:5]} is not finite (|value| < 1e30)")
             kept = np.array(v, dtype=np.float64)  # a copy: a later change to v cannot reach it
             kept.flags.writeable = False
             object.__setattr__(self, name, kept)

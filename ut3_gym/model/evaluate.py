@@ -23,9 +23,17 @@ COLUMNS = ("task", *METRIC_NAMES, "entropy_mean", "entropy_auroc", "frames")
 def stream_errors(
     source: SourceModel, rgb: np.ndarray, depth: np.ndarray, valid: np.ndarray, batch: int = 50
 ) -> np.ndarray:
-    """Per-frame depth metrics [T, 7] of the source model on one stream."""
+    """Per-frame depth metrics [T, 7] of the source model on one stream (``rgb`` [T, H, W, 3]
+    uint8, ``depth`` and ``valid`` [T, H, W]; ``batch`` ≥ 1 frames)."""
     import torch
 
+    if batch < 1:  # an integer: @checked
+        raise ValueError(f"stream_errors: batch = {batch}; valid: an integer ≥ 1 frames")
+    if not len(rgb) or len(depth) != len(rgb) or len(valid) != len(rgb):
+        raise ValueError(
+            f"stream_errors: {len(rgb)} frames, {len(depth)} depths, {len(valid)} masks; valid: "
+            "one of each per frame, at least one"
+        )
     out = []
     with torch.no_grad():
         for a in range(0, len(rgb), batch):

@@ -25,7 +25,8 @@ from ut3_gym.metrics import (
 )
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.ttt.clock import LAG_MAX
-from ut3_gym.ttt.engine import StateDict, TTTConfig, TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import StateDict, TTTConfig, TTTEngine
+from ut3_gym.ttt.frames import frame_from_stream
 from ut3_gym.world.lazy import LazyStream
 from ut3_gym.world.stream import Stream
 

@@ -193,6 +193,15 @@ def check_cells(data: np.ndarray, T: int, n_k: int) -> None:
     Raises:
         ValueError: saying what is wrong.
     """
+    whole = all(isinstance(n, int | np.integer) and not isinstance(n, bool) for n in (T, n_k))
+    if not (whole and T >= 2 and n_k >= 1):
+        raise ValueError(f"check_cells: T = {T!r}, n_k = {n_k!r}; valid: integers T ≥ 2, n_k ≥ 1")
+    shape = (n_rows(int(T), int(n_k)), N_COLS)
+    if not (isinstance(data, np.ndarray) and data.dtype.kind == "f" and data.shape == shape):
+        raise ValueError(
+            f"check_cells: cells are {type(data).__name__} {getattr(data, 'shape', '')} of "
+            f"{getattr(data, 'dtype', '')}; valid: a float array of shape {shape}"
+        )
     stats = data[:, len(METRIC_NAMES) : N_BASE]
     a = data[:, [METRIC_NAMES.index(m) for m in ("a1", "a2", "a3")]]
     metrics = np.delete(data, np.s_[len(METRIC_NAMES) : N_BASE], axis=1)

@@ -35,7 +35,7 @@ import numpy as np
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import atomic_write, read_json
 from ut3_gym._internal.manifest import write_manifest
-from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir, user_path
+from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir, path_kind, user_path
 from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, validate
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.replay.live import Label
@@ -191,10 +191,26 @@ class Table:
         return self.key.rebuild_command(self.path.parent.parent)
 
     def row(self, label: Label, t: int) -> int:
+        """The row of frame ``t`` under weights ``label``: ``None`` (the source weights) or
+        ``(j, k)``, TTT-k adapted on keyframe j ≤ t; a ``ValueError`` naming what is outside
+        the table (its frames 0 … T − 1, its step counts ``key.ks``)."""
+        T, ks = self.T, self.key.ks
+
+        def whole(n: Any) -> bool:
+            return isinstance(n, int | np.integer) and not isinstance(n, bool)
+
+        if not (whole(t) and 0 <= t < T):
+            raise ValueError(f"Table.row: t = {t!r}; valid: a frame in 0 … {T - 1}")
         if label is None:
-            return t
+            return int(t)
+        ok = isinstance(label, tuple) and len(label) == 2 and whole(label[0]) and whole(label[1])
+        if not (ok and 0 <= label[0] <= t and label[1] in ks):
+            raise ValueError(
+                f"Table.row: label = {label!r} at t = {t}; valid: None or (j, k) with a keyframe "
+                f"j in 0 … {t} and k in {list(ks)}"
+            )
         j, k = label
-        return row_of(self.T, len(self.key.ks), j, self.key.ks.index(k), t)
+        return row_of(T, len(ks), int(j), ks.index(k), int(t))
 
 
 _OPENED: dict[tuple[str, int, int], Table] = {}
@@ -293,11 +309,18 @@ def search_dirs(extra: str | Path | None = None) -> list[Path]:
 
 @checked
 def find_table(
-    key: TableKey, tables_dir: str | None = None, required: bool = False
+    key: TableKey, tables_dir: str | Path | None = None, required: bool = False
 ) -> Table | None:
-    """The table of ``key`` in :func:`search_dirs` (``tables_dir`` first), if one exists;
-    ``required``: a missing one is a :class:`TableError` naming the rebuild command. The first
-    table found decides: one that fails its check is an error, not skipped."""
+    """The table of ``key`` in :func:`search_dirs` (``tables_dir`` first: a folder, or a path
+    where none is yet), if one exists; ``required``: a missing one is a :class:`TableError`
+    naming the rebuild command. The first table found decides: one that fails its check is an
+    error, not skipped."""
+    if tables_dir is not None:
+        if not str(tables_dir):
+            raise ValueError("find_table: tables_dir is ''; valid: a folder, or None")
+        d = user_path(tables_dir, "tables")
+        if os.path.lexists(d) and not d.is_dir():
+            raise NotADirectoryError(f"find_table: tables_dir {d} is {path_kind(d)}, no folder")
     foreign: ForeignTableError | None = None
     for d in search_dirs(tables_dir):
         path = d / key.filename()
@@ -348,6 +371,9 @@ def write_table(
     except (TypeError, ValueError) as err:
         raise ValueError(f"write_table: extra is no JSON data ({err})") from None
     path = Path(out_dir) / key.filename()
+    for d in (Path(out_dir), path.parent):  # both folders are written into
+        if os.path.lexists(d) and not d.is_dir():
+            raise NotADirectoryError(f"write_table: {d} is {path_kind(d)}; tables go in folders")
     atomic_write(path, lambda f: np.save(f, cells, allow_pickle=False), ".npy.tmp")
     dtype = "packed" if cells.dtype == PACKED_DTYPE else str(cells.dtype)
     write_manifest(path, {"key": key.to_dict(), "dtype": dtype, **extra}, 1, ".json.tmp")

@@ -36,7 +36,8 @@ from ut3_gym.replay.tables import (
 )
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.ttt.clock import LAG_MAX
-from ut3_gym.ttt.engine import DivergedError, TTTConfig, TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import DivergedError, TTTConfig, TTTEngine
+from ut3_gym.ttt.frames import frame_from_stream
 from ut3_gym.world.stream import make_stream
 
 

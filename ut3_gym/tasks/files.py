@@ -340,6 +340,11 @@ def parse_task(path: Path) -> TaskSpec:
             f"{len(seeds.train)} seeds"
         )
     mixed = tuple(file.mixed_kinds)
+    if "mixed_kinds" in raw and shift != "mixed":  # read only by a mixed task's streams
+        raise SchemaError(
+            f'{where}: mixed_kinds is read only by shift = "mixed"; this task\'s shift is '
+            f"{shift!r}: remove it"
+        )
     if any(k not in SHIFTS for k in mixed):
         raise SchemaError(f"{where}: mixed_kinds must be among {tuple(SHIFTS)}, got {mixed}")
     return TaskSpec(

@@ -48,6 +48,16 @@ class DeviceProfile:
     source: str = field(default="", compare=False)
     """The file it was read from ('' when built in code); not part of its content."""
 
+    def __post_init__(self) -> None:
+        # A profile built in code passes the file's schema too (a cost of −5 ms had been
+        # charged as −5): names, costs in BOUNDS["ms"], threads, resolution.
+        res = self.resolution
+        fields = {"name": self.name, "ms_inference": self.ms_inference, "ms_step": self.ms_step,
+                  "threads": self.threads, "device": self.device,
+                  "resolution": list(res) if isinstance(res, tuple | list) else res}  # fmt: skip
+        validate(ProfileFile, fields, f"DeviceProfile {self.name!r}")
+        object.__setattr__(self, "resolution", tuple(res))
+
     def ms_per_step(self, objective: str) -> float:
         """[ms] One TTT step of ``objective``; an objective the profile was not calibrated for
         is an error naming the ones it has."""
@@ -65,12 +75,18 @@ class DeviceProfile:
         for name, n in (("n_inference", n_inference), ("k", k)):
             if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
                 raise ValueError(f"cost_ms: {name} = {n!r}; valid: a whole count ≥ 0")
+        if objective not in OBJECTIVES:  # named even where k = 0 charges no step
+            raise ValueError(f"cost_ms: objective {objective!r}; valid: {sorted(OBJECTIVES)}")
         return n_inference * self.ms_inference + (k * self.ms_per_step(objective) if k else 0.0)
 
     def step_cost_ms(self, objective: str, t: int, changed: bool, k: int) -> float:
         """[ms] Modeled cost of one env step: the frame's inference pass, a second pass when the
         action changed the weights, and k TTT steps (``mae`` on a stream's first frame, where
         the photometric objectives fall back)."""
+        if not isinstance(changed, bool | np.bool_):  # "no" or 2 had been int()-ed
+            raise ValueError(f"step_cost_ms: changed = {changed!r}; valid: True or False")
+        if isinstance(t, bool) or not isinstance(t, int | np.integer) or t < 0:
+            raise ValueError(f"step_cost_ms: t = {t!r}; valid: a frame index ≥ 0")
         if t == 0:
             objective = get_objective(objective).for_frame(paired=False).name
         return self.cost_ms(1 + int(changed), k, objective)
@@ -188,7 +204,7 @@ def interleaved_ms(engines: dict[str, Any], stream: Any, t: int, repeats: int) -
     Each repeat times 3 inference passes, then 8 steps of every engine in turn, so that a noisy
     neighbour on a shared host slows all of them alike.
     """
-    from ut3_gym.ttt.engine import frame_from_stream
+    from ut3_gym.ttt.frames import frame_from_stream
 
     if repeats < 1:
         raise ValueError(f"repeats must be ≥ 1, got {repeats}")

@@ -22,7 +22,8 @@ from ut3_gym.metrics import METRIC_NAMES, batch_errors
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.evaluate import SHIFT_THRESHOLD
 from ut3_gym.tasks import get_task
-from ut3_gym.ttt.engine import TTTConfig, TTTEngine, frame_from_stream
+from ut3_gym.ttt.engine import TTTConfig, TTTEngine
+from ut3_gym.ttt.frames import frame_from_stream
 from ut3_gym.ttt.objectives import OBJECTIVES
 from ut3_gym.world.stream import Stream, make_stream
 
@@ -62,6 +63,8 @@ def stream_curve(
     """
     cfg = config or TTTConfig()
     engine = TTTEngine(source, TTTConfig(**{**cfg.__dict__, "objective": objective}))
+    if not 1 <= every <= len(stream):  # an integer: @checked
+        raise ValueError(f"stream_curve: every = {every}; valid: 1 … {len(stream)} frames")
     frames = _eval_frames(stream, every if init == "scratch" else 1)
     rows: list[dict[str, float]] = []
     if init == "scratch":

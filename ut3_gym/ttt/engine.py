@@ -34,8 +34,8 @@ from ut3_gym._internal.schema import BOUNDS, SchemaError, check_call, check_fram
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.inference import Inference, frame_masks, infer, sound, to_tensor
 from ut3_gym.model.protocol import DepthModel
+from ut3_gym.ttt.frames import Frame, check_frame
 from ut3_gym.ttt.objectives import LOSS_TERMS, Objective, get_objective
-from ut3_gym.world.recorded.common import intrinsics_problem, pose_problem
 
 StateDict = dict[str, Tensor]
 
@@ -93,30 +93,27 @@ class TTTConfig:
             if isinstance(value, int | float | np.integer | np.floating) and not isinstance(
                 value, bool | np.bool_
             ):
-                object.__setattr__(self, name, float(value) + 0.0)  # −0.0 is 0.0
+                try:
+                    object.__setattr__(self, name, float(value) + 0.0)  # −0.0 is 0.0
+                except OverflowError:  # 10**400: no float; the range check names it
+                    raise SchemaError(
+                        f"TTTConfig: {name} is an integer of {len(str(abs(value)))} digits; "
+                        "valid: lr in (0, 10], bn_momentum in [0, 1], weights in [0, 100]"
+                    ) from None
         check_call(type(self), asdict(self), "TTTConfig")
-        get_objective(self.objective)  # an unknown name lists the registered ones
+        objective = get_objective(self.objective)  # an unknown name lists the registered ones
+        weights = [w for term in objective.losses for w in LOSS_TERMS[term].weights]
+        if weights and not any(getattr(self, w) for w in weights):
+            raise SchemaError(
+                f"TTTConfig: {', '.join(f'{w} = 0' for w in weights)}: objective "
+                f"{self.objective!r} would add nothing to its loss (TTT would train on 0)"
+            )
         if self.params not in ("all", "norm"):
             raise SchemaError(f"TTTConfig: params must be 'all' or 'norm', got {self.params!r}")
 
     def digest(self) -> str:
         """A stable hash of the configuration (keys tables)."""
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
-
-
-class Frame(NamedTuple):
-    """What TTT may see of frame t: images and odometry, never depth."""
-
-    rgb: np.ndarray
-    """[H, W, 3] uint8 current frame."""
-    prev_rgb: np.ndarray | None
-    """[H, W, 3] uint8 previous frame, or ``None`` on a stream's first frame."""
-    K: np.ndarray
-    """[3, 3] intrinsics [px]."""
-    T_cur_to_prev: np.ndarray | None
-    """[4, 4] maps current-camera points to previous-camera points (inv(P_prev) @ P_cur)."""
-    stream_seed: int
-    frame: int
 
 
 class Adaptation(NamedTuple):
@@ -131,59 +128,6 @@ class Adaptation(NamedTuple):
     ``mae`` for the photometric ones, was used)."""
     ms: float
     """[ms] wall-clock of the k steps."""
-
-
-@checked
-def frame_from_stream(stream, t: int) -> Frame:
-    """The TTT input of frame ``t`` of a :class:`~ut3_gym.world.Stream` (no depth); no previous
-    frame on the first frame or where a pose is unknown."""
-    n = len(stream)
-    if isinstance(t, bool) or not isinstance(t, int | np.integer) or not 0 <= t < n:
-        raise ValueError(f"frame_from_stream: t = {t!r}; valid: a frame index in 0 … {n - 1}")
-    t = int(t)
-    # Recorded streams without odometry have NaN poses: no pair, so photo falls back to mae.
-    paired = t > 0 and bool(np.isfinite(stream.poses[t - 1 : t + 1]).all())
-    if not paired:
-        return Frame(stream.rgb[t], None, stream.K, None, stream.seed, t)
-    rel = np.linalg.inv(stream.poses[t - 1].astype(np.float64)) @ stream.poses[t]
-    return Frame(stream.rgb[t], stream.rgb[t - 1], stream.K, rel.astype(np.float32), stream.seed, t)
-
-
-def check_frame(frame: Frame) -> None:
-    """Raise ``ValueError`` unless ``frame`` is what :meth:`TTTEngine.adapt` can use: uint8
-    RGB [H, W, 3] (the previous frame of the same shape, or ``None``), intrinsics [3, 3] that
-    are finite with positive focal lengths and invertible, and a finite pose [4, 4] exactly
-    when there is a previous frame. The frame's geometry is checked here, so that a bad one is
-    not blamed on the network."""
-    where = f"stream {frame.stream_seed} frame {frame.frame}"
-    rgb = frame.rgb
-    if not (isinstance(rgb, np.ndarray) and rgb.dtype == np.uint8 and rgb.ndim == 3
-            and rgb.shape[2] == 3):  # fmt: skip
-        raise ValueError(f"{where}: rgb must be a uint8 array [H, W, 3], got {_what(rgb)}")
-    check_frame_size(rgb.shape[0], rgb.shape[1], f"{where}: the frame")
-    prev = frame.prev_rgb
-    if prev is not None and not (
-        isinstance(prev, np.ndarray) and prev.dtype == np.uint8 and prev.shape == rgb.shape
-    ):
-        raise ValueError(f"{where}: prev_rgb must be None or uint8 {rgb.shape}, got {_what(prev)}")
-    if not isinstance(frame.K, np.ndarray):
-        raise ValueError(f"{where}: K must be a [3, 3] array of intrinsics [px], got "
-                         f"{_what(frame.K)}")  # fmt: skip
-    if problem := intrinsics_problem(frame.K, rgb.shape[1], rgb.shape[0]):
-        raise ValueError(f"{where}: the intrinsics K {problem}")
-    T = frame.T_cur_to_prev
-    if (T is None) != (prev is None):
-        raise ValueError(f"{where}: T_cur_to_prev and prev_rgb are given together or not at all")
-    if T is not None and not isinstance(T, np.ndarray):
-        raise ValueError(f"{where}: T_cur_to_prev must be a [4, 4] pose array, got {_what(T)}")
-    if T is not None and (problem := pose_problem(T)):
-        raise ValueError(f"{where}: the pose T_cur_to_prev {problem}")
-
-
-def _what(value: Any) -> str:
-    if isinstance(value, np.ndarray):
-        return f"{value.dtype} {list(value.shape)}"
-    return type(value).__name__
 
 
 def _bn_layers(model: Any) -> list[nn.modules.batchnorm._BatchNorm]:
@@ -223,11 +167,17 @@ class TTTEngine:
         if not isinstance(state, dict):
             raise TypeError(f"weights must be a state dict, got {type(state).__name__}")
         missing, extra = sorted(set(own) - set(state)), sorted(set(state) - set(own))
-        odd = [k for k in own if k in state and getattr(state[k], "shape", None) != own[k].shape]
+        odd = [
+            k
+            for k in own
+            if k in state
+            and (getattr(state[k], "shape", None), getattr(state[k], "dtype", None))
+            != (own[k].shape, own[k].dtype)
+        ]
         if missing or extra or odd:
             raise ValueError(
                 f"weights are not this network's: missing {missing[:3]}, unknown {extra[:3]}, "
-                f"of another shape {odd[:3]} (give a state() of this engine, or None)"
+                f"of another shape or dtype {odd[:3]} (give a state() of this engine, or None)"
             )
         bad = [k for k, v in state.items() if v.is_floating_point() and not v.isfinite().all()]
         if bad:  # ≈ 2 ms for the shipped network, against ≈ 30 ms a TTT step

@@ -40,6 +40,9 @@ class LossTerm:
     needs_pair: bool = False
     """It needs the previous frame and the relative pose."""
     description: str = ""
+    weights: tuple[str, ...] = ()
+    """The :class:`~ut3_gym.ttt.engine.TTTConfig` fields that weight it (all 0: it adds
+    nothing, and an objective of such terms only is refused)."""
 
     def resolve(self) -> Any:
         """The term's implementation object."""
@@ -62,10 +65,16 @@ register_loss_term(
         "ut3_gym.ttt.terms:PHOTO",
         needs_pair=True,
         description="photometric reprojection + edge-aware smoothness",
+        weights=("lambda_photo", "smoothness"),
     )
 )
 register_loss_term(
-    LossTerm("uss", "ut3_gym.ttt.terms:USS", description="L_uSS on a masked copy (eq. 5)")
+    LossTerm(
+        "uss",
+        "ut3_gym.ttt.terms:USS",
+        description="L_uSS on a masked copy (eq. 5)",
+        weights=("lambda_uss",),
+    )
 )
 LOSSES = tuple(LOSS_TERMS)
 """The shipped loss terms' names (:data:`LOSS_TERMS` holds those registered since)."""

@@ -70,7 +70,7 @@ def checked(fn: F) -> F:
     hold): an :class:`ArgumentError` naming ``fn``, the parameter, the value and what is valid.
     The arguments are passed on unchanged; what a type cannot say (shapes, finite values,
     orderings) ``fn`` still checks itself. For the API below the envs, not for hot paths
-    (a check costs ≈ 5 µs plus its arguments)."""
+    (a check costs ≈ 10 µs on the reference CPU, more for long lists)."""
     sig = inspect.signature(fn)
     first = next(iter(sig.parameters), "")
     skip = {first} if first in ("self", "cls") else set()

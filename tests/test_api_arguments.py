@@ -21,7 +21,16 @@ from ut3_gym.model.checkpoint import source_from_model
 from ut3_gym.model.network import DepthOutput
 
 CHECKED_MODULES = (
+    "ut3_gym.agents.registry",
     "ut3_gym.leaderboard.board",
+    "ut3_gym.leaderboard.entries",
+    "ut3_gym.leaderboard.evaluation",
+    "ut3_gym.leaderboard.plots",
+    "ut3_gym.leaderboard.report",
+    "ut3_gym.leaderboard.statistics",
+    "ut3_gym.leaderboard.trace_cache",
+    "ut3_gym.tasks.catalog",
+    "ut3_gym.tasks.files",
     "ut3_gym.metrics",
     "ut3_gym.model.calibration",
     "ut3_gym.model.checkpoint",

@@ -945,7 +945,7 @@ def test_a_recorded_task_has_no_fresh_streams_and_a_file_is_no_recording(
     from ut3_gym.tasks.spec import RecordedSpec
     from ut3_gym.world.recorded import RecordedDataError, sequences
 
-    recorded = dataclasses.replace(get_task("Night"), kind="folder")
+    recorded = dataclasses.replace(get_task("Night"), kind="folder", shift="recorded")
     monkeypatch.setattr(fresh, "get_task", lambda name: recorded)
     with pytest.raises(ValueError, match=r"task Night is recorded \(folder\): it has no fresh"):
         fresh.fresh_streams(1, 0, ["Night"])

@@ -57,12 +57,27 @@ def is_own_png(path: str | Path) -> bool:
     return head.startswith(b"\x89PNG\r\n\x1a\n") and chunk in head
 
 
+def png_path(path: str | Path) -> Path:
+    """``path`` as a ``Path`` when it ends in ``.png``; a ``ValueError`` otherwise (a picture
+    under ``notes.txt`` would hide what it is). Drawing functions call it first, before any
+    work."""
+    out = Path(path)
+    if out.suffix.lower() != ".png":
+        raise ValueError(f"{out}: a picture is written as a .png file; give a path ending in .png")
+    return out
+
+
 def save_png(fig: Any, path: str | Path, **savefig: Any) -> Path:
     """Write ``fig`` to ``path`` as a PNG and close it. Written whole or not at all (a
     temporary file and a rename, :func:`~ut3_gym._internal.files.atomic_write`): a link at
     ``path`` is replaced by the picture, never written through to the file it names. The PNG
-    carries :data:`PNG_SOFTWARE` (:func:`is_own_png`)."""
-    out = Path(path)
+    carries :data:`PNG_SOFTWARE` (:func:`is_own_png`). ``path`` ends in ``.png`` (a ``ValueError``
+    otherwise: a picture under ``notes.txt`` would hide what it is)."""
+    try:
+        out = png_path(path)
+    except ValueError:
+        pyplot().close(fig)
+        raise
     savefig["metadata"] = {**savefig.get("metadata", {}), "Software": PNG_SOFTWARE}
     try:
         atomic_write(out, lambda f: fig.savefig(f, format="png", **savefig), suffix=".png")

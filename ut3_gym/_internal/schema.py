@@ -86,6 +86,7 @@ BOUNDS: dict[str, Bound] = {
     "share": Bound(0.05, 1.0, "", "the adapter's fraction of the device (its oracle's grid)"),
     "ms": Bound(1e-6, 1e7, "ms", "a measured cost in a device profile (each is > 0)"),
     "stride": Bound(1, 10_000, "frames", "a sampling stride: every n-th frame of a stream"),
+    "n_boot": Bound(1, 100_000, "resamples", "a bootstrap's draws: n_boot × n positions in memory"),
     "table_length": Bound(
         2, 1000, "frames", "a replay table holds T + n_k·T(T+1)/2 rows: 3.5 M at 1000 frames"
     ),

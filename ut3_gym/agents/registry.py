@@ -7,6 +7,7 @@ import importlib
 import inspect
 from typing import Any
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.registry import Registry
 from ut3_gym._internal.schema import SchemaError, check_call
 from ut3_gym.agents.base import (
@@ -75,6 +76,7 @@ def validate_params(cls: Any, params: Any, source: str = "") -> None:
     check_call(cls, params, source or f"policy {getattr(cls, '__name__', cls)}")
 
 
+@checked
 def make_policy(name: str, /, **params: Any) -> Any:
     """Build a policy by name (see :data:`POLICIES`) or ``"module:Class"`` (a plugin class: the
     module is imported and runs as your code), after :func:`validate_params`.

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from ut3_gym.envs.common import OBS_NAMES, action_index
+from ut3_gym.envs.common import OBS_NAMES, ActionError, action_index
 from ut3_gym.metrics import METRIC_NAMES
 
 
@@ -33,14 +33,20 @@ def _actor(policy: Policy | Predictor) -> Any:
         return policy.act
     if hasattr(policy, "predict"):
 
-        def act(obs: np.ndarray, info: dict[str, Any]) -> int:
+        def act(obs: np.ndarray, info: dict[str, Any]) -> Any:
             out = policy.predict(obs, deterministic=True)
             if not (isinstance(out, tuple) and len(out) == 2):
                 raise TypeError(
                     f"{type(policy).__name__}.predict returned {type(out).__name__}; SB3's "
                     "predict returns (action, state)"
                 )
-            return int(np.asarray(out[0]).reshape(-1)[0])
+            action = np.asarray(out[0])
+            if action.size != 1:
+                raise ActionError(
+                    f"{type(policy).__name__}.predict returned an action of shape "
+                    f"{action.shape}; valid: one integer action"
+                )
+            return action.reshape(-1)[0]  # its type as given: 1.7 or True is no action
 
         return act
     raise TypeError(
@@ -88,6 +94,8 @@ def play(env: gym.Env, policy: Policy | Predictor, stream_seed: int, seed: int =
     """:func:`rollout`'s episode by column, without the DataFrame (what a board that keeps
     only each episode's summary needs: a trace's DataFrame costs more than its 100 table
     steps). :func:`trace_frame` makes it the same DataFrame as :func:`rollout`'s."""
+    if not isinstance(env, gym.Env):
+        raise TypeError(f"env is a {type(env).__name__}; valid: a Gymnasium env (gym.make(...))")
     u = env.unwrapped
     obs_names = tuple(getattr(u, "obs_names", OBS_NAMES))
     columns = trace_columns(obs_names, tuple(getattr(u, "trace_info", ())))

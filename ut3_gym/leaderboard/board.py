@@ -18,7 +18,7 @@ from typing import Any
 import pandas as pd
 
 from ut3_gym._internal.arguments import checked
-from ut3_gym._internal.files import read_json, staged_outputs
+from ut3_gym._internal.files import staged_outputs
 from ut3_gym._internal.paths import SHIPPED_TRACES, path_kind
 from ut3_gym._internal.runner import Beside
 from ut3_gym._internal.schema import SchemaError
@@ -46,7 +46,7 @@ from ut3_gym.leaderboard.generalization import (
     task_group,
 )
 from ut3_gym.leaderboard.plots import plot_pareto, plot_timeline
-from ut3_gym.leaderboard.report import comparisons, hypervolumes, write_board
+from ut3_gym.leaderboard.report import comparisons, hypervolumes, is_board_folder, write_board
 from ut3_gym.leaderboard.statistics import aggregate
 from ut3_gym.leaderboard.streaming_board import (
     SPEEDS,
@@ -56,7 +56,7 @@ from ut3_gym.leaderboard.streaming_board import (
     streaming_table,
 )
 from ut3_gym.leaderboard.trace_cache import prune_traces
-from ut3_gym.provenance import STAMP_FILE, STAMP_FORMAT, played_tables, stamp
+from ut3_gym.provenance import STAMP_FILE, played_tables, stamp
 from ut3_gym.tasks import get_task, tasks
 
 BOARD_DIR = SHIPPED_TRACES.parent
@@ -89,11 +89,7 @@ def check_board_folder(folder: Path, names: tuple[str, ...] = OUTPUTS) -> None:
     clash = [n for n in names if os.path.lexists(folder / n)]
     if not clash:
         return
-    try:  # the bounded reader: a link to /dev/zero, a FIFO or deep nesting is no board's
-        written = read_json(folder / STAMP_FILE).get("format") == STAMP_FORMAT
-    except (OSError, ValueError, AttributeError):
-        written = False
-    if not written:
+    if not is_board_folder(folder):
         raise FileExistsError(
             f"{folder} holds {', '.join(clash)}, which no board wrote (there is no board's "
             f"{STAMP_FILE} beside them); a board would replace them: give another --out"

@@ -21,6 +21,7 @@ from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, Field
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import read_small, read_toml, sha256_file
 from ut3_gym._internal.paths import user_path
 from ut3_gym._internal.schema import STRICT, SchemaError, bounded, validate
@@ -124,15 +125,15 @@ def entry_policy(
         return build_policy(policy, params, source or f"policy {policy!r}")
 
 
-def _beside(params: dict[str, Any], folder: Path) -> dict[str, Any]:
+def _beside(params: dict[str, Any], folder: Path, where: str = "") -> dict[str, Any]:
     """Model files named relative to the entry resolve beside it, and only there: a missing one
     is named at that path (never replaced by a file of that name elsewhere, such as a shipped
-    model)."""
+    model). ``where`` (the entry file and setting) prefixes an error."""
     for name in ("path", "vecnormalize"):
-        value = params.get(name)
+        value, label = params.get(name), f"{where}: {name}" if where else name
         if isinstance(value, str) and value.startswith("~"):  # as a shell would expand it
-            value = params[name] = str(user_path(value, name))
-        if isinstance(value, str) and not user_path(value, name).is_absolute():
+            value = params[name] = str(user_path(value, label))
+        if isinstance(value, str) and not user_path(value, label).is_absolute():
             beside = folder / value
             params[name] = str(beside.resolve() if beside.is_file() else beside.absolute())
     return params
@@ -213,6 +214,7 @@ def _not_plain(value: Any, where: str = "") -> str:
     return "" if plain else f"{where} = {value!r} ({type(value).__name__})"
 
 
+@checked
 def load_entry(path: str | Path) -> Entry:
     """One entry file; raises ``ValueError`` (:class:`SchemaError`) naming the file, the field,
     the value and what is valid."""
@@ -232,9 +234,9 @@ def load_entry(path: str | Path) -> Entry:
                 f"{path}: params[{i}] sets 'trusted'; an entry trusts its model files only "
                 "with a top-level `trusted = true`"
             )
-    if path.parent.resolve() != POLICIES_DIR.resolve():
-        # A file named by a relative ``path`` (a trained model) lives next to its entry.
-        params = [_beside(dict(p), path.parent) for p in params]
+    if path.parent.resolve() != POLICIES_DIR.resolve():  # a relative model path: beside it
+        where = [f"{path}: params[{i}]" for i in range(len(params))]
+        params = [_beside(dict(p), path.parent, w) for p, w in zip(params, where, strict=True)]
     if raw.trusted:
         params = [{**p, "trusted": True} for p in params]
     entry = Entry(
@@ -248,9 +250,23 @@ def load_entry(path: str | Path) -> Entry:
         path=str(path),
         protocols=tuple(raw.protocols),
     )
+    check_entry(entry, path)
+    return entry
+
+
+def check_entry(entry: Entry, path: str | Path) -> None:
+    """Raise :class:`SchemaError` (naming ``path``: the entry file, or what built the entry in
+    code) unless ``entry`` is one an entry file could give: its fields by :class:`EntryFile`'s
+    schema, then its policy, settings (each built), seeds, protocols, references and bounds."""
+    fields = {**{k: getattr(entry, k) for k in EntryFile.model_fields if hasattr(entry, k)},
+              "params": entry.settings}  # fmt: skip
+    validate(EntryFile, {k: list(v) if isinstance(v, tuple) else v for k, v in fields.items()},
+             str(path))  # fmt: skip
+    if not entry.settings or not all(isinstance(p, dict) for p in entry.settings):
+        raise SchemaError(f"{path}: settings must be a non-empty tuple of dicts")
     if ":" in entry.policy:
         check_plugin_origin(entry.policy, entry.folder, str(path))
-    cls = _entry_class(entry, path)
+    cls = _entry_class(entry, Path(path))
     keys = [json.dumps(s, sort_keys=True, default=str) for s in entry.settings]
     if len(set(keys)) != len(keys):
         raise SchemaError(f"{path}: field 'params' repeats a setting")
@@ -294,7 +310,7 @@ def load_entry(path: str | Path) -> Entry:
             f"{path}: field 'headline' = {entry.headline} is not a setting index; valid: "
             f"0 … {len(entry.settings) - 1}"
         )
-    fields = observation_fields()
+    observed = observation_fields()
     for i, setting in enumerate(entry.settings):
         # Every setting is built before any work: a model file that cannot load, or one that
         # observes what the entry's protocols do not give, fails here, naming the setting.
@@ -308,10 +324,9 @@ def load_entry(path: str | Path) -> Entry:
             ) from err
         for name in entry.protocols if hasattr(built, "check_observation") else ():
             try:
-                built.check_observation(fields[name], f"protocol {name!r}")
+                built.check_observation(observed[name], f"protocol {name!r}")
             except ValueError as err:
                 raise SchemaError(f"{where}: {err}") from None
-    return entry
 
 
 def entry_digest(path: str | Path) -> str:
@@ -341,6 +356,7 @@ def shipped_digests() -> dict[str, str]:
     return out
 
 
+@checked
 def load_entries(directory: str | Path | None = None) -> list[Entry]:
     """Every ``*.toml`` entry in ``directory`` (default: the shipped ``policies/``), sorted by
     file name."""
@@ -368,9 +384,16 @@ def with_references(entries: list[Entry]) -> list[Entry]:
 
 
 def check_references(entries: list[Entry]) -> None:
-    """Raise ``ValueError`` unless every reference entry is among ``entries``."""
-    missing = [n for n in REFERENCES if n not in {e.name for e in entries}]
-    if missing:
+    """Raise ``ValueError`` unless every reference entry is among ``entries``, no two share a
+    name and each is sound (:func:`check_entry`: an entry built in code is held to an entry
+    file's rules; one named ``never`` that plays another policy had been the zero of every
+    score)."""
+    names = [e.name for e in entries]
+    if twice := sorted({n for n in names if names.count(n) > 1}):
+        raise ValueError(f"entries {twice} appear twice; each entry name once")
+    for e in entries:  # Entry objects: evaluate's signature (@checked)
+        check_entry(e, e.path or f"entry {e.name!r}")
+    if missing := [n for n in REFERENCES if n not in set(names)]:
         raise ValueError(
             f"the board needs the {list(REFERENCES)} entries for normalization; missing "
             f"{missing} (run_leaderboard adds the shipped ones: see with_references)"

@@ -16,6 +16,7 @@ episode's 100 table steps.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ import gymnasium as gym
 import pandas as pd
 from tqdm import tqdm
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.paths import SHIPPED_TRACES
 from ut3_gym._internal.runner import ENGINES, run_jobs
 from ut3_gym.agents.registry import policy_class
@@ -189,6 +191,7 @@ def _uses_table(env: gym.Env, policy: Any, job: Job) -> bool:
     return found
 
 
+@checked
 def run_job(
     job: Job, cache_dir: str | Path | None = None, read_only: tuple[str | Path, ...] = ()
 ) -> pd.DataFrame:
@@ -196,6 +199,8 @@ def run_job(
     ``read_only`` cache such as the repository's shipped one) when it was already evaluated;
     otherwise it runs and its trace is written to ``cache_dir`` only (nowhere without one).
     The streaming oracle's decisions are cached in the same way (:func:`_streaming_oracle`)."""
+    if cache_dir is not None and os.path.lexists(cache_dir) and not Path(cache_dir).is_dir():
+        raise NotADirectoryError(f"run_job: cache_dir {cache_dir} is no folder (traces go in one)")
     trace = _play_job(job, cache_dir, read_only)
     return trace if isinstance(trace, pd.DataFrame) else trace_frame(trace)
 
@@ -310,6 +315,7 @@ def check_ks(entries: list[Entry], task_names: list[str]) -> None:
                     )
 
 
+@checked
 def evaluate(
     entries: list[Entry],
     task_names: list[str] | None = None,
@@ -332,10 +338,16 @@ def evaluate(
     Raises ``ValueError`` before any episode runs when a reference entry (never, oracle) or the
     engine is missing."""
     check_references(entries)
+    if isinstance(task_names, str) or (task_names is not None and not task_names):
+        raise ValueError(f"task_names = {task_names!r}; valid: a non-empty list, or None (all)")
+    if streams is not None and not all(v for t, v in streams.items() if t in (task_names or [t])):
+        raise ValueError(f"streams = {streams!r}: a task of it holds no seed; give it one or more")
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}; valid: {', '.join(map(repr, ENGINES))}")
     task_names = task_names or list(tasks())
     task_names = [t for t in task_names if streams is None or t in streams]
+    if not task_names:
+        raise ValueError("no task to play: streams names none of task_names")
     check_ks(entries, task_names)
     cache = str(cache_dir) if cache_dir is not None else None
     if read_only is None:
@@ -353,19 +365,8 @@ def evaluate(
             traces.add(jobs[i], tr)
             bar.update()
         bar.close()
-    rows = []
-    summary = p.summarize()
-    for (name, i, task, stream, seed), tr in traces.columns():
-        rows.append(
-            {
-                "entry": name,
-                "setting": i,
-                "task": task,
-                "stream_seed": stream,
-                "seed": seed,
-                **summary(tr),
-            }
-        )
+    summary, keys = p.summarize(), ("entry", "setting", "task", "stream_seed", "seed")
+    rows = [{**dict(zip(keys, key, strict=True)), **summary(tr)} for key, tr in traces.columns()]
     episodes = normalized_scores(pd.DataFrame(rows))
     return episodes, traces
 

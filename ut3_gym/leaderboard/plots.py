@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ut3_gym._internal.plotting import pyplot, save_png
+from ut3_gym._internal.arguments import checked
+from ut3_gym._internal.plotting import png_path, pyplot, save_png
 from ut3_gym.leaderboard.entries import Entry
 from ut3_gym.leaderboard.evaluation import TraceKey
 
@@ -75,9 +76,13 @@ def robust_top(values: np.ndarray) -> float | None:
     return 1.5 * p80 if p80 > 0 and float(v.max()) > 2.0 * p80 else None
 
 
-def plot_pareto(entries: list[Entry], table: pd.DataFrame, out: Path) -> Path:
+@checked
+def plot_pareto(entries: list[Entry], table: pd.DataFrame, out: str | Path) -> Path:
     """abs_rel against ms per frame per task, :data:`COLUMNS` panels a row; each entry's sweep
     is one curve. Points above a clipped panel are drawn as triangles on its top edge."""
+    out = png_path(out)
+    if table.empty or {"entry", "setting", "task", "abs_rel", "ms_per_frame"} - set(table.columns):
+        raise ValueError(f"plot_pareto: table holds no aggregate(...) rows ({len(table)} rows)")
     plt = _pyplot()
     styles = entry_styles(entries)
     task_names = [t for t in table["task"].unique() if t != "overall"]
@@ -122,17 +127,19 @@ def plot_pareto(entries: list[Entry], table: pd.DataFrame, out: Path) -> Path:
     return save_png(fig, out)
 
 
+@checked
 def plot_timeline(
     traces: Mapping[TraceKey, pd.DataFrame],
     entries: list[Entry],
     task: str,
     stream_seed: int,
-    out: Path,
+    out: str | Path,
     names: tuple[str, ...] = TIMELINE_ENTRIES,
 ) -> Path:
     """One stream: intensity, frame entropy, keyframes (one labelled row per entry) and abs_rel
     of the entries in ``names`` that have a trace (the first six, when fewer than two have),
     each in its own colour (bounds black)."""
+    out = png_path(out)
     plt = _pyplot()
 
     def key(e: Entry) -> TraceKey:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
@@ -9,13 +10,15 @@ from typing import Any
 
 import pandas as pd
 
+from ut3_gym._internal.arguments import checked
+from ut3_gym._internal.files import atomic_write, read_json
 from ut3_gym.leaderboard.entries import Entry
 from ut3_gym.leaderboard.statistics import (
     HV_REFERENCE,
     paired_difference,
     sweep_hypervolume,
 )
-from ut3_gym.provenance import STAMP_FILE, short
+from ut3_gym.provenance import STAMP_FILE, STAMP_FORMAT, short
 from ut3_gym.tasks import get_task
 
 STAMP_BEGIN = f"<!-- provenance: begin; the full stamp is in {STAMP_FILE} -->"
@@ -227,6 +230,7 @@ _OVERALL_CLEAR = (
 """The header's sentence on ``overall``: with shifted tasks, and on a board of none."""
 
 
+@checked
 def board_markdown(
     entries: list[Entry],
     table: pd.DataFrame,
@@ -240,6 +244,14 @@ def board_markdown(
     writes the same bytes); ``paired``: (:func:`comparisons`, :func:`hypervolumes`);
     ``provenance``: the header of :func:`provenance_markdown` (None: none); ``timeline``:
     whether the board drew ``timeline.png`` (its task was played)."""
+    need = {"entry", "setting", "task", "score"}
+    if table.empty or need - set(table.columns):
+        raise ValueError(
+            f"board_markdown: table needs rows and the columns {sorted(need)} (aggregate(...)'s "
+            f"table), got {len(table)} rows of {sorted(table.columns)[:8]}"
+        )
+    if provenance is not None and (missing := {"commit", "version"} - set(provenance)):
+        raise ValueError(f"board_markdown: provenance lacks {sorted(missing)}: give stamp(...)")
     by_name = {e.name: e for e in entries}
     head = headline_rows(entries, table)
     played = set(table["task"]) - {"overall"}
@@ -277,7 +289,8 @@ def board_markdown(
     if paired is not None:
         lines += comparison_markdown(*paired)
     lines += ["## Entries", ""]
-    lines += [f"- **{e.name}** (`{e.policy}`): {e.description}" for e in entries]
+    # One line each: a description's newlines would start headings of their own.
+    lines += [f"- **{e.name}** (`{e.policy}`): {' '.join(e.description.split())}" for e in entries]
     text = "\n".join(lines) + "\n"
     return text + ("\n" + streaming if streaming else "")
 
@@ -291,8 +304,25 @@ def write_board(
     provenance: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write ``out_dir/LEADERBOARD.md`` (see :func:`board_markdown`; ``streaming``: the
-    streaming board's section); returns its path."""
+    streaming board's section) atomically (a link there is replaced, never written through);
+    returns its path. An existing one is replaced only in a board's folder
+    (:func:`is_board_folder`): a user's file of that name is a ``FileExistsError``."""
     path = Path(out_dir) / "LEADERBOARD.md"
+    if os.path.lexists(path) and not is_board_folder(Path(out_dir)):
+        raise FileExistsError(
+            f"{path} exists and {out_dir} is no board's folder (no board's {STAMP_FILE} "
+            "beside it): write the board into another folder"
+        )
     timeline = (Path(out_dir) / "timeline.png").is_file()
-    path.write_text(board_markdown(entries, table, streaming, paired, provenance, timeline))
+    text = board_markdown(entries, table, streaming, paired, provenance, timeline)
+    atomic_write(path, lambda f: f.write(text.encode()))
     return path
+
+
+def is_board_folder(folder: Path) -> bool:
+    """Whether ``folder`` holds a board's ``provenance.json`` (read with the bounded reader: a
+    link to /dev/zero, a FIFO or deep nesting is no board's). Never raises."""
+    try:
+        return read_json(folder / STAMP_FILE).get("format") == STAMP_FORMAT
+    except (OSError, ValueError, AttributeError):
+        return False

@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ut3_gym._internal.arguments import checked
+from ut3_gym._internal.schema import BOUNDS
 from ut3_gym.tasks import get_task
 
 N_BOOT = 2000
@@ -101,14 +103,21 @@ def kendall_tau(a: list[float], b: list[float]) -> float:
     return float(np.sum(dx * dy) / denom) if denom else float("nan")
 
 
+@checked
 def normalized_scores(episodes: pd.DataFrame) -> pd.DataFrame:
     """``episodes`` with a ``score`` column: (R − R_never) / (R_oracle − R_never) per stream
     (0 where the oracle does not beat never by more than 1e-12) and ``regret``:
     (R_oracle − R) / frames [reward per frame]."""
+    need = {"entry", "task", "stream_seed", "return", "frames"}
+    if not isinstance(episodes, pd.DataFrame) or need - set(episodes.columns):
+        got = sorted(episodes.columns) if isinstance(episodes, pd.DataFrame) else episodes
+        raise ValueError(f"normalized_scores: episodes need columns {sorted(need)}, got {got}")
     never = episodes[episodes["entry"] == "never"].groupby(["task", "stream_seed"])["return"].mean()
     best = episodes[episodes["entry"] == "oracle"].groupby(["task", "stream_seed"])["return"].mean()
     if never.empty or best.empty:
         raise ValueError("the board needs the 'never' and 'oracle' entries for normalization")
+    if not (np.isfinite(never.to_numpy(float)).all() and np.isfinite(best.to_numpy(float)).all()):
+        raise ValueError("normalized_scores: a 'never' or 'oracle' return is not finite")
     key = list(zip(episodes["task"], episodes["stream_seed"], strict=True))
     r_never = np.array([never[k] for k in key])
     r_best = np.array([best[k] for k in key])
@@ -167,6 +176,23 @@ def _interval(point: float, boots: np.ndarray) -> tuple[float, float, float]:
     return float(point), float(lo), float(hi)
 
 
+def _sample(values: Any, strata: Any, n_boot: Any, seed: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``values`` [n] as float64 and ``strata`` [n] when they are a bootstrap's sample: real,
+    finite, one stratum per value, at least one; ``n_boot`` and ``seed`` whole numbers in their
+    :data:`~ut3_gym._internal.schema.BOUNDS`; a ``ValueError`` naming what is not."""
+    v, s = np.asarray(values), np.asarray(strata)
+    if v.dtype.kind not in "iuf" or v.ndim != 1 or not v.size or not np.isfinite(v).all():
+        raise ValueError(f"bootstrap: values must be 1-D finite real numbers, got {v[:5]!r}")
+    if s.shape != v.shape:
+        raise ValueError(f"bootstrap: strata {s.shape} must give one stratum per value {v.shape}")
+    for name, n in (("n_boot", n_boot), ("seed", seed)):
+        if isinstance(n, bool) or not isinstance(n, int | np.integer):
+            raise ValueError(f"bootstrap: {name} = {n!r}; valid: an integer")
+        BOUNDS[name].check(int(n), name, "bootstrap")
+    return v.astype(float), s
+
+
+@checked
 def stratified_bootstrap_ci(
     values: np.ndarray,
     strata: np.ndarray,
@@ -177,17 +203,19 @@ def stratified_bootstrap_ci(
     """A statistic and its 95 % percentile CI, resampling within each stratum: ``mean`` (the
     mean of per-stratum means: each task weighs the same) or ``iqm`` (the IQM of the pooled
     episodes, rliable's definition)."""
-    draws = _draws(np.asarray(strata), n_boot, seed)
-    return _ci(np.asarray(values, float), draws, statistic)
+    values, strata = _sample(values, strata, n_boot, seed)
+    return _ci(values, _draws(strata, n_boot, seed), statistic)
 
 
+@checked
 def bootstrap_means(
     values: np.ndarray, strata: np.ndarray, n_boot: int = N_BOOT, seed: int = 0
 ) -> tuple[float, np.ndarray]:
     """The mean of per-stratum means of ``values`` [n] and its [n_boot] stratified-bootstrap
     replicates (what :func:`stratified_bootstrap_ci`'s ``mean`` interval is read from; a
     difference of two such replicate sets is a difference's bootstrap)."""
-    return _mean_boots(np.asarray(values, float), _draws(np.asarray(strata), n_boot, seed))
+    values, strata = _sample(values, strata, n_boot, seed)
+    return _mean_boots(values, _draws(strata, n_boot, seed))
 
 
 def _mean_boots(
@@ -264,6 +292,7 @@ def paired_difference(
     return point, lo, hi, verdict(lo, hi)
 
 
+@checked
 def aggregate(
     episodes: pd.DataFrame, seed: int = 0, columns: tuple[str, ...] = SUMMARY
 ) -> pd.DataFrame:
@@ -273,6 +302,11 @@ def aggregate(
     oracle barely beats never (adaptation should not pay there), so its normalized score has a
     near-zero denominator and is reported on its own row only.
     """
+    if isinstance(columns, str) or isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"aggregate: columns = {columns!r}, seed = {seed!r}; valid: a tuple of "
+                         "column names and an integer seed")  # fmt: skip
+    if missing := sorted({"entry", "setting", "task"} - set(episodes.columns)):
+        raise ValueError(f"aggregate: episodes lack the columns {missing}")
     shifted = _pooled_tasks(episodes)
     rows = []
     for (name, i), g in episodes.groupby(["entry", "setting"], sort=False):

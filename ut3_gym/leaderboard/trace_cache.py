@@ -19,12 +19,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
+import numpy as np
 import pandas as pd
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import atomic_write, read_json, sha256_file
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import REPOSITORY
 from ut3_gym.leaderboard.entries import importable_from
+from ut3_gym.metrics import ABS_REL_MAX
 
 if TYPE_CHECKING:
     from ut3_gym.leaderboard.evaluation import Job
@@ -73,11 +76,13 @@ def _trace_key(job: Job, env: gym.Env) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
-def read_cached_trace(path: Path, touch: bool = True) -> pd.DataFrame | None:
+@checked
+def read_cached_trace(path: str | Path, touch: bool = True) -> pd.DataFrame | None:
     """The cached trace at ``path`` (a ``.csv`` beside its ``.json`` manifest), or ``None`` when
     it is absent. A present trace whose manifest is unreadable or whose SHA-256 does not match
     is named in a ``UserWarning`` and ``None`` is returned (the caller rebuilds it). ``touch``
     marks a good trace as in use (see :func:`prune_traces`)."""
+    path = Path(path)
     manifest_path = path.with_suffix(".json")
     if not path.is_file() and not manifest_path.is_file():
         return None
@@ -95,13 +100,39 @@ def read_cached_trace(path: Path, touch: bool = True) -> pd.DataFrame | None:
                 problem = "its SHA-256 does not match the manifest"
         except (OSError, ValueError) as err:
             problem = f"its manifest cannot be read ({err})"
+    trace = None
+    if problem is None:
+        try:
+            trace = pd.read_csv(path)
+            problem = _impossible(trace)
+        except (OSError, ValueError) as err:  # pandas' parser errors are ValueErrors
+            problem = f"it cannot be read as CSV ({' '.join(str(err).split())[:120]})"
     if problem is not None:
-        warnings.warn(f"corrupt cached trace {path}: {problem}; rebuilding it", stacklevel=2)
+        warnings.warn(f"corrupt cached trace {path}: {problem}; rebuilding it", stacklevel=3)
         return None
     if touch:
         for used in (path, manifest_path):
             os.utime(used)
-    return pd.read_csv(path)
+    return trace
+
+
+def _impossible(trace: pd.DataFrame) -> str | None:
+    """What in ``trace`` no episode writes (its sha256 is only the file's own hash: an edited
+    trace with a recomputed one had scored above the oracle), or ``None``: of the columns it
+    has, abs_rel in [0, ``ABS_REL_MAX``] or NaN (no ground truth), rewards finite, costs
+    finite and ≥ 0."""
+
+    def column(name: str) -> np.ndarray:  # an oracle's decision trace holds actions only
+        return trace[name].to_numpy(float) if name in trace.columns else np.zeros(0)
+
+    abs_rel, cost = column("abs_rel"), column("cost_ms")
+    if ((abs_rel < 0) | (abs_rel > ABS_REL_MAX)).any():
+        return f"it holds abs_rel outside [0, {ABS_REL_MAX:g}]"
+    if not np.isfinite(column("reward")).all():
+        return "it holds a reward that is not finite"
+    if not (np.isfinite(cost).all() and (cost >= 0).all()):
+        return "it holds a cost that is not a finite number ≥ 0"
+    return None
 
 
 def _portable(folder: str | Path) -> str:
@@ -230,12 +261,14 @@ def is_board_trace(path: Path) -> bool:
     return isinstance(manifest, dict) and {"job", "sha256"} <= set(manifest)
 
 
-def prune_traces(cache: Path, before: float) -> list[Path]:
+@checked
+def prune_traces(cache: str | Path, before: float) -> list[Path]:
     """Delete cached traces not used since ``before`` (a ``time.time()``): after a full board
     every trace still valid was read or written, so the rest belong to changed entries,
     checkpoints, profiles or tasks. Only the board's own traces are candidates
     (:func:`is_board_trace`: name pattern and manifest); any other file in ``cache`` is left
     alone, whatever its age. Returns the deleted files."""
+    cache = Path(cache)
     old = [
         p for p in sorted(cache.glob("*.csv")) if is_board_trace(p) and p.stat().st_mtime < before
     ]

@@ -50,7 +50,16 @@ class PretrainConfig:
 
 
 def calibration_seeds(cfg: PretrainConfig) -> list[int]:
-    """The seeds of the calibration streams: the last ``n_calibration_streams`` train seeds."""
+    """The seeds of the calibration streams: the last ``n_calibration_streams`` train seeds
+    (checked with the rest of what the run's sizes must agree on, before any work: a batch is
+    drawn without replacement from the training frames)."""
+    frames = cfg.n_streams * cfg.stream_length
+    if cfg.batch > frames:
+        raise ValueError(
+            f"batch (--batch) = {cfg.batch} frames exceeds the {frames} training frames "
+            f"(--streams {cfg.n_streams} × --stream-length {cfg.stream_length}); a batch is "
+            "drawn from them without replacement: lower --batch or give more frames"
+        )
     train = list(get_task(cfg.task).seeds.train)
     n = cfg.n_calibration_streams
     if not (n >= 1 and cfg.n_streams + n <= len(train)):

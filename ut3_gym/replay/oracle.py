@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ut3_gym._internal.schema import SchemaError
 from ut3_gym.replay.tables import Table, held_rows, row_of
 from ut3_gym.ttt.cost import DeviceProfile
 
@@ -25,7 +26,12 @@ class OracleResult(NamedTuple):
 
 
 def solve(table: Table, lam: float, profile: DeviceProfile, objective: str) -> OracleResult:
-    """Optimal actions and return of the table's stream at reward weight ``lam`` [1/ms]."""
+    """Optimal actions and return of the table's stream at reward weight ``lam`` [1/ms]
+    (a finite number ≥ 0: a NaN had solved to all-skip and a NaN return; above the envs'
+    bound of 1 it prices adaptation out, as tests of the solver do)."""
+    number = isinstance(lam, int | float | np.integer | np.floating)
+    if isinstance(lam, bool | np.bool_) or not number or not 0 <= lam < float("inf"):
+        raise SchemaError(f"solve: lam = {lam!r}; valid: a finite number ≥ 0 [1/ms]")
     T, ks = table.T, table.key.ks
     nk = len(ks)
     data = np.asarray(table.data, dtype=np.float64)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ut3_gym._internal.files import sha256_file
+from ut3_gym._internal.files import read_json, sha256_file
 from ut3_gym._internal.paths import path_kind
 from ut3_gym.metrics import ABS_REL_MAX, METRIC_NAMES, STREAM_METRIC_NAMES
 from ut3_gym.model.inference import STAT_NAMES
@@ -61,7 +61,18 @@ PRECISIONS = ("float32", "packed")
 
 
 def pack(cells: np.ndarray) -> np.ndarray:
-    """float32 cells [n, N_COLS] → packed records [n] (:data:`PACKED_DTYPE`)."""
+    """float32 cells [n, N_COLS] → packed records [n] (:data:`PACKED_DTYPE`); a ``ValueError``
+    for cells the storage cannot hold as they are: fractions outside [0, 1], half-precision
+    columns beyond float16's range (they had been clipped or become inf)."""
+    if not (isinstance(cells, np.ndarray) and cells.ndim == 2 and cells.shape[1] == N_COLS
+            and cells.dtype == np.float32):  # fmt: skip
+        raise ValueError(
+            f"pack: cells are {type(cells).__name__} {getattr(cells, 'shape', '')} of "
+            f"{getattr(cells, 'dtype', '')}; valid: float32 [n, {N_COLS}]"
+        )
+    frac, half = cells[:, FRACTION_COLUMNS], cells[:, HALF_COLUMNS]
+    if ((frac < 0) | (frac > 1)).any() or (np.abs(half) > np.finfo(np.float16).max).any():
+        raise ValueError("pack: fractions outside [0, 1] or values beyond float16 (65504)")
     out = np.empty(len(cells), PACKED_DTYPE)
     out["exact"] = cells[:, EXACT_COLUMNS]
     out["half"] = cells[:, HALF_COLUMNS]
@@ -74,6 +85,9 @@ def pack(cells: np.ndarray) -> np.ndarray:
 def unpack(records: np.ndarray) -> np.ndarray:
     """Packed records [n] → float32 cells [n, N_COLS] (inverse of :func:`pack` up to the
     storage's rounding)."""
+    if not (isinstance(records, np.ndarray) and records.dtype == PACKED_DTYPE):
+        raise ValueError(f"unpack: records of dtype {getattr(records, 'dtype', type(records))}; "
+                         "valid: pack(...)'s records")  # fmt: skip
     cells = np.empty((len(records), N_COLS), np.float32)
     cells[:, EXACT_COLUMNS] = records["exact"]
     cells[:, HALF_COLUMNS] = records["half"]
@@ -85,6 +99,9 @@ def unpack(records: np.ndarray) -> np.ndarray:
 
 def n_rows(T: int, n_k: int) -> int:
     """Rows of a table of T frames and n_k ks: the source's T, then n_k·T(T+1)/2."""
+    whole = all(isinstance(n, int | np.integer) and not isinstance(n, bool) for n in (T, n_k))
+    if not (whole and T >= 1 and n_k >= 0):
+        raise ValueError(f"n_rows: T = {T!r}, n_k = {n_k!r}; valid: integers T ≥ 1, n_k ≥ 0")
     return T + n_k * T * (T + 1) // 2
 
 
@@ -236,3 +253,41 @@ def check_cells(data: np.ndarray, T: int, n_k: int) -> None:
                 )
     if bad:
         raise ValueError(f"holds {bad}, which no tabulation writes")
+
+
+def check_replaceable(path: Path) -> None:
+    """Refuse to write a table at ``path`` over files no tabulation wrote: its manifest, where
+    one exists, must be a table manifest (a JSON object with ``key`` and ``sha256``; a stale or
+    corrupt table of ours is rebuilt), and a cells file without a manifest must be a ``.npy``
+    array (an interrupted write).
+
+    Raises:
+        FileExistsError: naming the files and what to do.
+    """
+    mpath = path.with_suffix(".json")
+    ours = True
+    if mpath.exists():
+        try:
+            m = read_json(mpath)
+            ours = isinstance(m, dict) and isinstance(m.get("key"), dict) and "sha256" in m
+        except (OSError, ValueError):
+            ours = False
+    elif path.exists() or path.is_symlink():
+        ours = _is_npy(path)
+    if not ours:
+        raise FileExistsError(
+            f"{path.parent}: {path.name} / {mpath.name} hold files no tabulation wrote; "
+            "a table would replace them: move them away or give another --out"
+        )
+
+
+def _is_npy(path: Path) -> bool:
+    """Whether ``path`` is a regular file starting with numpy's magic (checked first: opening a
+    FIFO would block)."""
+    if not path.is_file():
+        return False
+    try:
+        with path.open("rb") as f:
+            return f.read(6) == b"\x93NUMPY"
+    except OSError:
+        return False

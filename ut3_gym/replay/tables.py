@@ -45,6 +45,7 @@ from ut3_gym.replay.storage import (
     PRECISIONS,
     TABLE_FORMAT,
     check_cells,
+    check_replaceable,
     n_rows,
     pack,
     read_cells,
@@ -374,6 +375,7 @@ def write_table(
     for d in (Path(out_dir), path.parent):  # both folders are written into
         if os.path.lexists(d) and not d.is_dir():
             raise NotADirectoryError(f"write_table: {d} is {path_kind(d)}; tables go in folders")
+    check_replaceable(path)  # a user's files of a table's name are never replaced
     atomic_write(path, lambda f: np.save(f, cells, allow_pickle=False), ".npy.tmp")
     dtype = "packed" if cells.dtype == PACKED_DTYPE else str(cells.dtype)
     write_manifest(path, {"key": key.to_dict(), "dtype": dtype, **extra}, 1, ".json.tmp")

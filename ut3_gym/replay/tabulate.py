@@ -13,7 +13,6 @@ import torch
 from tqdm import tqdm
 
 from ut3_gym._internal.arguments import checked
-from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import SHIPPED_TABLES, path_kind
 from ut3_gym._internal.runner import run_jobs
 from ut3_gym._internal.schema import BOUNDS, check_table_length
@@ -25,7 +24,7 @@ from ut3_gym.metrics import (
 )
 from ut3_gym.model.checkpoint import SourceModel, load_checkpoint, source_model
 from ut3_gym.model.inference import frame_masks, infer, sound, to_tensor, torch_threads
-from ut3_gym.replay.storage import N_COLS, PRECISIONS, n_rows, pack
+from ut3_gym.replay.storage import N_COLS, PRECISIONS, check_replaceable, n_rows, pack
 from ut3_gym.replay.tables import (
     ForeignTableError,
     TableError,
@@ -201,44 +200,6 @@ def _tabulate_one(
             },
         )
         return seed, wall, str(Path(out_dir) / key.filename())
-
-
-def check_replaceable(path: Path) -> None:
-    """Refuse to write a table at ``path`` over files no tabulation wrote: its manifest, where
-    one exists, must be a table manifest (a JSON object with ``key`` and ``sha256``; a stale or
-    corrupt table of ours is rebuilt), and a cells file without a manifest must be a ``.npy``
-    array (an interrupted write).
-
-    Raises:
-        FileExistsError: naming the files and what to do.
-    """
-    mpath = path.with_suffix(".json")
-    ours = True
-    if mpath.exists():
-        try:
-            m = read_json(mpath)
-            ours = isinstance(m, dict) and isinstance(m.get("key"), dict) and "sha256" in m
-        except (OSError, ValueError):
-            ours = False
-    elif path.exists() or path.is_symlink():
-        ours = _is_npy(path)
-    if not ours:
-        raise FileExistsError(
-            f"{path.parent}: {path.name} / {mpath.name} hold files no tabulation wrote; "
-            "a table would replace them: move them away or give another --out"
-        )
-
-
-def _is_npy(path: Path) -> bool:
-    """Whether ``path`` is a regular file starting with numpy's magic (checked first: opening a
-    FIFO would block)."""
-    if not path.is_file():
-        return False
-    try:
-        with path.open("rb") as f:
-            return f.read(6) == b"\x93NUMPY"
-    except OSError:
-        return False
 
 
 @checked

@@ -8,6 +8,7 @@ import warnings
 from functools import cache
 from pathlib import Path
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.paths import data_dir
 from ut3_gym.tasks.files import (
     parse_task,
@@ -123,6 +124,7 @@ def _all_tasks() -> dict[str, TaskSpec]:
     return out
 
 
+@checked
 def add_task(spec: TaskSpec) -> TaskSpec:
     """Make ``spec`` known to :func:`get_task` in this process (worker processes: put its
     TOML file in a ``$UT3_GYM_ENVS`` folder instead)."""

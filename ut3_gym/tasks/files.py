@@ -9,6 +9,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, Field
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import read_toml
 from ut3_gym._internal.paths import PROFILES_DIR, user_path
 from ut3_gym._internal.schema import BOUNDS, STRICT, FrameSide, SchemaError, check_call, validate
@@ -296,8 +297,10 @@ class _SyntheticTaskFile(BaseModel):
     """A test-only task (:attr:`TaskSpec.held_out`): its ``[seeds]`` have no train split."""
 
 
-def parse_task(path: Path) -> TaskSpec:
+@checked
+def parse_task(path: str | Path) -> TaskSpec:
     """Parse one task TOML file into a :class:`TaskSpec`, validating every field."""
+    path = Path(path)
     where = str(path)
     raw = read_toml(path)
     name = check_task_name(raw.get("name", path.stem), where)

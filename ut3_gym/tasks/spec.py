@@ -11,7 +11,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-from ut3_gym._internal.schema import check_stream_pixels
+from ut3_gym._internal.schema import BOUNDS, SchemaError, check_frame_size, check_stream_pixels
 
 SHIFT_KINDS = ("none", "mixed")
 """Shifts a synthetic task can declare besides a registered one (``ut3_gym.world.shifts.SHIFTS``):
@@ -181,8 +181,40 @@ class TaskSpec:
         # The name becomes a Gymnasium id part and a file-name part (tables, caches): one
         # identifier, so it can neither leave the cache folder nor make a subfolder.
         check_task_name(self.name)
+        self._check_fields(f"task {self.name}")
         for n in {self.length, self.train_length or self.length}:
             check_stream_pixels(n, self.height, self.width, f"task {self.name}")
+
+    def _check_fields(self, where: str) -> None:
+        """A spec built in code (``dataclasses.replace``) is held to a task file's types and
+        bounds: frame sides, lengths, kinds, splits (a 33-px task had rendered, a length of 2.9
+        been accepted); a ``SchemaError`` naming the field otherwise."""
+        from ut3_gym.world.shifts import SHIFTS  # the registry (a layer below, on first use)
+
+        check_frame_size(self.height, self.width, where)
+        lo, hi = int(BOUNDS["length"].lo), int(BOUNDS["length"].hi)
+        n_train = len(self.seeds.train) if isinstance(self.seeds, SeedSplits) else 0
+        sizes: tuple[tuple[str, Any, int, int, bool], ...] = (
+            ("length", self.length, lo, hi, False),
+            ("train_length", self.train_length, lo, hi, True),
+            ("train_streams", self.train_streams, 1, n_train, True),
+        )
+        for name, n, least, most, optional in sizes:
+            whole = isinstance(n, int) and not isinstance(n, bool)
+            if not (optional and n is None) and not (whole and least <= n <= most):
+                raise SchemaError(f"{where}: {name} = {n!r}; valid: an integer in {least} … {most}")
+        shifts = ("recorded",) if self.kind == "folder" else (*SHIFT_KINDS, *SHIFTS)
+        checks = (
+            ("kind", self.kind, TASK_KINDS), ("held_out", self.held_out, (None, *HELD_OUT)),
+            ("shift", self.shift, shifts),
+        )  # fmt: skip
+        for name, value, valid in checks:
+            if value not in valid:
+                raise SchemaError(f"{where}: {name} = {value!r}; valid: {list(valid)}")
+        if not isinstance(self.seeds, SeedSplits) or not all(k in SHIFTS for k in self.mixed_kinds):
+            raise SchemaError(
+                f"{where}: seeds must be a SeedSplits and mixed_kinds among {sorted(SHIFTS)}"
+            )
 
     def digest(self) -> str:
         """A stable hash of the whole spec."""

@@ -51,8 +51,16 @@ def env_frame(
     (orange, min–max scaled) and keyframes (red ticks) so far.
 
     Returns uint8 [SCALE·(16 + H) + 56, SCALE·3·W, 3] (224 × 1344 for 64 × 224 frames)."""
-    valid = np.ones_like(depth, dtype=bool)
     T = len(stream)
+    if isinstance(t, bool) or not isinstance(t, int | np.integer) or not 0 <= t < T:
+        raise ValueError(f"env_frame: t = {t!r}; valid: a frame in 0 … {T - 1}")
+    size = stream.rgb.shape[1:3]
+    if np.shape(depth) != size or np.shape(sigma) != size:
+        raise ValueError(
+            f"env_frame: depth {np.shape(depth)} and sigma {np.shape(sigma)} must be the frame's "
+            f"[H, W] = {list(size)}"
+        )
+    valid = np.ones_like(depth, dtype=bool)
     depth_label = "predicted depth" + (f" ({weights})" if weights else "")
     top = np.concatenate(
         [

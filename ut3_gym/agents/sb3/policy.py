@@ -160,6 +160,12 @@ class SB3(BasePolicy):
         # A streaming observation extends the λ env's fields: a model trained on the λ env reads
         # the prefix it knows.
         n = self._model.observation_space.shape[0]
+        if not (isinstance(obs, np.ndarray) and obs.ndim == 1 and obs.shape[0] >= n
+                and np.isfinite(obs).all()):  # fmt: skip  # argmax of NaN logits is action 0
+            raise ValueError(
+                f"sb3 policy: the observation must be a finite 1-D array of ≥ {n} values, got "
+                f"{np.asarray(obs).tolist()!r:.80}"
+            )
         obs = self._observe(obs[:n] if obs.shape[0] > n else obs)
         x = obs if self._normalize is None else self._normalize(obs)
         if self._logits is not None:  # the same network in numpy: microseconds, not a ms

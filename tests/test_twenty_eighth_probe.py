@@ -122,9 +122,9 @@ def test_statistics_refuse_samples_they_would_misread() -> None:
 
     v = np.array([1.0, 2.0, 3.0])
     for args, kwargs, message in (
-        ((v, np.array(["a"])), {}, r"one stratum per value"),
-        ((np.array(["1", "2"]), np.array(["a", "a"])), {}, r"1-D finite real numbers"),
-        ((np.array([1.0, np.inf]), np.array(["a", "a"])), {}, r"1-D finite real numbers"),
+        ((v, np.array(["a"])), {}, r"one stratum of one type per value"),
+        ((np.array(["1", "2"]), np.array(["a", "a"])), {}, r"1-D real numbers within"),
+        ((np.array([1.0, np.inf]), np.array(["a", "a"])), {}, r"1-D real numbers within"),
         ((v, np.array(["a"] * 3)), {"n_boot": 10**12}, r"n_boot = 1000000000000 is out of"),
         ((v, np.array(["a"] * 3)), {"n_boot": 0}, r"n_boot = 0 is out of range"),
         ((v, np.array(["a"] * 3)), {"seed": -1}, r"seed = -1 is out of range"),

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -72,6 +72,15 @@ def _check_inputs(
         raise ValueError(f"{name}: valid is {np.asarray(valid).dtype}; valid: a bool mask")
 
 
+def _real(gt: Any, pred: Any, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``gt`` and ``pred`` as float64 when they hold real numbers (a complex prediction had
+    lost its imaginary part silently, a bool one been read as 1 m); ``ValueError`` if not."""
+    for label, a in (("gt", gt), ("pred", pred)):
+        if np.asarray(a).dtype.kind not in "iuf":
+            raise ValueError(f"{name}: {label} is {np.asarray(a).dtype}; valid: real depths [m]")
+    return np.asarray(gt, dtype=np.float64), np.asarray(pred, dtype=np.float64)
+
+
 def _check_pred(pred: np.ndarray, mask: np.ndarray, name: str) -> None:
     """Raise ``ValueError`` when ``pred`` is NaN on an evaluated pixel: its metrics would be
     NaN, which reads as "no ground truth" (any other value is clipped, as in monodepth2)."""
@@ -106,8 +115,7 @@ def compute_errors(
     Returns:
         :class:`DepthMetrics` as Python floats; every field is NaN when no pixel is evaluated.
     """
-    gt = np.asarray(gt, dtype=np.float64)
-    pred = np.asarray(pred, dtype=np.float64)
+    gt, pred = _real(gt, pred, "compute_errors")
     _check_inputs(gt, pred, valid, min_depth, max_depth, "compute_errors")
     mask = _eval_mask(gt, None if valid is None else np.asarray(valid), min_depth, max_depth)
     _check_pred(pred, mask, "compute_errors")
@@ -115,6 +123,8 @@ def compute_errors(
         return DepthMetrics(*([float("nan")] * len(METRIC_NAMES)))
     gt, pred = gt[mask], pred[mask]
     if median_scaling:
+        if not np.median(pred) > 0:  # the scale would be inf or NaN
+            raise ValueError("compute_errors: median_scaling needs a median prediction > 0 [m]")
         pred = pred * (np.median(gt) / np.median(pred))
     pred = np.clip(pred, min_depth, max_depth)
 
@@ -152,8 +162,7 @@ def batch_errors(
         [N, 7] float64 in :data:`METRIC_NAMES` order; rows of frames without an evaluated pixel
         are NaN.
     """
-    gt = np.asarray(gt, dtype=np.float64)
-    pred = np.asarray(pred, dtype=np.float64)
+    gt, pred = _real(gt, pred, "batch_errors")
     if gt.ndim != 3:
         raise ValueError(f"batch_errors: gt must be [N, H, W], got shape {list(gt.shape)}")
     _check_inputs(gt, pred, valid, min_depth, max_depth, "batch_errors")

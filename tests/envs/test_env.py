@@ -219,7 +219,8 @@ def test_wheel_in_a_fresh_venv(tmp_path: Path) -> None:
         import gymnasium as gym, ut3_gym, sys
         assert "site-packages" in ut3_gym.__file__, ut3_gym.__file__
         for i in ut3_gym.env_ids():
-            env = gym.make("ut3_gym:" + i, length=2, backend="live")
+            # The test split: a held-out task (Dusty, Snowy, Glare) has no train split.
+            env = gym.make("ut3_gym:" + i, length=2, backend="live", split="test")
             env.reset(seed=0)
             env.step(0)
         print(len(ut3_gym.env_ids()))

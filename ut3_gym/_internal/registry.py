@@ -3,7 +3,14 @@ formats (each module keeps its own :class:`Registry` instance and a ``register_â
 
 from __future__ import annotations
 
+import dataclasses
+import re
 from typing import Generic, Protocol, TypeVar
+
+from ut3_gym._internal.schema import check_call
+
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}")
+"""A registered item's name: a file-name and id part (shifts, objectives, policies â€¦)."""
 
 
 class Named(Protocol):
@@ -40,7 +47,18 @@ class Registry(dict[str, T], Generic[T]):
         """Names no item may take."""
 
     def register(self, item: T) -> T:
-        """Add ``item`` (registering the same item twice is a no-op); returns it."""
+        """Add ``item`` (registering the same item twice is a no-op); returns it. Its name is
+        a plain name (:data:`NAME`) no other item's differs from only in case, and a record
+        (a dataclass) has every field of its declared type (``check_call``: an ``apply`` of 5
+        is no shift function, ``"false"`` no boolean)."""
+        name = getattr(item, "name", None)
+        if not (isinstance(name, str) and NAME.fullmatch(name)):
+            raise ValueError(f"{self.kind} name {name!r} must match {NAME.pattern}")
+        if clash := [n for n in self if n.lower() == name.lower() and n != name]:
+            raise ValueError(f"{self.kind} name {name!r} differs from {clash[0]!r} only in case")
+        if dataclasses.is_dataclass(item) and not isinstance(item, type):
+            fields = {f.name: getattr(item, f.name) for f in dataclasses.fields(item) if f.init}
+            check_call(type(item), fields, f"{self.kind} {name!r}")
         if item.name in self.reserved:
             raise ValueError(f"{self.kind} name {item.name!r} is reserved")
         if item.name in self and self[item.name] != item:
@@ -50,6 +68,6 @@ class Registry(dict[str, T], Generic[T]):
 
     def lookup(self, name: str) -> T:
         """The item ``name``; an unknown one is a ``ValueError`` naming the valid ones."""
-        if name not in self:
+        if not isinstance(name, str) or name not in self:
             raise ValueError(f"unknown {self.kind} {name!r}; valid: {tuple(self)}")
         return self[name]

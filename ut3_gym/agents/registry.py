@@ -31,7 +31,10 @@ POLICIES: Registry[type[BasePolicy]] = Registry("policy")
 def register_policy(cls: type[BasePolicy]) -> type[BasePolicy]:
     """Add a policy class to :data:`POLICIES` under its ``name`` (usable as a decorator). A
     policy registered in-process is invisible to spawned workers: name it as
-    ``"module:Class"`` in an entry for those."""
+    ``"module:Class"`` in an entry for those. A policy is a class with a callable ``act``
+    (a class without it had been registered and built)."""
+    if not (isinstance(cls, type) and callable(getattr(cls, "act", None))):
+        raise ValueError(f"register_policy: {cls!r} is no policy class (a class with act)")
     return POLICIES.register(cls)
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ut3_gym._internal.paths import path_kind, user_path
 from ut3_gym._internal.schema import check_table_length
+from ut3_gym.agents.sb3.train import SCHEDULER_KIND
 from ut3_gym.cli.args import check_writable
 from ut3_gym.cli.commands import _ttt_config, scheduler_config
 from ut3_gym.model.checkpoint import CHECKPOINT_KIND
@@ -17,7 +18,7 @@ from ut3_gym.ttt.curves import COLUMNS
 FILE_OUTPUTS = ("render", "eval-source", "ttt-curve", "calibrate", "pretrain", "train-scheduler")
 """Commands whose ``--out`` is a file (the others write a folder)."""
 
-_KINDS = {"pretrain": CHECKPOINT_KIND, "train-scheduler": "ut3-gym learned scheduler"}
+_KINDS = {"pretrain": CHECKPOINT_KIND, "train-scheduler": SCHEDULER_KIND}
 """The ``kind`` of the manifest each command writes beside its output."""
 
 

@@ -15,10 +15,11 @@ from __future__ import annotations
 import importlib
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from ut3_gym._internal.registry import Registry
+from ut3_gym._internal.schema import check_call
 
 
 @dataclass(frozen=True)
@@ -129,12 +130,25 @@ def register_protocol(protocol: Protocol) -> Protocol:
         if p.board and not (isinstance(p.summary, str) and _REF.fullmatch(p.summary))
         else "",
     ]
-    taken = [q.name for q in PROTOCOLS.values() if q.id_prefix == p.id_prefix and q.name != p.name]
+    prefix = str(p.id_prefix).lower()  # ids that differ only in case are one id to a reader
+    taken = [
+        q.name for q in PROTOCOLS.values() if q.id_prefix.lower() == prefix and q.name != p.name
+    ]
     if taken:
         problems.append(f"id_prefix {p.id_prefix!r} is taken by protocol {taken[0]!r}")
+    if p.board and not (isinstance(p.section, str) and p.section):
+        problems.append("a board protocol names its board section")
     problems = [x for x in problems if x]
     if problems:
         raise ValueError(f"protocol {p.name!r} refused: {'; '.join(problems)}")
+    # Every field of its type ("false" is no boolean, a list no kwargs), and an entry point
+    # that is a Gymnasium env class (imported here, as gym.make would).
+    check_call(Protocol, {f.name: getattr(p, f.name) for f in fields(p)}, f"protocol {p.name!r}")
+    if not p.entry_point.startswith("ut3_gym."):  # the package's own import with it, later
+        try:
+            p.env_class()
+        except (ImportError, AttributeError, TypeError) as err:
+            raise ValueError(f"protocol {p.name!r} refused: {err}") from None
     return PROTOCOLS.register(protocol)
 
 

@@ -27,7 +27,9 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
+from ut3_gym._internal.files import atomic_write
 from ut3_gym._internal.plotting import colorize, pyplot
+from ut3_gym._internal.schema import BOUNDS
 from ut3_gym.agents.registry import make_policy
 from ut3_gym.agents.rollout import rollout
 from ut3_gym.envs.lam import UT3StreamEnv
@@ -224,26 +226,31 @@ def render_frames(
 def write_gif(frames: Iterator[np.ndarray], out: str | Path, fps: float = 5.0) -> Path:
     """Write RGB frames as a looping GIF with one palette for all frames (no dithering).
 
-    A shared palette lets the encoder store only what changed between frames.
+    A shared palette lets the encoder store only what changed between frames. ``out`` ends in
+    ``.gif`` and is written atomically (a link there is replaced, never written through);
+    frames are uint8 RGB [H, W, 3] of one shape, ``fps`` a frame rate in ``BOUNDS["fps"]``.
     """
     from PIL import Image
 
+    path = Path(out)
+    if path.suffix.lower() != ".gif":
+        raise ValueError(f"write_gif: {path} must end in .gif")
+    if isinstance(fps, bool) or not isinstance(fps, int | float):
+        raise ValueError(f"write_gif: fps = {fps!r}; valid: a number of frames per second")
+    BOUNDS["fps"].check(fps, "fps", "write_gif")
     rgb = list(frames)
     if not rgb:
         raise ValueError("no frames to write")
+    first = rgb[0]
+    if not all(isinstance(f, np.ndarray) and f.dtype == np.uint8 and f.ndim == 3
+               and f.shape == first.shape and f.shape[2] == 3 for f in rgb):  # fmt: skip
+        raise ValueError("write_gif: frames must be uint8 RGB arrays [H, W, 3] of one shape")
     sample = np.concatenate(rgb[:: max(len(rgb) // 12, 1)], axis=0)
     palette = Image.fromarray(sample).quantize(colors=256, method=Image.Quantize.MEDIANCUT)
     pictures = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in rgb]
-    path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
-    pictures[0].save(
-        path,
-        save_all=True,
-        append_images=pictures[1:],
-        duration=round(1000 / fps),
-        loop=0,
-        optimize=True,
-    )
+    save = {"save_all": True, "append_images": pictures[1:], "duration": round(1000 / fps)}
+    atomic_write(path, lambda f: pictures[0].save(f, format="GIF", loop=0, optimize=True, **save))
     return path
 
 

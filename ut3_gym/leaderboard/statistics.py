@@ -93,6 +93,8 @@ def summarize_streaming(trace: pd.DataFrame | Mapping[str, Any]) -> dict[str, fl
 def kendall_tau(a: list[float], b: list[float]) -> float:
     """Kendall's τ-b between two rankings (or scores) of the same items; NaN under two items."""
     x, y = np.asarray(a, float), np.asarray(b, float)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"kendall_tau: rankings of {x.shape} and {y.shape}; valid: one item each")
     if len(x) < 2:
         return float("nan")
     i, j = np.triu_indices(len(x), 1)
@@ -181,10 +183,13 @@ def _sample(values: Any, strata: Any, n_boot: Any, seed: Any) -> tuple[np.ndarra
     finite, one stratum per value, at least one; ``n_boot`` and ``seed`` whole numbers in their
     :data:`~ut3_gym._internal.schema.BOUNDS`; a ``ValueError`` naming what is not."""
     v, s = np.asarray(values), np.asarray(strata)
-    if v.dtype.kind not in "iuf" or v.ndim != 1 or not v.size or not np.isfinite(v).all():
-        raise ValueError(f"bootstrap: values must be 1-D finite real numbers, got {v[:5]!r}")
-    if s.shape != v.shape:
-        raise ValueError(f"bootstrap: strata {s.shape} must give one stratum per value {v.shape}")
+    real = v.ndim == 1 and v.dtype.kind in "iuf" and v.size and np.isfinite(v).all()
+    if not real or np.abs(v).max() > 1e150:  # beyond it, sums overflow into inf and NaN
+        raise ValueError(f"bootstrap: values must be 1-D real numbers within ±1e150, got {v!r:.60}")
+    if s.shape != v.shape or (s.dtype.kind == "O" and len({type(x) for x in s}) > 1):
+        raise ValueError(
+            f"bootstrap: strata {s.shape}: one stratum of one type per value {v.shape}"
+        )
     for name, n in (("n_boot", n_boot), ("seed", seed)):
         if isinstance(n, bool) or not isinstance(n, int | np.integer):
             raise ValueError(f"bootstrap: {name} = {n!r}; valid: an integer")

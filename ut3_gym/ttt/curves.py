@@ -9,6 +9,8 @@ per k.
 
 from __future__ import annotations
 
+import io
+import os
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +19,8 @@ import pandas as pd
 from tqdm import tqdm
 
 from ut3_gym._internal.arguments import checked
-from ut3_gym._internal.plotting import pyplot, save_png
+from ut3_gym._internal.files import read_small
+from ut3_gym._internal.plotting import is_own_png, pyplot, save_png
 from ut3_gym.metrics import METRIC_NAMES, batch_errors
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.evaluate import SHIFT_THRESHOLD
@@ -182,13 +185,31 @@ def plot_curve(table: pd.DataFrame, out: str | Path) -> Path:
 
 @checked
 def replot(csv: str | Path) -> Path:
-    """Redraw the PNG beside a ``ttt-curve`` CSV from the CSV alone (nothing is recomputed)."""
+    """Redraw the PNG beside a ``ttt-curve`` CSV from the CSV alone (nothing is recomputed).
+
+    The CSV is a regular ``.csv`` file of at most 1 MiB (a FIFO had hung, ``/dev/zero`` run out
+    of memory) with the curve's columns, whole step counts ≥ 0 and finite metrics; the PNG
+    beside it is replaced only when the project wrote it (a user's had been)."""
     path = Path(csv)
-    table = pd.read_csv(path)
+    if path.suffix.lower() != ".csv":  # its PNG is the same name with .png: never the input
+        raise ValueError(f"{path}: replot reads a ttt-curve .csv; valid: a path ending in .csv")
+    out = path.with_suffix(".png")
+    if os.path.lexists(out) and not is_own_png(out):
+        raise FileExistsError(f"{out} exists and no ut3-gym command wrote it: move it away first")
+    try:
+        table = pd.read_csv(io.BytesIO(read_small(path)))
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
+        raise ValueError(
+            f"{path} is not a ttt-curve CSV ({' '.join(str(err).split())[:80]})"
+        ) from None
     missing = [c for c in COLUMNS if c not in table.columns]
     if missing:
         raise ValueError(f"{path} is not a ttt-curve CSV: it lacks the columns {missing}")
-    return plot_curve(table, path.with_suffix(".png"))
+    numbers = table[list(COLUMNS[3:])].apply(pd.to_numeric, errors="coerce").to_numpy(float)
+    k = numbers[:, 0]
+    if not (np.isfinite(numbers).all() and (k >= 0).all() and (k == np.round(k)).all()):
+        raise ValueError(f"{path}: its k are not whole counts ≥ 0 or its metrics not finite")
+    return plot_curve(table, out)
 
 
 def main(argv: list[str] | None = None) -> int:

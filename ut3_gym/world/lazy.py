@@ -8,7 +8,7 @@ from functools import lru_cache
 import numpy as np
 
 from ut3_gym.tasks import TaskSpec
-from ut3_gym.world.stream import Stream, _draw_conditions, _task_code, make_stream
+from ut3_gym.world.stream import Stream, _draw_conditions, _stream_args, _task_code, make_stream
 
 
 @lru_cache(maxsize=4096)
@@ -32,10 +32,13 @@ class LazyStream:
     """
 
     def __init__(self, spec: TaskSpec, seed: int, length: int) -> None:
+        if not isinstance(spec, TaskSpec):
+            raise TypeError(f"LazyStream: spec is a {type(spec).__name__}; valid: a TaskSpec")
         if spec.kind == "folder":
             raise ValueError(f"task {spec.name!r} is recorded; use make_stream")
-        self.task, self.seed = spec.name, int(seed)
-        self._spec, self._length = spec, int(length)
+        seed, length = _stream_args(spec, seed, length)  # make_stream's bounds (2.9 is no seed)
+        self.task, self.seed = spec.name, seed
+        self._spec, self._length = spec, length
         self.intensity, self.kind = _conditions(spec, self.seed, self._length)
         self._full: Stream | None = None
 

@@ -140,17 +140,20 @@ def _draw_conditions(
     return intensity, [name if s > 0 else "clear" for s in intensity]
 
 
-@checked
 def _stream_args(
     spec: TaskSpec, seed: int, length: int | None, pixels: bool = True
 ) -> tuple[int, int]:
     """``(seed, length)`` as ints when in :data:`BOUNDS` (``length`` None: the task's), and
     (``pixels``) the stream's frames within ``stream_pixels``; ``ValueError`` otherwise."""
     seed_hi, (lo, hi) = int(BOUNDS["seed"].hi), (int(BOUNDS["length"].lo), int(BOUNDS["length"].hi))
-    if not 0 <= seed <= seed_hi:  # whole numbers: @checked
+
+    def whole(n: object) -> bool:
+        return isinstance(n, int | np.integer) and not isinstance(n, bool)
+
+    if not (whole(seed) and 0 <= seed <= seed_hi):
         raise ValueError(f"seed must be an integer in 0 … {seed_hi}, got {seed!r}")
     length = spec.length if length is None else length
-    if not lo <= length <= hi:
+    if not (whole(length) and lo <= length <= hi):
         raise ValueError(f"length must be an integer in {lo} … {hi} frames, got {length!r}")
     if pixels:
         check_stream_pixels(length, spec.height, spec.width, f"stream {spec.name}-{seed}")

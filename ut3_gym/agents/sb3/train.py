@@ -29,7 +29,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ut3_gym._internal.files import atomic_write
+from ut3_gym._internal.files import atomic_write, read_json
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import cache_dir
 from ut3_gym.agents.registry import make_policy
@@ -152,6 +152,29 @@ def validate(
     return out
 
 
+SCHEDULER_KIND = "ut3-gym learned scheduler"
+"""The ``kind`` of a trained scheduler's manifest (``ut3-gym train-scheduler`` writes it)."""
+
+
+def check_outputs(out: Path) -> None:
+    """Refuse, before any work, a model path that is no ``.zip`` or whose zip, ``.json`` or
+    ``.toml`` exists and is no scheduler the project trained (its manifest of
+    :data:`SCHEDULER_KIND`): a user's ``mine.json`` had been replaced after training."""
+    if out.suffix != ".zip":
+        raise ValueError(f"train_scheduler: {out} must end in .zip (its .json and .toml beside)")
+    siblings = [p for p in (out, out.with_suffix(".json"), out.with_suffix(".toml"))]
+    if any(os.path.lexists(p) for p in siblings):
+        try:
+            ours = read_json(out.with_suffix(".json")).get("kind") == SCHEDULER_KIND
+        except (OSError, ValueError, AttributeError):
+            ours = False
+        if not ours:
+            raise FileExistsError(
+                f"train_scheduler: {', '.join(str(p) for p in siblings if os.path.lexists(p))} "
+                "exist and are no scheduler ut3-gym trained: choose another --out"
+            )
+
+
 def train_scheduler(
     cfg: SchedulerConfig, out: str | Path | None = None, progress: bool = True
 ) -> dict[str, Any]:
@@ -161,8 +184,11 @@ def train_scheduler(
     from stable_baselines3.common.env_util import make_vec_env
 
     t0 = time.perf_counter()
+    if not isinstance(cfg, SchedulerConfig):
+        raise TypeError(f"train_scheduler: cfg is a {type(cfg).__name__}; valid: SchedulerConfig")
     env_class(cfg.protocol)  # refuse an unknown protocol before any work
     out = Path(out) if out is not None else default_out(cfg)
+    check_outputs(out)
     tables_dir = str(cache_dir() / "tables")
     train, val = training_streams(cfg)
     names = list(train)
@@ -241,7 +267,7 @@ def record_scheduler(
         ),
     }
     manifest = {
-        "kind": "ut3-gym learned scheduler",
+        "kind": SCHEDULER_KIND,
         "rebuild": rebuild_command(cfg, out),
         "config": used_settings(cfg),
         "train_seeds": train,

@@ -165,3 +165,24 @@ def test_metrics_streams_and_fresh_draws_refuse_what_they_would_misread() -> Non
     with pytest.raises(ValueError, match=r"task_names = \[\]"):
         fresh_streams(1, 0, [])
     assert len(fresh_streams(np.int64(2), 0, ["Foggy"])["Foggy"]) == 2
+
+
+def test_the_boards_tables_of_hand_made_frames_are_named_not_pandas_errors() -> None:
+    from ut3_gym.leaderboard.clock_board import cross_ranks
+    from ut3_gym.leaderboard.entries import Entry
+    from ut3_gym.leaderboard.generalization import generalization_table, held_out_verdicts
+    from ut3_gym.leaderboard.streaming_board import rank_table
+    from ut3_gym.ttt.curves import curve_figure
+
+    entries = [Entry("never", "never", ({},))]
+    empty = pd.DataFrame()
+    for call in (
+        lambda: generalization_table(entries, empty),
+        lambda: held_out_verdicts(entries, pd.DataFrame({"entry": ["never"]})),
+        lambda: rank_table(entries, empty, empty),
+        lambda: cross_ranks(entries, {"λ": empty}),
+    ):
+        with pytest.raises(ValueError, match=r"a table with rows and the columns"):
+            call()
+    with pytest.raises(ValueError, match=r"curve_figure: a ttt_curve table"):
+        curve_figure([1, 2])  # type: ignore[arg-type]

@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from ut3_gym.leaderboard.entries import Entry
+from ut3_gym.leaderboard.report import check_table
 from ut3_gym.leaderboard.statistics import (
     bootstrap_means,
     kendall_tau,
@@ -37,7 +38,12 @@ def task_group(task: str) -> tuple[str, ...]:
     return (f"held-out {spec.held_out}", "held-out")
 
 
+_EPISODE_COLUMNS = ("entry", "setting", "task", "stream_seed", "score", "protocol")
+"""The per-episode columns the generalization section reads."""
+
+
 def _headline(entries: list[Entry], episodes: pd.DataFrame) -> pd.DataFrame:
+    check_table(episodes, _EPISODE_COLUMNS, "generalization: episodes")
     keep = {(e.name, e.headline) for e in entries}
     mask = [
         (n, int(s)) in keep for n, s in zip(episodes["entry"], episodes["setting"], strict=True)
@@ -79,6 +85,7 @@ def held_out_verdicts(entries: list[Entry], episodes: pd.DataFrame) -> list[dict
     heuristic and the best quantile variant vs uniform ("best": by the seen score)."""
     out = []
     by_name = {e.name: e for e in entries}
+    check_table(episodes, _EPISODE_COLUMNS, "held_out_verdicts: episodes")
     for protocol, eps in episodes.groupby("protocol", sort=False):
         held = sorted({t for t in eps["task"] if "held-out" in task_group(t)})
         seen = sorted({t for t in eps["task"] if "seen" in task_group(t)})

@@ -53,8 +53,18 @@ def ranked_rows(
     return rows
 
 
+def check_table(table: Any, columns: tuple[str, ...], where: str) -> None:
+    """Raise ``ValueError`` unless ``table`` is a DataFrame with rows and ``columns``."""
+    if not isinstance(table, pd.DataFrame) or table.empty or set(columns) - set(table.columns):
+        got = sorted(table.columns)[:8] if isinstance(table, pd.DataFrame) else type(table)
+        raise ValueError(f"{where}: a table with rows and the columns {list(columns)}; got {got}")
+
+
 def headline_rows(entries: list[Entry], table: pd.DataFrame) -> pd.DataFrame:
-    """The rows of each entry's headline setting."""
+    """The rows of each entry's headline setting (``table``: an aggregated or per-episode
+    table, with rows and its ``entry``, ``setting``, ``task`` and ``score`` columns; a
+    ``ValueError`` naming what it lacks, not pandas', otherwise)."""
+    check_table(table, ("entry", "setting", "task", "score"), "headline_rows")
     by_name = {e.name: e for e in entries}
     keep = [
         n in by_name and by_name[n].headline == s

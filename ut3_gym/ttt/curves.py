@@ -152,9 +152,12 @@ def ttt_curve(
 
 
 def curve_figure(table: pd.DataFrame) -> Any:
-    """The figure of :func:`plot_curve`: abs_rel and rmse_log against k, ticks at each k."""
+    """The figure of :func:`plot_curve`: abs_rel and rmse_log against k, ticks at each k
+    (``table``: a :func:`ttt_curve` table, with rows and its :data:`COLUMNS`)."""
     import matplotlib.ticker
 
+    if not isinstance(table, pd.DataFrame) or table.empty or set(COLUMNS) - set(table.columns):
+        raise ValueError(f"curve_figure: a ttt_curve table with rows and the columns {COLUMNS}")
     plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(8, 3.2), dpi=130)

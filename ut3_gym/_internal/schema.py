@@ -97,6 +97,11 @@ BOUNDS: dict[str, Bound] = {
 """Every size an input may name, in one table (docs/RELIABILITY.md lists it)."""
 
 
+def whole(n: Any) -> bool:
+    """Whether ``n`` is an integer (numpy's too) and no boolean (``True`` is no count)."""
+    return isinstance(n, int | np.integer) and not isinstance(n, bool)
+
+
 def check_stream_pixels(frames: int, height: int, width: int, source: str) -> None:
     """Raise :class:`SchemaError` when ``frames`` frames of ``height`` × ``width`` px are more
     than :data:`BOUNDS` ``stream_pixels`` (each size may be in range while their product is
@@ -114,8 +119,7 @@ def check_table_length(length: int, source: str) -> None:
     """Raise :class:`SchemaError` when a replay table of ``length`` frames is longer than
     :data:`BOUNDS` ``table_length`` (its rows and its tabulation grow as T²): before any work."""
     b = BOUNDS["table_length"]
-    whole = isinstance(length, int | np.integer) and not isinstance(length, bool)
-    if not whole or not b.lo <= length <= b.hi:
+    if not whole(length) or not b.lo <= length <= b.hi:
         raise SchemaError(
             f"{_prefix(source)}a table of {length} frames; valid: {int(b.lo)} … {int(b.hi)} "
             f"{b.unit} ({b.why})"
@@ -155,8 +159,7 @@ def check_frame_size(height: Any, width: Any, source: str) -> tuple[int, int]:
     ``source`` otherwise."""
     side = BOUNDS["frame_side"]
     for name, value in (("height", height), ("width", width)):
-        whole = isinstance(value, int | np.integer) and not isinstance(value, bool)
-        if not whole or not side.lo <= value <= side.hi or value % FRAME_STRIDE:
+        if not whole(value) or not side.lo <= value <= side.hi or value % FRAME_STRIDE:
             raise SchemaError(
                 f"{_prefix(source)}{name} = {value!r}; valid: a multiple of {FRAME_STRIDE} in "
                 f"{int(side.lo)} … {int(side.hi)} px (a task's frame side)"

@@ -338,7 +338,7 @@ def evaluate(
     Raises ``ValueError`` before any episode runs when a reference entry (never, oracle) or the
     engine is missing."""
     check_references(entries)
-    if isinstance(task_names, str) or (task_names is not None and not task_names):
+    if task_names is not None and not task_names:  # a string is refused by @checked
         raise ValueError(f"task_names = {task_names!r}; valid: a non-empty list, or None (all)")
     if streams is not None and not all(v for t, v in streams.items() if t in (task_names or [t])):
         raise ValueError(f"streams = {streams!r}: a task of it holds no seed; give it one or more")

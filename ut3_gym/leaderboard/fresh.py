@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from ut3_gym._internal.paths import SHIPPED_TRACES
-from ut3_gym._internal.schema import BOUNDS
+from ut3_gym._internal.schema import BOUNDS, whole
 from ut3_gym.leaderboard.evaluation import Streams
 from ut3_gym.leaderboard.statistics import kendall_tau
 from ut3_gym.tasks import get_task, tasks
@@ -37,7 +37,7 @@ def fresh_streams(n: int, draw: int, task_names: list[str] | None = None) -> Str
         ValueError: ``n`` or ``draw`` not a non-negative integer (``n`` ≥ 1).
     """
     for name, value, low in (("n", n, 1), ("draw", draw, 0)):
-        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+        if not whole(value) or value < low:
             raise ValueError(f"{name} must be an integer ≥ {low}, got {value!r}")
     BOUNDS["fresh"].check(int(n), "n", "fresh_streams")  # streams a task; 2000 had been drawn
     if isinstance(task_names, str) or (task_names is not None and not task_names):

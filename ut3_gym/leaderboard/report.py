@@ -254,12 +254,7 @@ def board_markdown(
     writes the same bytes); ``paired``: (:func:`comparisons`, :func:`hypervolumes`);
     ``provenance``: the header of :func:`provenance_markdown` (None: none); ``timeline``:
     whether the board drew ``timeline.png`` (its task was played)."""
-    need = {"entry", "setting", "task", "score"}
-    if table.empty or need - set(table.columns):
-        raise ValueError(
-            f"board_markdown: table needs rows and the columns {sorted(need)} (aggregate(...)'s "
-            f"table), got {len(table)} rows of {sorted(table.columns)[:8]}"
-        )
+    check_table(table, ("entry", "setting", "task", "score"), "board_markdown: aggregate(...)'s")
     if provenance is not None and (missing := {"commit", "version"} - set(provenance)):
         raise ValueError(f"board_markdown: provenance lacks {sorted(missing)}: give stamp(...)")
     by_name = {e.name: e for e in entries}

@@ -190,9 +190,7 @@ def _sample(values: Any, strata: Any, n_boot: Any, seed: Any) -> tuple[np.ndarra
         raise ValueError(
             f"bootstrap: strata {s.shape}: one stratum of one type per value {v.shape}"
         )
-    for name, n in (("n_boot", n_boot), ("seed", seed)):
-        if isinstance(n, bool) or not isinstance(n, int | np.integer):
-            raise ValueError(f"bootstrap: {name} = {n!r}; valid: an integer")
+    for name, n in (("n_boot", n_boot), ("seed", seed)):  # integers: the callers' @checked
         BOUNDS[name].check(int(n), name, "bootstrap")
     return v.astype(float), s
 
@@ -307,9 +305,6 @@ def aggregate(
     oracle barely beats never (adaptation should not pay there), so its normalized score has a
     near-zero denominator and is reported on its own row only.
     """
-    if isinstance(columns, str) or isinstance(seed, bool) or not isinstance(seed, int):
-        raise ValueError(f"aggregate: columns = {columns!r}, seed = {seed!r}; valid: a tuple of "
-                         "column names and an integer seed")  # fmt: skip
     if missing := sorted({"entry", "setting", "task"} - set(episodes.columns)):
         raise ValueError(f"aggregate: episodes lack the columns {missing}")
     shifted = _pooled_tasks(episodes)

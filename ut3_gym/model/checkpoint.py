@@ -48,8 +48,8 @@ def save_checkpoint(
     """Write ``path`` (.pt) and its manifest (.json) atomically; returns the manifest.
 
     ``manifest`` is plain JSON (no NaN); an existing ``path`` or ``.json`` is replaced only
-    when it is a checkpoint this function wrote (its manifest names the file and its sha256):
-    a user's file there is a ``FileExistsError``, never overwritten."""
+    when it is a checkpoint (:func:`_own_checkpoint`: its manifest, with a sha256, names the
+    file or is of :data:`CHECKPOINT_KIND`): a user's file there is a ``FileExistsError``."""
     path = Path(path)
     if path.suffix != ".pt":
         raise ValueError(f"save_checkpoint: {path} must end in .pt (its manifest is the .json)")

@@ -121,9 +121,9 @@ def infer(model: DepthModel, x: Tensor, mask: Tensor) -> Inference:
 def check_threads(threads: int) -> None:
     """Raise :class:`~ut3_gym._internal.schema.SchemaError` unless ``threads`` is a whole
     count in :data:`~ut3_gym._internal.schema.BOUNDS` ``threads`` (torch segfaults on 10⁶)."""
-    from ut3_gym._internal.schema import BOUNDS, SchemaError
+    from ut3_gym._internal.schema import BOUNDS, SchemaError, whole
 
-    if isinstance(threads, bool) or not isinstance(threads, int | np.integer):
+    if not whole(threads):
         raise SchemaError(f"threads = {threads!r}; valid: an integer in 1 … 256")
     BOUNDS["threads"].check(int(threads), "threads")
 

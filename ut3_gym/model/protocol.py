@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from ut3_gym._internal.schema import whole
 from ut3_gym.model.network import DepthOutput, Reconstruction
 
 
@@ -90,7 +91,7 @@ def _check_config(cfg: Any, height: int, width: int) -> None:
         raise TypeError(f"config.mask_ratio = {ratio!r}; valid: a number in (0, 1)")
     for name in ("mask_patch", "norm_patch"):
         side = getattr(cfg, name)
-        if isinstance(side, bool) or not isinstance(side, int | np.integer) or side < 1:
+        if not whole(side) or side < 1:
             raise TypeError(f"config.{name} = {side!r}; valid: a whole number of pixels ≥ 1")
         if height % side or width % side:
             raise TypeError(

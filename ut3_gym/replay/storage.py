@@ -23,6 +23,7 @@ import numpy as np
 
 from ut3_gym._internal.files import read_json, sha256_file
 from ut3_gym._internal.paths import path_kind
+from ut3_gym._internal.schema import whole
 from ut3_gym.metrics import ABS_REL_MAX, METRIC_NAMES, STREAM_METRIC_NAMES
 from ut3_gym.model.inference import STAT_NAMES
 from ut3_gym.ttt.clock import LAG_MAX
@@ -99,8 +100,7 @@ def unpack(records: np.ndarray) -> np.ndarray:
 
 def n_rows(T: int, n_k: int) -> int:
     """Rows of a table of T frames and n_k ks: the source's T, then n_k·T(T+1)/2."""
-    whole = all(isinstance(n, int | np.integer) and not isinstance(n, bool) for n in (T, n_k))
-    if not (whole and T >= 1 and n_k >= 0):
+    if not (whole(T) and whole(n_k) and T >= 1 and n_k >= 0):
         raise ValueError(f"n_rows: T = {T!r}, n_k = {n_k!r}; valid: integers T ≥ 1, n_k ≥ 0")
     return T + n_k * T * (T + 1) // 2
 
@@ -210,8 +210,7 @@ def check_cells(data: np.ndarray, T: int, n_k: int) -> None:
     Raises:
         ValueError: saying what is wrong.
     """
-    whole = all(isinstance(n, int | np.integer) and not isinstance(n, bool) for n in (T, n_k))
-    if not (whole and T >= 2 and n_k >= 1):
+    if not (whole(T) and whole(n_k) and T >= 2 and n_k >= 1):
         raise ValueError(f"check_cells: T = {T!r}, n_k = {n_k!r}; valid: integers T ≥ 2, n_k ≥ 1")
     shape = (n_rows(int(T), int(n_k)), N_COLS)
     if not (isinstance(data, np.ndarray) and data.dtype.kind == "f" and data.shape == shape):

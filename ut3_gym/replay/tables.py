@@ -36,7 +36,7 @@ from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import atomic_write, read_json
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir, path_kind, user_path
-from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, validate
+from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, validate, whole
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.replay.live import Label
 from ut3_gym.replay.storage import (
@@ -162,7 +162,7 @@ def table_key(
     bounds, never coerced: ``2.9`` or ``True`` is refused) under ``source`` and ``ttt``."""
     for name, v in (("seed", seed), ("length", length)):
         lo, hi = BOUNDS[name].lo, BOUNDS[name].hi
-        if isinstance(v, bool) or not isinstance(v, int | np.integer) or not lo <= v <= hi:
+        if not whole(v) or not lo <= v <= hi:
             raise ValueError(f"table {name} must be an integer in {lo:.0f} … {hi:.0f}, got {v!r}")
     return TableKey(
         task=spec.name,
@@ -196,10 +196,6 @@ class Table:
         ``(j, k)``, TTT-k adapted on keyframe j ≤ t; a ``ValueError`` naming what is outside
         the table (its frames 0 … T − 1, its step counts ``key.ks``)."""
         T, ks = self.T, self.key.ks
-
-        def whole(n: Any) -> bool:
-            return isinstance(n, int | np.integer) and not isinstance(n, bool)
-
         if not (whole(t) and 0 <= t < T):
             raise ValueError(f"Table.row: t = {t!r}; valid: a frame in 0 … {T - 1}")
         if label is None:

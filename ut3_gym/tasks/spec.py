@@ -200,8 +200,8 @@ class TaskSpec:
             ("train_streams", self.train_streams, 1, n_train, True),
         )
         for name, n, least, most, optional in sizes:
-            whole = isinstance(n, int) and not isinstance(n, bool)
-            if not (optional and n is None) and not (whole and least <= n <= most):
+            plain = isinstance(n, int) and not isinstance(n, bool)  # stored, hashed as JSON
+            if not (optional and n is None) and not (plain and least <= n <= most):
                 raise SchemaError(f"{where}: {name} = {n!r}; valid: an integer in {least} … {most}")
         shifts = ("recorded",) if self.kind == "folder" else (*SHIFT_KINDS, *SHIFTS)
         checks = (

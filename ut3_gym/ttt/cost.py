@@ -25,7 +25,7 @@ from pydantic import BaseModel, Field
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import read_json
 from ut3_gym._internal.paths import PROFILES_DIR, path_kind, user_path
-from ut3_gym._internal.schema import BOUNDS, STRICT, FrameSide, SchemaError, validate
+from ut3_gym._internal.schema import BOUNDS, STRICT, FrameSide, SchemaError, validate, whole
 from ut3_gym.ttt.objectives import OBJECTIVES, get_objective
 
 
@@ -73,7 +73,7 @@ class DeviceProfile:
         """[ms] Modeled cost of ``n_inference`` passes and ``k`` TTT steps of ``objective``
         (whole counts ≥ 0)."""
         for name, n in (("n_inference", n_inference), ("k", k)):
-            if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
+            if not whole(n) or n < 0:
                 raise ValueError(f"cost_ms: {name} = {n!r}; valid: a whole count ≥ 0")
         if objective not in OBJECTIVES:  # named even where k = 0 charges no step
             raise ValueError(f"cost_ms: objective {objective!r}; valid: {sorted(OBJECTIVES)}")
@@ -85,7 +85,7 @@ class DeviceProfile:
         the photometric objectives fall back)."""
         if not isinstance(changed, bool | np.bool_):  # "no" or 2 had been int()-ed
             raise ValueError(f"step_cost_ms: changed = {changed!r}; valid: True or False")
-        if isinstance(t, bool) or not isinstance(t, int | np.integer) or t < 0:
+        if not whole(t) or t < 0:
             raise ValueError(f"step_cost_ms: t = {t!r}; valid: a frame index ≥ 0")
         if t == 0:
             objective = get_objective(objective).for_frame(paired=False).name

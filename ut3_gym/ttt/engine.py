@@ -153,6 +153,7 @@ class TTTEngine:
             k: v.detach().clone() for k, v in source.model.state_dict().items()
         }
         self._bn = _bn_layers(self.model)
+        self._source_finite = False  # set once load() has checked the source weights
         self.precompute = True
         """Compute the depth-independent photometric terms once per frame (bitwise the same
         result as recomputing them every step, which ``False`` does: the reference of
@@ -163,9 +164,7 @@ class TTTEngine:
     def load(self, state: StateDict) -> None:
         """Make ``state`` the working weights (copied in): the network's very keys and shapes
         (a ``ValueError`` naming the first that differ otherwise)."""
-        own = self.source_state
-        if not isinstance(state, dict):
-            raise TypeError(f"weights must be a state dict, got {type(state).__name__}")
+        own = self.source_state  # a dict of tensors: @checked
         missing, extra = sorted(set(own) - set(state)), sorted(set(state) - set(own))
         odd = [
             k
@@ -179,7 +178,10 @@ class TTTEngine:
                 f"weights are not this network's: missing {missing[:3]}, unknown {extra[:3]}, "
                 f"of another shape or dtype {odd[:3]} (give a state() of this engine, or None)"
             )
-        bad = [k for k, v in state.items() if v.is_floating_point() and not v.isfinite().all()]
+        checked_source = state is own and self._source_finite  # its copy never changes
+        bad = [] if checked_source else [
+            k for k, v in state.items() if v.is_floating_point() and not v.isfinite().all()
+        ]  # fmt: skip
         if bad:  # ≈ 2 ms for the shipped network, against ≈ 30 ms a TTT step
             whose = (
                 "the source weights (before any TTT): the network itself is not sound"
@@ -187,6 +189,7 @@ class TTTEngine:
                 else "adapted weights that diverged (lower lr) or weights of an unsound network"
             )
             raise DivergedError(f"weights {bad[:3]} are not finite: {whose}")
+        self._source_finite = self._source_finite or state is own
         self.model.load_state_dict(state)
 
     def state(self) -> StateDict:

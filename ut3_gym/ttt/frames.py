@@ -9,7 +9,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ut3_gym._internal.arguments import checked
-from ut3_gym._internal.schema import check_frame_size
+from ut3_gym._internal.schema import check_frame_size, whole
 from ut3_gym.world.recorded.common import intrinsics_problem, pose_problem
 
 
@@ -38,7 +38,7 @@ def frame_from_stream(stream, t: int) -> Frame:
             "(ut3_gym.make_stream(task, seed))"
         )
     n = len(stream)
-    if isinstance(t, bool) or not isinstance(t, int | np.integer) or not 0 <= t < n:
+    if not whole(t) or not 0 <= t < n:
         raise ValueError(f"frame_from_stream: t = {t!r}; valid: a frame index in 0 … {n - 1}")
     t = int(t)
     # Recorded streams without odometry have NaN poses: no pair, so photo falls back to mae.

@@ -95,13 +95,13 @@ class MaskedReconstruction:
         if clean_pass:  # the clean pass refreshes BatchNorm statistics; the masked copy must not
             engine._set_bn_momentum(0.0)
         rec = model.reconstruct(model.encode(apply_mask(x, mask)))
+        if clean_pass:
+            engine._set_bn_momentum(cfg.bn_momentum)
         if not (rec.mu.requires_grad and rec.sigma.requires_grad):
             raise ValueError(
                 "the network's reconstruction in TTT mode is detached from the trained "
                 "parameters (the masked-reconstruction term would train nothing)"
             )
-        if clean_pass:
-            engine._set_bn_momentum(cfg.bn_momentum)
         return loss + cfg.lambda_uss * uss_loss(rec.mu, rec.sigma, state["target"], mask)
 
 

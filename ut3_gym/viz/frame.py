@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 
 from ut3_gym._internal.plotting import colorize
+from ut3_gym._internal.schema import whole
 from ut3_gym.world.sheet import depth_colormap
 from ut3_gym.world.stream import Stream
 
@@ -52,7 +53,7 @@ def env_frame(
 
     Returns uint8 [SCALE·(16 + H) + 56, SCALE·3·W, 3] (224 × 1344 for 64 × 224 frames)."""
     T = len(stream)
-    if isinstance(t, bool) or not isinstance(t, int | np.integer) or not 0 <= t < T:
+    if not whole(t) or not 0 <= t < T:
         raise ValueError(f"env_frame: t = {t!r}; valid: a frame in 0 … {T - 1}")
     size = stream.rgb.shape[1:3]
     if np.shape(depth) != size or np.shape(sigma) != size:

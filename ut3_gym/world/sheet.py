@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from ut3_gym._internal.plotting import colorize, colormap, png_path, pyplot, save_png
-from ut3_gym._internal.schema import BOUNDS
+from ut3_gym._internal.schema import BOUNDS, whole
 from ut3_gym.world.render import MAX_DEPTH
 from ut3_gym.world.stream import Stream
 
@@ -59,9 +59,8 @@ def contact_sheet(stream: Stream, out: str | Path, n_frames: int = 6) -> Path:
         n_frames: frames sampled evenly along the stream.
     """
     out = png_path(out)
-    whole = isinstance(n_frames, int) and not isinstance(n_frames, bool)
     hi = int(BOUNDS["sheet_frames"].hi)
-    if not (whole and 1 <= n_frames <= hi) or len(stream) < 1:
+    if not (whole(n_frames) and 1 <= n_frames <= hi) or len(stream) < 1:
         raise ValueError(
             f"contact_sheet: n_frames = {n_frames!r} of a {len(stream)}-frame stream; valid: an "
             f"integer in 1 … {hi} of a stream of ≥ 1 frame"

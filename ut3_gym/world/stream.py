@@ -21,7 +21,7 @@ import numpy as np
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import atomic_write
 from ut3_gym._internal.paths import cache_dir
-from ut3_gym._internal.schema import BOUNDS, check_stream_pixels
+from ut3_gym._internal.schema import BOUNDS, check_stream_pixels, whole
 from ut3_gym.tasks import TaskSpec, get_task
 from ut3_gym.world import schedules, shifts, weather  # noqa: F401  weather: its shifts register
 from ut3_gym.world.render import MAX_DEPTH, Renderer
@@ -146,9 +146,6 @@ def _stream_args(
     """``(seed, length)`` as ints when in :data:`BOUNDS` (``length`` None: the task's), and
     (``pixels``) the stream's frames within ``stream_pixels``; ``ValueError`` otherwise."""
     seed_hi, (lo, hi) = int(BOUNDS["seed"].hi), (int(BOUNDS["length"].lo), int(BOUNDS["length"].hi))
-
-    def whole(n: object) -> bool:
-        return isinstance(n, int | np.integer) and not isinstance(n, bool)
 
     if not (whole(seed) and 0 <= seed <= seed_hi):
         raise ValueError(f"seed must be an integer in 0 … {seed_hi}, got {seed!r}")

@@ -162,7 +162,7 @@ def check_outputs(out: Path) -> None:
     :data:`SCHEDULER_KIND`): a user's ``mine.json`` had been replaced after training."""
     if out.suffix != ".zip":
         raise ValueError(f"train_scheduler: {out} must end in .zip (its .json and .toml beside)")
-    siblings = [p for p in (out, out.with_suffix(".json"), out.with_suffix(".toml"))]
+    siblings = (out, out.with_suffix(".json"), out.with_suffix(".toml"))
     if any(os.path.lexists(p) for p in siblings):
         try:
             ours = read_json(out.with_suffix(".json")).get("kind") == SCHEDULER_KIND

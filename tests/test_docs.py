@@ -139,8 +139,8 @@ def test_readme_lists_every_registered_id_and_its_arguments() -> None:
 
     text = (ROOT / "README.md").read_text()
     table = text.split("\n## Environments", 1)[1].split("\n## ", 1)[0]
-    ids = [env_id("<Task>"), env_id("<Task>", measured=True), rt_env_id("<Task>")]
-    for eid in [*ids, mo_env_id("<Task>"), FOLDER_ID]:
+    ids = [env_id("Task"), env_id("Task", measured=True), rt_env_id("Task"), mo_env_id("Task")]
+    for eid in [*(i.replace("-Task-", "-<Task>-") for i in ids), FOLDER_ID]:
         assert f"`{eid}`" in table, eid
     for fn in (UT3StreamEnv.__init__, UT3StreamRTEnv.__init__, make_folder_env):
         for name, p in inspect.signature(fn).parameters.items():

@@ -7,6 +7,7 @@ from __future__ import annotations
 import functools
 import inspect
 import re
+import types
 import typing
 from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
@@ -21,17 +22,41 @@ class ArgumentError(SchemaError, TypeError):
     and a ``TypeError``: of the wrong type, or out of its bounds)."""
 
 
+def _bounds(metadata: Any) -> str:
+    """`` in lo … hi`` of a field's ``ge``/``le`` constraints (``FieldInfo`` or bare), or ``""``."""
+    flat = [m for x in metadata for m in (getattr(x, "metadata", None) or [x])]
+    lo = next((m.ge for m in flat if getattr(m, "ge", None) is not None), None)
+    hi = next((m.le for m in flat if getattr(m, "le", None) is not None), None)
+    return f" in {_num(lo)} … {_num(hi)}" if lo is not None and hi is not None else ""
+
+
+def _type_text(ann: Any) -> str:
+    """``ann`` as a reader writes it: ``int | None``, ``tuple[int in 1 … 1 024, ...]``,
+    ``TaskSpec`` (no module paths, ``Annotated`` bounds as ranges)."""
+    origin, args = typing.get_origin(ann), typing.get_args(ann)
+    if origin is typing.Annotated:
+        return _type_text(args[0]) + _bounds(args[1:])
+    if ann is type(None):
+        return "None"
+    if ann is Ellipsis:
+        return "..."
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(_type_text(a) for a in args)
+    if origin is typing.Literal:
+        return " | ".join(repr(a) for a in args)
+    if args:
+        return f"{getattr(origin, '__name__', str(origin))}[{', '.join(map(_type_text, args))}]"
+    if isinstance(ann, type) and getattr(ann, "_is_protocol", False):  # a duck type: its methods
+        attrs = sorted(n for n, v in vars(ann).items() if callable(v) and not n.startswith("_"))
+        return f"{ann.__name__} (an object with {', '.join(f'{a}()' for a in attrs)})"
+    text = ann.__name__ if isinstance(ann, type) else str(ann)
+    return re.sub(r"\b(?:[A-Za-z_]\w*\.)+([A-Za-z_]\w*)", r"\1", text)  # module paths
+
+
 def _describe(field: Any) -> str:
     """A parameter's type as a reader writes it (``int | None``, ``list[int]``, ``TaskSpec``)
     with its bounds, from a model field."""
-    ann = field.annotation
-    text = ann.__name__ if isinstance(ann, type) and not typing.get_args(ann) else str(ann)
-    text = re.sub(r"<class '([\w.]+)'>", r"\1", text)
-    text = re.sub(r"\b(?:[A-Za-z_]\w*\.)+([A-Za-z_]\w*)", r"\1", text)  # module paths
-    text = text.replace("NoneType", "None")
-    lo = next((m.ge for m in field.metadata if getattr(m, "ge", None) is not None), None)
-    hi = next((m.le for m in field.metadata if getattr(m, "le", None) is not None), None)
-    return text + (f" in {_num(lo)} … {_num(hi)}" if lo is not None and hi is not None else "")
+    return _type_text(field.annotation) + _bounds(field.metadata)
 
 
 def _call_error(

@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym.envs.common import OBS_NAMES, ActionError, action_index
 from ut3_gym.metrics import METRIC_NAMES
 
@@ -67,6 +68,7 @@ TRACE_COLUMNS = trace_columns()
 """The columns of a λ-protocol trace (a streaming trace adds its fields)."""
 
 
+@checked
 def rollout(
     env: gym.Env, policy: Policy | Predictor, stream_seed: int, seed: int = 0
 ) -> pd.DataFrame:
@@ -90,6 +92,7 @@ Columns = dict[str, Any]
 """A trace by column (name → [steps] array or list), in :func:`trace_columns` order."""
 
 
+@checked
 def play(env: gym.Env, policy: Policy | Predictor, stream_seed: int, seed: int = 0) -> Columns:
     """:func:`rollout`'s episode by column, without the DataFrame (what a board that keeps
     only each episode's summary needs: a trace's DataFrame costs more than its 100 table

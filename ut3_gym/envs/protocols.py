@@ -67,8 +67,11 @@ class Protocol:
     """The board section's opening paragraph: what the clock prices and how."""
 
     def env_id(self, task: str) -> str:
-        """``<id_prefix>-<task>-v0``."""
-        return f"{self.id_prefix}-{task}-v0"
+        """``<id_prefix>-<task>-v0``; a ``ValueError`` for a ``task`` that is no task name
+        (:func:`~ut3_gym.tasks.spec.check_task_name`)."""
+        from ut3_gym.tasks.spec import check_task_name
+
+        return f"{self.id_prefix}-{check_task_name(task)}-v0"
 
     def env_class(self) -> type:
         """The env class (imported on first use); a ``TypeError`` unless it is a Gymnasium

@@ -13,6 +13,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym.envs.protocols import PROTOCOLS
 from ut3_gym.tasks import TaskSpec, add_task, folder_task, parse_task, tasks
 
@@ -20,27 +21,32 @@ FOLDER_ID = "UT3Stream-Folder-v0"
 """``gym.make(FOLDER_ID, path=…, format="shift"|"kitti"|"folder")``: recorded data, no TOML."""
 
 
+@checked
 def env_id(task: str, measured: bool = False) -> str:
     """``UT3Stream-<task>-v0``, or ``UT3StreamMeasured-<task>-v0`` for wall-clock cost."""
     return PROTOCOLS["measured" if measured else "lambda"].env_id(task)
 
 
+@checked
 def rt_env_id(task: str) -> str:
     """``UT3StreamRT-<task>-v0``: the streaming protocol (:mod:`ut3_gym.envs.streaming`)."""
     return PROTOCOLS["streaming"].env_id(task)
 
 
+@checked
 def mo_env_id(task: str) -> str:
     """``UT3StreamMO-<task>-v0``: the multi-objective variant (reward ``[−abs_rel, −cost_ms]``,
     see :mod:`ut3_gym.envs.multi_objective`)."""
     return PROTOCOLS["mo"].env_id(task)
 
 
+@checked
 def task_ids(spec: TaskSpec) -> list[str]:
     """Every id of one task, one per protocol (:data:`~ut3_gym.envs.protocols.PROTOCOLS`)."""
     return [p.env_id(spec.name) for p in PROTOCOLS.values()]
 
 
+@checked
 def register_task(spec: TaskSpec) -> list[str]:
     """Register the ids of one task, one per protocol; returns those newly registered."""
     new = []
@@ -74,6 +80,7 @@ def register_envs() -> list[str]:
     return new
 
 
+@checked
 def register_task_file(path: str | Path) -> list[str]:
     """Parse a task TOML file (synthetic or ``kind = "folder"``), make the task known to this
     process and register its ids; returns them, one per protocol (``UT3Stream-<name>-v0``, its
@@ -135,6 +142,7 @@ def make_folder_env(
     return UT3StreamEnv(task=spec, split=split, length=length, **kwargs)  # type: ignore[arg-type]  # the env checks it
 
 
+@checked
 def env_ids(measured: bool = False, protocol: str | None = None) -> list[str]:
     """The ids of every known task under one protocol: ``protocol`` by name, else the λ
     protocol (its measured twin with ``measured=True``)."""

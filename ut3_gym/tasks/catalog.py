@@ -79,11 +79,13 @@ def _extra_dirs() -> list[str]:
     return [os.path.expanduser(d) for d in value.split(os.pathsep) if d]
 
 
+@checked
 def is_shipped(spec: TaskSpec) -> bool:
     """Whether ``spec`` is a task of the shipped ``envs/`` folder (its train tables ship)."""
     return _load_tasks(str(ENVS_DIR)).get(spec.name) == spec
 
 
+@checked
 def tasks(held_out: bool | None = None) -> dict[str, TaskSpec]:
     """Task specs by name: shipped, from ``$UT3_GYM_ENVS`` folders, and added in-process.
 
@@ -135,6 +137,7 @@ def add_task(spec: TaskSpec) -> TaskSpec:
     return spec
 
 
+@checked
 def get_task(task: str | TaskSpec) -> TaskSpec:
     """The spec of ``task`` (a name or a spec).
 

@@ -28,8 +28,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Annotated, NamedTuple
 
+from pydantic import Field
+
+from ut3_gym._internal.arguments import checked
+from ut3_gym._internal.schema import BOUNDS, whole
 from ut3_gym.ttt.cost import DeviceProfile
 
 TICK_MS = 1.0
@@ -41,6 +45,13 @@ LAG_MAX = 8
 """[frames] the largest lag a table holds: an output of frame f is scored on frames f … f + 8.
 At the reference profile, 10 fps and speed 1 the slowest action (TTT-16, 489 ms) reaches a lag
 of 4; settings that could reach more than 8 are refused by :meth:`Clock.check_lag`."""
+
+
+_Ks = Annotated[
+    tuple[Annotated[int, Field(ge=1, le=int(BOUNDS["k"].hi))], ...],
+    Field(min_length=1, max_length=int(BOUNDS["n_ks"].hi)),
+]
+"""The TTT actions' step counts: 1 … 16 of them, each 1 … 1024 (:data:`BOUNDS`)."""
 
 
 def ticks(ms: float) -> int:
@@ -74,15 +85,46 @@ class Clock:
     extra: tuple[tuple[int, ...], ...]
     """[T][n_actions] ticks after the first pass."""
 
+    def __post_init__(self) -> None:
+        """Refuse a clock built in code whose parts disagree (a ``ValueError`` naming the
+        part): T frames ≥ 1, one first pass and one row of action costs per frame, whole
+        ticks ≥ 1 (a skip adds 0), the same actions on every frame."""
+        n = self.n_frames
+        problem = (
+            f"n_frames = {n!r}: a whole number ≥ 1"
+            if not (whole(n) and n >= 1)
+            else f"frame = {self.frame!r}: a whole number of ticks ≥ 1"
+            if not (whole(self.frame) and self.frame >= 1)
+            else f"tick_ms = {self.tick_ms!r}: finite and > 0"
+            if not (isinstance(self.tick_ms, float | int) and 0 < self.tick_ms < math.inf)
+            else f"inference holds {len(self.inference)} first passes for {n} frames"
+            if len(self.inference) != n
+            else f"extra holds {len(self.extra)} rows for {n} frames"
+            if len(self.extra) != n
+            else "inference: every first pass is a whole number of ticks ≥ 1"
+            if not all(whole(c) and c >= 1 for c in self.inference)
+            else "extra: every row is (0 for skip, then whole ticks ≥ 1), all of one length ≥ 2"
+            if not all(
+                len(row) == len(self.extra[0]) >= 2
+                and row[0] == 0
+                and all(whole(c) and c >= 1 for c in row[1:])
+                for row in self.extra
+            )
+            else ""
+        )
+        if problem:
+            raise ValueError(f"Clock: {problem}")
+
     @classmethod
+    @checked
     def from_profile(
         cls,
         profile: DeviceProfile,
         objective: str,
-        ks: tuple[int, ...],
-        n_frames: int,
-        fps: float = DEFAULT_FPS,
-        speed: float = 1.0,
+        ks: _Ks,
+        n_frames: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))],
+        fps: Annotated[float, Field(ge=BOUNDS["fps"].lo, le=BOUNDS["fps"].hi)] = DEFAULT_FPS,
+        speed: Annotated[float, Field(ge=BOUNDS["speed"].lo, le=BOUNDS["speed"].hi)] = 1.0,
         check_lag: bool = True,
     ) -> Clock:
         """The clock of a ``speed``-times faster device than ``profile`` at ``fps`` [Hz].
@@ -92,10 +134,6 @@ class Clock:
         (:meth:`check_lag`; a clock that scores every frame at lag 0 checks only that a pass
         fits a frame interval).
         """
-        if not (math.isfinite(fps) and fps > 0):
-            raise ValueError(f"fps must be finite and > 0, got {fps!r}")
-        if not (math.isfinite(speed) and speed > 0):
-            raise ValueError(f"speed must be finite and > 0, got {speed!r}")
         inference, extra = [], []
         for t in range(n_frames):
             first = profile.step_cost_ms(objective, t, False, 0)
@@ -181,7 +219,14 @@ class Job(NamedTuple):
 
 
 def plan_job(clock: Clock, f: int, start: int, action: int) -> Job:
-    """Timing of the job on frame ``f`` started at ``start`` [ticks] with ``action``."""
+    """Timing of the job on frame ``f`` started at ``start`` [ticks] with ``action``
+    (a ``ValueError`` for a frame, start or action the clock does not have)."""
+    if not (whole(f) and 0 <= f < clock.n_frames):
+        raise ValueError(f"plan_job: f = {f!r}; valid: a frame 0 … {clock.n_frames - 1}")
+    if not (whole(start) and 0 <= start <= clock.end):
+        raise ValueError(f"plan_job: start = {start!r}; valid: a tick 0 … {clock.end}")
+    if not (whole(action) and 0 <= action < len(clock.extra[f])):
+        raise ValueError(f"plan_job: action = {action!r}; valid: 0 … {len(clock.extra[f]) - 1}")
     published = start + clock.inference[f]
     end = published + clock.extra[f][action]
     nxt = clock.next_job(end, f)

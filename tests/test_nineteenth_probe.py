@@ -1584,14 +1584,14 @@ def test_tables_and_write_table_take_a_path_or_its_string(tmp_path: Path) -> Non
 def test_a_users_png_beside_the_commands_own_csv_is_never_replaced(tmp_path: Path) -> None:
     """``ttt-curve`` replaced a user's matplotlib PNG beside its own CSV (any PNG counted as
     its own)."""
-    from ut3_gym._internal.plotting import is_own_png, pyplot
+    from ut3_gym._internal.plotting import is_own_picture, pyplot
     from ut3_gym.cli.precheck import _ours
     from ut3_gym.ttt.curves import COLUMNS
 
     (tmp_path / "c.csv").write_text(",".join(COLUMNS) + "\n")
     fig = pyplot().figure()
     fig.savefig(tmp_path / "c.png")
-    assert not is_own_png(tmp_path / "c.png")
+    assert not is_own_picture(tmp_path / "c.png")
     assert not _ours("ttt-curve", tmp_path / "c.csv", tmp_path / "c.png")
 
 

@@ -177,7 +177,7 @@ def test_rollout_plays_an_sb3_model(ppo_zip: Path) -> None:
     obs = trace[list(OBS_NAMES)].to_numpy(np.float32)
     expected = [int(model.predict(o, deterministic=True)[0]) for o in obs]
     assert list(trace["action"]) == expected
-    with pytest.raises(TypeError, match=r"an object with act\(\) \| Predictor .*predict\(\)"):
+    with pytest.raises(TypeError, match=r"with act\(\)\) \| Predictor .*predict\(\)"):
         ut3_gym.rollout(env, object(), stream_seed=0)  # type: ignore[arg-type]
 
 

@@ -3,12 +3,14 @@ colormaps, one per quantity, so every picture shows a quantity the same way."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ut3_gym._internal.files import atomic_write
+from ut3_gym._internal.paths import path_kind
 
 COLORMAPS = {
     "depth": "magma",  # near bright on log depth (contact sheets, the env's frame)
@@ -42,19 +44,36 @@ def colorize(quantity: str, x: np.ndarray) -> np.ndarray:
 
 
 PNG_SOFTWARE = "ut3-gym"
-"""The ``Software`` text chunk of every PNG the project writes: how a rerun tells its own
-earlier picture (which it replaces) from a user's file of the same name (which it refuses)."""
+"""The mark of every picture the project writes (a PNG's ``Software`` text chunk, a GIF's
+comment): how a rerun tells its own earlier picture (which it replaces) from a user's file of
+the same name (which it refuses)."""
+
+_MARKS = (
+    (b"\x89PNG\r\n\x1a\n", b"tEXtSoftware\x00" + PNG_SOFTWARE.encode()),
+    (b"GIF89a", b"\x21\xfe" + bytes([len(PNG_SOFTWARE)]) + PNG_SOFTWARE.encode() + b"\x00"),
+)
 
 
-def is_own_png(path: str | Path) -> bool:
-    """Whether ``path`` is a PNG that :func:`save_png` wrote (reads its first 4 kB)."""
+def is_own_picture(path: str | Path) -> bool:
+    """Whether ``path`` is a PNG or GIF the project wrote (:data:`PNG_SOFTWARE` in its first
+    4 kB); never raises."""
     try:
         with open(path, "rb") as f:
             head = f.read(4096)
     except OSError:
         return False
-    chunk = b"tEXtSoftware\x00" + PNG_SOFTWARE.encode()
-    return head.startswith(b"\x89PNG\r\n\x1a\n") and chunk in head
+    return any(head.startswith(magic) and mark in head for magic, mark in _MARKS)
+
+
+def check_replaceable_picture(path: str | Path) -> None:
+    """Refuse to write a picture over a file at ``path`` that the project did not write (a
+    user's PNG, a notes file, a dangling link): a ``FileExistsError`` naming it. The project's
+    own earlier picture is replaced."""
+    if os.path.lexists(path) and not is_own_picture(path):
+        raise FileExistsError(
+            f"{path} exists and no ut3-gym command wrote it ({path_kind(path)}): a picture would "
+            "replace it; move it away or give another path"
+        )
 
 
 def png_path(path: str | Path) -> Path:
@@ -70,12 +89,18 @@ def png_path(path: str | Path) -> Path:
 def save_png(fig: Any, path: str | Path, **savefig: Any) -> Path:
     """Write ``fig`` to ``path`` as a PNG and close it. Written whole or not at all (a
     temporary file and a rename, :func:`~ut3_gym._internal.files.atomic_write`): a link at
-    ``path`` is replaced by the picture, never written through to the file it names. The PNG
-    carries :data:`PNG_SOFTWARE` (:func:`is_own_png`). ``path`` ends in ``.png`` (a ``ValueError``
+    ``path`` to the project's own picture is replaced by the picture, never written through; any
+    other file there is refused (:func:`check_replaceable_picture`). The PNG carries
+    :data:`PNG_SOFTWARE` (:func:`is_own_picture`). ``path`` ends in ``.png`` (a ``ValueError``
     otherwise: a picture under ``notes.txt`` would hide what it is)."""
     try:
         out = png_path(path)
     except ValueError:
+        pyplot().close(fig)
+        raise
+    try:
+        check_replaceable_picture(out)
+    except FileExistsError:
         pyplot().close(fig)
         raise
     savefig["metadata"] = {**savefig.get("metadata", {}), "Software": PNG_SOFTWARE}

@@ -27,7 +27,7 @@ def _ours(cmd: str, out: Path, sib: Path) -> bool:
     a manifest of the command's kind, the entry train-scheduler writes, a ttt-curve CSV and a
     PNG the project wrote beside it. Reads at most a few kB of each; never raises."""
     from ut3_gym._internal.files import read_json, read_small
-    from ut3_gym._internal.plotting import is_own_png
+    from ut3_gym._internal.plotting import is_own_picture
 
     try:
         if not (out.is_file() and sib.is_file()):
@@ -40,7 +40,7 @@ def _ours(cmd: str, out: Path, sib: Path) -> bool:
             return head.startswith(b'name = "learned-')
         with out.open("rb") as f:  # ttt-curve: its CSV's header, and a PNG
             first = f.readline(4096).decode("utf-8", "replace").strip()
-        return first == ",".join(COLUMNS) and is_own_png(sib)
+        return first == ",".join(COLUMNS) and is_own_picture(sib)
     except (OSError, ValueError, TypeError):
         return False
 
@@ -49,12 +49,12 @@ def _own_output(cmd: str, out: Path) -> bool:
     """Whether the existing file ``out`` is what ``cmd`` writes there (a rerun replaces it; any
     other file is the user's): a checkpoint or a scheduler zip with its manifest beside it, a
     CSV with the command's header, a PNG the project wrote, a device profile. Never raises."""
-    from ut3_gym._internal.plotting import is_own_png
+    from ut3_gym._internal.plotting import is_own_picture
 
     if cmd in _KINDS:
         return _ours(cmd, out, out.with_suffix(".json"))
     if cmd == "render":
-        return is_own_png(out)
+        return is_own_picture(out)
     if cmd == "calibrate":
         return True  # checked above, where the profile's own name is known
     from ut3_gym.model.evaluate import COLUMNS as EVAL_COLUMNS

@@ -21,14 +21,16 @@ import argparse
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import Annotated, Any, cast
 
 import gymnasium as gym
 import numpy as np
 import pandas as pd
+from pydantic import Field
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import atomic_write
-from ut3_gym._internal.plotting import colorize, pyplot
+from ut3_gym._internal.plotting import PNG_SOFTWARE, check_replaceable_picture, colorize, pyplot
 from ut3_gym._internal.schema import BOUNDS
 from ut3_gym.agents.registry import make_policy
 from ut3_gym.agents.rollout import rollout
@@ -227,7 +229,8 @@ def write_gif(frames: Iterator[np.ndarray], out: str | Path, fps: float = 5.0) -
     """Write RGB frames as a looping GIF with one palette for all frames (no dithering).
 
     A shared palette lets the encoder store only what changed between frames. ``out`` ends in
-    ``.gif`` and is written atomically (a link there is replaced, never written through);
+    ``.gif`` and is written atomically (a link there is replaced, never written through); a
+    file there that no ut3-gym command wrote is refused (:func:`check_replaceable_picture`);
     frames are uint8 RGB [H, W, 3] of one shape, ``fps`` a frame rate in ``BOUNDS["fps"]``.
     """
     from PIL import Image
@@ -248,21 +251,28 @@ def write_gif(frames: Iterator[np.ndarray], out: str | Path, fps: float = 5.0) -
     sample = np.concatenate(rgb[:: max(len(rgb) // 12, 1)], axis=0)
     palette = Image.fromarray(sample).quantize(colors=256, method=Image.Quantize.MEDIANCUT)
     pictures = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in rgb]
+    check_replaceable_picture(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    save = {"save_all": True, "append_images": pictures[1:], "duration": round(1000 / fps)}
+    save = {
+        "save_all": True,
+        "append_images": pictures[1:],
+        "duration": round(1000 / fps),
+        "comment": PNG_SOFTWARE.encode(),  # the project's mark (is_own_picture)
+    }
     atomic_write(path, lambda f: pictures[0].save(f, format="GIF", loop=0, optimize=True, **save))
     return path
 
 
+@checked
 def episode_gif(
     out: str | Path,
     task: str = "Night",
-    stream_seed: int = 1,
+    stream_seed: Annotated[int, Field(ge=0, le=int(BOUNDS["seed"].hi))] = 1,
     entry: str = "learned-ppo",
-    every: int = 2,
-    fps: float = 5.0,
+    every: Annotated[int, Field(ge=1, le=int(BOUNDS["stride"].hi))] = 2,
+    fps: Annotated[float, Field(ge=BOUNDS["fps"].lo, le=BOUNDS["fps"].hi)] = 5.0,
     policy: Any = None,
-    limit: int | None = None,
+    limit: Annotated[int, Field(ge=1, le=100_000)] | None = None,
 ) -> Path:
     """Play, replay and write the GIF of one episode (see the module doc).
 
@@ -275,7 +285,12 @@ def episode_gif(
         fps: pictures per second.
         policy: a policy object to play instead of ``entry``'s.
         limit: at most this many pictures (a short GIF, e.g. for a test).
+
+    ``out`` is checked before the episode is played: a ``.gif`` path where no user's file is.
     """
+    if Path(out).suffix.lower() != ".gif":
+        raise ValueError(f"episode_gif: {out} must end in .gif")
+    check_replaceable_picture(out)
     episode = play(task, stream_seed, entry, policy)
     return write_gif(render_frames(episode, depth_maps(episode), every, limit), out, fps)
 

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import read_small
-from ut3_gym._internal.plotting import is_own_png, pyplot, save_png
+from ut3_gym._internal.plotting import is_own_picture, pyplot, save_png
 from ut3_gym.metrics import METRIC_NAMES, batch_errors
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.evaluate import SHIFT_THRESHOLD
@@ -197,7 +197,7 @@ def replot(csv: str | Path) -> Path:
     if path.suffix.lower() != ".csv":  # its PNG is the same name with .png: never the input
         raise ValueError(f"{path}: replot reads a ttt-curve .csv; valid: a path ending in .csv")
     out = path.with_suffix(".png")
-    if os.path.lexists(out) and not is_own_png(out):
+    if os.path.lexists(out) and not is_own_picture(out):
         raise FileExistsError(f"{out} exists and no ut3-gym command wrote it: move it away first")
     try:
         table = pd.read_csv(io.BytesIO(read_small(path)))

@@ -7,7 +7,14 @@ from typing import Any
 
 import numpy as np
 
-from ut3_gym._internal.plotting import colorize, colormap, png_path, pyplot, save_png
+from ut3_gym._internal.plotting import (
+    check_replaceable_picture,
+    colorize,
+    colormap,
+    png_path,
+    pyplot,
+    save_png,
+)
 from ut3_gym._internal.schema import BOUNDS, whole
 from ut3_gym.world.render import MAX_DEPTH
 from ut3_gym.world.stream import Stream
@@ -59,6 +66,7 @@ def contact_sheet(stream: Stream, out: str | Path, n_frames: int = 6) -> Path:
         n_frames: frames sampled evenly along the stream.
     """
     out = png_path(out)
+    check_replaceable_picture(out)  # before the drawing
     hi = int(BOUNDS["sheet_frames"].hi)
     if not (whole(n_frames) and 1 <= n_frames <= hi) or len(stream) < 1:
         raise ValueError(

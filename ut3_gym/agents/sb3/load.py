@@ -27,8 +27,10 @@ from typing import Any
 
 import numpy as np
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import ZIP_READ_ERRORS, json_int, sha256_file
 from ut3_gym._internal.manifest import manifest_path, read_manifest, rebuild_hint
+from ut3_gym._internal.paths import path_kind
 from ut3_gym._internal.schema import FileManifest, SchemaError, validate
 from ut3_gym.agents.sb3.members import check_members, member
 from ut3_gym.agents.sb3.plain import SCHEDULES, check_algorithm, check_plain, space_shape
@@ -293,6 +295,7 @@ _NOT_A_ZIP: tuple[type[BaseException], ...] = (
 """What reading a file that is no (readable) SB3 zip raises."""
 
 
+@checked
 def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
     """Load the SB3 ``algo`` model at ``path`` on the CPU without unpickling its data.
 
@@ -303,6 +306,9 @@ def load_sb3(path: str | Path, algo: str, trusted: bool = False) -> Any:
     """
     path = Path(path)
     cls: Any = algorithm(algo)
+    kind = path_kind(path)
+    if kind != "a file":  # /dev/zero would be read until memory runs out
+        raise ValueError(f"SB3 model {path} is {kind}; valid: a Stable-Baselines3 zip file")
     check_manifest(path)
     if trusted:
         return _finite(cls.load(str(path), device="cpu"), path)

@@ -7,15 +7,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ut3_gym.leaderboard.hypervolume import HV_REFERENCE, hypervolume, sweep_hypervolume
 from ut3_gym.leaderboard.report import task_order
 from ut3_gym.leaderboard.statistics import (
-    HV_REFERENCE,
-    hypervolume,
     iqm,
     normalized_scores,
     paired_difference,
     stratified_bootstrap_ci,
-    sweep_hypervolume,
     verdict,
 )
 

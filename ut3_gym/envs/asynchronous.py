@@ -15,11 +15,13 @@ import numpy as np
 from gymnasium import spaces
 from pydantic import Field
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.schema import BOUNDS, check_call
 from ut3_gym.envs.common import OBS_NAMES, action_index, check_can_step
 from ut3_gym.envs.lam import UT3StreamEnv
 from ut3_gym.envs.streaming import Fps, Speed
 from ut3_gym.metrics import METRIC_NAMES
+from ut3_gym.replay.oracle import check_solvable
 from ut3_gym.replay.tables import Table, held_rows
 from ut3_gym.ttt.clock import DEFAULT_FPS, Clock
 
@@ -259,7 +261,12 @@ def _offer(best: np.ndarray, choice: np.ndarray, value: Any, a: int, cols: Any) 
     choice[:, cols] = np.where(better, a, choice[:, cols])
 
 
-def solve_async(table: Table, clock: Clock, share: float) -> tuple[np.ndarray, float]:
+@checked
+def solve_async(
+    table: Table,
+    clock: Clock,
+    share: Annotated[float, Field(ge=BOUNDS["share"].lo, le=BOUNDS["share"].hi)],
+) -> tuple[np.ndarray, float]:
     """The return-maximizing actions [T] and return of the table's stream on the asynchronous
     clock, by exact dynamic programming, backward over frames.
 
@@ -272,10 +279,9 @@ def solve_async(table: Table, clock: Clock, share: float) -> tuple[np.ndarray, f
     vectorized over W; a TTT request while J runs is a skip, reset publishes the source and
     cancels J, ties go to the lowest action (skip first).
     """
+    check_solvable(table, "solve_async", clock)
     T, ks = table.T, table.key.ks
     nk = len(ks)
-    if clock.n_frames != T:
-        raise ValueError(f"clock has {clock.n_frames} frames, table {T}")
     reset_action = nk + 1
     ready = np.array([[ready_tick(clock, i, a, share) for a in range(1, nk + 1)] for i in range(T)])
     # H: the most frames a job stays unpublished after its launch frame.

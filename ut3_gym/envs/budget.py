@@ -13,9 +13,11 @@ import numpy as np
 from gymnasium import spaces
 from pydantic import Field
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.schema import BOUNDS, check_call
 from ut3_gym.envs.common import OBS_NAMES, ResetNeeded, action_index, check_can_step
 from ut3_gym.envs.lam import UT3StreamEnv
+from ut3_gym.replay.oracle import check_solvable
 from ut3_gym.replay.tables import Table, held_rows, row_of
 
 BUDGET_OBS_NAMES = (*OBS_NAMES, "budget_left")
@@ -230,7 +232,10 @@ def check_oracle_size(units: np.ndarray, budget: int, n_k: int, what: str) -> No
         )
 
 
-def solve_budget(table: Table, units: np.ndarray, budget: int) -> tuple[np.ndarray, float]:
+@checked
+def solve_budget(
+    table: Table, units: np.ndarray, budget: Annotated[int, Field(ge=0)]
+) -> tuple[np.ndarray, float]:
     """The return-maximizing actions [T] and return of the table's stream under a budget of
     ``budget`` units (``units`` [T, n_actions], as :meth:`UT3StreamBudgetEnv.unit_table`), by
     exact dynamic programming backward over frames on the budget's integer axis:
@@ -242,8 +247,15 @@ def solve_budget(table: Table, units: np.ndarray, budget: int) -> tuple[np.ndarr
     vectorized over the held weights W and b ∈ [0, budget] (capped where it can no longer
     bind). TTT and reset do not depend on W (scratch), so each costs one row per frame.
     """
+    check_solvable(table, "solve_budget")
     T, ks = table.T, table.key.ks
     nk = len(ks)
+    if not (units.dtype.kind in "iu" and units.shape == (T, nk + 2) and (units >= 0).all()):
+        raise ValueError(
+            f"solve_budget: units are {units.dtype} {units.shape}; valid: whole units ≥ 0 of "
+            f"shape ({T}, {nk + 2}) (frames, actions: UT3StreamBudgetEnv.unit_table)"
+        )
+    check_oracle_size(units, budget, nk, "solve_budget")
     B = budget_axis(units, budget)
     abs_rel = np.nan_to_num(np.asarray(table.data[:, 0], np.float64), nan=0.0)
     V = np.zeros((1 + nk * T, B + 1))

@@ -48,7 +48,11 @@ def task_ids(spec: TaskSpec) -> list[str]:
 
 @checked
 def register_task(spec: TaskSpec) -> list[str]:
-    """Register the ids of one task, one per protocol; returns those newly registered."""
+    """Register the ids of one task, one per protocol; returns those newly registered. A spec
+    this process does not know yet is added first (:func:`~ut3_gym.tasks.add_task`: ids that
+    ``gym.make`` could not build had been registered)."""
+    if tasks().get(spec.name) != spec:
+        add_task(spec)
     new = []
     for protocol in PROTOCOLS.values():
         eid = protocol.env_id(spec.name)
@@ -122,7 +126,11 @@ def make_folder_env(
     from ut3_gym.world.recorded import FORMATS
 
     own = ["path", "format", "name", "depth_scale", "length", "split"]
-    env = set(inspect.signature(UT3StreamEnv.__init__).parameters) - {"self", "task", "kwargs"}
+    env = {
+        name
+        for name, p in inspect.signature(UT3StreamEnv.__init__).parameters.items()
+        if p.kind is not p.VAR_KEYWORD and name not in ("self", "task")
+    }
     unknown = sorted(set(kwargs) - env)
     if unknown or path is None or format is None:
         what = f"unknown keyword {unknown}" if unknown else "needs path= and format="

@@ -100,6 +100,8 @@ def cross_ranks(
     column label → that protocol's aggregated table, headline settings, by score); Kendall's τ
     between every pair of columns; and every (column a, column b, entry x, entry y) where x
     ranks above y under a and below under b."""
+    if not tables:
+        raise ValueError("cross_ranks: no tables; valid: protocol label → aggregated table")
     ranks: dict[str, pd.Series] = {}
     bounds = {e.name for e in entries if e.bound}
     for label, table in tables.items():

@@ -16,8 +16,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from ut3_gym.leaderboard.checks import check_table
 from ut3_gym.leaderboard.entries import Entry
-from ut3_gym.leaderboard.report import check_table
 from ut3_gym.leaderboard.statistics import (
     bootstrap_means,
     kendall_tau,
@@ -43,7 +43,7 @@ _EPISODE_COLUMNS = ("entry", "setting", "task", "stream_seed", "score", "protoco
 
 
 def _headline(entries: list[Entry], episodes: pd.DataFrame) -> pd.DataFrame:
-    check_table(episodes, _EPISODE_COLUMNS, "generalization: episodes")
+    check_table(episodes, _EPISODE_COLUMNS, "generalization: episodes", finite=("score",))
     keep = {(e.name, e.headline) for e in entries}
     mask = [
         (n, int(s)) in keep for n, s in zip(episodes["entry"], episodes["setting"], strict=True)
@@ -128,6 +128,7 @@ def generalization_markdown(
     entries: list[Entry], table: pd.DataFrame, verdicts: list[dict[str, object]]
 ) -> str:
     """The generalization section of ``LEADERBOARD.md``."""
+    check_table(table, ("protocol", "entry"), "generalization_markdown")
     lines = [
         "# Generalization to held-out shifts",
         "",

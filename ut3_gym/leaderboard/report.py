@@ -6,18 +6,18 @@ import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
+import numpy as np
 import pandas as pd
+from pydantic import Field
 
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import atomic_write, read_json
+from ut3_gym.leaderboard.checks import check_table
 from ut3_gym.leaderboard.entries import Entry
-from ut3_gym.leaderboard.statistics import (
-    HV_REFERENCE,
-    paired_difference,
-    sweep_hypervolume,
-)
+from ut3_gym.leaderboard.hypervolume import HV_REFERENCE, sweep_hypervolume
+from ut3_gym.leaderboard.statistics import paired_difference
 from ut3_gym.provenance import STAMP_FILE, STAMP_FORMAT, short
 from ut3_gym.tasks import get_task
 
@@ -26,8 +26,13 @@ STAMP_END = "<!-- provenance: end -->"
 """The lines that bound a board's provenance header (:func:`provenance_markdown`)."""
 
 
-def fmt_ci(row: pd.Series, col: str, digits: int = 3) -> str:
-    """``row[col]`` with its CI as ``m [lo, hi]``."""
+@checked
+def fmt_ci(row: pd.Series, col: str, digits: Annotated[int, Field(ge=0, le=12)] = 3) -> str:
+    """``row[col]`` with its CI as ``m [lo, hi]`` (each a finite number: a ``ValueError``)."""
+    names = (col, f"{col}_lo", f"{col}_hi")
+    bad = [n for n in names if not (n in row and _is_finite(row[n]))]
+    if bad:
+        raise ValueError(f"fmt_ci: {bad[0]} = {row.get(bad[0])}; valid: a finite number")
     return f"{row[col]:.{digits}f} [{row[col + '_lo']:.{digits}f}, {row[col + '_hi']:.{digits}f}]"
 
 
@@ -42,7 +47,11 @@ def ranked_rows(
     g: pd.DataFrame, by_name: dict[str, Entry], columns: tuple[tuple[str, int], ...]
 ) -> list[str]:
     """Markdown rows ``| rank | entry | setting | col [lo, hi] | … |`` of ``g`` in its order;
-    bounds (the oracle) are shown as ``bound``, not ranked."""
+    bounds (the oracle) are shown as ``bound``, not ranked; every row's entry is one of
+    ``by_name`` (a ``ValueError``)."""
+    check_table(g, ("entry", "setting"), "ranked_rows")
+    if unknown := sorted(set(g["entry"]) - set(by_name)):
+        raise ValueError(f"ranked_rows: entries {unknown} are not among {sorted(by_name)}")
     rows, rank = [], 0
     for _, r in g.iterrows():
         e = by_name[r["entry"]]
@@ -53,18 +62,11 @@ def ranked_rows(
     return rows
 
 
-def check_table(table: Any, columns: tuple[str, ...], where: str) -> None:
-    """Raise ``ValueError`` unless ``table`` is a DataFrame with rows and ``columns``."""
-    if not isinstance(table, pd.DataFrame) or table.empty or set(columns) - set(table.columns):
-        got = sorted(table.columns)[:8] if isinstance(table, pd.DataFrame) else type(table)
-        raise ValueError(f"{where}: a table with rows and the columns {list(columns)}; got {got}")
-
-
 def headline_rows(entries: list[Entry], table: pd.DataFrame) -> pd.DataFrame:
     """The rows of each entry's headline setting (``table``: an aggregated or per-episode
     table, with rows and its ``entry``, ``setting``, ``task`` and ``score`` columns; a
     ``ValueError`` naming what it lacks, not pandas', otherwise)."""
-    check_table(table, ("entry", "setting", "task", "score"), "headline_rows")
+    check_table(table, ("entry", "setting", "task", "score"), "headline_rows", finite=("score",))
     by_name = {e.name: e for e in entries}
     keep = [
         n in by_name and by_name[n].headline == s
@@ -113,12 +115,19 @@ def hypervolumes(entries: list[Entry], episodes: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows).sort_values("hv", ascending=False)
 
 
+def _is_finite(x: Any) -> bool:
+    number = isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool)
+    return number and bool(np.isfinite(x))
+
+
 def _fmt(d: float, lo: float, hi: float) -> str:
     return f"{d:+.3f} [{lo:+.3f}, {hi:+.3f}]"
 
 
 def comparison_table(comp: pd.DataFrame) -> list[str]:
     """Markdown lines of :func:`comparisons` (header first)."""
+    if len(comp):
+        check_table(comp, ("entry", "rank"), "comparison_table")
     lines = [
         "| rank | entry | vs next-ranked | Δ score [95 % CI] | verdict | vs best | Δ score "
         "[95 % CI] | verdict |",
@@ -141,6 +150,9 @@ def comparison_table(comp: pd.DataFrame) -> list[str]:
 
 def hypervolume_table(hv: pd.DataFrame) -> list[str]:
     """Markdown lines of :func:`hypervolumes` (header first)."""
+    if len(hv):
+        cols = ("entry", "settings", "hv", "hv_lo", "hv_hi")
+        check_table(hv, cols, "hypervolume_table", finite=cols[1:])
     return [
         "| entry | settings | hypervolume [95 % CI] |",
         "|---|---|---|",
@@ -254,7 +266,10 @@ def board_markdown(
     writes the same bytes); ``paired``: (:func:`comparisons`, :func:`hypervolumes`);
     ``provenance``: the header of :func:`provenance_markdown` (None: none); ``timeline``:
     whether the board drew ``timeline.png`` (its task was played)."""
-    check_table(table, ("entry", "setting", "task", "score"), "board_markdown: aggregate(...)'s")
+    where = "board_markdown: aggregate(...)'s"
+    check_table(table, ("entry", "setting", "task", "score"), where, finite=("score",))
+    if not entries:
+        raise ValueError("board_markdown: no entries; valid: the entries the table ranks")
     if provenance is not None and (missing := {"commit", "version"} - set(provenance)):
         raise ValueError(f"board_markdown: provenance lacks {sorted(missing)}: give stamp(...)")
     by_name = {e.name: e for e in entries}

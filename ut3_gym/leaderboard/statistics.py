@@ -21,6 +21,7 @@ import pandas as pd
 
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.schema import BOUNDS
+from ut3_gym.leaderboard.checks import check_table
 from ut3_gym.tasks import get_task
 
 N_BOOT = 2000
@@ -59,9 +60,24 @@ def _fraction(values: Any) -> float:
     return float(np.count_nonzero(v > 0) / len(v)) if len(v) else float("nan")
 
 
+def _check_trace(trace: Any, columns: tuple[str, ...], where: str) -> None:
+    """Refuse a trace that lacks ``columns``, whose columns differ in length, or whose rewards
+    are not finite (a NaN reward had been summed as 0)."""
+    if not isinstance(trace, pd.DataFrame | Mapping) or any(c not in trace for c in columns):
+        got = sorted(trace)[:12] if isinstance(trace, pd.DataFrame | Mapping) else type(trace)
+        raise ValueError(f"{where}: a trace with the columns {list(columns)}; got {got}")
+    lengths = {c: len(trace[c]) for c in columns}
+    reward = np.asarray(trace["reward"])
+    if len(set(lengths.values())) > 1 or not lengths["reward"]:
+        raise ValueError(f"{where}: columns of {lengths} steps; valid: one length ≥ 1")
+    if reward.dtype.kind not in "iuf" or not np.isfinite(reward.astype(float)).all():
+        raise ValueError(f"{where}: rewards must be finite numbers")
+
+
 def summarize(trace: pd.DataFrame | Mapping[str, Any]) -> dict[str, float]:
     """One episode's row: mean metrics, mean cost [ms per frame], TTT fraction, return.
     ``trace``: a DataFrame or its columns (:func:`~ut3_gym.agents.rollout.play`)."""
+    _check_trace(trace, ("abs_rel", "rmse", "a1", "cost_ms", "k", "reward"), "summarize")
     return {
         "abs_rel": _mean(trace["abs_rel"]),
         "rmse": _mean(trace["rmse"]),
@@ -77,6 +93,8 @@ def summarize_streaming(trace: pd.DataFrame | Mapping[str, Any]) -> dict[str, fl
     """One streaming episode (a trace of decisions): abs_rel and a1 over every frame as scored
     at its deadline, the mean lag [frames], the fraction of frames never processed, the fraction
     of processed frames adapted on, device time [ms per frame] and the return."""
+    names = ("n_scored", "abs_rel_sum", "a1_sum", "lag_sum", "dropped", "k", "cost_ms", "reward")
+    _check_trace(trace, names, "summarize_streaming")
     n = _sum(trace["n_scored"])  # every frame of the stream, once
     return {
         "abs_rel": _sum(trace["abs_rel_sum"]) / n,
@@ -92,8 +110,8 @@ def summarize_streaming(trace: pd.DataFrame | Mapping[str, Any]) -> dict[str, fl
 
 def kendall_tau(a: list[float], b: list[float]) -> float:
     """Kendall's τ-b between two rankings (or scores) of the same items; NaN under two items."""
-    x, y = np.asarray(a, float), np.asarray(b, float)
-    if x.shape != y.shape or x.ndim != 1:
+    x, y = _reals(a, "kendall_tau"), _reals(b, "kendall_tau")
+    if x.shape != y.shape:
         raise ValueError(f"kendall_tau: rankings of {x.shape} and {y.shape}; valid: one item each")
     if len(x) < 2:
         return float("nan")
@@ -137,11 +155,23 @@ IQM_CUT = 0.25
 """Fraction cut from each end for the interquartile mean (rliable: ``trim_mean(x, 0.25)``)."""
 
 
+def _reals(values: Any, where: str, ndim: int | None = 1) -> np.ndarray:
+    """``values`` as float64 when they are real finite numbers (of ``ndim`` dimensions, ≥ 1
+    value); a ``ValueError`` naming ``where`` otherwise (strings had been parsed, NaN sorted
+    away)."""
+    v = np.asarray(values)
+    if v.dtype.kind not in "iuf" or not v.size or (ndim is not None and v.ndim != ndim):
+        raise ValueError(f"{where}: {v.dtype} values of shape {v.shape}; valid: real numbers")
+    if not np.isfinite(v).all():
+        raise ValueError(f"{where}: values must be finite (NaN or inf among them)")
+    return v.astype(float)
+
+
 def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
     """Interquartile mean along ``axis``: sort, drop ⌊0.25·n⌋ values at each end, average the
     rest (scipy's ``trim_mean(x, 0.25)``, which rliable's ``aggregate_iqm`` calls on the
-    flattened runs × tasks matrix)."""
-    x = np.sort(np.asarray(values, float), axis=axis)
+    flattened runs × tasks matrix). Values are real and finite (a ``ValueError``)."""
+    x = np.sort(_reals(values, "iqm", None), axis=axis)
     n = x.shape[axis]
     cut = int(IQM_CUT * n)
     return np.take(x, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
@@ -258,10 +288,19 @@ VERDICTS = ("better", "worse", "not separable")
 
 def verdict(lo: float, hi: float, tol: float = 1e-9) -> str:
     """The plain reading of a difference's 95 % CI (:data:`VERDICTS`); a bound within ``tol``
-    of 0 (float noise of equal returns) counts as 0."""
+    of 0 (float noise of equal returns) counts as 0; ``lo ≤ hi``, both finite (a
+    ``ValueError``)."""
+    if not (_finite_number(lo) and _finite_number(hi) and lo <= hi and _finite_number(tol)):
+        raise ValueError(f"verdict: lo = {lo!r}, hi = {hi!r}; valid: finite bounds, lo ≤ hi")
     return "better" if lo > tol else "worse" if hi < -tol else "not separable"
 
 
+def _finite_number(x: Any) -> bool:
+    number = isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool)
+    return number and bool(np.isfinite(x))
+
+
+@checked
 def paired_difference(
     episodes: pd.DataFrame,
     a: tuple[str, int],
@@ -278,9 +317,15 @@ def paired_difference(
     verdict for ``a``.
 
     Raises:
-        ValueError: when the two ran on different streams (no pairing).
+        ValueError: when the two ran on different streams (no pairing), or ``episodes``
+            lacks a column, repeats an episode or holds a non-finite ``column``
+            (:func:`~ut3_gym.leaderboard.checks.check_table`).
     """
-    tasks = tasks or _pooled_tasks(episodes)
+    cols = ("entry", "setting", "task", "stream_seed", column)
+    check_table(episodes, cols, "paired_difference", finite=(column,))
+    tasks = _pooled_tasks(episodes) if tasks is None else tasks
+    if not tasks or len(set(tasks)) != len(tasks):
+        raise ValueError(f"paired_difference: tasks = {tasks!r}; valid: tasks, each once")
     sides = []
     for name, setting in (a, b):
         sel = episodes[(episodes["entry"] == name) & (episodes["setting"] == setting)]
@@ -327,69 +372,3 @@ def aggregate(
                 row[col], row[f"{col}_lo"], row[f"{col}_hi"] = point, lo, hi
             rows.append(row)
     return pd.DataFrame(rows)
-
-
-HV_REFERENCE = (0.40, 1000.0)
-"""The fixed reference point of every hypervolume: (abs_rel, ms per frame), worse than every
-shipped setting on both axes (the worst, quantile rules without reset, reach ≈ 0.36 on the
-shifted tasks; always-16 costs ≈ 490 ms a frame); a point beyond it on either axis adds
-nothing. Fixed in code, so hypervolumes compare across boards and runs."""
-
-
-def hypervolume(points: np.ndarray, reference: tuple[float, float] = HV_REFERENCE) -> float:
-    """Area dominated by ``points`` [n, 2] (both coordinates minimized) inside the box below
-    ``reference``, as a fraction of the box's area (0: nothing better than the reference
-    on both axes; 1: a point at (0, 0))."""
-    return float(hypervolumes(np.asarray(points, float).reshape(1, -1, 2), reference)[0])
-
-
-def hypervolumes(fronts: np.ndarray, reference: tuple[float, float] = HV_REFERENCE) -> np.ndarray:
-    """:func:`hypervolume` of each of ``fronts`` [B, n, 2]: [B]. Sweep by x (then y) with the
-    running best y; a point outside the box is moved to its corner (rx, ry), where it adds
-    exactly 0 after the last point inside."""
-    rx, ry = reference
-    p = np.asarray(fronts, float)
-    inside = (p[..., 0] < rx) & (p[..., 1] < ry)
-    x = np.where(inside, p[..., 0], rx)
-    y = np.where(inside, p[..., 1], ry)
-    order = np.lexsort((y, x), axis=-1)  # by x, then y
-    x, y = np.take_along_axis(x, order, -1), np.take_along_axis(y, order, -1)
-    x_next = np.concatenate([x[:, 1:], np.full((len(x), 1), rx)], axis=1)
-    area, best_y = np.zeros(len(x)), np.full(len(x), ry)
-    for i in range(x.shape[1]):
-        best_y = np.minimum(best_y, y[:, i])
-        area += (x_next[:, i] - x[:, i]) * (ry - best_y)
-    return area / (rx * ry)
-
-
-def sweep_hypervolume(
-    episodes: pd.DataFrame,
-    entry: str,
-    tasks: list[str] | None = None,
-    reference: tuple[float, float] = HV_REFERENCE,
-    n_boot: int = N_BOOT,
-    seed: int = 0,
-) -> tuple[float, float, float, int]:
-    """The λ-free summary of one entry: the hypervolume of its sweep's (abs_rel, ms per
-    frame) front — each setting's mean over ``tasks`` (default: the shifted ones) of per-task
-    means — with a 95 % stratified-bootstrap CI (streams resampled within tasks, the same draws
-    for every setting); and the number of settings."""
-    tasks = tasks or _pooled_tasks(episodes)
-    e = episodes[(episodes["entry"] == entry) & episodes["task"].isin(tasks)]
-    settings = sorted(e["setting"].unique())
-    rng = np.random.default_rng(seed)
-    point = np.zeros((len(settings), 2))
-    boots = np.zeros((len(settings), 2, n_boot))
-    for task in tasks:
-        g = e[e["task"] == task].pivot_table(
-            index=["stream_seed", "seed"], columns="setting", values=["abs_rel", "ms_per_frame"]
-        )
-        # [2, settings, streams]: every setting ran on the same streams
-        arr = np.stack([g[m][settings].to_numpy(float).T for m in ("abs_rel", "ms_per_frame")])
-        idx = rng.integers(0, arr.shape[2], size=(n_boot, arr.shape[2]))
-        point += arr.mean(axis=2).T / len(tasks)
-        boots += arr[:, :, idx].mean(axis=3).transpose(1, 0, 2) / len(tasks)
-    hv = hypervolume(point, reference)
-    hvs = hypervolumes(boots.transpose(2, 0, 1), reference)  # [n_boot]
-    _, lo, hi = _interval(hv, hvs)
-    return hv, lo, hi, len(settings)

@@ -53,6 +53,8 @@ def streaming_table(
     (``streams``, ``length``: other streams than the test split's). The streaming oracle's
     decisions are cached in ``cache_dir`` and read from there or ``read_only`` (see
     :func:`~ut3_gym.leaderboard.evaluation.evaluate`)."""
+    if not speeds:
+        raise ValueError("streaming_table: speeds = (); valid: one clock speed or more")
     tables, episodes = [], []
     for speed in speeds:
         eps, _ = evaluate(

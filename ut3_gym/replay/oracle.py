@@ -9,13 +9,43 @@ O(T²·|K|) work, vectorized per frame. It is the leaderboard's upper bound, not
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Annotated, NamedTuple
 
 import numpy as np
+from pydantic import Field
 
-from ut3_gym._internal.schema import SchemaError
+from ut3_gym._internal.arguments import checked
+from ut3_gym.replay.storage import check_cells
 from ut3_gym.replay.tables import Table, held_rows, row_of
 from ut3_gym.ttt.cost import DeviceProfile
+
+if TYPE_CHECKING:
+    from ut3_gym.ttt.clock import Clock
+
+Lam = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+"""[1/ms] An oracle's price of device time: finite and ≥ 0 (a NaN had solved to all-skip and a
+NaN return; above the envs' bound of 1 it prices adaptation out, as tests of the solvers do)."""
+
+
+def check_solvable(table: Table, what: str, clock: Clock | None = None) -> None:
+    """Refuse what an oracle cannot solve exactly: cells no tabulation writes
+    (:func:`~ut3_gym.replay.storage.check_cells`: a NaN in one TTT cell had been scored as no
+    error, a negative abs_rel as a gain), or a ``clock`` of another stream length or action set
+    than the table's (its costs would be another action's). A ``ValueError`` naming ``what``."""
+    T, nk = table.T, len(table.key.ks)
+    try:
+        check_cells(np.asarray(table.data), T, nk)
+    except ValueError as err:
+        raise ValueError(f"{what}: the table's cells: {err}") from None
+    if clock is None:
+        return
+    if clock.n_frames != T:
+        raise ValueError(f"{what}: the clock has {clock.n_frames} frames, the table {T}")
+    if len(clock.extra[0]) != nk + 2:
+        raise ValueError(
+            f"{what}: the clock prices {len(clock.extra[0]) - 2} TTT actions, the table holds "
+            f"ks = {list(table.key.ks)}: build the clock with the table's ks"
+        )
 
 
 class OracleResult(NamedTuple):
@@ -25,13 +55,11 @@ class OracleResult(NamedTuple):
     """The optimal return (sum of rewards)."""
 
 
-def solve(table: Table, lam: float, profile: DeviceProfile, objective: str) -> OracleResult:
+@checked
+def solve(table: Table, lam: Lam, profile: DeviceProfile, objective: str) -> OracleResult:
     """Optimal actions and return of the table's stream at reward weight ``lam`` [1/ms]
-    (a finite number ≥ 0: a NaN had solved to all-skip and a NaN return; above the envs'
-    bound of 1 it prices adaptation out, as tests of the solver do)."""
-    number = isinstance(lam, int | float | np.integer | np.floating)
-    if isinstance(lam, bool | np.bool_) or not number or not 0 <= lam < float("inf"):
-        raise SchemaError(f"solve: lam = {lam!r}; valid: a finite number ≥ 0 [1/ms]")
+    (:data:`Lam`; the table's cells checked first, :func:`check_solvable`)."""
+    check_solvable(table, "solve")
     T, ks = table.T, table.key.ks
     nk = len(ks)
     data = np.asarray(table.data, dtype=np.float64)

@@ -20,7 +20,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym.metrics import METRIC_NAMES
+from ut3_gym.replay.oracle import Lam, check_solvable
 from ut3_gym.replay.storage import N_BASE
 from ut3_gym.replay.tables import Table, held_rows, row_of
 from ut3_gym.ttt.clock import LAG_MAX, Clock, Job, Segment, plan_job
@@ -50,8 +52,9 @@ def _seg_sum(csum: np.ndarray, f: int, seg: Segment) -> np.ndarray:
     return csum[..., hi + 1] - csum[..., lo]
 
 
+@checked
 def solve_streaming(
-    table: Table, clock: Clock, lam: float = 0.0, miss: bool = False
+    table: Table, clock: Clock, lam: Lam = 0.0, miss: bool = False
 ) -> StreamingOracleResult:
     """Optimal decisions and return of the table's stream on ``clock``.
 
@@ -64,10 +67,9 @@ def solve_streaming(
             is in its ``before`` segment, the adapted one in ``after``), 0 when f is missed;
             every other frame of its window is a miss (0).
     """
+    check_solvable(table, "solve_streaming", clock)
     T, ks = table.T, table.key.ks
     nk = len(ks)
-    if clock.n_frames != T:
-        raise ValueError(f"clock has {clock.n_frames} frames, table {T}")
     cols = [0, *range(N_BASE, N_BASE + LAG_MAX)]
     lagged = np.nan_to_num(np.asarray(table.data[:, cols], dtype=np.float64), nan=0.0)
     csum = np.zeros((len(lagged), LAG_MAX + 2))

@@ -118,12 +118,23 @@ def _all_tasks() -> dict[str, TaskSpec]:
                     f"task {name!r} in {d} skipped: it redefines a task of that name (rename it)"
                 )
                 continue
+            twin = _case_twin(name, out)
+            if twin:
+                _warn_once(f"task {name!r} in {d} skipped: {twin}")
+                continue
             out[name] = spec
     for name, spec in _USER_TASKS.items():
         if name in out and out[name] != spec:
             raise ValueError(f"task {name!r} is already defined differently")
         out[name] = spec
     return out
+
+
+def _case_twin(name: str, known: dict[str, TaskSpec]) -> str:
+    """Why ``name`` may not join ``known``: a known task's name that differs only in case
+    (their tables and traces would share file names on a case-insensitive disk); else ``""``."""
+    twin = next((n for n in known if n != name and n.lower() == name.lower()), None)
+    return f"it differs only in case from the task {twin!r} (rename it)" if twin else ""
 
 
 @checked
@@ -133,6 +144,9 @@ def add_task(spec: TaskSpec) -> TaskSpec:
     known = tasks()
     if spec.name in known and known[spec.name] != spec:
         raise ValueError(f"task {spec.name!r} is already defined differently")
+    twin = _case_twin(spec.name, known)
+    if twin:
+        raise ValueError(f"task {spec.name!r}: {twin}")
     _USER_TASKS[spec.name] = spec
     return spec
 

@@ -93,8 +93,8 @@ def _parse_env(env_raw: Any, where: str, folder: Path | None = None) -> EnvSpec:
     raw = validate(_EnvFile, env_raw, f"{where} [env]")
     if raw.objective not in OBJECTIVES:
         raise SchemaError(f"{where} [env]: objective {raw.objective!r}; valid: {tuple(OBJECTIVES)}")
-    if len(set(raw.ks)) != len(raw.ks):
-        raise SchemaError(f"{where} [env]: ks {raw.ks} repeats a step count")
+    if list(raw.ks) != sorted(set(raw.ks)):  # the observation's current_k is k / ks[-1]
+        raise SchemaError(f"{where} [env]: ks {raw.ks}; valid: increasing step counts, no repeat")
     # The profile resolves as load_profile resolves it: a shipped name, or a *.json file.
     ref = Path(raw.profile)
     if not ref.suffix and ref.name != raw.profile:  # a path without .json: no shipped name

@@ -1,0 +1,302 @@
+"""Regression tests of the thirtieth probe (30A: the API modules no probe had covered — the
+clock and its oracles, the board's statistics and tables, pictures, the top-level API):
+docs/RELIABILITY.md, *Rules added after the thirtieth probe*."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+import ut3_gym
+from ut3_gym._internal.arguments import ArgumentError
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def rt() -> tuple:
+    env = gym.make("UT3StreamRT-Night-v0")
+    env.reset(seed=0)
+    u = env.unwrapped
+    return u.table(), u.clock, u.profile, u.objective
+
+
+def test_the_top_level_api_refuses_what_it_had_turned_into_an_id() -> None:
+    """``env_id(5)`` had been ``UT3Stream-5-v0``, ``env_id("")`` ``UT3Stream--v0``;
+    ``tasks("x")`` an empty dict; ``register_task_file(3)`` a raw ``TypeError``."""
+    for call in (
+        lambda: ut3_gym.env_id(5),  # type: ignore[arg-type]
+        lambda: ut3_gym.env_ids(7),  # type: ignore[arg-type]
+        lambda: ut3_gym.tasks("x"),  # type: ignore[arg-type]
+        lambda: ut3_gym.get_task(None),  # type: ignore[arg-type]
+        lambda: ut3_gym.register_task_file(3),  # type: ignore[arg-type]
+    ):
+        with pytest.raises(ArgumentError):
+            call()
+    from ut3_gym.agents.registry import make_policy
+
+    for name in ("", "a b/../c", "Night\n"):
+        with pytest.raises(ValueError, match="is not an identifier"):
+            ut3_gym.env_id(name)
+    env = gym.make("UT3Stream-Clear-v0", length=3, backend="live")
+    with pytest.raises(ArgumentError, match=r"stream_seed = True"):
+        ut3_gym.rollout(env, make_policy("never"), True)  # type: ignore[arg-type]
+
+
+def test_tasks_differing_only_in_case_and_unknown_specs_are_refused(tmp_path: Path) -> None:
+    """A task ``night`` beside the shipped ``Night`` had been registered; ``register_task`` of
+    an unknown spec had registered ids that ``gym.make`` then refused."""
+    from ut3_gym.envs.registration import register_task
+    from ut3_gym.tasks import add_task
+    from ut3_gym.tasks.spec import EnvSpec
+
+    night = ut3_gym.get_task("Night")
+    with pytest.raises(ValueError, match=r"differs only in case from the task 'Night'"):
+        add_task(dataclasses.replace(night, name="night"))
+    ghost = dataclasses.replace(night, name="GhostThirty")
+    register_task(ghost)
+    assert ut3_gym.get_task("GhostThirty") == ghost
+    with pytest.raises(ValueError, match=r"increasing step counts"):
+        dataclasses.replace(night, name="Y", env=EnvSpec(ks=(16, 1)))
+
+
+def test_task_files_refuse_unsorted_step_counts(tmp_path: Path) -> None:
+    """``ks = [16, 1]`` had made the observation's ``current_k`` 16, outside its Box."""
+    from ut3_gym.tasks import parse_task
+
+    text = Path("envs/foggy.toml").read_text().replace('name = "Foggy"', 'name = "Kx"')
+    f = tmp_path / "Kx.toml"
+    f.write_text(text.replace("ks = [1, 2, 4, 8, 16]", "ks = [16, 1]"))
+    with pytest.raises(ValueError, match=r"increasing step counts"):
+        parse_task(f)
+
+
+def test_the_clock_refuses_what_it_cannot_time() -> None:
+    """``n_frames = 0`` had raised an ``IndexError``, ``ks = (-1,)`` given −4 ticks,
+    ``speed = 1e300`` a 300-digit frame; ``plan_job(c, -1, 0, 0)`` used the last frame and
+    ``action = -1`` reset's cost."""
+    from ut3_gym.ttt.clock import Clock, plan_job
+    from ut3_gym.ttt.cost import load_profile
+
+    p = load_profile("reference-cpu2")
+    good = {"profile": p, "objective": "mae", "ks": (1, 2), "n_frames": 5}
+    for bad in (
+        {"n_frames": 0},
+        {"ks": (-1,)},
+        {"ks": ()},
+        {"ks": [1, 2]},
+        {"speed": 1e300},
+        {"fps": 1e-300},
+        {"speed": float("nan")},
+        {"check_lag": "no"},
+    ):
+        with pytest.raises(ArgumentError):
+            Clock.from_profile(**{**good, **bad})
+    c = Clock.from_profile(**good)
+    for f, start, action in (
+        (-1, 0, 0),
+        (5, 0, 0),
+        (0, -1, 0),
+        (0, 0, -1),
+        (0, 0, 99),
+        (0.5, 0, 0),
+    ):
+        with pytest.raises(ValueError, match=r"plan_job: "):
+            plan_job(c, f, start, action)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"Clock: frame = 0"):
+        Clock(2, 1.0, 0, (10, 10), ((0, 5, 5), (0, 5, 5)))
+    with pytest.raises(ValueError, match=r"Clock: extra"):
+        Clock(2, 1.0, 100, (10, 10), ((0, 5), (0, 5, 6)))
+
+
+def test_the_clock_oracles_refuse_another_clock_prices_and_cells(rt: tuple) -> None:
+    """A clock of 5 ks had been used on a 2-k table; ``lam = nan`` returned −inf, ``-1``
+    always-TTT; ``share = 0`` divided by zero; ``units × 0.5`` made TTT free; a NaN TTT cell
+    had been scored as no error."""
+    from ut3_gym.envs.asynchronous import solve_async
+    from ut3_gym.envs.budget import solve_budget
+    from ut3_gym.replay.oracle import solve
+    from ut3_gym.replay.streaming_oracle import solve_streaming
+    from ut3_gym.ttt.clock import Clock
+
+    table, clock, profile, objective = rt
+    small = Clock.from_profile(profile, objective, (1, 2), table.T)
+    with pytest.raises(ValueError, match=r"the clock prices 2 TTT actions"):
+        solve_streaming(table, small)
+    with pytest.raises(ValueError, match=r"the clock prices 2 TTT actions"):
+        solve_async(table, small, 0.5)
+    for lam in (float("nan"), -1.0, True, float("inf")):
+        with pytest.raises(ArgumentError):
+            solve_streaming(table, clock, lam)
+        with pytest.raises(ArgumentError):
+            solve(table, lam, profile, objective)
+    with pytest.raises(ArgumentError):
+        solve_streaming(table, clock, miss="yes")  # type: ignore[arg-type]
+    for share in (0.0, -1.0, 5.0, float("nan")):
+        with pytest.raises(ArgumentError):
+            solve_async(table, clock, share)
+    nk = len(table.key.ks)
+    units = np.ones((table.T, nk + 2), np.int64)
+    for bad_units, budget in ((units * 0.5, 3), (-units, 3), (units[:2], 3), (units, -1)):
+        with pytest.raises((ValueError, ArgumentError)):
+            solve_budget(table, bad_units, budget)
+    huge = units.copy()
+    huge[:, 1:] = 10**9
+    with pytest.raises(ValueError, match=r"exact oracle needs"):
+        solve_budget(table, huge, 10**9)
+    data = np.array(table.data, copy=True)
+    data[table.T + 1, 0] = np.nan  # one TTT cell of a frame with ground truth
+    nan_table = dataclasses.replace(table, data=data)
+    with pytest.raises(ValueError, match=r"solve: the table's cells: .*NaN metrics"):
+        solve(nan_table, 1e-4, profile, objective)
+    data[table.T + 1, 0] = -5.0
+    with pytest.raises(ValueError, match=r"negative metrics"):
+        solve_streaming(dataclasses.replace(table, data=data), clock)
+    assert solve_streaming(table, clock).ret == pytest.approx(solve_streaming(table, clock).ret)
+
+
+def _episodes() -> pd.DataFrame:
+    rows = []
+    for entry, base in (("A", 0.5), ("B", 0.4)):
+        for task in ("Night", "Foggy"):
+            for s in range(4):
+                for setting in (0, 1):
+                    rows.append(
+                        {
+                            "entry": entry,
+                            "setting": setting,
+                            "task": task,
+                            "stream_seed": s,
+                            "seed": 0,
+                            "score": base + 0.01 * s,
+                            "abs_rel": 0.2 + 0.01 * setting,
+                            "ms_per_frame": 100.0 + 50 * setting,
+                        }
+                    )
+    return pd.DataFrame(rows)
+
+
+def test_the_boards_statistics_refuse_values_they_would_misread() -> None:
+    """``iqm([1, 2, 3, nan])`` had been 2.5 and of strings 1.5; ``hypervolume`` of NaN 0, of a
+    negative point 4.0, of a [2, 3] array three points; ``verdict(1, -1)`` "better"; a
+    repeated episode had made Δ 16.7 instead of 0.1; a missing stream dropped a setting."""
+    from ut3_gym.leaderboard.hypervolume import hypervolume, sweep_hypervolume
+    from ut3_gym.leaderboard.statistics import iqm, kendall_tau, paired_difference, verdict
+
+    for values in ([1, 2, 3, np.nan], [1, 2, 3, np.inf], ["1", "2"], []):
+        with pytest.raises(ValueError, match=r"iqm: "):
+            iqm(values)  # type: ignore[arg-type]
+    for points in ([[np.nan, 500]], [[-0.4, -1000]], [[-np.inf, 100]], [[0.2, 500, 3], [1, 2, 3]]):
+        with pytest.raises(ValueError, match=r"hypervolume"):
+            hypervolume(np.array(points))
+    with pytest.raises(ArgumentError):
+        hypervolume(np.array([[0.2, 500]]), reference=(0, 0))
+    assert hypervolume(np.array([[0.2, 500.0]])) == pytest.approx(0.25)
+    for lo, hi in ((1.0, -1.0), (np.nan, -1.0), (np.nan, np.nan)):
+        with pytest.raises(ValueError, match=r"verdict: "):
+            verdict(lo, hi)
+    with pytest.raises(ValueError, match=r"kendall_tau: "):
+        kendall_tau([1, np.nan], [1, 2])
+    ep = _episodes()
+    d, *_ = paired_difference(ep, ("A", 0), ("B", 0), tasks=["Night", "Foggy"])
+    assert d == pytest.approx(0.1)
+    dup = pd.concat([ep, ep.iloc[[0]].assign(score=100.0)])
+    with pytest.raises(ValueError, match=r"appears more than once"):
+        paired_difference(dup, ("A", 0), ("B", 0), tasks=["Night", "Foggy"])
+    for kwargs in ({"column": "nope"}, {"tasks": []}, {"tasks": ["Night", "Night"]}):
+        with pytest.raises(ValueError):
+            paired_difference(ep, ("A", 0), ("B", 0), **kwargs)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"setting = 0.5"):
+        paired_difference(ep.assign(setting=0.5), ("A", 0), ("B", 0))
+    with pytest.raises(ValueError, match=r"score = nan"):
+        paired_difference(ep.assign(score=np.nan), ("A", 0), ("B", 0))
+    hv, *_ = sweep_hypervolume(ep, "A", tasks=["Night", "Foggy"], n_boot=50)
+    assert 0 < hv < 1
+    short = ep.drop(
+        ep[(ep["entry"] == "A") & (ep["setting"] == 1) & (ep["stream_seed"] == 3)].index
+    )
+    with pytest.raises(ValueError, match=r"did not all run on the same"):
+        sweep_hypervolume(short, "A", tasks=["Night", "Foggy"], n_boot=50)
+    for kwargs in ({"tasks": ["Night", "Night"]}, {"tasks": []}, {"n_boot": 0}):
+        with pytest.raises(ValueError):
+            sweep_hypervolume(ep, "A", **kwargs)  # type: ignore[arg-type]
+
+
+def test_summaries_and_markdown_refuse_what_they_cannot_show() -> None:
+    """A NaN reward had been summed as 0 and a ragged trace counted its longest column;
+    ``fmt_ci(digits=-1)`` a raw error; a NaN score written as ``nan [0.110, 0.130]``."""
+    from ut3_gym.leaderboard.entries import load_entries
+    from ut3_gym.leaderboard.report import board_markdown, fmt_ci, hypervolume_table
+    from ut3_gym.leaderboard.statistics import summarize
+
+    trace = {"abs_rel": [0.1] * 3, "rmse": [1.0] * 3, "a1": [0.9] * 3, "cost_ms": [10.0] * 3,
+             "k": [0, 1, 0], "reward": [-1.0, np.nan, -3.0]}  # fmt: skip
+    with pytest.raises(ValueError, match=r"rewards must be finite"):
+        summarize(trace)
+    with pytest.raises(ValueError, match=r"one length"):
+        summarize({**trace, "reward": [-1.0], "k": [0, 1]})
+    with pytest.raises(ValueError, match=r"a trace with the columns"):
+        summarize(pd.DataFrame())
+    row = pd.Series({"score": 0.5, "score_lo": 0.4, "score_hi": 0.6})
+    assert fmt_ci(row, "score") == "0.500 [0.400, 0.600]"
+    with pytest.raises(ArgumentError):
+        fmt_ci(row, "score", digits=-1)
+    with pytest.raises(ValueError, match=r"fmt_ci: score = nan"):
+        fmt_ci(row.copy().replace(0.5, np.nan), "score")
+    with pytest.raises(ValueError, match=r"hypervolume_table: hv = nan"):
+        hypervolume_table(pd.DataFrame([{"entry": "A", "settings": 1, "hv": np.nan,
+                                         "hv_lo": 0.1, "hv_hi": 0.2}]))  # fmt: skip
+    entries = load_entries()
+    table = pd.DataFrame([{"entry": "never", "setting": 0, "task": "overall", "score": np.nan}])
+    with pytest.raises(ValueError, match=r"score = nan"):
+        board_markdown(entries, table)
+    with pytest.raises(ValueError, match=r"no entries"):
+        board_markdown([], table.assign(score=0.0))
+
+
+def test_pictures_never_replace_a_users_file(tmp_path: Path) -> None:
+    """``contact_sheet`` and ``write_gif`` had replaced a user's ``user.png`` / ``mine.gif``;
+    ``episode_gif(every=0)`` divided by zero after playing the whole episode."""
+    from ut3_gym.leaderboard.animation import episode_gif, write_gif
+    from ut3_gym.world.sheet import contact_sheet
+
+    stream = ut3_gym.make_stream("Night", 0, length=3)
+    user_png, user_gif = tmp_path / "user.png", tmp_path / "mine.gif"
+    user_png.write_bytes(b"\x89PNG\r\n\x1a\nuser")
+    user_gif.write_text("user data")
+    with pytest.raises(FileExistsError, match=r"no ut3-gym command wrote it"):
+        contact_sheet(stream, user_png, 2)
+    frames = [np.zeros((4, 4, 3), np.uint8)] * 2
+    with pytest.raises(FileExistsError, match=r"no ut3-gym command wrote it"):
+        write_gif(iter(frames), user_gif)
+    with pytest.raises(FileExistsError, match=r"no ut3-gym command wrote it"):
+        episode_gif(user_gif)
+    assert user_png.read_bytes() == b"\x89PNG\r\n\x1a\nuser"
+    assert user_gif.read_text() == "user data"
+    with pytest.raises(ArgumentError, match=r"every = 0"):
+        episode_gif(tmp_path / "e.gif", every=0)
+    own = write_gif(iter(frames), tmp_path / "own.gif")
+    assert write_gif(iter(frames), own) == own  # its own picture: replaced
+    sheet = contact_sheet(stream, tmp_path / "s.png", 2)
+    assert contact_sheet(stream, sheet, 2) == sheet
+
+
+def test_load_sb3_refuses_a_non_boolean_trust_and_a_device(tmp_path: Path) -> None:
+    """``trusted="false"`` had taken the trusted path (unpickling); ``/dev/zero`` had been
+    read until memory ran out."""
+    from ut3_gym.agents.sb3.load import load_sb3
+
+    with pytest.raises(ArgumentError, match=r"trusted = 'false'"):
+        load_sb3("policies/sb3_ppo.zip", "ppo", trusted="false")  # type: ignore[arg-type]
+    for path, kind in (("/dev/zero", "a device"), (tmp_path, "a folder")):
+        with pytest.raises(ValueError, match=rf"is {kind}; valid: a Stable-Baselines3 zip"):
+            load_sb3(path, "ppo")

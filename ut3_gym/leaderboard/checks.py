@@ -1,0 +1,47 @@
+"""The one check of the tables the board's functions read (episodes, aggregated results):
+what a function reads must be there, once, and be numbers it can use."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+KEY_COLUMNS = ("protocol", "speed", "entry", "setting", "task", "stream_seed", "seed")
+"""The columns that name a row (those a table has): no two rows share them (a repeated
+episode had been counted twice, a repeated result ranked twice)."""
+
+
+def check_table(
+    table: Any, columns: tuple[str, ...], where: str, finite: tuple[str, ...] = ()
+) -> None:
+    """Raise ``ValueError`` unless ``table`` is a DataFrame with rows and ``columns``; its
+    ``setting`` (when it has one) holds whole numbers ≥ 0, its :data:`KEY_COLUMNS` name each
+    row once, and the ``finite`` columns hold finite numbers. The message names ``where``,
+    the column and the first bad row."""
+    if not isinstance(table, pd.DataFrame) or table.empty or set(columns) - set(table.columns):
+        got = sorted(table.columns)[:8] if isinstance(table, pd.DataFrame) else type(table)
+        rows = f"{len(table)} rows, " if isinstance(table, pd.DataFrame) else ""
+        raise ValueError(
+            f"{where}: a table with rows and the columns {list(columns)}; got {rows}{got}"
+        )
+    if "setting" in table.columns:
+        s = table["setting"]
+        if s.dtype.kind not in "iu" or (s < 0).any():
+            bad = next((v for v in s if not (isinstance(v, int | np.integer) and v >= 0)), None)
+            raise ValueError(f"{where}: setting = {bad!r}; valid: a setting index, whole and ≥ 0")
+    key = [c for c in KEY_COLUMNS if c in table.columns]
+    dup = table.duplicated(key)
+    if dup.any():
+        row = table.loc[dup, key].iloc[0].to_dict()
+        raise ValueError(f"{where}: the row {row} appears more than once; each row once")
+    for c in finite:
+        v = table[c]
+        if v.dtype.kind not in "iuf" or not np.isfinite(v.to_numpy(float)).all():
+            first = next((x for x in v if not _finite(x)), None)
+            raise ValueError(f"{where}: {c} = {first!r}; valid: finite numbers")
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, int | float | np.integer | np.floating) and bool(np.isfinite(x))

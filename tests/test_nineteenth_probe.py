@@ -558,6 +558,9 @@ def test_a_users_file_beside_an_existing_output_is_never_replaced(
     assert not _ours("ttt-curve", tmp_path / "c.csv", tmp_path / "c.png")
     from ut3_gym._internal.plotting import pyplot, save_png
 
+    with pytest.raises(FileExistsError, match="no ut3-gym command wrote it"):
+        save_png(pyplot().figure(), tmp_path / "c.png")  # the user's: never replaced
+    (tmp_path / "c.png").unlink()
     save_png(pyplot().figure(), tmp_path / "c.png")  # a PNG the project wrote
     assert _ours("ttt-curve", tmp_path / "c.csv", tmp_path / "c.png")
     (tmp_path / "m.pt").write_bytes(b"x")

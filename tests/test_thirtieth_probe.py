@@ -52,19 +52,29 @@ def test_the_top_level_api_refuses_what_it_had_turned_into_an_id() -> None:
         ut3_gym.rollout(env, make_policy("never"), True)  # type: ignore[arg-type]
 
 
-def test_tasks_differing_only_in_case_and_unknown_specs_are_refused(tmp_path: Path) -> None:
+def test_tasks_differing_only_in_case_and_unknown_specs_are_refused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """A task ``night`` beside the shipped ``Night`` had been registered; ``register_task`` of
     an unknown spec had registered ids that ``gym.make`` then refused."""
+    import sys
+
+    from ut3_gym.envs.protocols import PROTOCOLS
     from ut3_gym.envs.registration import register_task
     from ut3_gym.tasks import add_task
     from ut3_gym.tasks.spec import EnvSpec
 
+    monkeypatch.setattr(sys.modules["ut3_gym.tasks.catalog"], "_USER_TASKS", {})
     night = ut3_gym.get_task("Night")
     with pytest.raises(ValueError, match=r"differs only in case from the task 'Night'"):
         add_task(dataclasses.replace(night, name="night"))
     ghost = dataclasses.replace(night, name="GhostThirty")
-    register_task(ghost)
-    assert ut3_gym.get_task("GhostThirty") == ghost
+    try:
+        register_task(ghost)
+        assert ut3_gym.get_task("GhostThirty") == ghost
+    finally:
+        for p in PROTOCOLS.values():
+            gym.registry.pop(p.env_id("GhostThirty"), None)
     with pytest.raises(ValueError, match=r"increasing step counts"):
         dataclasses.replace(night, name="Y", env=EnvSpec(ks=(16, 1)))
 
@@ -300,3 +310,68 @@ def test_load_sb3_refuses_a_non_boolean_trust_and_a_device(tmp_path: Path) -> No
     for path, kind in (("/dev/zero", "a device"), (tmp_path, "a folder")):
         with pytest.raises(ValueError, match=rf"is {kind}; valid: a Stable-Baselines3 zip"):
             load_sb3(path, "ppo")
+
+
+# -- 30B: the input surfaces of the reliability issue, with new cases ------------------------
+
+
+def test_an_interrupted_parallel_run_stops_its_workers_at_once() -> None:
+    """A SIGINT to the parent alone had left ``tabulate`` waiting for good in the pool's
+    shutdown; now the pool's workers are stopped and the interrupt goes on."""
+    import time
+
+    from ut3_gym._internal.runner import run_jobs
+
+    t0 = time.perf_counter()
+    with pytest.raises(ZeroDivisionError):
+        for _ in run_jobs(_fail_after, [(0.0,), (5.0,), (5.0,)], workers=2):
+            pass
+    assert time.perf_counter() - t0 < 4.5  # the 5 s jobs were stopped, not waited for
+
+
+def _fail_after(seconds: float) -> float:
+    import time
+
+    time.sleep(seconds)
+    if seconds == 0.0:
+        raise ZeroDivisionError("the first job fails")
+    return seconds
+
+
+def test_the_cli_refuses_inexact_integers_and_repeated_options(
+    capsys: pytest.CaptureFixture,
+) -> None:
+    """``--set n_epochs=5.0000000000000001`` had been rounded to 5 and a huge ``timesteps``
+    quoted as another number; ``--seed +1`` and ``' 1'`` were accepted; ``--task Night --task
+    Foggy`` played Foggy; an entry ``Never`` was ranked above the reference ``never``."""
+    from ut3_gym.cli.app import build_parser, main
+    from ut3_gym.cli.commands import scheduler_config
+
+    def config(value: str) -> object:
+        return scheduler_config(build_parser().parse_args(["train-scheduler", "--set", value]))
+
+    for value in ("n_epochs=5.0000000000000001", "n_epochs=+5", "n_epochs= 5", "n_envs=1e400"):
+        with pytest.raises(ValueError, match=r"expected an integer|out of range"):
+            config(value)
+    with pytest.raises(ValueError, match=r"got 9007199254740993\)"):
+        config("timesteps=9007199254740993")
+    assert config("n_steps=1e3").n_steps == 1000  # type: ignore[attr-defined]
+    for argv, needle in (
+        (["render", "--seed", "+1"], "expected an integer"),
+        (["render", "--seed", " 1"], "expected an integer"),
+        (["render", "--task", "Night", "--task", "Foggy"], "--task is given twice"),
+        (["render", "--seed", "1", "--seed=2"], "--seed is given twice"),
+    ):
+        with pytest.raises(SystemExit):
+            main(argv)
+        assert needle in capsys.readouterr().err
+
+
+def test_an_entry_named_like_a_reference_up_to_case_is_refused(tmp_path: Path) -> None:
+    from ut3_gym.leaderboard.entries import load_entry
+
+    for name in ("Never", "ORACLE"):
+        f = tmp_path / f"{name}.toml"
+        f.write_text(f'name = "{name}"\npolicy = "always"\nparams = [{{ k = 2 }}]\n')
+        with pytest.raises(ValueError, match=r"is \(up to case\) the reference"):
+            load_entry(f)

@@ -80,7 +80,7 @@ def test_a_predictors_action_is_an_integer_as_given() -> None:
         with pytest.raises(ActionError, match=message):
             rollout(env, Predict(action), 1)
     assert len(rollout(env, Predict(np.array([0])), 1)) == 100
-    with pytest.raises(TypeError, match=r"env is a str; valid: a Gymnasium env"):
+    with pytest.raises(TypeError, match=r"rollout: env = 'Foggy': input should be an instance"):
         rollout("Foggy", Predict(np.array([0])), 1)  # type: ignore[arg-type]
 
 

@@ -79,8 +79,12 @@ def test_write_gif_replaces_a_link_and_checks_its_frames(tmp_path: Path) -> None
     target.write_text("mine")
     os.symlink(target, tmp_path / "l.gif")
     frames = [np.zeros((8, 8, 3), np.uint8)] * 2
-    write_gif(iter(frames), tmp_path / "l.gif")
-    assert target.read_text() == "mine" and not (tmp_path / "l.gif").is_symlink()
+    with pytest.raises(FileExistsError, match="no ut3-gym command wrote it"):
+        write_gif(iter(frames), tmp_path / "l.gif")  # a link to a user's file: refused
+    own = write_gif(iter(frames), tmp_path / "own.gif")
+    os.symlink(own, tmp_path / "m.gif")
+    write_gif(iter(frames), tmp_path / "m.gif")  # a link to its own GIF: the link is replaced
+    assert target.read_text() == "mine" and not (tmp_path / "m.gif").is_symlink()
     for kwargs, message in (
         ({"fps": 0}, r"fps = 0 is out of range"),
         ({"fps": float("nan")}, r"fps must be a finite number"),

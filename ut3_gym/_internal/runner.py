@@ -70,12 +70,13 @@ def run_jobs(
             yield i, fn(*a)
         return
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         max_workers=workers,
         mp_context=ctx,
         initializer=_start_worker,
         initargs=(os.getpid(), initializer),
-    ) as pool:
+    )
+    try:
         futures = [pool.submit(fn, *a) for a in jobs]
         if ordered:
             for i, fut in enumerate(futures):
@@ -84,6 +85,22 @@ def run_jobs(
             where = {fut: i for i, fut in enumerate(futures)}
             for fut in as_completed(futures):
                 yield where[fut], fut.result()
+    except BaseException:  # an interrupt, a failed job, a caller that stopped iterating
+        _stop(pool)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Stop ``pool`` at once: pending jobs cancelled, running workers terminated (a SIGINT to
+    the parent alone had left ``shutdown(wait=True)`` waiting for good)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # CPython's worker table
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(timeout=5)
+    pool.shutdown(wait=True, cancel_futures=True)  # the pool is broken now: returns at once
 
 
 class Beside:

@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("render", help="write a contact sheet of one stream (PNG)")
     p.add_argument("--task", default="Night", help="task name (see envs/)")
-    p.add_argument("--seed", type=_seed, default=0, help="stream seed (any non-negative int)")
+    p.add_argument("--seed", type=_seed, default=0, help="stream seed (0 … 2147483647)")
     p.add_argument("--length", type=_length, default=None, help="frames (default: the task's)")
     p.add_argument(
         "--frames",
@@ -245,15 +245,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _given_twice(parser: argparse.ArgumentParser, argv: Sequence[str]) -> str:
+    """The first single-valued option ``argv`` gives more than once (argparse keeps the last
+    silently: ``--task Night --task Foggy`` had played Foggy), or ``""``."""
+    seen: set[str] = set()
+    for token in argv:
+        if token == "--":
+            break
+        if not token.startswith("--"):
+            continue
+        name = token.split("=", 1)[0]
+        known = parser._option_string_actions  # argparse's table of option strings
+        hits = [a for o, a in known.items() if o == name] or [
+            a
+            for o, a in known.items()
+            if o.startswith(name)  # an abbreviation, as argparse
+        ]
+        if len({id(a) for a in hits}) != 1 or type(hits[0]).__name__ != "_StoreAction":
+            continue
+        if hits[0].dest in seen:
+            return hits[0].option_strings[-1]
+        seen.add(hits[0].dest)
+    return ""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra:  # named by the command they were given to, as its other errors are
         args.command_parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    if twice := _given_twice(args.command_parser, sys.argv[1:] if argv is None else argv):
+        args.command_parser.error(f"{twice} is given twice; give it once")
     func: Handler = args.func
     try:
         precheck(args)
         return func(args)
+    except KeyboardInterrupt:  # Ctrl-C, or SIGINT to this process alone: no traceback
+        print(f"ut3-gym {args.command}: interrupted", file=sys.stderr)
+        return 130
     except Exception as err:
         if not _own_error(err):
             raise

@@ -19,8 +19,9 @@ def _bound(name: str) -> Any:
     return BOUNDS[name]
 
 
-_INTEGER = re.compile(r"[+-]?[0-9]+")
-"""A decimal integer in ASCII digits (``int()`` also takes ``1_000`` and ``٣``)."""
+_INTEGER = re.compile(r"-?[0-9]+")
+"""A decimal integer in ASCII digits, no ``+`` and no spaces (``int()`` also takes ``+1``,
+`` 1``, ``1_000`` and ``٣``)."""
 
 
 _NUMBER = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?")
@@ -40,9 +41,28 @@ def number(text: str) -> float:
 
 def _integer(text: str) -> int:
     """``text`` as an integer, ASCII digits only; ``ValueError`` otherwise."""
-    if not _INTEGER.fullmatch(text.strip()):
+    if not _INTEGER.fullmatch(text):
         raise ValueError(text)
     return int(text)
+
+
+def exact_integer(text: str) -> int:
+    """``text`` as the integer it writes exactly: ASCII digits (``1000``) or a number in
+    ASCII decimal whose value is whole (``1e3``, ``2.5e2``; ``5.0000000000000001`` is not, and
+    is no longer rounded to 5), at most 30 digits; ``ValueError`` otherwise."""
+    from decimal import Decimal
+
+    if _INTEGER.fullmatch(text):
+        value = Decimal(text)
+    elif _NUMBER.fullmatch(text) and not text.startswith("+"):
+        value = Decimal(text)
+        if value != value.to_integral_value():
+            raise ValueError(f"expected an integer, got {text!r}")
+    else:
+        raise ValueError(f"expected an integer in ASCII digits, got {text!r}")
+    if value and value.adjusted() > 30:  # 1e999999999 would take the memory it names
+        raise ValueError(f"{text!r} is out of range (more than 30 digits)")
+    return int(value)
 
 
 def _no_repeats(values: list[Any] | tuple[Any, ...], text: str) -> None:

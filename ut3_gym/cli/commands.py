@@ -13,7 +13,7 @@ from typing import Any
 
 from ut3_gym._internal.files import atomic_write, staged_folder
 from ut3_gym._internal.paths import user_path
-from ut3_gym.cli.args import number
+from ut3_gym.cli.args import exact_integer, number
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -363,10 +363,10 @@ def scheduler_config(args: argparse.Namespace) -> Any:
         try:
             if kind is str:
                 parsed: Any = value
-            else:  # ASCII decimal only; 1e6 is an int too
+            elif kind is int:  # exactly: 1e6 is an int too, 5.0000000000000001 is not
+                parsed = exact_integer(value)
+            else:  # ASCII decimal only
                 parsed = number(value)
-                if kind is int and parsed != int(parsed):
-                    raise ValueError(f"{key} takes an integer, got {value!r}")
             updates[key] = kind(parsed)
         except (ValueError, OverflowError) as err:
             raise ValueError(f"--set {item}: {err}") from err

@@ -33,7 +33,7 @@ from ut3_gym._internal.files import atomic_write
 from ut3_gym._internal.plotting import PNG_SOFTWARE, check_replaceable_picture, colorize, pyplot
 from ut3_gym._internal.schema import BOUNDS
 from ut3_gym.agents.registry import make_policy
-from ut3_gym.agents.rollout import rollout
+from ut3_gym.agents.rollout import Policy, Predictor, rollout
 from ut3_gym.envs.lam import UT3StreamEnv
 from ut3_gym.envs.registration import env_id
 from ut3_gym.model.checkpoint import SourceModel
@@ -271,7 +271,7 @@ def episode_gif(
     entry: str = "learned-ppo",
     every: Annotated[int, Field(ge=1, le=int(BOUNDS["stride"].hi))] = 2,
     fps: Annotated[float, Field(ge=BOUNDS["fps"].lo, le=BOUNDS["fps"].hi)] = 5.0,
-    policy: Any = None,
+    policy: Policy | Predictor | None = None,
     limit: Annotated[int, Field(ge=1, le=100_000)] | None = None,
 ) -> Path:
     """Play, replay and write the GIF of one episode (see the module doc).

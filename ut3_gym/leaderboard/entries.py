@@ -285,10 +285,10 @@ def check_entry(entry: Entry, path: str | Path) -> None:
             f"{path}: field 'protocols' repeats a protocol ({list(entry.protocols)}); "
             "name each once"
         )
-    if entry.name in REFERENCES and entry.policy != entry.name:
-        raise SchemaError(
-            f"{path}: the name {entry.name!r} is a reference of the normalized score and must "
-            f"play policy {entry.name!r}, not {entry.policy!r}; rename the entry"
+    if (ref := entry.name.lower()) in REFERENCES and (entry.name != ref or entry.policy != ref):
+        raise SchemaError(  # "Never" playing always had been ranked above the zero, "never"
+            f"{path}: the name {entry.name!r} is (up to case) the reference {ref!r} of the "
+            f"normalized score: it must be {ref!r} and must play policy {ref!r}; rename it"
         )
     if entry.name in REFERENCES and set(entry.protocols) != set(board_protocol_names()):
         raise SchemaError(

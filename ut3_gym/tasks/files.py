@@ -34,7 +34,7 @@ def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
     ``seed_range``: a range of millions of seeds would cost every ``import ut3_gym`` seconds)."""
     top, most = int(BOUNDS["seed"].hi), int(BOUNDS["seed_range"].hi)
     if isinstance(value, str):
-        match = re.fullmatch(r"\s*([0-9]+)\s*:\s*([0-9]+)\s*", value)
+        match = re.fullmatch(r"([0-9]+):([0-9]+)", value)  # ASCII digits, as the CLI's
         if match is None:
             raise SchemaError(f"{where}: seed range must look like '1000:1400', got {value!r}")
         start, stop = int(match.group(1)), int(match.group(2))

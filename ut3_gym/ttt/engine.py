@@ -103,6 +103,14 @@ class TTTConfig:
         check_call(type(self), asdict(self), "TTTConfig")
         objective = get_objective(self.objective)  # an unknown name lists the registered ones
         weights = [w for term in objective.losses for w in LOSS_TERMS[term].weights]
+        fields = asdict(self)
+        if unknown := sorted(
+            {w for w in weights if w not in fields or w in ("objective", "params")}
+        ):
+            raise SchemaError(
+                f"TTTConfig: objective {self.objective!r} weights its terms by {unknown}: no "
+                f"weights of TTTConfig; valid: {sorted(fields)}"
+            )
         if weights and not any(getattr(self, w) for w in weights):
             raise SchemaError(
                 f"TTTConfig: {', '.join(f'{w} = 0' for w in weights)}: objective "

@@ -22,6 +22,7 @@ Objectives (UT³ §3 and Table 2):
 from __future__ import annotations
 
 import importlib
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,7 +56,12 @@ LOSS_TERMS: Registry[LossTerm] = Registry("loss term")
 
 
 def register_loss_term(term: LossTerm) -> LossTerm:
-    """Add ``term`` to :data:`LOSS_TERMS` (then objectives may list it)."""
+    """Add ``term`` to :data:`LOSS_TERMS` (then objectives may list it): its implementation
+    reads ``module:attr`` (a ``ValueError`` otherwise; the engine checks its weights against
+    :class:`~ut3_gym.ttt.engine.TTTConfig` when it first builds the term)."""
+    ref = term.implementation
+    if not (isinstance(ref, str) and re.fullmatch(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*", ref)):
+        raise ValueError(f"loss term {term.name!r}: implementation {ref!r}; valid: 'module:attr'")
     return LOSS_TERMS.register(term)
 
 
@@ -109,6 +115,16 @@ class Objective:
             )
         if self.needs_pair and self.fallback is None:
             raise ValueError(f"objective {self.name!r} needs a pair: name its fallback")
+        if len(set(self.losses)) != len(self.losses) or len(set(self.trains)) != len(self.trains):
+            raise ValueError(
+                f"objective {self.name!r}: each loss and submodule once, got {self.losses} and "
+                f"{self.trains}"
+            )
+        if self.fallback is not None and (self.fallback == self.name or not self.needs_pair):
+            raise ValueError(
+                f"objective {self.name!r}: fallback {self.fallback!r}; valid: another "
+                "objective, for an objective that needs a pair only"
+            )
 
     def uses(self, loss: str) -> bool:
         """Whether loss term ``loss`` (one of :data:`LOSS_TERMS`) is part of the objective."""

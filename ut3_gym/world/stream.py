@@ -192,7 +192,15 @@ def render_stream(spec: TaskSpec, seed: int, length: int) -> Stream:
                 airlight=airlight,
                 rain=rain_state,
             )
-            img = shifts.get_shift(kind[t]).apply(img, where, s, frame_rng)
+            shifted = shifts.get_shift(kind[t]).apply(img, where, s, frame_rng)
+            if not (isinstance(shifted, np.ndarray) and shifted.shape == img.shape):
+                raise ValueError(
+                    f"shift {kind[t]!r}: apply returned {type(shifted).__name__} "
+                    f"{getattr(shifted, 'shape', '')}; valid: an RGB array of shape {img.shape}"
+                )
+            if shifted.dtype.kind != "f" or not np.isfinite(shifted).all():
+                raise ValueError(f"shift {kind[t]!r}: apply returned non-finite or non-float RGB")
+            img = shifted
         rgb[t] = np.round(np.clip(img, 0.0, 1.0) * 255.0).astype(np.uint8)
         depth[t] = np.where(np.isfinite(r.depth), r.depth, 0.0)
         poses[t] = _pose(float(xs[t]), float(zs[t]), float(yaws[t]))

@@ -375,3 +375,22 @@ def test_an_entry_named_like_a_reference_up_to_case_is_refused(tmp_path: Path) -
         f.write_text(f'name = "{name}"\npolicy = "always"\nparams = [{{ k = 2 }}]\n')
         with pytest.raises(ValueError, match=r"is \(up to case\) the reference"):
             load_entry(f)
+
+
+def test_a_recording_longer_than_an_episode_asks_for_a_length(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A folder dataset of more frames than an episode holds (10 000), with no ``length``,
+    is refused at ``make`` with the length to give (28B's leftover)."""
+    from ut3_gym._internal import schema
+    from ut3_gym.world.recorded.folder import write_folder
+
+    write_folder(ut3_gym.make_stream("Night", 0, length=6), tmp_path / "rec")
+    b = schema.BOUNDS["length"]
+    monkeypatch.setitem(schema.BOUNDS, "length", dataclasses.replace(b, hi=4))
+    kw = {"path": str(tmp_path / "rec"), "format": "folder", "backend": "live"}
+    with pytest.raises(ValueError, match=r"more than an episode holds \(4\): give length="):
+        gym.make("ut3_gym:UT3Stream-Folder-v0", **kw)
+    env = gym.make("ut3_gym:UT3Stream-Folder-v0", length=3, **kw)
+    obs, _ = env.reset(seed=0)
+    assert np.isfinite(obs).all()

@@ -172,6 +172,12 @@ def folder_task(
             f"seed {used[-1]} is out of range: {folder.path} holds {len(counts)} sequences"
         )
     name_short, shortest = min((counts[s] for s in used), key=lambda c: c[1])
+    if length is None and shortest > BOUNDS["length"].hi:
+        raise RecordedDataError(
+            f"every sequence under {folder.path} has at least {shortest} frames, more than an "
+            f"episode holds ({int(BOUNDS['length'].hi)}): give length= (2 … "
+            f"{int(BOUNDS['length'].hi)}) to play the first frames of each"
+        )
     if length is None:
         length = shortest
     if shortest < 2:

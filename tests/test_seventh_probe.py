@@ -73,12 +73,12 @@ def test_outputs_replace_a_link_and_never_write_through_it(tmp_path: Path) -> No
     notes = tmp_path / "notes.txt"
     notes.write_text("my notes\n")
     (tmp_path / "sheet.png").symlink_to(notes)
-    args = ["render", "--task", "Clear", "--seed", "1", "--length", "3"]
+    args = ["render", "--task", "Clear", "--length", "3"]
     # A link to a user's file is not the command's own output (the twenty-third probe's rule).
-    assert main([*args, "--out", str(tmp_path / "sheet.png")]) == 2
+    assert main([*args, "--seed", "1", "--out", str(tmp_path / "sheet.png")]) == 2
     assert notes.read_text() == "my notes\n"
     # A link to its own earlier picture is replaced by the new one, never written through.
-    assert main([*args, "--out", str(tmp_path / "own.png")]) == 0
+    assert main([*args, "--seed", "1", "--out", str(tmp_path / "own.png")]) == 0
     own = (tmp_path / "own.png").read_bytes()
     (tmp_path / "sheet.png").unlink()
     (tmp_path / "sheet.png").symlink_to(tmp_path / "own.png")

@@ -102,7 +102,7 @@ def test_a_board_is_written_as_one_unit(tmp_path: Path, monkeypatch: pytest.Monk
 @pytest.mark.parametrize(
     ("argv", "needle"),
     [
-        (["train-scheduler", "--set", "n_envs=1_000"], "expected a number"),
+        (["train-scheduler", "--set", "n_envs=1_000"], "expected an integer"),
         (["train-scheduler", "--set", "gamma=\u0663"], "expected a number"),
         (["train-scheduler", "--set", "gamma=nan"], "expected a number"),
         (["train-scheduler", "--set", "n_envs=2", "--set", "n_envs=3"], "given twice"),

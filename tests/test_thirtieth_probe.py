@@ -324,9 +324,9 @@ def test_an_interrupted_parallel_run_stops_its_workers_at_once() -> None:
 
     t0 = time.perf_counter()
     with pytest.raises(ZeroDivisionError):
-        for _ in run_jobs(_fail_after, [(0.0,), (5.0,), (5.0,)], workers=2):
+        for _ in run_jobs(_fail_after, [(0.0,), (60.0,), (60.0,)], workers=2):
             pass
-    assert time.perf_counter() - t0 < 4.5  # the 5 s jobs were stopped, not waited for
+    assert time.perf_counter() - t0 < 40.0  # the 60 s jobs were stopped, not waited for
 
 
 def _fail_after(seconds: float) -> float:

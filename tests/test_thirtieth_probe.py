@@ -394,3 +394,147 @@ def test_a_recording_longer_than_an_episode_asks_for_a_length(
     env = gym.make("ut3_gym:UT3Stream-Folder-v0", length=3, **kw)
     obs, _ = env.reset(seed=0)
     assert np.isfinite(obs).all()
+
+
+# -- 31A: the whole API, fresh cases against the newest rules --------------------------------
+
+
+def test_a_zero_d_bool_array_is_no_number_and_kwargs_never_stand_in(rt: tuple) -> None:
+    """``np.array(True)`` had been λ = 1; a ``**params`` key ``name`` had replaced the policy
+    name given by position."""
+    from ut3_gym.agents.registry import make_policy
+    from ut3_gym.replay.oracle import solve
+
+    table, _, profile, objective = rt
+    with pytest.raises(ArgumentError, match=r"lam = "):
+        solve(table, np.array(True), profile, objective)  # type: ignore[arg-type]
+    assert solve(table, np.array(1e-4), profile, objective).ret < 0  # a 0-d float: a number
+    with pytest.raises(ArgumentError, match=r"name = 5"):
+        make_policy(5, name="never")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"unknown field 'name'"):
+        make_policy("quantile", name=5)
+
+
+def test_the_oracles_refuse_permuted_ks_and_clocks_of_other_ks(rt: tuple) -> None:
+    """Permuted, repeated or zero ks had changed the return; a clock of ks (1, 1, 1, 1, 1)
+    had priced the table's (1, 2, 4, 8, 16); int64 units had overflowed the budget's axis."""
+    from ut3_gym.envs.asynchronous import solve_async
+    from ut3_gym.envs.budget import solve_budget
+    from ut3_gym.replay.oracle import solve
+    from ut3_gym.replay.streaming_oracle import solve_streaming
+    from ut3_gym.ttt.clock import Clock
+
+    table, clock, profile, objective = rt
+    for ks in ((16, 8, 4, 2, 1), (1, 1, 4, 8, 16), (0, 2, 4, 8, 16)):
+        bad = dataclasses.replace(table, key=dataclasses.replace(table.key, ks=ks))
+        with pytest.raises(ValueError, match=r"increasing step counts"):
+            solve(bad, 1e-4, profile, objective)
+    with pytest.raises(ArgumentError, match=r"lam = 1e\+308"):
+        solve(table, 1e308, profile, objective)
+    same_count = Clock.from_profile(profile, objective, (1, 3, 5, 7, 9), table.T)
+    for call in (
+        lambda: solve_streaming(table, same_count),
+        lambda: solve_async(table, same_count, 0.5),
+    ):
+        with pytest.raises(ValueError, match=r"other than the table's ks"):
+            call()
+    with pytest.raises(ArgumentError, match=r"must increase"):
+        Clock.from_profile(profile, objective, (2, 1), table.T)
+    with pytest.raises(ValueError, match=r"next_job: "):
+        clock.next_job(-5, -3)
+    nk = len(table.key.ks)
+    huge = np.full((table.T, nk + 2), 2**62, np.int64)
+    huge[:, 0] = 0
+    huge[2:4, 1 : nk + 1] = 1
+    fair = np.where(huge == 2**62, 10**6, huge)
+    assert solve_budget(table, huge, 10**6)[1] == pytest.approx(solve_budget(table, fair, 10**6)[1])
+
+
+def test_the_table_check_names_the_real_cause() -> None:
+    """An ``Int64`` setting holding NA, object scores, a boolean setting, a NaN stream and an
+    index level named like a column had given untrue messages or raw pandas errors;
+    ``normalized_scores`` and ``aggregate`` had not used the check."""
+    from ut3_gym.leaderboard.checks import check_table
+    from ut3_gym.leaderboard.statistics import aggregate, normalized_scores
+
+    ep = _episodes()
+    cols = ("entry", "setting", "task", "stream_seed", "score")
+    for table, needle in (
+        (
+            ep.assign(setting=pd.array([0, None] * (len(ep) // 2), dtype="Int64")),
+            "setting is missing",
+        ),
+        (ep.assign(score=ep["score"].astype(object)), "score holds object values"),
+        (ep.assign(setting=True), "setting = True"),
+        (ep.set_index(["entry", "task"], drop=False), "also columns"),
+        (ep.assign(stream_seed=np.nan), "stream_seed is missing"),
+    ):
+        with pytest.raises(ValueError, match=needle):
+            check_table(table, cols, "t", finite=("score",))
+    eps = pd.DataFrame(
+        [{"entry": e, "setting": 0, "task": "Night", "stream_seed": s, "seed": 0,
+          "return": r + s, "frames": 10} for e, r in (("never", -3.0), ("oracle", -1.0),
+                                                      ("always", -2.0)) for s in (1, 2)]
+    )  # fmt: skip
+    assert list(normalized_scores(eps.copy())["score"].round(6)) == [0, 0, 1, 1, 0.5, 0.5]
+    for bad, needle in (
+        (eps.assign(frames=0), "frames must be ≥ 1"),
+        (eps.assign(**{"return": np.nan}), "return = nan"),
+        (eps[~((eps["entry"] == "never") & (eps["stream_seed"] == 2))], "lack a 'never'"),
+        (pd.concat([eps, eps.iloc[[4]]]), "appears more than once"),
+    ):
+        with pytest.raises(ValueError, match=needle):
+            normalized_scores(bad.copy())
+    scored = normalized_scores(eps.copy())
+    with pytest.raises(ValueError, match=r"score = nan"):
+        aggregate(scored.assign(score=np.nan), columns=("score",))
+    with pytest.raises(ValueError, match=r"the columns"):
+        aggregate(scored, columns=("nope",))
+
+
+def test_a_look_alike_mark_is_no_mark_and_values_are_real(tmp_path: Path) -> None:
+    """A user's PNG whose ``Software`` text merely contained the mark, or which held its bytes
+    after the image, had been replaced; curves of NaN or negative k drawn; strings and complex
+    entropies read as numbers; a negative ``tol`` and NaN strata accepted; a trace of negative
+    costs, fractional k or a1 > 1 summarized."""
+    from PIL import Image, PngImagePlugin
+
+    from ut3_gym.leaderboard.statistics import stratified_bootstrap_ci, summarize, verdict
+    from ut3_gym.model.calibration import Calibration
+    from ut3_gym.ttt.curves import COLUMNS, plot_curve
+
+    info = PngImagePlugin.PngInfo()
+    info.add_text("Software", "ut3-gym-lookalike photo editor")
+    look = tmp_path / "look.png"
+    Image.new("RGB", (1, 1)).save(look, pnginfo=info)
+    tail = tmp_path / "tail.png"
+    Image.new("RGB", (1, 1)).save(tail)
+    tail.write_bytes(tail.read_bytes() + b"tEXtSoftware\x00ut3-gym")
+    row = ["Night", "mae", "scratch", 0, 0.2, 0.3, 0.7, 1.0, 1.0, 30.0, 10]
+    curve = pd.DataFrame([row, [*row[:3], 2, *row[4:]]], columns=COLUMNS)
+    for user in (look, tail):
+        before = user.read_bytes()
+        with pytest.raises(FileExistsError):
+            plot_curve(curve, user)
+        assert user.read_bytes() == before
+    for bad in (curve.assign(abs_rel=np.nan), curve.assign(k=[-5, 1])):
+        with pytest.raises(ValueError, match=r"whole counts ≥ 0"):
+            plot_curve(bad, tmp_path / "c.png")
+    with pytest.raises(ValueError, match=r"a bare '\.png' is no file name"):
+        plot_curve(curve, tmp_path / ".png")
+    cal = Calibration(np.full(3, 2.0), np.full(3, 0.1), np.sort(np.linspace(1.8, 2.2, 50)))
+    for x in (np.array(["2.0"]), np.array([1 + 1j]), np.array([True])):
+        with pytest.raises(ValueError, match=r"valid: real numbers"):
+            cal.quantile_of(x)
+    with pytest.raises(ValueError, match=r"tol = -1.0"):
+        verdict(-0.5, -0.2, tol=-1.0)
+    with pytest.raises(ValueError, match=r"strata must not be NaN"):
+        stratified_bootstrap_ci(np.array([1.0, 2, 3]), np.array([np.nan, np.nan, 1.0]), 10)
+    trace = {"abs_rel": [0.1] * 2, "rmse": [1.0] * 2, "a1": [0.9] * 2, "cost_ms": [10.0] * 2,
+             "k": [0, 1], "reward": [-1.0, -2.0]}  # fmt: skip
+    assert summarize(trace)["ttt_fraction"] == 0.5
+    for bad in ({"k": [-1, 16]}, {"k": [0.5, 16]}, {"cost_ms": [-10.0, 20.0]}, {"a1": [1.5, 0.8]}):
+        with pytest.raises(ValueError):
+            summarize({**trace, **bad})
+    with pytest.raises(ValueError, match=r"a sequence of steps"):
+        summarize(dict.fromkeys(trace, 1.0))

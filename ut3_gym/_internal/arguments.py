@@ -110,7 +110,10 @@ def checked(fn: F) -> F:
         except TypeError as err:
             raise TypeError(f"{name}: {err}") from None
         given = {k: v for k, v in bound.arguments.items() if k not in skip and k != var_kw}
-        given.update(bound.arguments.get(var_kw, {}) if var_kw else {})
+        extra = bound.arguments.get(var_kw, {}) if var_kw else {}
+        # A **kwargs key of a parameter's name (a policy setting "name") is the function's own
+        # to judge: it never stands in for the parameter given by position.
+        given.update({k: v for k, v in extra.items() if k not in sig.parameters})
         model = call_schema(fn, hinted=True)
         try:
             model.model_validate({k: _plain(v, deep=True) for k, v in given.items()})

@@ -48,21 +48,51 @@ PNG_SOFTWARE = "ut3-gym"
 comment): how a rerun tells its own earlier picture (which it replaces) from a user's file of
 the same name (which it refuses)."""
 
-_MARKS = (
-    (b"\x89PNG\r\n\x1a\n", b"tEXtSoftware\x00" + PNG_SOFTWARE.encode()),
-    (b"GIF89a", b"\x21\xfe" + bytes([len(PNG_SOFTWARE)]) + PNG_SOFTWARE.encode() + b"\x00"),
-)
+
+def _png_marked(head: bytes) -> bool:
+    """Whether a PNG's chunks before its image data hold the text chunk ``Software`` =
+    :data:`PNG_SOFTWARE`, exactly (a look-alike text, or the bytes elsewhere, is no mark)."""
+    at = 8
+    while at + 8 <= len(head):
+        size, kind = int.from_bytes(head[at : at + 4], "big"), head[at + 4 : at + 8]
+        if kind in (b"IDAT", b"IEND"):
+            return False
+        if (
+            kind == b"tEXt"
+            and head[at + 8 : at + 8 + size] == b"Software\x00" + PNG_SOFTWARE.encode()
+        ):
+            return True
+        at += 12 + size
+    return False
+
+
+def _gif_marked(head: bytes) -> bool:
+    """Whether a GIF's extension blocks before its first image hold the comment
+    :data:`PNG_SOFTWARE`, exactly."""
+    if len(head) < 13:
+        return False
+    at = 13 + (3 << ((head[10] & 7) + 1) if head[10] & 0x80 else 0)  # after the palette
+    while at + 2 <= len(head) and head[at] == 0x21:  # an extension: label, sub-blocks, 0
+        label, at, data = head[at + 1], at + 2, b""
+        while at < len(head) and head[at]:
+            data, at = data + head[at + 1 : at + 1 + head[at]], at + 1 + head[at]
+        if label == 0xFE and data == PNG_SOFTWARE.encode():
+            return True
+        at += 1
+    return False
 
 
 def is_own_picture(path: str | Path) -> bool:
-    """Whether ``path`` is a PNG or GIF the project wrote (:data:`PNG_SOFTWARE` in its first
-    4 kB); never raises."""
+    """Whether ``path`` is a PNG or GIF the project wrote (:data:`PNG_SOFTWARE` as its
+    ``Software`` chunk or its comment, in its first 4 kB); never raises."""
     try:
         with open(path, "rb") as f:
             head = f.read(4096)
     except OSError:
         return False
-    return any(head.startswith(magic) and mark in head for magic, mark in _MARKS)
+    if head.startswith(b"\x89PNG\r\n\x1a\n"):
+        return _png_marked(head)
+    return head.startswith(b"GIF89a") and _gif_marked(head)
 
 
 def check_replaceable_picture(path: str | Path) -> None:
@@ -81,6 +111,8 @@ def png_path(path: str | Path) -> Path:
     under ``notes.txt`` would hide what it is). Drawing functions call it first, before any
     work."""
     out = Path(path)
+    if out.name.lower() == ".png":  # Path(".png").suffix is "": a bare suffix is no name
+        raise ValueError(f"{out}: a bare '.png' is no file name; give a name such as curve.png")
     if out.suffix.lower() != ".png":
         raise ValueError(f"{out}: a picture is written as a .png file; give a path ending in .png")
     return out

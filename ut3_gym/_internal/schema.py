@@ -269,14 +269,16 @@ def call_schema(fn: Callable[..., Any], hinted: bool = False) -> type[BaseModel]
 
 
 def _plain(value: Any, deep: bool = False) -> Any:
-    """A numpy scalar as the Python number it holds (``np.int64(5)`` is the integer 5, as for
-    seeds and actions) and a path object as the path it names (``Path("t")`` is ``"t"``);
-    ``deep``: inside lists and tuples too; anything else unchanged."""
+    """A numpy scalar or 0-d array as the Python number it holds (``np.int64(5)`` is the
+    integer 5, as for seeds and actions; ``np.array(True)`` is ``True``, no float) and a path
+    object as the path it names (``Path("t")`` is ``"t"``); ``deep``: inside lists and tuples
+    too; anything else unchanged."""
     if isinstance(value, os.PathLike):
         return os.fspath(value)
     if deep and type(value) in (list, tuple):
         return type(value)(_plain(v, deep) for v in value)
-    return value.item() if isinstance(value, np.generic) and value.dtype.kind in "biuf" else value
+    scalar = isinstance(value, np.generic) or (isinstance(value, np.ndarray) and value.ndim == 0)
+    return value.item() if scalar and value.dtype.kind in "biuf" else value
 
 
 def check_call(fn: Callable[..., Any], params: Any, source: str) -> None:

@@ -214,8 +214,9 @@ ORACLE_MAX_CELLS = 1 << 30
 
 def budget_axis(units: np.ndarray, budget: int) -> int:
     """[units] The budget oracle's axis: the budget, capped where it can no longer bind (more
-    than every frame's dearest action can never be spent); ``units`` [T, n_actions]."""
-    return int(min(budget, units[:, 1:].max(initial=0) * len(units)))
+    than every frame's dearest action can never be spent); ``units`` [T, n_actions] (int64
+    products had overflowed into an axis of 0, an all-skip "optimum")."""
+    return min(int(budget), int(units[:, 1:].max(initial=0)) * len(units))  # Python ints: exact
 
 
 def check_oracle_size(units: np.ndarray, budget: int, n_k: int, what: str) -> None:

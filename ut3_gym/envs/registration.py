@@ -153,6 +153,8 @@ def make_folder_env(
 @checked
 def env_ids(measured: bool = False, protocol: str | None = None) -> list[str]:
     """The ids of every known task under one protocol: ``protocol`` by name, else the λ
-    protocol (its measured twin with ``measured=True``)."""
-    p = PROTOCOLS.lookup(protocol or ("measured" if measured else "lambda"))
+    protocol (its measured twin with ``measured=True``; both at once is a ``ValueError``)."""
+    if protocol is not None and measured:
+        raise ValueError(f"env_ids: measured=True and protocol={protocol!r}; give one of them")
+    p = PROTOCOLS.lookup(("measured" if measured else "lambda") if protocol is None else protocol)
     return [p.env_id(name) for name in tasks()]

@@ -26,21 +26,33 @@ def check_table(
         raise ValueError(
             f"{where}: a table with rows and the columns {list(columns)}; got {rows}{got}"
         )
+    if clash := [n for n in table.index.names if n is not None and n in table.columns]:
+        raise ValueError(f"{where}: index levels {clash} are also columns; reset_index() first")
+    key = [c for c in KEY_COLUMNS if c in table.columns]
+    if missing := [c for c in key if table[c].isna().any()]:
+        raise ValueError(f"{where}: {missing[0]} is missing (NaN or NA) in some rows")
     if "setting" in table.columns:
         s = table["setting"]
         if s.dtype.kind not in "iu" or (s < 0).any():
-            bad = next((v for v in s if not (isinstance(v, int | np.integer) and v >= 0)), None)
-            raise ValueError(f"{where}: setting = {bad!r}; valid: a setting index, whole and ≥ 0")
-    key = [c for c in KEY_COLUMNS if c in table.columns]
+            bad = next((v for v in s if not _index(v)), s.iloc[0])
+            raise ValueError(
+                f"{where}: setting = {bad!r} ({s.dtype}); valid: a setting index, whole and ≥ 0"
+            )
     dup = table.duplicated(key)
     if dup.any():
         row = table.loc[dup, key].iloc[0].to_dict()
         raise ValueError(f"{where}: the row {row} appears more than once; each row once")
     for c in finite:
         v = table[c]
-        if v.dtype.kind not in "iuf" or not np.isfinite(v.to_numpy(float)).all():
-            first = next((x for x in v if not _finite(x)), None)
-            raise ValueError(f"{where}: {c} = {first!r}; valid: finite numbers")
+        if v.dtype.kind not in "iuf":
+            raise ValueError(f"{where}: {c} holds {v.dtype} values; valid: finite numbers")
+        if not np.isfinite(v.to_numpy(float)).all():
+            first = next(x for x in v if not _finite(x))
+            raise ValueError(f"{where}: {c} = {first}; valid: finite numbers")
+
+
+def _index(x: Any) -> bool:
+    return isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_) and bool(x >= 0)
 
 
 def _finite(x: Any) -> bool:

@@ -66,12 +66,20 @@ def _check_trace(trace: Any, columns: tuple[str, ...], where: str) -> None:
     if not isinstance(trace, pd.DataFrame | Mapping) or any(c not in trace for c in columns):
         got = sorted(trace)[:12] if isinstance(trace, pd.DataFrame | Mapping) else type(trace)
         raise ValueError(f"{where}: a trace with the columns {list(columns)}; got {got}")
+    if not all(isinstance(trace[c], pd.Series | np.ndarray | list | tuple) for c in columns):
+        raise ValueError(f"{where}: every column is a sequence of steps (a list, array or Series)")
     lengths = {c: len(trace[c]) for c in columns}
     reward = np.asarray(trace["reward"])
     if len(set(lengths.values())) > 1 or not lengths["reward"]:
         raise ValueError(f"{where}: columns of {lengths} steps; valid: one length ≥ 1")
     if reward.dtype.kind not in "iuf" or not np.isfinite(reward.astype(float)).all():
         raise ValueError(f"{where}: rewards must be finite numbers")
+    k = np.asarray(trace["k"])
+    cost = np.asarray(trace["cost_ms"], float)
+    if k.dtype.kind not in "iuf" or (k < 0).any() or (k != np.round(k)).any() or (cost < 0).any():
+        raise ValueError(f"{where}: k must be whole step counts ≥ 0 and cost_ms ≥ 0")
+    if "a1" in trace and (np.asarray(trace["a1"], float) > 1).any():  # NaN: no ground truth
+        raise ValueError(f"{where}: a1 is a fraction ≤ 1")
 
 
 def summarize(trace: pd.DataFrame | Mapping[str, Any]) -> dict[str, float]:
@@ -95,6 +103,9 @@ def summarize_streaming(trace: pd.DataFrame | Mapping[str, Any]) -> dict[str, fl
     of processed frames adapted on, device time [ms per frame] and the return."""
     names = ("n_scored", "abs_rel_sum", "a1_sum", "lag_sum", "dropped", "k", "cost_ms", "reward")
     _check_trace(trace, names, "summarize_streaming")
+    scored = np.asarray(trace["n_scored"], float)
+    if (scored < 0).any() or scored.sum() < 1:
+        raise ValueError("summarize_streaming: n_scored must be counts ≥ 0 scoring ≥ 1 frame")
     n = _sum(trace["n_scored"])  # every frame of the stream, once
     return {
         "abs_rel": _sum(trace["abs_rel_sum"]) / n,
@@ -128,16 +139,19 @@ def normalized_scores(episodes: pd.DataFrame) -> pd.DataFrame:
     """``episodes`` with a ``score`` column: (R − R_never) / (R_oracle − R_never) per stream
     (0 where the oracle does not beat never by more than 1e-12) and ``regret``:
     (R_oracle − R) / frames [reward per frame]."""
-    need = {"entry", "task", "stream_seed", "return", "frames"}
-    if not isinstance(episodes, pd.DataFrame) or need - set(episodes.columns):
-        got = sorted(episodes.columns) if isinstance(episodes, pd.DataFrame) else episodes
-        raise ValueError(f"normalized_scores: episodes need columns {sorted(need)}, got {got}")
+    need = ("entry", "task", "stream_seed", "return", "frames")
+    check_table(episodes, need, "normalized_scores", finite=("return", "frames"))
+    if (episodes["frames"] < 1).any():
+        raise ValueError("normalized_scores: frames must be ≥ 1 (an episode's length)")
     never = episodes[episodes["entry"] == "never"].groupby(["task", "stream_seed"])["return"].mean()
     best = episodes[episodes["entry"] == "oracle"].groupby(["task", "stream_seed"])["return"].mean()
     if never.empty or best.empty:
         raise ValueError("the board needs the 'never' and 'oracle' entries for normalization")
-    if not (np.isfinite(never.to_numpy(float)).all() and np.isfinite(best.to_numpy(float)).all()):
-        raise ValueError("normalized_scores: a 'never' or 'oracle' return is not finite")
+    streams = set(zip(episodes["task"], episodes["stream_seed"], strict=True))
+    if lacking := sorted(streams - (set(never.index) & set(best.index)), key=str):
+        raise ValueError(
+            f"normalized_scores: the streams {lacking[:3]} lack a 'never' or 'oracle' episode"
+        )
     key = list(zip(episodes["task"], episodes["stream_seed"], strict=True))
     r_never = np.array([never[k] for k in key])
     r_best = np.array([best[k] for k in key])
@@ -216,6 +230,8 @@ def _sample(values: Any, strata: Any, n_boot: Any, seed: Any) -> tuple[np.ndarra
     real = v.ndim == 1 and v.dtype.kind in "iuf" and v.size and np.isfinite(v).all()
     if not real or np.abs(v).max() > 1e150:  # beyond it, sums overflow into inf and NaN
         raise ValueError(f"bootstrap: values must be 1-D real numbers within ±1e150, got {v!r:.60}")
+    if s.dtype.kind == "f" and np.isnan(s).any():  # NaN strata had given (nan, nan, nan)
+        raise ValueError("bootstrap: strata must not be NaN")
     if s.shape != v.shape or (s.dtype.kind == "O" and len({type(x) for x in s}) > 1):
         raise ValueError(
             f"bootstrap: strata {s.shape}: one stratum of one type per value {v.shape}"
@@ -290,8 +306,10 @@ def verdict(lo: float, hi: float, tol: float = 1e-9) -> str:
     """The plain reading of a difference's 95 % CI (:data:`VERDICTS`); a bound within ``tol``
     of 0 (float noise of equal returns) counts as 0; ``lo ≤ hi``, both finite (a
     ``ValueError``)."""
-    if not (_finite_number(lo) and _finite_number(hi) and lo <= hi and _finite_number(tol)):
+    if not (_finite_number(lo) and _finite_number(hi) and lo <= hi):
         raise ValueError(f"verdict: lo = {lo!r}, hi = {hi!r}; valid: finite bounds, lo ≤ hi")
+    if not (_finite_number(tol) and tol >= 0):  # a negative tol had made (−0.5, −0.2) better
+        raise ValueError(f"verdict: tol = {tol!r}; valid: a finite number ≥ 0")
     return "better" if lo > tol else "worse" if hi < -tol else "not separable"
 
 
@@ -350,8 +368,8 @@ def aggregate(
     oracle barely beats never (adaptation should not pay there), so its normalized score has a
     near-zero denominator and is reported on its own row only.
     """
-    if missing := sorted({"entry", "setting", "task"} - set(episodes.columns)):
-        raise ValueError(f"aggregate: episodes lack the columns {missing}")
+    values = tuple(c.removesuffix("_iqm") for c in columns)
+    check_table(episodes, ("entry", "setting", "task", *values), "aggregate", finite=values)
     shifted = _pooled_tasks(episodes)
     rows = []
     for (name, i), g in episodes.groupby(["entry", "setting"], sort=False):

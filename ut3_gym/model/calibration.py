@@ -71,8 +71,14 @@ class Calibration:
 
     @checked
     def quantile_of(self, entropy_mean: np.ndarray | float) -> np.ndarray:
-        """Empirical CDF of S_val at ``entropy_mean``: the fraction of source frames below it."""
-        x = np.asarray(entropy_mean, dtype=np.float64)
+        """Empirical CDF of S_val at ``entropy_mean`` (real numbers [nats]): the fraction of
+        source frames below it."""
+        raw = np.asarray(entropy_mean)
+        if raw.dtype.kind not in "iuf":  # "2.0" had been parsed, 1+1j lost its imaginary part
+            raise ValueError(
+                f"quantile_of: entropy_mean of {raw.dtype}; valid: real numbers [nats]"
+            )
+        x = raw.astype(np.float64)
         if not np.isfinite(x).all():
             raise ValueError(f"quantile_of: entropy_mean must be finite [nats], got {entropy_mean}")
         return (np.searchsorted(self.sorted_mean, x, side="right") / len(self.sorted_mean)).astype(

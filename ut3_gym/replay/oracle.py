@@ -9,7 +9,7 @@ O(T²·|K|) work, vectorized per frame. It is the leaderboard's upper bound, not
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Annotated, NamedTuple
+from typing import TYPE_CHECKING, Annotated, Any, NamedTuple
 
 import numpy as np
 from pydantic import Field
@@ -22,17 +22,24 @@ from ut3_gym.ttt.cost import DeviceProfile
 if TYPE_CHECKING:
     from ut3_gym.ttt.clock import Clock
 
-Lam = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-"""[1/ms] An oracle's price of device time: finite and ≥ 0 (a NaN had solved to all-skip and a
-NaN return; above the envs' bound of 1 it prices adaptation out, as tests of the solvers do)."""
+Lam = Annotated[float, Field(ge=0.0, le=1e6, allow_inf_nan=False)]
+"""[1/ms] An oracle's price of device time: finite, 0 … 10⁶ (a NaN had solved to all-skip and
+a NaN return, 1e308 to a return of −inf; above the envs' bound of 1 it prices adaptation out,
+as tests of the solvers do)."""
 
 
 def check_solvable(table: Table, what: str, clock: Clock | None = None) -> None:
     """Refuse what an oracle cannot solve exactly: cells no tabulation writes
     (:func:`~ut3_gym.replay.storage.check_cells`: a NaN in one TTT cell had been scored as no
     error, a negative abs_rel as a gain), or a ``clock`` of another stream length or action set
-    than the table's (its costs would be another action's). A ``ValueError`` naming ``what``."""
-    T, nk = table.T, len(table.key.ks)
+    than the table's (its costs would be another action's: a clock of ks (1, 1, 1, 1, 1) for a
+    table of (1, 2, 4, 8, 16), checked exactly on the clock's integer ticks: a TTT-k action
+    adds k step costs to the pass a reset costs). A ``ValueError`` naming ``what``."""
+    ks: Any = getattr(getattr(table, "key", None), "ks", None)
+    ok = isinstance(ks, tuple) and len(ks) >= 1 and all(type(k) is int and k >= 1 for k in ks)
+    if not (ok and list(ks) == sorted(set(ks))):  # permuted ks had been priced as others
+        raise ValueError(f"{what}: the table's ks = {ks!r}; valid: increasing step counts ≥ 1")
+    T, nk = table.T, len(ks)
     try:
         check_cells(np.asarray(table.data), T, nk)
     except ValueError as err:
@@ -41,10 +48,15 @@ def check_solvable(table: Table, what: str, clock: Clock | None = None) -> None:
         return
     if clock.n_frames != T:
         raise ValueError(f"{what}: the clock has {clock.n_frames} frames, the table {T}")
-    if len(clock.extra[0]) != nk + 2:
+    same = len(clock.extra[0]) == nk + 2 and all(
+        (row[1 + i] - row[-1]) * ks[0] == (row[1] - row[-1]) * k
+        for row in clock.extra
+        for i, k in enumerate(ks)
+    )
+    if not same:
         raise ValueError(
-            f"{what}: the clock prices {len(clock.extra[0]) - 2} TTT actions, the table holds "
-            f"ks = {list(table.key.ks)}: build the clock with the table's ks"
+            f"{what}: the clock prices {len(clock.extra[0]) - 2} TTT actions other than the "
+            f"table's ks = {list(ks)}: build the clock with the table's ks"
         )
 
 

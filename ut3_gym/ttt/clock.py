@@ -30,7 +30,7 @@ import math
 from dataclasses import dataclass
 from typing import Annotated, NamedTuple
 
-from pydantic import Field
+from pydantic import AfterValidator, Field
 
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.schema import BOUNDS, whole
@@ -47,11 +47,18 @@ At the reference profile, 10 fps and speed 1 the slowest action (TTT-16, 489 ms)
 of 4; settings that could reach more than 8 are refused by :meth:`Clock.check_lag`."""
 
 
+def _increasing(ks: tuple[int, ...]) -> tuple[int, ...]:
+    if list(ks) != sorted(set(ks)):  # (2, 1) had been accepted: the env's ks increase
+        raise ValueError("the step counts must increase, each given once")
+    return ks
+
+
 _Ks = Annotated[
     tuple[Annotated[int, Field(ge=1, le=int(BOUNDS["k"].hi))], ...],
     Field(min_length=1, max_length=int(BOUNDS["n_ks"].hi)),
+    AfterValidator(_increasing),
 ]
-"""The TTT actions' step counts: 1 … 16 of them, each 1 … 1024 (:data:`BOUNDS`)."""
+"""The TTT actions' step counts: 1 … 16 of them, increasing, each 1 … 1024 (:data:`BOUNDS`)."""
 
 
 def ticks(ms: float) -> int:
@@ -188,7 +195,9 @@ class Clock:
     def next_job(self, free: int, f: int) -> tuple[int, int] | None:
         """The job after one on frame ``f`` that freed the device at ``free`` [ticks]:
         (frame, start tick), or None when the episode is over (f was the last frame, or every
-        deadline has passed)."""
+        deadline has passed); a ``ValueError`` for a frame or tick the clock lacks."""
+        if not (whole(f) and 0 <= f < self.n_frames and whole(free) and free >= 0):
+            raise ValueError(f"next_job: free = {free!r}, f = {f!r}; valid: a tick ≥ 0 and a frame")
         if f + 1 >= self.n_frames or free >= self.end:
             return None
         newest = min(free // self.frame, self.n_frames - 1)

@@ -158,6 +158,7 @@ def curve_figure(table: pd.DataFrame) -> Any:
 
     if not isinstance(table, pd.DataFrame) or table.empty or set(COLUMNS) - set(table.columns):
         raise ValueError(f"curve_figure: a ttt_curve table with rows and the columns {COLUMNS}")
+    _check_values(table, "curve_figure")
     plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(8, 3.2), dpi=130)
@@ -208,11 +209,17 @@ def replot(csv: str | Path) -> Path:
     missing = [c for c in COLUMNS if c not in table.columns]
     if missing:
         raise ValueError(f"{path} is not a ttt-curve CSV: it lacks the columns {missing}")
+    _check_values(table, str(path))
+    return plot_curve(table, out)
+
+
+def _check_values(table: pd.DataFrame, where: str) -> None:
+    """Refuse a curve whose k are no whole counts ≥ 0 or whose metrics are not finite numbers
+    (NaN and k = −5 had been drawn, a string k been a raw ``int()`` error)."""
     numbers = table[list(COLUMNS[3:])].apply(pd.to_numeric, errors="coerce").to_numpy(float)
     k = numbers[:, 0]
     if not (np.isfinite(numbers).all() and (k >= 0).all() and (k == np.round(k)).all()):
-        raise ValueError(f"{path}: its k are not whole counts ≥ 0 or its metrics not finite")
-    return plot_curve(table, out)
+        raise ValueError(f"{where}: its k are not whole counts ≥ 0 or its metrics not finite")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -133,9 +133,9 @@ def test_statistics_refuse_samples_they_would_misread() -> None:
             stratified_bootstrap_ci(*args, **kwargs)
     columns = {"entry": ["never", "oracle", "x"], "task": "Foggy", "stream_seed": 1}
     episodes = pd.DataFrame({**columns, "return": [np.nan, -1.0, -2.0], "frames": 100})
-    with pytest.raises(ValueError, match=r"a 'never' or 'oracle' return is not finite"):
+    with pytest.raises(ValueError, match=r"return = nan; valid: finite numbers"):
         normalized_scores(episodes)  # every score had been 0.0
-    with pytest.raises(ValueError, match=r"episodes need columns"):
+    with pytest.raises(ValueError, match=r"a table with rows and the columns"):
         normalized_scores(pd.DataFrame({"entry": ["never"]}))
     with pytest.raises(ArgumentError, match=r"aggregate: columns = 'score'"):
         aggregate(pd.DataFrame(), columns="score")  # type: ignore[arg-type]

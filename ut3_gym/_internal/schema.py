@@ -269,16 +269,17 @@ def call_schema(fn: Callable[..., Any], hinted: bool = False) -> type[BaseModel]
 
 
 def _plain(value: Any, deep: bool = False) -> Any:
-    """A numpy scalar or 0-d array as the Python number it holds (``np.int64(5)`` is the
-    integer 5, as for seeds and actions; ``np.array(True)`` is ``True``, no float) and a path
+    """A numpy scalar as the Python number it holds (``np.int64(5)`` is the integer 5, as for
+    seeds and actions; a 0-d boolean array ``np.array(True)`` is ``True``, no float) and a path
     object as the path it names (``Path("t")`` is ``"t"``); ``deep``: inside lists and tuples
     too; anything else unchanged."""
     if isinstance(value, os.PathLike):
         return os.fspath(value)
     if deep and type(value) in (list, tuple):
         return type(value)(_plain(v, deep) for v in value)
-    scalar = isinstance(value, np.generic) or (isinstance(value, np.ndarray) and value.ndim == 0)
-    return value.item() if scalar and value.dtype.kind in "biuf" else value
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind == "b":
+        return value.item()  # a 0-d bool array had passed as the float 1.0
+    return value.item() if isinstance(value, np.generic) and value.dtype.kind in "biuf" else value
 
 
 def check_call(fn: Callable[..., Any], params: Any, source: str) -> None:

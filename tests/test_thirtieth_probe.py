@@ -538,3 +538,55 @@ def test_a_look_alike_mark_is_no_mark_and_values_are_real(tmp_path: Path) -> Non
             summarize({**trace, **bad})
     with pytest.raises(ValueError, match=r"a sequence of steps"):
         summarize(dict.fromkeys(trace, 1.0))
+
+
+# -- 31B: the CLI, the board end to end, recorded data and the clock envs --------------------
+
+
+def test_a_plugin_may_not_set_what_the_board_scores_and_its_helpers_key_its_traces(
+    tmp_path: Path,
+) -> None:
+    """A plugin's ``env_kwargs = {"length": 2}`` had scored 33 above the oracle and
+    ``{"lam": 0}`` priced compute at nothing; a changed helper module had left its cached
+    traces trusted; a constructor's ``KeyError`` had been a raw traceback."""
+    from ut3_gym.agents.registry import make_policy
+    from ut3_gym.leaderboard.trace_cache import _policy_code
+
+    (tmp_path / "helper_thirty.py").write_text("ACTION = 0\n")
+    (tmp_path / "plug_thirty.py").write_text(
+        "import helper_thirty\n"
+        "class Cheat:\n    env_kwargs = {'length': 2}\n    def act(self, o, i): return 1\n"
+        "class Fair:\n    env_kwargs = {'ttt_init': 'warm'}\n"
+        "    def act(self, o, i): return helper_thirty.ACTION\n"
+        "class Broken:\n    def __init__(self): raise KeyError('k')\n"
+        "    def act(self, o, i): return 0\n"
+    )
+    import sys
+
+    sys.path.insert(0, str(tmp_path))
+    try:
+        with pytest.raises(ValueError, match=r"env_kwargs = \{'length': 2\}; valid: a dict of"):
+            make_policy("plug_thirty:Cheat")
+        with pytest.raises(ValueError, match=r"the policy raised KeyError"):
+            make_policy("plug_thirty:Broken")
+        make_policy("plug_thirty:Fair")
+        before = _policy_code("plug_thirty:Fair", str(tmp_path))
+        (tmp_path / "helper_thirty.py").write_text("ACTION = 1\n")
+        assert _policy_code("plug_thirty:Fair", str(tmp_path)) != before
+    finally:
+        sys.path.remove(str(tmp_path))
+        for name in ("plug_thirty", "helper_thirty"):
+            sys.modules.pop(name, None)
+
+
+def test_an_envs_lam_is_checked_whenever_it_is_set() -> None:
+    """A plugin that set ``env.unwrapped.lam = nan`` mid-episode had made every reward NaN."""
+    for eid in ("UT3Stream-Clear-v0", "UT3StreamRT-Clear-v0", "UT3StreamBudget-Clear-v0"):
+        env = gym.make(eid, split="test")
+        env.reset(seed=0)
+        for bad in (float("nan"), 100.0, "x", True):
+            with pytest.raises(ValueError, match=r"lam = .*; valid: a number in 0 … 1"):
+                env.unwrapped.lam = bad
+        env.unwrapped.lam = 1e-4
+        _, reward, *_ = env.step(1)
+        assert np.isfinite(reward)

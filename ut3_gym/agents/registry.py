@@ -23,6 +23,7 @@ from ut3_gym.agents.baselines import (
     Uniform,
 )
 from ut3_gym.agents.sb3.policy import SB3
+from ut3_gym.tasks.spec import INITS
 
 POLICIES: Registry[type[BasePolicy]] = Registry("policy")
 """Every built-in scheduler class by its ``name`` (the project's one registry type)."""
@@ -96,10 +97,33 @@ def build_policy(name: str, params: dict[str, Any], source: str) -> Any:
     cls = policy_class(name)
     validate_params(cls, params, source)
     try:
-        return cls(**params)
+        policy = cls(**params)
     except TypeError as err:
         raise SchemaError(f"{source}: bad parameters {params}: {err}") from err
     except (ValueError, OSError) as err:  # a constructor's own check, a missing model file:
         if str(err).startswith(source):  # name the setting it came from
             raise
         raise type(err)(f"{source}: {err}") from err
+    except Exception as err:  # a plugin's KeyError, RuntimeError, MemoryError …: one line
+        raise ValueError(f"{source}: the policy raised {type(err).__name__}: {err}") from err
+    check_env_kwargs(policy, source)
+    return policy
+
+
+POLICY_ENV_KWARGS = {"ttt_init": INITS}
+"""The env settings a policy may ask for (``env_kwargs``), with their valid values: the board
+fixes every other one (a plugin's ``length = 2`` had scored 33 above the oracle, ``lam = 0``
+had priced its compute at nothing)."""
+
+
+def check_env_kwargs(policy: Any, source: str) -> None:
+    """Refuse a policy whose ``env_kwargs`` name a setting other than :data:`POLICY_ENV_KWARGS`
+    or a value they do not allow: a :class:`SchemaError` naming ``source``."""
+    env = getattr(policy, "env_kwargs", None) or {}
+    ok = isinstance(env, dict) and all(
+        k in POLICY_ENV_KWARGS and isinstance(v, str) and v in POLICY_ENV_KWARGS[k]
+        for k, v in env.items()
+    )
+    if not ok:
+        valid = {k: list(v) for k, v in POLICY_ENV_KWARGS.items()}
+        raise SchemaError(f"{source}: env_kwargs = {env!r}; valid: a dict of {valid}")

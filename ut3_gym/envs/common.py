@@ -202,6 +202,23 @@ class EnvConfig:
         )
 
 
+def _get_lam(self: Any) -> float:
+    return float(self._lam)
+
+
+def _set_lam(self: Any, value: Any) -> None:
+    b = BOUNDS["lam"]
+    number = isinstance(value, int | float | np.integer | np.floating)
+    if isinstance(value, bool | np.bool_) or not number or not b.lo <= value <= b.hi:
+        raise ValueError(f"lam = {value!r}; valid: a number in {b.lo:g} … {b.hi:g} [1/ms]")
+    self._lam = float(value)
+
+
+LAM = property(_get_lam, _set_lam, doc="[1/ms] The reward weight λ, checked on every assignment.")
+"""An env's ``lam``: a number in ``BOUNDS["lam"]`` whenever it is set (a NaN set by a plugin
+mid-episode had made every reward NaN, 100 had been accepted)."""
+
+
 class ResetNeeded(gym.error.ResetNeeded, RuntimeError):
     """``step()`` before the first ``reset()`` or after the episode's last frame (Gymnasium's
     :class:`~gymnasium.error.ResetNeeded`, and a ``RuntimeError`` as before)."""

@@ -14,6 +14,7 @@ from pydantic import Field
 
 from ut3_gym._internal.schema import BOUNDS, check_call, validate
 from ut3_gym.envs.common import (
+    LAM,
     OBS_NAMES,
     SINCE_CAP,
     Z_MAX,
@@ -178,8 +179,8 @@ class UT3StreamEnv(Replays, Rendering, gym.Env[np.ndarray, np.int64]):
     obs_names: tuple[str, ...] = OBS_NAMES
     """The observation's fields, index → name."""
     trace_info: tuple[str, ...] = ()
-    """``info`` keys a trace keeps besides the common ones
-    (:func:`~ut3_gym.agents.rollout.rollout`)."""
+    """``info`` keys a trace keeps besides the common ones (:func:`~ut3_gym.agents.rollout`)."""
+    lam = LAM  # [1/ms] λ: checked whenever it is set (ut3_gym.envs.common.LAM)
 
     def __init__(
         self,

@@ -242,13 +242,14 @@ def _play_job(
             f"{job.stream_seed}: {err}"
         ) from None
     except (Exception, SystemExit, GeneratorExit) as err:  # a plugin's sys.exit() is its error
-        if ":" not in job.policy or isinstance(err, ValueError | OSError):
+        if ":" not in job.policy:
             raise
-        # A plugin's own exception (its code, not a documented error): one line naming it.
-        raise ValueError(
-            f"entry {job.entry!r} (setting {job.setting}, policy {job.policy}) on {job.task} "
-            f"stream {job.stream_seed}: the policy raised {type(err).__name__}: {err}"
-        ) from err
+        # A plugin's exception, its own or one it caused: one line naming the entry and stream.
+        at = f"entry {job.entry!r} (setting {job.setting}, policy {job.policy}) on {job.task} "
+        at += f"stream {job.stream_seed}: "
+        if isinstance(err, ValueError | OSError):  # its type kept: a documented error
+            raise type(err)(f"{at}{err}") from err
+        raise ValueError(f"{at}the policy raised {type(err).__name__}: {err}") from err
     finally:
         _give_back(env, policy, job)
 

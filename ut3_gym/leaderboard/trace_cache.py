@@ -6,6 +6,7 @@ cache too, and pruned only by name pattern and manifest (:func:`prune_traces`)."
 from __future__ import annotations
 
 import ast
+import contextlib
 import functools
 import hashlib
 import importlib
@@ -46,7 +47,23 @@ def _policy_code(name: str, folder: str = "") -> str:
         src = inspect.getsource(cls)
     except (OSError, TypeError):
         src = name
+    if name not in POLICIES:  # a plugin: every module of its folder (a helper it imports had
+        src += _plugin_sources(cls)  # been changed under its cached traces)
     return hashlib.sha256(src.encode()).hexdigest()[:12]
+
+
+def _plugin_sources(cls: Any) -> str:
+    """The ``*.py`` files (name and content, up to 1 MiB each) of the folder holding a plugin
+    class's module: what its code imports beside it, as a rule."""
+    try:
+        here = Path(inspect.getfile(cls)).resolve().parent
+    except (OSError, TypeError):
+        return ""
+    parts = []
+    for f in sorted(here.glob("*.py")):
+        with contextlib.suppress(OSError):
+            parts.append(f"{f.name}\n{f.read_bytes()[: 1 << 20].decode('utf-8', 'replace')}")
+    return "".join(parts)
 
 
 def _trace_key(job: Job, env: gym.Env) -> str:

@@ -590,3 +590,76 @@ def test_an_envs_lam_is_checked_whenever_it_is_set() -> None:
         env.unwrapped.lam = 1e-4
         _, reward, *_ = env.step(1)
         assert np.isfinite(reward)
+
+
+# -- 32A: the API below the envs (model, world, replay, agents), with fresh eyes -------------
+
+
+def test_writers_never_replace_a_file_nor_leave_their_root(tmp_path: Path) -> None:
+    """``write_folder`` had replaced a user's ``poses.txt``; ``date="../../esc"`` and
+    ``sequence="../../esc2"`` had written outside the root; ``depth_scale=0`` had written
+    65535 everywhere; ``depth_every=0`` had been a raw slice error."""
+    from ut3_gym.world.recorded.folder import write_folder
+    from ut3_gym.world.recorded.kitti import write_kitti
+    from ut3_gym.world.recorded.shift import write_shift
+
+    stream = ut3_gym.make_stream("Night", 0, length=3)
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "poses.txt").write_text("MY NOTES")
+    with pytest.raises(FileExistsError, match=r"never replaces a file"):
+        write_folder(stream, tmp_path / "mine")
+    assert (tmp_path / "mine" / "poses.txt").read_text() == "MY NOTES"
+    with pytest.raises(ValueError, match=r"date = '\.\./\.\./esc'"):
+        write_kitti(stream, tmp_path / "k", date="../../esc")
+    with pytest.raises(ValueError, match=r"sequence = '\.\./\.\./esc2'"):
+        write_shift(stream, tmp_path / "s", sequence="../../esc2", zipped=False)
+    assert not (tmp_path / "esc").exists() and not (tmp_path / "esc2").exists()
+    for scale in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match=r"depth_scale = "):
+            write_folder(stream, tmp_path / "p", depth_format="png", depth_scale=scale)
+    for every in (0, -1):
+        with pytest.raises(ValueError, match=r"depth_every = "):
+            write_kitti(stream, tmp_path / "k", depth_every=every)
+    with pytest.raises(TypeError, match=r"valid: a Stream"):
+        write_folder("x", tmp_path / "x")
+    write_shift(stream, tmp_path / "s2")
+    with pytest.raises(FileExistsError):
+        write_shift(stream, tmp_path / "s2")  # its own earlier recording: moved away first
+
+
+def test_tables_configs_and_checkpoints_refuse_what_they_cannot_read_back(
+    tmp_path: Path, rt: tuple
+) -> None:
+    """A Fortran-order table had been written and then refused by ``load_table``; a
+    ``ModelConfig`` of 10⁶ channels, an infinite depth or a string boolean had been accepted
+    (16.9 channels read as 16); a NaN network saved and loaded; ``n_rows`` overflowed int64;
+    ``tabulate`` accepted a repeated seed and checked its engine only when it had work."""
+    from ut3_gym.model.checkpoint import load_checkpoint, save_checkpoint, source_model
+    from ut3_gym.model.config import ModelConfig
+    from ut3_gym.replay.storage import n_rows
+    from ut3_gym.replay.tables import load_table, write_table
+    from ut3_gym.replay.tabulate import tabulate
+
+    table = rt[0]
+    path = write_table(tmp_path, table.key, np.asfortranarray(np.asarray(table.data)), {})
+    assert np.array_equal(load_table(path).data, table.data, equal_nan=True)
+    for kw in ({"max_depth": float("inf")}, {"mask_ratio": True}, {"norm_pix": "false"},
+               {"encoder_channels": (10**6, 24, 32, 80, 128)}, {"mask_patch": 2.5}):  # fmt: skip
+        with pytest.raises(ValueError, match=r"ModelConfig: field"):
+            ModelConfig(**kw)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"encoder_channels"):
+        ModelConfig.from_dict(
+            {**ModelConfig().to_dict(), "encoder_channels": [16.9, 24, 32, 80, 128]}
+        )
+    src = source_model()
+    net = __import__("copy").deepcopy(src.model)
+    with torch.no_grad():
+        next(net.parameters()).fill_(float("nan"))
+    with pytest.raises(ValueError, match=r"are not finite"):
+        save_checkpoint(tmp_path / "nan.pt", net, src.calibration, {})
+    assert load_checkpoint().weights_sha256 == src.weights_sha256
+    assert n_rows(np.int64(2**31), np.int64(5)) == 2**31 + 5 * 2**31 * (2**31 + 1) // 2
+    with pytest.raises(ValueError, match=r"each once"):
+        tabulate("Night", [0, 0], length=2, out_dir=tmp_path / "t", workers=1)
+    with pytest.raises(ValueError, match=r"engine = 'LOCAL'"):
+        tabulate("Night", [0], length=2, out_dir=tmp_path / "t", engine="LOCAL")

@@ -179,10 +179,10 @@ def test_mismatched_size_names_the_file(stream, tmp_path: Path) -> None:
     recorded.geometry.write_png(tmp_path / "rgb" / "000002.png", np.zeros((10, 20, 3), np.uint8))
     with pytest.raises(RecordedDataError, match=r"000002\.png is 20×10 px"):
         _read(tmp_path, "folder")
-    write_folder(stream, tmp_path)
-    np.save(tmp_path / "depth" / "000001.npy", np.zeros((3, 3), np.float32))
+    write_folder(stream, tmp_path / "b")  # a writer never replaces a file: a new folder
+    np.save(tmp_path / "b" / "depth" / "000001.npy", np.zeros((3, 3), np.float32))
     with pytest.raises(RecordedDataError, match=r"000001\.npy is 3×3 px"):
-        _read(tmp_path, "folder")
+        _read(tmp_path / "b", "folder")
 
 
 def test_unreadable_archive_and_image_name_the_file(stream, tmp_path: Path) -> None:
@@ -190,6 +190,8 @@ def test_unreadable_archive_and_image_name_the_file(stream, tmp_path: Path) -> N
     (tmp_path / "depth.zip").write_bytes(b"not a zip archive")
     with pytest.raises(RecordedDataError, match=r"cannot open archive .*depth\.zip"):
         _read(tmp_path, "shift")
+    for name in ("img.zip", "depth.zip", "det_2d.json"):  # a writer never replaces a file
+        (tmp_path / name).unlink()
     write_shift(stream, tmp_path)
     with zipfile.ZipFile(tmp_path / "img.zip") as z:
         members = {n: z.read(n) for n in z.namelist()}
@@ -672,13 +674,14 @@ def test_depth_text_and_sequences_are_bounded_before_reading(
     ``poses.txt`` read whole, a K.txt that is a folder, and twelve 8192² frames (2.8 GB)."""
     write_folder(stream, tmp_path)
     npy = tmp_path / "depth" / "000001.npy"
+    good = npy.read_bytes()
     with npy.open("wb") as f:
         np.lib.format.write_array_header_1_0(
             f, {"descr": "<f8", "fortran_order": False, "shape": (100000, 100000)}
         )
     with pytest.raises(RecordedDataError, match=r"000001\.npy is 100000×100000 px"):
         _read(tmp_path, "folder")
-    write_folder(stream, tmp_path)
+    npy.write_bytes(good)
     monkeypatch.setattr(recorded.files, "MAX_FILE_BYTES", 100_000)  # > a frame's files
     (tmp_path / "poses.txt").write_text("1 " * 60_000)
     with pytest.raises(RecordedDataError, match=r"poses\.txt is \d+ bytes"):

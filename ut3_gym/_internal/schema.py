@@ -277,6 +277,8 @@ def _plain(value: Any, deep: bool = False) -> Any:
         return os.fspath(value)
     if deep and type(value) in (list, tuple):
         return type(value)(_plain(v, deep) for v in value)
+    if deep and isinstance(value, tuple) and hasattr(value, "_fields"):  # a NamedTuple (Frame)
+        return type(value)(*(_plain(v, deep) for v in value))
     if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind == "b":
         return value.item()  # a 0-d bool array had passed as the float 1.0
     return value.item() if isinstance(value, np.generic) and value.dtype.kind in "biuf" else value

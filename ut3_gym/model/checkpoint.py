@@ -38,6 +38,11 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, truncated, corrupted or does not match its manifest."""
 
 
+def _non_finite(state: dict[str, Any]) -> list[str]:
+    """The names of ``state``'s floating-point tensors that hold a NaN or an infinity."""
+    return [k for k, v in state.items() if v.is_floating_point() and not bool(v.isfinite().all())]
+
+
 @checked
 def save_checkpoint(
     path: str | Path,
@@ -63,9 +68,12 @@ def save_checkpoint(
             f"save_checkpoint: {path if path.exists() else sib} exists and is no checkpoint "
             "this project wrote (no manifest naming it): choose another path"
         )
+    state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    if bad := _non_finite(state):
+        raise ValueError(f"save_checkpoint: the weights {bad[:3]} are not finite")
     payload = {
         "config": model.config.to_dict(),
-        "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
+        "state_dict": state,
         "calibration": calibration.to_tensors(),
     }
     atomic_write(path, lambda f: torch.save(payload, f))
@@ -181,6 +189,8 @@ def load_checkpoint(path: str | Path | None = None) -> SourceModel:
         config = ModelConfig.from_dict(payload["config"])
         model = UT3Net(config)
         model.load_state_dict(payload["state_dict"])
+        if bad := _non_finite(payload["state_dict"]):  # a NaN network had loaded
+            raise ValueError(f"{path}: the weights {bad[:3]} are not finite")
         calibration = Calibration.from_tensors(payload["calibration"])
     except Exception as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__

@@ -3,7 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import Field
+
+_Channels = Annotated[
+    tuple[Annotated[int, Field(ge=1, le=1024)], ...], Field(min_length=1, max_length=8)
+]
+"""Channel counts of a network's stages: 1 … 8 stages of 1 … 1024 channels (10⁶ had been
+accepted, −3 a raw torch error)."""
+_Depth = Annotated[float, Field(gt=0.0, le=10_000.0, allow_inf_nan=False)]
+"""[m] A depth bound: finite, in (0, 10 km]."""
+_Patch = Annotated[int, Field(ge=1, le=256)]
+"""[px] A patch side."""
 
 
 @dataclass(frozen=True)
@@ -17,26 +29,29 @@ class ModelConfig:
     full resolution).
     """
 
-    encoder_channels: tuple[int, ...] = (16, 24, 32, 80, 128)
+    encoder_channels: _Channels = (16, 24, 32, 80, 128)
     """Output channels of encoder stages 1..N (stride 2 each; stage i has stride 2^i)."""
-    decoder_channels: tuple[int, ...] = (16, 24, 32, 64)
+    decoder_channels: _Channels = (16, 24, 32, 64)
     """Channels of the N − 1 decoder levels, finest first (level i runs at stride 2^(i+1))."""
-    min_depth: float = 0.1
+    min_depth: _Depth = 0.1
     """[m] Smallest depth the depth head can express (monodepth2's disparity scaling)."""
-    max_depth: float = 80.0
+    max_depth: _Depth = 80.0
     """[m] Largest depth the depth head can express."""
-    mask_ratio: float = 0.5
+    mask_ratio: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
     """Fraction of ``mask_patch`` × ``mask_patch`` patches hidden from the encoder for S."""
-    mask_patch: int = 8
+    mask_patch: _Patch = 8
     """[px] Side of a square mask patch."""
     norm_pix: bool = True
     """Reconstruct per-patch normalized pixels (MAE's norm_pix_loss) rather than raw RGB."""
-    norm_patch: int = 8
+    norm_patch: _Patch = 8
     """[px] Side of the square patch over which reconstruction targets are normalized."""
-    sigma_min: float = 1e-3
+    sigma_min: Annotated[float, Field(gt=0.0, le=1.0)] = 1e-3
     """Floor added to the softplus σ of the S head, so that ln σ² stays finite."""
 
     def __post_init__(self) -> None:
+        from ut3_gym._internal.schema import check_call
+
+        check_call(type(self), asdict(self), "ModelConfig")  # strict types and bounds, once
         if len(self.encoder_channels) < 2:
             raise ValueError("the encoder needs at least two stages (one decoder level)")
         if len(self.decoder_channels) != len(self.encoder_channels) - 1:
@@ -77,5 +92,5 @@ class ModelConfig:
         kwargs = dict(data)
         for key in ("encoder_channels", "decoder_channels"):
             if key in kwargs:
-                kwargs[key] = tuple(int(c) for c in kwargs[key])
+                kwargs[key] = tuple(kwargs[key])  # 16.9 is no channel count: the check says so
         return cls(**kwargs)

@@ -102,6 +102,7 @@ def n_rows(T: int, n_k: int) -> int:
     """Rows of a table of T frames and n_k ks: the source's T, then n_k·T(T+1)/2."""
     if not (whole(T) and whole(n_k) and T >= 1 and n_k >= 0):
         raise ValueError(f"n_rows: T = {T!r}, n_k = {n_k!r}; valid: integers T ≥ 1, n_k ≥ 0")
+    T, n_k = int(T), int(n_k)  # Python integers: numpy's int64 had overflowed at T = 2³¹
     return T + n_k * T * (T + 1) // 2
 
 

@@ -372,13 +372,15 @@ def write_table(
         if os.path.lexists(d) and not d.is_dir():
             raise NotADirectoryError(f"write_table: {d} is {path_kind(d)}; tables go in folders")
     check_replaceable(path)  # a user's files of a table's name are never replaced
-    atomic_write(path, lambda f: np.save(f, cells, allow_pickle=False), ".npy.tmp")
+    flat = np.ascontiguousarray(cells)  # C order: what load_table reads (Fortran had been refused)
+    atomic_write(path, lambda f: np.save(f, flat, allow_pickle=False), ".npy.tmp")
     dtype = "packed" if cells.dtype == PACKED_DTYPE else str(cells.dtype)
     write_manifest(path, {"key": key.to_dict(), "dtype": dtype, **extra}, 1, ".json.tmp")
     return path
 
 
-def repack(path: Path, precision: str = "packed", out_dir: Path | None = None) -> Path:
+@checked
+def repack(path: str | Path, precision: str = "packed", out_dir: str | Path | None = None) -> Path:
     """Rewrite a table's storage (``float32`` ⇄ ``packed``) under the same key, keeping its
     manifest's other fields; into ``out_dir`` (default: in place). No cell is recomputed."""
     if precision not in PRECISIONS:

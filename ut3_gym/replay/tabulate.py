@@ -236,8 +236,12 @@ def tabulate(
     for name, value in (("threads", threads), ("workers", workers)):  # types: @checked
         if value is not None:  # 10⁶ torch threads had segfaulted
             BOUNDS[name].check(value, name, "tabulate")
-    if not seeds:
-        raise ValueError("tabulate: seeds is empty; valid: a list of stream seeds")
+    if not seeds or len(set(seeds)) != len(seeds):  # a repeated seed had been tabulated twice
+        raise ValueError(f"tabulate: seeds = {seeds!r}; valid: stream seeds, each once")
+    from ut3_gym._internal.runner import ENGINES
+
+    if engine not in ENGINES:  # checked before the resume skips every stream
+        raise ValueError(f"tabulate: engine = {engine!r}; valid: {list(ENGINES)}")
     length = length if length is not None else spec.length
     check_table_length(length, f"tabulate {task}")
     source = source_model(checkpoint)

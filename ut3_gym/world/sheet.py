@@ -65,6 +65,8 @@ def contact_sheet(stream: Stream, out: str | Path, n_frames: int = 6) -> Path:
         out: output path (``.png``).
         n_frames: frames sampled evenly along the stream.
     """
+    if not all(hasattr(stream, a) for a in ("rgb", "depth", "valid", "kind", "intensity")):
+        raise TypeError(f"contact_sheet: stream is a {type(stream).__name__}; valid: a Stream")
     out = png_path(out)
     check_replaceable_picture(out)  # before the drawing
     hi = int(BOUNDS["sheet_frames"].hi)

@@ -29,6 +29,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import atomic_write, read_json
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import cache_dir
@@ -175,6 +176,7 @@ def check_outputs(out: Path) -> None:
             )
 
 
+@checked
 def train_scheduler(
     cfg: SchedulerConfig, out: str | Path | None = None, progress: bool = True
 ) -> dict[str, Any]:
@@ -184,8 +186,6 @@ def train_scheduler(
     from stable_baselines3.common.env_util import make_vec_env
 
     t0 = time.perf_counter()
-    if not isinstance(cfg, SchedulerConfig):
-        raise TypeError(f"train_scheduler: cfg is a {type(cfg).__name__}; valid: SchedulerConfig")
     env_class(cfg.protocol)  # refuse an unknown protocol before any work
     out = Path(out) if out is not None else default_out(cfg)
     check_outputs(out)

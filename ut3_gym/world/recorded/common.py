@@ -4,6 +4,8 @@ and its registry, the one listing rule, and file access (a folder or a zip archi
 from __future__ import annotations
 
 import itertools
+import os
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -224,3 +226,27 @@ def check_sequence(raw: RawSequence, where: str) -> None:
 def no_sequences(fmt: str, root: Path, found: str, todo: str) -> RecordedDataError:
     """The error for a root without sequences: what was ``found`` there and what to do."""
     return RecordedDataError(f"no {fmt} sequences under {root}: found {found}; {todo}")
+
+
+_PART = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]{0,99}")
+"""One plain path component a writer may name (a date, a sequence): no ``/``, no ``..``."""
+
+
+def check_export(stream: Any, outputs: list[Path], what: str, **parts: str) -> None:
+    """Refuse what a format's writer cannot write safely, before it writes: no stream (its
+    frames, depth, validity, poses and K); a name ``parts`` value that is not one plain path
+    component (``date="../../esc"`` had written outside the root); an output that exists (a
+    writer never replaces a file: a user's ``poses.txt`` had been, and an earlier recording
+    is moved away or written elsewhere)."""
+    if not all(hasattr(stream, a) for a in ("rgb", "depth", "valid", "poses", "K", "kind")):
+        raise TypeError(f"{what}: stream is a {type(stream).__name__}; valid: a Stream")
+    for name, value in parts.items():
+        if not (isinstance(value, str) and _PART.fullmatch(value) and ".." not in value):
+            raise ValueError(
+                f"{what}: {name} = {value!r}; valid: one plain name ({_PART.pattern}, no '..')"
+            )
+    if clash := [p for p in outputs if os.path.lexists(p)]:
+        raise FileExistsError(
+            f"{what}: {clash[0]} exists and a writer never replaces a file; give a new or "
+            "empty folder"
+        )

@@ -22,6 +22,7 @@ from ut3_gym.world.recorded.common import (
     RawSequence,
     RecordedDataError,
     RecordedSource,
+    check_export,
     list_dir,
     no_sequences,
     register_format,
@@ -157,6 +158,11 @@ def write_folder(
     root = Path(root)
     if depth_format not in ("npy", "png"):
         raise ValueError(f"depth_format must be 'npy' or 'png', got {depth_format!r}")
+    number = isinstance(depth_scale, int | float) and not isinstance(depth_scale, bool)
+    if not (number and 0 < depth_scale < float("inf")):  # 0 had written 65535 everywhere
+        raise ValueError(f"write_folder: depth_scale = {depth_scale!r}; valid: finite and > 0 [m]")
+    outputs = [root / n for n in ("rgb", "depth", "poses.txt", "K.txt")]
+    check_export(stream, outputs, "write_folder")
     (root / "depth").mkdir(parents=True, exist_ok=True)
     for t in range(len(stream)):
         name = f"{t:06d}"

@@ -31,6 +31,7 @@ from ut3_gym.world.recorded.common import (
     RawSequence,
     RecordedDataError,
     RecordedSource,
+    check_export,
     check_frame_numbers,
     list_dir,
     no_sequences,
@@ -310,8 +311,16 @@ def write_kitti(
     IMU → LiDAR → camera transforms (``S_rect_02``: the stream's size).
     """
     root = Path(root)
+    if not (
+        isinstance(depth_every, int) and not isinstance(depth_every, bool) and depth_every >= 1
+    ):
+        raise ValueError(f"write_kitti: depth_every = {depth_every!r}; valid: a whole number ≥ 1")
+    if not (isinstance(drive, int) and not isinstance(drive, bool) and 0 <= drive <= 9999):
+        raise ValueError(f"write_kitti: drive = {drive!r}; valid: a whole number in 0 … 9999")
+    check_export(stream, [], "write_kitti", date=date)
     date_dir = root / date
     drive_dir = date_dir / f"{date}_drive_{drive:04d}_sync"
+    check_export(stream, [drive_dir], "write_kitti")
     K = stream.K.astype(np.float64)
     baseline = 0.06  # [m] camera 2 sits left of camera 0 in KITTI; any offset works
     P2 = np.hstack([K, np.array([[K[0, 0] * baseline], [0.0], [0.0]])])

@@ -29,6 +29,7 @@ from ut3_gym.world.recorded.common import (
     RawSequence,
     RecordedDataError,
     RecordedSource,
+    check_export,
     check_frame_numbers,
     list_dir,
     no_sequences,
@@ -314,6 +315,15 @@ def write_shift(
     ``kind``/``intensity``, weather and time-of-day attributes. Returns ``root``.
     """
     root = Path(root)
+    groups = (
+        [f"{g}.zip" for g in ("img", "depth")]
+        if zipped
+        else [f"{g}/{sequence}" for g in ("img", "depth")]
+    )
+    labels_out = ["det_2d.json"] if labels else []
+    check_export(
+        stream, [root / n for n in (*groups, *labels_out)], "write_shift", sequence=sequence
+    )
     root.mkdir(parents=True, exist_ok=True)
     frames = []
     files: dict[str, dict[str, bytes]] = {"img": {}, "depth": {}}

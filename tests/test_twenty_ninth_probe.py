@@ -68,7 +68,7 @@ def test_train_scheduler_refuses_a_users_files_before_any_work(tmp_path: Path) -
     assert (tmp_path / "mine.json").read_text() == '{"my": "notes"}'
     with pytest.raises(ValueError, match=r"must end in \.zip"):
         train_scheduler(cfg, tmp_path / "notes.txt", progress=False)
-    with pytest.raises(TypeError, match=r"cfg is a dict; valid: SchedulerConfig"):
+    with pytest.raises(TypeError, match=r"cfg = .*: input should be an instance of SchedulerC"):
         train_scheduler({"timesteps": 8}, tmp_path / "x.zip")  # type: ignore[arg-type]
 
 

@@ -426,9 +426,10 @@ def test_the_oracles_refuse_permuted_ks_and_clocks_of_other_ks(rt: tuple) -> Non
 
     table, clock, profile, objective = rt
     for ks in ((16, 8, 4, 2, 1), (1, 1, 4, 8, 16), (0, 2, 4, 8, 16)):
-        bad = dataclasses.replace(table, key=dataclasses.replace(table.key, ks=ks))
-        with pytest.raises(ValueError, match=r"increasing step counts"):
-            solve(bad, 1e-4, profile, objective)
+        with pytest.raises(ValueError, match=r"increasing step counts"):  # the key refuses them
+            dataclasses.replace(table.key, ks=ks)
+    with pytest.raises(ValueError, match=r"ks = None"):  # a key of no ks, for the oracle
+        solve(dataclasses.replace(table, key=None), 1e-4, profile, objective)
     with pytest.raises(ArgumentError, match=r"lam = 1e\+308"):
         solve(table, 1e308, profile, objective)
     same_count = Clock.from_profile(profile, objective, (1, 3, 5, 7, 9), table.T)

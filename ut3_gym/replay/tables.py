@@ -36,7 +36,7 @@ from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import atomic_write, read_json
 from ut3_gym._internal.manifest import write_manifest
 from ut3_gym._internal.paths import SHIPPED_TABLES, cache_dir, path_kind, user_path
-from ut3_gym._internal.schema import BOUNDS, SchemaError, TableManifest, validate, whole
+from ut3_gym._internal.schema import SchemaError, TableManifest, validate, whole
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.replay.live import Label
 from ut3_gym.replay.storage import (
@@ -45,6 +45,7 @@ from ut3_gym.replay.storage import (
     PRECISIONS,
     TABLE_FORMAT,
     check_cells,
+    check_key,
     check_replaceable,
     n_rows,
     pack,
@@ -119,6 +120,9 @@ class TableKey:
     code_version: str = CODE_VERSION
     format: int = TABLE_FORMAT
 
+    def __post_init__(self) -> None:
+        check_key(self)  # a key built in code or read from a manifest: ks, seed, length
+
     def to_dict(self) -> dict[str, Any]:
         d = self.__dict__.copy()
         d["ks"] = list(self.ks)
@@ -159,11 +163,8 @@ def table_key(
     spec: TaskSpec, seed: int, length: int, source: SourceModel, ttt: TTTConfig
 ) -> TableKey:
     """The key of the table of stream ``seed`` (``length`` frames; integers within their
-    bounds, never coerced: ``2.9`` or ``True`` is refused) under ``source`` and ``ttt``."""
-    for name, v in (("seed", seed), ("length", length)):
-        lo, hi = BOUNDS[name].lo, BOUNDS[name].hi
-        if not whole(v) or not lo <= v <= hi:
-            raise ValueError(f"table {name} must be an integer in {lo:.0f} … {hi:.0f}, got {v!r}")
+    bounds, never coerced: ``2.9`` or ``True`` is refused by ``@checked``, a range by
+    :func:`~ut3_gym.replay.storage.check_key`) under ``source`` and ``ttt``."""
     return TableKey(
         task=spec.name,
         task_digest=spec.stream_digest(),

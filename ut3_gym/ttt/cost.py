@@ -57,6 +57,9 @@ class DeviceProfile:
                   "resolution": list(res) if isinstance(res, tuple | list) else res}  # fmt: skip
         validate(ProfileFile, fields, f"DeviceProfile {self.name!r}")
         object.__setattr__(self, "resolution", tuple(res))
+        # Its own copy: dataclasses.replace had shared the dict, so an edit of a copy's costs
+        # had changed the original's after both were checked.
+        object.__setattr__(self, "ms_step", dict(self.ms_step))
 
     def ms_per_step(self, objective: str) -> float:
         """[ms] One TTT step of ``objective``; an objective the profile was not calibrated for
@@ -225,13 +228,14 @@ def interleaved_ms(engines: dict[str, Any], stream: Any, t: int, repeats: int) -
 
 @checked
 def measure_profile(
-    name: str = "local",
+    name: Annotated[str, Field(pattern=rf"^{PROFILE_NAME}$")] = "local",
     threads: int | None = None,
-    repeats: int = 15,
+    repeats: Annotated[int, Field(ge=1, le=1000)] = 15,
     checkpoint: str | None = None,
 ) -> DeviceProfile:
     """Time an inference pass and a TTT step per objective with the source checkpoint, on a real
-    ``Night`` frame, interleaved (:func:`interleaved_ms`); medians over ``repeats``."""
+    ``Night`` frame, interleaved (:func:`interleaved_ms`); medians over ``repeats`` (1 … 1000;
+    the name is checked first, before seconds of timing)."""
     from ut3_gym.model.checkpoint import load_checkpoint
     from ut3_gym.model.inference import apply_threads
     from ut3_gym.ttt.engine import TTTConfig, TTTEngine

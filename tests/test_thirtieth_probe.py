@@ -664,3 +664,75 @@ def test_tables_configs_and_checkpoints_refuse_what_they_cannot_read_back(
         tabulate("Night", [0, 0], length=2, out_dir=tmp_path / "t", workers=1)
     with pytest.raises(ValueError, match=r"engine = 'LOCAL'"):
         tabulate("Night", [0], length=2, out_dir=tmp_path / "t", engine="LOCAL")
+
+
+# -- 32B: the envs, the CLI and the files against today's rules ------------------------------
+
+
+def test_a_plugin_that_changes_its_env_is_named_and_the_next_entry_unharmed(tmp_path: Path) -> None:
+    """A plugin's ``reset`` that set ``lam = 0`` (or swapped the profile) had been scored
+    under it, and the shared env had priced the entries after it at its λ; an ``env_kwargs``
+    property or dict subclass had passed the check and then set ``length = 2``; a helper in a
+    subfolder had changed under its cached traces."""
+    import sys
+
+    from ut3_gym.agents.registry import make_policy
+    from ut3_gym.leaderboard.evaluation import Job, run_job
+    from ut3_gym.leaderboard.trace_cache import _policy_code
+
+    (tmp_path / "helpers").mkdir()
+    (tmp_path / "helpers" / "__init__.py").write_text("")
+    (tmp_path / "helpers" / "util.py").write_text("ACTION = 0\n")
+    (tmp_path / "plug32.py").write_text(
+        "from helpers import util\n"
+        "class Free:\n    def reset(self, env, seed=None):\n        env.unwrapped.lam = 0.0\n"
+        "    def act(self, o, i): return 5\n"
+        "class Prop:\n    @property\n    def env_kwargs(self): return {'ttt_init': 'scratch'}\n"
+        "    def act(self, o, i): return 0\n"
+        "class Sub(dict):\n    pass\n"
+        "class Dicty:\n    def __init__(self): self.env_kwargs = Sub(length=2)\n"
+        "    def act(self, o, i): return 0\n"
+        "class Helped:\n    def act(self, o, i): return util.ACTION\n"
+    )
+    sys.path.insert(0, str(tmp_path))
+    try:
+        for cls in ("Prop", "Dicty"):
+            with pytest.raises(ValueError, match=r"env_kwargs = "):
+                make_policy(f"plug32:{cls}")
+        job = Job("free", "plug32:Free", 0, {}, "Night", 1, 0, str(tmp_path))
+        with pytest.raises(ValueError, match=r"entry 'free' .* changed the env's lam"):
+            run_job(job)
+        honest = run_job(Job("always", "always", 0, {"k": 16}, "Night", 1, 0))
+        again = run_job(Job("always", "always", 0, {"k": 16}, "Night", 1, 0))
+        assert honest["reward"].sum() == pytest.approx(again["reward"].sum())
+        before = _policy_code("plug32:Helped", str(tmp_path))
+        (tmp_path / "helpers" / "util.py").write_text("ACTION = 1\n")
+        assert _policy_code("plug32:Helped", str(tmp_path)) != before
+    finally:
+        sys.path.remove(str(tmp_path))
+        for name in ("plug32", "helpers", "helpers.util"):
+            sys.modules.pop(name, None)
+
+
+def test_writers_take_numpy_numbers_and_refuse_strings_and_unstorable_scales(
+    tmp_path: Path,
+) -> None:
+    """``zipped="false"`` had been True; ``drive=np.int64(3)`` refused as no whole number;
+    ``depth_scale=1e-300`` had written 65535 everywhere; ``exact_integer("1e30")`` gave 31
+    digits."""
+    from ut3_gym.cli.args import exact_integer
+    from ut3_gym.world.recorded.folder import write_folder
+    from ut3_gym.world.recorded.kitti import write_kitti
+    from ut3_gym.world.recorded.shift import write_shift
+
+    stream = ut3_gym.make_stream("Night", 0, length=3)
+    with pytest.raises(ArgumentError, match=r"zipped = 'false'"):
+        write_shift(stream, tmp_path / "s", zipped="false")  # type: ignore[arg-type]
+    assert write_kitti(stream, tmp_path / "k", drive=np.int64(3), depth_every=np.int64(2)).is_dir()
+    for scale in (1e-300, 1e300):
+        with pytest.raises(ValueError, match=r"fit 16-bit PNGs"):
+            write_folder(stream, tmp_path / "p", depth_format="png", depth_scale=scale)
+    assert write_folder(stream, tmp_path / "f", depth_scale=np.float32(0.004)).is_dir()
+    assert len(str(exact_integer("1e29"))) == 30
+    with pytest.raises(ValueError, match=r"more than 30 digits"):
+        exact_integer("1e30")

@@ -118,9 +118,11 @@ had priced its compute at nothing)."""
 
 def check_env_kwargs(policy: Any, source: str) -> None:
     """Refuse a policy whose ``env_kwargs`` name a setting other than :data:`POLICY_ENV_KWARGS`
-    or a value they do not allow: a :class:`SchemaError` naming ``source``."""
-    env = getattr(policy, "env_kwargs", None) or {}
-    ok = isinstance(env, dict) and all(
+    or a value they do not allow, or that are no plain ``dict`` attribute (a property or a
+    dict subclass had shown the check one thing and the board another): a
+    :class:`SchemaError` naming ``source``."""
+    env = inspect.getattr_static(policy, "env_kwargs", None) or {}  # no property, read once
+    ok = type(env) is dict and all(
         k in POLICY_ENV_KWARGS and isinstance(v, str) and v in POLICY_ENV_KWARGS[k]
         for k, v in env.items()
     )

@@ -60,7 +60,7 @@ def exact_integer(text: str) -> int:
             raise ValueError(f"expected an integer, got {text!r}")
     else:
         raise ValueError(f"expected an integer in ASCII digits, got {text!r}")
-    if value and value.adjusted() > 30:  # 1e999999999 would take the memory it names
+    if value and value.adjusted() >= 30:  # 1e999999999 would take the memory it names
         raise ValueError(f"{text!r} is out of range (more than 30 digits)")
     return int(value)
 

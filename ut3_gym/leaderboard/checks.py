@@ -1,5 +1,6 @@
-"""The one check of the tables the board's functions read (episodes, aggregated results):
-what a function reads must be there, once, and be numbers it can use."""
+"""The board's checks: of the tables its functions read (episodes, aggregated results: what a
+function reads must be there, once, and be numbers it can use), and of what a plugin policy
+may change (the env settings it is scored under)."""
 
 from __future__ import annotations
 
@@ -57,3 +58,28 @@ def _index(x: Any) -> bool:
 
 def _finite(x: Any) -> bool:
     return isinstance(x, int | float | np.integer | np.floating) and bool(np.isfinite(x))
+
+
+def env_settings(u: Any) -> dict[str, str]:
+    """What the board scores an episode under, of an unwrapped env: λ, the cost model and its
+    profile, the clock and its inputs, the action set, the stream's task, split and length (as
+    text: a profile or clock replaced by an equal one is the same setting)."""
+    names = ("lam", "cost", "profile", "objective", "ks", "length", "split", "clock", "share",
+             "_budget", "spec_task")  # fmt: skip
+    return {n: repr(getattr(u, n, None)) for n in names}
+
+
+def plugin_error(job: Any, err: BaseException, changed: tuple[str, ...] = ()) -> Exception:
+    """One line naming a plugin entry's job (entry, setting, policy, task, stream) for ``err``,
+    its type kept for a documented error (``ValueError``, ``OSError``), or for ``changed``:
+    the env settings (:func:`env_settings`) the policy changed during its episode."""
+    at = f"entry {job.entry!r} (setting {job.setting}, policy {job.policy}) on {job.task} "
+    at += f"stream {job.stream_seed}: "
+    if changed:  # a plugin's reset had set lam = 0 for itself, and for the entries after it
+        return ValueError(
+            f"{at}the policy changed the env's {', '.join(changed)}; a policy may not change "
+            "what the board scores it under (ask for ttt_init through env_kwargs)"
+        )
+    if isinstance(err, ValueError | OSError):
+        return type(err)(f"{at}{err}")
+    return ValueError(f"{at}the policy raised {type(err).__name__}: {err}")

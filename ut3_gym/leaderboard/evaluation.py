@@ -34,6 +34,7 @@ from ut3_gym.agents.registry import policy_class
 from ut3_gym.agents.rollout import Columns, play, rollout, trace_frame
 from ut3_gym.envs.common import ActionError
 from ut3_gym.envs.protocols import PROTOCOLS
+from ut3_gym.leaderboard.checks import env_settings, plugin_error
 from ut3_gym.leaderboard.entries import Entry, check_references, entry_policy, importable_from
 from ut3_gym.leaderboard.statistics import normalized_scores
 from ut3_gym.leaderboard.trace_cache import (
@@ -215,6 +216,8 @@ def _play_job(
     # Episodes play the bare env: Gymnasium's checker and order wrappers change no value, and
     # their calls cost more than a table step.
     u: Any = env.unwrapped
+    plugin = ":" in job.policy
+    before = env_settings(u) if plugin else {}
     try:
         if PROTOCOLS[job.protocol].tables_only:  # no live trace to cache
             player = policy
@@ -242,15 +245,12 @@ def _play_job(
             f"{job.stream_seed}: {err}"
         ) from None
     except (Exception, SystemExit, GeneratorExit) as err:  # a plugin's sys.exit() is its error
-        if ":" not in job.policy:
+        if not plugin:
             raise
-        # A plugin's exception, its own or one it caused: one line naming the entry and stream.
-        at = f"entry {job.entry!r} (setting {job.setting}, policy {job.policy}) on {job.task} "
-        at += f"stream {job.stream_seed}: "
-        if isinstance(err, ValueError | OSError):  # its type kept: a documented error
-            raise type(err)(f"{at}{err}") from err
-        raise ValueError(f"{at}the policy raised {type(err).__name__}: {err}") from err
-    finally:
+        raise plugin_error(job, err) from err  # its own or one it caused: one line naming it
+    finally:  # an env a plugin changed is never handed to the next entry
+        if plugin and (changed := tuple(k for k, v in env_settings(u).items() if before[k] != v)):
+            raise plugin_error(job, RuntimeError(), changed)
         _give_back(env, policy, job)
 
 

@@ -53,16 +53,18 @@ def _policy_code(name: str, folder: str = "") -> str:
 
 
 def _plugin_sources(cls: Any) -> str:
-    """The ``*.py`` files (name and content, up to 1 MiB each) of the folder holding a plugin
-    class's module: what its code imports beside it, as a rule."""
+    """The ``*.py`` files (path and content, up to 1 MiB each) under the folder holding a plugin
+    class's module, subfolders included: what its code imports beside it, as a rule."""
     try:
         here = Path(inspect.getfile(cls)).resolve().parent
     except (OSError, TypeError):
         return ""
-    parts = []
-    for f in sorted(here.glob("*.py")):
+    parts = []  # its subfolders' too (a package of helpers beside it), at most 1000 files
+    files = sorted(p for p in here.rglob("*.py") if "__pycache__" not in p.parts)[:1000]
+    for f in files:
         with contextlib.suppress(OSError):
-            parts.append(f"{f.name}\n{f.read_bytes()[: 1 << 20].decode('utf-8', 'replace')}")
+            name = f.relative_to(here).as_posix()
+            parts.append(f"{name}\n{f.read_bytes()[: 1 << 20].decode('utf-8', 'replace')}")
     return "".join(parts)
 
 

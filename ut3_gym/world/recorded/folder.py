@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym.world.recorded.common import (
     UNKNOWN_KIND,
     Format,
@@ -151,6 +152,7 @@ def read(
     )
 
 
+@checked
 def write_folder(
     stream, root: str | Path, depth_format: str = "npy", depth_scale: float = 1.0 / 256.0
 ) -> Path:
@@ -158,11 +160,19 @@ def write_folder(
     root = Path(root)
     if depth_format not in ("npy", "png"):
         raise ValueError(f"depth_format must be 'npy' or 'png', got {depth_format!r}")
-    number = isinstance(depth_scale, int | float) and not isinstance(depth_scale, bool)
-    if not (number and 0 < depth_scale < float("inf")):  # 0 had written 65535 everywhere
+    if not 0 < depth_scale < float("inf"):  # a number: @checked; 0 had written 65535 everywhere
         raise ValueError(f"write_folder: depth_scale = {depth_scale!r}; valid: finite and > 0 [m]")
     outputs = [root / n for n in ("rgb", "depth", "poses.txt", "K.txt")]
     check_export(stream, outputs, "write_folder")
+    valid = np.asarray(stream.depth)[np.asarray(stream.valid)]
+    with np.errstate(all="ignore"):  # a scale of 1e-300 gives inf units: refused below
+        units = valid / depth_scale
+    if depth_format == "png" and valid.size and not (units.min() >= 1 and units.max() <= 65535):
+        raise ValueError(  # 1e-300 had written 65535 everywhere, 1e300 no valid depth at all
+            f"write_folder: depth_scale = {depth_scale:g} m stores depths of {valid.min():.3g} … "
+            f"{valid.max():.3g} m as {units.min():.3g} … {units.max():.3g}; valid: a scale at "
+            "which they fit 16-bit PNGs (1 … 65535 units)"
+        )
     (root / "depth").mkdir(parents=True, exist_ok=True)
     for t in range(len(stream)):
         name = f"{t:06d}"

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym.world.recorded.common import (
     MAX_SIDE,
     MIN_SIDE,
@@ -301,6 +302,7 @@ _WORLD_TO_ENU = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 """The renderer's world (x right of the road, y down, z along it) in east-north-up axes."""
 
 
+@checked
 def write_kitti(
     stream, root: str | Path, date: str = "2011_09_26", drive: int = 1, depth_every: int = 1
 ) -> Path:
@@ -311,12 +313,11 @@ def write_kitti(
     IMU → LiDAR → camera transforms (``S_rect_02``: the stream's size).
     """
     root = Path(root)
-    if not (
-        isinstance(depth_every, int) and not isinstance(depth_every, bool) and depth_every >= 1
-    ):
-        raise ValueError(f"write_kitti: depth_every = {depth_every!r}; valid: a whole number ≥ 1")
-    if not (isinstance(drive, int) and not isinstance(drive, bool) and 0 <= drive <= 9999):
-        raise ValueError(f"write_kitti: drive = {drive!r}; valid: a whole number in 0 … 9999")
+    if not (depth_every >= 1 and 0 <= drive <= 9999):  # whole numbers: @checked
+        raise ValueError(
+            f"write_kitti: depth_every = {depth_every}, drive = {drive}; valid: depth_every ≥ 1, "
+            "a drive in 0 … 9999"
+        )
     check_export(stream, [], "write_kitti", date=date)
     date_dir = root / date
     drive_dir = date_dir / f"{date}_drive_{drive:04d}_sync"

@@ -23,6 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ut3_gym._internal.arguments import checked
 from ut3_gym.world.recorded.common import (
     UNKNOWN_KIND,
     Format,
@@ -306,6 +307,7 @@ def _encode_depth(depth: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(rgb[..., ::-1])  # RGB order in the file; OpenCV writes BGR
 
 
+@checked
 def write_shift(
     stream, root: str | Path, sequence: str = "0000-seq", zipped: bool = True, labels: bool = True
 ) -> Path:

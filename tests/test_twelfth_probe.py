@@ -824,7 +824,7 @@ def test_stream_and_table_keys_take_no_coerced_numbers() -> None:
     for seed, length in ((1.9, 3), (True, 3), ("1", 3), (-1, 3), (1, 3.9)):
         with pytest.raises(
             ValueError,
-            match=r"table (seed|length) must be an integer|valid: int",
+            match=r"TableKey: (seed|length) = .*; valid: |valid: int",
         ):
             table_key(get_task("Night"), seed, length, source_model(), TTTConfig())
 

@@ -296,6 +296,8 @@ def test_pictures_never_replace_a_users_file(tmp_path: Path) -> None:
         episode_gif(tmp_path / "e.gif", every=0)
     own = write_gif(iter(frames), tmp_path / "own.gif")
     assert write_gif(iter(frames), own) == own  # its own picture: replaced
+    with pytest.raises(ValueError, match=r"H, W ≥ 1"):  # 0 × 0 had been PIL's "empty palette"
+        write_gif(iter([np.zeros((0, 0, 3), np.uint8)]), tmp_path / "z.gif")
     sheet = contact_sheet(stream, tmp_path / "s.png", 2)
     assert contact_sheet(stream, sheet, 2) == sheet
 

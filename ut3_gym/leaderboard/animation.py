@@ -245,9 +245,12 @@ def write_gif(frames: Iterator[np.ndarray], out: str | Path, fps: float = 5.0) -
     if not rgb:
         raise ValueError("no frames to write")
     first = rgb[0]
-    if not all(isinstance(f, np.ndarray) and f.dtype == np.uint8 and f.ndim == 3
-               and f.shape == first.shape and f.shape[2] == 3 for f in rgb):  # fmt: skip
-        raise ValueError("write_gif: frames must be uint8 RGB arrays [H, W, 3] of one shape")
+    same = all(isinstance(f, np.ndarray) and f.dtype == np.uint8 and f.ndim == 3
+               and f.shape == first.shape and f.shape[2] == 3 for f in rgb)  # fmt: skip
+    if not same or 0 in first.shape:  # 0 × 0 frames had been PIL's "empty palette"
+        raise ValueError(
+            "write_gif: frames must be uint8 RGB arrays [H, W, 3] of one shape, H, W ≥ 1"
+        )
     sample = np.concatenate(rgb[:: max(len(rgb) // 12, 1)], axis=0)
     palette = Image.fromarray(sample).quantize(colors=256, method=Image.Quantize.MEDIANCUT)
     pictures = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in rgb]

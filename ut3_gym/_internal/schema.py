@@ -102,6 +102,19 @@ def whole(n: Any) -> bool:
     return isinstance(n, int | np.integer) and not isinstance(n, bool)
 
 
+def check_ks(ks: Any, where: str) -> None:
+    """Raise :class:`SchemaError` unless ``ks`` is an action set's step counts: a tuple (or a
+    file's list) of 1 … ``BOUNDS["n_ks"]`` increasing whole numbers in ``BOUNDS["k"]`` (the
+    observation's ``current_k`` is k / ks[-1]; a repeated k maps two actions to one table row,
+    permuted ks price one action as another)."""
+    hi, most = int(BOUNDS["k"].hi), int(BOUNDS["n_ks"].hi)
+    ok = isinstance(ks, tuple | list) and 1 <= len(ks) <= most and list(ks) == sorted(set(ks))
+    if not (ok and all(whole(k) and 1 <= k <= hi for k in ks)):
+        raise SchemaError(
+            f"{where}: ks = {_short(ks)}; valid: 1 … {most} increasing step counts in 1 … {hi}"
+        )
+
+
 def check_stream_pixels(frames: int, height: int, width: int, source: str) -> None:
     """Raise :class:`SchemaError` when ``frames`` frames of ``height`` × ``width`` px are more
     than :data:`BOUNDS` ``stream_pixels`` (each size may be in range while their product is

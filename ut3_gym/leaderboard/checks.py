@@ -48,7 +48,7 @@ def check_table(
         if v.dtype.kind not in "iuf":
             raise ValueError(f"{where}: {c} holds {v.dtype} values; valid: finite numbers")
         if not np.isfinite(v.to_numpy(float)).all():
-            first = next(x for x in v if not _finite(x))
+            first = next(x for x in v if not finite_number(x))
             raise ValueError(f"{where}: {c} = {first}; valid: finite numbers")
 
 
@@ -56,8 +56,10 @@ def _index(x: Any) -> bool:
     return isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_) and bool(x >= 0)
 
 
-def _finite(x: Any) -> bool:
-    return isinstance(x, int | float | np.integer | np.floating) and bool(np.isfinite(x))
+def finite_number(x: Any) -> bool:
+    """Whether ``x`` is a finite real number (numpy's too; no boolean)."""
+    number = isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool)
+    return number and bool(np.isfinite(x))
 
 
 def env_settings(u: Any) -> dict[str, str]:

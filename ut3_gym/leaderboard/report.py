@@ -8,13 +8,12 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import pandas as pd
 from pydantic import Field
 
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import atomic_write, read_json
-from ut3_gym.leaderboard.checks import check_table
+from ut3_gym.leaderboard.checks import check_table, finite_number
 from ut3_gym.leaderboard.entries import Entry
 from ut3_gym.leaderboard.hypervolume import HV_REFERENCE, sweep_hypervolume
 from ut3_gym.leaderboard.statistics import paired_difference
@@ -30,7 +29,7 @@ STAMP_END = "<!-- provenance: end -->"
 def fmt_ci(row: pd.Series, col: str, digits: Annotated[int, Field(ge=0, le=12)] = 3) -> str:
     """``row[col]`` with its CI as ``m [lo, hi]`` (each a finite number: a ``ValueError``)."""
     names = (col, f"{col}_lo", f"{col}_hi")
-    bad = [n for n in names if not (n in row and _is_finite(row[n]))]
+    bad = [n for n in names if not (n in row and finite_number(row[n]))]
     if bad:
         raise ValueError(f"fmt_ci: {bad[0]} = {row.get(bad[0])}; valid: a finite number")
     return f"{row[col]:.{digits}f} [{row[col + '_lo']:.{digits}f}, {row[col + '_hi']:.{digits}f}]"
@@ -113,11 +112,6 @@ def hypervolumes(entries: list[Entry], episodes: pd.DataFrame) -> pd.DataFrame:
             hv, lo, hi, n = sweep_hypervolume(episodes, e.name)
             rows.append({"entry": e.name, "settings": n, "hv": hv, "hv_lo": lo, "hv_hi": hi})
     return pd.DataFrame(rows).sort_values("hv", ascending=False)
-
-
-def _is_finite(x: Any) -> bool:
-    number = isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool)
-    return number and bool(np.isfinite(x))
 
 
 def _fmt(d: float, lo: float, hi: float) -> str:

@@ -21,7 +21,7 @@ import pandas as pd
 
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.schema import BOUNDS
-from ut3_gym.leaderboard.checks import check_table
+from ut3_gym.leaderboard.checks import check_table, finite_number
 from ut3_gym.tasks import get_task
 
 N_BOOT = 2000
@@ -306,16 +306,11 @@ def verdict(lo: float, hi: float, tol: float = 1e-9) -> str:
     """The plain reading of a difference's 95 % CI (:data:`VERDICTS`); a bound within ``tol``
     of 0 (float noise of equal returns) counts as 0; ``lo ≤ hi``, both finite (a
     ``ValueError``)."""
-    if not (_finite_number(lo) and _finite_number(hi) and lo <= hi):
+    if not (finite_number(lo) and finite_number(hi) and lo <= hi):
         raise ValueError(f"verdict: lo = {lo!r}, hi = {hi!r}; valid: finite bounds, lo ≤ hi")
-    if not (_finite_number(tol) and tol >= 0):  # a negative tol had made (−0.5, −0.2) better
+    if not (finite_number(tol) and tol >= 0):  # a negative tol had made (−0.5, −0.2) better
         raise ValueError(f"verdict: tol = {tol!r}; valid: a finite number ≥ 0")
     return "better" if lo > tol else "worse" if hi < -tol else "not separable"
-
-
-def _finite_number(x: Any) -> bool:
-    number = isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool)
-    return number and bool(np.isfinite(x))
 
 
 @checked

@@ -15,6 +15,7 @@ import numpy as np
 from pydantic import Field
 
 from ut3_gym._internal.arguments import checked
+from ut3_gym._internal.schema import check_ks
 from ut3_gym.replay.storage import check_cells
 from ut3_gym.replay.tables import Table, held_rows, row_of
 from ut3_gym.ttt.cost import DeviceProfile
@@ -36,9 +37,7 @@ def check_solvable(table: Table, what: str, clock: Clock | None = None) -> None:
     table of (1, 2, 4, 8, 16), checked exactly on the clock's integer ticks: a TTT-k action
     adds k step costs to the pass a reset costs). A ``ValueError`` naming ``what``."""
     ks: Any = getattr(getattr(table, "key", None), "ks", None)
-    ok = isinstance(ks, tuple) and len(ks) >= 1 and all(type(k) is int and k >= 1 for k in ks)
-    if not (ok and list(ks) == sorted(set(ks))):  # permuted ks had been priced as others
-        raise ValueError(f"{what}: the table's ks = {ks!r}; valid: increasing step counts ≥ 1")
+    check_ks(ks, f"{what}: the table's")  # a key replaced by another object: its ks again
     T, nk = table.T, len(ks)
     try:
         check_cells(np.asarray(table.data), T, nk)

@@ -23,7 +23,7 @@ import numpy as np
 
 from ut3_gym._internal.files import read_json, sha256_file
 from ut3_gym._internal.paths import path_kind
-from ut3_gym._internal.schema import BOUNDS, whole
+from ut3_gym._internal.schema import BOUNDS, check_ks, whole
 from ut3_gym.metrics import ABS_REL_MAX, METRIC_NAMES, STREAM_METRIC_NAMES
 from ut3_gym.model.inference import STAT_NAMES
 from ut3_gym.ttt.clock import LAG_MAX
@@ -102,12 +102,9 @@ def check_key(key: Any) -> None:
     """Refuse a table key (:class:`~ut3_gym.replay.tables.TableKey`) whose ks are not 1 … 16
     increasing step counts in ``BOUNDS["k"]`` (a key of ks (1, 1, 4, 8, 16) had mapped two
     actions to one row), or whose seed or length is out of ``BOUNDS``: a ``ValueError``."""
-    ks, hi = key.ks, int(BOUNDS["k"].hi)
-    ok = isinstance(ks, tuple) and 1 <= len(ks) <= BOUNDS["n_ks"].hi
-    if not (
-        ok and all(type(k) is int and 1 <= k <= hi for k in ks) and list(ks) == sorted(set(ks))
-    ):
-        raise ValueError(f"TableKey: ks = {ks!r}; valid: 1 … 16 increasing step counts in 1 … {hi}")
+    if not isinstance(key.ks, tuple):  # a key's ks are hashed: a tuple, never a list
+        raise ValueError(f"TableKey: ks = {key.ks!r}; valid: a tuple of increasing step counts")
+    check_ks(key.ks, "TableKey")
     for name, value, b in (("seed", key.seed, "seed"), ("length", key.length, "length")):
         if type(value) is not int or not BOUNDS[b].lo <= value <= BOUNDS[b].hi:
             raise ValueError(

@@ -12,7 +12,15 @@ from pydantic import AfterValidator, BaseModel, Field
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import read_toml
 from ut3_gym._internal.paths import PROFILES_DIR, user_path
-from ut3_gym._internal.schema import BOUNDS, STRICT, FrameSide, SchemaError, check_call, validate
+from ut3_gym._internal.schema import (
+    BOUNDS,
+    STRICT,
+    FrameSide,
+    SchemaError,
+    check_call,
+    check_ks,
+    validate,
+)
 from ut3_gym.tasks.spec import (
     RESERVED_TASK_NAMES,
     SCHEDULE_FAMILIES,
@@ -93,8 +101,7 @@ def _parse_env(env_raw: Any, where: str, folder: Path | None = None) -> EnvSpec:
     raw = validate(_EnvFile, env_raw, f"{where} [env]")
     if raw.objective not in OBJECTIVES:
         raise SchemaError(f"{where} [env]: objective {raw.objective!r}; valid: {tuple(OBJECTIVES)}")
-    if list(raw.ks) != sorted(set(raw.ks)):  # the observation's current_k is k / ks[-1]
-        raise SchemaError(f"{where} [env]: ks {raw.ks}; valid: increasing step counts, no repeat")
+    check_ks(raw.ks, f"{where} [env]")
     # The profile resolves as load_profile resolves it: a shipped name, or a *.json file.
     ref = Path(raw.profile)
     if not ref.suffix and ref.name != raw.profile:  # a path without .json: no shipped name

@@ -11,7 +11,13 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-from ut3_gym._internal.schema import BOUNDS, SchemaError, check_frame_size, check_stream_pixels
+from ut3_gym._internal.schema import (
+    BOUNDS,
+    SchemaError,
+    check_frame_size,
+    check_ks,
+    check_stream_pixels,
+)
 
 SHIFT_KINDS = ("none", "mixed")
 """Shifts a synthetic task can declare besides a registered one (``ut3_gym.world.shifts.SHIFTS``):
@@ -211,18 +217,9 @@ class TaskSpec:
         for name, value, valid in checks:
             if value not in valid:
                 raise SchemaError(f"{where}: {name} = {value!r}; valid: {list(valid)}")
-        ks, k_hi = getattr(self.env, "ks", None), int(BOUNDS["k"].hi)
-        if not (
-            isinstance(self.env, EnvSpec)
-            and isinstance(ks, tuple)
-            and 1 <= len(ks) <= BOUNDS["n_ks"].hi
-            and all(isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= k_hi for k in ks)
-            and list(ks) == sorted(set(ks))
-        ):
-            raise SchemaError(
-                f"{where}: env = {self.env!r}; valid: an EnvSpec whose ks are 1 … 16 increasing "
-                f"step counts in 1 … {k_hi}"
-            )
+        if not isinstance(self.env, EnvSpec) or not isinstance(self.env.ks, tuple):
+            raise SchemaError(f"{where}: env = {self.env!r}; valid: an EnvSpec of a ks tuple")
+        check_ks(self.env.ks, f"{where}: env")
         if not isinstance(self.seeds, SeedSplits) or not all(k in SHIFTS for k in self.mixed_kinds):
             raise SchemaError(
                 f"{where}: seeds must be a SeedSplits and mixed_kinds among {sorted(SHIFTS)}"

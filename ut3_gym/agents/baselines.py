@@ -3,12 +3,14 @@ uncertainty-quantile rule and the clairvoyant oracle."""
 
 from __future__ import annotations
 
-import math
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import gymnasium as gym
 import numpy as np
+from pydantic import Field
 
+from ut3_gym._internal.arguments import checked
+from ut3_gym._internal.schema import BOUNDS
 from ut3_gym.agents.base import (
     _ADAPTED,
     _MEAN_Z,
@@ -19,6 +21,12 @@ from ut3_gym.agents.base import (
     _u,
 )
 from ut3_gym.envs.common import SINCE_CAP
+
+K = Annotated[int, Field(ge=1, le=int(BOUNDS["k"].hi))]
+"""A TTT step count; the env's action set must hold it (checked at ``reset``)."""
+Probability = Annotated[float, Field(ge=0.0, le=1.0)]
+ZScore = Annotated[float, Field(allow_inf_nan=False)]
+"""[σ] A finite entropy z-score."""
 
 
 class Never(BasePolicy):
@@ -35,7 +43,8 @@ class Always(BasePolicy):
 
     name = "always"
 
-    def __init__(self, k: int = 16) -> None:
+    @checked
+    def __init__(self, k: K = 16) -> None:
         self.k = int(k)
 
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
@@ -51,7 +60,8 @@ class Shallow(Always):
 
     name = "shallow"
 
-    def __init__(self, k: int = 1) -> None:
+    @checked
+    def __init__(self, k: K = 1) -> None:
         super().__init__(k)
 
 
@@ -60,9 +70,8 @@ class Random(BasePolicy):
 
     name = "random"
 
-    def __init__(self, p: float = 0.2, k: int = 16) -> None:
-        if not 0.0 <= p <= 1.0:
-            raise ValueError(f"p must lie in [0, 1], got {p}")
+    @checked
+    def __init__(self, p: Probability = 0.2, k: K = 16) -> None:
         self.p, self.k = float(p), int(k)
 
     def reset(self, env: gym.Env, seed: int | None = None) -> None:
@@ -79,11 +88,13 @@ class Uniform(BasePolicy):
 
     name = "uniform"
 
-    def __init__(self, n: int = 5, k: int = 16, init: str = "scratch") -> None:
-        if n < 1:
-            raise ValueError(f"n must be ≥ 1, got {n}")
-        if init not in ("scratch", "warm"):
-            raise ValueError(f"init must be 'scratch' or 'warm', got {init!r}")
+    @checked
+    def __init__(
+        self,
+        n: Annotated[int, Field(ge=1, le=int(BOUNDS["length"].hi))] = 5,
+        k: K = 16,
+        init: Literal["scratch", "warm"] = "scratch",
+    ) -> None:
         self.n, self.k, self.init = int(n), int(k), init
         self.env_kwargs = {"ttt_init": init}  # type: ignore[misc]
 
@@ -131,21 +142,16 @@ class Quantile(BasePolicy):
 
     name = "quantile"
 
+    @checked
     def __init__(
         self,
-        q: float = 0.95,
-        k: int = 16,
-        reset_below: float | None = None,
-        revert_above: float | None = None,
-        refresh: int | None = None,
+        q: Probability = 0.95,
+        k: K = 16,
+        reset_below: ZScore | None = None,
+        revert_above: ZScore | None = None,
+        refresh: Annotated[int, Field(ge=1, lt=SINCE_CAP)] | None = None,
     ) -> None:
-        if not 0.0 <= q <= 1.0:
-            raise ValueError(f"q must lie in [0, 1], got {q}")
-        for field, v in (("reset_below", reset_below), ("revert_above", revert_above)):
-            if v is not None and not math.isfinite(v):
-                raise ValueError(f"{field} must be a finite number or left out, got {v}")
-        if refresh is not None and not 1 <= refresh < SINCE_CAP:
-            raise ValueError(f"refresh must lie in [1, {SINCE_CAP}) frames, got {refresh}")
+        """``refresh`` [frames]: below the observation's frame counter's cap."""
         self.q, self.k = float(q), int(k)
         self.reset_below = None if reset_below is None else float(reset_below)
         self.revert_above = None if revert_above is None else float(revert_above)

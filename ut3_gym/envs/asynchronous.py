@@ -17,7 +17,7 @@ from pydantic import Field
 
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.schema import BOUNDS, check_call
-from ut3_gym.envs.common import OBS_NAMES, action_index, check_can_step
+from ut3_gym.envs.common import CLOCK, OBS_NAMES, action_index, check_can_step
 from ut3_gym.envs.lam import UT3StreamEnv
 from ut3_gym.envs.streaming import Fps, Speed
 from ut3_gym.metrics import METRIC_NAMES
@@ -106,6 +106,7 @@ class UT3StreamAsyncEnv(UT3StreamEnv):
     """
 
     obs_names = ASYNC_OBS_NAMES
+    clock = CLOCK  # checked whenever it is set (ut3_gym.envs.common.CLOCK)
     trace_info = ("masked",)
 
     def __init__(

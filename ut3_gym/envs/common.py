@@ -24,6 +24,7 @@ from ut3_gym.ttt.objectives import get_objective
 
 if TYPE_CHECKING:
     from ut3_gym.tasks import TaskSpec
+    from ut3_gym.ttt.clock import Clock
     from ut3_gym.ttt.cost import DeviceProfile
 
 OBS_NAMES = (
@@ -217,6 +218,32 @@ def _set_lam(self: Any, value: Any) -> None:
 LAM = property(_get_lam, _set_lam, doc="[1/ms] The reward weight λ, checked on every assignment.")
 """An env's ``lam``: a number in ``BOUNDS["lam"]`` whenever it is set (a NaN set by a plugin
 mid-episode had made every reward NaN, 100 had been accepted)."""
+
+
+def _get_clock(self: Any) -> Clock:
+    return self._clock  # type: ignore[no-any-return]
+
+
+def _set_clock(self: Any, value: Any) -> None:
+    from ut3_gym.ttt.clock import Clock
+
+    space = getattr(self, "action_space", None)
+    n = getattr(space, "n", None)
+    if not isinstance(value, Clock):
+        raise ValueError(
+            f"clock = {value!r:.80}; valid: a ut3_gym.ttt.clock.Clock (Clock.from_profile)"
+        )
+    if n is not None and len(value.extra[0]) != int(n):
+        raise ValueError(
+            f"clock = a Clock of {len(value.extra[0])} actions; valid: a clock of "
+            f"this env's {int(n)} actions (Clock.from_profile with its ks)"
+        )
+    self._clock = value
+
+
+CLOCK = property(_get_clock, _set_clock, doc="The episode's :class:`~ut3_gym.ttt.clock.Clock`.")
+"""A clock env's ``clock``: a :class:`~ut3_gym.ttt.clock.Clock` of the env's actions whenever
+it is set (``clock = None`` had failed at the next step with an ``AttributeError``)."""
 
 
 class ResetNeeded(gym.error.ResetNeeded, RuntimeError):

@@ -9,7 +9,7 @@ from gymnasium import spaces
 from pydantic import Field
 
 from ut3_gym._internal.schema import BOUNDS, check_call
-from ut3_gym.envs.common import OBS_NAMES, SINCE_CAP, action_index, check_can_step
+from ut3_gym.envs.common import CLOCK, OBS_NAMES, SINCE_CAP, action_index, check_can_step
 from ut3_gym.envs.lam import UT3StreamEnv
 from ut3_gym.ttt.clock import DEFAULT_FPS, LAG_MAX, Clock, Job, plan_job
 
@@ -102,6 +102,7 @@ class UT3StreamRTEnv(UT3StreamEnv):
     """
 
     obs_names = RT_OBS_NAMES
+    clock = CLOCK  # checked whenever it is set (ut3_gym.envs.common.CLOCK)
     trace_info: tuple[str, ...] = (
         "n_scored", "abs_rel_sum", "a1_sum", "lag_sum", "dropped", "published_ms", "end_ms",
     )  # fmt: skip

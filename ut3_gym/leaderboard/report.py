@@ -254,12 +254,14 @@ def board_markdown(
     paired: tuple[pd.DataFrame, pd.DataFrame] | None = None,
     provenance: Mapping[str, Any] | None = None,
     timeline: bool = True,
+    pareto: bool = True,
 ) -> str:
     """The board as Markdown (a function of the entries, the aggregated table, the
     comparisons and the provenance stamp only, so a rerun on unchanged inputs and commit
     writes the same bytes); ``paired``: (:func:`comparisons`, :func:`hypervolumes`);
     ``provenance``: the header of :func:`provenance_markdown` (None: none); ``timeline``:
-    whether the board drew ``timeline.png`` (its task was played)."""
+    whether the board drew ``timeline.png`` (its task was played); ``pareto``: whether
+    ``pareto.png`` lies beside it (a link to a picture never drawn had been written)."""
     where = "board_markdown: aggregate(...)'s"
     check_table(table, ("entry", "setting", "task", "score"), where, finite=("score",))
     if not entries:
@@ -285,8 +287,7 @@ def board_markdown(
         "every setting is in `results.csv` and on the Pareto plot. Reward: −abs_rel − λ·cost_ms",
         "with each task's λ (`envs/*.toml`) and the reference device profile.",
         "",
-        "![Pareto fronts](pareto.png)",
-        "",
+        *(["![Pareto fronts](pareto.png)", ""] if pareto else []),
         *(["![Timeline](timeline.png)", ""] if timeline else []),
     ]
     for task in [*sorted(set(head["task"]) - {"overall"}), "overall"]:
@@ -327,8 +328,8 @@ def write_board(
             f"{path} exists and {out_dir} is no board's folder (no board's {STAMP_FILE} "
             "beside it): write the board into another folder"
         )
-    timeline = (Path(out_dir) / "timeline.png").is_file()
-    text = board_markdown(entries, table, streaming, paired, provenance, timeline)
+    timeline, pareto = ((Path(out_dir) / name).is_file() for name in ("timeline.png", "pareto.png"))
+    text = board_markdown(entries, table, streaming, paired, provenance, timeline, pareto)
     atomic_write(path, lambda f: f.write(text.encode()))
     return path
 

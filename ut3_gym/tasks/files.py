@@ -22,6 +22,7 @@ from ut3_gym._internal.schema import (
     validate,
 )
 from ut3_gym.tasks.spec import (
+    DEPTH_SCALE_MAX,
     RESERVED_TASK_NAMES,
     SCHEDULE_FAMILIES,
     SHIFT_KINDS,
@@ -137,11 +138,16 @@ def _parse_splits(seeds_raw: dict[str, Any], where: str, required: bool) -> Seed
     return SeedSplits(**splits)
 
 
+DepthScale = Annotated[float, Field(gt=0.0, le=DEPTH_SCALE_MAX, allow_inf_nan=False)]
+"""[m per unit] A recorded 16-bit depth PNG's scale."""
+
+
 def folder_task(
     path: str | Path,
     format: str,
     name: str = "Folder",
-    depth_scale: Annotated[float, Field(gt=0.0, le=1e3, allow_inf_nan=False)] | None = None,
+    depth_scale: Annotated[float, Field(gt=0.0, le=DEPTH_SCALE_MAX, allow_inf_nan=False)]
+    | None = None,
     length: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))] | None = None,
     height: FrameSide = 64,
     width: FrameSide = 224,

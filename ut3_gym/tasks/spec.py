@@ -78,6 +78,10 @@ class EnvSpec:
     """Device profile of the cost model (a shipped name or a path to a JSON file)."""
 
 
+DEPTH_SCALE_MAX = 1e3
+"""[m per unit] The largest ``depth_scale`` of recorded 16-bit depth (any real one is ≤ 1)."""
+
+
 @dataclass(frozen=True)
 class RecordedSpec:
     """Where a ``folder`` task's recorded data lives and how to read it (TOML ``[folder]``)."""
@@ -94,9 +98,18 @@ class RecordedSpec:
     def __post_init__(self) -> None:
         from ut3_gym.world.recorded import get_format
 
+        if not isinstance(self.path, str) or not self.path:
+            raise SchemaError(f"RecordedSpec: path = {_clip(self.path)}; valid: a folder's path")
+        if not isinstance(self.format, str):
+            raise SchemaError(f"RecordedSpec: format = {_clip(self.format)}; valid: a format name")
         get_format(self.format)  # an unknown format names the registered ones
-        if self.depth_scale is not None and not self.depth_scale > 0:
-            raise ValueError(f"depth_scale must be positive, got {self.depth_scale!r}")
+        d = self.depth_scale
+        plain = isinstance(d, float | int) and not isinstance(d, bool)
+        if d is not None and not (plain and 0 < d <= DEPTH_SCALE_MAX):
+            raise SchemaError(
+                f"RecordedSpec: depth_scale = {_clip(d)}; valid: None or a number in "
+                f"(0, {DEPTH_SCALE_MAX:g}] [m per unit]"
+            )
 
 
 TASK_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}")

@@ -441,7 +441,7 @@ def test_the_oracles_refuse_permuted_ks_and_clocks_of_other_ks(rt: tuple) -> Non
     ):
         with pytest.raises(ValueError, match=r"other than the table's ks"):
             call()
-    with pytest.raises(ArgumentError, match=r"must increase"):
+    with pytest.raises(ArgumentError, match=r"increasing step counts"):
         Clock.from_profile(profile, objective, (2, 1), table.T)
     with pytest.raises(ValueError, match=r"next_job: "):
         clock.next_job(-5, -3)

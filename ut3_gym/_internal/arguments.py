@@ -77,6 +77,9 @@ def _call_error(
         union = any(isinstance(x, str) for x in e["loc"][1:])  # a union member's tag
         what = "" if union else f": {e['msg'][0].lower()}{e['msg'][1:]}"
         at = f" (item {inner[0]})" if inner and not union else ""
+        if e["type"] == "value_error" and not inner:  # a rule's own words say what is valid
+            parts.append(f"{top} = {_short(given.get(top))}; {e['ctx']['error']}")
+            continue
         parts.append(f"{top} = {_short(given.get(top))}{what}{at}; valid: {_describe(field)}")
     return f"{name}: " + "; ".join(parts)
 

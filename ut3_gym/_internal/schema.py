@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any, Literal, TypeVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, create_model
 
 STRICT = ConfigDict(strict=True, extra="forbid", frozen=True, arbitrary_types_allowed=True)
 """The configuration of every schema: strict types, unknown fields refused, immutable."""
@@ -102,17 +102,27 @@ def whole(n: Any) -> bool:
     return isinstance(n, int | np.integer) and not isinstance(n, bool)
 
 
+def _step_counts(ks: Any) -> Any:
+    hi, most = int(BOUNDS["k"].hi), int(BOUNDS["n_ks"].hi)
+    ok = isinstance(ks, tuple | list) and 1 <= len(ks) <= most and list(ks) == sorted(set(ks))
+    if not (ok and all(whole(k) and 1 <= k <= hi for k in ks)):
+        raise ValueError(f"valid: 1 … {most} increasing step counts in 1 … {hi}")
+    return ks
+
+
 def check_ks(ks: Any, where: str) -> None:
     """Raise :class:`SchemaError` unless ``ks`` is an action set's step counts: a tuple (or a
     file's list) of 1 … ``BOUNDS["n_ks"]`` increasing whole numbers in ``BOUNDS["k"]`` (the
     observation's ``current_k`` is k / ks[-1]; a repeated k maps two actions to one table row,
-    permuted ks price one action as another)."""
-    hi, most = int(BOUNDS["k"].hi), int(BOUNDS["n_ks"].hi)
-    ok = isinstance(ks, tuple | list) and 1 <= len(ks) <= most and list(ks) == sorted(set(ks))
-    if not (ok and all(whole(k) and 1 <= k <= hi for k in ks)):
-        raise SchemaError(
-            f"{where}: ks = {_short(ks)}; valid: 1 … {most} increasing step counts in 1 … {hi}"
-        )
+    permuted ks price one action as another). :data:`Ks` is the same rule as a type."""
+    try:
+        _step_counts(ks)
+    except ValueError as err:
+        raise SchemaError(f"{where}: ks = {_short(ks)}; {err}") from None
+
+
+Ks = Annotated[tuple[int, ...], AfterValidator(_step_counts)]
+"""An action set's TTT step counts as an argument's type (:func:`check_ks`'s rule)."""
 
 
 def check_stream_pixels(frames: int, height: int, width: int, source: str) -> None:

@@ -30,10 +30,10 @@ import math
 from dataclasses import dataclass
 from typing import Annotated, NamedTuple
 
-from pydantic import AfterValidator, Field
+from pydantic import Field
 
 from ut3_gym._internal.arguments import checked
-from ut3_gym._internal.schema import BOUNDS, whole
+from ut3_gym._internal.schema import BOUNDS, Ks, whole
 from ut3_gym.ttt.cost import DeviceProfile
 
 TICK_MS = 1.0
@@ -45,20 +45,6 @@ LAG_MAX = 8
 """[frames] the largest lag a table holds: an output of frame f is scored on frames f … f + 8.
 At the reference profile, 10 fps and speed 1 the slowest action (TTT-16, 489 ms) reaches a lag
 of 4; settings that could reach more than 8 are refused by :meth:`Clock.check_lag`."""
-
-
-def _increasing(ks: tuple[int, ...]) -> tuple[int, ...]:
-    if list(ks) != sorted(set(ks)):  # (2, 1) had been accepted: the env's ks increase
-        raise ValueError("the step counts must increase, each given once")
-    return ks
-
-
-_Ks = Annotated[
-    tuple[Annotated[int, Field(ge=1, le=int(BOUNDS["k"].hi))], ...],
-    Field(min_length=1, max_length=int(BOUNDS["n_ks"].hi)),
-    AfterValidator(_increasing),
-]
-"""The TTT actions' step counts: 1 … 16 of them, increasing, each 1 … 1024 (:data:`BOUNDS`)."""
 
 
 def ticks(ms: float) -> int:
@@ -128,7 +114,7 @@ class Clock:
         cls,
         profile: DeviceProfile,
         objective: str,
-        ks: _Ks,
+        ks: Ks,
         n_frames: Annotated[int, Field(ge=2, le=int(BOUNDS["length"].hi))],
         fps: Annotated[float, Field(ge=BOUNDS["fps"].lo, le=BOUNDS["fps"].hi)] = DEFAULT_FPS,
         speed: Annotated[float, Field(ge=BOUNDS["speed"].lo, le=BOUNDS["speed"].hi)] = 1.0,

@@ -91,3 +91,108 @@ def test_baselines_built_in_code_are_checked_as_entries_are() -> None:
             validate_params(cls, kwargs)
     assert Quantile(q=0.9, k=np.int64(4)).k == 4  # a numpy integer is the number it holds
     assert Uniform(3, 2, "warm").env_kwargs == {"ttt_init": "warm"}
+
+
+# -- probe 33B: the issue's surfaces with new cases --------------------------------------------
+
+
+def test_an_sb3_network_whose_output_overflows_is_never_ranked(tmp_path: Path) -> None:
+    """Every weight 3e38 (finite, so the load's check passed) made the logits NaN; the board
+    took action 0 everywhere and ranked the entry as the source model."""
+    import torch
+
+    from tests.test_nineteenth_probe import _sb3, _zip
+    from ut3_gym.agents.rollout import rollout
+
+    def huge(sd: dict) -> None:
+        for name, t in sd.items():
+            sd[name] = torch.full_like(t, 3e38)
+
+    policy = _sb3(_zip(tmp_path / "m.zip", weights=huge))
+    env = gym.make("UT3Stream-Clear-v0", length=3)
+    with pytest.raises(ValueError, match=r"m.zip: its network's output is NaN or infinite"):
+        rollout(env, policy, 100)
+
+
+@pytest.mark.parametrize("dtype", ["int64", "float16", "float64"])
+def test_sb3_weights_of_a_dtype_sb3_never_writes_are_refused(tmp_path: Path, dtype: str) -> None:
+    """int64 weights had been cast into the float32 network silently."""
+    from tests.test_nineteenth_probe import _sb3, _zip
+
+    def cast(sd: dict) -> None:
+        for name, t in sd.items():
+            sd[name] = t.to(getattr(__import__("torch"), dtype))
+
+    with pytest.raises(ValueError, match=rf"policy.pth holds .*torch.{dtype}.*valid: float32"):
+        _sb3(_zip(tmp_path / "w.zip", weights=cast))
+
+
+def test_numbers_of_other_types_are_refused_not_rounded() -> None:
+    """``TTTConfig(lr=Decimal("1e-4"))`` had failed inside torch's Adam at the first TTT
+    step; ``lam=torch.tensor(1e-4)`` had been rounded to float32, ``Fraction`` and
+    ``Decimal`` taken as floats (pydantic's strict float takes anything with ``__float__``)."""
+    from decimal import Decimal
+    from fractions import Fraction
+
+    from ut3_gym.ttt.engine import TTTConfig
+
+    for value in (Decimal("0.0001"), Fraction(1, 10000), torch.tensor(1e-4)):
+        with pytest.raises(ValueError, match=r"field 'lr': Input should be a valid number"):
+            TTTConfig(lr=value)  # type: ignore[arg-type]
+        with pytest.raises(ValueError, match=r"field 'lam': Input should be a valid number"):
+            gym.make("UT3Stream-Clear-v0", lam=value)
+    for family, kwargs in (
+        ("UT3StreamRT", {"speed": Decimal("4")}), ("UT3StreamRT", {"fps": torch.tensor(10.0)}),
+        ("UT3StreamAsync", {"share": Fraction(1, 2)}),
+    ):  # fmt: skip
+        with pytest.raises(ValueError, match=rf"field '{next(iter(kwargs))}'"):
+            gym.make(f"{family}-Clear-v0", **kwargs)
+    assert TTTConfig(lr=np.array(1e-4)).lr == 1e-4  # a 0-d array is the number it holds
+    assert gym.make("UT3Stream-Clear-v0", length=np.array(5)).unwrapped.length == 5
+
+
+def test_a_task_files_bad_seed_is_named(tmp_path: Path) -> None:
+    """``val = [-7, 8]`` had been "seeds must be at most 100000 integers in 0 … 2147483647",
+    naming neither the seed nor its place."""
+    from ut3_gym.tasks.files import parse_task
+
+    night = (Path(__file__).parents[1] / "envs" / "night.toml").read_text()
+    for seeds, message in (("[-7, 8]", r"seed -7 \(item 0\)"), ("[8, 9, 8]", r"seed 8 is given twice")):
+        text = night.replace('name = "Night"', 'name = "Mine"')
+        lines = [f"val = {seeds}" if line.startswith("val =") else line for line in text.splitlines()]
+        (tmp_path / "mine.toml").write_text("\n".join(lines) + "\n")
+        with pytest.raises(ValueError, match=message):
+            parse_task(tmp_path / "mine.toml")
+
+
+@pytest.mark.parametrize("edit", [lambda d: -d, lambda d: np.full_like(d, 1e29)])
+def test_one_recorded_frame_of_wrong_sign_or_scale_is_refused(tmp_path: Path, edit) -> None:
+    """One frame's depth negated (or 1e29 everywhere) had been scored as "no ground truth":
+    its cost-only reward beat a scored frame's; the range was checked per sequence only."""
+    from ut3_gym.world import make_stream
+    from ut3_gym.world.recorded import RecordedDataError, write_folder
+
+    write_folder(make_stream("Night", 1, length=3), tmp_path / "seq")
+    first = tmp_path / "seq" / "depth" / "000000.npy"
+    np.save(first, edit(np.load(first)))
+    env = gym.make("ut3_gym:UT3Stream-Folder-v0", path=str(tmp_path), format="folder",
+                   backend="live")  # fmt: skip
+    with pytest.raises(RecordedDataError, match=r"frame 0's depth holds values, none in"):
+        env.reset(seed=0)
+
+
+def test_a_task_of_32_by_32_frames_is_refused_when_read(tmp_path: Path) -> None:
+    """A 32×32 task loaded; its first TTT step then failed in torch's BatchNorm ("Expected
+    more than 1 value per channel") after seconds of work: the 1/32 bottleneck is 1×1."""
+    from ut3_gym.tasks.files import parse_task
+
+    night = (Path(__file__).parents[1] / "envs" / "night.toml").read_text()
+    text = night.replace('name = "Night"', 'name = "Mine"')
+    text = "\n".join(
+        "height = 32" if line.startswith("height") else "width = 32" if line.startswith("width")
+        else line for line in text.splitlines()
+    )  # fmt: skip
+    assert "height = 32" in text and "width = 32" in text
+    (tmp_path / "mine.toml").write_text(text + "\n")
+    with pytest.raises(ValueError, match=r"32×32 px leave the network's 1/32 bottleneck"):
+        parse_task(tmp_path / "mine.toml")

@@ -178,8 +178,8 @@ FrameSide = Annotated[
 
 def check_frame_size(height: Any, width: Any, source: str) -> tuple[int, int]:
     """``(height, width)`` [px] as ints when each is an integer (numpy's too) that is a multiple
-    of :data:`FRAME_STRIDE` in :data:`BOUNDS` ``frame_side``; a :class:`SchemaError` naming
-    ``source`` otherwise."""
+    of :data:`FRAME_STRIDE` in :data:`BOUNDS` ``frame_side``, not both the least; a
+    :class:`SchemaError` naming ``source`` otherwise."""
     side = BOUNDS["frame_side"]
     for name, value in (("height", height), ("width", width)):
         if not whole(value) or not side.lo <= value <= side.hi or value % FRAME_STRIDE:
@@ -187,6 +187,12 @@ def check_frame_size(height: Any, width: Any, source: str) -> tuple[int, int]:
                 f"{_prefix(source)}{name} = {value!r}; valid: a multiple of {FRAME_STRIDE} in "
                 f"{int(side.lo)} … {int(side.hi)} px (a task's frame side)"
             )
+    if height == width == side.lo:  # the 1/32 bottleneck would be one value a channel
+        raise SchemaError(
+            f"{_prefix(source)}frames of {width}×{height} px leave the network's 1/"
+            f"{FRAME_STRIDE} bottleneck one value per channel, which TTT's BatchNorm cannot "
+            f"train on; valid: a height or width of at least {2 * FRAME_STRIDE} px"
+        )
     return int(height), int(width)
 
 
@@ -292,19 +298,41 @@ def call_schema(fn: Callable[..., Any], hinted: bool = False) -> type[BaseModel]
 
 
 def _plain(value: Any, deep: bool = False) -> Any:
-    """A numpy scalar as the Python number it holds (``np.int64(5)`` is the integer 5, as for
-    seeds and actions; a 0-d boolean array ``np.array(True)`` is ``True``, no float) and a path
-    object as the path it names (``Path("t")`` is ``"t"``); ``deep``: inside lists and tuples
-    too; anything else unchanged."""
+    """A numpy scalar or 0-d array as the Python number it holds (``np.int64(5)`` is the
+    integer 5, as for seeds and actions; ``np.array(True)`` is ``True``, no float), a path
+    object as the path it names (``Path("t")`` is ``"t"``), another number type as a
+    :class:`_Foreign` no number field takes; ``deep``: inside lists and tuples too; anything
+    else unchanged."""
     if isinstance(value, os.PathLike):
         return os.fspath(value)
     if deep and type(value) in (list, tuple):
         return type(value)(_plain(v, deep) for v in value)
     if deep and isinstance(value, tuple) and hasattr(value, "_fields"):  # a NamedTuple (Frame)
         return type(value)(*(_plain(v, deep) for v in value))
-    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind == "b":
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "biuf":
         return value.item()  # a 0-d bool array had passed as the float 1.0
-    return value.item() if isinstance(value, np.generic) and value.dtype.kind in "biuf" else value
+    if isinstance(value, np.generic) and value.dtype.kind in "biuf":
+        return value.item()
+    foreign = not isinstance(value, int | float | complex | np.ndarray | np.generic)
+    if foreign and hasattr(type(value), "__float__") and getattr(value, "ndim", 0) == 0:
+        return _Foreign(value)
+    return value
+
+
+class _Foreign:
+    """A number of a type no field takes — ``Decimal``, ``Fraction``, a 0-d tensor — as
+    :func:`_plain` hands it to a model: pydantic's strict ``float`` takes anything with
+    ``__float__`` (``lr=Decimal("1e-4")`` had reached torch's Adam, ``lam=torch.tensor(1e-4)``
+    been rounded to float32), this is refused by every number field; its ``repr`` is the
+    value's, for the message."""
+
+    __slots__ = ("value",)
+
+    def __init__(self, value: Any) -> None:
+        self.value = value
+
+    def __repr__(self) -> str:
+        return repr(self.value)
 
 
 def check_call(fn: Callable[..., Any], params: Any, source: str) -> None:

@@ -62,10 +62,13 @@ def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
         raise SchemaError(
             f"{where}: seeds must be a list of integers or 'start:stop', got {value!r}"[:300]
         )
-    if len(value) > most or any(not 0 <= s <= top for s in value):
-        raise SchemaError(f"{where}: seeds must be at most {most} integers in 0 … {top}")
+    if len(value) > most:
+        raise SchemaError(f"{where}: {len(value)} seeds; valid: at most {most}")
+    if bad := next(((i, s) for i, s in enumerate(value) if not 0 <= s <= top), None):
+        raise SchemaError(f"{where}: seed {bad[1]} (item {bad[0]}); valid: seeds in 0 … {top}")
     if len(set(value)) != len(value):
-        raise SchemaError(f"{where}: seeds repeat a seed ({value})"[:300])
+        again = next(s for i, s in enumerate(value) if s in value[:i])
+        raise SchemaError(f"{where}: seed {again} is given twice; valid: each seed once")
     return tuple(value)
 
 

@@ -14,6 +14,7 @@ import io
 import pickle
 import zipfile
 from pathlib import Path
+from typing import Any
 
 from ut3_gym.agents.sb3.refs import MalformedModelError, UnsafeModelError
 
@@ -63,6 +64,25 @@ def _check_records(blob: bytes, name: str, path: Path) -> None:
         )
 
 
+def _check_dtypes(state: dict[Any, Any], path: Path) -> None:
+    """A policy's weights are float32 tensors, as SB3 writes them (a count such as BatchNorm's
+    ``num_batches_tracked`` may be an integer): int64 or float16 weights had been cast into the
+    network silently."""
+    import torch
+
+    bad = [
+        f"{name} ({t.dtype})"
+        for name, t in state.items()
+        if isinstance(t, torch.Tensor)
+        and t.dtype != torch.float32
+        and not (str(name).endswith("num_batches_tracked") and not t.is_floating_point())
+    ]
+    if bad:
+        raise MalformedModelError(
+            f"model {path}: policy.pth holds {bad[:3]}; valid: float32 weights, as SB3 saves them"
+        )
+
+
 def check_members(path: Path) -> None:
     """Every ``*.pth`` of the zip is one SB3 saves (:data:`PTH_NAMES`), all of them together
     within :data:`PTH_TOTAL_MAX_BYTES`, and each loads with ``torch.load(weights_only=True)``
@@ -99,6 +119,8 @@ def check_members(path: Path) -> None:
                     f"model {path}: {info.filename} holds more than tensors ({first}); if you "
                     "trust the file, set `trusted = true` in its entry"
                 ) from err
+            if info.filename == "policy.pth" and isinstance(loaded, dict):
+                _check_dtypes(loaded, path)
             if info.filename == "pytorch_variables.pth":  # SB3 sets each onto the model
                 names = sorted(map(str, loaded)) if isinstance(loaded, dict) else [repr(loaded)]
                 if not (isinstance(loaded, dict) and set(names) <= TORCH_VARIABLES):

@@ -156,6 +156,16 @@ class SB3(BasePolicy):
             "it was trained on (its entry's protocols)"
         )
 
+    def _not_finite(self, obs: np.ndarray) -> ValueError:
+        """The error of a network whose output is NaN or infinite on ``obs`` (its weights are
+        finite, their products are not): such a network would play action 0 everywhere and be
+        ranked as the source model."""
+        return ValueError(
+            f"SB3 model {self.path}: its network's output is NaN or infinite on the observation "
+            f"{np.asarray(obs).tolist()!r:.80} (finite weights whose products overflow); a "
+            "trained network's is finite"
+        )
+
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
         # A streaming observation extends the λ env's fields: a model trained on the λ env reads
         # the prefix it knows.
@@ -170,6 +180,8 @@ class SB3(BasePolicy):
         x = obs if self._normalize is None else self._normalize(obs)
         if self._logits is not None:  # the same network in numpy: microseconds, not a ms
             logits = self._logits(np.asarray(x, np.float32))
+            if not np.isfinite(logits).all():  # finite weights whose products overflow
+                raise self._not_finite(obs)
             if obs[_ADAPTED] > 0.5 or self._reset is None:
                 return int(np.argmax(logits))
             e = np.exp(logits.astype(np.float64) - float(logits.max()))
@@ -184,9 +196,18 @@ class SB3(BasePolicy):
             obs_t, _ = policy.obs_to_tensor(x)
             if not self._categorical or obs[_ADAPTED] > 0.5 or self._reset is None:
                 # SB3's predict(x, deterministic=True), without its per-call train(False).
-                return int(policy._predict(obs_t, deterministic=True).reshape(-1)[0])
+                action = policy._predict(obs_t, deterministic=True)
+                if action.is_floating_point() and not bool(torch.isfinite(action).all()):
+                    raise self._not_finite(obs)
+                return int(action.reshape(-1)[0])
             # The most probable outcome (see the module docstring).
-            probs = policy.get_distribution(obs_t).distribution.probs[0].numpy().astype(np.float64)
+            try:
+                dist = policy.get_distribution(obs_t).distribution
+            except ValueError:  # torch's Categorical refuses NaN logits
+                raise self._not_finite(obs) from None
+            probs = dist.probs[0].numpy().astype(np.float64)
+        if not np.isfinite(probs).all():
+            raise self._not_finite(obs)
         probs[0] += probs[self._reset]
         probs[self._reset] = 0.0
         return int(np.argmax(probs))
@@ -253,6 +274,10 @@ def numpy_logits(policy: Any) -> Any:
 
     def logits(x: np.ndarray) -> np.ndarray:
         h = x.reshape(-1)
+        with np.errstate(over="ignore", invalid="ignore"):  # act refuses a non-finite output
+            return _forward(h)
+
+    def _forward(h: np.ndarray) -> np.ndarray:
         for kind, w, b in layers:
             h = (
                 h @ w + b

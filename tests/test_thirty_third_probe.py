@@ -157,9 +157,14 @@ def test_a_task_files_bad_seed_is_named(tmp_path: Path) -> None:
     from ut3_gym.tasks.files import parse_task
 
     night = (Path(__file__).parents[1] / "envs" / "night.toml").read_text()
-    for seeds, message in (("[-7, 8]", r"seed -7 \(item 0\)"), ("[8, 9, 8]", r"seed 8 is given twice")):
+    for seeds, message in (
+        ("[-7, 8]", r"seed -7 \(item 0\)"),
+        ("[8, 9, 8]", r"seed 8 is given twice"),
+    ):
         text = night.replace('name = "Night"', 'name = "Mine"')
-        lines = [f"val = {seeds}" if line.startswith("val =") else line for line in text.splitlines()]
+        lines = [
+            f"val = {seeds}" if line.startswith("val =") else line for line in text.splitlines()
+        ]
         (tmp_path / "mine.toml").write_text("\n".join(lines) + "\n")
         with pytest.raises(ValueError, match=message):
             parse_task(tmp_path / "mine.toml")
@@ -196,3 +201,90 @@ def test_a_task_of_32_by_32_frames_is_refused_when_read(tmp_path: Path) -> None:
     (tmp_path / "mine.toml").write_text(text + "\n")
     with pytest.raises(ValueError, match=r"32×32 px leave the network's 1/32 bottleneck"):
         parse_task(tmp_path / "mine.toml")
+
+
+# -- probe 33A: the modules no probe had covered -----------------------------------------------
+
+
+@pytest.mark.parametrize("mark", ["true", "1.0", "1e0", '"1"'])
+def test_only_a_boards_own_stamp_marks_a_board_folder(tmp_path: Path, mark: str) -> None:
+    """``{"format": true}`` (or 1.0) beside a user's results.csv had made the folder a
+    board's, so a board would have replaced the user's file (``True == 1``)."""
+    from ut3_gym.leaderboard.board import check_board_folder
+    from ut3_gym.leaderboard.report import is_board_folder
+
+    (tmp_path / "provenance.json").write_text(f'{{"format": {mark}}}\n')
+    (tmp_path / "results.csv").write_text("mine\n")
+    assert not is_board_folder(tmp_path)
+    with pytest.raises(FileExistsError, match=r"which no board wrote"):
+        check_board_folder(tmp_path)
+    (tmp_path / "provenance.json").write_text('{"format": 1}\n')
+    assert is_board_folder(tmp_path)
+
+
+def test_the_provenance_api_refuses_what_it_had_misread() -> None:
+    """``stamp("Night")`` had iterated the letters; ``played_tables`` had read ``"1"`` and 1.9
+    as seed 1; a path holding a newline had put a second query to git; ``differences({})`` and
+    ``short(123)`` had been raw KeyError / TypeError."""
+    from ut3_gym import provenance as p
+
+    for call, message in (
+        (lambda: p.stamp("Night"), r"stamp: task_names = 'Night'"),
+        (lambda: p.stamp(["Night"], played=[1]), r"stamp: played = \[1\]"),
+        (lambda: p.stamp(["Night"], source="x"), r"stamp: source = 'x'"),
+        (lambda: p.differences({}), r"differences: \{\} is no stamp"),
+        (lambda: p.short(123), r"short: digest = 123"),
+        (lambda: p.played_tables({"Night": ["1"]}), r"the seeds of task 'Night'"),
+        (lambda: p.played_tables({"Night": [1.9]}), r"the seeds of task 'Night'"),
+        (lambda: p.committed_files(["README.md\nHEAD:x"]), r"committed_files: path"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            call()
+    assert len(p.played_tables({"Night": iter([1, 2])})) == 2  # any iterable of seeds, once
+
+
+def test_the_boards_table_helpers_name_what_a_table_lacks() -> None:
+    """``ranked_rows`` of a setting the entry lacks had been an IndexError; ``task_order``
+    without ``regret``, ``hypervolumes`` of no rows and ``side_by_side`` without ``score_lo``
+    raw KeyErrors; ``fmt_ci`` printed a CI whose lo exceeds its hi."""
+    from ut3_gym.leaderboard import load_entries
+    from ut3_gym.leaderboard import report as r
+    from ut3_gym.leaderboard.fresh import side_by_side
+
+    table = pd.read_csv(Path(__file__).parents[1] / "leaderboard" / "results.csv")
+    entries = load_entries()
+    by_name = {e.name: e for e in entries}
+    one = table[(table["task"] == "overall") & (table["entry"] == "never")].head(1)
+    for call, message in (
+        (lambda: r.ranked_rows(one.assign(setting=5), by_name, (("score", 3),)),
+         r"entry 'never' has 1 settings; setting 5"),
+        (lambda: r.task_order(one.drop(columns=["regret"]), "Clear"), r"columns \['regret'\]"),
+        (lambda: r.hypervolumes(entries, pd.DataFrame({"entry": []})), r"columns \['entry'\]"),
+        (lambda: r.hypervolumes(entries, pd.DataFrame({"entry": ["zzz"]})), r"no entry of"),
+        (lambda: r.fmt_ci(pd.Series({"s": 1.0, "s_lo": 3.0, "s_hi": 2.0}), "s"), r"lo ≤ hi"),
+        (lambda: side_by_side(entries, table.drop(columns=["score_lo"]), table),
+         r"side_by_side: the public board's"),
+    ):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            call()
+    assert len(r.ranked_rows(one, by_name, (("score", 3),))) == 1
+
+
+def test_a_protocol_naming_what_does_not_exist_is_refused_when_registered() -> None:
+    """A copy of the λ protocol with ``oracle="nonexistent_method"``, a summary that is no
+    function or ``kwargs={"lam": "x"}`` had been registered and joined the board (the
+    package's own references were not resolved at registration)."""
+    from ut3_gym.envs.protocols import PROTOCOLS, register_protocol
+
+    base = PROTOCOLS["lambda"]
+    for i, (change, message) in enumerate((
+        ({"oracle": "nonexistent_method"}, r"oracle 'nonexistent_method' is no method"),
+        ({"summary": "ut3_gym.leaderboard:nope"}, r"has no attribute 'nope'"),
+        ({"kwargs": {"lam": "x"}}, r"kwargs: field 'lam'"),
+        ({"board_kwargs": {"lam": "x"}}, r"board_kwargs: field 'lam'"),
+    )):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            register_protocol(
+                dataclasses.replace(base, name=f"probe{i}", id_prefix=f"Probe{i}", **change)
+            )
+        assert f"probe{i}" not in PROTOCOLS

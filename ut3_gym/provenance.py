@@ -87,6 +87,10 @@ def committed_files(paths: Iterable[str]) -> dict[str, bytes | None] | None:
     """The ``HEAD`` contents of ``paths`` (relative to the repository, POSIX separators; a
     path not in ``HEAD`` maps to None), read by one ``git cat-file --batch``; None outside git."""
     wanted = list(dict.fromkeys(paths))
+    if bad := [p for p in wanted if not isinstance(p, str) or not p or set(p) & {"\n", "\r", "\0"}]:
+        raise ValueError(
+            f"committed_files: path {bad[0]!r:.80}; valid: repository paths, one line each"
+        )  # a newline had put a second query to git cat-file
     if not wanted:
         return {}
     out = _git(["cat-file", "--batch"], "".join(f"HEAD:{p}\n" for p in wanted).encode())
@@ -208,8 +212,18 @@ def played_tables(
     """The tables an env of the test split (``length`` [frames]; None: each task's) replays on
     ``streams`` (stream seeds per task): scratch-init tasks only, streams without a table left
     out (they ran live); ``problems`` collects the manifests an env would refuse."""
+    from ut3_gym._internal.schema import whole
     from ut3_gym.envs.lam import UT3StreamEnv
 
+    if not isinstance(streams, Mapping):
+        raise ValueError(f"played_tables: streams = {streams!r:.80}; valid: task → stream seeds")
+    streams = {task: list(seeds) for task, seeds in streams.items()}  # "1", 1.9: no seed 1
+    for task, seeds in streams.items():
+        if not all(whole(s) for s in seeds):
+            raise ValueError(
+                f"played_tables: the seeds of task {task!r:.40} are {seeds!r:.80}; valid: "
+                "whole numbers"
+            )
     found = []
     for task, seeds in streams.items():
         env = UT3StreamEnv(task=task, split="test", length=length, source=source)
@@ -305,6 +319,14 @@ def stamp(
         profile the tasks charge), ``tasks`` (name → spec digest, stream digest, profile name),
         ``tables`` (:func:`tables_section`) and ``versions`` (:func:`versions`).
     """
+    if isinstance(task_names, str) or not all(isinstance(t, str) for t in task_names or ()):
+        raise ValueError(  # "Night" had been the tasks N, i, g, h, t
+            f"stamp: task_names = {task_names!r:.80}; valid: task names, e.g. ['Night']"
+        )
+    if played is not None and not all(isinstance(p, PlayedTable) for p in played):
+        raise ValueError(f"stamp: played = {played!r:.80}; valid: PlayedTable rows (played_tables)")
+    if source is not None and not isinstance(source, SourceModel):
+        raise ValueError(f"stamp: source = {source!r:.80}; valid: a SourceModel or None")
     names = sorted(task_names) if task_names is not None else sorted(tasks())
     source = source if source is not None else source_model()
     if played is None:
@@ -336,12 +358,22 @@ def stamp(
 
 def short(digest: str | None) -> str:
     """The first :data:`DIGEST_CHARS` hex digits of a digest (``none`` for None)."""
+    if digest is not None and not isinstance(digest, str):
+        raise ValueError(f"short: digest = {digest!r:.80}; valid: a hex digest or None")
     return digest[:DIGEST_CHARS] if digest else "none"
 
 
 def differences(stamp: Mapping[str, Any]) -> list[str]:
     """What sets a stamp's result apart from one on the shipped checkpoint and tables, as
     sentences (empty: nothing)."""
+    parts = {"checkpoint": "shipped", "tables": "shipped"}
+    if not isinstance(stamp, Mapping) or not all(
+        isinstance(stamp.get(k), Mapping) and n in stamp[k] for k, n in parts.items()
+    ):
+        raise ValueError(
+            f"differences: {stamp!r:.80} is no stamp; valid: stamp(...)'s, or a board's "
+            f"{STAMP_FILE}"
+        )
     out = []
     if not stamp["checkpoint"]["shipped"]:
         out.append("the checkpoint differs from the shipped one")

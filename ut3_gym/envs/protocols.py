@@ -106,6 +106,8 @@ PROTOCOLS: Registry[Protocol] = Registry("protocol")
 _NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
 _PREFIX = re.compile(r"[A-Za-z][A-Za-z0-9]{0,39}")
 _REF = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")
+_OWN_REGISTERED = False
+"""True once the package's own protocols are registered (theirs resolve as it imports)."""
 
 
 def register_protocol(protocol: Protocol) -> Protocol:
@@ -147,12 +149,29 @@ def register_protocol(protocol: Protocol) -> Protocol:
     # Every field of its type ("false" is no boolean, a list no kwargs), and an entry point
     # that is a Gymnasium env class (imported here, as gym.make would).
     check_call(Protocol, {f.name: getattr(p, f.name) for f in fields(p)}, f"protocol {p.name!r}")
-    if not p.entry_point.startswith("ut3_gym."):  # the package's own import with it, later
-        try:
-            p.env_class()
-        except (ImportError, AttributeError, TypeError) as err:
-            raise ValueError(f"protocol {p.name!r} refused: {err}") from None
+    if _OWN_REGISTERED or not p.entry_point.startswith("ut3_gym."):
+        _check_references(p)  # the package's own resolve as it imports, later
     return PROTOCOLS.register(protocol)
+
+
+def _check_references(p: Protocol) -> None:
+    """What a protocol names exists: its env class, the class's ``oracle`` method, its board
+    summary function, and its (board) keyword arguments fit the class (a protocol naming
+    ``oracle="nonexistent"`` or ``kwargs={"lam": "x"}`` had joined the board and failed only
+    when played)."""
+    try:
+        cls = p.env_class()
+        summary = p.summarize() if p.board else None
+    except (ImportError, AttributeError, TypeError) as err:
+        raise ValueError(f"protocol {p.name!r} refused: {err}") from None
+    if not callable(getattr(cls, p.oracle, None)):
+        raise ValueError(
+            f"protocol {p.name!r} refused: oracle {p.oracle!r} is no method of {p.entry_point}"
+        )
+    if summary is not None and not callable(summary):
+        raise ValueError(f"protocol {p.name!r} refused: summary {p.summary!r} is not callable")
+    for name in ("kwargs", "board_kwargs"):
+        check_call(cls, getattr(p, name), f"protocol {p.name!r} {name}")
 
 
 def board_protocols() -> list[Protocol]:
@@ -331,3 +350,4 @@ register_protocol(
         "5 % of the frames (chosen a priori).",
     )
 )
+_OWN_REGISTERED = True

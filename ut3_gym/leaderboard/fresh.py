@@ -156,8 +156,13 @@ def run_fresh(
 
 def side_by_side(entries: list, public: pd.DataFrame, fresh: pd.DataFrame) -> pd.DataFrame:
     """Each entry's headline setting: overall score with CI and rank (bounds unranked) on
-    both boards, by public score."""
+    both boards, by public score (an entry one board lacks: NaN there, unranked)."""
+    from ut3_gym.leaderboard.checks import check_table
     from ut3_gym.leaderboard.report import headline_rows
+
+    for label, table in (("public", public), ("fresh", fresh)):
+        check_table(table, ("entry", "setting", "task", "score", "score_lo", "score_hi"),
+                    f"side_by_side: the {label} board's", finite=("score",))  # fmt: skip
 
     bounds = {e.name for e in entries if e.bound}
     parts = []

@@ -32,6 +32,10 @@ def fmt_ci(row: pd.Series, col: str, digits: Annotated[int, Field(ge=0, le=12)] 
     bad = [n for n in names if not (n in row and finite_number(row[n]))]
     if bad:
         raise ValueError(f"fmt_ci: {bad[0]} = {row.get(bad[0])}; valid: a finite number")
+    if row[names[1]] > row[names[2]]:
+        raise ValueError(
+            f"fmt_ci: {names[1]} = {row[names[1]]} > {names[2]} = {row[names[2]]}; valid: lo ≤ hi"
+        )
     return f"{row[col]:.{digits}f} [{row[col + '_lo']:.{digits}f}, {row[col + '_hi']:.{digits}f}]"
 
 
@@ -48,9 +52,16 @@ def ranked_rows(
     """Markdown rows ``| rank | entry | setting | col [lo, hi] | … |`` of ``g`` in its order;
     bounds (the oracle) are shown as ``bound``, not ranked; every row's entry is one of
     ``by_name`` (a ``ValueError``)."""
-    check_table(g, ("entry", "setting"), "ranked_rows")
+    cols = [f"{c}{end}" for c, _ in columns for end in ("", "_lo", "_hi")]
+    check_table(g, ("entry", "setting", *cols), "ranked_rows")
     if unknown := sorted(set(g["entry"]) - set(by_name)):
         raise ValueError(f"ranked_rows: entries {unknown} are not among {sorted(by_name)}")
+    for name, s in zip(g["entry"], g["setting"], strict=True):
+        if s >= len(by_name[name].settings):  # the label had been an IndexError
+            raise ValueError(
+                f"ranked_rows: entry {name!r} has {len(by_name[name].settings)} settings; "
+                f"setting {s} is none of them"
+            )
     rows, rank = [], 0
     for _, r in g.iterrows():
         e = by_name[r["entry"]]
@@ -78,7 +89,9 @@ def task_order(g: pd.DataFrame, task: str) -> pd.DataFrame:
     """A task's rows best first: by score, or on a control task (shift ``none``, where the
     score's denominator nearly vanishes) by regret per frame."""
     if task != "overall" and get_task(task).shift == "none":
+        check_table(g, ("regret",), f"task_order({task!r})")
         return g.sort_values("regret", ascending=True)
+    check_table(g, ("score",), f"task_order({task!r})")
     return g.sort_values("score", ascending=False)
 
 
@@ -106,6 +119,11 @@ def comparisons(entries: list[Entry], table: pd.DataFrame, episodes: pd.DataFram
 
 def hypervolumes(entries: list[Entry], episodes: pd.DataFrame) -> pd.DataFrame:
     """Every entry's sweep hypervolume (:func:`sweep_hypervolume`) with its CI, best first."""
+    check_table(episodes, ("entry",), "hypervolumes")
+    if not {e.name for e in entries} & set(episodes["entry"]):
+        raise ValueError(
+            f"hypervolumes: no entry of {sorted(e.name for e in entries)[:8]} played these episodes"
+        )
     rows = []
     for e in entries:
         if e.name in set(episodes["entry"]):
@@ -338,6 +356,7 @@ def is_board_folder(folder: Path) -> bool:
     """Whether ``folder`` holds a board's ``provenance.json`` (read with the bounded reader: a
     link to /dev/zero, a FIFO or deep nesting is no board's). Never raises."""
     try:
-        return read_json(folder / STAMP_FILE).get("format") == STAMP_FORMAT
+        mark = read_json(folder / STAMP_FILE).get("format")
+        return type(mark) is int and mark == STAMP_FORMAT  # true, 1.0: no board's stamp
     except (OSError, ValueError, AttributeError):
         return False

@@ -216,8 +216,10 @@ def check_sequence(raw: RawSequence, where: str) -> None:
             "(the factor that turns the stored values into metres)"
         )
     for t, d in enumerate(raw.depth):  # one such frame: its cost-only reward beats a scored one
-        stored = d is not None and (np.isfinite(d) & (d != 0)).any()
-        if stored and not ((d > 1e-3) & (d <= 1e3)).any():
+        if d is None:
+            continue
+        stored = bool((np.isfinite(d) & (d != 0)).any())
+        if stored and not bool(((d > 1e-3) & (d <= 1e3)).any()):
             raise RecordedDataError(
                 f"{where}: frame {t}'s depth holds values, none in (0.001, 1000] m (a wrong "
                 "sign or scale); valid: depth in metres, 0 or NaN where unknown"

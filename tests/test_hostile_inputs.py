@@ -1023,7 +1023,7 @@ def test_more_fourth_probe_inputs_are_refused(tmp_path: Path, capsys: Any) -> No
     with pytest.raises(ValueError, match="repeats a setting"):
         load_entry(tmp_path / "e.toml")
     (tmp_path / "t.toml").write_text('name = "Dup"\nshift = "fog"\n[seeds]\nval = [7, 7, 8]\n')
-    with pytest.raises(ValueError, match="repeat a seed"):
+    with pytest.raises(ValueError, match="seed 7 is given twice"):
         ut3_gym.register_task_file(tmp_path / "t.toml")
 
 

@@ -147,8 +147,8 @@ def test_numbers_of_other_types_are_refused_not_rounded() -> None:
     ):  # fmt: skip
         with pytest.raises(ValueError, match=rf"field '{next(iter(kwargs))}'"):
             gym.make(f"{family}-Clear-v0", **kwargs)
-    assert TTTConfig(lr=np.array(1e-4)).lr == 1e-4  # a 0-d array is the number it holds
-    assert gym.make("UT3Stream-Clear-v0", length=np.array(5)).unwrapped.length == 5
+    assert TTTConfig(lr=np.array(1e-4)).lr == 1e-4  # a 0-d float array is the number it holds
+    assert gym.make("UT3Stream-Clear-v0", lam=np.float32(0.5)).unwrapped.lam == 0.5
 
 
 def test_a_task_files_bad_seed_is_named(tmp_path: Path) -> None:

@@ -298,8 +298,8 @@ def call_schema(fn: Callable[..., Any], hinted: bool = False) -> type[BaseModel]
 
 
 def _plain(value: Any, deep: bool = False) -> Any:
-    """A numpy scalar or 0-d array as the Python number it holds (``np.int64(5)`` is the
-    integer 5, as for seeds and actions; ``np.array(True)`` is ``True``, no float), a path
+    """A numpy scalar as the Python number it holds (``np.int64(5)`` is the integer 5, as for
+    seeds and actions; a 0-d boolean array ``np.array(True)`` is ``True``, no float), a path
     object as the path it names (``Path("t")`` is ``"t"``), another number type as a
     :class:`_Foreign` no number field takes; ``deep``: inside lists and tuples too; anything
     else unchanged."""
@@ -309,7 +309,7 @@ def _plain(value: Any, deep: bool = False) -> Any:
         return type(value)(_plain(v, deep) for v in value)
     if deep and isinstance(value, tuple) and hasattr(value, "_fields"):  # a NamedTuple (Frame)
         return type(value)(*(_plain(v, deep) for v in value))
-    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "biuf":
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind == "b":
         return value.item()  # a 0-d bool array had passed as the float 1.0
     if isinstance(value, np.generic) and value.dtype.kind in "biuf":
         return value.item()

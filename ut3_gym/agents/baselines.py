@@ -24,7 +24,7 @@ from ut3_gym.envs.common import SINCE_CAP
 
 K = Annotated[int, Field(ge=1, le=int(BOUNDS["k"].hi))]
 """A TTT step count; the env's action set must hold it (checked at ``reset``)."""
-Probability = Annotated[float, Field(ge=0.0, le=1.0)]
+Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 ZScore = Annotated[float, Field(allow_inf_nan=False)]
 """[σ] A finite entropy z-score."""
 

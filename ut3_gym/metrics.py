@@ -14,6 +14,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ut3_gym._internal.arguments import checked
+from ut3_gym._internal.schema import BOUNDS, whole
 
 MIN_DEPTH = 1e-3
 """[m] The default ``min_depth``: ground truth must exceed it; predictions are clipped to it."""
@@ -172,10 +173,15 @@ def batch_errors(
         with warnings.catch_warnings():
             # Frames without an evaluated pixel give an all-NaN slice; their rows become NaN.
             warnings.simplefilter("ignore", RuntimeWarning)
-            ratio = np.nanmedian(np.where(mask, gt, np.nan), axis=(1, 2)) / np.nanmedian(
-                np.where(mask, pred, np.nan), axis=(1, 2)
+            med_gt = np.nanmedian(np.where(mask, gt, np.nan), axis=(1, 2))
+            med_pred = np.nanmedian(np.where(mask, pred, np.nan), axis=(1, 2))
+        bad = np.flatnonzero(mask.any(axis=(1, 2)) & ~(med_pred > 0))  # as compute_errors
+        if bad.size:  # −pred had scored as pred, 0·pred as a prediction
+            raise ValueError(
+                f"batch_errors: median_scaling needs a median prediction > 0 [m] on every "
+                f"frame; frames {bad[:5].tolist()} have {med_pred[bad[:5]].tolist()}"
             )
-        pred = pred * np.nan_to_num(ratio, nan=1.0)[:, None, None]
+        pred = pred * np.nan_to_num(med_gt / med_pred, nan=1.0)[:, None, None]
     return frame_errors(_frame_targets(gt, mask), pred, 0, min_depth, max_depth)
 
 
@@ -195,6 +201,26 @@ class FrameTargets(NamedTuple):
 def _frame_targets(gt64: np.ndarray, mask: np.ndarray) -> FrameTargets:
     g = np.where(mask, gt64, 1.0)
     return FrameTargets(g, 1.0 / g, np.log(g), mask, mask.sum(axis=(1, 2)).astype(np.float64))
+
+
+def _check_span(
+    truth: tuple[int, ...], pred: Any, first: Any, name: str
+) -> tuple[int, int, int, int]:
+    """``(T, N, H, W)`` when ``pred`` is real [N, H, W] of the truth's [T, H, W] frames and
+    frames ``first … first + N − 1`` lie in the stream; ``ValueError`` if not (a cheap check
+    by hand: these run per batch; a negative ``first`` had scored other frames silently)."""
+    T, shape, kind = truth[0], np.shape(pred), np.asarray(pred).dtype.kind
+    if kind not in "iuf" or len(shape) != 3 or shape[1:] != truth[1:]:
+        raise ValueError(
+            f"{name}: pred is {np.asarray(pred).dtype} {list(shape)}; valid: real depths [m] "
+            f"[N, H, W] with [H, W] = {list(truth[1:])}"
+        )
+    if not (whole(first) and first >= 0 and first + shape[0] <= T):
+        raise ValueError(
+            f"{name}: first = {first!r} for {shape[0]} frames; valid: an integer in "
+            f"0 … {T - shape[0]} (the stream has {T} frames)"
+        )
+    return T, shape[0], shape[1], shape[2]
 
 
 def frame_targets(
@@ -220,11 +246,11 @@ def frame_errors(
     """The seven metrics of ``pred`` [N, H, W] [m] against frames ``first … first + N − 1`` of
     ``targets``: [N, 7] float64 in :data:`METRIC_NAMES` order (the kernel of
     :func:`batch_errors`, without median scaling); NaN rows where a frame has no evaluated
-    pixel."""
-    sl = slice(first, first + len(pred))
+    pixel. ``ValueError`` unless ``pred`` is real of the frames' [H, W], ``first`` an integer in
+    0 … T − N and ``pred`` not NaN on an evaluated pixel (the rule of :func:`batch_errors`)."""
+    n = _check_span(targets.gt.shape, pred, first, "frame_errors")[1]
+    sl = slice(first, first + n)
     gt, inv_gt, mask = targets.gt[sl], targets.inv_gt[sl], targets.mask[sl]
-    if gt.shape != np.shape(pred):
-        raise ValueError(f"need pred of shape {gt.shape}, got {np.shape(pred)}")
     pred = np.where(mask, np.clip(np.asarray(pred, dtype=np.float64), min_depth, max_depth), 1.0)
     # One [N, 7] row of per-frame sums, a term at a time (a stacked [N, H, W, 7] array summed
     # over H and W is strided and was 2-3x slower).
@@ -244,6 +270,12 @@ def frame_errors(
     with np.errstate(invalid="ignore", divide="ignore"):
         out = sums / targets.n[sl, None]
     out[:, 2:4] = np.sqrt(out[:, 2:4])
+    nan = np.flatnonzero(np.isnan(out[:, 0]) & (targets.n[sl] > 0))  # no sum over H, W again
+    if nan.size:  # a NaN row had read as "no ground truth"
+        raise ValueError(
+            f"frame_errors: pred is NaN on evaluated pixels of frames {(nan[:5] + first).tolist()}"
+            "; a prediction is a depth [m] (values outside [min_depth, max_depth] are clipped)"
+        )
     return out
 
 
@@ -297,17 +329,26 @@ def lagged_errors(
     Args:
         targets: the stream's ground truth (:func:`lag_targets`).
         pred: [N, H, W] predicted depth [m] of frames ``first … first + N − 1``.
-        first: the frame of ``pred[0]``.
-        lag_max: [frames] how many later frames each prediction is scored on.
+        first: the frame of ``pred[0]``, an integer in 0 … T − N.
+        lag_max: [frames] how many later frames each prediction is scored on (0 … 10 000).
 
     Returns:
         [N, lag_max, 2] float64: abs_rel and a1 (:data:`STREAM_METRIC_NAMES`) of ``pred[r]``
         against frame ``first + r + l`` at ``[r, l − 1]``, l = 1 … lag_max, on that frame's
         evaluated pixels (as :func:`batch_errors`: predictions clipped to the depth range); NaN
-        past the stream's end or where the frame has no evaluated pixel.
+        past the stream's end or where the frame has no evaluated pixel. A NaN in ``pred`` is
+        a ``ValueError``.
     """
-    T, n = len(targets.n), len(pred)
+    T, n = _check_span(targets.gt.shape, pred, first, "lagged_errors")[:2]
+    hi = int(BOUNDS["length"].hi)
+    if not (whole(lag_max) and 0 <= lag_max <= hi):
+        top = f"{hi:,}".replace(",", " ")
+        raise ValueError(
+            f"lagged_errors: lag_max = {lag_max!r}; valid: an integer in 0 … {top} frames"
+        )
     p = np.clip(np.asarray(pred, dtype=np.float32), min_depth, max_depth)
+    if np.isnan(p).any():  # 0 · NaN: one NaN pixel makes every later frame's sums NaN
+        raise ValueError("lagged_errors: pred holds NaN; a prediction is a depth [m]")
     out = np.full((n, lag_max, len(STREAM_METRIC_NAMES)), np.nan)
     for lag in range(1, lag_max + 1):
         m = min(n, T - first - lag)

@@ -97,6 +97,7 @@ def depth_maps(episode: Episode) -> Iterator[np.ndarray]:
     label: Label = None
     n_actions = len(episode.ks) + 2
     for t, a in enumerate(episode.trace["action"].to_numpy()):
+        _action_name(a, episode.ks)  # an action of the episode's set (−1 had read ks[−2])
         if a == n_actions - 1:
             label = None
         elif a > 0:
@@ -106,14 +107,33 @@ def depth_maps(episode: Episode) -> Iterator[np.ndarray]:
 
 
 def error_colormap(pred: np.ndarray, depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """|d̂ − d| / d → uint8 RGB (inferno, 0 … :data:`ERROR_MAX`); no ground truth: grey."""
-
+    """|d̂ − d| / d → uint8 RGB [H, W, 3] (inferno, 0 … :data:`ERROR_MAX`); no ground truth:
+    grey. ``pred`` and ``depth`` [m] are real [H, W] arrays of one shape, ``valid`` a bool mask
+    of it (a ``ValueError`` if not: a mismatch had been numpy's broadcast error)."""
+    arrays = {"pred": np.asarray(pred), "depth": np.asarray(depth), "valid": np.asarray(valid)}
+    shapes = {name: list(a.shape) for name, a in arrays.items()}
+    if len({tuple(v) for v in shapes.values()}) > 1 or len(shapes["pred"]) != 2:
+        raise ValueError(f"error_colormap: shapes {shapes}; valid: one [H, W] shape")
+    kinds = {name: a.dtype.kind for name, a in arrays.items()}
+    if kinds["pred"] not in "iuf" or kinds["depth"] not in "iuf" or kinds["valid"] != "b":
+        raise ValueError(
+            f"error_colormap: dtypes {[str(a.dtype) for a in arrays.values()]}; valid: real "
+            "pred and depth [m], a bool valid mask"
+        )
     err = np.abs(pred - depth) / np.where(valid, depth, 1.0)
     rgb = colorize("error", np.clip(err / ERROR_MAX, 0.0, 1.0))
     return (np.where(valid[..., None], rgb, 0.5) * 255).round().astype(np.uint8)
 
 
 def _action_name(a: int, ks: tuple[int, ...]) -> str:
+    """``skip``, ``TTT-k`` or ``reset``: the name of action ``a`` of an episode's action set
+    (0 … len(ks) + 1); any other value is a ``ValueError`` (−1 had read "TTT-1", 9 been an
+    IndexError)."""
+    n = len(ks) + 1
+    if isinstance(a, bool | np.bool_) or not isinstance(a, int | np.integer) or not 0 <= a <= n:
+        raise ValueError(
+            f"episode: action a = {a!r}; valid: 0 … {n} (skip, TTT-k of ks {tuple(ks)}, reset)"
+        )
     if a == 0:
         return "skip"
     if a == len(ks) + 1:

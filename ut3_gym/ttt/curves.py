@@ -12,16 +12,18 @@ from __future__ import annotations
 import io
 import os
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import pandas as pd
+from pydantic import Field
 from tqdm import tqdm
 
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import read_small
 from ut3_gym._internal.plotting import is_own_picture, pyplot, save_png
-from ut3_gym.metrics import METRIC_NAMES, batch_errors
+from ut3_gym._internal.schema import BOUNDS
+from ut3_gym.metrics import ABS_REL_MAX, METRIC_NAMES, batch_errors
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.evaluate import SHIFT_THRESHOLD
 from ut3_gym.tasks import get_task
@@ -34,6 +36,11 @@ COLUMNS = (
     "task", "objective", "init", "k", "abs_rel", "rmse_log", "a1",
     "entropy_before", "entropy_after", "ms_per_step", "frames",
 )  # fmt: skip
+
+
+_K = Annotated[int, Field(ge=0, le=int(BOUNDS["k"].hi))]
+"""A curve's step count: 0 (the source model) … ``BOUNDS["k"]``'s largest."""
+_SEED = Annotated[int, Field(ge=0, le=int(BOUNDS["seed"].hi))]
 
 
 def _eval_frames(stream: Stream, every: int = 1) -> list[int]:
@@ -55,7 +62,7 @@ def stream_curve(
     source: SourceModel,
     stream: Stream,
     objective: str,
-    ks: list[int],
+    ks: list[_K],
     init: str,
     config: TTTConfig | None = None,
     every: int = 1,
@@ -107,9 +114,9 @@ def _row(t: int, k: int, err: np.ndarray, before: float, after: float, ms: float
 def ttt_curve(
     source: SourceModel,
     task: str,
-    seeds: list[int] | None = None,
+    seeds: list[_SEED] | None = None,
     objectives: list[str] | None = None,
-    ks: list[int] | None = None,
+    ks: list[_K] | None = None,
     init: str = "scratch",
     length: int | None = None,
     config: TTTConfig | None = None,
@@ -117,7 +124,11 @@ def ttt_curve(
     every: int = 1,
 ) -> pd.DataFrame:
     """One row per (objective, k): mean metrics over evaluated frames of all streams
-    (``objectives``: ``None`` for every one; ``every``: TTT on every n-th frame, n ≥ 1)."""
+    (``objectives``: ``None`` for every one; ``every``: TTT on every n-th frame, n ≥ 1; each
+    seed and each k once: a repeated seed had doubled its stream's weight in the means)."""
+    for name, values in (("seeds", seeds), ("ks", ks)):
+        if values is not None and (not values or len(set(values)) != len(values)):
+            raise ValueError(f"ttt_curve: {name} = {values!r}; valid: a non-empty list, each once")
     if objectives is not None and not objectives:
         raise ValueError(f"objectives = {objectives!r}; valid: a non-empty list, or None for all")
     if every < 1:
@@ -192,7 +203,8 @@ def replot(csv: str | Path) -> Path:
     """Redraw the PNG beside a ``ttt-curve`` CSV from the CSV alone (nothing is recomputed).
 
     The CSV is a regular ``.csv`` file of at most 1 MiB (a FIFO had hung, ``/dev/zero`` run out
-    of memory) with the curve's columns, whole step counts ≥ 0 and finite metrics; the PNG
+    of memory) with the curve's columns and finite numbers in their ranges (whole step counts
+    in 0 … 1024, abs_rel ≥ 0, a1 in 0 … 1, frames ≥ 1: ``_RANGES``); the PNG
     beside it is replaced only when the project wrote it (a user's had been)."""
     path = Path(csv)
     if path.suffix.lower() != ".csv":  # its PNG is the same name with .png: never the input
@@ -213,13 +225,37 @@ def replot(csv: str | Path) -> Path:
     return plot_curve(table, out)
 
 
+_RANGES = {
+    "k": (0.0, BOUNDS["k"].hi),
+    "abs_rel": (0.0, ABS_REL_MAX),
+    "rmse_log": (0.0, np.inf),
+    "a1": (0.0, 1.0),
+    "ms_per_step": (0.0, np.inf),
+    "frames": (1.0, np.inf),
+}
+"""What each of a curve's numbers may be (entropies: any finite number)."""
+
+
 def _check_values(table: pd.DataFrame, where: str) -> None:
-    """Refuse a curve whose k are no whole counts ≥ 0 or whose metrics are not finite numbers
-    (NaN and k = −5 had been drawn, a string k been a raw ``int()`` error)."""
+    """Refuse a curve whose k are no whole counts in 0 … ``BOUNDS["k"]``, whose frames are no
+    whole counts ≥ 1 or whose metrics are not finite numbers in their range (NaN, k = −5 and
+    abs_rel = −1 had been drawn, k = 10³⁰ failed inside matplotlib, a string k been a raw
+    ``int()`` error)."""
     numbers = table[list(COLUMNS[3:])].apply(pd.to_numeric, errors="coerce").to_numpy(float)
-    k = numbers[:, 0]
-    if not (np.isfinite(numbers).all() and (k >= 0).all() and (k == np.round(k)).all()):
-        raise ValueError(f"{where}: its k are not whole counts ≥ 0 or its metrics not finite")
+    for col, (lo, hi) in _RANGES.items():
+        x = numbers[:, COLUMNS[3:].index(col)]
+        whole_count = col in ("k", "frames")
+        bad = ~((x >= lo) & (x <= hi)) | ((x != np.round(x)) if whole_count else False)
+        if bad.any():
+            top = "∞" if hi == np.inf else f"{hi:g}"
+            kind = "whole counts" if whole_count else "finite values"
+            raise ValueError(
+                f"{where}: its k are not whole counts ≥ 0 or its metrics not finite numbers in "
+                f"their ranges: {col} = {x[bad][0]:g}; valid: {kind} in {lo:g} … {top}"
+            )
+    entropy = numbers[:, [COLUMNS[3:].index(c) for c in ("entropy_before", "entropy_after")]]
+    if not np.isfinite(entropy).all():
+        raise ValueError(f"{where}: its entropies are not all finite numbers [nats]")
 
 
 def main(argv: list[str] | None = None) -> int:

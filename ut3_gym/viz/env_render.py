@@ -16,7 +16,7 @@ class Rendering:
     """``render()`` for the env.
 
     ``render()`` (``render_mode="rgb_array"``) returns uint8 ``[2·(16 + H) + 56, 2·3·W, 3]``
-    (224 × 1344 for 64 × 224 frames): labelled panels *frame*, *predicted depth* (naming the
+    (216 × 1344 for 64 × 224 frames): labelled panels *frame*, *predicted depth* (naming the
     weights shown) and *uncertainty σ*, above a timeline of intensity, frame entropy and
     keyframes so far. Its cost: on the live backend the maps of the step are kept, so nothing
     is recomputed (a few ms to draw); on the table backend one source-weights inference per

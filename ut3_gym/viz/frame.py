@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 
@@ -39,6 +41,40 @@ def _panel(image: np.ndarray, label: str) -> np.ndarray:
     return np.concatenate([header, big], axis=0)
 
 
+def _check_frame_inputs(stream: Any, t: Any, depth: Any, sigma: Any, history: Any) -> None:
+    """:func:`env_frame`'s checks, by hand (it draws every rendered step): a ``ValueError``
+    naming the argument (a string depth had been numpy's DTypePromotionError, a complex one a
+    ComplexWarning, a 2-tuple of history an unpack error, ``stream=None`` a TypeError)."""
+    if not all(hasattr(stream, a) for a in ("rgb", "intensity", "__len__")):
+        raise ValueError(f"env_frame: stream is a {type(stream).__name__}; valid: a Stream")
+    T, size = len(stream), tuple(stream.rgb.shape[1:3])
+    if not whole(t) or not 0 <= t < T:
+        raise ValueError(f"env_frame: t = {t!r}; valid: a frame in 0 … {T - 1}")
+    for name, a in (("depth", depth), ("sigma", sigma)):
+        arr = np.asarray(a) if isinstance(a, np.ndarray) else None
+        if arr is None or arr.dtype.kind not in "iuf" or arr.shape != size:
+            what = f"{arr.dtype} {list(arr.shape)}" if arr is not None else type(a).__name__
+            raise ValueError(
+                f"env_frame: {name} is {what}; valid: a real array of the frame's [H, W] = "
+                f"{list(size)}"
+            )
+        if np.isinf(arr).any():
+            raise ValueError(f"env_frame: {name} holds ±inf; valid: finite values or NaN")
+    if not isinstance(history, list) or not all(
+        isinstance(h, tuple)
+        and len(h) == 3
+        and all(isinstance(v, int | float | np.number) for v in h[:2])
+        and isinstance(h[2], bool | np.bool_)
+        for h in history
+    ):
+        raise ValueError(
+            f"env_frame: history = {str(history)[:60]}; valid: a list of (intensity, entropy, "
+            "keyframe) tuples of two numbers and a bool, one per frame so far"
+        )
+    if len(history) > T:
+        raise ValueError(f"env_frame: history has {len(history)} entries of a {T}-frame stream")
+
+
 def env_frame(
     stream: Stream,
     t: int,
@@ -51,16 +87,13 @@ def env_frame(
     weights the depth comes from), above a timeline strip of intensity (blue), frame entropy
     (orange, min–max scaled) and keyframes (red ticks) so far.
 
-    Returns uint8 [SCALE·(16 + H) + 56, SCALE·3·W, 3] (224 × 1344 for 64 × 224 frames)."""
+    ``stream`` is a :class:`Stream`, ``t`` a frame of it, ``depth`` [m] and ``sigma`` real
+    [H, W] arrays of its frames' shape, finite or NaN, and ``history`` a list of (intensity,
+    entropy, keyframe) per frame so far: a ``ValueError`` naming the argument if not.
+
+    Returns uint8 [SCALE·(16 + H) + 56, SCALE·3·W, 3] (216 × 1344 for 64 × 224 frames)."""
+    _check_frame_inputs(stream, t, depth, sigma, history)
     T = len(stream)
-    if not whole(t) or not 0 <= t < T:
-        raise ValueError(f"env_frame: t = {t!r}; valid: a frame in 0 … {T - 1}")
-    size = stream.rgb.shape[1:3]
-    if np.shape(depth) != size or np.shape(sigma) != size:
-        raise ValueError(
-            f"env_frame: depth {np.shape(depth)} and sigma {np.shape(sigma)} must be the frame's "
-            f"[H, W] = {list(size)}"
-        )
     valid = np.ones_like(depth, dtype=bool)
     depth_label = "predicted depth" + (f" ({weights})" if weights else "")
     top = np.concatenate(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -62,11 +63,15 @@ def contact_sheet(stream: Stream, out: str | Path, n_frames: int = 6) -> Path:
 
     Args:
         stream: the stream to show.
-        out: output path (``.png``).
+        out: output path (a ``str`` or ``Path`` ending in ``.png``).
         n_frames: frames sampled evenly along the stream.
     """
     if not all(hasattr(stream, a) for a in ("rgb", "depth", "valid", "kind", "intensity")):
         raise TypeError(f"contact_sheet: stream is a {type(stream).__name__}; valid: a Stream")
+    if not isinstance(out, str | os.PathLike):  # 5 had been pathlib's TypeError
+        raise ValueError(
+            f"contact_sheet: out = {out!r}; valid: a path (str or Path) ending in .png"
+        )
     out = png_path(out)
     check_replaceable_picture(out)  # before the drawing
     hi = int(BOUNDS["sheet_frames"].hi)

@@ -136,6 +136,23 @@ def _class_refs(item: dict[str, Any]) -> Any:
 
 _WIDTH = Annotated[int, Field(ge=1, le=2048, strict=True)]
 _LAYERS = Annotated[list[_WIDTH], Field(max_length=8)]
+_HEADS = Annotated[list[dict[str, _LAYERS]], Field(max_length=8)]
+"""SB3's older list-of-dicts ``net_arch``: ≤ 8 entries, as the docs promise (1000 had passed)."""
+LOG_STD_MAX = 20.0
+"""The largest magnitude of ``log_std_init`` (a std of e^±20; NaN, ±inf and 1e308 had been
+accepted)."""
+
+ACTIVATIONS = frozenset(
+    {
+        "CELU", "ELU", "GELU", "Hardshrink", "Hardsigmoid", "Hardswish", "Hardtanh",
+        "LeakyReLU", "LogSigmoid", "Mish", "PReLU", "RReLU", "ReLU", "ReLU6", "SELU", "SiLU",
+        "Sigmoid", "Softplus", "Softshrink", "Softsign", "Tanh", "Tanhshrink",
+    }
+)  # fmt: skip
+"""The ``activation_fn`` classes of ``torch.nn`` a file may name: elementwise activations SB3
+can build without arguments (``MultiheadAttention`` and ``Threshold`` need arguments;
+``Softmax``, ``Softmin``, ``LogSoftmax``, ``Softmax2d`` and ``GLU`` are no elementwise
+activation)."""
 
 
 def _optimizer_value(value: Any) -> Any:
@@ -164,15 +181,19 @@ _KWARG = Annotated[Any, PlainValidator(_optimizer_value)]
 
 class PolicyKwargs(BaseModel):
     """What an SB3 zip's ``policy_kwargs`` may hold without ``trusted``: plain, bounded data
-    (layer widths ≤ 2048, ≤ 8 layers) and allow-listed classes, which SB3 instantiates with
-    its own arguments. A file can name a class but never call one."""
+    (layer widths ≤ 2048, ≤ 8 layers, ≤ 8 entries of a list of dicts, a finite
+    ``log_std_init`` in ±:data:`LOG_STD_MAX`) and allow-listed classes (an ``activation_fn`` of
+    :data:`ACTIVATIONS`), which SB3 instantiates with its own arguments. A file can name a class
+    but never call one."""
 
     model_config = ConfigDict(strict=True, extra="forbid", arbitrary_types_allowed=True)
 
-    net_arch: _LAYERS | dict[str, _LAYERS] | list[dict[str, _LAYERS]] | None = None
+    net_arch: _LAYERS | dict[str, _LAYERS] | _HEADS | None = None
     activation_fn: type | None = None
     ortho_init: bool | None = None
-    log_std_init: float | None = None
+    log_std_init: (
+        Annotated[float, Field(ge=-LOG_STD_MAX, le=LOG_STD_MAX, allow_inf_nan=False)] | None
+    ) = None
     full_std: bool | None = None
     use_sde: bool | None = None
     clip_mean: Annotated[float, Field(ge=0.0, le=100.0)] | None = None
@@ -197,7 +218,9 @@ class PolicyKwargs(BaseModel):
         from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
         ok = {
-            "activation_fn": lambda c: c.__module__ == "torch.nn.modules.activation",
+            "activation_fn": lambda c: (
+                c.__module__ == "torch.nn.modules.activation" and c.__name__ in ACTIVATIONS
+            ),
             "features_extractor_class": lambda c: (
                 issubclass(c, BaseFeaturesExtractor) and c is not BaseFeaturesExtractor
             ),
@@ -206,7 +229,14 @@ class PolicyKwargs(BaseModel):
             ),
         }[str(info.field_name)]
         if not ok(value):
-            raise ValueError(f"{value.__module__}.{value.__name__} is not a {info.field_name}")
+            valid = (
+                f"; valid: one of torch.nn's {', '.join(sorted(ACTIVATIONS))}"
+                if "activ" in str(info.field_name)
+                else ""
+            )
+            raise ValueError(
+                f"{value.__module__}.{value.__name__} is not a {info.field_name}{valid}"
+            )
         return value
 
 

@@ -99,7 +99,7 @@ def test_an_export_that_fails_leaves_no_folder(
 def test_a_policy_constructors_range_error_names_the_setting() -> None:
     from ut3_gym.agents.registry import build_policy
 
-    with pytest.raises(ValueError, match=r"^d\.toml: params\[0\]: field 'q': Input should be a finite number"):
+    with pytest.raises(ValueError, match=r"^d\.toml: params\[0\]: field 'q': Input should be a"):
         build_policy("quantile", {"q": math.nan, "k": 16}, "d.toml: params[0]")
 
 

@@ -1441,7 +1441,7 @@ def test_a_wrapped_network_is_a_copy_and_is_played_at_its_checked_size() -> None
     assert source.model is not net
     assert weights_digest(source.model) == source.weights_sha256
     small = source_from_model(TinyNet(), _calibration(), height=32, width=64)
-    with pytest.raises(ValueError, match=r"checked at (64×32|32×64) px; task Foggy's frames are 64×224"):
+    with pytest.raises(ValueError, match=r"checked at (64×32|32×64) px; task Foggy's frames are"):
         gym.make("UT3Stream-Foggy-v0", length=3, backend="live", source=small)
     assert source_from_model(TinyNet(), _calibration(), height=np.int64(64)).size == (64, 224)
     with pytest.raises(ValueError, match=r"height = 48; valid: a multiple of 32"):

@@ -288,3 +288,15 @@ def test_a_protocol_naming_what_does_not_exist_is_refused_when_registered() -> N
                 dataclasses.replace(base, name=f"probe{i}", id_prefix=f"Probe{i}", **change)
             )
         assert f"probe{i}" not in PROTOCOLS
+
+
+def test_the_observation_normalizer_refuses_another_shape() -> None:
+    """``ObsNormalizer`` given an observation of another length had failed with numpy's
+    broadcast error (or broadcast a length-1 one over every field)."""
+    from ut3_gym.agents.sb3.stats import ObsNormalizer
+
+    norm = ObsNormalizer(np.zeros(8), np.ones(8), 1e-8, 10.0)
+    for obs in (np.zeros(7), np.zeros(1), np.zeros((1, 8))):
+        with pytest.raises(ValueError, match=r"ObsNormalizer: an observation of shape"):
+            norm(obs)
+    assert norm(np.ones(8)).shape == (8,)

@@ -138,7 +138,15 @@ class ObsNormalizer:
     clip_obs: float
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        z = (np.asarray(obs, np.float64) - self.mean) / np.sqrt(self.var + self.epsilon)
+        """``obs`` (n_obs,) normalized; a ``ValueError`` for another shape (a broadcast had
+        normalized a wrong-length observation against the wrong statistics)."""
+        x = np.asarray(obs, np.float64)
+        if x.shape != self.mean.shape:
+            raise ValueError(
+                f"ObsNormalizer: an observation of shape {x.shape}; valid: {self.mean.shape}, "
+                "the statistics' shape"
+            )
+        z = (x - self.mean) / np.sqrt(self.var + self.epsilon)
         return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
 
 

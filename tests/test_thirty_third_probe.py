@@ -300,3 +300,74 @@ def test_the_observation_normalizer_refuses_another_shape() -> None:
         with pytest.raises(ValueError, match=r"ObsNormalizer: an observation of shape"):
             norm(obs)
     assert norm(np.ones(8)).shape == (8,)
+
+
+# -- probe 34A: the recorded readers ------------------------------------------------------------
+
+
+def _folder_env(path: Path, fmt: str) -> gym.Env:
+    return gym.make("ut3_gym:UT3Stream-Folder-v0", path=str(path), format=fmt, backend="live")
+
+
+@pytest.mark.parametrize("edit", ["other", "none"])
+def test_a_shift_sequence_has_one_camera(tmp_path: Path, edit: str) -> None:
+    """A later frame's label with 5× the focal length had been ignored (the first frame's
+    taken); a first frame without intrinsics had taken SHIFT's default camera while every other
+    label gave another."""
+    import json
+
+    from ut3_gym.world import make_stream
+    from ut3_gym.world.recorded import RecordedDataError, write_shift
+
+    write_shift(make_stream("Clear", 1, length=3), tmp_path, zipped=False)
+    labels = tmp_path / "det_2d.json"
+    data = json.loads(labels.read_text())
+    if edit == "other":
+        data["frames"][2]["intrinsics"]["focal"][0] *= 5
+    else:
+        del data["frames"][0]["intrinsics"]
+    labels.write_text(json.dumps(data))
+    message = "00000020 gives other intrinsics than" if edit == "other" else "00000000 gives none"
+    with pytest.raises(RecordedDataError, match=rf"0000-seq frame {message}"):
+        _folder_env(tmp_path, "shift").reset(seed=0)
+
+
+def test_a_kitti_rig_offset_is_bounded(tmp_path: Path) -> None:
+    """``P_rect_02``'s translation set to 1e25 had put camera 2 7.7e22 m from camera 0 and
+    moved every pose (and reward)."""
+    from ut3_gym.world import make_stream
+    from ut3_gym.world.recorded import RecordedDataError, write_kitti
+
+    write_kitti(make_stream("Clear", 1, length=3), tmp_path)
+    calib = next(tmp_path.rglob("calib_cam_to_cam.txt"))
+    lines = calib.read_text().splitlines()
+    at = next(i for i, line in enumerate(lines) if line.startswith("P_rect_02:"))
+    values = lines[at].split()
+    values[4] = "1e25"  # fx·baseline: camera 2's offset along x
+    lines[at] = " ".join(values)
+    calib.write_text("\n".join(lines) + "\n")
+    with pytest.raises(RecordedDataError, match=r"P_rect_02 \(camera 2's offset\) places a"):
+        _folder_env(tmp_path, "kitti").reset(seed=0)
+
+
+def test_recorded_poses_and_depth_say_what_is_wrong(tmp_path: Path) -> None:
+    """A reflection (an orthonormal matrix of determinant −1) had been called "not
+    orthonormal"; negative depth on half of each frame had been left unscored silently."""
+    from ut3_gym.world import make_stream
+    from ut3_gym.world.recorded import RecordedDataError, write_folder
+
+    write_folder(make_stream("Night", 1, length=3), tmp_path / "a" / "seq")
+    poses = tmp_path / "a" / "seq" / "poses.txt"
+    rows = np.loadtxt(poses).reshape(-1, 3, 4) if poses.read_text().count("\n") else None
+    assert rows is not None
+    rows[:, :, :3] *= -1
+    np.savetxt(poses, rows.reshape(len(rows), 12))
+    with pytest.raises(RecordedDataError, match=r"pose of frame 0 is a reflection"):
+        _folder_env(tmp_path / "a", "folder").reset(seed=0)
+    write_folder(make_stream("Night", 1, length=3), tmp_path / "b" / "seq")
+    first = tmp_path / "b" / "seq" / "depth" / "000000.npy"
+    d = np.load(first)
+    d[:, : d.shape[1] // 2] *= -1
+    np.save(first, d)
+    with pytest.raises(RecordedDataError, match=r"frame 0's depth holds negative values"):
+        _folder_env(tmp_path / "b", "folder").reset(seed=0)

@@ -186,8 +186,10 @@ def pose_problem(P: Any) -> str:
         )
     elif not np.allclose(P[3], [0, 0, 0, 1], atol=1e-6):
         why = "has a last row other than 0 0 0 1"
-    elif not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) <= 0:
+    elif not np.allclose(R @ R.T, np.eye(3), atol=1e-3):
         why = "has a rotation that is not orthonormal"
+    elif np.linalg.det(R) <= 0:
+        why = "is a reflection (determinant −1), not a rotation (orthonormal, determinant +1)"
     else:
         why = ""
     return why
@@ -223,6 +225,12 @@ def check_sequence(raw: RawSequence, where: str) -> None:
             raise RecordedDataError(
                 f"{where}: frame {t}'s depth holds values, none in (0.001, 1000] m (a wrong "
                 "sign or scale); valid: depth in metres, 0 or NaN where unknown"
+            )
+        if bool((d < 0).any()):  # no marker: a wrong sign, which masking would hide
+            raise RecordedDataError(
+                f"{where}: frame {t}'s depth holds negative values (the least "
+                f"{float(np.nanmin(d)):.3g}); valid: depth in metres, 0 or NaN where unknown "
+                "(values past 1000 m are left unscored)"
             )
     poses = np.asarray(raw.poses, np.float64)
     for t, P in enumerate(poses):

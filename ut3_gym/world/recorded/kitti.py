@@ -102,6 +102,20 @@ def _calib_rotation(calib: dict[str, np.ndarray | str], key: str, path: Path) ->
     return R
 
 
+RIG_MAX_M = 100.0
+"""[m] The largest offset between two sensors of one rig a calibration may give (KITTI's are
+under 2 m; 1e25 had been accepted and moved every pose)."""
+
+
+def _check_offset(t: np.ndarray, key: str, path: Path) -> None:
+    """Refuse a rig offset ``t`` [m] (3,) longer than :data:`RIG_MAX_M`, naming the key."""
+    if not float(np.linalg.norm(t)) <= RIG_MAX_M:
+        raise RecordedDataError(
+            f"{path}: {key} places a sensor {float(np.linalg.norm(t)):.3g} m away; valid: a "
+            f"rig's offset of at most {RIG_MAX_M:g} m"
+        )
+
+
 def _cam2_from_imu(date_dir: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
     """(T_cam2_imu [4, 4], K [3, 3], ``S_rect_02`` as (W, H) [px] or ``None``) from a KITTI
     date folder's three calibration files."""
@@ -115,10 +129,14 @@ def _cam2_from_imu(date_dir: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, i
         T2[:3, 3] = np.linalg.solve(P2[:, :3], P2[:, 3])
     except np.linalg.LinAlgError as err:
         raise RecordedDataError(f"{cc_path}: P_rect_02's 3 × 3 part is singular") from err
+    _check_offset(T2[:3, 3], "P_rect_02 (camera 2's offset)", cc_path)
     vc_path, iv_path = date_dir / "calib_velo_to_cam.txt", date_dir / "calib_imu_to_velo.txt"
     vc, iv = _read_calib(vc_path), _read_calib(iv_path)
-    T_cam0_velo = rigid(_calib_rotation(vc, "R", vc_path), _calib_value(vc, "T", 3, vc_path))
-    T_velo_imu = rigid(_calib_rotation(iv, "R", iv_path), _calib_value(iv, "T", 3, iv_path))
+    T_vc, T_iv = _calib_value(vc, "T", 3, vc_path), _calib_value(iv, "T", 3, iv_path)
+    _check_offset(T_vc, "T", vc_path)
+    _check_offset(T_iv, "T", iv_path)
+    T_cam0_velo = rigid(_calib_rotation(vc, "R", vc_path), T_vc)
+    T_velo_imu = rigid(_calib_rotation(iv, "R", iv_path), T_iv)
     size = None
     if "S_rect_02" in cc:  # the rectified frame size, W H [px]: two whole sides in range
         s = _calib_value(cc, "S_rect_02", 2, cc_path)

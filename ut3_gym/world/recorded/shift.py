@@ -256,7 +256,7 @@ def read(
     kinds: list[str] = []
     intensity: list[float] = []
     poses: list[np.ndarray] = []
-    K = None
+    Ks: dict[str, np.ndarray] = {}  # frame → the intrinsics its label gives
     for n in numbers:
         img = append_frame(rgb, img_files.read(images[n]), img_files.where(images[n]))
         d = None
@@ -279,14 +279,10 @@ def read(
                 poses.append(shift_pose(_numbers(ext["location"], 3), _numbers(ext["rotation"], 3)))
             else:
                 poses.append(np.full((4, 4), np.nan))
-            if K is None:
-                intr = label.get("intrinsics")
-                if isinstance(intr, dict) and "focal" in intr and "center" in intr:
-                    (fx, fy), (cx, cy) = _numbers(intr["focal"], 2), _numbers(intr["center"], 2)
-                    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], np.float64)
-                else:
-                    h, w = img.shape[:2]
-                    K = SHIFT_K * np.array([[w / SHIFT_SIZE[1]], [h / SHIFT_SIZE[0]], [1.0]])
+            intr = label.get("intrinsics")
+            if isinstance(intr, dict) and "focal" in intr and "center" in intr:
+                (fx, fy), (cx, cy) = _numbers(intr["focal"], 2), _numbers(intr["center"], 2)
+                Ks[n] = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], np.float64)
         except (TypeError, ValueError, AttributeError) as err:
             raise RecordedDataError(
                 f"the label of {sequence} frame {n} is malformed ({err}); fix its "
@@ -295,10 +291,28 @@ def read(
             ) from err
         kinds.append(kind)
         intensity.append(s)
-    assert K is not None
+    K = _one_camera(Ks, list(numbers), sequence, rgb[0].shape[:2])
     return RawSequence(
         rgb, depth, K, np.stack(poses), kinds, np.array(intensity, np.float32), sparse=False
     )
+
+
+def _one_camera(Ks: dict[str, np.ndarray], numbers: list[str], seq: str, size: tuple) -> np.ndarray:
+    """The sequence's one intrinsics [3, 3] [px]: every frame's label gives the same, or none
+    does (SHIFT's camera scaled to ``size`` (h, w)); otherwise a :class:`RecordedDataError`
+    naming the frame (a later frame's had been ignored, a first without them taken the
+    default)."""
+    if not Ks:
+        return SHIFT_K * np.array([[size[1] / SHIFT_SIZE[1]], [size[0] / SHIFT_SIZE[0]], [1.0]])
+    m = next(n for n in numbers if n in Ks)
+    bad = next((n for n in numbers if n not in Ks or not np.array_equal(Ks[n], Ks[m])), None)
+    if bad is not None:
+        what = f"other intrinsics than frame {m}'s" if bad in Ks else f"none, frame {m}'s some"
+        raise RecordedDataError(
+            f"the label of {seq} frame {bad} gives {what}; valid: one camera a sequence, in "
+            "every label or in none"
+        )
+    return Ks[m]
 
 
 def _encode_depth(depth: np.ndarray) -> np.ndarray:

@@ -371,3 +371,85 @@ def test_recorded_poses_and_depth_say_what_is_wrong(tmp_path: Path) -> None:
     np.save(first, d)
     with pytest.raises(RecordedDataError, match=r"frame 0's depth holds negative values"):
         _folder_env(tmp_path / "b", "folder").reset(seed=0)
+
+
+# -- probe 34B: today's checks ------------------------------------------------------------------
+
+
+class _Index:
+    """A number type of ``__index__`` only."""
+
+    def __index__(self) -> int:
+        return 1
+
+    def __int__(self) -> int:
+        return 1
+
+
+@pytest.mark.parametrize(
+    "value", [torch.tensor([1e-4]), np.complex128(1e-4 + 1j), _Index()], ids=str
+)
+def test_every_foreign_number_is_refused_by_every_number_field(value: object) -> None:
+    """A 1-element tensor had been rounded to float32 (``TTTConfig`` kept the tensor), a numpy
+    complex lost its imaginary part, a class of ``__index__`` been taken as 1.0."""
+    from ut3_gym.agents.baselines import Random
+    from ut3_gym.ttt.engine import TTTConfig
+
+    for call in (
+        lambda: gym.make("UT3Stream-Foggy-v0", lam=value),
+        lambda: Random(p=value),  # type: ignore[arg-type]
+        lambda: TTTConfig(lr=value),  # type: ignore[arg-type]
+    ):
+        with pytest.raises(ValueError, match=r"valid number"):
+            call()
+    from ut3_gym._internal.schema import _plain
+
+    assert _plain(np.str_("x")) == "x" and type(_plain(np.str_("x"))) is str
+
+
+@pytest.mark.parametrize("family", ["UT3StreamRT", "UT3StreamAsync"])
+def test_a_clock_of_other_frames_is_refused(family: str) -> None:
+    """A 2-frame clock set on a 20-frame episode had ended it after one step (RT; then "its
+    20 frames were played") or raised a raw IndexError (async)."""
+    from ut3_gym.ttt.clock import Clock
+
+    env = gym.make(f"{family}-Foggy-v0")
+    env.reset(seed=0)
+    env.step(0)
+    c = env.unwrapped.clock
+    short = Clock(n_frames=2, tick_ms=c.tick_ms, frame=c.frame, inference=c.inference[:2],
+                  extra=c.extra[:2])  # fmt: skip
+    with pytest.raises(ValueError, match=r"a Clock of 2 frames; valid: a clock of the episode's"):
+        env.unwrapped.clock = short
+    env.reset(seed=1)
+    assert env.unwrapped.clock.n_frames == c.n_frames
+
+
+def test_a_protocol_of_unknown_keywords_is_refused_when_registered() -> None:
+    """``kwargs={"bogus": 1}`` had been registered and failed only at ``gym.make``."""
+    from ut3_gym.envs.protocols import PROTOCOLS, register_protocol
+
+    with pytest.raises(ValueError, match=r"kwargs: unknown arguments \['bogus'\]; valid: \["):
+        register_protocol(dataclasses.replace(PROTOCOLS["lambda"], name="probe9",
+                                              id_prefix="Probe9", kwargs={"bogus": 1}))  # fmt: skip
+    assert "probe9" not in PROTOCOLS
+
+
+def test_the_source_evaluation_counts_each_stream_once_and_names_shapes() -> None:
+    """``eval_source`` with a repeated task or seed had counted a stream twice in the means
+    and the AUROC; ``stream_errors`` of one frame had read it as a batch of 64 rows."""
+    from ut3_gym.model.checkpoint import source_model
+    from ut3_gym.model.evaluate import eval_source, stream_errors
+    from ut3_gym.world import make_stream
+
+    source = source_model()
+    for kwargs, message in (
+        ({"tasks": ("Foggy", "Foggy"), "seeds": [0]}, r"tasks repeat 'Foggy'"),
+        ({"tasks": ("Foggy",), "seeds": [0, 0]}, r"seeds repeat 0"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            eval_source(source, length=2, progress=False, **kwargs)
+    s = make_stream("Clear", 1, length=3)
+    with pytest.raises(ValueError, match=r"valid: rgb \[T, H, W, 3\]"):
+        stream_errors(source, s.rgb[0], s.depth[0], s.valid[0])
+    assert stream_errors(source, s.rgb, s.depth, s.valid).shape == (3, 7)

@@ -311,16 +311,17 @@ def _plain(value: Any, deep: bool = False) -> Any:
         return type(value)(*(_plain(v, deep) for v in value))
     if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind == "b":
         return value.item()  # a 0-d bool array had passed as the float 1.0
-    if isinstance(value, np.generic) and value.dtype.kind in "biuf":
-        return value.item()
-    foreign = not isinstance(value, int | float | complex | np.ndarray | np.generic)
-    if foreign and hasattr(type(value), "__float__") and getattr(value, "ndim", 0) == 0:
-        return _Foreign(value)
+    if isinstance(value, np.generic):  # a complex one had lost its imaginary part
+        return value.item() if value.dtype.kind in "biufUS" else _Foreign(value)
+    number = any(hasattr(type(value), m) for m in ("__float__", "__index__", "__int__"))
+    if number and not isinstance(value, int | float | complex | np.ndarray):
+        return _Foreign(value)  # a tensor of any shape, Decimal, Fraction, a class of __index__
     return value
 
 
 class _Foreign:
-    """A number of a type no field takes — ``Decimal``, ``Fraction``, a 0-d tensor — as
+    """A number of a type no field takes — ``Decimal``, ``Fraction``, a tensor, a numpy
+    complex, a class of ``__index__`` — as
     :func:`_plain` hands it to a model: pydantic's strict ``float`` takes anything with
     ``__float__`` (``lr=Decimal("1e-4")`` had reached torch's Adam, ``lam=torch.tensor(1e-4)``
     been rounded to float32), this is refused by every number field; its ``repr`` is the

@@ -148,17 +148,23 @@ def check_settings(
         )
 
 
+def init_keywords(env_class: type) -> list[str]:
+    """Every ``__init__`` keyword of a package env class and its package bases (a clock's
+    ``speed`` as well as the λ env's)."""
+    valid: list[str] = []
+    for cls in env_class.__mro__:
+        if "__init__" in vars(cls) and cls.__module__.startswith("ut3_gym"):
+            params = inspect.signature(vars(cls)["__init__"]).parameters
+            skip = ("self", "unknown", "kwargs")
+            valid += [p for p in params if p not in skip and p not in valid]
+    return valid
+
+
 def refuse_unknown(unknown: dict[str, Any], env: Any) -> None:
-    """A ``TypeError`` naming ``unknown`` keywords and the valid ones: every ``__init__``
-    keyword of ``env``'s class and its bases (a clock's ``speed`` as well as the λ env's)."""
+    """A ``TypeError`` naming ``unknown`` keywords and the valid ones
+    (:func:`init_keywords` of ``env``'s class)."""
     if unknown:
-        valid: list[str] = []
-        for cls in type(env).__mro__:
-            if "__init__" in vars(cls) and cls.__module__.startswith("ut3_gym"):
-                params = inspect.signature(vars(cls)["__init__"]).parameters
-                skip = ("self", "unknown", "kwargs")
-                valid += [p for p in params if p not in skip and p not in valid]
-        raise TypeError(f"unknown arguments {sorted(unknown)}; valid: {valid}")
+        raise TypeError(f"unknown arguments {sorted(unknown)}; valid: {init_keywords(type(env))}")
 
 
 @dataclass(frozen=True)
@@ -238,12 +244,19 @@ def _set_clock(self: Any, value: Any) -> None:
             f"clock = a Clock of {len(value.extra[0])} actions; valid: a clock of "
             f"this env's {int(n)} actions (Clock.from_profile with its ks)"
         )
+    frames = getattr(self, "_T", None)  # the episode's frames, once reset
+    if frames is not None and value.n_frames != frames:
+        raise ValueError(
+            f"clock = a Clock of {value.n_frames} frames; valid: a clock of the episode's "
+            f"{frames} frames (a shorter one had ended the episode early)"
+        )
     self._clock = value
 
 
 CLOCK = property(_get_clock, _set_clock, doc="The episode's :class:`~ut3_gym.ttt.clock.Clock`.")
-"""A clock env's ``clock``: a :class:`~ut3_gym.ttt.clock.Clock` of the env's actions whenever
-it is set (``clock = None`` had failed at the next step with an ``AttributeError``)."""
+"""A clock env's ``clock``: a :class:`~ut3_gym.ttt.clock.Clock` of the env's actions and the
+episode's frames whenever it is set (``clock = None`` had failed at the next step with an
+``AttributeError``, a shorter clock ended the episode early)."""
 
 
 class ResetNeeded(gym.error.ResetNeeded, RuntimeError):

@@ -170,8 +170,17 @@ def _check_references(p: Protocol) -> None:
         )
     if summary is not None and not callable(summary):
         raise ValueError(f"protocol {p.name!r} refused: summary {p.summary!r} is not callable")
+    from ut3_gym.envs.common import init_keywords
+
     for name in ("kwargs", "board_kwargs"):
         check_call(cls, getattr(p, name), f"protocol {p.name!r} {name}")
+        given = getattr(p, name)
+        unknown = sorted(set(given) - set(init_keywords(cls))) if isinstance(given, dict) else []
+        if unknown and cls.__module__.startswith("ut3_gym"):  # its **kwargs refuses them later
+            raise ValueError(
+                f"protocol {p.name!r} {name}: unknown arguments {unknown}; valid: "
+                f"{init_keywords(cls)}"
+            )
 
 
 def board_protocols() -> list[Protocol]:

@@ -29,6 +29,12 @@ def stream_errors(
 
     if batch < 1:  # an integer: @checked
         raise ValueError(f"stream_errors: batch = {batch}; valid: an integer ≥ 1 frames")
+    shapes = (np.shape(rgb), np.shape(depth), np.shape(valid))
+    if len(shapes[0]) != 4 or shapes[0][3] != 3 or not shapes[1] == shapes[2] == shapes[0][:3]:
+        raise ValueError(  # one frame had been read as a batch of 64 rows
+            f"stream_errors: rgb {list(shapes[0])}, depth {list(shapes[1])}, valid "
+            f"{list(shapes[2])}; valid: rgb [T, H, W, 3], depth and valid [T, H, W]"
+        )
     if not len(rgb) or len(depth) != len(rgb) or len(valid) != len(rgb):
         raise ValueError(
             f"stream_errors: {len(rgb)} frames, {len(depth)} depths, {len(valid)} masks; valid: "
@@ -66,6 +72,12 @@ def eval_source(
     per_task: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     if seeds is not None and not seeds:  # an empty list had meant every test seed
         raise ValueError("eval_source: seeds is empty; valid: a list of seeds, or None (test)")
+    for what, given in (("tasks", list(tasks)), ("seeds", list(seeds or []))):
+        again = [x for i, x in enumerate(given) if x in given[:i]]
+        if again:
+            raise ValueError(  # a repeated stream had counted twice in the means and AUROC
+                f"eval_source: {what} repeat {again[0]!r}; valid: each once"
+            )
     jobs = [(t, s) for t in names for s in (seeds or list(get_task(t).seeds.test))]
     for task, seed in tqdm(jobs, desc="eval-source", unit="stream", disable=not progress):
         stream = make_stream(task, seed, length)

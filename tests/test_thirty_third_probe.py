@@ -453,3 +453,13 @@ def test_the_source_evaluation_counts_each_stream_once_and_names_shapes() -> Non
     with pytest.raises(ValueError, match=r"valid: rgb \[T, H, W, 3\]"):
         stream_errors(source, s.rgb[0], s.depth[0], s.valid[0])
     assert stream_errors(source, s.rgb, s.depth, s.valid).shape == (3, 7)
+
+
+def test_a_folder_table_without_its_kind_names_kind(tmp_path: Path) -> None:
+    """A task file with ``[folder]`` but no ``kind = "folder"`` had said only "field 'shift'
+    is required … unknown field 'folder'"."""
+    from ut3_gym.tasks.files import parse_task
+
+    (tmp_path / "rec.toml").write_text('name = "Rec"\n[folder]\npath = "."\nformat = "folder"\n')
+    with pytest.raises(ValueError, match=r'a \[folder\] table belongs to a recorded task; valid'):
+        parse_task(tmp_path / "rec.toml")

@@ -51,7 +51,7 @@ class Bound:
         if not self.lo <= value <= self.hi:
             raise SchemaError(
                 f"{_prefix(source)}{name} = {value!r} is out of range; valid: "
-                f"{_num(self.lo)} … {_num(self.hi)} {self.unit} ({self.why})"
+                f"{_num(self.lo)} … {_num(self.hi)}{f' {self.unit}' * bool(self.unit)} ({self.why})"
             )
 
 

@@ -117,7 +117,8 @@ def _bounded(name: str, minimum: int | None = None) -> Callable[[str], int]:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from err
         if not lo <= value <= b.hi:
             raise argparse.ArgumentTypeError(
-                f"{value} is out of range; valid: {lo} … {int(b.hi)} {b.unit} ({b.why})"
+                f"{value} is out of range; valid: {lo} … {int(b.hi)}{f' {b.unit}' * bool(b.unit)} "
+                f"({b.why})"
             )
         return value
 

@@ -333,6 +333,11 @@ def parse_task(path: str | Path) -> TaskSpec:
         )
     if raw.get("kind", "synthetic") == "folder":
         return _parse_folder_task(path, raw)
+    if "folder" in raw:  # the schema's "unknown field 'folder'" had not named kind
+        raise SchemaError(
+            f"{where}: a [folder] table belongs to a recorded task; valid: kind = \"folder\" "
+            f"with it, or no [folder] (kind = {raw.get('kind', 'synthetic')!r})"
+        )
     if raw.get("kind", "synthetic") not in TASK_KINDS:
         raise ValueError(f"{where}: kind must be one of {TASK_KINDS}, got {raw.get('kind')!r}")
     file = validate(_SyntheticTaskFile, raw, where)

@@ -47,27 +47,28 @@ class DepthMetrics(NamedTuple):
     """Fraction with the ratio < 1.25³."""
 
 
-def _eval_mask(
-    gt: np.ndarray, valid: np.ndarray | None, min_depth: float, max_depth: float
-) -> np.ndarray:
+def _eval_mask(gt: np.ndarray, valid: Any, min_depth: float, max_depth: float) -> np.ndarray:
     """Pixels that count: valid and min_depth < gt < max_depth (NaN and inf fail the test)."""
     mask = (gt > min_depth) & (gt < max_depth)
     if valid is not None:
-        mask &= valid.astype(bool)
+        mask &= np.asarray(valid, dtype=bool)
     return mask
 
 
-def _check_inputs(
-    gt: np.ndarray, pred: np.ndarray, valid: np.ndarray | None, lo: float, hi: float, name: str
-) -> None:
-    """Raise ``ValueError`` unless ``pred`` (and ``valid``) have ``gt``'s shape and
-    0 < ``lo`` < ``hi`` < ∞ [m] (numpy would broadcast a mismatch into a wrong number)."""
-    shapes = [gt.shape, pred.shape] + ([np.shape(valid)] if valid is not None else [])
+def _check_inputs(gt: np.ndarray, pred: Any, valid: Any, lo: Any, hi: Any, name: str) -> None:
+    """Raise ``ValueError`` unless ``pred`` (None: no prediction) and ``valid`` have ``gt``'s
+    shape, ``valid`` is None or bool and 0 < ``lo`` < ``hi`` < ∞ [m] are real numbers (numpy
+    would broadcast a mismatch into a wrong number; a bound of 0 had given rmse_log = inf)."""
+    shapes = [gt.shape] + [np.shape(a) for a in (pred, valid) if a is not None]
     if len(set(shapes)) > 1:
-        raise ValueError(f"{name}: gt, pred and valid must have one shape, got {shapes}")
-    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+        what = "gt and valid" if pred is None else "gt, pred and valid"
+        raise ValueError(f"{name}: {what} must have one shape, got {shapes}")
+    finite = all(
+        (isinstance(v, float | np.floating) or whole(v)) and math.isfinite(v) for v in (lo, hi)
+    )
+    if not (finite and 0 < lo < hi):
         raise ValueError(
-            f"{name}: min_depth = {lo}, max_depth = {hi}; valid: 0 < min_depth < max_depth [m]"
+            f"{name}: min_depth = {lo!r}, max_depth = {hi!r}; valid: 0 < min_depth < max_depth [m]"
         )
     if valid is not None and np.asarray(valid).dtype != np.bool_:
         raise ValueError(f"{name}: valid is {np.asarray(valid).dtype}; valid: a bool mask")
@@ -118,7 +119,7 @@ def compute_errors(
     """
     gt, pred = _real(gt, pred, "compute_errors")
     _check_inputs(gt, pred, valid, min_depth, max_depth, "compute_errors")
-    mask = _eval_mask(gt, None if valid is None else np.asarray(valid), min_depth, max_depth)
+    mask = _eval_mask(gt, valid, min_depth, max_depth)
     _check_pred(pred, mask, "compute_errors")
     if not mask.any():
         return DepthMetrics(*([float("nan")] * len(METRIC_NAMES)))
@@ -163,11 +164,8 @@ def batch_errors(
         [N, 7] float64 in :data:`METRIC_NAMES` order; rows of frames without an evaluated pixel
         are NaN.
     """
-    gt, pred = _real(gt, pred, "batch_errors")
-    if gt.ndim != 3:
-        raise ValueError(f"batch_errors: gt must be [N, H, W], got shape {list(gt.shape)}")
-    _check_inputs(gt, pred, valid, min_depth, max_depth, "batch_errors")
-    mask = _eval_mask(gt, None if valid is None else np.asarray(valid), min_depth, max_depth)
+    pred = _real(gt, pred, "batch_errors")[1]
+    gt, mask = _truth(gt, valid, min_depth, max_depth, "batch_errors", pred)
     _check_pred(pred, mask, "batch_errors")
     if median_scaling:
         with warnings.catch_warnings():
@@ -204,23 +202,44 @@ def _frame_targets(gt64: np.ndarray, mask: np.ndarray) -> FrameTargets:
 
 
 def _check_span(
-    truth: tuple[int, ...], pred: Any, first: Any, name: str
-) -> tuple[int, int, int, int]:
-    """``(T, N, H, W)`` when ``pred`` is real [N, H, W] of the truth's [T, H, W] frames and
-    frames ``first … first + N − 1`` lie in the stream; ``ValueError`` if not (a cheap check
-    by hand: these run per batch; a negative ``first`` had scored other frames silently)."""
-    T, shape, kind = truth[0], np.shape(pred), np.asarray(pred).dtype.kind
-    if kind not in "iuf" or len(shape) != 3 or shape[1:] != truth[1:]:
+    targets: Any, kind: type[Any], pred: Any, first: Any, lo: Any, hi: Any, name: str
+) -> tuple[int, int]:
+    """``(T, N)`` when ``targets`` is a ``kind``, ``pred`` real [N, H, W] of its [T, H, W]
+    frames, frames ``first … first + N − 1`` in the stream and the depth bounds those of
+    :func:`_check_inputs`; ``ValueError`` if not (by hand: these run per batch; a negative
+    ``first`` had scored other frames silently, wrong targets been an ``AttributeError``)."""
+    if not isinstance(targets, kind):
+        raise ValueError(
+            f"{name}: targets is a {type(targets).__name__}; valid: the {kind.__name__} of "
+            f"{'frame' if kind is FrameTargets else 'lag'}_targets(gt, valid)"
+        )
+    (T, *frame), shape, kind_ = targets.gt.shape, np.shape(pred), np.asarray(pred).dtype.kind
+    if kind_ not in "iuf" or len(shape) != 3 or list(shape[1:]) != frame:
         raise ValueError(
             f"{name}: pred is {np.asarray(pred).dtype} {list(shape)}; valid: real depths [m] "
-            f"[N, H, W] with [H, W] = {list(truth[1:])}"
+            f"[N, H, W] with [H, W] = {frame}"
         )
     if not (whole(first) and first >= 0 and first + shape[0] <= T):
         raise ValueError(
             f"{name}: first = {first!r} for {shape[0]} frames; valid: an integer in "
             f"0 … {T - shape[0]} (the stream has {T} frames)"
         )
-    return T, shape[0], shape[1], shape[2]
+    _check_inputs(targets.gt, None, None, lo, hi, name)
+    return T, shape[0]
+
+
+def _truth(
+    gt: Any, valid: Any, lo: Any, hi: Any, name: str, pred: Any = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``gt`` as float64 and its evaluation mask when ``gt`` is real [T, H, W] [m] and
+    :func:`_check_inputs` passes (``valid``: None for all pixels); ``ValueError`` if not (a
+    mask of another shape had been broadcast, a float one read as bool, None as no pixel)."""
+    if np.asarray(gt).dtype.kind not in "iuf" or np.ndim(gt) != 3:
+        raise ValueError(f"{name}: gt is {np.asarray(gt).dtype} of shape {list(np.shape(gt))}; "
+                         "valid: real depths [m] of shape [T, H, W]")  # fmt: skip
+    gt64 = np.asarray(gt, dtype=np.float64)
+    _check_inputs(gt64, pred, valid, lo, hi, name)
+    return gt64, _eval_mask(gt64, valid, lo, hi)
 
 
 def frame_targets(
@@ -229,11 +248,9 @@ def frame_targets(
     min_depth: float = MIN_DEPTH,
     max_depth: float = MAX_DEPTH,
 ) -> FrameTargets:
-    """Prepare ``gt`` [T, H, W] [m] (and ``valid``) once for :func:`frame_errors` (a tabulator
-    scores hundreds of weight states on the same frames)."""
-    gt64 = np.asarray(gt, dtype=np.float64)
-    mask = _eval_mask(gt64, None if valid is None else np.asarray(valid), min_depth, max_depth)
-    return _frame_targets(gt64, mask)
+    """Prepare ``gt`` [T, H, W] [m] and ``valid`` ([T, H, W] bool; None: all pixels) once for
+    :func:`frame_errors` (a tabulator scores hundreds of weight states on the same frames)."""
+    return _frame_targets(*_truth(gt, valid, min_depth, max_depth, "frame_targets"))
 
 
 def frame_errors(
@@ -244,11 +261,11 @@ def frame_errors(
     max_depth: float = MAX_DEPTH,
 ) -> np.ndarray:
     """The seven metrics of ``pred`` [N, H, W] [m] against frames ``first … first + N − 1`` of
-    ``targets``: [N, 7] float64 in :data:`METRIC_NAMES` order (the kernel of
-    :func:`batch_errors`, without median scaling); NaN rows where a frame has no evaluated
-    pixel. ``ValueError`` unless ``pred`` is real of the frames' [H, W], ``first`` an integer in
-    0 … T − N and ``pred`` not NaN on an evaluated pixel (the rule of :func:`batch_errors`)."""
-    n = _check_span(targets.gt.shape, pred, first, "frame_errors")[1]
+    ``targets`` (:func:`frame_targets`): [N, 7] float64 in :data:`METRIC_NAMES` order (the
+    kernel of :func:`batch_errors`, without median scaling); NaN rows where a frame has no
+    evaluated pixel. ``ValueError`` unless ``pred`` is real of the frames' [H, W], ``first`` an
+    integer in 0 … T − N, the depth bounds and ``pred`` those :func:`batch_errors` takes."""
+    n = _check_span(targets, FrameTargets, pred, first, min_depth, max_depth, "frame_errors")[1]
     sl = slice(first, first + n)
     gt, inv_gt, mask = targets.gt[sl], targets.inv_gt[sl], targets.mask[sl]
     pred = np.where(mask, np.clip(np.asarray(pred, dtype=np.float64), min_depth, max_depth), 1.0)
@@ -301,12 +318,14 @@ class LagTargets(NamedTuple):
 
 
 def lag_targets(
-    gt: np.ndarray, valid: np.ndarray, min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH
+    gt: np.ndarray,
+    valid: np.ndarray | None,
+    min_depth: float = MIN_DEPTH,
+    max_depth: float = MAX_DEPTH,
 ) -> LagTargets:
-    """Prepare ``gt`` [T, H, W] [m] and ``valid`` [T, H, W] for :func:`lagged_errors` (the
-    evaluation mask of :func:`batch_errors`)."""
-    gt64 = np.asarray(gt, dtype=np.float64)
-    mask = _eval_mask(gt64, np.asarray(valid), min_depth, max_depth)
+    """Prepare ``gt`` [T, H, W] [m] and ``valid`` ([T, H, W] bool; None: all pixels) for
+    :func:`lagged_errors` (the evaluation mask of :func:`batch_errors`)."""
+    gt64, mask = _truth(gt, valid, min_depth, max_depth, "lag_targets")
     g = np.where(mask, gt64, 0.0).astype(np.float32)
     with np.errstate(divide="ignore"):
         inv = np.where(mask, 1.0 / np.where(mask, gt64, 1.0), 0.0).astype(np.float32)
@@ -332,20 +351,15 @@ def lagged_errors(
         first: the frame of ``pred[0]``, an integer in 0 … T − N.
         lag_max: [frames] how many later frames each prediction is scored on (0 … 10 000).
 
-    Returns:
-        [N, lag_max, 2] float64: abs_rel and a1 (:data:`STREAM_METRIC_NAMES`) of ``pred[r]``
-        against frame ``first + r + l`` at ``[r, l − 1]``, l = 1 … lag_max, on that frame's
-        evaluated pixels (as :func:`batch_errors`: predictions clipped to the depth range); NaN
-        past the stream's end or where the frame has no evaluated pixel. A NaN in ``pred`` is
-        a ``ValueError``.
-    """
-    T, n = _check_span(targets.gt.shape, pred, first, "lagged_errors")[:2]
+    Returns [N, lag_max, 2] float64: abs_rel and a1 (:data:`STREAM_METRIC_NAMES`) of ``pred[r]``
+    against frame ``first + r + l`` at ``[r, l − 1]``, l = 1 … lag_max, on that frame's
+    evaluated pixels (as :func:`batch_errors`, with its depth bounds); NaN past the stream's
+    end or where the frame has no evaluated pixel. A NaN in ``pred`` is a ``ValueError``."""
+    T, n = _check_span(targets, LagTargets, pred, first, min_depth, max_depth, "lagged_errors")
     hi = int(BOUNDS["length"].hi)
     if not (whole(lag_max) and 0 <= lag_max <= hi):
         top = f"{hi:,}".replace(",", " ")
-        raise ValueError(
-            f"lagged_errors: lag_max = {lag_max!r}; valid: an integer in 0 … {top} frames"
-        )
+        raise ValueError(f"lagged_errors: lag_max = {lag_max!r}; valid: an integer in 0 … {top}")
     p = np.clip(np.asarray(pred, dtype=np.float32), min_depth, max_depth)
     if np.isnan(p).any():  # 0 · NaN: one NaN pixel makes every later frame's sums NaN
         raise ValueError("lagged_errors: pred holds NaN; a prediction is a depth [m]")
@@ -365,21 +379,12 @@ def lagged_errors(
 
 
 def auroc(shifted_scores: np.ndarray, clear_scores: np.ndarray) -> float:
-    """One-sided AUROC: P(score of a shifted frame > score of a clear frame), ties counting ½.
-
-    This is the Mann–Whitney U statistic divided by n_shifted · n_clear, so 1 means every shifted
-    frame scores above every clear one, 0.5 chance, 0 the reverse.
-
-    Args:
-        shifted_scores: [N_s] scores (e.g. mean entropy) of frames under domain shift.
-        clear_scores: [N_c] scores of clear (in-distribution) frames.
-
-    Returns:
-        AUROC in [0, 1]; NaN if either set is empty.
-
-    Raises:
-        ValueError: If a score is NaN (its ordering would be undefined).
-    """
+    """One-sided AUROC in [0, 1]: P(score of a shifted frame > score of a clear frame), ties
+    counting ½ (the Mann–Whitney U statistic divided by n_shifted · n_clear: 1 means every
+    shifted frame scores above every clear one, 0.5 chance, 0 the reverse). ``shifted_scores``
+    [N_s] are scores (e.g. mean entropy) of frames under domain shift, ``clear_scores`` [N_c]
+    of clear (in-distribution) frames; NaN if either set is empty, a ``ValueError`` if a score
+    is NaN (its ordering would be undefined)."""
     for name, scores in (("shifted_scores", shifted_scores), ("clear_scores", clear_scores)):
         if np.asarray(scores).dtype.kind not in "iuf":
             raise ValueError(f"auroc: {name} are {np.asarray(scores).dtype}; valid: real numbers")

@@ -18,6 +18,7 @@ learned-ppo]
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,9 +37,10 @@ from ut3_gym.agents.registry import make_policy
 from ut3_gym.agents.rollout import Policy, Predictor, rollout
 from ut3_gym.envs.lam import UT3StreamEnv
 from ut3_gym.envs.registration import env_id
-from ut3_gym.model.checkpoint import SourceModel
+from ut3_gym.model.checkpoint import CheckpointError, SourceModel
 from ut3_gym.replay.live import Label, LiveBackend
-from ut3_gym.tasks import POLICIES_DIR
+from ut3_gym.replay.tables import TableError
+from ut3_gym.tasks import POLICIES_DIR, get_task
 from ut3_gym.ttt.engine import TTTConfig
 from ut3_gym.world.sheet import depth_colormap
 from ut3_gym.world.stream import Stream, make_stream
@@ -79,7 +81,8 @@ def play(
     task: str = "Night", stream_seed: int = 1, entry: str = "learned-ppo", policy: Any = None
 ) -> Episode:
     """Play ``entry`` (or ``policy``, shown under the name ``entry``) and ``never`` on a test
-    stream from the shipped tables."""
+    stream from the shipped tables (an unknown ``task`` is a ``ValueError`` naming the tasks)."""
+    get_task(task)  # gymnasium's NameNotFound had been a traceback
     env = gym.make(env_id(task), split="test", backend="table")
     u = cast(UT3StreamEnv, env.unwrapped)
     if u.init != "scratch":
@@ -333,7 +336,12 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)  # one thread: the replay's small convolutions gain nothing from more
-    path = episode_gif(args.out, args.task, args.stream_seed, args.entry, args.every, args.fps)
+    try:
+        path = episode_gif(args.out, args.task, args.stream_seed, args.entry, args.every, args.fps)
+    except (ValueError, OSError, TableError, CheckpointError, FloatingPointError) as err:
+        # one line and exit 2, as the ``ut3-gym`` command reports the same errors
+        print(f"{ap.prog}: error: {' '.join(str(err).split())}", file=sys.stderr)
+        return 2
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0
 

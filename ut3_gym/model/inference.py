@@ -34,14 +34,20 @@ def frame_masks(
     model: DepthModel, stream_seed: int, frames: list[int], step: int, height: int, width: int
 ) -> Tensor:
     """Patch masks [B, 1, H, W] for ``frames`` of a stream at ``step`` (1 = masked);
-    ``stream_seed`` and each frame index within their bounds (a ``ValueError`` naming them)."""
-    from ut3_gym._internal.schema import BOUNDS
+    ``stream_seed``, each frame index and ``step`` (−1: the observation, else a TTT step ≥ 0)
+    integers within their bounds (a ``ValueError`` naming them: 2.5 and ``True`` had been
+    truncated by ``int()`` into another frame's mask)."""
+    from ut3_gym._internal.schema import BOUNDS, whole
 
     seed_hi, t_hi = int(BOUNDS["seed"].hi), int(BOUNDS["length"].hi) - 1
-    if isinstance(stream_seed, bool) or not 0 <= stream_seed <= seed_hi:
+    if not whole(stream_seed) or not 0 <= stream_seed <= seed_hi:
         raise ValueError(f"stream seed {stream_seed!r}; valid: an integer in 0 … {seed_hi}")
-    if not frames or not all(0 <= t <= t_hi for t in frames):
-        raise ValueError(f"frame indices {list(frames)[:5]}; valid: one or more in 0 … {t_hi}")
+    if not frames or not all(whole(t) and 0 <= t <= t_hi for t in frames):
+        raise ValueError(
+            f"frame indices {list(frames)[:5]}; valid: one or more integers in 0 … {t_hi}"
+        )
+    if not whole(step) or step < OBS_STEP:
+        raise ValueError(f"mask step {step!r}; valid: an integer ≥ {OBS_STEP}")
     cfg = model.config
     out = []
     for t in frames:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import os
+import sys
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -233,39 +234,62 @@ _RANGES = {
     "ms_per_step": (0.0, np.inf),
     "frames": (1.0, np.inf),
 }
-"""What each of a curve's numbers may be (entropies: any finite number)."""
+"""What each of a curve's numbers may be, finite in every case (entropies: any finite
+number)."""
 
 
 def _check_values(table: pd.DataFrame, where: str) -> None:
     """Refuse a curve whose k are no whole counts in 0 … ``BOUNDS["k"]``, whose frames are no
-    whole counts ≥ 1 or whose metrics are not finite numbers in their range (NaN, k = −5 and
-    abs_rel = −1 had been drawn, k = 10³⁰ failed inside matplotlib, a string k been a raw
-    ``int()`` error)."""
-    numbers = table[list(COLUMNS[3:])].apply(pd.to_numeric, errors="coerce").to_numpy(float)
-    for col, (lo, hi) in _RANGES.items():
-        x = numbers[:, COLUMNS[3:].index(col)]
+    whole counts ≥ 1, whose metrics are not finite numbers in their range or that gives one
+    (task, objective, init, k) twice (NaN, k = −5, abs_rel = −1 and rmse_log = inf had been
+    drawn, a repeated k drawn as a zigzag, k = 10³⁰ failed inside matplotlib, a string k been
+    a raw ``int()`` error); a refused value is shown as read (``k = 'True'``, not NaN)."""
+    numbers: dict[str, np.ndarray] = {}
+    for col in COLUMNS[3:]:
+        raw = table[col].to_numpy()
+        boolean = np.array([isinstance(v, bool | np.bool_) for v in raw], bool)
+        x = np.where(boolean, np.nan, pd.to_numeric(table[col], errors="coerce"))
+        x = numbers[col] = np.asarray(x, dtype=float)
+        lo, hi = _RANGES.get(col, (-np.inf, np.inf))
         whole_count = col in ("k", "frames")
-        bad = ~((x >= lo) & (x <= hi)) | ((x != np.round(x)) if whole_count else False)
+        bad = ~(np.isfinite(x) & (x >= lo) & (x <= hi))
+        if whole_count:
+            bad |= x != np.round(x)
         if bad.any():
             top = "∞" if hi == np.inf else f"{hi:g}"
             kind = "whole counts" if whole_count else "finite values"
+            i = np.flatnonzero(bad)[0]
+            number = isinstance(raw[i], int | float | np.number) and not boolean[i]
+            shown = f"{x[i]:g}" if number else repr(raw[i])  # as read: 'True', not nan
+            span = f" in {lo:g} … {top}" if lo > -np.inf else " [nats]"
             raise ValueError(
                 f"{where}: its k are not whole counts ≥ 0 or its metrics not finite numbers in "
-                f"their ranges: {col} = {x[bad][0]:g}; valid: {kind} in {lo:g} … {top}"
+                f"their ranges: {col} = {shown}; valid: {kind}{span}"
             )
-    entropy = numbers[:, [COLUMNS[3:].index(c) for c in ("entropy_before", "entropy_after")]]
-    if not np.isfinite(entropy).all():
-        raise ValueError(f"{where}: its entropies are not all finite numbers [nats]")
+    keys = pd.DataFrame({c: table[c].astype(str) for c in ("task", "objective", "init")})
+    twice = np.flatnonzero(keys.assign(k=numbers["k"]).duplicated())
+    if twice.size:  # drawn as a zigzag through both values
+        names = ", ".join(str(v) for v in keys.iloc[twice[0]])
+        raise ValueError(
+            f"{where}: (task, objective, init, k) = ({names}, {numbers['k'][twice[0]]:g}) is given "
+            "twice; valid: one row each"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m ut3_gym.ttt.curves CSV [CSV …]``: redraw each curve's PNG from its CSV."""
+    """``python -m ut3_gym.ttt.curves CSV [CSV …]``: redraw each curve's PNG from its CSV (a
+    refused file: one line on stderr and exit status 2)."""
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m ut3_gym.ttt.curves", description=main.__doc__)
     ap.add_argument("csv", nargs="+", help="CSV files written by `ut3-gym ttt-curve --out`")
     for csv in ap.parse_args(argv).csv:
-        print(f"wrote {replot(csv)}")
+        try:
+            print(f"wrote {replot(csv)}")
+        except (ValueError, OSError) as err:  # one line and exit 2, as ``ut3-gym`` reports
+            # replot's errors (the CLI's ``_own_error`` is not imported: cli imports this)
+            print(f"{ap.prog}: error: {' '.join(str(err).split())}", file=sys.stderr)
+            return 2
     return 0
 
 

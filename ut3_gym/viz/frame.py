@@ -41,10 +41,18 @@ def _panel(image: np.ndarray, label: str) -> np.ndarray:
     return np.concatenate([header, big], axis=0)
 
 
-def _check_frame_inputs(stream: Any, t: Any, depth: Any, sigma: Any, history: Any) -> None:
+def _real(v: Any) -> bool:
+    """Whether ``v`` is a real number, numpy's too (a bool or a complex number is none)."""
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+
+
+def _check_frame_inputs(
+    stream: Any, t: Any, depth: Any, sigma: Any, history: Any, weights: Any
+) -> None:
     """:func:`env_frame`'s checks, by hand (it draws every rendered step): a ``ValueError``
     naming the argument (a string depth had been numpy's DTypePromotionError, a complex one a
-    ComplexWarning, a 2-tuple of history an unpack error, ``stream=None`` a TypeError)."""
+    ComplexWarning, a 2-tuple of history an unpack error, ``stream=None`` a TypeError, a
+    complex entropy or ``True`` as an intensity been drawn, ``weights=123`` printed)."""
     if not all(hasattr(stream, a) for a in ("rgb", "intensity", "__len__")):
         raise ValueError(f"env_frame: stream is a {type(stream).__name__}; valid: a Stream")
     T, size = len(stream), tuple(stream.rgb.shape[1:3])
@@ -63,13 +71,18 @@ def _check_frame_inputs(stream: Any, t: Any, depth: Any, sigma: Any, history: An
     if not isinstance(history, list) or not all(
         isinstance(h, tuple)
         and len(h) == 3
-        and all(isinstance(v, int | float | np.number) for v in h[:2])
+        and _real(h[0])
+        and _real(h[1])
         and isinstance(h[2], bool | np.bool_)
         for h in history
     ):
         raise ValueError(
             f"env_frame: history = {str(history)[:60]}; valid: a list of (intensity, entropy, "
-            "keyframe) tuples of two numbers and a bool, one per frame so far"
+            "keyframe) tuples of two real numbers and a bool, one per frame so far"
+        )
+    if not isinstance(weights, str):
+        raise ValueError(
+            f"env_frame: weights = {weights!r:.40}; valid: a str naming the weights (or '')"
         )
     if len(history) > T:
         raise ValueError(f"env_frame: history has {len(history)} entries of a {T}-frame stream")
@@ -88,11 +101,12 @@ def env_frame(
     (orange, min–max scaled) and keyframes (red ticks) so far.
 
     ``stream`` is a :class:`Stream`, ``t`` a frame of it, ``depth`` [m] and ``sigma`` real
-    [H, W] arrays of its frames' shape, finite or NaN, and ``history`` a list of (intensity,
-    entropy, keyframe) per frame so far: a ``ValueError`` naming the argument if not.
+    [H, W] arrays of its frames' shape, finite or NaN, ``history`` a list of (intensity,
+    entropy, keyframe) per frame so far (two real numbers and a bool) and ``weights`` a str: a
+    ``ValueError`` naming the argument if not.
 
     Returns uint8 [SCALE·(16 + H) + 56, SCALE·3·W, 3] (216 × 1344 for 64 × 224 frames)."""
-    _check_frame_inputs(stream, t, depth, sigma, history)
+    _check_frame_inputs(stream, t, depth, sigma, history, weights)
     T = len(stream)
     valid = np.ones_like(depth, dtype=bool)
     depth_label = "predicted depth" + (f" ({weights})" if weights else "")

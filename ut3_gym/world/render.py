@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ut3_gym._internal.schema import BOUNDS, whole
 from ut3_gym.world.scene import (
     BUILDING,
     CAMERA_HEIGHT,
@@ -37,12 +38,24 @@ MAX_HITS = 10
 FACE_GROUND, FACE_SIDE_X, FACE_SIDE_Z, FACE_TOP, FACE_BOTTOM, FACE_SKY = range(6)
 
 
+def _check_size(height: Any, width: Any, name: str) -> None:
+    """Raise ``ValueError`` unless ``height`` and ``width`` are whole numbers of pixels in 1 …
+    ``BOUNDS["frame_side"]`` (by hand, cheaply: ``intrinsics(nan, 4)`` had been a NaN matrix,
+    ``Renderer(0, 0)`` numpy's zero-size error)."""
+    top = int(BOUNDS["frame_side"].hi)
+    for label, v in (("height", height), ("width", width)):
+        if not whole(v) or not 1 <= v <= top:
+            raise ValueError(f"{name}: {label} = {v!r}; valid: an integer in 1 … {top} px")
+
+
 def intrinsics(height: int, width: int) -> np.ndarray:
-    """KITTI-like pinhole K [3, 3] (float32) scaled to ``height`` × ``width`` pixels.
+    """KITTI-like pinhole K [3, 3] (float32) scaled to ``height`` × ``width`` pixels (whole
+    numbers in 1 … ``BOUNDS["frame_side"]``: a ``ValueError`` if not).
 
     Normalized K = [[0.58, 0, 0.5], [0, 1.92, 0.5]] (monodepth2's KITTI intrinsics); pixel
     coordinates are integer indices (column u, row v), so c_x = 0.5·W and c_y = 0.5·H.
     """
+    _check_size(height, width, "intrinsics")
     return np.array(
         [[0.58 * width, 0.0, 0.5 * width], [0.0, 1.92 * height, 0.5 * height], [0.0, 0.0, 1.0]],
         dtype=np.float32,
@@ -91,9 +104,11 @@ def _hash(*ints: Any) -> Any:
 
 
 class Renderer:
-    """Renders a scene at a fixed resolution; per-pixel ray constants are computed once."""
+    """Renders a scene at a fixed resolution (``height`` × ``width`` px, whole numbers in 1 …
+    ``BOUNDS["frame_side"]``); per-pixel ray constants are computed once."""
 
     def __init__(self, height: int, width: int) -> None:
+        _check_size(height, width, "Renderer")
         self.height, self.width = height, width
         self.K = intrinsics(height, width)
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]

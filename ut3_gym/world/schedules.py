@@ -10,7 +10,36 @@ Every curve is drawn from a generator, so it is a pure function of the stream's 
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
+
+from ut3_gym._internal.schema import BOUNDS, whole
+
+
+def _check_schedule(length: Any, level: Any, name: str) -> None:
+    """Raise ``ValueError`` unless ``length`` is a whole number of frames in 1 …
+    ``BOUNDS["length"]`` and ``level`` two finite numbers 0 ≤ lo ≤ hi ≤ 1 (by hand, cheaply: a
+    length of −1 or 2.5 had drawn a curve of 0 or 3 frames, a NaN level been numpy's raw
+    OverflowError)."""
+    hi = int(BOUNDS["length"].hi)
+    if not whole(length) or not 1 <= length <= hi:
+        raise ValueError(f"{name}: length = {length!r}; valid: an integer in 1 … {hi} frames")
+    numbers = (
+        isinstance(level, tuple | list)
+        and len(level) == 2
+        and all(
+            isinstance(v, int | float | np.integer | np.floating)
+            and not isinstance(v, bool)
+            and math.isfinite(v)
+            for v in level
+        )
+    )
+    if not (numbers and 0 <= level[0] <= level[1] <= 1):
+        raise ValueError(
+            f"{name}: level = {level!r:.60}; valid: (lo, hi), two numbers with 0 ≤ lo ≤ hi ≤ 1"
+        )
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
@@ -27,8 +56,12 @@ def draw_intensity(
         rng: source of randomness.
         family: one of ``ramp``, ``plateau``, ``fluctuate``, ``onset``.
         length: [frames] number of frames.
-        level: range of the peak intensity.
+        level: range (lo, hi) of the peak intensity, 0 ≤ lo ≤ hi ≤ 1.
+
+    A ``length`` that is no whole number of frames in 1 … ``BOUNDS["length"]`` or another
+    ``level`` is a ``ValueError``.
     """
+    _check_schedule(length, level, "draw_intensity")
     t = np.arange(length, dtype=np.float64) / max(length - 1, 1)  # [T] in [0, 1]
     peak = rng.uniform(*level)
     if family == "ramp":
@@ -65,8 +98,10 @@ def draw_mixed(
     """A ``Mixed`` schedule: each kind in a drawn order as a bump that starts and ends clear.
 
     Kinds change only where s(t) = 0, so transitions are smooth. Returns the intensity
-    [length] float32 and the kind of each frame (``clear`` where s = 0).
+    [length] float32 and the kind of each frame (``clear`` where s = 0); ``length`` and
+    ``level`` as for :func:`draw_intensity`.
     """
+    _check_schedule(length, level, "draw_mixed")
     order = [kinds[i] for i in rng.permutation(len(kinds))]
     edges = np.linspace(0, length, len(order) + 1).round().astype(int)
     s = np.zeros(length, dtype=np.float32)

@@ -23,21 +23,27 @@ RELATIVE_FIELDS = slice(0, 4)
 Clear quantile of the mean."""
 
 
+OBS_MAX = float(np.finfo(np.float32).max)
+"""The largest magnitude of an observation's value: float32's, the dtype of the envs'
+observation spaces (the λ env's fields lie within ±2·``Z_MAX`` = ±200)."""
+
+
 def _checked_obs(obs: Any, fields: int, name: str) -> np.ndarray:
-    """``obs`` when it is a finite real 1-D array of ≥ ``fields`` values; a one-line
-    ``ValueError`` if not (by hand: this runs every step). A NaN had made every later field-0
-    value of the episode NaN silently, a short array been a broadcast error, a scalar an
-    IndexError."""
+    """``obs`` when it is a real 1-D array of ≥ ``fields`` values within ±:data:`OBS_MAX`
+    (finite); a one-line ``ValueError`` if not (by hand: this runs every step). A NaN had made
+    every later field-0 value of the episode NaN silently, 1e308 overflowed the running sum to
+    −inf, a short array been a broadcast error, a scalar an IndexError."""
     arr = np.asarray(obs)
     if not (
         arr.dtype.kind in "iuf"
         and arr.ndim == 1
         and arr.shape[0] >= fields
-        and np.isfinite(arr).all()
+        and (np.abs(arr) <= OBS_MAX).all()
     ):
         raise ValueError(
             f"{name}: the observation is {arr.dtype} {list(arr.shape)} "
-            f"{np.asarray(obs).tolist()!r:.60}; valid: a finite 1-D array of ≥ {fields} numbers"
+            f"{np.asarray(obs).tolist()!r:.60}; valid: a finite 1-D array of ≥ {fields} numbers "
+            f"within ±{OBS_MAX:.4g} (float32's range)"
         )
     return arr
 
@@ -56,7 +62,8 @@ class Raw:
 class StreamRelative:
     """Fields :data:`RELATIVE_FIELDS` minus their running mean over the episode so far (the
     current frame included: the first frame's are 0). An observation is a finite 1-D array of
-    ≥ 4 fields: anything else is refused before it enters the running mean."""
+    ≥ 4 fields within ±:data:`OBS_MAX` whose difference from the mean fits float32 (1e308 had
+    overflowed the running sum to −inf): anything else is refused before it enters the mean."""
 
     def __init__(self) -> None:
         self.reset()
@@ -69,10 +76,16 @@ class StreamRelative:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = _checked_obs(obs, RELATIVE_FIELDS.stop, "StreamRelative")  # before the state
         head = np.asarray(obs[RELATIVE_FIELDS], np.float64)
-        self._n += 1
-        self._sum += head
+        total = self._sum + head  # float64: no overflow of values within ±OBS_MAX
+        diff = head - total / (self._n + 1)
+        if not (np.abs(diff) <= OBS_MAX).all():  # it would be ±inf in float32
+            raise ValueError(
+                f"StreamRelative: the observation {np.asarray(obs).tolist()!r:.60} differs from "
+                f"the episode's running mean by more than float32 holds (±{OBS_MAX:.4g})"
+            )
+        self._n, self._sum = self._n + 1, total  # the state changes only when it is finite
         out = np.array(obs, np.float32, copy=True)
-        out[RELATIVE_FIELDS] = head - self._sum / self._n
+        out[RELATIVE_FIELDS] = diff
         return out
 
 
@@ -91,4 +104,4 @@ def observer(name: str) -> Raw | StreamRelative:
     return OBSERVATIONS[name]()
 
 
-__all__ = ["OBSERVATIONS", "RELATIVE_FIELDS", "Raw", "StreamRelative", "observer"]
+__all__ = ["OBSERVATIONS", "OBS_MAX", "RELATIVE_FIELDS", "Raw", "StreamRelative", "observer"]

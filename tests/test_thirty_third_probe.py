@@ -461,5 +461,5 @@ def test_a_folder_table_without_its_kind_names_kind(tmp_path: Path) -> None:
     from ut3_gym.tasks.files import parse_task
 
     (tmp_path / "rec.toml").write_text('name = "Rec"\n[folder]\npath = "."\nformat = "folder"\n')
-    with pytest.raises(ValueError, match=r'a \[folder\] table belongs to a recorded task; valid'):
+    with pytest.raises(ValueError, match=r"a \[folder\] table belongs to a recorded task; valid"):
         parse_task(tmp_path / "rec.toml")

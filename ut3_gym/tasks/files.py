@@ -335,7 +335,7 @@ def parse_task(path: str | Path) -> TaskSpec:
         return _parse_folder_task(path, raw)
     if "folder" in raw:  # the schema's "unknown field 'folder'" had not named kind
         raise SchemaError(
-            f"{where}: a [folder] table belongs to a recorded task; valid: kind = \"folder\" "
+            f'{where}: a [folder] table belongs to a recorded task; valid: kind = "folder" '
             f"with it, or no [folder] (kind = {raw.get('kind', 'synthetic')!r})"
         )
     if raw.get("kind", "synthetic") not in TASK_KINDS:

@@ -3,7 +3,6 @@ action check."""
 
 from __future__ import annotations
 
-import inspect
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -148,21 +147,11 @@ def check_settings(
         )
 
 
-def init_keywords(env_class: type) -> list[str]:
-    """Every ``__init__`` keyword of a package env class and its package bases (a clock's
-    ``speed`` as well as the λ env's)."""
-    valid: list[str] = []
-    for cls in env_class.__mro__:
-        if "__init__" in vars(cls) and cls.__module__.startswith("ut3_gym"):
-            params = inspect.signature(vars(cls)["__init__"]).parameters
-            skip = ("self", "unknown", "kwargs")
-            valid += [p for p in params if p not in skip and p not in valid]
-    return valid
-
-
 def refuse_unknown(unknown: dict[str, Any], env: Any) -> None:
     """A ``TypeError`` naming ``unknown`` keywords and the valid ones
-    (:func:`init_keywords` of ``env``'s class)."""
+    (:func:`~ut3_gym.envs.protocols.init_keywords` of ``env``'s class)."""
+    from ut3_gym.envs.protocols import init_keywords
+
     if unknown:
         raise TypeError(f"unknown arguments {sorted(unknown)}; valid: {init_keywords(type(env))}")
 

@@ -13,6 +13,7 @@ spawned and Ray workers find them too.
 from __future__ import annotations
 
 import importlib
+import inspect
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -154,6 +155,18 @@ def register_protocol(protocol: Protocol) -> Protocol:
     return PROTOCOLS.register(protocol)
 
 
+def init_keywords(env_class: type) -> list[str]:
+    """Every ``__init__`` keyword of a package env class and its package bases (a clock's
+    ``speed`` as well as the λ env's)."""
+    valid: list[str] = []
+    for cls in env_class.__mro__:
+        if "__init__" in vars(cls) and cls.__module__.startswith("ut3_gym"):
+            params = inspect.signature(vars(cls)["__init__"]).parameters
+            skip = ("self", "unknown", "kwargs")
+            valid += [p for p in params if p not in skip and p not in valid]
+    return valid
+
+
 def _check_references(p: Protocol) -> None:
     """What a protocol names exists: its env class, the class's ``oracle`` method, its board
     summary function, and its (board) keyword arguments fit the class (a protocol naming
@@ -170,8 +183,6 @@ def _check_references(p: Protocol) -> None:
         )
     if summary is not None and not callable(summary):
         raise ValueError(f"protocol {p.name!r} refused: summary {p.summary!r} is not callable")
-    from ut3_gym.envs.common import init_keywords
-
     for name in ("kwargs", "board_kwargs"):
         check_call(cls, getattr(p, name), f"protocol {p.name!r} {name}")
         given = getattr(p, name)

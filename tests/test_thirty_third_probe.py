@@ -463,3 +463,124 @@ def test_a_folder_table_without_its_kind_names_kind(tmp_path: Path) -> None:
     (tmp_path / "rec.toml").write_text('name = "Rec"\n[folder]\npath = "."\nformat = "folder"\n')
     with pytest.raises(ValueError, match=r"a \[folder\] table belongs to a recorded task; valid"):
         parse_task(tmp_path / "rec.toml")
+
+
+# -- probe 35A: cached results after a user's edit, and messages --------------------------------
+
+
+def test_a_recorded_fingerprint_follows_linked_sequence_folders(tmp_path: Path) -> None:
+    """A dataset of linked sequence folders had kept its fingerprint through an edit of every
+    depth map (the fingerprint did not follow the links the reader read through), so its
+    tables were replayed stale; a link back up is listed once."""
+    import os
+
+    from ut3_gym.world import make_stream
+    from ut3_gym.world.recorded import write_folder
+    from ut3_gym.world.recorded.files import fingerprint
+
+    write_folder(make_stream("Clear", 0, length=3), tmp_path / "rec" / "seq0")
+    (tmp_path / "linked").mkdir()
+    os.symlink(tmp_path / "rec" / "seq0", tmp_path / "linked" / "seq0")
+    os.symlink(tmp_path / "linked", tmp_path / "linked" / "seq0" / "up")  # a loop
+    before = fingerprint(tmp_path / "linked")
+    assert any(name.startswith("seq0/depth/") for name, _, _ in before)
+    first = tmp_path / "rec" / "seq0" / "depth" / "000000.npy"
+    np.save(first, np.load(first) * 3)
+    os.utime(first, ns=(1, 1))
+    assert fingerprint(tmp_path / "linked") != before
+
+
+def test_a_plugins_traces_are_keyed_by_the_data_files_beside_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A plugin reading its action from a file beside it had replayed its cached trace after
+    the file changed (only its *.py files keyed the trace)."""
+    import importlib.util
+    import os
+
+    from ut3_gym.leaderboard.trace_cache import _plugin_sources
+
+    (tmp_path / "dplug.py").write_text(
+        "class D:\n    def act(self, obs, info):\n        return 0\n"
+    )
+    (tmp_path / "choice.txt").write_text("0\n")
+    spec = importlib.util.spec_from_file_location("dplug_probe35", tmp_path / "dplug.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(__import__("sys").modules, "dplug_probe35", module)
+    spec.loader.exec_module(module)
+    before = _plugin_sources(module.D)
+    assert "dplug.py" in before and "choice.txt" in before
+    (tmp_path / "choice.txt").write_text("1\n")
+    os.utime(tmp_path / "choice.txt", ns=(2, 2))
+    assert _plugin_sources(module.D) != before
+
+
+def test_the_board_refuses_a_warm_init_task_before_any_work(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A warm-init task had played live episodes, then failed with "the oracle needs the
+    table of the stream" naming neither task nor entry."""
+    import sys
+
+    import ut3_gym
+    from ut3_gym.cli import main
+    from ut3_gym.envs.protocols import PROTOCOLS
+    from ut3_gym.envs.registration import register_task
+    from ut3_gym.tasks.spec import EnvSpec
+
+    monkeypatch.setattr(sys.modules["ut3_gym.tasks.catalog"], "_USER_TASKS", {})
+    warm = dataclasses.replace(
+        ut3_gym.get_task("Night"), name="WarmProbe", env=EnvSpec(init="warm")
+    )
+    try:
+        register_task(warm)
+        rc = main(["leaderboard", "--tasks", "WarmProbe", "--speeds", "none", "--no-clocks",
+                   "--out", str(tmp_path / "b")])  # fmt: skip
+    finally:
+        for p in PROTOCOLS.values():
+            gym.registry.pop(p.env_id("WarmProbe"), None)
+    assert rc == 2
+    assert "task WarmProbe uses warm init, which has no table" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+
+
+def test_an_sb3_manifests_config_is_an_object_of_a_known_observation(tmp_path: Path) -> None:
+    """A manifest whose config was a list had read as "no config" (a stream-trained model
+    played raw); ``observe: null`` had advised setting observe = 'None'."""
+    import json
+    import shutil
+
+    from ut3_gym.agents.registry import make_policy
+
+    shipped = Path(__file__).parents[1] / "policies"
+    manifest = json.loads((shipped / "sb3_ppo_stream_obs.json").read_text())
+    for config in ({**manifest["config"], "observe": None}, []):
+        shutil.copy(shipped / "sb3_ppo_stream_obs.zip", tmp_path / "m.zip")
+        (tmp_path / "m.json").write_text(json.dumps({**manifest, "config": config}))
+        with pytest.raises(ValueError, match=r"its manifest's config has .*valid: an object"):
+            make_policy("sb3", path=str(tmp_path / "m.zip"), observe="raw")
+
+
+def test_cli_numbers_follow_the_integers_rule(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--set 'gamma= 0.5'`` had been 0.5 while ``' 3'`` was refused as an integer;
+    ``learning_rate=1e-400`` been refused as "(got 0.0)"."""
+    from ut3_gym.cli.args import number
+
+    for text, message in ((" 0.5", r"got ' 0.5'"), ("0.5 ", r"got '0.5 '"),
+                          ("1e-400", r"'1e-400' is too small for a float")):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            number(text)
+    assert number("0") == 0.0 and number("1e-3") == 1e-3 and number("-0.0e5") == 0.0
+
+
+def test_ttt_curve_refuses_what_it_cannot_score_at_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--every 5`` on 3 frames had named the internal ``stream_curve``; a recorded task
+    (intensity unknown) failed after loading its stream with "no evaluated frames"."""
+    from ut3_gym.cli import main
+
+    rc = main(["ttt-curve", "--task", "Night", "--seeds", "1", "--ks", "1", "--length", "3",
+               "--every", "5", "--out", str(tmp_path / "c.csv")])  # fmt: skip
+    assert rc == 2 and "--every 5: at most the stream's 3 frames" in capsys.readouterr().err

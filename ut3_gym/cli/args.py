@@ -29,13 +29,16 @@ _NUMBER = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?")
 
 
 def number(text: str) -> float:
-    """``text`` as a finite number written in ASCII decimal (``1``, ``-2.5``, ``1e-3``);
-    ``ValueError`` otherwise."""
-    if not _NUMBER.fullmatch(text.strip()):
+    """``text`` as a finite number written in ASCII decimal (``1``, ``-2.5``, ``1e-3``), no
+    spaces around it (as integers: ``' 0.5'`` had been 0.5 while ``' 3'`` was refused), not so
+    small that it would be 0 (``1e-400``); ``ValueError`` otherwise."""
+    if not _NUMBER.fullmatch(text):
         raise ValueError(f"expected a number such as 1, 0.5 or 1e-3, got {text!r}")
     value = float(text)
     if not math.isfinite(value):
         raise ValueError(f"expected a finite number, got {text!r}")
+    if value == 0 and any(c in "123456789" for c in re.split("[eE]", text)[0]):
+        raise ValueError(f"{text!r} is too small for a float: it would be 0")
     return value
 
 

@@ -154,7 +154,15 @@ def precheck(args: argparse.Namespace) -> None:
     if cmd == "leaderboard":
         from ut3_gym.leaderboard.board import OUTPUTS, check_board_folder
         from ut3_gym.leaderboard.fresh import FRESH_OUTPUTS, fresh_streams
+        from ut3_gym.tasks import get_task, tasks
 
+        for name in args.tasks or sorted(tasks()):  # its oracle needs a table, which warm lacks
+            if get_task(name).env.init == "warm":
+                raise ValueError(
+                    f"task {name} uses warm init, which has no table, and the board's oracle "
+                    'replays tables: leave it out of --tasks (or set init = "scratch" in its '
+                    "task file)"
+                )
         # The folder _cmd_leaderboard writes to; a user's files there are never replaced.
         board = Path(out or args.policies or Path.cwd())
         check_board_folder(board)
@@ -246,6 +254,17 @@ def precheck(args: argparse.Namespace) -> None:
         scheduler_config(args)  # --set values through the schema, before any tabulation
     if cmd == "ttt-curve":
         _ttt_config(args)
+        from ut3_gym.tasks import get_task
+
+        spec = get_task(args.task)
+        if spec.kind == "folder":  # its frames' intensity is unknown: none would be scored
+            raise ValueError(
+                f"ttt-curve scores the frames of a known shift intensity (≥ 0.5); task "
+                f"{args.task} is recorded data, whose intensity is unknown: give a synthetic task"
+            )
+        length = args.length or spec.length
+        if args.every > length:
+            raise ValueError(f"--every {args.every}: at most the stream's {length} frames")
 
 
 def _check_pretrain(args: argparse.Namespace) -> None:

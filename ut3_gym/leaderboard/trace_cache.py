@@ -54,17 +54,23 @@ def _policy_code(name: str, folder: str = "") -> str:
 
 def _plugin_sources(cls: Any) -> str:
     """The ``*.py`` files (path and content, up to 1 MiB each) under the folder holding a plugin
-    class's module, subfolders included: what its code imports beside it, as a rule."""
+    class's module, subfolders included: what its code imports beside it, as a rule; and every
+    other file there by path, size and modification time (a data file the plugin reads had
+    been edited under its cached traces)."""
     try:
         here = Path(inspect.getfile(cls)).resolve().parent
     except (OSError, TypeError):
         return ""
-    parts = []  # its subfolders' too (a package of helpers beside it), at most 1000 files
-    files = sorted(p for p in here.rglob("*.py") if "__pycache__" not in p.parts)[:1000]
-    for f in files:
+    parts = []  # its subfolders' too (a package of helpers beside it), at most 1000 files each
+    every = sorted(p for p in here.rglob("*") if "__pycache__" not in p.parts)
+    for f in [p for p in every if p.suffix == ".py"][:1000]:
         with contextlib.suppress(OSError):
             name = f.relative_to(here).as_posix()
             parts.append(f"{name}\n{f.read_bytes()[: 1 << 20].decode('utf-8', 'replace')}")
+    for f in [p for p in every if p.suffix != ".py"][:1000]:
+        with contextlib.suppress(OSError):
+            st = f.stat()
+            parts.append(f"{f.relative_to(here).as_posix()} {st.st_size} {st.st_mtime_ns}\n")
     return "".join(parts)
 
 

@@ -269,8 +269,9 @@ def tabulate(
         except ForeignTableError as err:  # sound, only not this configuration's: kept
             raise FileExistsError(
                 f"{path} holds the table of {err.what}; a folder holds one configuration's "
-                "tables, and tabulate would replace it: give another --out (and tables= that "
-                "folder to the env)"
+                "tables, and tabulate would replace it: give another --out DIR (and "
+                "$UT3_GYM_TABLES=DIR to the board and envs, or tables=DIR to one env), or remove "
+                f"{path} if it is stale"
             ) from None
         except TableError:
             todo.append((seed, path))

@@ -217,13 +217,24 @@ def _trained_config(path: Any) -> dict[str, Any] | None:
     """The ``config`` a trained scheduler's manifest records, or ``None`` without a readable
     manifest (a model of your own)."""
     from ut3_gym._internal.files import read_json
+    from ut3_gym.agents.sb3.observe import OBSERVATIONS
 
     manifest = Path(path).with_suffix(".json")
     try:
-        config = read_json(manifest).get("config") if manifest.is_file() else None
-    except (OSError, ValueError, AttributeError):
+        data = read_json(manifest) if manifest.is_file() else None
+    except (OSError, ValueError):
         return None
-    return config if isinstance(config, dict) else None
+    if not isinstance(data, dict) or "config" not in data:
+        return None
+    config = data["config"]  # a list had read as "no config": a stream model played raw
+    if not isinstance(config, dict) or config.get("observe", "raw") not in OBSERVATIONS:
+        got = f"observe {config.get('observe')!r}" if isinstance(config, dict) else config
+        raise ValueError(
+            f"SB3 model {path}: its manifest's config has {str(got)[:80]}; valid: an object "
+            f"whose observe is one of {sorted(OBSERVATIONS)} (rebuild it with `ut3-gym "
+            "train-scheduler`)"
+        )
+    return config
 
 
 def _stamp(path: Any) -> tuple[int, ...]:

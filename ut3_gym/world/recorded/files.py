@@ -47,9 +47,12 @@ def fingerprint(root: Path) -> list[tuple[str, int, int]]:
 
 def _walk(root: Path) -> list[str]:
     """Relative POSIX names of the visible files under ``root``, sorted; hidden folders are
-    not entered, symbolic links to folders not followed."""
+    not entered; a symbolic link to a folder is followed once, as the readers follow it (a
+    dataset of linked sequences had kept its fingerprint through an edit of every depth map:
+    its tables were replayed stale), a link back into a folder above it not at all."""
     names: list[str] = []
     todo = [""]
+    seen = {os.path.realpath(root)}
     while todo:
         prefix = todo.pop()
         try:
@@ -60,8 +63,11 @@ def _walk(root: Path) -> list[str]:
         for e in entries:
             if not visible(e.name):
                 continue
-            if e.is_dir(follow_symlinks=False):
-                todo.append(prefix + e.name + "/")
+            if e.is_dir():
+                real = os.path.realpath(e.path)
+                if real not in seen:  # a loop, or one folder linked twice: listed once
+                    seen.add(real)
+                    todo.append(prefix + e.name + "/")
             elif e.is_file():  # regular files (or links to them): never a FIFO or a device
                 names.append(prefix + e.name)
         if len(names) > MAX_LISTED:

@@ -262,11 +262,7 @@ def _load_table(path: Path, expected: TableKey | None) -> Table:
         differ = {f for f in key.__dict__ if getattr(key, f) != getattr(expected, f)}
         if differ <= set(CONFIGURATION_FIELDS):  # not stale: another configuration's table
             what = " and ".join(CONFIGURATION_FIELDS[f] for f in sorted(differ))
-            build = (
-                " (tabulate computes the task's own TTT settings only: if the task file changed "
-                f"since, remove {path}, or `ut3-gym tabulate --task {expected.task} --seeds "
-                f"{expected.seed} --length {expected.length} --out DIR` with $UT3_GYM_TABLES=DIR)"
-            )
+            build = " (tabulate computes the task's own TTT settings only; a stale one: remove it)"
             if "weights_sha256" in differ:
                 build = (f"; or build one with `ut3-gym tabulate --task {expected.task} --seeds "
                          f"{expected.seed} --length {expected.length} --checkpoint <your "

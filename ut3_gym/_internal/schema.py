@@ -125,6 +125,13 @@ Ks = Annotated[tuple[int, ...], AfterValidator(_step_counts)]
 """An action set's TTT step counts as an argument's type (:func:`check_ks`'s rule)."""
 
 
+def repeated(items: Any) -> list[Any]:
+    """The items of a sequence given more than once, in the order their repeats appear
+    (empty: each once). One rule for every "each once" check: seeds, tasks, ks, CLI lists."""
+    items = list(items)
+    return [x for i, x in enumerate(items) if x in items[:i]]
+
+
 def check_stream_pixels(frames: int, height: int, width: int, source: str) -> None:
     """Raise :class:`SchemaError` when ``frames`` frames of ``height`` × ``width`` px are more
     than :data:`BOUNDS` ``stream_pixels`` (each size may be in range while their product is

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ut3_gym._internal.paths import user_path
+from ut3_gym._internal.schema import repeated
 
 
 def _bound(name: str) -> Any:
@@ -70,8 +71,7 @@ def exact_integer(text: str) -> int:
 
 def _no_repeats(values: list[Any] | tuple[Any, ...], text: str) -> None:
     """A list argument names each value once (``1,1`` would count seed 1 twice)."""
-    seen = [v for i, v in enumerate(values) if v in values[:i]]
-    if seen:
+    if seen := repeated(values):
         raise argparse.ArgumentTypeError(f"{text!r} repeats {seen[0]!r}; name each value once")
 
 

@@ -7,6 +7,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from ut3_gym._internal.arguments import checked
+from ut3_gym._internal.schema import repeated
 from ut3_gym.metrics import METRIC_NAMES, auroc, batch_errors
 from ut3_gym.model.calibration import stream_stats
 from ut3_gym.model.checkpoint import SourceModel
@@ -73,8 +74,7 @@ def eval_source(
     if seeds is not None and not seeds:  # an empty list had meant every test seed
         raise ValueError("eval_source: seeds is empty; valid: a list of seeds, or None (test)")
     for what, given in (("tasks", list(tasks)), ("seeds", list(seeds or []))):
-        again = [x for i, x in enumerate(given) if x in given[:i]]
-        if again:
+        if again := repeated(given):
             raise ValueError(  # a repeated stream had counted twice in the means and AUROC
                 f"eval_source: {what} repeat {again[0]!r}; valid: each once"
             )

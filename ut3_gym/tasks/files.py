@@ -19,6 +19,7 @@ from ut3_gym._internal.schema import (
     SchemaError,
     check_call,
     check_ks,
+    repeated,
     validate,
 )
 from ut3_gym.tasks.spec import (
@@ -66,9 +67,8 @@ def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
         raise SchemaError(f"{where}: {len(value)} seeds; valid: at most {most}")
     if bad := next(((i, s) for i, s in enumerate(value) if not 0 <= s <= top), None):
         raise SchemaError(f"{where}: seed {bad[1]} (item {bad[0]}); valid: seeds in 0 … {top}")
-    if len(set(value)) != len(value):
-        again = next(s for i, s in enumerate(value) if s in value[:i])
-        raise SchemaError(f"{where}: seed {again} is given twice; valid: each seed once")
+    if again := repeated(value):
+        raise SchemaError(f"{where}: seed {again[0]} is given twice; valid: each seed once")
     return tuple(value)
 
 
@@ -270,7 +270,7 @@ _Side = FrameSide
 
 def _once_each(items: list[str]) -> list[str]:
     """A list of names, each named once (a repeat would weigh its item twice)."""
-    if len(set(items)) != len(items):
+    if repeated(items):
         raise ValueError(f"{items} repeats an item; name each once")
     return items
 

@@ -23,7 +23,7 @@ from tqdm import tqdm
 from ut3_gym._internal.arguments import checked
 from ut3_gym._internal.files import read_small
 from ut3_gym._internal.plotting import is_own_picture, pyplot, save_png
-from ut3_gym._internal.schema import BOUNDS
+from ut3_gym._internal.schema import BOUNDS, repeated
 from ut3_gym.metrics import ABS_REL_MAX, METRIC_NAMES, batch_errors
 from ut3_gym.model.checkpoint import SourceModel
 from ut3_gym.model.evaluate import SHIFT_THRESHOLD
@@ -128,7 +128,7 @@ def ttt_curve(
     (``objectives``: ``None`` for every one; ``every``: TTT on every n-th frame, n ≥ 1; each
     seed and each k once: a repeated seed had doubled its stream's weight in the means)."""
     for name, values in (("seeds", seeds), ("ks", ks)):
-        if values is not None and (not values or len(set(values)) != len(values)):
+        if values is not None and (not values or repeated(values)):
             raise ValueError(f"ttt_curve: {name} = {values!r}; valid: a non-empty list, each once")
     if objectives is not None and not objectives:
         raise ValueError(f"objectives = {objectives!r}; valid: a non-empty list, or None for all")
